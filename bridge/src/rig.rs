@@ -1,0 +1,372 @@
+//! The rig description: geometry, inertia and actuator limits of the 6-SPS platform.
+//!
+//! A rig is read from TOML (`RigFile`, exactly the file's shape) and validated into a `Rig`
+//! (the types the kinematics and dynamics use). Nothing constructs a `Rig` without validation.
+
+use nalgebra::{Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::kinematics;
+
+/// Number of legs (and drives) of a 6-SPS platform.
+pub const LEGS: usize = 6;
+
+/// The paper's rig (Table 1), embedded so that every binary has it without a file.
+pub const PAPER_RIG_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../rigs/paper.toml"));
+
+/// Smallest distance (m) two joints of one side may be apart before the rig is rejected.
+const MIN_JOINT_SEPARATION_M: f64 = 1e-3;
+/// Largest Jacobian condition number accepted at the home pose.
+const MAX_HOME_CONDITION: f64 = 1e6;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    #[error("{file}: cannot read: {source}")]
+    Io { file: String, source: std::io::Error },
+    #[error("{file}: {message}")]
+    Parse { file: String, message: String },
+    #[error("{file}: field `{field}`: {reason}")]
+    Invalid { file: String, field: String, reason: String },
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RigFile {
+    pub gravity_m_s2: f64,
+    pub geometry: GeometryFile,
+    pub platform: PlatformFile,
+    pub leg: LegFile,
+    pub actuator: ActuatorFile,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GeometryFile {
+    pub home_leg_length_m: f64,
+    pub home_pose: [f64; 6],
+    pub base_joints_m: [[f64; 3]; LEGS],
+    pub platform_joints_m: [[f64; 3]; LEGS],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlatformFile {
+    pub mass_kg: f64,
+    pub inertia_kg_m2: [f64; 3],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LegFile {
+    pub lower: LegPartFile,
+    pub upper: LegPartFile,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LegPartFile {
+    pub mass_kg: f64,
+    pub transverse_inertia_kg_m2: f64,
+    pub axial_inertia_kg_m2: f64,
+    pub com_from_joint_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorFile {
+    pub stroke_min_m: f64,
+    pub stroke_max_m: f64,
+    pub rated_force_n: f64,
+    pub max_force_n: f64,
+}
+
+/// One rigid part of a leg, turning with the leg axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LegPart {
+    pub mass_kg: f64,
+    pub transverse_inertia_kg_m2: f64,
+    pub axial_inertia_kg_m2: f64,
+    /// Distance of the part's centre of mass from the joint it hinges on.
+    pub com_from_joint_m: f64,
+}
+
+/// A validated rig.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    pub gravity_m_s2: f64,
+    pub home_leg_length_m: f64,
+    pub home_pose: Vector6<f64>,
+    pub base_joints: [Vector3<f64>; LEGS],
+    pub platform_joints: [Vector3<f64>; LEGS],
+    pub platform_mass_kg: f64,
+    /// Principal inertia of the platform about its centre of mass, in the moving frame.
+    pub platform_inertia_kg_m2: Vector3<f64>,
+    pub lower: LegPart,
+    pub upper: LegPart,
+    pub stroke_min_m: f64,
+    pub stroke_max_m: f64,
+    pub rated_force_n: f64,
+    pub max_force_n: f64,
+}
+
+impl Rig {
+    /// The paper's rig (Table 1).
+    pub fn paper() -> Rig {
+        Rig::from_toml_str(PAPER_RIG_TOML, "<built-in paper rig>").expect("the built-in rig is valid")
+    }
+
+    /// Reads and validates a rig file.
+    pub fn load(path: &Path) -> Result<Rig, RigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| RigError::Io { file: file.clone(), source })?;
+        Rig::from_toml_str(&text, &file)
+    }
+
+    /// `None` means the built-in paper rig.
+    pub fn load_or_paper(path: Option<&Path>) -> Result<Rig, RigError> {
+        match path {
+            Some(p) => Rig::load(p),
+            None => Ok(Rig::paper()),
+        }
+    }
+
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Rig, RigError> {
+        let parsed: RigFile =
+            toml::from_str(text).map_err(|e| RigError::Parse { file: file.to_string(), message: e.to_string() })?;
+        Rig::from_file(&parsed, file)
+    }
+
+    pub fn from_file(f: &RigFile, file: &str) -> Result<Rig, RigError> {
+        let invalid = |field: &str, reason: String| RigError::Invalid {
+            file: file.to_string(),
+            field: field.to_string(),
+            reason,
+        };
+        let positive = |field: &str, v: f64| -> Result<f64, RigError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(invalid(field, format!("must be a finite number > 0, got {v}")))
+            }
+        };
+        let finite = |field: &str, v: f64| -> Result<f64, RigError> {
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(invalid(field, format!("must be finite, got {v}")))
+            }
+        };
+
+        let gravity = finite("gravity_m_s2", f.gravity_m_s2)?;
+        if gravity < 0.0 {
+            return Err(invalid("gravity_m_s2", format!("is the magnitude along -Z and must be >= 0, got {gravity}")));
+        }
+        let l0 = positive("geometry.home_leg_length_m", f.geometry.home_leg_length_m)?;
+        for (k, v) in f.geometry.home_pose.iter().enumerate() {
+            finite(&format!("geometry.home_pose[{k}]"), *v)?;
+        }
+        let mut base = [Vector3::zeros(); LEGS];
+        let mut top = [Vector3::zeros(); LEGS];
+        for i in 0..LEGS {
+            for k in 0..3 {
+                finite(&format!("geometry.base_joints_m[{i}][{k}]"), f.geometry.base_joints_m[i][k])?;
+                finite(&format!("geometry.platform_joints_m[{i}][{k}]"), f.geometry.platform_joints_m[i][k])?;
+            }
+            base[i] = Vector3::from(f.geometry.base_joints_m[i]);
+            top[i] = Vector3::from(f.geometry.platform_joints_m[i]);
+            if base[i].z != 0.0 {
+                return Err(invalid(
+                    &format!("geometry.base_joints_m[{i}]"),
+                    format!("base joints lie in the base plane z = 0, got z = {}", base[i].z),
+                ));
+            }
+        }
+        for (name, joints) in [("geometry.base_joints_m", &base), ("geometry.platform_joints_m", &top)] {
+            for i in 0..LEGS {
+                for j in (i + 1)..LEGS {
+                    let d = (joints[i] - joints[j]).norm();
+                    if d < MIN_JOINT_SEPARATION_M {
+                        return Err(invalid(
+                            &format!("{name}[{j}]"),
+                            format!("coincides with joint {i} ({d:.3e} m apart)"),
+                        ));
+                    }
+                }
+            }
+        }
+
+        let platform_mass = positive("platform.mass_kg", f.platform.mass_kg)?;
+        let mut inertia = Vector3::zeros();
+        for k in 0..3 {
+            inertia[k] = positive(&format!("platform.inertia_kg_m2[{k}]"), f.platform.inertia_kg_m2[k])?;
+        }
+        // Principal moments of a real body obey the triangle inequality.
+        for k in 0..3 {
+            let (a, b) = (inertia[(k + 1) % 3], inertia[(k + 2) % 3]);
+            if inertia[k] > (a + b) * (1.0 + 1e-9) {
+                return Err(invalid(
+                    &format!("platform.inertia_kg_m2[{k}]"),
+                    format!("{} exceeds the sum of the other two ({a} + {b}): no rigid body has it", inertia[k]),
+                ));
+            }
+        }
+        let part = |name: &str, p: &LegPartFile| -> Result<LegPart, RigError> {
+            Ok(LegPart {
+                mass_kg: positive(&format!("leg.{name}.mass_kg"), p.mass_kg)?,
+                transverse_inertia_kg_m2: positive(
+                    &format!("leg.{name}.transverse_inertia_kg_m2"),
+                    p.transverse_inertia_kg_m2,
+                )?,
+                axial_inertia_kg_m2: positive(&format!("leg.{name}.axial_inertia_kg_m2"), p.axial_inertia_kg_m2)?,
+                com_from_joint_m: positive(&format!("leg.{name}.com_from_joint_m"), p.com_from_joint_m)?,
+            })
+        };
+        let lower = part("lower", &f.leg.lower)?;
+        let upper = part("upper", &f.leg.upper)?;
+
+        let a = &f.actuator;
+        let stroke_min = finite("actuator.stroke_min_m", a.stroke_min_m)?;
+        let stroke_max = finite("actuator.stroke_max_m", a.stroke_max_m)?;
+        if stroke_min >= stroke_max {
+            return Err(invalid(
+                "actuator.stroke_max_m",
+                format!("must exceed actuator.stroke_min_m ({stroke_min}), got {stroke_max}"),
+            ));
+        }
+        if stroke_min <= -l0 {
+            return Err(invalid(
+                "actuator.stroke_min_m",
+                format!("{stroke_min} would make the leg length zero or negative (L0 = {l0})"),
+            ));
+        }
+        let rated = positive("actuator.rated_force_n", a.rated_force_n)?;
+        let max = positive("actuator.max_force_n", a.max_force_n)?;
+        if max < rated {
+            return Err(invalid("actuator.max_force_n", format!("{max} is below the rated force {rated}")));
+        }
+
+        let rig = Rig {
+            gravity_m_s2: gravity,
+            home_leg_length_m: l0,
+            home_pose: Vector6::from(f.geometry.home_pose),
+            base_joints: base,
+            platform_joints: top,
+            platform_mass_kg: platform_mass,
+            platform_inertia_kg_m2: inertia,
+            lower,
+            upper,
+            stroke_min_m: stroke_min,
+            stroke_max_m: stroke_max,
+            rated_force_n: rated,
+            max_force_n: max,
+        };
+
+        let legs = kinematics::inverse_kinematics(&rig, &rig.home_pose)
+            .map_err(|e| invalid("geometry.home_pose", e.to_string()))?;
+        for i in 0..LEGS {
+            let q = legs.strokes[i];
+            if q < stroke_min || q > stroke_max {
+                return Err(invalid(
+                    "geometry.home_pose",
+                    format!("leg {} stroke {q:.4} m at the home pose is outside [{stroke_min}, {stroke_max}]", i + 1),
+                ));
+            }
+            let reach = lower.com_from_joint_m.max(upper.com_from_joint_m);
+            if reach > legs.lengths[i] {
+                return Err(invalid(
+                    "leg",
+                    format!(
+                        "a part's centre of mass ({reach} m from its joint) lies beyond leg {} ({:.4} m long at home)",
+                        i + 1,
+                        legs.lengths[i]
+                    ),
+                ));
+            }
+        }
+        let cond = kinematics::condition_number(&kinematics::jacobian(&rig, &rig.home_pose));
+        if !(cond < MAX_HOME_CONDITION) {
+            return Err(invalid(
+                "geometry.home_pose",
+                format!("the Jacobian is singular there (condition number {cond:.3e})"),
+            ));
+        }
+        Ok(rig)
+    }
+
+    /// Strokes of the legs at the rig's home pose.
+    pub fn home_strokes(&self) -> Vector6<f64> {
+        kinematics::inverse_kinematics(self, &self.home_pose).expect("validated").strokes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_file() -> RigFile {
+        toml::from_str(PAPER_RIG_TOML).unwrap()
+    }
+
+    fn reject(f: &RigFile) -> String {
+        Rig::from_file(f, "test.toml").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn paper_rig_has_table_1_and_a_consistent_home_length() {
+        let rig = Rig::paper();
+        assert_eq!(rig.platform_mass_kg, 1216.9);
+        // L0 must be the leg length at the home pose, otherwise q = l - L0 is not zero at home.
+        for q in rig.home_strokes().iter() {
+            assert!(q.abs() < 1e-4, "home stroke {q}");
+        }
+    }
+
+    #[test]
+    fn unknown_key_is_rejected_naming_it() {
+        let text = PAPER_RIG_TOML.replace("[platform]", "[platform]\ncolour = 3");
+        let e = Rig::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("colour") && e.contains("x.toml"), "{e}");
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let mut f = paper_file();
+        f.platform.mass_kg = -1.0;
+        assert!(reject(&f).contains("platform.mass_kg"));
+
+        let mut f = paper_file();
+        f.leg.upper.transverse_inertia_kg_m2 = 0.0;
+        assert!(reject(&f).contains("leg.upper.transverse_inertia_kg_m2"));
+
+        let mut f = paper_file();
+        f.geometry.base_joints_m[3] = f.geometry.base_joints_m[1];
+        let e = reject(&f);
+        assert!(e.contains("geometry.base_joints_m[3]") && e.contains("coincides"), "{e}");
+
+        let mut f = paper_file();
+        f.actuator.stroke_max_m = -0.6;
+        assert!(reject(&f).contains("actuator.stroke_max_m"));
+
+        let mut f = paper_file();
+        f.actuator.max_force_n = 5.0;
+        assert!(reject(&f).contains("actuator.max_force_n"));
+
+        let mut f = paper_file();
+        f.platform.inertia_kg_m2 = [1.0, 1.0, 5.0];
+        assert!(reject(&f).contains("platform.inertia_kg_m2[2]"));
+    }
+
+    #[test]
+    fn singular_home_pose_is_rejected() {
+        // All platform joints at one radius and angle as the base joints, platform in the base plane:
+        // every leg is vertical of zero length... use a flat platform instead: Z = 0 makes all legs
+        // lie in the base plane, where no leg can resist a vertical force.
+        let mut f = paper_file();
+        f.geometry.home_pose = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        f.actuator.stroke_min_m = -1.5;
+        f.geometry.home_leg_length_m = 2.5;
+        let e = reject(&f);
+        assert!(e.contains("geometry.home_pose") && e.contains("singular"), "{e}");
+    }
+}
