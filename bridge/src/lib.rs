@@ -3,6 +3,8 @@
 
 pub mod cli;
 pub mod kinematics;
+pub mod plot;
 pub mod rig;
+pub mod scaling;
 
 pub use rig::{Rig, RigError, LEGS};

@@ -1,0 +1,187 @@
+//! Plots without system libraries: plotters' SVG and bitmap backends with an embedded font.
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+static DEJAVU_SANS: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/DejaVuSans.ttf"));
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded file is a valid TTF; a failure here would only lose the text.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, DEJAVU_SANS);
+    });
+}
+
+/// One line of a panel: a label and its (x, y) points.
+pub struct Line<'a> {
+    pub label: &'a str,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One panel of a grid.
+pub struct Panel<'a> {
+    pub title: String,
+    pub lines: Vec<Line<'a>>,
+}
+
+/// A figure: a grid of panels sharing an x label and a y label.
+pub struct Figure<'a> {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub panels: Vec<Panel<'a>>,
+    pub columns: usize,
+    /// Logarithmic y axis (for latency distributions).
+    pub log_y: bool,
+    /// Logarithmic x axis.
+    pub log_x: bool,
+}
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+fn bounds(panel: &Panel, log_x: bool, log_y: bool) -> (f64, f64, f64, f64) {
+    let mut b = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for l in &panel.lines {
+        for &(x, y) in &l.points {
+            if !x.is_finite() || !y.is_finite() || (log_x && x <= 0.0) || (log_y && y <= 0.0) {
+                continue;
+            }
+            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+        }
+    }
+    if !b.0.is_finite() {
+        return (0.0, 1.0, if log_y { 1.0 } else { 0.0 }, if log_y { 10.0 } else { 1.0 });
+    }
+    if b.1 <= b.0 {
+        b.1 = b.0 + 1.0;
+    }
+    if b.3 <= b.2 {
+        let pad = if b.2 == 0.0 { 1.0 } else { b.2.abs() * 0.1 };
+        b.2 -= pad;
+        b.3 += pad;
+    }
+    if !log_y {
+        let pad = (b.3 - b.2) * 0.05;
+        b.2 -= pad;
+        b.3 += pad;
+    }
+    b
+}
+
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, fig: &Figure, panel: &Panel) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let (x0, x1, y0, y1) = bounds(panel, fig.log_x, fig.log_y);
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .caption(&panel.title, ("sans-serif", 16))
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(64);
+    macro_rules! finish {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_desc(fig.x_label.as_str())
+                .y_desc(fig.y_label.as_str())
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (k, line) in panel.lines.iter().enumerate() {
+                let colour = COLOURS[k % COLOURS.len()];
+                let pts = line.points.iter().copied().filter(|(x, y)| {
+                    x.is_finite() && y.is_finite() && !(fig.log_x && *x <= 0.0) && !(fig.log_y && *y <= 0.0)
+                });
+                chart
+                    .draw_series(LineSeries::new(pts, colour.stroke_width(1)))
+                    .map_err(|e| e.to_string())?
+                    .label(line.label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+            }
+            if panel.lines.len() > 1 {
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.8))
+                    .border_style(BLACK)
+                    .label_font(("sans-serif", 12))
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+            }
+        }};
+    }
+    match (fig.log_x, fig.log_y) {
+        (false, false) => finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| e.to_string())?),
+        (false, true) => finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| e.to_string())?),
+        (true, false) => finish!(builder.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(|e| e.to_string())?),
+        (true, true) => finish!(builder
+            .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
+            .map_err(|e| e.to_string())?),
+    }
+    Ok(())
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let root = root.titled(&fig.title, ("sans-serif", 20)).map_err(|e| e.to_string())?;
+    let columns = fig.columns.max(1);
+    let rows = fig.panels.len().div_ceil(columns).max(1);
+    let areas = root.split_evenly((rows, columns));
+    for (panel, area) in fig.panels.iter().zip(areas.iter()) {
+        draw_panel(area, fig, panel)?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes `stem.svg` and `stem.png` in `dir`.
+pub fn write_figure(dir: &Path, stem: &str, fig: &Figure) -> Result<(), String> {
+    register_font();
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let columns = fig.columns.max(1) as u32;
+    let rows = fig.panels.len().div_ceil(columns as usize).max(1) as u32;
+    let size = (420 * columns, 280 * rows + 40);
+    let svg = dir.join(format!("{stem}.svg"));
+    draw(SVGBackend::new(&svg, size).into_drawing_area(), fig)?;
+    let png = dir.join(format!("{stem}.png"));
+    draw(BitMapBackend::new(&png, size).into_drawing_area(), fig)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_svg_and_png_with_text() {
+        let dir = std::env::temp_dir().join(format!("hil-plot-test-{}", std::process::id()));
+        let fig = Figure {
+            title: "test figure".into(),
+            x_label: "t (s)".into(),
+            y_label: "value".into(),
+            panels: vec![Panel { title: "sine".into(), lines: vec![Line { label: "a", points: (0..100).map(|k| (k as f64, (k as f64 / 10.0).sin())).collect() }] }],
+            columns: 1,
+            log_y: false,
+            log_x: false,
+        };
+        write_figure(&dir, "t", &fig).unwrap();
+        let svg = std::fs::read_to_string(dir.join("t.svg")).unwrap();
+        assert!(svg.contains("test figure") && svg.contains("<polyline"));
+        let png = std::fs::read(dir.join("t.png")).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,197 @@
+//! One control cycle, shared by the offline simulation and the real-time loop:
+//! read feedback → reference → law → write forces, plus the Table 3 metrics.
+//!
+//! Nothing here allocates after construction (the optional trace has its capacity reserved).
+
+use bridge::kinematics;
+use bridge::Rig;
+use nalgebra::Vector6;
+use serde::Serialize;
+
+use crate::laws::{self, Law, LawOutput, Measurement};
+use crate::trajectory::{JointReference, PaperTrajectory};
+
+/// Where feedback comes from and forces go: the simulated plant offline, the bus in real time.
+pub trait PlantPort {
+    type Error: std::fmt::Display;
+    /// Feedback for cycle k, with the cycle at which it was latched.
+    fn read(&mut self, cycle: u64) -> Result<(u64, Measurement), Self::Error>;
+    /// Forces for cycle k, to act from t_k until the next write.
+    fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), Self::Error>;
+}
+
+/// Maxima of |error| over the samples with t ≥ `after_s`, like the paper's Table 3.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrackingMetrics {
+    pub after_s: f64,
+    pub max_abs_joint_error_m: [f64; 6],
+    pub max_abs_sync_error: [f64; 6],
+    /// X, Y, Z in m; α, β, γ in rad.
+    pub max_abs_pose_error: [f64; 6],
+    pub max_abs_force_n: [f64; 6],
+    /// Samples at which forward kinematics of the measured strokes failed (never expected).
+    pub fk_failures: u64,
+}
+
+impl TrackingMetrics {
+    pub fn new(after_s: f64) -> TrackingMetrics {
+        TrackingMetrics {
+            after_s,
+            max_abs_joint_error_m: [0.0; 6],
+            max_abs_sync_error: [0.0; 6],
+            max_abs_pose_error: [0.0; 6],
+            max_abs_force_n: [0.0; 6],
+            fk_failures: 0,
+        }
+    }
+}
+
+fn raise(max: &mut [f64; 6], v: &Vector6<f64>) {
+    for i in 0..6 {
+        // NaN must show, not vanish in a max().
+        if v[i].is_nan() || v[i].abs() > max[i] {
+            max[i] = v[i].abs();
+        }
+    }
+}
+
+/// One recorded cycle (for plots and telemetry).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleRecord {
+    pub cycle: u64,
+    pub t: f64,
+    pub q: Vector6<f64>,
+    pub qd: Vector6<f64>,
+    pub q_desired: Vector6<f64>,
+    pub joint_error: Vector6<f64>,
+    pub sync_error: Vector6<f64>,
+    pub pose_error: Vector6<f64>,
+    pub sliding: Vector6<f64>,
+    pub forces: Vector6<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CycleError {
+    #[error("cycle {cycle}: the reference is not reachable: {reason}")]
+    Reference { cycle: u64, reason: String },
+    #[error("cycle {cycle}: the law produced a non-finite force {forces:?}")]
+    NonFiniteForce { cycle: u64, forces: [f64; 6] },
+}
+
+/// The controller's per-cycle state: law, reference, metrics and forward-kinematics warm start.
+pub struct ControlCycle {
+    pub rig: Rig,
+    pub law: Law,
+    pub trajectory: PaperTrajectory,
+    pub period_s: f64,
+    pub metrics: TrackingMetrics,
+    fk_guess: Vector6<f64>,
+    trace: Option<Vec<CycleRecord>>,
+    pub last: Option<CycleRecord>,
+}
+
+impl ControlCycle {
+    pub fn new(rig: Rig, law: Law, trajectory: PaperTrajectory, period_s: f64, after_s: f64) -> ControlCycle {
+        let fk_guess = trajectory.pose(0.0).pose;
+        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, trace: None, last: None }
+    }
+
+    /// Keep every cycle's record (capacity reserved now, so recording allocates nothing later).
+    pub fn with_trace(mut self, cycles: usize) -> ControlCycle {
+        self.trace = Some(Vec::with_capacity(cycles));
+        self
+    }
+
+    pub fn trace(&self) -> &[CycleRecord] {
+        self.trace.as_deref().unwrap_or(&[])
+    }
+
+    pub fn time_of(&self, cycle: u64) -> f64 {
+        cycle as f64 * self.period_s
+    }
+
+    pub fn reference(&self, cycle: u64) -> Result<JointReference, CycleError> {
+        self.trajectory
+            .joints(&self.rig, self.time_of(cycle))
+            .map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })
+    }
+
+    /// Checks (A1) and (A3) along the whole run before anything moves.
+    pub fn check_run(&self, cycles: u64) -> Result<(), String> {
+        let gamma = match &self.law {
+            Law::Ftsm(l) => l.gains.gamma,
+            _ => 0.0,
+        };
+        let mut refs = Vec::with_capacity(cycles as usize + 1);
+        for k in 0..=cycles {
+            let r = self.reference(k).map_err(|e| e.to_string())?;
+            refs.push((self.time_of(k), r));
+        }
+        laws::check_reference(gamma, refs.into_iter())
+    }
+
+    /// The law's part of a cycle: forces for cycle k from feedback latched at cycle `latched`.
+    pub fn compute(&mut self, cycle: u64, latched: u64, m: &Measurement) -> Result<LawOutput, CycleError> {
+        let reference = self.reference(cycle)?;
+        let out = self.law.update(m, &reference, self.period_s);
+        if out.forces.iter().any(|f| !f.is_finite()) {
+            return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
+        }
+        self.record(cycle, latched, m, &out)?;
+        Ok(out)
+    }
+
+    /// Metrics compare the measurement with the reference of the instant it was latched.
+    fn record(&mut self, cycle: u64, latched: u64, m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
+        let t = self.time_of(latched);
+        let reference = self.reference(latched)?;
+        let desired_pose = self.trajectory.pose(t).pose;
+        let joint_error = m.q - reference.q;
+        let sync_error = laws::synchronisation_error(m, &reference);
+        let pose_error = match kinematics::forward_kinematics(&self.rig, &m.q, &self.fk_guess) {
+            Ok(p) => {
+                self.fk_guess = p;
+                p - desired_pose
+            }
+            Err(_) => {
+                self.metrics.fk_failures += 1;
+                Vector6::from_element(f64::NAN)
+            }
+        };
+        if t >= self.metrics.after_s - 1e-9 {
+            raise(&mut self.metrics.max_abs_joint_error_m, &joint_error);
+            raise(&mut self.metrics.max_abs_sync_error, &sync_error);
+            if pose_error.iter().all(|v| v.is_finite()) {
+                raise(&mut self.metrics.max_abs_pose_error, &pose_error);
+            }
+            raise(&mut self.metrics.max_abs_force_n, &out.forces);
+        }
+        let rec = CycleRecord {
+            cycle,
+            t,
+            q: m.q,
+            qd: m.qd,
+            q_desired: reference.q,
+            joint_error,
+            sync_error,
+            pose_error,
+            sliding: out.sliding,
+            forces: out.forces,
+        };
+        self.last = Some(rec);
+        if let Some(trace) = &mut self.trace {
+            if trace.len() < trace.capacity() {
+                trace.push(rec);
+            }
+        }
+        Ok(())
+    }
+
+    /// read → law → write for cycle k.
+    pub fn run_cycle<P: PlantPort>(&mut self, plant: &mut P, cycle: u64) -> Result<LawOutput, String> {
+        let (latched, m) = plant.read(cycle).map_err(|e| e.to_string())?;
+        let out = self.compute(cycle, latched, &m).map_err(|e| e.to_string())?;
+        plant.write(cycle, &out.forces).map_err(|e| e.to_string())?;
+        Ok(out)
+    }
+}

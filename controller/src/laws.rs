@@ -1,0 +1,411 @@
+//! The three control laws of the paper, as pure functions of (measurement, reference) → forces.
+//!
+//! No I/O and no allocation: everything is a fixed-size nalgebra value. The laws that integrate
+//! (ASSTC, PID) keep their integrator in the law value; `reset` clears it.
+
+use nalgebra::{Matrix6, Vector6};
+
+use crate::gains::{AsstcGains, FtsmGains, PidGains};
+use crate::trajectory::JointReference;
+
+/// What the controller knows about the legs in one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    pub q: Vector6<f64>,
+    pub qd: Vector6<f64>,
+}
+
+/// Forces plus the law's internal signals worth recording.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LawOutput {
+    pub forces: Vector6<f64>,
+    /// The law's sliding variable (s for FTSM, r̃ for ASSTC, zero for PID).
+    pub sliding: Vector6<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LawKind {
+    Ftsm,
+    Asstc,
+    Pid,
+}
+
+impl LawKind {
+    pub const ALL: [LawKind; 3] = [LawKind::Ftsm, LawKind::Asstc, LawKind::Pid];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            LawKind::Ftsm => "ftsm",
+            LawKind::Asstc => "asstc",
+            LawKind::Pid => "pid",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<LawKind, String> {
+        match s {
+            "ftsm" => Ok(LawKind::Ftsm),
+            "asstc" => Ok(LawKind::Asstc),
+            "pid" => Ok(LawKind::Pid),
+            _ => Err(format!("unknown law {s:?}: expected ftsm, asstc or pid")),
+        }
+    }
+}
+
+/// The cyclic neighbour matrix of eq. (8): 2 on the diagonal, −1 for the two neighbours.
+pub fn cyclic_laplacian() -> Matrix6<f64> {
+    let mut s = Matrix6::zeros();
+    for i in 0..6 {
+        s[(i, i)] = 2.0;
+        s[(i, (i + 1) % 6)] = -1.0;
+        s[(i, (i + 5) % 6)] = -1.0;
+    }
+    s
+}
+
+/// Coupling coefficients c = 1/q_d and their first two time derivatives.
+#[derive(Debug, Clone, Copy)]
+pub struct Coupling {
+    pub c: Vector6<f64>,
+    pub c_rate: Vector6<f64>,
+    pub c_acc: Vector6<f64>,
+}
+
+pub fn coupling(r: &JointReference) -> Coupling {
+    let c = r.q.map(|q| 1.0 / q);
+    let c_rate = Vector6::from_fn(|i, _| -r.qd[i] / (r.q[i] * r.q[i]));
+    let c_acc = Vector6::from_fn(|i, _| -r.qdd[i] / (r.q[i] * r.q[i]) + 2.0 * r.qd[i] * r.qd[i] / r.q[i].powi(3));
+    Coupling { c, c_rate, c_acc }
+}
+
+/// The synchronisation error of eq. (8)/(9): ε = T·e, T = S·diag(1/q_d), e = q − q_d.
+pub fn synchronisation_error(m: &Measurement, r: &JointReference) -> Vector6<f64> {
+    let e = m.q - r.q;
+    cyclic_laplacian() * e.component_div(&r.q)
+}
+
+/// |x|^p·sign(x), elementwise.
+fn sig(v: &Vector6<f64>, p: f64) -> Vector6<f64> {
+    // f64::signum(0.0) is 1, so zero needs its own case.
+    v.map(|x| if x == 0.0 { 0.0 } else { x.abs().powf(p).copysign(x) })
+}
+
+/// The signals of the proposed law at one instant (eqs. (8)–(14)).
+#[derive(Debug, Clone, Copy)]
+pub struct FtsmSignals {
+    pub e: Vector6<f64>,
+    pub epsilon: Vector6<f64>,
+    /// Coupling position error E = (I + γT)·e.
+    pub coupling_error: Vector6<f64>,
+    pub coupling_error_rate: Vector6<f64>,
+    pub r_rate: Vector6<f64>,
+    pub r_acc: Vector6<f64>,
+    pub s: Vector6<f64>,
+}
+
+/// Computes E, ṙ, r̈ and s. `None` if I + γT is singular (rejected before a run starts).
+///
+/// r̈ is the true time derivative of ṙ: with A = I + γT and w = γṪe + Λ1·E + Λ2·sig(E)^α,
+/// ṙ = q̇_d − A⁻¹w, so r̈ = q̈_d + A⁻¹·γṪ·A⁻¹·w − A⁻¹·ẇ with ẇ = γ(T̈e + Ṫė) + Λ1·Ė + Λ2·E_r
+/// (eq. (13) as printed has γT̈ė in place of γ(T̈e + Ṫė)).
+pub fn ftsm_signals(g: &FtsmGains, m: &Measurement, r: &JointReference) -> Option<FtsmSignals> {
+    let lap = cyclic_laplacian();
+    let k = coupling(r);
+    let t = lap * Matrix6::from_diagonal(&k.c);
+    let t_rate = lap * Matrix6::from_diagonal(&k.c_rate);
+    let t_acc = lap * Matrix6::from_diagonal(&k.c_acc);
+    let e = m.q - r.q;
+    let e_rate = m.qd - r.qd;
+    let a = Matrix6::identity() + t * g.gamma;
+    let a_inv = a.try_inverse()?;
+    let big_e = a * e;
+    let big_e_rate = a * e_rate + t_rate * e * g.gamma;
+    // E_r of eq. (12): α|E|^(α−1)·Ė, zero where E_i = 0.
+    let e_r = Vector6::from_fn(|i, _| {
+        if big_e[i] == 0.0 {
+            0.0
+        } else {
+            g.alpha * big_e[i].abs().powf(g.alpha - 1.0) * big_e_rate[i]
+        }
+    });
+    let w = t_rate * e * g.gamma + big_e * g.lambda1 + sig(&big_e, g.alpha) * g.lambda2;
+    let w_rate = (t_acc * e + t_rate * e_rate) * g.gamma + big_e_rate * g.lambda1 + e_r * g.lambda2;
+    let r_rate = r.qd - a_inv * w;
+    let r_acc = r.qdd + a_inv * (t_rate * (a_inv * w)) * g.gamma - a_inv * w_rate;
+    Some(FtsmSignals {
+        e,
+        epsilon: t * e,
+        coupling_error: big_e,
+        coupling_error_rate: big_e_rate,
+        r_rate,
+        r_acc,
+        s: m.qd - r_rate,
+    })
+}
+
+/// Law (20), with tanh(s/φ) for sign(s) (Remark 15).
+pub fn ftsm_forces(g: &FtsmGains, sig_s: &FtsmSignals) -> Vector6<f64> {
+    let s = &sig_s.s;
+    let robust = g.delta_m * sig_s.r_acc.norm() + g.delta_c * sig_s.r_rate.norm() + g.delta_g;
+    -sig(s, g.beta) * g.k1 - s * g.k2 + sig_s.r_acc * g.km + sig_s.r_rate * g.kc + Vector6::from_element(g.kg)
+        - s.map(|x| (x / g.phi).tanh()) * robust
+}
+
+/// ASSTC (Appendix C, Sun et al. 2006). Readings of the garbled appendix, in Sun's sign
+/// convention e = q_d − q (the appendix's Δq):
+/// - (C1) ε̃_i = c_i·e_i − c_{i+1}·e_{i+1}, so ε̃_i − ε̃_{i−1} = (T·e)_i with T of eq. (8).
+/// - (C2) e*_i = c_i·e_i + μ∫(ε̃_i − ε̃_{i−1}).
+/// - (C3) u_i = c_i·q̇_d,i + ċ_i·Δq_i + μ(ε̃_i − ε̃_{i−1}) + Λ̃·e*_i: the printed "Λe_i" is read as
+///   Λ̃·e*_i, so that (C4) r̃_i = u_i − c_i·q̇_i = ė*_i + Λ̃·e*_i is a linear sliding variable of
+///   the coupling error (the printed "ė_i + Λe_i" would leave e* out of it).
+/// - (C5) τ_i = K̃M·c_i⁻¹(u̇_i − ċ_i·q̇_i) + K̃C·c_i⁻¹·u_i + K̃G + sign(c_i⁻¹r̃_i)·K_N,i
+///   + K_r·c_i⁻¹·r̃_i + c_i·K_ε·(ε̃_i − ε̃_{i−1}), with K_N,i = D^M|c_i⁻¹(u̇_i − ċ_i·q̇_i)|
+///   + D^C|c_i⁻¹u_i| + D^G; the "c_i^T" of the last term is read as the scalar c_i, and sign(·) is
+///   replaced by tanh(·/φ) as for the proposed law, so the comparison is like for like.
+#[derive(Debug, Clone, Copy)]
+pub struct Asstc {
+    pub gains: AsstcGains,
+    /// ∫(ε̃_i − ε̃_{i−1}) dt
+    sync_integral: Vector6<f64>,
+}
+
+impl Asstc {
+    pub fn new(gains: AsstcGains) -> Asstc {
+        Asstc { gains, sync_integral: Vector6::zeros() }
+    }
+
+    pub fn update(&mut self, m: &Measurement, r: &JointReference, dt: f64) -> LawOutput {
+        let g = &self.gains;
+        let lap = cyclic_laplacian();
+        let k = coupling(r);
+        let e = r.q - m.q;
+        let e_rate = r.qd - m.qd;
+        let sync = lap * k.c.component_mul(&e);
+        let sync_rate = lap * (k.c_rate.component_mul(&e) + k.c.component_mul(&e_rate));
+        let e_star = k.c.component_mul(&e) + self.sync_integral * g.mu;
+        let e_star_rate = k.c_rate.component_mul(&e) + k.c.component_mul(&e_rate) + sync * g.mu;
+        let u = k.c.component_mul(&r.qd) + k.c_rate.component_mul(&e) + sync * g.mu + e_star * g.lambda;
+        let u_rate = k.c_rate.component_mul(&r.qd)
+            + k.c.component_mul(&r.qdd)
+            + k.c_acc.component_mul(&e)
+            + k.c_rate.component_mul(&e_rate)
+            + sync_rate * g.mu
+            + e_star_rate * g.lambda;
+        let sliding = u - k.c.component_mul(&m.qd);
+        let mut forces = Vector6::zeros();
+        for i in 0..6 {
+            let inv_c = 1.0 / k.c[i];
+            let acc_term = inv_c * (u_rate[i] - k.c_rate[i] * m.qd[i]);
+            let vel_term = inv_c * u[i];
+            let robust = g.dm * acc_term.abs() + g.dc * vel_term.abs() + g.dg;
+            let slide = inv_c * sliding[i];
+            forces[i] = g.km * acc_term + g.kc * vel_term + g.kg + (slide / g.phi).tanh() * robust
+                + g.kr * slide
+                + k.c[i] * g.keps * sync[i];
+        }
+        self.sync_integral += sync * dt;
+        LawOutput { forces, sliding }
+    }
+}
+
+/// Joint-space PID on e = q_d − q (no gravity feed-forward, as in the MathWorks demo).
+#[derive(Debug, Clone, Copy)]
+pub struct Pid {
+    pub gains: PidGains,
+    integral: Vector6<f64>,
+}
+
+impl Pid {
+    pub fn new(gains: PidGains) -> Pid {
+        Pid { gains, integral: Vector6::zeros() }
+    }
+
+    pub fn update(&mut self, m: &Measurement, r: &JointReference, dt: f64) -> LawOutput {
+        let e = r.q - m.q;
+        let forces = e * self.gains.kp + self.integral * self.gains.ki + (r.qd - m.qd) * self.gains.kd;
+        self.integral += e * dt;
+        LawOutput { forces, sliding: Vector6::zeros() }
+    }
+}
+
+/// The proposed law (20) as a stateless law value.
+#[derive(Debug, Clone, Copy)]
+pub struct Ftsm {
+    pub gains: FtsmGains,
+}
+
+impl Ftsm {
+    pub fn update(&mut self, m: &Measurement, r: &JointReference) -> LawOutput {
+        match ftsm_signals(&self.gains, m, r) {
+            Some(s) => LawOutput { forces: ftsm_forces(&self.gains, &s), sliding: s.s },
+            // Excluded by `check_reference` before a run; NaN forces are caught by the caller.
+            None => LawOutput { forces: Vector6::from_element(f64::NAN), sliding: Vector6::from_element(f64::NAN) },
+        }
+    }
+}
+
+/// One of the three laws, dispatched without allocation.
+#[derive(Debug, Clone, Copy)]
+pub enum Law {
+    Ftsm(Ftsm),
+    Asstc(Asstc),
+    Pid(Pid),
+}
+
+impl Law {
+    pub fn new(kind: LawKind, gains: &crate::gains::Gains) -> Law {
+        match kind {
+            LawKind::Ftsm => Law::Ftsm(Ftsm { gains: gains.ftsm }),
+            LawKind::Asstc => Law::Asstc(Asstc::new(gains.asstc)),
+            LawKind::Pid => Law::Pid(Pid::new(gains.pid)),
+        }
+    }
+
+    pub fn kind(&self) -> LawKind {
+        match self {
+            Law::Ftsm(_) => LawKind::Ftsm,
+            Law::Asstc(_) => LawKind::Asstc,
+            Law::Pid(_) => LawKind::Pid,
+        }
+    }
+
+    pub fn update(&mut self, m: &Measurement, r: &JointReference, dt: f64) -> LawOutput {
+        match self {
+            Law::Ftsm(l) => l.update(m, r),
+            Law::Asstc(l) => l.update(m, r, dt),
+            Law::Pid(l) => l.update(m, r, dt),
+        }
+    }
+}
+
+/// Checks assumptions (A1) and (A3) along a reference before anything moves: q_d ≠ 0 and
+/// I + γT non-singular. `samples` yields (t, reference).
+pub fn check_reference(
+    gamma: f64,
+    samples: impl Iterator<Item = (f64, JointReference)>,
+) -> Result<(), String> {
+    for (t, r) in samples {
+        if let Some(i) = (0..6).find(|&i| r.q[i].abs() < 1e-6) {
+            return Err(format!("reference: q_d of leg {} is zero at t = {t:.3} s (assumption A1)", i + 1));
+        }
+        let a = Matrix6::identity() + cyclic_laplacian() * Matrix6::from_diagonal(&r.q.map(|q| 1.0 / q)) * gamma;
+        let cond = bridge::kinematics::condition_number(&a);
+        if cond > 1e10 {
+            return Err(format!("ftsm.gamma: I + γT is singular at t = {t:.3} s (condition {cond:.3e})"));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gains::Gains;
+
+    /// A smooth synthetic reference and error, with exact derivatives.
+    fn reference_at(t: f64) -> JointReference {
+        let q = Vector6::from_fn(|i, _| 0.4 + 0.1 * (t + i as f64).sin());
+        let qd = Vector6::from_fn(|i, _| 0.1 * (t + i as f64).cos());
+        let qdd = Vector6::from_fn(|i, _| -0.1 * (t + i as f64).sin());
+        JointReference { q, qd, qdd }
+    }
+
+    fn measurement_at(t: f64) -> Measurement {
+        let r = reference_at(t);
+        let e = Vector6::from_fn(|i, _| 0.01 * (2.0 * t + 0.7 * i as f64).cos() + 0.003);
+        let ed = Vector6::from_fn(|i, _| -0.02 * (2.0 * t + 0.7 * i as f64).sin());
+        Measurement { q: r.q + e, qd: r.qd + ed }
+    }
+
+    #[test]
+    fn r_acc_is_the_time_derivative_of_r_rate() {
+        let g = Gains::paper().ftsm;
+        for &t in &[0.1, 0.9, 2.0, 3.3] {
+            let s = ftsm_signals(&g, &measurement_at(t), &reference_at(t)).unwrap();
+            let h = 1e-6;
+            let rr = |t: f64| ftsm_signals(&g, &measurement_at(t), &reference_at(t)).unwrap().r_rate;
+            let fd = (rr(t + h) - rr(t - h)) / (2.0 * h);
+            assert!((s.r_acc - fd).amax() < 1e-5 * fd.amax().max(1.0), "t {t}: {} vs {fd}", s.r_acc);
+            // Ė is the derivative of E too.
+            let ee = |t: f64| ftsm_signals(&g, &measurement_at(t), &reference_at(t)).unwrap().coupling_error;
+            let fd_e = (ee(t + h) - ee(t - h)) / (2.0 * h);
+            assert!((s.coupling_error_rate - fd_e).amax() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn zero_coupling_error_means_zero_errors_and_no_nan() {
+        let g = Gains::paper().ftsm;
+        let r = reference_at(0.3);
+        let m = Measurement { q: r.q, qd: r.qd + Vector6::from_element(0.01) };
+        let s = ftsm_signals(&g, &m, &r).unwrap();
+        assert_eq!(s.coupling_error, Vector6::zeros());
+        assert_eq!(s.e, Vector6::zeros());
+        assert_eq!(s.epsilon, Vector6::zeros());
+        let f = ftsm_forces(&g, &s);
+        assert!(f.iter().all(|x| x.is_finite()) && s.r_acc.iter().all(|x| x.is_finite()));
+        // And conversely a non-zero E comes from a non-zero e: I + γT is invertible.
+        let m2 = Measurement { q: r.q + Vector6::from_element(1e-3), qd: r.qd };
+        assert!(ftsm_signals(&g, &m2, &r).unwrap().coupling_error.amax() > 0.0);
+    }
+
+    #[test]
+    fn sliding_surface_makes_e_decay_in_finite_time() {
+        // On s = 0 the coupling error obeys Ė = −Λ1·E − Λ2·sig(E)^α (eq. (16)): check that ṙ is built
+        // so that following q̇ = ṙ exactly drives E to zero by the time eq. (18) predicts.
+        let g = Gains::paper().ftsm;
+        let r = JointReference { q: Vector6::from_element(0.5), qd: Vector6::zeros(), qdd: Vector6::zeros() };
+        let mut q = r.q + Vector6::new(0.02, -0.01, 0.015, 0.0, 0.01, -0.02);
+        let dt = 1e-5;
+        let e0 = (Matrix6::identity() + cyclic_laplacian() * 2.0 * g.gamma) * (q - r.q);
+        let worst = e0.amax();
+        let (l1, l2, a) = (g.lambda1, g.lambda2, g.alpha);
+        let t_reach = (1.0 / (l1 * (1.0 - a))) * ((l1 * worst.powf(1.0 - a) + l2) / l2).ln();
+        let mut t = 0.0;
+        while t < t_reach * 1.05 {
+            let s = ftsm_signals(&g, &Measurement { q, qd: Vector6::zeros() }, &r).unwrap();
+            q += s.r_rate * dt;
+            t += dt;
+        }
+        let s = ftsm_signals(&g, &Measurement { q, qd: Vector6::zeros() }, &r).unwrap();
+        assert!(s.coupling_error.amax() < 1e-6, "E after {t:.3} s: {}", s.coupling_error);
+    }
+
+    #[test]
+    fn synchronisation_error_vanishes_for_proportional_errors() {
+        // Eq. (7): errors proportional to q_d satisfy the synchronisation goal, so ε = 0.
+        let r = reference_at(1.0);
+        let m = Measurement { q: r.q * 1.01, qd: r.qd };
+        assert!(synchronisation_error(&m, &r).amax() < 1e-15);
+        let m = Measurement { q: r.q + Vector6::new(0.01, 0.0, 0.0, 0.0, 0.0, 0.0), qd: r.qd };
+        assert!(synchronisation_error(&m, &r)[0] > 0.0);
+    }
+
+    #[test]
+    fn every_law_pushes_a_lagging_leg_forward() {
+        let gains = Gains::paper();
+        let r = reference_at(0.5);
+        let base = Measurement { q: r.q, qd: r.qd };
+        let mut lag = base;
+        lag.q[2] -= 0.01;
+        for kind in LawKind::ALL {
+            let f0 = Law::new(kind, &gains).update(&base, &r, 1e-3).forces;
+            let f1 = Law::new(kind, &gains).update(&lag, &r, 1e-3).forces;
+            assert!(f1[2] > f0[2], "{kind:?}: {} vs {}", f1[2], f0[2]);
+        }
+    }
+
+    #[test]
+    fn check_reference_rejects_zero_stroke_and_accepts_the_paper() {
+        let mut r = reference_at(0.0);
+        r.q[4] = 0.0;
+        let e = check_reference(10.0, std::iter::once((0.25, r))).unwrap_err();
+        assert!(e.contains("leg 5") && e.contains("A1"), "{e}");
+        assert!(check_reference(10.0, std::iter::once((0.0, reference_at(0.0)))).is_ok());
+        // All c_i = −0.1 puts the eigenvalue 1 of S at 1 + γ·(−0.1)·1 = 0 for γ = 10.
+        let mut r = reference_at(0.0);
+        r.q = Vector6::from_element(-10.0);
+        let e = check_reference(10.0, std::iter::once((1.5, r))).unwrap_err();
+        assert!(e.contains("ftsm.gamma") && e.contains("singular"), "{e}");
+    }
+}

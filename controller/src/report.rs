@@ -1,0 +1,60 @@
+//! The paper's Table 3 and a side-by-side text table of a run's maxima.
+
+use serde_json::Value;
+
+/// Table 3 of the paper: max |error| for t >= 1 s. Rows: X, Y, Z (m), α, β, γ (rad), joints 1–6 (m), ε1–ε6.
+pub const PAPER_TABLE_3: [(&str, [f64; 18]); 3] = [
+    ("ftsm", [0.0014, 0.0015, 0.0037, 0.0004, 0.0005, 0.0001, 0.0027, 0.0027, 0.0030, 0.0029, 0.0035, 0.0033, 0.0061, 0.0044, 0.0036, 0.0039, 0.0029, 0.0044]),
+    ("asstc", [0.0033, 0.0031, 0.0088, 0.0010, 0.0006, 0.0001, 0.0060, 0.0063, 0.0069, 0.0064, 0.0078, 0.0079, 0.0029, 0.0051, 0.0028, 0.0038, 0.0022, 0.0051]),
+    ("pid", [0.0074, 0.0076, 0.0095, 0.0014, 0.0014, 0.0001, 0.0073, 0.0072, 0.0075, 0.0077, 0.0072, 0.0072, 0.0069, 0.0099, 0.0054, 0.0118, 0.0049, 0.0139]),
+];
+
+pub const ROW_NAMES: [&str; 18] = [
+    "X (m)", "Y (m)", "Z (m)", "alpha (rad)", "beta (rad)", "gamma (rad)",
+    "joint 1 (m)", "joint 2 (m)", "joint 3 (m)", "joint 4 (m)", "joint 5 (m)", "joint 6 (m)",
+    "eps 1", "eps 2", "eps 3", "eps 4", "eps 5", "eps 6",
+];
+
+/// The 18 Table 3 rows of one run's JSON summary.
+pub fn rows_of(summary: &Value) -> Option<[f64; 18]> {
+    let get = |key: &str| -> Option<Vec<f64>> { summary.get(key)?.as_array()?.iter().map(|v| v.as_f64()).collect() };
+    let pose = get("max_abs_pose_error")?;
+    let joints = get("max_abs_joint_error_m")?;
+    let sync = get("max_abs_sync_error")?;
+    let mut out = [0.0; 18];
+    for i in 0..6 {
+        out[i] = *pose.get(i)?;
+        out[6 + i] = *joints.get(i)?;
+        out[12 + i] = *sync.get(i)?;
+    }
+    Some(out)
+}
+
+pub fn paper_rows(law: &str) -> Option<[f64; 18]> {
+    PAPER_TABLE_3.iter().find(|(l, _)| *l == law).map(|(_, r)| *r)
+}
+
+/// "ours | paper" columns for each law in `summaries`.
+pub fn table3(summaries: &[Value]) -> String {
+    let mut out = String::new();
+    let laws: Vec<(String, [f64; 18])> = summaries
+        .iter()
+        .filter_map(|s| Some((s.get("law")?.as_str()?.to_string(), rows_of(s)?)))
+        .collect();
+    let after = summaries.first().and_then(|s| s.get("after_s")).and_then(Value::as_f64).unwrap_or(1.0);
+    out.push_str(&format!("Max |error| for t >= {after} s (Table 3 analogue: this run | paper)\n"));
+    out.push_str(&format!("{:<14}", "quantity"));
+    for (law, _) in &laws {
+        out.push_str(&format!("{:>22}", format!("{law} | paper")));
+    }
+    out.push('\n');
+    for (row, name) in ROW_NAMES.iter().enumerate() {
+        out.push_str(&format!("{name:<14}"));
+        for (law, ours) in &laws {
+            let paper = paper_rows(law).map(|p| format!("{:.4}", p[row])).unwrap_or_else(|| "-".into());
+            out.push_str(&format!("{:>22}", format!("{:.4} | {paper}", ours[row])));
+        }
+        out.push('\n');
+    }
+    out
+}

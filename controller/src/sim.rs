@@ -1,0 +1,114 @@
+//! The offline closed loop: the 1 kHz sampled controller against the RK4 plant, zero-order hold
+//! on the forces, feedback quantised as the PDOs carry it and optionally delayed by N periods.
+
+use bridge::scaling::PdoScaling;
+use bridge::Rig;
+use nalgebra::Vector6;
+use plant_emulator::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator};
+
+use crate::cycle::{ControlCycle, PlantPort};
+use crate::laws::Measurement;
+
+/// Longest feedback delay the simulated bus models.
+pub const MAX_FEEDBACK_DELAY_CYCLES: usize = 64;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimOptions {
+    pub period_s: f64,
+    pub integrator_step_s: f64,
+    pub feedback_delay_cycles: usize,
+    /// Quantise positions, velocities and forces exactly as the PDOs do.
+    pub quantise: bool,
+}
+
+impl Default for SimOptions {
+    fn default() -> SimOptions {
+        SimOptions { period_s: 1e-3, integrator_step_s: 1e-4, feedback_delay_cycles: 0, quantise: true }
+    }
+}
+
+/// The plant behind a perfect bus: latches feedback at t_k, applies forces from t_k to t_k+1.
+pub struct SimulatedPlant {
+    integrator: Rk4Integrator,
+    pub state: PlantState,
+    options: SimOptions,
+    scaling: PdoScaling,
+    /// Ring buffer of latched feedback, so the controller can see it N periods late.
+    latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 1],
+    max_force_n: f64,
+}
+
+impl SimulatedPlant {
+    pub fn new(rig: &Rig, initial: PlantState, options: SimOptions) -> Result<SimulatedPlant, String> {
+        if options.feedback_delay_cycles > MAX_FEEDBACK_DELAY_CYCLES {
+            return Err(format!(
+                "--feedback-delay-cycles: at most {MAX_FEEDBACK_DELAY_CYCLES}, got {}",
+                options.feedback_delay_cycles
+            ));
+        }
+        let integrator = Rk4Integrator::new(PlatformDynamics::new(rig.clone()), options.integrator_step_s);
+        let mut plant = SimulatedPlant {
+            integrator,
+            state: initial,
+            options,
+            scaling: PdoScaling::for_rig(rig),
+            latched: [(0, Measurement { q: Vector6::zeros(), qd: Vector6::zeros() }); MAX_FEEDBACK_DELAY_CYCLES + 1],
+            max_force_n: rig.max_force_n,
+        };
+        // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
+        let m0 = plant.measure().map_err(|e| e.to_string())?;
+        plant.latched = [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 1];
+        Ok(plant)
+    }
+
+    /// What the drives report: strokes and stroke rates, quantised like the PDOs.
+    pub fn measure(&self) -> Result<Measurement, DynamicsError> {
+        let t = self.integrator.dynamics.task_space_terms(&PlantState::at_rest(self.state.pose))?;
+        let q = t.strokes;
+        let qd = t.jacobian * self.state.rates;
+        if self.options.quantise {
+            Ok(Measurement { q: q.map(|x| self.scaling.quantise_position(x)), qd: qd.map(|x| self.scaling.quantise_velocity(x)) })
+        } else {
+            Ok(Measurement { q, qd })
+        }
+    }
+
+    /// The force a drive applies for a command: clamped to its maximum, quantised like the RPDO.
+    pub fn applied_force(&self, command: &Vector6<f64>) -> Vector6<f64> {
+        command.map(|f| {
+            let f = if self.options.quantise { self.scaling.quantise_force(f) } else { f };
+            f.clamp(-self.max_force_n, self.max_force_n)
+        })
+    }
+}
+
+impl PlantPort for SimulatedPlant {
+    type Error = DynamicsError;
+
+    fn read(&mut self, cycle: u64) -> Result<(u64, Measurement), DynamicsError> {
+        let n = MAX_FEEDBACK_DELAY_CYCLES + 1;
+        let m = self.measure()?;
+        self.latched[cycle as usize % n] = (cycle, m);
+        let delay = self.options.feedback_delay_cycles as u64;
+        if cycle < delay {
+            return Ok((0, self.latched[0].1));
+        }
+        Ok(self.latched[((cycle - delay) as usize) % n])
+    }
+
+    fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), DynamicsError> {
+        let applied = self.applied_force(forces);
+        self.state = self.integrator.advance(&self.state, &applied, self.options.period_s)?;
+        Ok(())
+    }
+}
+
+/// Runs `cycles` control cycles; the plant starts at rest at the reference pose of t = 0.
+pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result<SimulatedPlant, String> {
+    let initial = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+    let mut plant = SimulatedPlant::new(&cycle.rig, initial, options)?;
+    for k in 0..cycles {
+        cycle.run_cycle(&mut plant, k).map_err(|e| format!("at t = {:.3} s: {e}", cycle.time_of(k)))?;
+    }
+    Ok(plant)
+}
