@@ -29,6 +29,8 @@ pub struct TrackingMetrics {
     /// X, Y, Z in m; α, β, γ in rad.
     pub max_abs_pose_error: [f64; 6],
     pub max_abs_force_n: [f64; 6],
+    /// Mean |τ_k − τ_k−1| over the same samples: a measure of chattering (N per cycle).
+    pub mean_abs_force_step_n: f64,
     /// Samples at which forward kinematics of the measured strokes failed (never expected).
     pub fk_failures: u64,
 }
@@ -41,6 +43,7 @@ impl TrackingMetrics {
             max_abs_sync_error: [0.0; 6],
             max_abs_pose_error: [0.0; 6],
             max_abs_force_n: [0.0; 6],
+            mean_abs_force_step_n: 0.0,
             fk_failures: 0,
         }
     }
@@ -86,6 +89,8 @@ pub struct ControlCycle {
     pub period_s: f64,
     pub metrics: TrackingMetrics,
     fk_guess: Vector6<f64>,
+    previous_forces: Option<Vector6<f64>>,
+    force_steps: u64,
     trace: Option<Vec<CycleRecord>>,
     pub last: Option<CycleRecord>,
 }
@@ -93,7 +98,7 @@ pub struct ControlCycle {
 impl ControlCycle {
     pub fn new(rig: Rig, law: Law, trajectory: PaperTrajectory, period_s: f64, after_s: f64) -> ControlCycle {
         let fk_guess = trajectory.pose(0.0).pose;
-        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, trace: None, last: None }
+        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, trace: None, last: None }
     }
 
     /// Keep every cycle's record (capacity reserved now, so recording allocates nothing later).
@@ -165,7 +170,13 @@ impl ControlCycle {
                 raise(&mut self.metrics.max_abs_pose_error, &pose_error);
             }
             raise(&mut self.metrics.max_abs_force_n, &out.forces);
+            if let Some(prev) = self.previous_forces {
+                let step = (out.forces - prev).abs().sum() / 6.0;
+                self.force_steps += 1;
+                self.metrics.mean_abs_force_step_n += (step - self.metrics.mean_abs_force_step_n) / self.force_steps as f64;
+            }
         }
+        self.previous_forces = Some(out.forces);
         let rec = CycleRecord {
             cycle,
             t,

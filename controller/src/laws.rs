@@ -382,16 +382,20 @@ mod tests {
     }
 
     #[test]
-    fn every_law_pushes_a_lagging_leg_forward() {
+    fn every_law_pushes_synchronously_lagging_legs_forward() {
+        // Errors proportional to q_d (ε = 0, eq. (7)): every leg must be pushed forward. (A single
+        // lagging leg is not enough for the proposed law: with γ = 10 the coupling can first move
+        // a leg away while E decays, as E = (I + γT)e mixes the legs.)
         let gains = Gains::paper();
         let r = reference_at(0.5);
         let base = Measurement { q: r.q, qd: r.qd };
-        let mut lag = base;
-        lag.q[2] -= 0.01;
+        let lag = Measurement { q: r.q * 0.98, qd: r.qd };
         for kind in LawKind::ALL {
             let f0 = Law::new(kind, &gains).update(&base, &r, 1e-3).forces;
             let f1 = Law::new(kind, &gains).update(&lag, &r, 1e-3).forces;
-            assert!(f1[2] > f0[2], "{kind:?}: {} vs {}", f1[2], f0[2]);
+            for i in 0..6 {
+                assert!(f1[i] > f0[i] + 100.0, "{kind:?} leg {}: {} vs {}", i + 1, f1[i], f0[i]);
+            }
         }
     }
 

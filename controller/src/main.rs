@@ -115,6 +115,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     "max_abs_sync_error": cycle.metrics.max_abs_sync_error,
                     "max_abs_pose_error": cycle.metrics.max_abs_pose_error,
                     "max_abs_force_n": cycle.metrics.max_abs_force_n,
+                    "mean_abs_force_step_n": cycle.metrics.mean_abs_force_step_n,
                     "fk_failures": cycle.metrics.fk_failures,
                 });
                 results.push(summary);

@@ -106,6 +106,11 @@ impl PlantPort for SimulatedPlant {
 /// Runs `cycles` control cycles; the plant starts at rest at the reference pose of t = 0.
 pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result<SimulatedPlant, String> {
     let initial = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+    run_from(cycle, options, cycles, initial)
+}
+
+/// Runs `cycles` control cycles from a given plant state.
+pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<SimulatedPlant, String> {
     let mut plant = SimulatedPlant::new(&cycle.rig, initial, options)?;
     for k in 0..cycles {
         cycle.run_cycle(&mut plant, k).map_err(|e| format!("at t = {:.3} s: {e}", cycle.time_of(k)))?;

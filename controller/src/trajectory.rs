@@ -98,7 +98,8 @@ pub struct JointReference {
     pub qdd: Vector6<f64>,
 }
 
-/// The paper's section-4 trajectory (X, Y, Z, α piecewise linear, β = γ = 0).
+/// A pose trajectory with each coordinate piecewise linear in time: the paper's section-4
+/// trajectory, or a constant pose (set-point runs and tests).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PaperTrajectory {
     axes: [PiecewiseLinear; 6],
@@ -107,6 +108,12 @@ pub struct PaperTrajectory {
 }
 
 impl PaperTrajectory {
+    /// Holds one pose for ever.
+    pub fn constant(pose: Vector6<f64>) -> PaperTrajectory {
+        PaperTrajectory { axes: std::array::from_fn(|k| PiecewiseLinear::new(vec![(0.0, pose[k])])), corner_blend_s: None }
+    }
+
+    /// The paper's trajectory (X, Y, Z, α piecewise linear, β = γ = 0).
     pub fn new(corner_blend_s: Option<f64>) -> PaperTrajectory {
         let pl = PiecewiseLinear::new;
         PaperTrajectory {
@@ -176,7 +183,7 @@ mod tests {
         assert!((p[0] - 0.1).abs() < 1e-12 && (p[1] - 0.1).abs() < 1e-12 && (p[3] - 0.1).abs() < 1e-12);
         // At the corner t = 1, the new segment's slope.
         let r = tr.pose(1.0).rates;
-        assert_eq!([r[0], r[2], r[3]], [0.2, 0.0, 0.025]);
+        assert!((r[0] - 0.2).abs() < 1e-12 && r[2] == 0.0 && (r[3] - 0.025).abs() < 1e-12, "{r}");
     }
 
     #[test]
@@ -198,13 +205,17 @@ mod tests {
 
     #[test]
     fn strokes_stay_inside_the_paper_range_and_away_from_zero() {
-        // Fig. 3 of the paper: q between about 0.2 and 0.8 m, never zero (assumption A1).
+        // Strokes from 0.25 m (Fig. 3 of the paper starts near 0.2 m): never zero (assumption A1)
+        // and inside the actuator's stroke limits.
         let rig = Rig::paper();
         let tr = PaperTrajectory::new(None);
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for k in 0..=6000 {
             let q = tr.joints(&rig, k as f64 * 1e-3).unwrap().q;
-            assert!(q.min() > 0.15 && q.max() < 0.85, "t {}: {q}", k as f64 * 1e-3);
+            lo = lo.min(q.min());
+            hi = hi.max(q.max());
         }
+        assert!(lo > 0.2 && hi < rig.stroke_max_m, "strokes in [{lo}, {hi}]");
     }
 
     #[test]
