@@ -1,10 +1,14 @@
 //! The shared contract of the hexapod HIL bridge: the rig description and its kinematics (used by
-//! both the controller and the plant emulator), and the bus protocol, transports and timing.
+//! both the controller and the plant emulator), the CANopen protocol, the transports, bus timing.
 
+pub mod busload;
+pub mod canopen;
 pub mod cli;
+pub mod frame;
 pub mod kinematics;
 pub mod plot;
 pub mod rig;
 pub mod scaling;
+pub mod transport;
 
 pub use rig::{Rig, RigError, LEGS};

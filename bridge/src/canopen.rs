@@ -1,0 +1,517 @@
+//! CANopen (CiA 301) framing and the CiA 402 objects the bridge uses, for six drives.
+//!
+//! COB-IDs (11-bit): NMT 0x000, SYNC 0x080, EMCY 0x080+n, TPDO1 0x180+n, TPDO2 0x280+n,
+//! RPDO1 0x200+n, SDO server→client 0x580+n, client→server 0x600+n, heartbeat 0x700+n.
+//! The PDO mapping is one table (`PdoMapping`); every PDO encoder and decoder uses it.
+
+use crate::frame::Frame;
+
+pub const NMT_ID: u16 = 0x000;
+pub const SYNC_ID: u16 = 0x080;
+pub const EMCY_BASE: u16 = 0x080;
+pub const TPDO1_BASE: u16 = 0x180;
+pub const RPDO1_BASE: u16 = 0x200;
+pub const TPDO2_BASE: u16 = 0x280;
+pub const SDO_TX_BASE: u16 = 0x580;
+pub const SDO_RX_BASE: u16 = 0x600;
+pub const HEARTBEAT_BASE: u16 = 0x700;
+
+/// CiA 402 / CiA 301 object indices used by the bridge.
+pub mod object {
+    pub const DEVICE_TYPE: u16 = 0x1000;
+    pub const ERROR_REGISTER: u16 = 0x1001;
+    pub const HEARTBEAT_CONSUMER_TIME: u16 = 0x1016;
+    pub const HEARTBEAT_PRODUCER_TIME: u16 = 0x1017;
+    pub const IDENTITY: u16 = 0x1018;
+    pub const RPDO1_COMMUNICATION: u16 = 0x1400;
+    pub const RPDO1_MAPPING: u16 = 0x1600;
+    pub const TPDO1_COMMUNICATION: u16 = 0x1800;
+    pub const TPDO2_COMMUNICATION: u16 = 0x1801;
+    pub const TPDO1_MAPPING: u16 = 0x1A00;
+    pub const TPDO2_MAPPING: u16 = 0x1A01;
+    pub const CONTROLWORD: u16 = 0x6040;
+    pub const STATUSWORD: u16 = 0x6041;
+    pub const MODES_OF_OPERATION: u16 = 0x6060;
+    pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
+    pub const POSITION_ACTUAL_VALUE: u16 = 0x6064;
+    pub const VELOCITY_ACTUAL_VALUE: u16 = 0x606C;
+    pub const TARGET_TORQUE: u16 = 0x6071;
+    pub const MAX_TORQUE: u16 = 0x6072;
+    pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
+}
+
+/// Modes of operation value for cyclic synchronous torque.
+pub const MODE_CYCLIC_SYNC_TORQUE: i8 = 10;
+
+/// A node id, 1..=127.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct NodeId(u8);
+
+impl NodeId {
+    pub fn new(n: u8) -> Result<NodeId, String> {
+        if (1..=127).contains(&n) {
+            Ok(NodeId(n))
+        } else {
+            Err(format!("node id {n} is outside 1..=127"))
+        }
+    }
+    pub fn get(self) -> u8 {
+        self.0
+    }
+}
+
+/// NMT commands (CiA 301).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NmtCommand {
+    Start = 0x01,
+    Stop = 0x02,
+    EnterPreOperational = 0x80,
+    ResetNode = 0x81,
+    ResetCommunication = 0x82,
+}
+
+impl NmtCommand {
+    fn from_byte(b: u8) -> Option<NmtCommand> {
+        Some(match b {
+            0x01 => NmtCommand::Start,
+            0x02 => NmtCommand::Stop,
+            0x80 => NmtCommand::EnterPreOperational,
+            0x81 => NmtCommand::ResetNode,
+            0x82 => NmtCommand::ResetCommunication,
+            _ => return None,
+        })
+    }
+}
+
+/// NMT states as heartbeats report them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NmtState {
+    BootUp = 0x00,
+    Stopped = 0x04,
+    Operational = 0x05,
+    PreOperational = 0x7F,
+}
+
+impl NmtState {
+    fn from_byte(b: u8) -> Option<NmtState> {
+        Some(match b & 0x7F {
+            0x00 => NmtState::BootUp,
+            0x04 => NmtState::Stopped,
+            0x05 => NmtState::Operational,
+            0x7F => NmtState::PreOperational,
+            _ => return None,
+        })
+    }
+}
+
+/// One object mapped into a PDO: index, subindex, length in bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct MappedObject {
+    pub index: u16,
+    pub subindex: u8,
+    pub bits: u8,
+}
+
+impl MappedObject {
+    /// The 32-bit mapping entry of the 0x16xx/0x1Axx records.
+    pub fn entry(&self) -> u32 {
+        (self.index as u32) << 16 | (self.subindex as u32) << 8 | self.bits as u32
+    }
+    pub fn from_entry(e: u32) -> MappedObject {
+        MappedObject { index: (e >> 16) as u16, subindex: (e >> 8) as u8, bits: e as u8 }
+    }
+}
+
+/// The PDO mapping: the one table the drives and the controller share.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct PdoMapping {
+    /// RPDO1 (controller → drive, on every cycle).
+    pub rpdo1: Vec<MappedObject>,
+    /// TPDO1 (drive → controller, sent on every SYNC).
+    pub tpdo1: Vec<MappedObject>,
+    /// TPDO2 (drive → controller, sent on change).
+    pub tpdo2: Vec<MappedObject>,
+}
+
+/// Byte offsets of the cyclic values inside the PDOs, resolved once from a mapping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PdoLayout {
+    pub rpdo1_len: usize,
+    pub controlword_at: usize,
+    pub target_torque_at: usize,
+    pub tpdo1_len: usize,
+    pub position_at: usize,
+    pub velocity_at: usize,
+    pub tpdo2_len: usize,
+    pub statusword_at: usize,
+}
+
+impl Default for PdoMapping {
+    fn default() -> PdoMapping {
+        use object::*;
+        let m = |index, bits| MappedObject { index, subindex: 0, bits };
+        PdoMapping {
+            rpdo1: vec![m(CONTROLWORD, 16), m(TARGET_TORQUE, 16)],
+            tpdo1: vec![m(POSITION_ACTUAL_VALUE, 32), m(VELOCITY_ACTUAL_VALUE, 32)],
+            tpdo2: vec![m(STATUSWORD, 16)],
+        }
+    }
+}
+
+impl PdoMapping {
+    /// Checks the mapping and finds where each cyclic value sits. The error names the PDO.
+    pub fn layout(&self) -> Result<PdoLayout, String> {
+        fn find(pdo: &str, list: &[MappedObject], index: u16, bits: u8) -> Result<(usize, usize), String> {
+            let mut offset_bits = 0usize;
+            let mut found = None;
+            for o in list {
+                if o.bits % 8 != 0 || o.bits == 0 {
+                    return Err(format!("{pdo}: object {:#06x} has {} bits; only whole bytes are supported", o.index, o.bits));
+                }
+                if o.index == index {
+                    if o.bits != bits {
+                        return Err(format!("{pdo}: object {index:#06x} must be {bits} bits, mapped as {}", o.bits));
+                    }
+                    found = Some(offset_bits / 8);
+                }
+                offset_bits += o.bits as usize;
+            }
+            if offset_bits > 64 {
+                return Err(format!("{pdo}: {} bytes do not fit a classic CAN frame", offset_bits / 8));
+            }
+            let at = found.ok_or_else(|| format!("{pdo}: object {index:#06x} is not mapped"))?;
+            Ok((at, offset_bits / 8))
+        }
+        use object::*;
+        let (controlword_at, rpdo1_len) = find("rpdo1", &self.rpdo1, CONTROLWORD, 16)?;
+        let (target_torque_at, _) = find("rpdo1", &self.rpdo1, TARGET_TORQUE, 16)?;
+        let (position_at, tpdo1_len) = find("tpdo1", &self.tpdo1, POSITION_ACTUAL_VALUE, 32)?;
+        let (velocity_at, _) = find("tpdo1", &self.tpdo1, VELOCITY_ACTUAL_VALUE, 32)?;
+        let (statusword_at, tpdo2_len) = find("tpdo2", &self.tpdo2, STATUSWORD, 16)?;
+        Ok(PdoLayout { rpdo1_len, controlword_at, target_torque_at, tpdo1_len, position_at, velocity_at, tpdo2_len, statusword_at })
+    }
+}
+
+/// A decoded CANopen message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Message {
+    Nmt { command: NmtCommand, node: Option<NodeId> },
+    Sync { counter: Option<u8> },
+    Emcy { node: NodeId, code: u16, register: u8, vendor: [u8; 5] },
+    /// TPDO1: position actual value and velocity actual value, in increments.
+    Feedback { node: NodeId, position: i32, velocity: i32 },
+    /// TPDO2: statusword.
+    Status { node: NodeId, statusword: u16 },
+    /// RPDO1: controlword and target torque (per mille of rated).
+    Command { node: NodeId, controlword: u16, target_torque: i16 },
+    /// Client → server SDO request (8 bytes).
+    SdoRequest { node: NodeId, payload: [u8; 8] },
+    /// Server → client SDO response (8 bytes).
+    SdoResponse { node: NodeId, payload: [u8; 8] },
+    Heartbeat { node: NodeId, state: NmtState },
+}
+
+/// Why a frame did not decode. Every kind is counted (`DecodeCounters`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("frame {id:#x}: extended ids are not used by this protocol")]
+    ExtendedId { id: u32 },
+    #[error("frame {id:#x}: remote frames are not used by this protocol")]
+    Remote { id: u32 },
+    #[error("frame {id:#x}: CAN FD frames are not used by this protocol")]
+    Fd { id: u32 },
+    #[error("error frame {id:#x}")]
+    ErrorFrame { id: u32 },
+    #[error("frame {id:#x}: not a CANopen id of this bus")]
+    UnknownId { id: u32 },
+    #[error("frame {id:#x}: {what} from node {node}, which is not on this bus")]
+    UnknownNode { id: u32, node: u8, what: &'static str },
+    #[error("frame {id:#x} ({what}): {got} data bytes, expected {expected}")]
+    WrongLength { id: u32, what: &'static str, expected: usize, got: usize },
+    #[error("frame {id:#x} (NMT): unknown command {command:#04x}")]
+    BadNmtCommand { id: u32, command: u8 },
+    #[error("frame {id:#x} (heartbeat): unknown state {state:#04x}")]
+    BadHeartbeatState { id: u32, state: u8 },
+}
+
+impl DecodeError {
+    pub const KINDS: usize = 9;
+    pub fn kind_index(&self) -> usize {
+        match self {
+            DecodeError::ExtendedId { .. } => 0,
+            DecodeError::Remote { .. } => 1,
+            DecodeError::Fd { .. } => 2,
+            DecodeError::ErrorFrame { .. } => 3,
+            DecodeError::UnknownId { .. } => 4,
+            DecodeError::UnknownNode { .. } => 5,
+            DecodeError::WrongLength { .. } => 6,
+            DecodeError::BadNmtCommand { .. } => 7,
+            DecodeError::BadHeartbeatState { .. } => 8,
+        }
+    }
+    pub const KIND_NAMES: [&'static str; DecodeError::KINDS] =
+        ["extended_id", "remote", "fd", "error_frame", "unknown_id", "unknown_node", "wrong_length", "bad_nmt_command", "bad_heartbeat_state"];
+}
+
+/// Counts of frames dropped by the decoder, per kind.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DecodeCounters {
+    pub by_kind: [u64; DecodeError::KINDS],
+}
+
+impl DecodeCounters {
+    pub fn count(&mut self, e: &DecodeError) {
+        self.by_kind[e.kind_index()] += 1;
+    }
+    pub fn total(&self) -> u64 {
+        self.by_kind.iter().sum()
+    }
+}
+
+/// The bus's node set and PDO layout: what a decoder needs to know.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BusConfig {
+    pub nodes: Vec<NodeId>,
+    pub layout: PdoLayout,
+}
+
+impl BusConfig {
+    pub fn new(nodes: Vec<NodeId>, mapping: &PdoMapping) -> Result<BusConfig, String> {
+        if nodes.is_empty() {
+            return Err("nodes: at least one drive is needed".into());
+        }
+        for (i, a) in nodes.iter().enumerate() {
+            if nodes[..i].contains(a) {
+                return Err(format!("nodes: node id {} appears twice", a.get()));
+            }
+        }
+        Ok(BusConfig { nodes, layout: mapping.layout()? })
+    }
+
+    /// Six drives with node ids 1..6 and the default mapping.
+    pub fn default_six() -> BusConfig {
+        BusConfig::new((1..=6).map(|n| NodeId(n)).collect(), &PdoMapping::default()).expect("default is valid")
+    }
+
+    /// Position of a node in the leg order, if it is on this bus.
+    pub fn leg_of(&self, node: NodeId) -> Option<usize> {
+        self.nodes.iter().position(|n| *n == node)
+    }
+
+    /// Decodes a frame; never panics, whatever the id, length or data.
+    pub fn decode(&self, f: &Frame) -> Result<Message, DecodeError> {
+        let id = f.id;
+        if f.error {
+            return Err(DecodeError::ErrorFrame { id });
+        }
+        if f.extended {
+            return Err(DecodeError::ExtendedId { id });
+        }
+        if f.remote {
+            return Err(DecodeError::Remote { id });
+        }
+        if f.fd {
+            return Err(DecodeError::Fd { id });
+        }
+        let d = f.data();
+        let need = |what: &'static str, expected: usize| -> Result<(), DecodeError> {
+            if d.len() == expected {
+                Ok(())
+            } else {
+                Err(DecodeError::WrongLength { id, what, expected, got: d.len() })
+            }
+        };
+        if id == NMT_ID as u32 {
+            need("NMT", 2)?;
+            let command = NmtCommand::from_byte(d[0]).ok_or(DecodeError::BadNmtCommand { id, command: d[0] })?;
+            let node = if d[1] == 0 { None } else { Some(NodeId::new(d[1]).map_err(|_| DecodeError::UnknownNode { id, node: d[1], what: "NMT" })?) };
+            return Ok(Message::Nmt { command, node });
+        }
+        if id == SYNC_ID as u32 {
+            return match d.len() {
+                0 => Ok(Message::Sync { counter: None }),
+                1 => Ok(Message::Sync { counter: Some(d[0]) }),
+                _ => Err(DecodeError::WrongLength { id, what: "SYNC", expected: 0, got: d.len() }),
+            };
+        }
+        let function = (id & 0x780) as u16;
+        let n = (id & 0x7F) as u8;
+        let what = match function {
+            EMCY_BASE => "EMCY",
+            TPDO1_BASE => "TPDO1",
+            TPDO2_BASE => "TPDO2",
+            RPDO1_BASE => "RPDO1",
+            SDO_TX_BASE => "SDO response",
+            SDO_RX_BASE => "SDO request",
+            HEARTBEAT_BASE => "heartbeat",
+            _ => return Err(DecodeError::UnknownId { id }),
+        };
+        let node = match NodeId::new(n) {
+            Ok(node) if self.nodes.contains(&node) => node,
+            _ => return Err(DecodeError::UnknownNode { id, node: n, what }),
+        };
+        let l = &self.layout;
+        let u16_at = |at: usize| u16::from_le_bytes([d[at], d[at + 1]]);
+        let i32_at = |at: usize| i32::from_le_bytes([d[at], d[at + 1], d[at + 2], d[at + 3]]);
+        let eight = |d: &[u8]| {
+            let mut p = [0u8; 8];
+            p.copy_from_slice(d);
+            p
+        };
+        match function {
+            EMCY_BASE => {
+                need(what, 8)?;
+                Ok(Message::Emcy { node, code: u16_at(0), register: d[2], vendor: [d[3], d[4], d[5], d[6], d[7]] })
+            }
+            TPDO1_BASE => {
+                need(what, l.tpdo1_len)?;
+                Ok(Message::Feedback { node, position: i32_at(l.position_at), velocity: i32_at(l.velocity_at) })
+            }
+            TPDO2_BASE => {
+                need(what, l.tpdo2_len)?;
+                Ok(Message::Status { node, statusword: u16_at(l.statusword_at) })
+            }
+            RPDO1_BASE => {
+                need(what, l.rpdo1_len)?;
+                Ok(Message::Command { node, controlword: u16_at(l.controlword_at), target_torque: u16_at(l.target_torque_at) as i16 })
+            }
+            SDO_TX_BASE => {
+                need(what, 8)?;
+                Ok(Message::SdoResponse { node, payload: eight(d) })
+            }
+            SDO_RX_BASE => {
+                need(what, 8)?;
+                Ok(Message::SdoRequest { node, payload: eight(d) })
+            }
+            _ => {
+                need(what, 1)?;
+                let state = NmtState::from_byte(d[0]).ok_or(DecodeError::BadHeartbeatState { id, state: d[0] })?;
+                Ok(Message::Heartbeat { node, state })
+            }
+        }
+    }
+
+    /// Encodes a message; PDOs use the mapping's layout (unmapped bytes are zero).
+    pub fn encode(&self, m: &Message) -> Frame {
+        let l = &self.layout;
+        match *m {
+            Message::Nmt { command, node } => Frame::standard(NMT_ID, &[command as u8, node.map_or(0, |n| n.get())]),
+            Message::Sync { counter: None } => Frame::standard(SYNC_ID, &[]),
+            Message::Sync { counter: Some(c) } => Frame::standard(SYNC_ID, &[c]),
+            Message::Emcy { node, code, register, vendor } => {
+                let c = code.to_le_bytes();
+                Frame::standard(EMCY_BASE + node.get() as u16, &[c[0], c[1], register, vendor[0], vendor[1], vendor[2], vendor[3], vendor[4]])
+            }
+            Message::Feedback { node, position, velocity } => {
+                let mut d = [0u8; 8];
+                d[l.position_at..l.position_at + 4].copy_from_slice(&position.to_le_bytes());
+                d[l.velocity_at..l.velocity_at + 4].copy_from_slice(&velocity.to_le_bytes());
+                Frame::standard(TPDO1_BASE + node.get() as u16, &d[..l.tpdo1_len])
+            }
+            Message::Status { node, statusword } => {
+                let mut d = [0u8; 8];
+                d[l.statusword_at..l.statusword_at + 2].copy_from_slice(&statusword.to_le_bytes());
+                Frame::standard(TPDO2_BASE + node.get() as u16, &d[..l.tpdo2_len])
+            }
+            Message::Command { node, controlword, target_torque } => {
+                let mut d = [0u8; 8];
+                d[l.controlword_at..l.controlword_at + 2].copy_from_slice(&controlword.to_le_bytes());
+                d[l.target_torque_at..l.target_torque_at + 2].copy_from_slice(&target_torque.to_le_bytes());
+                Frame::standard(RPDO1_BASE + node.get() as u16, &d[..l.rpdo1_len])
+            }
+            Message::SdoRequest { node, payload } => Frame::standard(SDO_RX_BASE + node.get() as u16, &payload),
+            Message::SdoResponse { node, payload } => Frame::standard(SDO_TX_BASE + node.get() as u16, &payload),
+            Message::Heartbeat { node, state } => Frame::standard(HEARTBEAT_BASE + node.get() as u16, &[state as u8]),
+        }
+    }
+
+    /// Human-readable name of a frame for `dump --decode`.
+    pub fn describe(&self, f: &Frame) -> String {
+        match self.decode(f) {
+            Ok(m) => format!("{m:?}"),
+            Err(e) => format!("undecoded: {e}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn bus() -> BusConfig {
+        BusConfig::default_six()
+    }
+
+    #[test]
+    fn messages_round_trip_with_the_standard_ids() {
+        let b = bus();
+        let n3 = NodeId::new(3).unwrap();
+        let cases = [
+            (Message::Nmt { command: NmtCommand::Start, node: None }, 0x000),
+            (Message::Sync { counter: None }, 0x080),
+            (Message::Emcy { node: n3, code: 0x8611, register: 0x81, vendor: [1, 2, 3, 4, 5] }, 0x083),
+            (Message::Feedback { node: n3, position: -1234567, velocity: 89 }, 0x183),
+            (Message::Status { node: n3, statusword: 0x1237 }, 0x283),
+            (Message::Command { node: n3, controlword: 0x000F, target_torque: -394 }, 0x203),
+            (Message::SdoRequest { node: n3, payload: [0x40, 0x41, 0x60, 0, 0, 0, 0, 0] }, 0x603),
+            (Message::SdoResponse { node: n3, payload: [0x4B, 0x41, 0x60, 0, 0x37, 0x12, 0, 0] }, 0x583),
+            (Message::Heartbeat { node: n3, state: NmtState::Operational }, 0x703),
+        ];
+        for (m, id) in cases {
+            let f = b.encode(&m);
+            assert_eq!(f.id, id, "{m:?}");
+            assert_eq!(b.decode(&f).unwrap(), m);
+        }
+        // Default mapping sizes: RPDO1 4 bytes, TPDO1 8 bytes, TPDO2 2 bytes.
+        assert_eq!((b.layout.rpdo1_len, b.layout.tpdo1_len, b.layout.tpdo2_len), (4, 8, 2));
+    }
+
+    #[test]
+    fn wrong_length_unknown_node_and_foreign_frames_are_typed_errors() {
+        let b = bus();
+        let short = Frame::new(0x181, &[0, 1, 2]).unwrap();
+        assert!(matches!(b.decode(&short), Err(DecodeError::WrongLength { expected: 8, got: 3, .. })));
+        let stranger = Frame::new(0x189, &[0; 8]).unwrap();
+        assert!(matches!(b.decode(&stranger), Err(DecodeError::UnknownNode { node: 9, .. })));
+        assert!(matches!(b.decode(&Frame::new(0x77F, &[0x05]).unwrap()), Err(DecodeError::UnknownNode { node: 127, .. })));
+        assert!(matches!(b.decode(&Frame::new(0x7FF, &[]).unwrap()), Err(DecodeError::UnknownId { .. })));
+        assert!(matches!(b.decode(&Frame::new(0x100, &[]).unwrap()), Err(DecodeError::UnknownId { .. })));
+        assert!(matches!(b.decode(&Frame::build(0x181, true, false, &[0; 8]).unwrap()), Err(DecodeError::ExtendedId { .. })));
+        assert!(matches!(b.decode(&Frame::new(0x000, &[0x33, 0]).unwrap()), Err(DecodeError::BadNmtCommand { .. })));
+    }
+
+    #[test]
+    fn mapping_must_carry_the_cyclic_objects() {
+        let mut m = PdoMapping::default();
+        m.tpdo1.retain(|o| o.index != object::VELOCITY_ACTUAL_VALUE);
+        assert!(m.layout().unwrap_err().contains("tpdo1") );
+        let mut m = PdoMapping::default();
+        m.rpdo1[1].bits = 32;
+        assert!(m.layout().unwrap_err().contains("0x6071"));
+        // Reordering is allowed and moves the offsets.
+        let mut m = PdoMapping::default();
+        m.tpdo1.reverse();
+        let l = m.layout().unwrap();
+        assert_eq!((l.position_at, l.velocity_at), (4, 0));
+        assert_eq!(MappedObject::from_entry(0x6064_0020), MappedObject { index: 0x6064, subindex: 0, bits: 32 });
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 20_000, ..ProptestConfig::default() })]
+        #[test]
+        fn decoder_never_panics(id in 0u32..0x2000_0000, extended: bool, remote: bool, fd: bool, data in proptest::collection::vec(any::<u8>(), 0..=64)) {
+            let b = bus();
+            let len = if fd { crate::frame::FD_LENGTHS.iter().copied().filter(|l| *l <= data.len()).max().unwrap_or(0) } else { data.len().min(8) };
+            let id = if extended { id } else { id & 0x7FF };
+            if let Ok(mut f) = Frame::build(id, extended, fd, &data[..len]) {
+                f.remote = remote && !fd;
+                let mut counters = DecodeCounters::default();
+                match b.decode(&f) {
+                    Ok(m) => prop_assert_eq!(b.decode(&b.encode(&m)).unwrap(), m),
+                    Err(e) => { counters.count(&e); prop_assert_eq!(counters.total(), 1); }
+                }
+            }
+        }
+    }
+}

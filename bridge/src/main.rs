@@ -1,0 +1,192 @@
+//! `hil-bridge`: bus tools — dump and record traffic, send a frame, compute the bus load.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, UNIX_EPOCH};
+
+use bridge::busload;
+use bridge::canopen::{BusConfig, DecodeCounters, PdoMapping};
+use bridge::frame::Frame;
+use bridge::transport::BusSpec;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "hil-bridge", version, about = "CAN tools of the hexapod HIL bridge")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print (and record) bus traffic in candump's log format.
+    Dump {
+        /// socketcan:<iface>, udp, udp:<group>:<port>, or auto.
+        #[arg(long, default_value = "auto")]
+        bus: String,
+        /// Also append every frame to this file (candump -l format).
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Name each frame by its CANopen meaning.
+        #[arg(long)]
+        decode: bool,
+        /// Stop after this many frames.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+    },
+    /// Send one frame, cansend syntax: 123#DEADBEEF, 12345678#00, 123##1AABB (FD), 123#R.
+    Send {
+        #[arg(long, default_value = "auto")]
+        bus: String,
+        frame: String,
+    },
+    /// Bit times and load of one control cycle of the PDO mapping.
+    Busload {
+        #[arg(long, default_value_t = 1_000_000.0)]
+        bitrate: f64,
+        /// CAN FD data-phase bit rate (PDOs as FD frames with bit rate switch).
+        #[arg(long)]
+        data_bitrate: Option<f64>,
+        /// Control rate (Hz).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        #[arg(long, default_value_t = 6)]
+        drives: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport>, String> {
+    let parsed = BusSpec::parse(spec).map_err(|e| e.to_string())?;
+    if spec == "auto" {
+        eprintln!("{}", BusSpec::auto().1);
+    }
+    parsed.open().map_err(|e| e.to_string())
+}
+
+fn positive(name: &str, v: f64) -> Result<f64, String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{name}: must be a positive number, got {v}"))
+    }
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
+        Command::Dump { bus, log, decode, count, duration } => {
+            let mut transport = open_bus(&bus)?;
+            let channel = match BusSpec::parse(&bus).map_err(|e| e.to_string())? {
+                BusSpec::SocketCan { interface } => interface,
+                BusSpec::Udp { .. } => "udp".to_string(),
+            };
+            let mut log = match &log {
+                Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(|e| format!("--log {}: {e}", p.display()))?),
+                None => None,
+            };
+            let stop = Arc::new(AtomicBool::new(false));
+            install_stop_handler(stop.clone());
+            let config = BusConfig::default_six();
+            let mut counters = DecodeCounters::default();
+            let deadline = duration.map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+            let mut seen = 0u64;
+            let stdout = std::io::stdout();
+            while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| seen < c) && deadline.is_none_or(|d| Instant::now() < d) {
+                let Some(rx) = transport.recv(Duration::from_millis(100)).map_err(|e| e.to_string())? else { continue };
+                seen += 1;
+                let t = rx.timestamp.duration_since(UNIX_EPOCH).unwrap_or_default();
+                let line = format!("({}.{:06}) {channel} {}", t.as_secs(), t.subsec_micros(), rx.frame.to_candump());
+                if let Some(f) = log.as_mut() {
+                    writeln!(f, "{line}").map_err(|e| format!("--log: {e}"))?;
+                }
+                let mut out = stdout.lock();
+                if decode {
+                    if let Err(e) = config.decode(&rx.frame) {
+                        counters.count(&e);
+                    }
+                    let _ = writeln!(out, "{line}  {}", config.describe(&rx.frame));
+                } else {
+                    let _ = writeln!(out, "{line}");
+                }
+            }
+            if decode {
+                eprintln!("{seen} frames, {} not decoded", counters.total());
+            }
+        }
+        Command::Send { bus, frame } => {
+            let f = Frame::parse_candump(&frame)?;
+            let mut transport = open_bus(&bus)?;
+            transport.send(&f).map_err(|e| e.to_string())?;
+        }
+        Command::Busload { bitrate, data_bitrate, rate, drives, json } => {
+            let bitrate = positive("--bitrate", bitrate)?;
+            let rate = positive("--rate", rate)?;
+            if let Some(d) = data_bitrate {
+                positive("--data-bitrate", d)?;
+            }
+            if drives == 0 {
+                return Err("--drives: at least one".into());
+            }
+            let layout = PdoMapping::default().layout()?;
+            let load = busload::cycle_load(&layout, drives, bitrate, data_bitrate, rate);
+            if json {
+                println!("{}", serde_json::to_string(&load).map_err(|e| e.to_string())?);
+            } else {
+                println!(
+                    "one cycle at {rate} Hz on {:.3} Mbit/s{}:",
+                    bitrate / 1e6,
+                    data_bitrate.map(|d| format!(" (FD data phase {:.3} Mbit/s)", d / 1e6)).unwrap_or_default()
+                );
+                for f in &load.frames {
+                    println!("  {:>2} x {:<6} {} bytes: {} bits worst case, {} unstuffed", f.count, f.name, f.bytes, f.worst_bits, f.unstuffed_bits);
+                }
+                println!(
+                    "cycle: {:.1} µs worst case, {:.1} µs unstuffed, period {:.1} µs: load {:.1} % worst case, {:.1} % unstuffed",
+                    load.cycle_worst_us, load.cycle_unstuffed_us, load.period_us, load.load_worst_percent, load.load_unstuffed_percent
+                );
+                if load.fits {
+                    println!("fits: yes");
+                } else {
+                    println!("WARNING: one cycle does not fit its period. What would fit:");
+                    for s in &load.suggestions {
+                        println!("  - {s}");
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Ctrl-C / SIGTERM set a flag the loops poll (no work in the handler).
+fn install_stop_handler(flag: Arc<AtomicBool>) {
+    static STOP: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    let _ = STOP.set(flag);
+    extern "C" fn on_signal(_: libc::c_int) {
+        if let Some(f) = STOP.get() {
+            f.store(true, Ordering::Relaxed);
+        }
+    }
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("hil-bridge: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
