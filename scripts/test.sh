@@ -1,7 +1,22 @@
 #!/usr/bin/env bash
 # The project's test command (README "Run the tests"; .ci/run calls exactly this).
+#  1. cargo test --workspace (the vcan and python-can tests are #[ignore] there: they need a CAN
+#     kernel or a python-can peer, and are run explicitly below, never silently skipped)
+#  2. frames both ways with a real python-can peer (a venv made here from PyPI)
+#  3. SocketCAN on vcan0 for real, in a guest kernel (scripts/vcan-tests.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 echo "== cargo test (workspace)"
 cargo test --workspace --locked 2>&1
+
+echo "== python-can peer on the UDP multicast bus"
+venv=target/pyvenv
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack" 2>/dev/null; then
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q python-can msgpack
+fi
+HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --locked -p bridge --test python_can -- --ignored 2>&1
+
+echo "== SocketCAN on vcan0 (guest kernel)"
+scripts/vcan-tests.sh
