@@ -1,0 +1,53 @@
+//! `hil-bridge` on the command line: send → dump over the UDP bus, candump log format, busload.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_hil-bridge")
+}
+
+#[test]
+fn sent_frames_are_dumped_and_logged_in_candump_format() {
+    let port = 20000 + (std::process::id() % 20000) as u16;
+    let bus = format!("udp:239.74.163.78:{port}");
+    let dir = std::env::temp_dir().join(format!("dump-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = dir.join("bus.log");
+    let dump = Command::new(exe())
+        .args(["dump", "--bus", &bus, "--count", "2", "--duration", "10", "--decode", "--log", log.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    for frame in ["183#0102030405060708", "183#01"] {
+        let st = Command::new(exe()).args(["send", "--bus", &bus, frame]).status().unwrap();
+        assert!(st.success());
+    }
+    let out = dump.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 2, "{stdout}");
+    // (seconds.micros) channel id#data, then the CANopen meaning.
+    assert!(lines[0].starts_with('(') && lines[0].contains(") udp 183#0102030405060708"), "{}", lines[0]);
+    assert!(lines[0].contains("Feedback") && lines[0].contains("position: 67305985"), "{}", lines[0]);
+    assert!(lines[1].contains("wrong") || lines[1].contains("expected 8"), "{}", lines[1]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1 not decoded"));
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(logged.lines().count(), 2);
+    assert!(!logged.contains("Feedback"), "the log is plain candump format");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn busload_warns_and_suggests_what_fits() {
+    let out = Command::new(exe()).args(["busload", "--bitrate", "1000000", "--json"]).output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["fits"], false);
+    assert_eq!(v["cycle_worst_us"], 1435.0);
+    let text = String::from_utf8_lossy(&Command::new(exe()).args(["busload"]).output().unwrap().stdout).to_string();
+    assert!(text.contains("WARNING") && text.contains("CAN FD"), "{text}");
+    let bad = Command::new(exe()).args(["send", "--bus", "udp", "1234#00"]).output().unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("3 (standard) or 8"));
+}
