@@ -19,6 +19,15 @@ pub fn parse_six(text: &str, what: &str) -> Result<Vector6<f64>, String> {
     Ok(v)
 }
 
+/// A flag that must be a finite number > 0; the error names the flag.
+pub fn positive(flag: &str, v: f64) -> Result<f64, String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{flag}: must be a positive number, got {v}"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -11,6 +11,7 @@ use bridge::busload;
 use bridge::canopen::{BusConfig, DecodeCounters, PdoMapping};
 use bridge::frame::Frame;
 use bridge::transport::BusSpec;
+use bridge::cli::positive;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -71,13 +72,6 @@ fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport>, String>
     parsed.open().map_err(|e| e.to_string())
 }
 
-fn positive(name: &str, v: f64) -> Result<f64, String> {
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("{name}: must be a positive number, got {v}"))
-    }
-}
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {

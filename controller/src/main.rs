@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use bridge::Rig;
+use bridge::cli::positive;
 use clap::{Parser, Subcommand};
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
@@ -68,13 +69,6 @@ fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
     }
 }
 
-fn positive(name: &str, v: f64) -> Result<f64, String> {
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("{name}: must be a positive number, got {v}"))
-    }
-}
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {

@@ -67,17 +67,23 @@ fn check_reach(rig: &Rig, strokes: &nalgebra::Vector6<f64>) -> Result<(), String
     Ok(())
 }
 
+/// Inverse kinematics of a pose that must be inside the strokes and away from singularity.
+fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematics::LegGeometry, f64), String> {
+    let legs = kinematics::inverse_kinematics(rig, pose).map_err(|e| e.to_string())?;
+    check_reach(rig, &legs.strokes)?;
+    let cond = kinematics::condition_number(&kinematics::jacobian_from_geometry(&legs, pose));
+    if cond > kinematics::SINGULAR_CONDITION {
+        return Err(format!("singular pose: Jacobian condition number {cond:.3e}"));
+    }
+    Ok((legs, cond))
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     let rig = Rig::load_or_paper(cli.rig.as_deref()).map_err(|e| e.to_string())?;
     match cli.command {
         Command::Statics { pose, json } => {
             let pose = parse_six(&pose, "--pose")?;
-            let legs = kinematics::inverse_kinematics(&rig, &pose).map_err(|e| e.to_string())?;
-            check_reach(&rig, &legs.strokes)?;
-            let cond = kinematics::condition_number(&kinematics::jacobian_from_geometry(&legs, &pose));
-            if cond > kinematics::SINGULAR_CONDITION {
-                return Err(format!("singular pose: Jacobian condition number {cond:.3e}"));
-            }
+            let (_, cond) = reachable_legs(&rig, &pose)?;
             let forces = PlatformDynamics::new(rig.clone()).holding_forces(&pose).map_err(|e| e.to_string())?;
             if json {
                 println!("{}", json!({ "pose": pose.as_slice(), "forces_n": forces.as_slice(), "jacobian_condition": cond }));
@@ -95,12 +101,7 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Ik { pose, json } => {
             let pose = parse_six(&pose, "--pose")?;
-            let legs = kinematics::inverse_kinematics(&rig, &pose).map_err(|e| e.to_string())?;
-            check_reach(&rig, &legs.strokes)?;
-            let cond = kinematics::condition_number(&kinematics::jacobian_from_geometry(&legs, &pose));
-            if cond > kinematics::SINGULAR_CONDITION {
-                return Err(format!("singular pose: Jacobian condition number {cond:.3e}"));
-            }
+            let (legs, cond) = reachable_legs(&rig, &pose)?;
             if json {
                 println!(
                     "{}",
