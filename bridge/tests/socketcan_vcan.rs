@@ -1,5 +1,5 @@
 //! SocketCAN for real, on vcan0. This kernel may have no CAN at all: these tests are ignored on
-//! the host and run with `--ignored` inside a user-mode-linux guest by scripts/vcan-tests.sh.
+//! the host and run with `--ignored` inside a guest kernel (QEMU) by scripts/vcan-tests.sh.
 
 use std::time::{Duration, SystemTime};
 
@@ -12,7 +12,7 @@ fn open() -> Box<dyn Transport> {
 }
 
 #[test]
-#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a user-mode-linux guest"]
+#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn classic_and_fd_frames_cross_vcan_with_kernel_timestamps() {
     let mut a = open();
     let mut b = open();
@@ -27,7 +27,7 @@ fn classic_and_fd_frames_cross_vcan_with_kernel_timestamps() {
 }
 
 #[test]
-#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a user-mode-linux guest"]
+#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn kernel_filters_pass_only_the_ids_asked_for() {
     let mut a = open();
     let mut b = open();
@@ -40,7 +40,7 @@ fn kernel_filters_pass_only_the_ids_asked_for() {
 }
 
 #[test]
-#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a user-mode-linux guest"]
+#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn canopen_messages_cross_vcan_and_decode() {
     let config = BusConfig::default_six();
     let mut a = open();
