@@ -9,6 +9,7 @@ pub mod kinematics;
 pub mod plot;
 pub mod rig;
 pub mod scaling;
+pub mod sdo;
 pub mod transport;
 
 pub use rig::{Rig, RigError, LEGS};
