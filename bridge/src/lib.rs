@@ -4,6 +4,7 @@
 pub mod busload;
 pub mod canopen;
 pub mod cli;
+pub mod files;
 pub mod frame;
 pub mod kinematics;
 pub mod plot;

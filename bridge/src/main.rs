@@ -47,6 +47,14 @@ enum Command {
         bus: String,
         frame: String,
     },
+    /// Write the protocol files: `dbc` (cyclic frames with scaling) or `eds` (the emulated drive).
+    Export {
+        /// dbc or eds
+        what: String,
+        /// Output file (stdout when absent).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Bit times and load of one control cycle of the PDO mapping.
     Busload {
         #[arg(long, default_value_t = 1_000_000.0)]
@@ -118,6 +126,17 @@ fn run(cli: Cli) -> Result<(), String> {
             let f = Frame::parse_candump(&frame)?;
             let mut transport = open_bus(&bus)?;
             transport.send(&f).map_err(|e| e.to_string())?;
+        }
+        Command::Export { what, out } => {
+            let text = match what.as_str() {
+                "dbc" => bridge::files::default_dbc(),
+                "eds" => bridge::files::default_eds(),
+                _ => return Err(format!("export: unknown file kind {what:?}: expected dbc or eds")),
+            };
+            match out {
+                Some(p) => std::fs::write(&p, text).map_err(|e| format!("--out {}: {e}", p.display()))?,
+                None => print!("{text}"),
+            }
         }
         Command::Busload { bitrate, data_bitrate, rate, drives, json } => {
             let bitrate = positive("--bitrate", bitrate)?;
