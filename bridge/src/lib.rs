@@ -3,6 +3,7 @@
 
 pub mod busload;
 pub mod canopen;
+pub mod cia402;
 pub mod cli;
 pub mod files;
 pub mod frame;

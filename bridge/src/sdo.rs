@@ -419,6 +419,17 @@ mod tests {
         assert!(AbortCode::describe(0x0602_0000).contains("does not exist"));
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 20_000, ..Default::default() })]
+        #[test]
+        fn server_answers_any_request_without_panicking(p: [u8; 8]) {
+            let mut d = od();
+            let r = d.serve(&p);
+            // Always a valid response: upload, download acknowledgement or abort.
+            proptest::prop_assert!(parse_response(2, &r).is_ok());
+        }
+    }
+
     #[test]
     fn client_talks_to_a_server_over_a_bus_and_times_out_on_a_silent_node() {
         use crate::transport::memory_bus;

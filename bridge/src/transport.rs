@@ -488,6 +488,14 @@ mod tests {
         assert!(decode_python_can(&[0xc1, 0x00]).is_err());
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 5_000, ..Default::default() })]
+        #[test]
+        fn python_can_decoder_never_panics(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..200)) {
+            let _ = decode_python_can(&bytes);
+        }
+    }
+
     /// Two endpoints on loopback exchange frames; each drops its own.
     #[test]
     fn udp_bus_exchanges_frames_between_two_nodes_on_loopback() {
