@@ -9,6 +9,7 @@ pub mod files;
 pub mod frame;
 pub mod kinematics;
 pub mod plot;
+pub mod python_can;
 pub mod rig;
 pub mod scaling;
 pub mod sdo;

@@ -146,54 +146,22 @@ impl std::fmt::Display for BusSpec {
     }
 }
 
-/// The message python-can's `udp_multicast` packs, field for field (msgpack map, `use_bin_type`).
-#[derive(Debug, serde::Serialize, serde::Deserialize)]
-struct PythonCanMessage {
-    timestamp: f64,
-    arbitration_id: u32,
-    is_extended_id: bool,
-    is_remote_frame: bool,
-    is_error_frame: bool,
-    channel: Option<String>,
-    dlc: u8,
-    #[serde(with = "serde_bytes")]
-    data: Vec<u8>,
-    is_fd: bool,
-    bitrate_switch: bool,
-    error_state_indicator: bool,
-}
-
-/// Encodes a frame as python-can does.
+/// Encodes a frame as python-can does (allocates: for tools, not for the cyclic loop).
 pub fn encode_python_can(frame: &Frame, timestamp: SystemTime) -> Vec<u8> {
-    let m = PythonCanMessage {
-        timestamp: timestamp.duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0),
-        arbitration_id: frame.id,
-        is_extended_id: frame.extended,
-        is_remote_frame: frame.remote,
-        is_error_frame: frame.error,
-        channel: None,
-        dlc: frame.len() as u8,
-        data: frame.data().to_vec(),
-        is_fd: frame.fd,
-        bitrate_switch: frame.bitrate_switch,
-        error_state_indicator: false,
-    };
-    rmp_serde::to_vec_named(&m).unwrap_or_default()
+    let mut buf = [0u8; crate::python_can::MAX_DATAGRAM];
+    let n = crate::python_can::encode(frame, epoch_seconds(timestamp), &mut buf);
+    buf[..n].to_vec()
 }
 
-/// Decodes one python-can datagram; an error names what was wrong.
+/// Decodes one python-can datagram; an error says what was wrong.
 pub fn decode_python_can(datagram: &[u8]) -> Result<(Frame, SystemTime), String> {
-    let m: PythonCanMessage = rmp_serde::from_slice(datagram).map_err(|e| format!("not a python-can message: {e}"))?;
-    let mut f = if m.is_error_frame {
-        Frame::error_frame(m.arbitration_id, &m.data)
-    } else if m.is_remote_frame {
-        Frame::remote_request(m.arbitration_id, m.is_extended_id, m.dlc).map_err(|e| e.to_string())?
-    } else {
-        Frame::build(m.arbitration_id, m.is_extended_id, m.is_fd, &m.data).map_err(|e| e.to_string())?
-    };
-    f.bitrate_switch = m.is_fd && m.bitrate_switch;
-    let ts = if m.timestamp.is_finite() && m.timestamp >= 0.0 { UNIX_EPOCH + Duration::from_secs_f64(m.timestamp) } else { SystemTime::now() };
+    let (f, t) = crate::python_can::decode(datagram).map_err(|e| format!("not a python-can message: {e}"))?;
+    let ts = if t.is_finite() && t >= 0.0 && t < 1e11 { UNIX_EPOCH + Duration::from_secs_f64(t) } else { SystemTime::now() };
     Ok((f, ts))
+}
+
+fn epoch_seconds(t: SystemTime) -> f64 {
+    t.duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
 /// The UDP multicast virtual bus. One socket receives from the group, another sends, so that
@@ -204,7 +172,8 @@ pub struct UdpTransport {
     tx: std::net::UdpSocket,
     own_port: u16,
     filters: Vec<IdFilter>,
-    buffer: Vec<u8>,
+    buffer: [u8; 4096],
+    send_buffer: [u8; crate::python_can::MAX_DATAGRAM],
     /// Datagrams that were not python-can messages (counted, dropped).
     pub malformed: u64,
 }
@@ -245,7 +214,7 @@ impl UdpTransport {
         }.into()).map_err(io("bind the sender"))?;
         let tx: std::net::UdpSocket = tx.into();
         let own_port = tx.local_addr().map_err(io("local address"))?.port();
-        Ok(UdpTransport { group: SocketAddr::new(group, port), rx: rx.into(), tx, own_port, filters: Vec::new(), buffer: vec![0; 4096], malformed: 0 })
+        Ok(UdpTransport { group: SocketAddr::new(group, port), rx: rx.into(), tx, own_port, filters: Vec::new(), buffer: [0; 4096], send_buffer: [0; crate::python_can::MAX_DATAGRAM], malformed: 0 })
     }
 }
 
@@ -255,8 +224,8 @@ impl Transport for UdpTransport {
     }
 
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
-        let bytes = encode_python_can(frame, SystemTime::now());
-        self.tx.send_to(&bytes, self.group).map_err(|source| match source.raw_os_error() {
+        let n = crate::python_can::encode(frame, epoch_seconds(SystemTime::now()), &mut self.send_buffer);
+        self.tx.send_to(&self.send_buffer[..n], self.group).map_err(|source| match source.raw_os_error() {
             Some(libc::ENOBUFS) => TransportError::QueueFull { bus: self.name() },
             _ => TransportError::Io { bus: self.name(), context: "send", source },
         })?;
@@ -271,10 +240,11 @@ impl Transport for UdpTransport {
                     if from.port() == self.own_port {
                         continue;
                     }
-                    match decode_python_can(&self.buffer[..n]) {
-                        Ok((frame, timestamp)) => {
+                    match crate::python_can::decode(&self.buffer[..n]) {
+                        Ok((frame, _sent)) => {
                             if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) {
-                                return Ok(Some(Received { frame, timestamp: if frame.error { timestamp } else { SystemTime::now() } }));
+                                // The receive time is ours (the sender's clock is another host's, in general).
+                                return Ok(Some(Received { frame, timestamp: SystemTime::now() }));
                             }
                         }
                         Err(_) => self.malformed += 1,
@@ -486,14 +456,6 @@ mod tests {
             assert_eq!(f, g, "{text}");
         }
         assert!(decode_python_can(&[0xc1, 0x00]).is_err());
-    }
-
-    proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig { cases: 5_000, ..Default::default() })]
-        #[test]
-        fn python_can_decoder_never_panics(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..200)) {
-            let _ = decode_python_can(&bytes);
-        }
     }
 
     /// Two endpoints on loopback exchange frames; each drops its own.
