@@ -1,10 +1,10 @@
 //! The offline closed loop: the 1 kHz sampled controller against the RK4 plant, zero-order hold
 //! on the forces, feedback quantised as the PDOs carry it and optionally delayed by N periods.
 
-use bridge::scaling::PdoScaling;
 use bridge::Rig;
 use nalgebra::Vector6;
-use plant_emulator::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator};
+use plant_emulator::dynamics::{DynamicsError, PlantState};
+use plant_emulator::plant::Plant;
 
 use crate::cycle::{ControlCycle, PlantPort};
 use crate::laws::Measurement;
@@ -29,13 +29,10 @@ impl Default for SimOptions {
 
 /// The plant behind a perfect bus: latches feedback at t_k, applies forces from t_k to t_k+1.
 pub struct SimulatedPlant {
-    integrator: Rk4Integrator,
-    pub state: PlantState,
+    pub plant: Plant,
     options: SimOptions,
-    scaling: PdoScaling,
     /// Ring buffer of latched feedback, so the controller can see it N periods late.
     latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 1],
-    max_force_n: f64,
 }
 
 impl SimulatedPlant {
@@ -46,39 +43,15 @@ impl SimulatedPlant {
                 options.feedback_delay_cycles
             ));
         }
-        let integrator = Rk4Integrator::new(PlatformDynamics::new(rig.clone()), options.integrator_step_s);
-        let mut plant = SimulatedPlant {
-            integrator,
-            state: initial,
-            options,
-            scaling: PdoScaling::for_rig(rig),
-            latched: [(0, Measurement { q: Vector6::zeros(), qd: Vector6::zeros() }); MAX_FEEDBACK_DELAY_CYCLES + 1],
-            max_force_n: rig.max_force_n,
-        };
-        // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
+        let plant = Plant::new(rig, initial, options.integrator_step_s, options.quantise);
         let m0 = plant.measure().map_err(|e| e.to_string())?;
-        plant.latched = [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 1];
-        Ok(plant)
+        // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
+        let m0 = Measurement { q: m0.q, qd: m0.qd };
+        Ok(SimulatedPlant { plant, options, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 1] })
     }
 
-    /// What the drives report: strokes and stroke rates, quantised like the PDOs.
-    pub fn measure(&self) -> Result<Measurement, DynamicsError> {
-        let t = self.integrator.dynamics.task_space_terms(&PlantState::at_rest(self.state.pose))?;
-        let q = t.strokes;
-        let qd = t.jacobian * self.state.rates;
-        if self.options.quantise {
-            Ok(Measurement { q: q.map(|x| self.scaling.quantise_position(x)), qd: qd.map(|x| self.scaling.quantise_velocity(x)) })
-        } else {
-            Ok(Measurement { q, qd })
-        }
-    }
-
-    /// The force a drive applies for a command: clamped to its maximum, quantised like the RPDO.
-    pub fn applied_force(&self, command: &Vector6<f64>) -> Vector6<f64> {
-        command.map(|f| {
-            let f = if self.options.quantise { self.scaling.quantise_force(f) } else { f };
-            f.clamp(-self.max_force_n, self.max_force_n)
-        })
+    pub fn state(&self) -> PlantState {
+        self.plant.state
     }
 }
 
@@ -87,8 +60,8 @@ impl PlantPort for SimulatedPlant {
 
     fn read(&mut self, cycle: u64) -> Result<(u64, Measurement), DynamicsError> {
         let n = MAX_FEEDBACK_DELAY_CYCLES + 1;
-        let m = self.measure()?;
-        self.latched[cycle as usize % n] = (cycle, m);
+        let m = self.plant.measure()?;
+        self.latched[cycle as usize % n] = (cycle, Measurement { q: m.q, qd: m.qd });
         let delay = self.options.feedback_delay_cycles as u64;
         if cycle < delay {
             return Ok((0, self.latched[0].1));
@@ -97,9 +70,8 @@ impl PlantPort for SimulatedPlant {
     }
 
     fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), DynamicsError> {
-        let applied = self.applied_force(forces);
-        self.state = self.integrator.advance(&self.state, &applied, self.options.period_s)?;
-        Ok(())
+        let applied = self.plant.applied_forces(forces);
+        self.plant.advance(&applied, self.options.period_s)
     }
 }
 

@@ -1,0 +1,157 @@
+//! The plant as the drives see it: the platform dynamics plus what a drive does to a force
+//! command (quantise as the RPDO carries it, clamp to the maximum force) and to a measurement
+//! (quantise as the TPDO carries it), and the holding brakes.
+//!
+//! The offline simulation and the bus emulator both use this, so a lockstep run over the bus
+//! and `controller sim` compute the same numbers.
+
+use bridge::kinematics;
+use bridge::scaling::PdoScaling;
+use bridge::{Rig, LEGS};
+use nalgebra::Vector6;
+
+use crate::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator};
+
+/// Stiffness and damping of an engaged holding brake (a leg held at its length).
+const BRAKE_STIFFNESS_N_PER_M: f64 = 1e8;
+const BRAKE_DAMPING_N_S_PER_M: f64 = 2e5;
+
+/// Strokes and stroke rates, as measured (quantised when the plant quantises).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LegMeasurement {
+    pub q: Vector6<f64>,
+    pub qd: Vector6<f64>,
+}
+
+pub struct Plant {
+    integrator: Rk4Integrator,
+    pub state: PlantState,
+    pub scaling: PdoScaling,
+    pub quantise: bool,
+    max_force_n: f64,
+    /// Leg length each engaged brake holds (None: released).
+    brakes: [Option<f64>; LEGS],
+}
+
+impl Plant {
+    pub fn new(rig: &Rig, initial: PlantState, integrator_step_s: f64, quantise: bool) -> Plant {
+        Plant {
+            integrator: Rk4Integrator::new(PlatformDynamics::new(rig.clone()), integrator_step_s),
+            state: initial,
+            scaling: PdoScaling::for_rig(rig),
+            quantise,
+            max_force_n: rig.max_force_n,
+            brakes: [None; LEGS],
+        }
+    }
+
+    pub fn rig(&self) -> &Rig {
+        self.integrator.dynamics.rig()
+    }
+
+    /// True strokes and rates.
+    pub fn legs(&self) -> Result<LegMeasurement, DynamicsError> {
+        let g = kinematics::inverse_kinematics(self.rig(), &self.state.pose)?;
+        let j = kinematics::jacobian_from_geometry(&g, &self.state.pose);
+        Ok(LegMeasurement { q: g.strokes, qd: j * self.state.rates })
+    }
+
+    /// What the drives report.
+    pub fn measure(&self) -> Result<LegMeasurement, DynamicsError> {
+        let m = self.legs()?;
+        if self.quantise {
+            Ok(LegMeasurement { q: m.q.map(|x| self.scaling.quantise_position(x)), qd: m.qd.map(|x| self.scaling.quantise_velocity(x)) })
+        } else {
+            Ok(m)
+        }
+    }
+
+    /// The force a drive applies for a command: quantised like the RPDO, clamped to its maximum.
+    pub fn applied_force(&self, command: f64) -> f64 {
+        let f = if self.quantise { self.scaling.quantise_force(command) } else { command };
+        f.clamp(-self.max_force_n, self.max_force_n)
+    }
+
+    pub fn applied_forces(&self, commands: &Vector6<f64>) -> Vector6<f64> {
+        commands.map(|f| self.applied_force(f))
+    }
+
+    /// Engages (at the leg's present length) or releases one leg's brake.
+    pub fn set_brake(&mut self, leg: usize, engaged: bool) -> Result<(), DynamicsError> {
+        if engaged && self.brakes[leg].is_none() {
+            self.brakes[leg] = Some(self.legs()?.q[leg]);
+        } else if !engaged {
+            self.brakes[leg] = None;
+        }
+        Ok(())
+    }
+
+    pub fn brake_engaged(&self, leg: usize) -> bool {
+        self.brakes[leg].is_some()
+    }
+
+    /// Advances by `dt` with the legs' applied forces (already clamped) held constant. Braked legs
+    /// hold their length; with all six braked the platform cannot move and stays exactly still.
+    pub fn advance(&mut self, applied: &Vector6<f64>, dt: f64) -> Result<(), DynamicsError> {
+        if dt <= 0.0 {
+            return Ok(());
+        }
+        if self.brakes.iter().all(|b| b.is_some()) {
+            self.state.rates = Vector6::zeros();
+            return Ok(());
+        }
+        if self.brakes.iter().all(|b| b.is_none()) {
+            self.state = self.integrator.advance(&self.state, applied, dt)?;
+            return Ok(());
+        }
+        // Some legs braked: the brake force depends on the state, so step by step.
+        let mut left = dt;
+        while left > 1e-12 {
+            let h = left.min(self.integrator.step_s);
+            let m = self.legs()?;
+            let mut f = *applied;
+            for (i, b) in self.brakes.iter().enumerate() {
+                if let Some(hold) = b {
+                    f[i] = -BRAKE_STIFFNESS_N_PER_M * (m.q[i] - hold) - BRAKE_DAMPING_N_S_PER_M * m.qd[i];
+                }
+            }
+            self.state = self.integrator.step_by(&self.state, &f, h)?;
+            left -= h;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn brakes_hold_the_platform_and_release_it() {
+        let rig = Rig::paper();
+        let pose = Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0);
+        let mut p = Plant::new(&rig, PlantState::at_rest(pose), 1e-4, true);
+        for i in 0..LEGS {
+            p.set_brake(i, true).unwrap();
+        }
+        p.advance(&Vector6::zeros(), 0.5).unwrap();
+        assert_eq!(p.state.pose, pose, "six brakes hold the platform exactly");
+        // One brake released with no force on that leg: it still holds (5 legs + the platform's
+        // weight on the free leg's joint make the platform sag only by the free leg's motion).
+        p.set_brake(0, false).unwrap();
+        p.advance(&Vector6::zeros(), 0.2).unwrap();
+        let q = p.legs().unwrap().q;
+        let q0 = Plant::new(&rig, PlantState::at_rest(pose), 1e-4, true).legs().unwrap().q;
+        for i in 1..LEGS {
+            assert!((q[i] - q0[i]).abs() < 1e-4, "braked leg {} moved {:e}", i + 1, q[i] - q0[i]);
+        }
+    }
+
+    #[test]
+    fn drive_clamps_and_quantises_forces() {
+        let p = Plant::new(&Rig::paper(), PlantState::at_rest(Rig::paper().home_pose), 1e-4, true);
+        assert_eq!(p.applied_force(3943.6), 3940.0);
+        assert_eq!(p.applied_force(2e5), 1e5);
+        assert_eq!(p.applied_force(-2e5), -1e5);
+    }
+}
