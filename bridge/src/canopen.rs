@@ -20,6 +20,8 @@ pub const HEARTBEAT_BASE: u16 = 0x700;
 pub mod object {
     pub const DEVICE_TYPE: u16 = 0x1000;
     pub const ERROR_REGISTER: u16 = 0x1001;
+    /// Communication cycle period (µs): the SYNC interval, which the lockstep emulator steps by.
+    pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
     pub const HEARTBEAT_CONSUMER_TIME: u16 = 0x1016;
     pub const HEARTBEAT_PRODUCER_TIME: u16 = 0x1017;
     pub const IDENTITY: u16 = 0x1018;

@@ -13,6 +13,7 @@ pub mod python_can;
 pub mod rig;
 pub mod scaling;
 pub mod sdo;
+pub mod signals;
 pub mod transport;
 
 pub use rig::{Rig, RigError, LEGS};

@@ -3,8 +3,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, UNIX_EPOCH};
 
 use bridge::busload;
@@ -93,8 +92,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(|e| format!("--log {}: {e}", p.display()))?),
                 None => None,
             };
-            let stop = Arc::new(AtomicBool::new(false));
-            install_stop_handler(stop.clone());
+            let stop = bridge::signals::stop_flag();
             let config = BusConfig::default_six();
             let mut counters = DecodeCounters::default();
             let deadline = duration.map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
@@ -176,22 +174,6 @@ fn run(cli: Cli) -> Result<(), String> {
         }
     }
     Ok(())
-}
-
-/// Ctrl-C / SIGTERM set a flag the loops poll (no work in the handler).
-fn install_stop_handler(flag: Arc<AtomicBool>) {
-    static STOP: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
-    let _ = STOP.set(flag);
-    extern "C" fn on_signal(_: libc::c_int) {
-        if let Some(f) = STOP.get() {
-            f.store(true, Ordering::Relaxed);
-        }
-    }
-    // SAFETY: the handler only stores to an atomic.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
 }
 
 fn main() -> ExitCode {

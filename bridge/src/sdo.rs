@@ -215,6 +215,7 @@ impl ObjectDictionary {
         add(ERROR_REGISTER, 0, "Error register", DataType::U8, Access::ReadOnly, 0, None);
         add(HEARTBEAT_CONSUMER_TIME, 0, "Consumer heartbeat time: number of entries", DataType::U8, Access::Const, 1, None);
         add(HEARTBEAT_CONSUMER_TIME, 1, "Consumer heartbeat time 1", DataType::U32, Access::ReadWrite, 0, None);
+        add(COMMUNICATION_CYCLE_PERIOD, 0, "Communication cycle period", DataType::U32, Access::ReadWrite, 1000, Some((100, 1_000_000)));
         add(HEARTBEAT_PRODUCER_TIME, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, heartbeat_ms as u32, None);
         add(IDENTITY, 0, "Identity object: number of entries", DataType::U8, Access::Const, 4, None);
         add(IDENTITY, 1, "Vendor-ID", DataType::U32, Access::ReadOnly, VENDOR_ID, None);
@@ -243,7 +244,7 @@ impl ObjectDictionary {
         add(POSITION_ACTUAL_VALUE, 0, "Position actual value", DataType::I32, Access::ReadOnly, 0, None);
         add(VELOCITY_ACTUAL_VALUE, 0, "Velocity actual value", DataType::I32, Access::ReadOnly, 0, None);
         add(TARGET_TORQUE, 0, "Target torque", DataType::I16, Access::ReadWrite, 0, None);
-        add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadWrite, max_force_per_mille as u32, Some((0, 0x7FFF)));
+        add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadOnly, max_force_per_mille as u32, None);
         add(MOTOR_RATED_TORQUE, 0, "Motor rated torque", DataType::U32, Access::ReadOnly, rated_force_n, None);
         e.sort_by_key(|x| (x.index, x.subindex));
         ObjectDictionary { entries: e }

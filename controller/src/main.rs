@@ -1,4 +1,5 @@
-//! `controller`: runs the paper's control laws offline (`sim`).
+//! `controller`: the paper's control laws offline (`sim`) and on a bus against real or emulated
+//! CiA 402 drives (`run`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,6 +23,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The 1 kHz loop on a bus against six CiA 402 drives (emulated or real).
+    Run(RunArgs),
     /// Offline closed loop at 1 kHz against the simulated plant (the paper's section 4).
     Sim {
         /// ftsm, asstc, pid, or all.
@@ -58,7 +61,162 @@ enum Command {
         /// Write plots (SVG and PNG) of errors and forces to this directory.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Record every cycle to this CSV file (one law only).
+        #[arg(long)]
+        trace: Option<PathBuf>,
     },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// socketcan:<iface>, udp, udp:<group>:<port>, or auto.
+    #[arg(long, default_value = "auto")]
+    bus: String,
+    /// ftsm, asstc or pid.
+    #[arg(long, default_value = "ftsm")]
+    law: String,
+    #[arg(long, default_value_t = 6.0)]
+    duration: f64,
+    /// Control rate (Hz).
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// The emulator advances one period per SYNC; feedback is awaited (up to 1 s) instead of a deadline.
+    #[arg(long)]
+    lockstep: bool,
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    #[arg(long)]
+    gains: Option<PathBuf>,
+    /// Node ids of the six drives, comma-separated.
+    #[arg(long, default_value = "1,2,3,4,5,6")]
+    nodes: String,
+    /// SCHED_FIFO priority (0 for normal scheduling).
+    #[arg(long, default_value_t = 80)]
+    priority: i32,
+    /// Pin the control thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Consecutive cycles a drive's feedback may be missing before the safe stop.
+    #[arg(long, default_value_t = 3)]
+    max_missed: u32,
+    /// Feedback deadline as a fraction of the period after t_k.
+    #[arg(long, default_value_t = 0.8)]
+    feedback_deadline: f64,
+    /// Seconds to wait for the drives' boot-up or heartbeat.
+    #[arg(long, default_value_t = 5.0)]
+    boot_timeout: f64,
+    #[arg(long, default_value_t = 1.0)]
+    after: f64,
+    #[arg(long)]
+    json: bool,
+    /// Write plots of errors and forces to this directory.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Record every cycle (measured q, q̇, references, errors, forces) to this CSV file.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+}
+
+fn run_on_bus(a: RunArgs) -> Result<(), String> {
+    use bridge::canopen::{BusConfig, NodeId, PdoMapping};
+    use bridge::scaling::PdoScaling;
+    use controller::run::{self as bus_run, RunOptions};
+    let kind = LawKind::parse(&a.law)?;
+    let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
+    let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
+    let duration = positive("--duration", a.duration)?;
+    let period = 1.0 / positive("--rate", a.rate)?;
+    let fraction = positive("--feedback-deadline", a.feedback_deadline)?;
+    if fraction >= 1.0 {
+        return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
+    }
+    let nodes = a
+        .nodes
+        .split(',')
+        .map(|n| n.trim().parse::<u8>().map_err(|_| format!("--nodes: {n:?} is not a node id")).and_then(|n| NodeId::new(n).map_err(|e| format!("--nodes: {e}"))))
+        .collect::<Result<Vec<_>, _>>()?;
+    if nodes.len() != bridge::LEGS {
+        return Err(format!("--nodes: six drives are needed, got {}", nodes.len()));
+    }
+    let mapping = PdoMapping::default();
+    let bus = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
+    let cycles = (duration / period).round() as u64;
+    let trajectory = PaperTrajectory::new(None);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, a.after);
+    if a.plot.is_some() || a.trace.is_some() {
+        cycle = cycle.with_trace(cycles as usize);
+    }
+    // Everything that can be wrong with the inputs is found before anything moves.
+    cycle.check_run(cycles)?;
+    let spec = bridge::transport::BusSpec::parse(&a.bus).map_err(|e| e.to_string())?;
+    if a.bus == "auto" {
+        eprintln!("controller: {}", bridge::transport::BusSpec::auto().1);
+    }
+    let mut transport = spec.open().map_err(|e| e.to_string())?;
+    let bus_name = transport.name();
+    let stop = bridge::signals::stop_flag();
+    let opts = RunOptions {
+        period_s: period,
+        cycles,
+        lockstep: a.lockstep,
+        feedback_deadline_fraction: fraction,
+        max_missed_cycles: a.max_missed,
+        boot_timeout: std::time::Duration::from_secs_f64(positive("--boot-timeout", a.boot_timeout)?),
+        ..RunOptions::default()
+    };
+    let setup = controller::rt::setup(if a.priority > 0 { Some(a.priority) } else { None }, a.cpu);
+    for w in &setup.warnings {
+        eprintln!("controller: warning: {w}");
+    }
+    if let Err(e) = bus_run::start_up(transport.as_mut(), &bus, &mapping, rig.rated_force_n, &opts) {
+        bus_run::shut_down(transport.as_mut(), &bus);
+        return Err(format!("start-up: {e}"));
+    }
+    let scaling = PdoScaling::for_rig(&rig);
+    let initial = bus_run::initial_measurement(&cycle);
+    let outcome = bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop);
+    let shutdown_errors = bus_run::shut_down(transport.as_mut(), &bus);
+    let mut summary = controller::report::metrics_json(kind.name(), duration, a.rate, outcome.cycles_run, &cycle.metrics);
+    let lat = &outcome.latencies;
+    controller::report::extend(&mut summary, json!({
+        "bus": bus_name,
+        "lockstep": a.lockstep,
+        "overruns": outcome.overruns,
+        "overrun_cycles": outcome.overrun_cycles,
+        "missed_feedback": outcome.missed_feedback,
+        "late_feedback": outcome.late_feedback,
+        "undecoded_frames": outcome.undecoded.total(),
+        "completed": outcome.stop_reason.is_none(),
+        "stop_reason": outcome.stop_reason,
+        "realtime": setup,
+        "latency_us": {
+            "wakeup": controller::rt::percentiles_us(&lat.wakeup),
+            "period": controller::rt::percentiles_us(&lat.period),
+            "compute": controller::rt::percentiles_us(&lat.compute),
+            "bus_rtt": controller::rt::percentiles_us(&lat.bus_rtt),
+            "cycle": controller::rt::percentiles_us(&lat.cycle),
+        },
+    }));
+    if let Some(dir) = &a.plot {
+        controller::plots::write_run_plots(dir, &[(kind, cycle.trace().to_vec())]).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+    }
+    if let Some(p) = &a.trace {
+        controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+    }
+    if a.json {
+        println!("{summary}");
+    } else {
+        print!("{}", controller::report::table3(std::slice::from_ref(&summary)));
+        println!("latency (µs): {}", summary["latency_us"]);
+        println!("overruns {}, missed feedback {}, bus {}", outcome.overruns, outcome.missed_feedback, bus_name);
+    }
+    for e in shutdown_errors {
+        eprintln!("controller: safe stop: {e}");
+    }
+    match outcome.stop_reason {
+        Some(r) => Err(format!("run ended early in the safe state: {r}")),
+        None => Ok(()),
+    }
 }
 
 fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
@@ -72,10 +230,14 @@ fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Run(a) => run_on_bus(a)?,
         Command::Sim {
-            law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, smooth_corners, plant_step, after, json, plot,
+            law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, smooth_corners, plant_step, after, json, plot, trace,
         } => {
             let kinds = laws_of(&law)?;
+            if trace.is_some() && kinds.len() != 1 {
+                return Err("--trace: give one law, not all".into());
+            }
             let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
             let gains = Gains::load_or_paper(gains.as_deref()).map_err(|e| e.to_string())?;
             let duration = positive("--duration", duration)?;
@@ -91,28 +253,21 @@ fn run(cli: Cli) -> Result<(), String> {
             for kind in kinds {
                 let trajectory = PaperTrajectory::new(smooth_corners);
                 let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, after);
-                if plot.is_some() {
+                if plot.is_some() || trace.is_some() {
                     cycle = cycle.with_trace(cycles as usize);
                 }
                 cycle.check_run(cycles)?;
                 sim::run(&mut cycle, options, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
-                let summary = json!({
-                    "law": kind.name(),
-                    "duration_s": duration,
-                    "rate_hz": rate,
-                    "cycles": cycles,
-                    "after_s": cycle.metrics.after_s,
+                let mut summary = controller::report::metrics_json(kind.name(), duration, rate, cycles, &cycle.metrics);
+                controller::report::extend(&mut summary, json!({
                     "feedback_delay_cycles": feedback_delay_cycles,
                     "quantised": !no_quantise,
                     "smooth_corners_s": smooth_corners,
-                    "max_abs_joint_error_m": cycle.metrics.max_abs_joint_error_m,
-                    "max_abs_sync_error": cycle.metrics.max_abs_sync_error,
-                    "max_abs_pose_error": cycle.metrics.max_abs_pose_error,
-                    "max_abs_force_n": cycle.metrics.max_abs_force_n,
-                    "mean_abs_force_step_n": cycle.metrics.mean_abs_force_step_n,
-                    "fk_failures": cycle.metrics.fk_failures,
-                });
+                }));
                 results.push(summary);
+                if let Some(p) = &trace {
+                    controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+                }
                 if plot.is_some() {
                     traces.push((kind, cycle.trace().to_vec()));
                 }

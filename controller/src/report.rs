@@ -1,6 +1,8 @@
 //! The paper's Table 3 and a side-by-side text table of a run's maxima.
 
-use serde_json::Value;
+use serde_json::{json, Value};
+
+use crate::cycle::TrackingMetrics;
 
 /// Table 3 of the paper: max |error| for t >= 1 s. Rows: X, Y, Z (m), α, β, γ (rad), joints 1–6 (m), ε1–ε6.
 pub const PAPER_TABLE_3: [(&str, [f64; 18]); 3] = [
@@ -57,4 +59,28 @@ pub fn table3(summaries: &[Value]) -> String {
         out.push('\n');
     }
     out
+}
+
+/// The Table 3 metrics of a run, as `controller sim --json` and `controller run --json` print them.
+pub fn metrics_json(law: &str, duration_s: f64, rate_hz: f64, cycles: u64, m: &TrackingMetrics) -> Value {
+    json!({
+        "law": law,
+        "duration_s": duration_s,
+        "rate_hz": rate_hz,
+        "cycles": cycles,
+        "after_s": m.after_s,
+        "max_abs_joint_error_m": m.max_abs_joint_error_m,
+        "max_abs_sync_error": m.max_abs_sync_error,
+        "max_abs_pose_error": m.max_abs_pose_error,
+        "max_abs_force_n": m.max_abs_force_n,
+        "mean_abs_force_step_n": m.mean_abs_force_step_n,
+        "fk_failures": m.fk_failures,
+    })
+}
+
+/// Adds fields to a JSON object.
+pub fn extend(v: &mut Value, extra: Value) {
+    if let (Some(a), Value::Object(b)) = (v.as_object_mut(), extra) {
+        a.extend(b);
+    }
 }

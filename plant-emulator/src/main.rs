@@ -1,4 +1,5 @@
-//! `plant-emulator`: the rig engineer's calculator for the platform model (statics, ik, fk).
+//! `plant-emulator`: six emulated CiA 402 drives and the platform on a bus (`--bus`), and the rig
+//! engineer's calculator for the platform model (statics, ik, fk).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,16 +12,34 @@ use plant_emulator::PlatformDynamics;
 use serde_json::json;
 
 #[derive(Parser)]
-#[command(name = "plant-emulator", version, about = "Emulated 6-SPS Stewart platform: model calculations")]
+#[command(name = "plant-emulator", version, about = "Emulated 6-SPS Stewart platform: six CiA 402 drives on a bus, and model calculations")]
 struct Cli {
     /// Rig file (TOML); the paper's rig when absent.
     #[arg(long, global = true)]
     rig: Option<PathBuf>,
+    /// Run the six drives on this bus: socketcan:<iface>, udp, udp:<group>:<port>, auto.
+    #[arg(long)]
+    bus: Option<String>,
+    /// Simulated time advances exactly one period (0x1006) per SYNC.
+    #[arg(long)]
+    lockstep: bool,
+    /// Initial pose X,Y,Z,α,β,γ (default: the paper trajectory's pose at t = 0).
+    #[arg(long, allow_hyphen_values = true)]
+    initial_pose: Option<String>,
+    /// Node ids of the six drives, comma-separated.
+    #[arg(long, default_value = "1,2,3,4,5,6")]
+    nodes: String,
+    /// Heartbeat producer time (ms).
+    #[arg(long, default_value_t = 100)]
+    heartbeat_ms: u16,
+    /// Keep running after an NMT stop of all drives (default: exit cleanly).
+    #[arg(long)]
+    stay: bool,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
-#[derive(Subcommand)]
+#[derive(Subcommand, Clone)]
 enum Command {
     /// The six leg forces that hold the platform still at a pose (actuator sizing).
     Statics {
@@ -78,9 +97,62 @@ fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematic
     Ok((legs, cond))
 }
 
+/// The paper trajectory's first pose (X 0.1, Y 0.1, Z 2.5, α β γ 0), where the controller's reference starts.
+const PAPER_START_POSE: [f64; 6] = [0.1, 0.1, 2.5, 0.0, 0.0, 0.0];
+
+fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
+    use bridge::canopen::{BusConfig, NodeId, PdoMapping};
+    use plant_emulator::emulator::{Emulator, EmulatorConfig};
+    let nodes = cli
+        .nodes
+        .split(',')
+        .map(|n| n.trim().parse::<u8>().map_err(|_| format!("--nodes: {n:?} is not a node id")).and_then(|n| NodeId::new(n).map_err(|e| format!("--nodes: {e}"))))
+        .collect::<Result<Vec<_>, _>>()?;
+    if nodes.len() != bridge::LEGS {
+        return Err(format!("--nodes: a 6-SPS platform has six drives, got {}", nodes.len()));
+    }
+    let mapping = PdoMapping::default();
+    let bus_config = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
+    let initial_pose = match &cli.initial_pose {
+        Some(p) => parse_six(p, "--initial-pose")?,
+        None => nalgebra::Vector6::from(PAPER_START_POSE),
+    };
+    reachable_legs(&rig, &initial_pose).map_err(|e| format!("--initial-pose: {e}"))?;
+    let spec = bridge::transport::BusSpec::parse(bus).map_err(|e| e.to_string())?;
+    if bus == "auto" {
+        eprintln!("plant-emulator: {}", bridge::transport::BusSpec::auto().1);
+    }
+    let mut transport = spec.open().map_err(|e| e.to_string())?;
+    let stop = bridge::signals::stop_flag();
+    let cfg = EmulatorConfig {
+        rig,
+        bus: bus_config,
+        mapping,
+        lockstep: cli.lockstep,
+        initial_pose,
+        heartbeat_ms: cli.heartbeat_ms,
+        integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
+        exit_on_nmt_stop: !cli.stay,
+    };
+    eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
+    let mut emulator = Emulator::new(cfg);
+    let report = emulator.run(transport.as_mut(), &stop)?;
+    eprintln!(
+        "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated",
+        report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s
+    );
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     let rig = Rig::load_or_paper(cli.rig.as_deref()).map_err(|e| e.to_string())?;
-    match cli.command {
+    let Some(command) = cli.command.clone() else {
+        return match cli.bus.clone() {
+            Some(bus) => run_emulator(&cli, rig, &bus),
+            None => Err("nothing to do: give --bus SPEC to run the drives, or a command (statics, ik, fk; see --help)".into()),
+        };
+    };
+    match command {
         Command::Statics { pose, json } => {
             let pose = parse_six(&pose, "--pose")?;
             let (_, cond) = reachable_legs(&rig, &pose)?;

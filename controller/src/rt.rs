@@ -1,0 +1,133 @@
+//! Real-time set-up and timing: SCHED_FIFO, mlockall, CPU pinning, prefaulting, absolute sleeps
+//! on CLOCK_MONOTONIC, and the latency histograms.
+
+use hdrhistogram::Histogram;
+
+/// What the real-time set-up achieved (each step warns and goes on where not permitted).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RtSetup {
+    pub fifo_priority: Option<i32>,
+    pub memory_locked: bool,
+    pub cpu: Option<usize>,
+    pub warnings: Vec<String>,
+}
+
+pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
+    let mut r = RtSetup::default();
+    if let Some(p) = priority {
+        let param = libc::sched_param { sched_priority: p };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            r.fifo_priority = Some(p);
+        } else {
+            r.warnings.push(format!("SCHED_FIFO priority {p} not permitted ({}); running with normal scheduling", std::io::Error::last_os_error()));
+        }
+    }
+    // SAFETY: plain syscall.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+        r.memory_locked = true;
+    } else {
+        r.warnings.push(format!("mlockall failed ({}); page faults may delay cycles", std::io::Error::last_os_error()));
+    }
+    if let Some(c) = cpu {
+        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it for c < CPU_SETSIZE.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if c < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(c, &mut set);
+            }
+            if c < libc::CPU_SETSIZE as usize && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+                r.cpu = Some(c);
+            } else {
+                r.warnings.push(format!("--cpu {c}: pinning failed ({})", std::io::Error::last_os_error()));
+            }
+        }
+    }
+    prefault_stack();
+    r
+}
+
+/// Touches stack pages the loop may use, so the first cycles do not fault them in.
+#[inline(never)]
+fn prefault_stack() {
+    let mut buf = [0u8; 256 * 1024];
+    for i in (0..buf.len()).step_by(4096) {
+        buf[i] = 1;
+    }
+    std::hint::black_box(&buf);
+}
+
+/// CLOCK_MONOTONIC in nanoseconds.
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: valid pointer to a timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute CLOCK_MONOTONIC time `t_ns` (clock_nanosleep, TIMER_ABSTIME).
+pub fn sleep_until_ns(t_ns: u64) {
+    let ts = libc::timespec { tv_sec: (t_ns / 1_000_000_000) as libc::time_t, tv_nsec: (t_ns % 1_000_000_000) as libc::c_long };
+    loop {
+        // SAFETY: valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
+        let r = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        if r != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// The four latency histograms of a run (1 ns to 10 s, 3 significant digits), fixed size: recording
+/// never allocates.
+pub struct Latencies {
+    /// Wake-up latency: actual wake − scheduled t_k.
+    pub wakeup: Histogram<u64>,
+    /// Period: wake_k − wake_k−1.
+    pub period: Histogram<u64>,
+    /// Compute: the law's part of the cycle.
+    pub compute: Histogram<u64>,
+    /// Bus round trip: SYNC sent → sixth TPDO1 in.
+    pub bus_rtt: Histogram<u64>,
+    /// Cycle: wake → last RPDO1 out.
+    pub cycle: Histogram<u64>,
+}
+
+pub fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
+}
+
+impl Latencies {
+    pub fn new() -> Latencies {
+        Latencies { wakeup: histogram(), period: histogram(), compute: histogram(), bus_rtt: histogram(), cycle: histogram() }
+    }
+
+    pub fn all(&self) -> [(&'static str, &Histogram<u64>); 5] {
+        [("wakeup", &self.wakeup), ("period", &self.period), ("compute", &self.compute), ("bus_rtt", &self.bus_rtt), ("cycle", &self.cycle)]
+    }
+}
+
+impl Default for Latencies {
+    fn default() -> Latencies {
+        Latencies::new()
+    }
+}
+
+/// Records a value (ns), saturating into the histogram's range.
+pub fn record(h: &mut Histogram<u64>, ns: u64) {
+    let _ = h.record(ns.clamp(1, 10_000_000_000));
+}
+
+/// p50, p99, p99.9 and max in µs.
+pub fn percentiles_us(h: &Histogram<u64>) -> serde_json::Value {
+    let us = |v: u64| (v as f64 / 1000.0 * 10.0).round() / 10.0;
+    if h.is_empty() {
+        return serde_json::json!({ "count": 0 });
+    }
+    serde_json::json!({
+        "count": h.len(),
+        "p50": us(h.value_at_quantile(0.50)),
+        "p99": us(h.value_at_quantile(0.99)),
+        "p999": us(h.value_at_quantile(0.999)),
+        "max": us(h.max()),
+    })
+}

@@ -1,0 +1,349 @@
+//! Six emulated CiA 402 drives on a bus, with the platform behind them.
+//!
+//! Each drive: NMT (boot-up, pre-operational, operational, stopped, resets), heartbeat producer,
+//! SDO server over its object dictionary, the CiA 402 state machine in cyclic synchronous torque
+//! mode, EMCY on faults, a holding brake engaged whenever it is not in Operation enabled.
+//! On SYNC every operational drive latches its position and velocity and sends TPDO1; its
+//! statusword goes out in TPDO2 whenever it changes.
+//!
+//! Time: in real time the plant follows CLOCK_MONOTONIC and a force acts from the instant its
+//! RPDO arrives (the plant is integrated piecewise between arrivals). In lockstep the plant
+//! advances exactly one communication cycle period (0x1006) per SYNC, with the forces received
+//! during the previous cycle acting over it, whatever the wall clock does.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use bridge::canopen::{object, BusConfig, DecodeCounters, Message, NmtCommand, NmtState, NodeId, PdoMapping};
+use bridge::cia402::{self, State};
+use bridge::sdo::ObjectDictionary;
+use bridge::transport::Transport;
+use bridge::Rig;
+use nalgebra::Vector6;
+
+use crate::dynamics::PlantState;
+use crate::plant::Plant;
+
+/// EMCY error codes (CiA 301 / CiA 402).
+pub mod emcy_code {
+    /// Reference limit: a leg left its stroke limits.
+    pub const STROKE_LIMIT: u16 = 0x8612;
+}
+
+#[derive(Debug, Clone)]
+pub struct EmulatorConfig {
+    pub rig: Rig,
+    pub bus: BusConfig,
+    pub mapping: PdoMapping,
+    pub lockstep: bool,
+    pub initial_pose: Vector6<f64>,
+    pub heartbeat_ms: u16,
+    pub integrator_step_s: f64,
+    /// Stop when every drive has been started and then stopped by NMT.
+    pub exit_on_nmt_stop: bool,
+}
+
+/// What an emulator run did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EmulatorReport {
+    pub syncs: u64,
+    pub commands: u64,
+    pub sdo_requests: u64,
+    pub undecoded: DecodeCounters,
+    pub faults: u64,
+    pub simulated_s: f64,
+}
+
+struct Drive {
+    node: NodeId,
+    nmt: NmtState,
+    state: State,
+    od: ObjectDictionary,
+    controlword: u16,
+    command_n: f64,
+    sent_statusword: Option<u16>,
+    started: bool,
+}
+
+impl Drive {
+    fn new(node: NodeId, cfg: &EmulatorConfig) -> Drive {
+        let rig = &cfg.rig;
+        let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
+        let od = ObjectDictionary::for_drive(node, &cfg.mapping, rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
+        let mut d = Drive { node, nmt: NmtState::PreOperational, state: State::NotReadyToSwitchOn.power_up(), od, controlword: 0, command_n: 0.0, sent_statusword: None, started: false };
+        d.sync_objects();
+        d
+    }
+
+    fn statusword(&self) -> u16 {
+        self.state.statusword_bits() | cia402::status_bit::REMOTE | if self.state.applies_force() { cia402::status_bit::VOLTAGE_ENABLED } else { 0 }
+    }
+
+    /// Mirrors the drive's state into its dictionary.
+    fn sync_objects(&mut self) {
+        let sw = self.statusword();
+        self.od.set(object::STATUSWORD, 0, sw as u32);
+        let mode = self.od.get(object::MODES_OF_OPERATION, 0).unwrap_or(0);
+        self.od.set(object::MODES_OF_OPERATION_DISPLAY, 0, mode);
+    }
+
+    fn cyclic_torque_mode(&self) -> bool {
+        self.od.get(object::MODES_OF_OPERATION, 0) == Some(bridge::canopen::MODE_CYCLIC_SYNC_TORQUE as u32)
+    }
+
+    fn apply_controlword(&mut self, cw: u16) {
+        let mut next = self.state.on_controlword(cw, self.controlword);
+        // Operation needs the cyclic synchronous torque mode.
+        if next == State::OperationEnabled && !self.cyclic_torque_mode() {
+            next = self.state;
+        }
+        self.state = next;
+        self.controlword = cw;
+        self.od.set(object::CONTROLWORD, 0, cw as u32);
+        self.sync_objects();
+    }
+}
+
+pub struct Emulator {
+    cfg: EmulatorConfig,
+    drives: Vec<Drive>,
+    pub plant: Plant,
+    period_s: f64,
+    /// Simulated time of the plant (s).
+    plant_time: f64,
+    origin: Instant,
+    syncs: u64,
+    pub report: EmulatorReport,
+    next_heartbeat: Instant,
+}
+
+impl Emulator {
+    pub fn new(cfg: EmulatorConfig) -> Emulator {
+        let mut plant = Plant::new(&cfg.rig, PlantState::at_rest(cfg.initial_pose), cfg.integrator_step_s, true);
+        for leg in 0..cfg.bus.nodes.len().min(6) {
+            // Brakes hold the legs until a drive enables operation.
+            let _ = plant.set_brake(leg, true);
+        }
+        let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg)).collect();
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now() }
+    }
+
+    fn send(&self, t: &mut dyn Transport, m: Message) -> Result<(), String> {
+        t.send(&self.cfg.bus.encode(&m)).map_err(|e| e.to_string())
+    }
+
+    fn boot(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), String> {
+        self.drives[leg] = Drive::new(self.drives[leg].node, &self.cfg);
+        let _ = self.plant.set_brake(leg, true);
+        self.send(t, Message::Heartbeat { node: self.drives[leg].node, state: NmtState::BootUp })
+    }
+
+    /// Forces the legs carry now: commands of drives in Operation enabled; braked legs zero.
+    fn applied_forces(&self) -> Vector6<f64> {
+        let mut f = Vector6::zeros();
+        for (i, d) in self.drives.iter().enumerate().take(6) {
+            if d.state.applies_force() {
+                f[i] = self.plant.applied_force(d.command_n);
+            }
+        }
+        f
+    }
+
+    /// Advances the plant by `dt` with the forces the legs carry now.
+    fn advance_plant_by(&mut self, dt: f64) -> Result<(), String> {
+        if dt > 0.0 {
+            let f = self.applied_forces();
+            self.plant.advance(&f, dt).map_err(|e| format!("plant: {e}"))?;
+            self.plant_time += dt;
+        }
+        Ok(())
+    }
+
+    /// Real time: bring the plant to the present.
+    fn catch_up(&mut self) -> Result<(), String> {
+        if !self.cfg.lockstep {
+            let now = self.origin.elapsed().as_secs_f64();
+            self.advance_plant_by(now - self.plant_time)?;
+        }
+        Ok(())
+    }
+
+    fn send_status_changes(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+        for i in 0..self.drives.len() {
+            let d = &self.drives[i];
+            let sw = d.statusword();
+            if d.nmt == NmtState::Operational && d.sent_statusword != Some(sw) {
+                let node = d.node;
+                self.send(t, Message::Status { node, statusword: sw })?;
+                self.drives[i].sent_statusword = Some(sw);
+            }
+        }
+        Ok(())
+    }
+
+    /// Stroke limits: a leg outside them faults its drive (brake, EMCY).
+    fn check_limits(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+        let q = self.plant.legs().map_err(|e| format!("plant: {e}"))?.q;
+        let (lo, hi) = (self.cfg.rig.stroke_min_m, self.cfg.rig.stroke_max_m);
+        for i in 0..self.drives.len().min(6) {
+            let out = q[i] < lo || q[i] > hi;
+            if out && !matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
+                self.fault(t, i, emcy_code::STROKE_LIMIT)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16) -> Result<(), String> {
+        // Fault reaction: brake now, then Fault.
+        self.drives[leg].state = self.drives[leg].state.fault();
+        let _ = self.plant.set_brake(leg, true);
+        self.drives[leg].state = State::Fault;
+        self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
+        self.drives[leg].sync_objects();
+        self.report.faults += 1;
+        let node = self.drives[leg].node;
+        self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
+    }
+
+    fn on_sync(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+        if self.cfg.lockstep {
+            // Exactly one period (not a difference of times, which rounds differently).
+            if self.syncs > 0 {
+                self.advance_plant_by(self.period_s)?;
+            }
+        } else {
+            self.catch_up()?;
+        }
+        self.syncs += 1;
+        self.report.syncs += 1;
+        self.check_limits(t)?;
+        let m = self.plant.measure().map_err(|e| format!("plant: {e}"))?;
+        let s = self.plant.scaling;
+        for i in 0..self.drives.len().min(6) {
+            if self.drives[i].nmt == NmtState::Operational {
+                let node = self.drives[i].node;
+                self.send(t, Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) })?;
+            }
+        }
+        self.send_status_changes(t)
+    }
+
+    fn on_command(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16) -> Result<(), String> {
+        if self.drives[leg].nmt != NmtState::Operational {
+            return Ok(());
+        }
+        self.report.commands += 1;
+        self.catch_up()?;
+        let d = &mut self.drives[leg];
+        d.apply_controlword(cw);
+        d.command_n = self.plant.scaling.decode_force(torque);
+        d.od.set(object::TARGET_TORQUE, 0, torque as u16 as u32);
+        let enabled = d.state.applies_force();
+        self.plant.set_brake(leg, !enabled).map_err(|e| format!("plant: {e}"))?;
+        self.send_status_changes(t)
+    }
+
+    fn on_nmt(&mut self, t: &mut dyn Transport, command: NmtCommand, node: Option<NodeId>) -> Result<(), String> {
+        for i in 0..self.drives.len() {
+            if node.is_some_and(|n| n != self.drives[i].node) {
+                continue;
+            }
+            match command {
+                NmtCommand::Start => {
+                    self.drives[i].nmt = NmtState::Operational;
+                    self.drives[i].started = true;
+                    self.drives[i].sent_statusword = None;
+                }
+                NmtCommand::Stop => {
+                    self.drives[i].nmt = NmtState::Stopped;
+                    // A stopped node takes no commands: its drive disables and brakes.
+                    self.drives[i].state = State::SwitchOnDisabled;
+                    self.drives[i].sync_objects();
+                    if i < 6 {
+                        let _ = self.plant.set_brake(i, true);
+                    }
+                }
+                NmtCommand::EnterPreOperational => self.drives[i].nmt = NmtState::PreOperational,
+                NmtCommand::ResetNode | NmtCommand::ResetCommunication => self.boot(t, i)?,
+            }
+        }
+        self.send_status_changes(t)
+    }
+
+    fn on_sdo(&mut self, t: &mut dyn Transport, leg: usize, payload: [u8; 8]) -> Result<(), String> {
+        if self.drives[leg].nmt == NmtState::Stopped {
+            return Ok(());
+        }
+        self.report.sdo_requests += 1;
+        let d = &mut self.drives[leg];
+        let before = d.od.get(object::CONTROLWORD, 0);
+        let response = d.od.serve(&payload);
+        // Side effects of writes.
+        if let Some(cw) = d.od.get(object::CONTROLWORD, 0).filter(|cw| Some(*cw) != before) {
+            d.apply_controlword(cw as u16);
+        }
+        d.sync_objects();
+        if let Some(us) = d.od.get(object::COMMUNICATION_CYCLE_PERIOD, 0) {
+            self.period_s = us as f64 * 1e-6;
+        }
+        let node = d.node;
+        self.send(t, Message::SdoResponse { node, payload: response })
+    }
+
+    fn send_heartbeats(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+        for d in &self.drives {
+            if d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0).unwrap_or(0) > 0 {
+                self.send(t, Message::Heartbeat { node: d.node, state: d.nmt })?;
+            }
+        }
+        let ms = self.drives.first().and_then(|d| d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0)).unwrap_or(100).max(10);
+        self.next_heartbeat = Instant::now() + Duration::from_millis(ms as u64);
+        Ok(())
+    }
+
+    /// Runs until `stop` is set or (with `exit_on_nmt_stop`) every started drive is stopped.
+    pub fn run(&mut self, t: &mut dyn Transport, stop: &AtomicBool) -> Result<EmulatorReport, String> {
+        for leg in 0..self.drives.len() {
+            self.boot(t, leg)?;
+        }
+        self.origin = Instant::now();
+        self.send_heartbeats(t)?;
+        while !stop.load(Ordering::Relaxed) {
+            let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(Duration::from_millis(20));
+            if let Some(rx) = t.recv(wait).map_err(|e| e.to_string())? {
+                match self.cfg.bus.decode(&rx.frame) {
+                    Ok(Message::Sync { .. }) => self.on_sync(t)?,
+                    Ok(Message::Command { node, controlword, target_torque }) => {
+                        if let Some(leg) = self.cfg.bus.leg_of(node) {
+                            self.on_command(t, leg, controlword, target_torque)?;
+                        }
+                    }
+                    Ok(Message::SdoRequest { node, payload }) => {
+                        if let Some(leg) = self.cfg.bus.leg_of(node) {
+                            self.on_sdo(t, leg, payload)?;
+                        }
+                    }
+                    Ok(Message::Nmt { command, node }) => {
+                        self.on_nmt(t, command, node)?;
+                        if self.cfg.exit_on_nmt_stop && self.drives.iter().all(|d| d.started && d.nmt == NmtState::Stopped) {
+                            break;
+                        }
+                    }
+                    // Our own kind of traffic from other drives, or the controller's heartbeat.
+                    Ok(_) => {}
+                    Err(e) => self.report.undecoded.count(&e),
+                }
+            }
+            if Instant::now() >= self.next_heartbeat {
+                self.send_heartbeats(t)?;
+            }
+        }
+        self.report.simulated_s = self.plant_time;
+        Ok(self.report.clone())
+    }
+
+    pub fn state_of(&self, leg: usize) -> State {
+        self.drives[leg].state
+    }
+}
