@@ -7,7 +7,6 @@ pub mod gains;
 pub mod laws;
 pub mod plots;
 pub mod report;
-pub mod rt;
 pub mod run;
 pub mod sim;
 pub mod trajectory;

@@ -164,7 +164,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         boot_timeout: std::time::Duration::from_secs_f64(positive("--boot-timeout", a.boot_timeout)?),
         ..RunOptions::default()
     };
-    let setup = controller::rt::setup(if a.priority > 0 { Some(a.priority) } else { None }, a.cpu);
+    let setup = bridge::timing::setup(if a.priority > 0 { Some(a.priority) } else { None }, a.cpu);
     for w in &setup.warnings {
         eprintln!("controller: warning: {w}");
     }
@@ -190,11 +190,11 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "stop_reason": outcome.stop_reason,
         "realtime": setup,
         "latency_us": {
-            "wakeup": controller::rt::percentiles_us(&lat.wakeup),
-            "period": controller::rt::percentiles_us(&lat.period),
-            "compute": controller::rt::percentiles_us(&lat.compute),
-            "bus_rtt": controller::rt::percentiles_us(&lat.bus_rtt),
-            "cycle": controller::rt::percentiles_us(&lat.cycle),
+            "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
+            "period": bridge::timing::percentiles_us(&lat.period),
+            "compute": bridge::timing::percentiles_us(&lat.compute),
+            "bus_rtt": bridge::timing::percentiles_us(&lat.bus_rtt),
+            "cycle": bridge::timing::percentiles_us(&lat.cycle),
         },
     }));
     if let Some(dir) = &a.plot {

@@ -19,7 +19,7 @@ use nalgebra::Vector6;
 
 use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
-use crate::rt::{self, Latencies};
+use bridge::timing::{self as rt, Latencies};
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -224,7 +224,10 @@ pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycl
             break;
         }
         let sync_sent = rt::now_ns();
-        let deadline = if opts.lockstep { sync_sent + opts.lockstep_feedback_timeout.as_nanos() as u64 } else { target + (opts.feedback_deadline_fraction * period_ns as f64) as u64 };
+        // The deadline sits inside the period; a cycle that woke late (the OS held it) still gets
+        // half the window, so one late wake-up costs one late cycle, not a run of missed ones.
+        let window = (opts.feedback_deadline_fraction * period_ns as f64) as u64;
+        let deadline = if opts.lockstep { sync_sent + opts.lockstep_feedback_timeout.as_nanos() as u64 } else { (target + window).max(sync_sent + window / 2) };
         io.have = [false; LEGS];
         let mut count = 0;
         let mut last_in = sync_sent;

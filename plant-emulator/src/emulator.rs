@@ -52,6 +52,10 @@ pub struct EmulatorReport {
     pub undecoded: DecodeCounters,
     pub faults: u64,
     pub simulated_s: f64,
+    /// Longest time from a SYNC's arrival to the last TPDO1 sent (µs).
+    pub max_sync_handling_us: f64,
+    /// Longest time spent handling one RPDO1 (µs).
+    pub max_command_handling_us: f64,
 }
 
 struct Drive {
@@ -313,10 +317,16 @@ impl Emulator {
             let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(Duration::from_millis(20));
             if let Some(rx) = t.recv(wait).map_err(|e| e.to_string())? {
                 match self.cfg.bus.decode(&rx.frame) {
-                    Ok(Message::Sync { .. }) => self.on_sync(t)?,
+                    Ok(Message::Sync { .. }) => {
+                        let start = Instant::now();
+                        self.on_sync(t)?;
+                        self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
+                    }
                     Ok(Message::Command { node, controlword, target_torque }) => {
                         if let Some(leg) = self.cfg.bus.leg_of(node) {
+                            let start = Instant::now();
                             self.on_command(t, leg, controlword, target_torque)?;
+                            self.report.max_command_handling_us = self.report.max_command_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
                         }
                     }
                     Ok(Message::SdoRequest { node, payload }) => {

@@ -32,6 +32,12 @@ struct Cli {
     /// Heartbeat producer time (ms).
     #[arg(long, default_value_t = 100)]
     heartbeat_ms: u16,
+    /// SCHED_FIFO priority of the emulator (0: normal scheduling); below the controller's 80.
+    #[arg(long, default_value_t = 70)]
+    priority: i32,
+    /// Pin the emulator to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
     /// Keep running after an NMT stop of all drives (default: exit cleanly).
     #[arg(long)]
     stay: bool,
@@ -124,6 +130,10 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
     }
     let mut transport = spec.open().map_err(|e| e.to_string())?;
     let stop = bridge::signals::stop_flag();
+    let setup = bridge::timing::setup(if cli.priority > 0 { Some(cli.priority) } else { None }, cli.cpu);
+    for w in &setup.warnings {
+        eprintln!("plant-emulator: warning: {w}");
+    }
     let cfg = EmulatorConfig {
         rig,
         bus: bus_config,
@@ -138,8 +148,8 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
     let mut emulator = Emulator::new(cfg);
     let report = emulator.run(transport.as_mut(), &stop)?;
     eprintln!(
-        "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated",
-        report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s
+        "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated; longest SYNC handling {:.0} µs, RPDO handling {:.0} µs",
+        report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s, report.max_sync_handling_us, report.max_command_handling_us
     );
     Ok(())
 }

@@ -1,4 +1,4 @@
-//! Real-time set-up and timing: SCHED_FIFO, mlockall, CPU pinning, prefaulting, absolute sleeps
+//! Real-time set-up and timing, for both processes: SCHED_FIFO, mlockall, CPU pinning, prefaulting, absolute sleeps
 //! on CLOCK_MONOTONIC, and the latency histograms.
 
 use hdrhistogram::Histogram;
