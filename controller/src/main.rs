@@ -174,7 +174,8 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     }
     let scaling = PdoScaling::for_rig(&rig);
     let initial = bus_run::initial_measurement(&cycle);
-    let outcome = bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop);
+    let mut outcome = bus_run::RunOutcome::new();
+    bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome);
     let shutdown_errors = bus_run::shut_down(transport.as_mut(), &bus);
     let mut summary = controller::report::metrics_json(kind.name(), duration, a.rate, outcome.cycles_run, &cycle.metrics);
     let lat = &outcome.latencies;

@@ -184,18 +184,32 @@ struct CycleIo {
     states: [State; LEGS],
 }
 
-/// The cyclic phase. Returns when all cycles ran, on a fault, or when `stop` is set.
-pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycle: &mut ControlCycle, initial: Measurement, opts: &RunOptions, stop: &AtomicBool) -> RunOutcome {
-    let mut out = RunOutcome {
-        cycles_run: 0,
-        overruns: 0,
-        overrun_cycles: Vec::with_capacity(MAX_LISTED_OVERRUNS),
-        missed_feedback: 0,
-        late_feedback: 0,
-        undecoded: DecodeCounters::default(),
-        latencies: Latencies::new(),
-        stop_reason: None,
-    };
+impl RunOutcome {
+    /// Everything the cyclic phase records into, allocated up front.
+    pub fn new() -> RunOutcome {
+        RunOutcome {
+            cycles_run: 0,
+            overruns: 0,
+            overrun_cycles: Vec::with_capacity(MAX_LISTED_OVERRUNS),
+            missed_feedback: 0,
+            late_feedback: 0,
+            undecoded: DecodeCounters::default(),
+            latencies: Latencies::new(),
+            stop_reason: None,
+        }
+    }
+}
+
+impl Default for RunOutcome {
+    fn default() -> RunOutcome {
+        RunOutcome::new()
+    }
+}
+
+/// The cyclic phase. Returns when all cycles ran, on a fault, or when `stop` is set. `out` is
+/// allocated by the caller: the phase itself allocates nothing (until it writes a stop reason).
+#[allow(clippy::too_many_arguments)]
+pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycle: &mut ControlCycle, initial: Measurement, opts: &RunOptions, stop: &AtomicBool, out: &mut RunOutcome) {
     let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS] };
     let period_ns = (opts.period_s * 1e9).round() as u64;
     let t0 = rt::now_ns() + period_ns;
@@ -215,7 +229,7 @@ pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycl
         previous_wake = wake;
 
         // Anything still queued belongs to earlier cycles: statuses count, feedback is late.
-        if let Err(reason) = drain(t, bus, &mut io, &mut out) {
+        if let Err(reason) = drain(t, bus, &mut io, out) {
             out.stop_reason = Some(reason);
             break;
         }
@@ -257,7 +271,7 @@ pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycl
                     }
                 }
                 other => {
-                    if let Err(reason) = handle_async(bus, other, &mut io, &mut out) {
+                    if let Err(reason) = handle_async(bus, other, &mut io, out) {
                         out.stop_reason = Some(reason);
                         break;
                     }
@@ -321,7 +335,6 @@ pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycl
         }
         out.cycles_run = k + 1;
     }
-    out
 }
 
 /// Reads whatever is queued without waiting.

@@ -1,0 +1,85 @@
+//! The HIL loop over a real bus transport: lockstep reproduces `controller sim` exactly,
+//! start-up names a silent drive, a stop ends in the safe state.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use bridge::transport::BusSpec;
+use bridge::Rig;
+use controller::cycle::ControlCycle;
+use controller::gains::Gains;
+use controller::laws::{Law, LawKind};
+use controller::sim::{self, SimOptions};
+use controller::trajectory::PaperTrajectory;
+use hil_tests::*;
+
+fn sim_trace(kind: LawKind, cycles: u64) -> ControlCycle {
+    let mut c = ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
+    sim::run(&mut c, SimOptions::default(), cycles).unwrap();
+    c
+}
+
+fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
+    let (emulator, _) = spawn_emulator(bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
+    let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
+    let never = AtomicBool::new(false);
+    let (over_bus, outcome) = run_controller(t.as_mut(), kind, cycles, true, &never).unwrap();
+    assert_eq!(outcome.stop_reason, None);
+    assert_eq!((outcome.cycles_run, outcome.missed_feedback), (cycles, 0));
+    let report = emulator.join().unwrap().unwrap();
+    assert_eq!(report.syncs, cycles, "one SYNC per cycle");
+    let offline = sim_trace(kind, cycles);
+    assert_eq!(over_bus.trace().len(), offline.trace().len());
+    for (a, b) in over_bus.trace().iter().zip(offline.trace()) {
+        // Bit for bit: the same quantisation, the same plant steps, the same law.
+        assert_eq!(a, b, "cycle {}", a.cycle);
+    }
+    assert_eq!(over_bus.metrics, offline.metrics);
+}
+
+#[test]
+fn lockstep_run_over_udp_reproduces_controller_sim_exactly() {
+    lockstep_equals_sim(&private_udp_bus(1), LawKind::Ftsm, 1500);
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
+fn lockstep_run_over_vcan_reproduces_controller_sim_exactly() {
+    lockstep_equals_sim("socketcan:vcan0", LawKind::Ftsm, 1500);
+}
+
+#[test]
+fn a_drive_that_never_answers_is_named_within_the_boot_timeout() {
+    let bus = private_udp_bus(2);
+    // Only five drives on the bus: node 4 is missing.
+    let (emulator, stop) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 5, 6], true));
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let cfg = bridge::canopen::BusConfig::default_six();
+    let start = Instant::now();
+    let e = controller::run::wait_for_nodes(t.as_mut(), &cfg, Duration::from_millis(500)).unwrap_err();
+    let took = start.elapsed();
+    assert!(e.contains("node(s) 4 ") || e.ends_with("node(s) 4 within 0.5 s"), "{e}");
+    assert!(took >= Duration::from_millis(500) && took < Duration::from_secs(2), "{took:?}");
+    stop.store(true, Ordering::Relaxed);
+    emulator.join().unwrap().unwrap();
+}
+
+#[test]
+fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
+    let bus = private_udp_bus(3);
+    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], false));
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let stopper = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(1500));
+        flag.store(true, Ordering::Relaxed);
+    });
+    let (_, outcome) = run_controller(t.as_mut(), LawKind::Ftsm, 60_000, false, &stop).unwrap();
+    stopper.join().unwrap();
+    assert_eq!(outcome.stop_reason.as_deref(), Some("stopped by a signal"));
+    assert!(outcome.cycles_run > 100 && outcome.cycles_run < 60_000);
+    // The safe stop ends with NMT stop, on which the emulator exits by itself.
+    let report = emulator.join().unwrap().unwrap();
+    assert!(report.syncs >= outcome.cycles_run);
+}
