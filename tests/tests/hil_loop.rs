@@ -67,7 +67,7 @@ fn a_drive_that_never_answers_is_named_within_the_boot_timeout() {
 #[test]
 fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
     let bus = private_udp_bus(3);
-    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], false));
+    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -75,7 +75,7 @@ fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
         std::thread::sleep(Duration::from_millis(1500));
         flag.store(true, Ordering::Relaxed);
     });
-    let (_, outcome) = run_controller(t.as_mut(), LawKind::Ftsm, 60_000, false, &stop).unwrap();
+    let (_, outcome) = run_controller(t.as_mut(), LawKind::Ftsm, 60_000, true, &stop).unwrap();
     stopper.join().unwrap();
     assert_eq!(outcome.stop_reason.as_deref(), Some("stopped by a signal"));
     assert!(outcome.cycles_run > 100 && outcome.cycles_run < 60_000);

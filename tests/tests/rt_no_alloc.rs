@@ -49,11 +49,13 @@ fn the_real_time_cyclic_phase_allocates_nothing() {
     assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 1);
 
     let bus = private_udp_bus(11);
-    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], false));
+    // Lockstep: the same cyclic code (only the feedback deadline differs), but a run that cannot
+    // be cut short by this noisy machine's scheduling, so the count covers every cycle.
+    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let never = AtomicBool::new(false);
     for kind in [LawKind::Ftsm] {
-        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, false, &never, |cyclic| {
+        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, true, &never, |cyclic| {
             COUNTING.with(|c| c.set(true));
             cyclic();
             COUNTING.with(|c| c.set(false));
