@@ -1,21 +1,46 @@
 #!/usr/bin/env bash
-# The product's main job (README, first command): build, run the paper's scenario, print the
-# Table 3 analogue next to the paper's, and say where the plots went.
-#   scripts/demo.sh [--law ftsm|asstc|pid|all] [--out DIR]
+# The product's main job (README, first command): build, pick the bus, start the six emulated
+# drives, run the 1 kHz controller on the paper's scenario over the bus, print the Table 3
+# analogue next to the paper's and the latency percentiles, and say where plots and reports went.
+#   scripts/demo.sh [--law ftsm|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--out DIR]
+# Works without root (real-time scheduling is then refused with a warning and the run goes on).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-law=all
+law=ftsm
+bus=auto
+lockstep=()
 out=out/demo
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
+    --bus) bus=$2; shift 2 ;;
+    --lockstep) lockstep=(--lockstep); shift ;;
     --out) out=$2; shift 2 ;;
-    *) echo "demo.sh: unknown argument $1 (use --law LAW, --out DIR)" >&2; exit 2 ;;
+    *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --out DIR)" >&2; exit 2 ;;
   esac
 done
+case "$law" in all) laws=(ftsm asstc pid) ;; ftsm|asstc|pid) laws=("$law") ;; *) echo "demo.sh: --law must be ftsm, asstc, pid or all" >&2; exit 2 ;; esac
+
+echo "== building"
 cargo build --release --locked -q -p controller -p plant-emulator
 mkdir -p "$out"
-echo "== paper scenario, offline closed loop at 1 kHz (controller sim --law $law)"
-./target/release/controller sim --law "$law" --plot "$out/sim"
-./target/release/controller sim --law "$law" --json > "$out/sim-summary.json"
-echo "summary: $out/sim-summary.json"
+emulator_pid=
+cleanup() { [ -n "$emulator_pid" ] && kill -INT "$emulator_pid" 2>/dev/null && wait "$emulator_pid" 2>/dev/null; true; }
+trap cleanup EXIT INT TERM
+
+summaries=()
+for l in "${laws[@]}"; do
+  echo "== $l: plant-emulator and controller on --bus $bus ${lockstep[*]:-}"
+  ./target/release/plant-emulator --bus "$bus" "${lockstep[@]}" 2> "$out/emulator-$l.log" &
+  emulator_pid=$!
+  sleep 0.3
+  ./target/release/controller run --bus "$bus" --law "$l" "${lockstep[@]}" --json \
+      --plot "$out/$l" --trace "$out/$l/trace.csv" > "$out/$l.json" 2> "$out/controller-$l.log" || {
+    echo "controller run ($l) failed:"; cat "$out/controller-$l.log"; exit 1; }
+  wait "$emulator_pid" 2>/dev/null || true
+  emulator_pid=
+  grep -h -E "auto:|warning" "$out/controller-$l.log" | sort -u || true
+  summaries+=("$out/$l.json")
+done
+./target/release/controller report "${summaries[@]}"
+echo "plots: $out/<law>/*.svg|png, per-cycle traces: $out/<law>/trace.csv, summaries: $out/<law>.json"

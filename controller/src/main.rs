@@ -23,6 +23,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Print the Table 3 analogue and latency percentiles of `run --json` or `sim --json` summaries.
+    Report {
+        /// Summary files (JSON).
+        files: Vec<PathBuf>,
+    },
     /// The 1 kHz loop on a bus against six CiA 402 drives (emulated or real).
     Run(RunArgs),
     /// Offline closed loop at 1 kHz against the simulated plant (the paper's section 4).
@@ -208,8 +213,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         println!("{summary}");
     } else {
         print!("{}", controller::report::table3(std::slice::from_ref(&summary)));
-        println!("latency (µs): {}", summary["latency_us"]);
-        println!("overruns {}, missed feedback {}, bus {}", outcome.overruns, outcome.missed_feedback, bus_name);
+        print!("{}", controller::report::latency_table(std::slice::from_ref(&summary)));
     }
     for e in shutdown_errors {
         eprintln!("controller: safe stop: {e}");
@@ -231,6 +235,15 @@ fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Report { files } => {
+            let mut summaries = Vec::new();
+            for f in &files {
+                let text = std::fs::read_to_string(f).map_err(|e| format!("{}: {e}", f.display()))?;
+                summaries.push(serde_json::from_str::<serde_json::Value>(&text).map_err(|e| format!("{}: not a summary: {e}", f.display()))?);
+            }
+            print!("{}", controller::report::table3(&summaries));
+            print!("{}", controller::report::latency_table(&summaries));
+        }
         Command::Run(a) => run_on_bus(a)?,
         Command::Sim {
             law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, smooth_corners, plant_step, after, json, plot, trace,

@@ -84,3 +84,29 @@ pub fn extend(v: &mut Value, extra: Value) {
         a.extend(b);
     }
 }
+
+/// Latency percentiles (µs) and loop health of `run` summaries (sim summaries have none).
+pub fn latency_table(summaries: &[Value]) -> String {
+    let mut out = String::new();
+    for s in summaries {
+        let Some(lat) = s.get("latency_us") else { continue };
+        let law = s.get("law").and_then(Value::as_str).unwrap_or("?");
+        out.push_str(&format!(
+            "\n{law} on {}{}: {} cycles, {} overruns, {} missed feedback, mean force step {:.0} N/cycle{}\n",
+            s.get("bus").and_then(Value::as_str).unwrap_or("?"),
+            if s.get("lockstep").and_then(Value::as_bool).unwrap_or(false) { " (lockstep)" } else { "" },
+            s.get("cycles").and_then(Value::as_u64).unwrap_or(0),
+            s.get("overruns").and_then(Value::as_u64).unwrap_or(0),
+            s.get("missed_feedback").and_then(Value::as_u64).unwrap_or(0),
+            s.get("mean_abs_force_step_n").and_then(Value::as_f64).unwrap_or(f64::NAN),
+            match s.get("stop_reason").and_then(Value::as_str) { Some(r) => format!(", ENDED EARLY: {r}"), None => String::new() },
+        ));
+        out.push_str(&format!("  {:<9}{:>10}{:>10}{:>10}{:>10}\n", "µs", "p50", "p99", "p99.9", "max"));
+        for name in ["wakeup", "period", "compute", "bus_rtt", "cycle"] {
+            let h = &lat[name];
+            let f = |k: &str| h.get(k).and_then(Value::as_f64).map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());
+            out.push_str(&format!("  {:<9}{:>10}{:>10}{:>10}{:>10}\n", name, f("p50"), f("p99"), f("p999"), f("max")));
+        }
+    }
+    out
+}
