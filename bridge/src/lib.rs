@@ -14,6 +14,7 @@ pub mod rig;
 pub mod scaling;
 pub mod sdo;
 pub mod signals;
+pub mod telemetry;
 pub mod timing;
 pub mod transport;
 

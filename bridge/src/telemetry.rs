@@ -1,0 +1,348 @@
+//! Per-cycle telemetry over iceoryx2 (zero-copy shared memory): the controller's sample of every
+//! cycle and the emulator's ground truth of every SYNC, plus the record file the monitor writes.
+//!
+//! Publishing never blocks or allocates: the samples are fixed-size `#[repr(C)]` values loaned
+//! from shared memory, every subscriber has a bounded buffer with safe overflow (a slow or dead
+//! subscriber loses its oldest samples; the publisher never waits), and a subscriber counts what
+//! it lost from the gaps in the cycle index.
+
+use std::io::{Read, Write};
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+/// Samples a subscriber buffers before the oldest are overwritten (4 s at 1 kHz).
+pub const SUBSCRIBER_BUFFER: usize = 4096;
+
+/// Flags of a controller sample.
+pub mod flag {
+    /// The cycle ended after the next cycle's start.
+    pub const OVERRUN: u32 = 1;
+    /// At least one drive's feedback was missing (held).
+    pub const FEEDBACK_MISSING: u32 = 2;
+    /// The last sample of a run.
+    pub const FINAL: u32 = 4;
+    /// The run ended early in the safe state.
+    pub const SAFE_STOP: u32 = 8;
+    /// The run is lockstep (simulated time).
+    pub const LOCKSTEP: u32 = 16;
+}
+
+/// One control cycle, as the controller saw it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("HexapodControllerSample")]
+pub struct ControllerSample {
+    pub cycle: u64,
+    pub t_s: f64,
+    pub q: [f64; 6],
+    pub qd: [f64; 6],
+    pub q_desired: [f64; 6],
+    pub joint_error: [f64; 6],
+    pub sync_error: [f64; 6],
+    pub sliding: [f64; 6],
+    pub forces: [f64; 6],
+    pub pose_error: [f64; 6],
+    pub wakeup_ns: u64,
+    pub period_ns: u64,
+    pub compute_ns: u64,
+    /// SYNC sent → sixth TPDO1 in; 0 when feedback was incomplete.
+    pub bus_rtt_ns: u64,
+    pub cycle_ns: u64,
+    /// Nominal period (ns): overruns are judged against it.
+    pub nominal_period_ns: u64,
+    pub missed_feedback_total: u64,
+    pub overruns_total: u64,
+    /// Bit i: leg i's feedback missing this cycle.
+    pub missing_legs: u32,
+    pub flags: u32,
+}
+
+impl Default for ControllerSample {
+    fn default() -> ControllerSample {
+        // SAFETY: all fields are plain numbers, for which zero is valid.
+        unsafe { std::mem::zeroed() }
+    }
+}
+
+/// The emulated plant's ground truth at one SYNC.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("HexapodPlantSample")]
+pub struct PlantSample {
+    /// SYNCs received so far (the controller's cycle index + 1 in a clean run).
+    pub sync: u64,
+    pub t_s: f64,
+    pub pose: [f64; 6],
+    pub rates: [f64; 6],
+    pub applied_forces: [f64; 6],
+    /// CiA 402 statusword of each drive.
+    pub statuswords: [u16; 6],
+    /// Bit i: leg i's brake engaged.
+    pub brakes: u32,
+    pub faults_total: u32,
+}
+
+impl Default for PlantSample {
+    fn default() -> PlantSample {
+        // SAFETY: plain numbers only.
+        unsafe { std::mem::zeroed() }
+    }
+}
+
+/// The two service names of a rig: `<prefix>/controller` and `<prefix>/plant`.
+pub fn service_names(prefix: &str) -> (String, String) {
+    (format!("{prefix}/controller"), format!("{prefix}/plant"))
+}
+
+/// The default prefix: `hexapod/<rig name>`.
+pub fn default_prefix(rig_name: &str) -> String {
+    format!("hexapod/{rig_name}")
+}
+
+fn quiet_logs() {
+    // iceoryx2 warns about a missing config file; the defaults are what we want.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+}
+
+/// A node whose creation also removes what dead nodes left in shared memory (a process killed
+/// with SIGKILL cannot clean up after itself).
+fn create_node() -> Result<(Node<ipc::Service>, usize), String> {
+    quiet_logs();
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::<ipc::Service>::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+    Ok((node, cleaned))
+}
+
+fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, String> {
+    let service_name: ServiceName = name.try_into().map_err(|e| format!("telemetry service {name:?}: {e:?}"))?;
+    node.service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .max_publishers(2)
+        .max_subscribers(8)
+        .open_or_create()
+        .map_err(|e| format!("telemetry service {name:?}: {e:?}"))
+}
+
+/// Publishes one sample type; `publish` never blocks or allocates.
+pub struct TelemetryPublisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    _node: Node<ipc::Service>,
+    publisher: Publisher<ipc::Service, T, ()>,
+    pub published: u64,
+    /// Samples that could not be loaned or sent (counted, never waited for).
+    pub failed: u64,
+    /// Dead nodes' resources removed when this publisher's node was created.
+    pub cleaned_dead_nodes: usize,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetryPublisher<T> {
+    pub fn create(name: &str) -> Result<TelemetryPublisher<T>, String> {
+        let (node, cleaned) = create_node()?;
+        let publisher = service::<T>(&node, name)?
+            .publisher_builder()
+            .max_loaned_samples(1)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| format!("telemetry publisher {name:?}: {e:?}"))?;
+        Ok(TelemetryPublisher { _node: node, publisher, published: 0, failed: 0, cleaned_dead_nodes: cleaned })
+    }
+
+    pub fn publish(&mut self, value: &T) {
+        match self.publisher.loan_uninit() {
+            Ok(sample) => match sample.write_payload(*value).send() {
+                Ok(_) => self.published += 1,
+                Err(_) => self.failed += 1,
+            },
+            Err(_) => self.failed += 1,
+        }
+    }
+}
+
+/// Receives one sample type.
+pub struct TelemetrySubscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    pub node: Node<ipc::Service>,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    pub cleaned_dead_nodes: usize,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetrySubscriber<T> {
+    pub fn create(name: &str) -> Result<TelemetrySubscriber<T>, String> {
+        let (node, cleaned) = create_node()?;
+        let subscriber = service::<T>(&node, name)?
+            .subscriber_builder()
+            .buffer_size(SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| format!("telemetry subscriber {name:?}: {e:?}"))?;
+        Ok(TelemetrySubscriber { node, subscriber, cleaned_dead_nodes: cleaned })
+    }
+
+    pub fn receive(&self) -> Result<Option<T>, String> {
+        match self.subscriber.receive() {
+            Ok(Some(s)) => Ok(Some(*s)),
+            Ok(None) => Ok(None),
+            Err(e) => Err(format!("telemetry receive: {e:?}")),
+        }
+    }
+}
+
+/// Counts samples lost between consecutive indices (a jump of n+1 loses n; a repeat or a step
+/// back — a restarted publisher — starts counting afresh).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GapCounter {
+    last: Option<u64>,
+    pub received: u64,
+    pub lost: u64,
+    pub gaps: u64,
+    pub restarts: u64,
+}
+
+impl GapCounter {
+    pub fn see(&mut self, index: u64) {
+        self.received += 1;
+        if let Some(last) = self.last {
+            if index > last + 1 {
+                self.lost += index - last - 1;
+                self.gaps += 1;
+            } else if index <= last {
+                self.restarts += 1;
+            }
+        }
+        self.last = Some(index);
+    }
+}
+
+/// The record file: a header line, then the raw `ControllerSample`s (native endianness, fixed
+/// size). `hil-bridge csv FILE` exports it.
+pub const RECORD_MAGIC: &[u8; 16] = b"HEXAPOD-TLM-V1\n\0";
+
+pub fn write_record_header(w: &mut impl Write) -> std::io::Result<()> {
+    w.write_all(RECORD_MAGIC)?;
+    w.write_all(&(std::mem::size_of::<ControllerSample>() as u64).to_le_bytes())
+}
+
+pub fn write_record(w: &mut impl Write, s: &ControllerSample) -> std::io::Result<()> {
+    // SAFETY: ControllerSample is repr(C) plain old data without padding-dependent meaning.
+    let bytes = unsafe { std::slice::from_raw_parts((s as *const ControllerSample).cast::<u8>(), std::mem::size_of::<ControllerSample>()) };
+    w.write_all(bytes)
+}
+
+pub fn read_records(r: &mut impl Read) -> Result<Vec<ControllerSample>, String> {
+    let mut magic = [0u8; 16];
+    r.read_exact(&mut magic).map_err(|e| format!("record header: {e}"))?;
+    if &magic != RECORD_MAGIC {
+        return Err("not a telemetry record file (bad magic)".into());
+    }
+    let mut size = [0u8; 8];
+    r.read_exact(&mut size).map_err(|e| format!("record header: {e}"))?;
+    let size = u64::from_le_bytes(size) as usize;
+    if size != std::mem::size_of::<ControllerSample>() {
+        return Err(format!("record samples are {size} bytes, this build's are {}", std::mem::size_of::<ControllerSample>()));
+    }
+    let mut out = Vec::new();
+    let mut buf = vec![0u8; size];
+    loop {
+        match r.read_exact(&mut buf) {
+            Ok(()) => {
+                let mut s = ControllerSample::default();
+                // SAFETY: the buffer holds exactly one sample written by `write_record`.
+                unsafe { std::ptr::copy_nonoverlapping(buf.as_ptr(), (&mut s as *mut ControllerSample).cast::<u8>(), size) };
+                out.push(s);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(out),
+            Err(e) => return Err(format!("record: {e}")),
+        }
+    }
+}
+
+/// CSV of samples: one row per cycle.
+pub fn write_csv(w: &mut impl Write, samples: &[ControllerSample]) -> std::io::Result<()> {
+    write!(w, "cycle,t_s")?;
+    for g in ["q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "force", "pose_error"] {
+        for i in 1..=6 {
+            write!(w, ",{g}{i}")?;
+        }
+    }
+    writeln!(w, ",wakeup_ns,period_ns,compute_ns,bus_rtt_ns,cycle_ns,missing_legs,flags")?;
+    for s in samples {
+        write!(w, "{},{}", s.cycle, s.t_s)?;
+        for g in [s.q, s.qd, s.q_desired, s.joint_error, s.sync_error, s.sliding, s.forces, s.pose_error] {
+            for v in g {
+                write!(w, ",{v:e}")?;
+            }
+        }
+        writeln!(w, ",{},{},{},{},{},{},{}", s.wakeup_ns, s.period_ns, s.compute_ns, s.bus_rtt_ns, s.cycle_ns, s.missing_legs, s.flags)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_are_counted_from_the_cycle_index() {
+        let mut g = GapCounter::default();
+        for i in [0, 1, 2, 5, 6, 10, 0, 1] {
+            g.see(i);
+        }
+        assert_eq!((g.received, g.lost, g.gaps, g.restarts), (8, 5, 2, 1));
+    }
+
+    #[test]
+    fn samples_cross_shared_memory_and_a_slow_subscriber_loses_only_the_oldest() {
+        let name = format!("hexapod/test-{}/controller", std::process::id());
+        let sub = TelemetrySubscriber::<ControllerSample>::create(&name).unwrap();
+        let mut publ = TelemetryPublisher::<ControllerSample>::create(&name).unwrap();
+        // More than the buffer holds, without the subscriber reading: the publisher must not block.
+        let n = SUBSCRIBER_BUFFER as u64 + 500;
+        for cycle in 0..n {
+            publ.publish(&ControllerSample { cycle, ..ControllerSample::default() });
+        }
+        assert_eq!((publ.published, publ.failed), (n, 0));
+        let mut gaps = GapCounter::default();
+        let mut first = None;
+        while let Some(s) = sub.receive().unwrap() {
+            first.get_or_insert(s.cycle);
+            gaps.see(s.cycle);
+        }
+        assert_eq!(gaps.received, SUBSCRIBER_BUFFER as u64, "a full buffer");
+        assert_eq!(first, Some(500), "the oldest were dropped");
+        assert_eq!(gaps.lost, 0);
+    }
+
+    #[test]
+    fn records_round_trip_and_export_csv() {
+        let mut buf = Vec::new();
+        write_record_header(&mut buf).unwrap();
+        let mut s = ControllerSample { cycle: 7, t_s: 0.007, ..ControllerSample::default() };
+        s.joint_error[2] = 1.5e-3;
+        write_record(&mut buf, &s).unwrap();
+        s.cycle = 8;
+        write_record(&mut buf, &s).unwrap();
+        let back = read_records(&mut buf.as_slice()).unwrap();
+        assert_eq!(back.len(), 2);
+        assert_eq!(back[1].cycle, 8);
+        assert_eq!(back[0].joint_error[2], 1.5e-3);
+        let mut csv = Vec::new();
+        write_csv(&mut csv, &back).unwrap();
+        let text = String::from_utf8(csv).unwrap();
+        assert_eq!(text.lines().count(), 3);
+        assert!(text.lines().nth(1).unwrap().starts_with("7,0.007,"));
+        assert!(read_records(&mut &b"garbage-garbage-garbage-"[..]).is_err());
+    }
+}
