@@ -10,6 +10,7 @@ pub mod frame;
 pub mod kinematics;
 pub mod plot;
 pub mod python_can;
+pub mod report;
 pub mod rig;
 pub mod scaling;
 pub mod sdo;

@@ -1,0 +1,372 @@
+//! Latency reports that answer "is the 1 kHz loop met?", built from per-cycle controller samples
+//! (the controller's own run, or what the monitor recorded): `summary.json`, `latency.hlog` (an
+//! HdrHistogram interval log, V2 + deflate, one tagged interval per second per histogram),
+//! `report.md` with the percentile table and a plain verdict, and plots (PNG and SVG).
+
+use std::path::Path;
+use std::time::Duration;
+
+use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+use hdrhistogram::serialization::V2DeflateSerializer;
+use hdrhistogram::Histogram;
+use serde_json::{json, Value};
+
+use crate::plot::{write_figure, Figure, Line, Panel};
+use crate::telemetry::{flag, ControllerSample, GapCounter};
+use crate::timing::{histogram, record};
+
+pub const HISTOGRAMS: [&str; 5] = ["wakeup", "period", "compute", "bus_rtt", "cycle"];
+const QUANTILES: [(&str, f64); 5] = [("p50", 0.5), ("p90", 0.9), ("p99", 0.99), ("p99.9", 0.999), ("p99.99", 0.9999)];
+/// Plot series are reduced to one point per this many seconds (max or mean within).
+const BUCKET_S: f64 = 0.01;
+/// Overrunning cycles listed by index (all are counted).
+const LISTED_OVERRUNS: usize = 1000;
+
+fn values(s: &ControllerSample) -> [Option<u64>; 5] {
+    [
+        Some(s.wakeup_ns),
+        if s.period_ns > 0 { Some(s.period_ns) } else { None },
+        Some(s.compute_ns),
+        if s.bus_rtt_ns > 0 { Some(s.bus_rtt_ns) } else { None },
+        Some(s.cycle_ns),
+    ]
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Bucket {
+    t: f64,
+    max_wakeup_us: f64,
+    max_abs_error_mm: [f64; 6],
+    force_sum_kn: [f64; 6],
+    n: u32,
+}
+
+pub struct ReportBuilder {
+    totals: [Histogram<u64>; 5],
+    interval: [Histogram<u64>; 5],
+    interval_start_s: Option<f64>,
+    hlog: Vec<u8>,
+    serializer: V2DeflateSerializer,
+    pub samples: u64,
+    pub overruns: u64,
+    pub missing_cycles: u64,
+    pub overrun_cycles: Vec<u64>,
+    pub gaps: GapCounter,
+    buckets: Vec<Bucket>,
+    current: Option<Bucket>,
+    nominal_period_ns: u64,
+    first_t: f64,
+    last_t: f64,
+}
+
+impl Default for ReportBuilder {
+    fn default() -> ReportBuilder {
+        ReportBuilder::new()
+    }
+}
+
+impl ReportBuilder {
+    pub fn new() -> ReportBuilder {
+        let h = || [histogram(), histogram(), histogram(), histogram(), histogram()];
+        ReportBuilder {
+            totals: h(),
+            interval: h(),
+            interval_start_s: None,
+            hlog: Vec::new(),
+            serializer: V2DeflateSerializer::new(),
+            samples: 0,
+            overruns: 0,
+            missing_cycles: 0,
+            overrun_cycles: Vec::new(),
+            gaps: GapCounter::default(),
+            buckets: Vec::new(),
+            current: None,
+            nominal_period_ns: 0,
+            first_t: 0.0,
+            last_t: 0.0,
+        }
+    }
+
+    fn close_interval(&mut self, end_s: f64) {
+        let Some(start) = self.interval_start_s else { return };
+        let length = (end_s - start).max(0.0);
+        for (k, name) in HISTOGRAMS.iter().enumerate() {
+            if self.interval[k].is_empty() {
+                continue;
+            }
+            if let Ok(mut w) = IntervalLogWriterBuilder::new().begin_log_with(&mut self.hlog, &mut self.serializer) {
+                let _ = w.write_histogram(&self.interval[k], Duration::from_secs_f64(start), Duration::from_secs_f64(length), Tag::new(name));
+            }
+            self.interval[k].reset();
+        }
+        self.interval_start_s = Some(end_s);
+    }
+
+    pub fn add(&mut self, s: &ControllerSample) {
+        if self.samples == 0 {
+            self.first_t = s.t_s;
+            self.interval_start_s = Some(s.t_s);
+        }
+        self.samples += 1;
+        self.last_t = s.t_s;
+        self.gaps.see(s.cycle);
+        self.nominal_period_ns = s.nominal_period_ns;
+        if self.interval_start_s.is_some_and(|start| s.t_s - start >= 1.0 - 1e-9) {
+            self.close_interval(s.t_s);
+        }
+        for (k, v) in values(s).iter().enumerate() {
+            if let Some(v) = v {
+                record(&mut self.totals[k], *v);
+                record(&mut self.interval[k], *v);
+            }
+        }
+        if s.flags & flag::OVERRUN != 0 {
+            self.overruns += 1;
+            if self.overrun_cycles.len() < LISTED_OVERRUNS {
+                self.overrun_cycles.push(s.cycle);
+            }
+        }
+        if s.missing_legs != 0 {
+            self.missing_cycles += 1;
+        }
+        let bucket_t = (s.t_s / BUCKET_S).floor() * BUCKET_S;
+        if self.current.is_some_and(|b| b.t != bucket_t) {
+            self.buckets.push(self.current.take().expect("checked"));
+        }
+        let b = self.current.get_or_insert(Bucket { t: bucket_t, ..Bucket::default() });
+        b.max_wakeup_us = b.max_wakeup_us.max(s.wakeup_ns as f64 / 1e3);
+        for i in 0..6 {
+            b.max_abs_error_mm[i] = b.max_abs_error_mm[i].max(s.joint_error[i].abs() * 1e3);
+            b.force_sum_kn[i] += s.forces[i] / 1e3;
+        }
+        b.n += 1;
+    }
+
+    fn percentile_table(&self) -> Value {
+        let mut t = serde_json::Map::new();
+        for (k, name) in HISTOGRAMS.iter().enumerate() {
+            let h = &self.totals[k];
+            let mut row = serde_json::Map::new();
+            row.insert("count".into(), json!(h.len()));
+            if !h.is_empty() {
+                for (q, v) in QUANTILES {
+                    row.insert(q.into(), json!(h.value_at_quantile(v) as f64 / 1e3));
+                }
+                row.insert("max".into(), json!(h.max() as f64 / 1e3));
+            }
+            t.insert((*name).into(), Value::Object(row));
+        }
+        Value::Object(t)
+    }
+
+    /// Met: every cycle finished before the next cycle's start and every drive's feedback came
+    /// in before its deadline, with no sample lost on the way to this report.
+    pub fn met(&self) -> bool {
+        self.samples > 0 && self.overruns == 0 && self.missing_cycles == 0 && self.gaps.lost == 0
+    }
+
+    fn verdict(&self) -> String {
+        let rate = if self.nominal_period_ns > 0 { 1e9 / self.nominal_period_ns as f64 } else { 0.0 };
+        let worst = if self.totals[4].is_empty() { 0.0 } else { self.totals[4].max() as f64 / 1e3 };
+        if self.samples == 0 {
+            return "NOT MET: no cycles were recorded".into();
+        }
+        if self.met() {
+            format!("MET: all {} cycles at {rate:.0} Hz finished within their period (worst cycle {worst:.1} µs) with complete feedback", self.samples)
+        } else {
+            let mut why = Vec::new();
+            if self.overruns > 0 {
+                let listed: Vec<String> = self.overrun_cycles.iter().take(20).map(|c| c.to_string()).collect();
+                why.push(format!(
+                    "{} of {} cycles overran their period (worst cycle {worst:.1} µs; cycles {}{})",
+                    self.overruns,
+                    self.samples,
+                    listed.join(", "),
+                    if self.overruns > 20 { ", …" } else { "" }
+                ));
+            }
+            if self.missing_cycles > 0 {
+                why.push(format!("{} cycles missed a drive's feedback deadline", self.missing_cycles));
+            }
+            if self.gaps.lost > 0 {
+                why.push(format!("{} samples were lost before this report", self.gaps.lost));
+            }
+            format!("NOT MET at {rate:.0} Hz: {}", why.join("; "))
+        }
+    }
+
+    /// Writes the report directory; returns whether the loop was met.
+    pub fn finish(mut self, dir: &Path, summary: &Value) -> Result<bool, String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        if let Some(b) = self.current.take() {
+            self.buckets.push(b);
+        }
+        let end = self.last_t + self.nominal_period_ns as f64 * 1e-9;
+        self.close_interval(end);
+        let table = self.percentile_table();
+        let verdict = self.verdict();
+        let met = self.met();
+        let mut full = summary.clone();
+        if let Some(o) = full.as_object_mut() {
+            o.insert("latency_table_us".into(), table.clone());
+            o.insert("loop_met".into(), json!(met));
+            o.insert("verdict".into(), json!(verdict));
+            o.insert("recorded_cycles".into(), json!(self.samples));
+            o.insert("overruns".into(), json!(self.overruns));
+            o.insert("overrun_cycles".into(), json!(self.overrun_cycles));
+            o.insert("cycles_missing_feedback".into(), json!(self.missing_cycles));
+            o.insert("samples_lost".into(), json!(self.gaps.lost));
+        }
+        let write = |name: &str, bytes: &[u8]| std::fs::write(dir.join(name), bytes).map_err(|e| format!("{}: {e}", dir.join(name).display()));
+        write("summary.json", serde_json::to_string_pretty(&full).map_err(|e| e.to_string())?.as_bytes())?;
+
+        let start = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0) - (self.last_t - self.first_t);
+        let mut hlog = String::new();
+        hlog.push_str("#[Histogram log format version 1.3]\n");
+        hlog.push_str(&format!("#[StartTime: {start:.3} (seconds since epoch)]\n"));
+        hlog.push_str("#[Values in nanoseconds; tags: wakeup, period, compute, bus_rtt, cycle]\n");
+        hlog.push_str("\"StartTimestamp\",\"Interval_Length\",\"Interval_Max\",\"Interval_Compressed_Histogram\"\n");
+        let mut bytes = hlog.into_bytes();
+        bytes.extend_from_slice(&self.hlog);
+        write("latency.hlog", &bytes)?;
+
+        let mut md = String::new();
+        md.push_str("# Latency report\n\n");
+        md.push_str(&format!("**{verdict}**\n\n"));
+        md.push_str("| µs | count | p50 | p90 | p99 | p99.9 | p99.99 | max |\n|---|---|---|---|---|---|---|---|\n");
+        for name in HISTOGRAMS {
+            let row = &table[name];
+            let f = |k: &str| row.get(k).and_then(Value::as_f64).map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());
+            md.push_str(&format!("| {name} | {} | {} | {} | {} | {} | {} | {} |\n", row["count"], f("p50"), f("p90"), f("p99"), f("p99.9"), f("p99.99"), f("max")));
+        }
+        md.push_str("\nwakeup: actual wake − scheduled t_k; period: wake_k − wake_k−1; compute: the control law; bus_rtt: SYNC sent → sixth TPDO1 in; cycle: wake → last RPDO1 out. An overrun is a cycle that ends after the next cycle's start.\n");
+        if !self.overrun_cycles.is_empty() {
+            let listed: Vec<String> = self.overrun_cycles.iter().map(|c| c.to_string()).collect();
+            md.push_str(&format!("\nOverrunning cycles ({} in all{}): {}\n", self.overruns, if self.overruns as usize > self.overrun_cycles.len() { ", first listed" } else { "" }, listed.join(", ")));
+        }
+        md.push_str("\nFiles: `summary.json`, `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
+        write("report.md", md.as_bytes())?;
+        self.plots(dir)?;
+        Ok(met)
+    }
+
+    fn plots(&self, dir: &Path) -> Result<(), String> {
+        // Percentile distribution: x = 1/(1 − q) on a log axis (1 = p0, 10 = p90, 100 = p99, …).
+        let mut lines = Vec::new();
+        for (k, name) in HISTOGRAMS.iter().enumerate() {
+            let h = &self.totals[k];
+            if h.is_empty() {
+                continue;
+            }
+            let points = h
+                .iter_quantiles(1)
+                .filter(|v| v.quantile_iterated_to() < 1.0)
+                .map(|v| (1.0 / (1.0 - v.quantile_iterated_to()), v.value_iterated_to() as f64 / 1e3))
+                .collect();
+            lines.push(Line { label: name, points });
+        }
+        write_figure(dir, "latency_distribution", &Figure {
+            title: "Latency by percentile (x: 1/(1-p): 10 = p90, 100 = p99, 1000 = p99.9)".into(),
+            x_label: "1/(1 - percentile)".into(),
+            y_label: "µs".into(),
+            panels: vec![Panel { title: "all histograms".into(), lines }],
+            columns: 1,
+            log_x: true,
+            log_y: true,
+        })?;
+        let b = &self.buckets;
+        write_figure(dir, "wakeup_over_time", &Figure {
+            title: "Wake-up latency over time (max per 10 ms)".into(),
+            x_label: "t (s)".into(),
+            y_label: "µs".into(),
+            panels: vec![Panel { title: "wake-up".into(), lines: vec![Line { label: "wake-up", points: b.iter().map(|x| (x.t, x.max_wakeup_us)).collect() }] }],
+            columns: 1,
+            log_x: false,
+            log_y: false,
+        })?;
+        let per_leg = |f: &dyn Fn(&Bucket, usize) -> f64| -> Vec<Panel> {
+            (0..6).map(|i| Panel { title: format!("leg {}", i + 1), lines: vec![Line { label: "leg", points: b.iter().map(|x| (x.t, f(x, i))).collect() }] }).collect()
+        };
+        write_figure(dir, "tracking_errors", &Figure {
+            title: "Tracking error |q - q_d| (max per 10 ms)".into(),
+            x_label: "t (s)".into(),
+            y_label: "mm".into(),
+            panels: per_leg(&|x, i| x.max_abs_error_mm[i]),
+            columns: 3,
+            log_x: false,
+            log_y: false,
+        })?;
+        write_figure(dir, "forces", &Figure {
+            title: "Leg forces (mean per 10 ms)".into(),
+            x_label: "t (s)".into(),
+            y_label: "kN".into(),
+            panels: per_leg(&|x, i| x.force_sum_kn[i] / x.n.max(1) as f64),
+            columns: 3,
+            log_x: false,
+            log_y: false,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(cycle: u64, wakeup_us: u64, overrun: bool) -> ControllerSample {
+        ControllerSample {
+            cycle,
+            t_s: cycle as f64 * 1e-3,
+            wakeup_ns: wakeup_us * 1000,
+            period_ns: 1_000_000,
+            compute_ns: 5_000,
+            bus_rtt_ns: 150_000,
+            cycle_ns: if overrun { 1_500_000 } else { 300_000 },
+            nominal_period_ns: 1_000_000,
+            flags: if overrun { flag::OVERRUN } else { 0 },
+            ..ControllerSample::default()
+        }
+    }
+
+    #[test]
+    fn report_has_every_file_an_interval_per_second_and_a_verdict() {
+        let dir = std::env::temp_dir().join(format!("hil-report-{}", std::process::id()));
+        let mut b = ReportBuilder::new();
+        for k in 0..3000 {
+            b.add(&sample(k, 10 + k % 50, k == 1234));
+        }
+        let met = b.finish(&dir, &json!({"law": "ftsm"})).unwrap();
+        assert!(!met);
+        let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+        assert!(md.contains("NOT MET") && md.contains("1 of 3000 cycles overran") && md.contains("1234"), "{md}");
+        let hlog = std::fs::read_to_string(dir.join("latency.hlog")).unwrap();
+        assert!(hlog.starts_with("#[Histogram log format version 1.3]\n"));
+        assert!(hlog.contains("\"StartTimestamp\",\"Interval_Length\",\"Interval_Max\",\"Interval_Compressed_Histogram\""));
+        // Three seconds: three intervals per histogram.
+        assert_eq!(hlog.lines().filter(|l| l.starts_with("Tag=wakeup,")).count(), 3);
+        // Our own reader of the crate parses every interval back.
+        let body: String = hlog.lines().filter(|l| l.starts_with("Tag=")).map(|l| format!("{l}\n")).collect();
+        let parsed: Vec<_> = hdrhistogram::serialization::interval_log::IntervalLogIterator::new(body.as_bytes()).collect();
+        assert_eq!(parsed.len(), 15);
+        assert!(parsed.iter().all(|p| p.is_ok()));
+        let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["loop_met"], false);
+        assert_eq!(summary["latency_table_us"]["wakeup"]["count"], 3000);
+        assert!((summary["latency_table_us"]["wakeup"]["max"].as_f64().unwrap() - 59.0).abs() < 0.1);
+        for stem in ["latency_distribution", "wakeup_over_time", "tracking_errors", "forces"] {
+            assert!(dir.join(format!("{stem}.svg")).exists() && dir.join(format!("{stem}.png")).exists(), "{stem}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_clean_run_is_met() {
+        let dir = std::env::temp_dir().join(format!("hil-report-met-{}", std::process::id()));
+        let mut b = ReportBuilder::new();
+        for k in 0..500 {
+            b.add(&sample(k, 12, false));
+        }
+        assert!(b.finish(&dir, &json!({})).unwrap());
+        assert!(std::fs::read_to_string(dir.join("report.md")).unwrap().contains("MET: all 500 cycles at 1000 Hz"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
