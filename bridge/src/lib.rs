@@ -8,6 +8,7 @@ pub mod cli;
 pub mod files;
 pub mod frame;
 pub mod kinematics;
+pub mod monitor;
 pub mod plot;
 pub mod python_can;
 pub mod report;

@@ -46,6 +46,30 @@ enum Command {
         bus: String,
         frame: String,
     },
+    /// Subscribe to the controller's and the emulator's telemetry: live status, record, report.
+    Monitor {
+        /// Telemetry service prefix (hexapod/<rig name>; the paper's rig is "paper").
+        #[arg(long, default_value = "hexapod/paper")]
+        telemetry: String,
+        /// Stop after this many seconds (default: when the run ends).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Record every controller sample to this file (binary; `hil-bridge csv FILE` exports it).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Write the latency report (summary.json, latency.hlog, report.md, plots) here.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Stop when samples stop for this many seconds.
+        #[arg(long, default_value_t = 5.0)]
+        idle_timeout: f64,
+    },
+    /// Export a monitor record file as CSV (to stdout, or --out FILE).
+    Csv {
+        file: PathBuf,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Write the protocol files: `dbc` (cyclic frames with scaling) or `eds` (the emulated drive).
     Export {
         /// dbc or eds
@@ -124,6 +148,41 @@ fn run(cli: Cli) -> Result<(), String> {
             let f = Frame::parse_candump(&frame)?;
             let mut transport = open_bus(&bus)?;
             transport.send(&f).map_err(|e| e.to_string())?;
+        }
+        Command::Monitor { telemetry, duration, record, report, idle_timeout } => {
+            let opts = bridge::monitor::MonitorOptions {
+                prefix: telemetry,
+                duration: duration.map(|d| positive("--duration", d).map(Duration::from_secs_f64)).transpose()?,
+                record,
+                report: report.clone(),
+                idle_timeout: Duration::from_secs_f64(positive("--idle-timeout", idle_timeout)?),
+                status: true,
+            };
+            let stop = bridge::signals::stop_flag();
+            let out = bridge::monitor::run(&opts, &stop)?;
+            println!(
+                "controller samples {} (lost {}, gaps {}), plant samples {} (lost {}){}",
+                out.controller.received,
+                out.controller.lost,
+                out.controller.gaps,
+                out.plant.received,
+                out.plant.lost,
+                if out.saw_final { ", run finished" } else { "" }
+            );
+            if let (Some(met), Some(dir)) = (out.loop_met, report) {
+                println!("report: {} (1 kHz loop {})", dir.display(), if met { "met" } else { "not met" });
+            }
+        }
+        Command::Csv { file, out } => {
+            let mut f = std::fs::File::open(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let samples = bridge::telemetry::read_records(&mut f).map_err(|e| format!("{}: {e}", file.display()))?;
+            match out {
+                Some(p) => {
+                    let mut w = std::io::BufWriter::new(std::fs::File::create(&p).map_err(|e| format!("--out {}: {e}", p.display()))?);
+                    bridge::telemetry::write_csv(&mut w, &samples).map_err(|e| format!("--out: {e}"))?;
+                }
+                None => bridge::telemetry::write_csv(&mut std::io::stdout().lock(), &samples).map_err(|e| e.to_string())?,
+            }
         }
         Command::Export { what, out } => {
             let text = match what.as_str() {

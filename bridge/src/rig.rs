@@ -33,6 +33,7 @@ pub enum RigError {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RigFile {
+    pub name: String,
     pub gravity_m_s2: f64,
     pub geometry: GeometryFile,
     pub platform: PlatformFile,
@@ -94,6 +95,8 @@ pub struct LegPart {
 /// A validated rig.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rig {
+    /// Names the telemetry services (letters, digits, '-', '_').
+    pub name: String,
     pub gravity_m_s2: f64,
     pub home_leg_length_m: f64,
     pub home_pose: Vector6<f64>,
@@ -158,6 +161,9 @@ impl Rig {
             }
         };
 
+        if f.name.is_empty() || f.name.len() > 64 || !f.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+            return Err(invalid("name", format!("{:?} must be 1 to 64 letters, digits, '-' or '_'", f.name)));
+        }
         let gravity = finite("gravity_m_s2", f.gravity_m_s2)?;
         if gravity < 0.0 {
             return Err(invalid("gravity_m_s2", format!("is the magnitude along -Z and must be >= 0, got {gravity}")));
@@ -247,6 +253,7 @@ impl Rig {
         }
 
         let rig = Rig {
+            name: f.name.clone(),
             gravity_m_s2: gravity,
             home_leg_length_m: l0,
             home_pose: Vector6::from(f.geometry.home_pose),

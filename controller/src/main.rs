@@ -120,6 +120,15 @@ struct RunArgs {
     /// Record every cycle (measured q, q̇, references, errors, forces) to this CSV file.
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// Write the latency report (summary.json, latency.hlog, report.md, plots) to this directory.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Telemetry service prefix (default hexapod/<rig name>): samples go to PREFIX/controller.
+    #[arg(long)]
+    telemetry: Option<String>,
+    /// Publish no telemetry.
+    #[arg(long)]
+    no_telemetry: bool,
 }
 
 fn run_on_bus(a: RunArgs) -> Result<(), String> {
@@ -180,7 +189,29 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     let scaling = PdoScaling::for_rig(&rig);
     let initial = bus_run::initial_measurement(&cycle);
     let mut outcome = bus_run::RunOutcome::new();
-    bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome);
+    let prefix = a.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&rig.name));
+    let mut publisher = if a.no_telemetry {
+        None
+    } else {
+        match bridge::telemetry::TelemetryPublisher::<bridge::telemetry::ControllerSample>::create(&bridge::telemetry::service_names(&prefix).0) {
+            Ok(p) => Some(p),
+            Err(e) => {
+                eprintln!("controller: warning: no telemetry: {e}");
+                None
+            }
+        }
+    };
+    // Samples for the report, all allocated before the first cycle.
+    let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
+    let keep = a.report.is_some();
+    bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome, &mut |s| {
+        if let Some(p) = publisher.as_mut() {
+            p.publish(s);
+        }
+        if keep && s.flags & bridge::telemetry::flag::FINAL == 0 && samples.len() < samples.capacity() {
+            samples.push(*s);
+        }
+    });
     let shutdown_errors = bus_run::shut_down(transport.as_mut(), &bus);
     let mut summary = controller::report::metrics_json(kind.name(), duration, a.rate, outcome.cycles_run, &cycle.metrics);
     let lat = &outcome.latencies;
@@ -208,6 +239,18 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     }
     if let Some(p) = &a.trace {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+    }
+    if let Some(dir) = &a.report {
+        let mut builder = bridge::report::ReportBuilder::new();
+        for s in &samples {
+            builder.add(s);
+        }
+        let met = builder.finish(dir, &summary).map_err(|e| format!("--report {}: {e}", dir.display()))?;
+        if !a.json {
+            let md = std::fs::read_to_string(dir.join("report.md")).unwrap_or_default();
+            println!("{}", md.lines().find(|l| l.starts_with("**")).unwrap_or("").trim_matches('*'));
+            println!("report: {} (loop {})", dir.display(), if met { "met" } else { "not met" });
+        }
     }
     if a.json {
         println!("{summary}");

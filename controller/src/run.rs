@@ -13,6 +13,7 @@ use bridge::canopen::{object, BusConfig, DecodeCounters, Message, NmtCommand, No
 use bridge::cia402::{command, State};
 use bridge::scaling::PdoScaling;
 use bridge::sdo::SdoClient;
+use bridge::telemetry::{flag, ControllerSample};
 use bridge::transport::Transport;
 use bridge::LEGS;
 use nalgebra::Vector6;
@@ -209,7 +210,20 @@ impl Default for RunOutcome {
 /// The cyclic phase. Returns when all cycles ran, on a fault, or when `stop` is set. `out` is
 /// allocated by the caller: the phase itself allocates nothing (until it writes a stop reason).
 #[allow(clippy::too_many_arguments)]
-pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycle: &mut ControlCycle, initial: Measurement, opts: &RunOptions, stop: &AtomicBool, out: &mut RunOutcome) {
+///
+/// `telemetry` gets one sample per cycle (after the cycle's RPDOs are out) and a last one flagged
+/// `FINAL` (with the index after the last cycle); it must not block or allocate either.
+pub fn cyclic(
+    t: &mut dyn Transport,
+    bus: &BusConfig,
+    scaling: &PdoScaling,
+    cycle: &mut ControlCycle,
+    initial: Measurement,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    out: &mut RunOutcome,
+    telemetry: &mut dyn FnMut(&ControllerSample),
+) {
     let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS] };
     let period_ns = (opts.period_s * 1e9).round() as u64;
     let t0 = rt::now_ns() + period_ns;
@@ -223,8 +237,9 @@ pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycl
         rt::sleep_until_ns(target);
         let wake = rt::now_ns();
         rt::record(&mut out.latencies.wakeup, wake.saturating_sub(target));
+        let period_of_this_cycle = if previous_wake > 0 { wake - previous_wake } else { 0 };
         if previous_wake > 0 {
-            rt::record(&mut out.latencies.period, wake - previous_wake);
+            rt::record(&mut out.latencies.period, period_of_this_cycle);
         }
         previous_wake = wake;
 
@@ -327,14 +342,51 @@ pub fn cyclic(t: &mut dyn Transport, bus: &BusConfig, scaling: &PdoScaling, cycl
         }
         let end = rt::now_ns();
         rt::record(&mut out.latencies.cycle, end - wake);
-        if end > target + period_ns {
+        let overrun = end > target + period_ns;
+        if overrun {
             out.overruns += 1;
             if out.overrun_cycles.len() < out.overrun_cycles.capacity() {
                 out.overrun_cycles.push(k);
             }
         }
         out.cycles_run = k + 1;
+        let mut sample = ControllerSample {
+            cycle: k,
+            t_s: cycle.time_of(k),
+            wakeup_ns: wake.saturating_sub(target),
+            period_ns: period_of_this_cycle,
+            compute_ns: compute_end - compute_start,
+            bus_rtt_ns: if count == LEGS { last_in - sync_sent } else { 0 },
+            cycle_ns: end - wake,
+            nominal_period_ns: period_ns,
+            missed_feedback_total: out.missed_feedback,
+            overruns_total: out.overruns,
+            missing_legs: (0..LEGS).filter(|&l| !io.have[l]).fold(0, |m, l| m | 1 << l),
+            flags: if overrun { flag::OVERRUN } else { 0 } | if count < LEGS { flag::FEEDBACK_MISSING } else { 0 } | if opts.lockstep { flag::LOCKSTEP } else { 0 },
+            ..ControllerSample::default()
+        };
+        if let Some(r) = &cycle.last {
+            sample.q = r.q.into();
+            sample.qd = r.qd.into();
+            sample.q_desired = r.q_desired.into();
+            sample.joint_error = r.joint_error.into();
+            sample.sync_error = r.sync_error.into();
+            sample.sliding = r.sliding.into();
+            sample.forces = r.forces.into();
+            sample.pose_error = r.pose_error.into();
+        }
+        telemetry(&sample);
     }
+    let last = ControllerSample {
+        cycle: out.cycles_run,
+        t_s: cycle.time_of(out.cycles_run),
+        nominal_period_ns: period_ns,
+        missed_feedback_total: out.missed_feedback,
+        overruns_total: out.overruns,
+        flags: flag::FINAL | if out.stop_reason.is_some() { flag::SAFE_STOP } else { 0 },
+        ..ControllerSample::default()
+    };
+    telemetry(&last);
 }
 
 /// Reads whatever is queued without waiting.

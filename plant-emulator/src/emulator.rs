@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use bridge::canopen::{object, BusConfig, DecodeCounters, Message, NmtCommand, NmtState, NodeId, PdoMapping};
 use bridge::cia402::{self, State};
 use bridge::sdo::ObjectDictionary;
+use bridge::telemetry::{PlantSample, TelemetryPublisher};
 use bridge::transport::Transport;
 use bridge::Rig;
 use nalgebra::Vector6;
@@ -119,6 +120,7 @@ pub struct Emulator {
     syncs: u64,
     pub report: EmulatorReport,
     next_heartbeat: Instant,
+    telemetry: Option<TelemetryPublisher<PlantSample>>,
 }
 
 impl Emulator {
@@ -129,7 +131,38 @@ impl Emulator {
             let _ = plant.set_brake(leg, true);
         }
         let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg)).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now() }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now(), telemetry: None }
+    }
+
+    /// Publish the plant's ground truth at every SYNC.
+    pub fn with_telemetry(mut self, publisher: TelemetryPublisher<PlantSample>) -> Emulator {
+        self.telemetry = Some(publisher);
+        self
+    }
+
+    fn publish_ground_truth(&mut self) {
+        if self.telemetry.is_none() {
+            return;
+        }
+        let f = self.applied_forces();
+        let mut sample = PlantSample {
+            sync: self.syncs,
+            t_s: self.plant_time,
+            pose: self.plant.state.pose.into(),
+            rates: self.plant.state.rates.into(),
+            applied_forces: f.into(),
+            faults_total: self.report.faults as u32,
+            ..PlantSample::default()
+        };
+        for (i, d) in self.drives.iter().enumerate().take(6) {
+            sample.statuswords[i] = d.statusword();
+            if self.plant.brake_engaged(i) {
+                sample.brakes |= 1 << i;
+            }
+        }
+        if let Some(p) = self.telemetry.as_mut() {
+            p.publish(&sample);
+        }
     }
 
     fn send(&self, t: &mut dyn Transport, m: Message) -> Result<(), String> {
@@ -230,6 +263,7 @@ impl Emulator {
                 self.send(t, Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) })?;
             }
         }
+        self.publish_ground_truth();
         self.send_status_changes(t)
     }
 

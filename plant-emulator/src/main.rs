@@ -38,6 +38,12 @@ struct Cli {
     /// Pin the emulator to this CPU.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Telemetry service prefix (default hexapod/<rig name>): ground truth goes to PREFIX/plant.
+    #[arg(long)]
+    telemetry: Option<String>,
+    /// Publish no telemetry.
+    #[arg(long)]
+    no_telemetry: bool,
     /// Keep running after an NMT stop of all drives (default: exit cleanly).
     #[arg(long)]
     stay: bool,
@@ -145,7 +151,14 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
         exit_on_nmt_stop: !cli.stay,
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
+    let prefix = cli.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&cfg.rig.name));
     let mut emulator = Emulator::new(cfg);
+    if !cli.no_telemetry {
+        match bridge::telemetry::TelemetryPublisher::create(&bridge::telemetry::service_names(&prefix).1) {
+            Ok(p) => emulator = emulator.with_telemetry(p),
+            Err(e) => eprintln!("plant-emulator: warning: no telemetry: {e}"),
+        }
+    }
     let report = emulator.run(transport.as_mut(), &stop)?;
     eprintln!(
         "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated; longest SYNC handling {:.0} µs, RPDO handling {:.0} µs",

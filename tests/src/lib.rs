@@ -72,7 +72,10 @@ pub fn run_controller_with(
     let initial = run::initial_measurement(&cycle);
     let scaling = PdoScaling::for_rig(&rig);
     let mut outcome = RunOutcome::new();
-    around(&mut || run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, stop, &mut outcome));
+    // Telemetry as the controller binary publishes it (a private service per test process).
+    let name = format!("hexapod/test-{}-{}/controller", std::process::id(), kind.name());
+    let mut publisher = bridge::telemetry::TelemetryPublisher::<bridge::telemetry::ControllerSample>::create(&name)?;
+    around(&mut || run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, stop, &mut outcome, &mut |s| publisher.publish(s)));
     run::shut_down(transport, &bus);
     Ok((cycle, outcome))
 }
