@@ -51,7 +51,8 @@ pub fn spawn_emulator(bus: &str, cfg: EmulatorConfig) -> (JoinHandle<Result<Emul
 
 /// The controller's bus run, in-process: start-up, `cycles` cycles, safe stop.
 pub fn run_controller(transport: &mut dyn Transport, kind: LawKind, cycles: u64, lockstep: bool, stop: &AtomicBool) -> Result<(ControlCycle, RunOutcome), String> {
-    run_controller_with(transport, kind, cycles, lockstep, stop, |f| f())
+    let prefix = format!("hexapod/test-{}-{}", std::process::id(), kind.name());
+    run_controller_with(transport, kind, cycles, lockstep, stop, &prefix, |f| f())
 }
 
 /// As `run_controller`, with `around` wrapped about the cyclic phase alone (to measure it).
@@ -61,6 +62,7 @@ pub fn run_controller_with(
     cycles: u64,
     lockstep: bool,
     stop: &AtomicBool,
+    telemetry_prefix: &str,
     around: impl FnOnce(&mut dyn FnMut()),
 ) -> Result<(ControlCycle, RunOutcome), String> {
     let rig = Rig::paper();
@@ -73,7 +75,7 @@ pub fn run_controller_with(
     let scaling = PdoScaling::for_rig(&rig);
     let mut outcome = RunOutcome::new();
     // Telemetry as the controller binary publishes it (a private service per test process).
-    let name = format!("hexapod/test-{}-{}/controller", std::process::id(), kind.name());
+    let name = bridge::telemetry::service_names(telemetry_prefix).0;
     let mut publisher = bridge::telemetry::TelemetryPublisher::<bridge::telemetry::ControllerSample>::create(&name)?;
     around(&mut || run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, stop, &mut outcome, &mut |s| publisher.publish(s)));
     run::shut_down(transport, &bus);

@@ -55,7 +55,7 @@ fn the_real_time_cyclic_phase_allocates_nothing() {
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let never = AtomicBool::new(false);
     for kind in [LawKind::Ftsm] {
-        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, true, &never, |cyclic| {
+        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, true, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
             COUNTING.with(|c| c.set(true));
             cyclic();
             COUNTING.with(|c| c.set(false));

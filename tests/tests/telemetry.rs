@@ -1,0 +1,93 @@
+//! Telemetry end to end: the monitor records every sample of a run; a publisher killed with
+//! SIGKILL leaves stale shared memory that the next start removes by itself.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use bridge::monitor::{self, MonitorOptions};
+use bridge::telemetry::{service_names, ControllerSample, TelemetryPublisher, TelemetrySubscriber};
+use bridge::transport::BusSpec;
+use controller::laws::LawKind;
+use hil_tests::*;
+
+#[test]
+fn the_monitor_records_every_sample_of_a_run() {
+    let prefix = format!("hexapod/monitor-test-{}", std::process::id());
+    let bus = private_udp_bus(21);
+    let dir = std::env::temp_dir().join(format!("monitor-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let record = dir.join("run.bin");
+    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false };
+    let never = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = never.clone();
+    let monitor = std::thread::spawn(move || monitor::run(&opts, &flag));
+    std::thread::sleep(Duration::from_millis(300));
+    let mut emulator_cfg = emulator_config(&[1, 2, 3, 4, 5, 6], true);
+    emulator_cfg.heartbeat_ms = 50;
+    let mut t_emulator = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let plant_service = service_names(&prefix).1;
+    let emulator = std::thread::spawn(move || {
+        // iceoryx2 ports are single-threaded: the publisher is made on the thread that uses it.
+        let publisher = TelemetryPublisher::create(&plant_service).unwrap();
+        plant_emulator::emulator::Emulator::new(emulator_cfg).with_telemetry(publisher).run(t_emulator.as_mut(), &AtomicBool::new(false))
+    });
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let cycles = 3000;
+    let (_, outcome) = run_controller_with(t.as_mut(), LawKind::Ftsm, cycles, true, &never, &prefix, |f| f()).unwrap();
+    assert_eq!(outcome.cycles_run, cycles);
+    let report = emulator.join().unwrap().unwrap();
+    let seen = monitor.join().unwrap().unwrap();
+    assert!(seen.saw_final, "the monitor saw the end of the run");
+    assert_eq!((seen.controller.received, seen.controller.lost, seen.controller.gaps), (cycles, 0, 0));
+    assert_eq!((seen.plant.received, seen.plant.lost), (report.syncs, 0));
+    let recorded = bridge::telemetry::read_records(&mut std::fs::File::open(&record).unwrap()).unwrap();
+    assert_eq!(recorded.len() as u64, cycles);
+    assert!(recorded.iter().enumerate().all(|(i, s)| s.cycle == i as u64));
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["recorded_cycles"], cycles);
+    assert_eq!(summary["samples_lost"], 0);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+const CHILD: &str = "HIL_TELEMETRY_CHILD_SERVICE";
+
+/// In the child: publish on the service, say "ready", wait to be killed.
+#[test]
+fn child_entry_point_of_the_sigkill_test() {
+    let Ok(name) = std::env::var(CHILD) else { return };
+    let mut p = TelemetryPublisher::<ControllerSample>::create(&name).unwrap();
+    p.publish(&ControllerSample::default());
+    println!("ready");
+    std::thread::sleep(Duration::from_secs(60));
+}
+
+#[test]
+fn a_publisher_killed_with_sigkill_is_cleaned_up_by_the_next_start() {
+    let name = format!("hexapod/kill-test-{}/controller", std::process::id());
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_entry_point_of_the_sigkill_test", "--nocapture", "--test-threads=1"])
+        .env(CHILD, &name)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    assert!(lines.any(|l| l.map(|l| l.contains("ready")).unwrap_or(false)), "the child publisher started");
+    // SIGKILL: no destructor runs, the child's node and ports stay in shared memory.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let sub = TelemetrySubscriber::<ControllerSample>::create(&name).unwrap();
+    assert!(sub.cleaned_dead_nodes >= 1, "the dead publisher's node was removed");
+    let mut p = TelemetryPublisher::<ControllerSample>::create(&name).expect("a new publisher after the killed one");
+    p.publish(&ControllerSample { cycle: 42, ..ControllerSample::default() });
+    let mut got = None;
+    for _ in 0..100 {
+        if let Some(s) = sub.receive().unwrap() {
+            got = Some(s.cycle);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(got, Some(42));
+}
