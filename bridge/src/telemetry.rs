@@ -54,9 +54,14 @@ pub struct ControllerSample {
     pub nominal_period_ns: u64,
     pub missed_feedback_total: u64,
     pub overruns_total: u64,
+    /// Error frames received so far (SocketCAN).
+    pub bus_errors_total: u64,
     /// Bit i: leg i's feedback missing this cycle.
     pub missing_legs: u32,
     pub flags: u32,
+    /// Why the run ended early (controller's `StopCause` number; 0: it did not), final sample only.
+    pub stop_cause: u32,
+    pub _reserved: u32,
 }
 
 impl Default for ControllerSample {
@@ -169,6 +174,82 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetryPublisher<T> {
                 Err(_) => self.failed += 1,
             },
             Err(_) => self.failed += 1,
+        }
+    }
+}
+
+/// Hands samples from a real-time thread to a publisher on its own thread.
+///
+/// iceoryx2's `send` may allocate (it refreshes its connections), so the real-time loop never
+/// calls it: it pushes each sample into a preallocated lock-free queue (no lock, no allocation,
+/// never waits; a full queue drops the sample and counts it), and the relay thread publishes.
+pub struct TelemetryRelay<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> {
+    queue: std::sync::Arc<crossbeam_queue::ArrayQueue<T>>,
+    done: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<(u64, u64)>>,
+    /// Samples dropped because the queue was full.
+    pub dropped: u64,
+}
+
+/// Samples the relay queue holds (8 s at 1 kHz).
+pub const RELAY_QUEUE: usize = 8192;
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> TelemetryRelay<T> {
+    /// Starts the relay thread and its publisher; fails if the publisher cannot be made.
+    pub fn start(name: &str) -> Result<TelemetryRelay<T>, String> {
+        let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(RELAY_QUEUE));
+        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (q, d, name) = (queue.clone(), done.clone(), name.to_string());
+        let thread = std::thread::Builder::new()
+            .name("telemetry".into())
+            .spawn(move || {
+                // iceoryx2 ports are single-threaded: the publisher lives on this thread.
+                let mut publisher = match TelemetryPublisher::<T>::create(&name) {
+                    Ok(p) => {
+                        let _ = ready_tx.send(Ok(()));
+                        p
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return (0, 0);
+                    }
+                };
+                loop {
+                    let finished = d.load(std::sync::atomic::Ordering::Acquire);
+                    while let Some(s) = q.pop() {
+                        publisher.publish(&s);
+                    }
+                    if finished {
+                        return (publisher.published, publisher.failed);
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+            })
+            .map_err(|e| format!("telemetry thread: {e}"))?;
+        ready_rx.recv().map_err(|_| "telemetry thread died".to_string())??;
+        Ok(TelemetryRelay { queue, done, thread: Some(thread), dropped: 0 })
+    }
+
+    /// From the real-time thread: never blocks, never allocates.
+    pub fn push(&mut self, s: &T) {
+        if self.queue.push(*s).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// Publishes what is queued and stops the thread: (published, failed).
+    pub fn finish(mut self) -> (u64, u64) {
+        self.done.store(true, std::sync::atomic::Ordering::Release);
+        self.thread.take().and_then(|t| t.join().ok()).unwrap_or((0, 0))
+    }
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> Drop for TelemetryRelay<T> {
+    fn drop(&mut self) {
+        self.done.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
     }
 }

@@ -23,6 +23,20 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The controller's timing loop alone (absolute sleeps + the law), no bus: what the OS gives it.
+    LoopBench {
+        #[arg(long, default_value_t = 20_000)]
+        cycles: u64,
+        /// Period in µs.
+        #[arg(long, default_value_t = 1000)]
+        interval_us: u64,
+        #[arg(long, default_value_t = 80)]
+        priority: i32,
+        #[arg(long)]
+        cpu: Option<usize>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Print the Table 3 analogue and latency percentiles of `run --json` or `sim --json` summaries.
     Report {
         /// Summary files (JSON).
@@ -190,10 +204,10 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     let initial = bus_run::initial_measurement(&cycle);
     let mut outcome = bus_run::RunOutcome::new();
     let prefix = a.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&rig.name));
-    let mut publisher = if a.no_telemetry {
+    let mut relay = if a.no_telemetry {
         None
     } else {
-        match bridge::telemetry::TelemetryPublisher::<bridge::telemetry::ControllerSample>::create(&bridge::telemetry::service_names(&prefix).0) {
+        match bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&bridge::telemetry::service_names(&prefix).0) {
             Ok(p) => Some(p),
             Err(e) => {
                 eprintln!("controller: warning: no telemetry: {e}");
@@ -205,14 +219,19 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
     let keep = a.report.is_some();
     bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome, &mut |s| {
-        if let Some(p) = publisher.as_mut() {
-            p.publish(s);
+        if let Some(r) = relay.as_mut() {
+            r.push(s);
         }
         if keep && s.flags & bridge::telemetry::flag::FINAL == 0 && samples.len() < samples.capacity() {
             samples.push(*s);
         }
     });
     let shutdown_errors = bus_run::shut_down(transport.as_mut(), &bus);
+    let telemetry = relay.map(|r| {
+        let dropped = r.dropped;
+        let (published, failed) = r.finish();
+        json!({ "service": bridge::telemetry::service_names(&prefix).0, "published": published, "dropped": dropped, "failed": failed })
+    });
     let mut summary = controller::report::metrics_json(kind.name(), duration, a.rate, outcome.cycles_run, &cycle.metrics);
     let lat = &outcome.latencies;
     controller::report::extend(&mut summary, json!({
@@ -225,6 +244,10 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "undecoded_frames": outcome.undecoded.total(),
         "completed": outcome.stop_reason.is_none(),
         "stop_reason": outcome.stop_reason,
+        "stop_cause": outcome.stop_cause,
+        "bus_errors": outcome.bus_errors,
+        "emcy_received": outcome.emcy_received,
+        "telemetry": telemetry,
         "realtime": setup,
         "latency_us": {
             "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
@@ -278,6 +301,45 @@ fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::LoopBench { cycles, interval_us, priority, cpu, json } => {
+            if cycles == 0 || interval_us == 0 {
+                return Err("--cycles and --interval-us must be positive".into());
+            }
+            let rig = Rig::paper();
+            let mut cycle = ControlCycle::new(rig, Law::new(LawKind::Ftsm, &Gains::paper()), PaperTrajectory::new(None), interval_us as f64 * 1e-6, 1.0);
+            let setup = bridge::timing::setup(if priority > 0 { Some(priority) } else { None }, cpu);
+            for w in &setup.warnings {
+                eprintln!("controller: warning: {w}");
+            }
+            let mut wakeup = bridge::timing::histogram();
+            let mut compute = bridge::timing::histogram();
+            let period = interval_us * 1000;
+            let t0 = bridge::timing::now_ns() + period;
+            // The law runs on its own reference, 1 mm off: the same arithmetic as in a run.
+            let duration_cycles = (6.0 / (interval_us as f64 * 1e-6)) as u64;
+            for k in 0..cycles {
+                let target = t0 + k * period;
+                bridge::timing::sleep_until_ns(target);
+                let wake = bridge::timing::now_ns();
+                bridge::timing::record(&mut wakeup, wake - target);
+                let i = k % duration_cycles;
+                let r = cycle.reference(i).map_err(|e| e.to_string())?;
+                let m = controller::laws::Measurement { q: r.q.add_scalar(1e-3), qd: r.qd };
+                cycle.compute(i, i, &m).map_err(|e| e.to_string())?;
+                bridge::timing::record(&mut compute, bridge::timing::now_ns() - wake);
+            }
+            let summary = json!({
+                "cycles": cycles,
+                "interval_us": interval_us,
+                "realtime": setup,
+                "latency_us": { "wakeup": bridge::timing::percentiles_us(&wakeup), "compute": bridge::timing::percentiles_us(&compute) },
+            });
+            if json {
+                println!("{summary}");
+            } else {
+                println!("{cycles} cycles at {interval_us} µs: wake-up {}, compute {}", summary["latency_us"]["wakeup"], summary["latency_us"]["compute"]);
+            }
+        }
         Command::Report { files } => {
             let mut summaries = Vec::new();
             for f in &files {

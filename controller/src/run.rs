@@ -35,6 +35,17 @@ pub struct RunOptions {
     pub sdo_timeout: Duration,
     /// Lockstep waits this long for feedback before calling it missing.
     pub lockstep_feedback_timeout: Duration,
+    /// The controller's own node id, for its heartbeat (consumed by the drives).
+    pub controller_node: u8,
+    /// Heartbeat producer period of the controller.
+    pub heartbeat_period: Duration,
+    /// The drives treat the controller as lost after this long without its heartbeat (0x1016).
+    pub controller_heartbeat_timeout: Duration,
+    /// The controller treats a drive as lost after this long without its heartbeat.
+    pub drive_heartbeat_timeout: Duration,
+    /// Feedback faster than this (m/s), or a position step the rig cannot make in the time
+    /// since the last sample, is implausible.
+    pub max_leg_speed_m_s: f64,
 }
 
 impl Default for RunOptions {
@@ -48,8 +59,34 @@ impl Default for RunOptions {
             boot_timeout: Duration::from_secs(5),
             sdo_timeout: Duration::from_millis(300),
             lockstep_feedback_timeout: Duration::from_secs(1),
+            controller_node: 127,
+            heartbeat_period: Duration::from_millis(100),
+            controller_heartbeat_timeout: Duration::from_millis(300),
+            drive_heartbeat_timeout: Duration::from_millis(350),
+            max_leg_speed_m_s: 2.0,
         }
     }
+}
+
+/// Why the cyclic phase ended early (also in the final telemetry sample, as a number).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopCause {
+    Signal = 1,
+    FeedbackMissing = 2,
+    Emcy = 3,
+    HeartbeatLost = 4,
+    FeedbackJump = 5,
+    BusOff = 6,
+    SendFailed = 7,
+    ReceiveFailed = 8,
+    DriveNotEnabled = 9,
+    Law = 10,
+}
+
+/// SocketCAN error classes (linux/can/error.h) the controller tells apart.
+pub mod can_error {
+    pub const BUS_OFF: u32 = 0x40;
 }
 
 /// Most overrunning cycles listed by index (all are counted).
@@ -65,6 +102,10 @@ pub struct RunOutcome {
     pub latencies: Latencies,
     /// Why the cyclic phase ended early (None: it ran all its cycles).
     pub stop_reason: Option<String>,
+    pub stop_cause: Option<StopCause>,
+    /// Error frames received (SocketCAN), by any class.
+    pub bus_errors: u64,
+    pub emcy_received: u64,
 }
 
 fn send(t: &mut dyn Transport, bus: &BusConfig, m: Message) -> Result<(), String> {
@@ -127,9 +168,15 @@ pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, ra
         check_mapping(&mut sdo, t, node, object::TPDO2_MAPPING, &mapping.tpdo2, "TPDO2")?;
         let period_us = (opts.period_s * 1e6).round() as u32;
         sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes()).map_err(err)?;
+        // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).
+        let consumer = (opts.controller_node as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis() as u32 & 0xFFFF);
+        sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes()).map_err(err)?;
         let sw = sdo.upload(t, node, object::STATUSWORD, 0).map_err(err)? as u16;
         states[leg] = State::from_statusword(sw).ok_or_else(|| format!("node {}: statusword {sw:#06x} is no CiA 402 state", node.get()))?;
     }
+    let controller_node = NodeId::new(opts.controller_node)?;
+    let heartbeat = Message::Heartbeat { node: controller_node, state: bridge::canopen::NmtState::Operational };
+    send(t, bus, heartbeat)?;
     send(t, bus, Message::Nmt { command: NmtCommand::Start, node: None })?;
     let deadline = Instant::now() + Duration::from_secs(2);
     let mut controlwords = [0u16; LEGS];
@@ -149,6 +196,7 @@ pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, ra
             controlwords[leg] = cw;
             send(t, bus, Message::Command { node, controlword: cw, target_torque: 0 })?;
         }
+        send(t, bus, heartbeat)?;
         let until = Instant::now() + Duration::from_millis(50);
         while let Some(rx) = t.recv(until.saturating_duration_since(Instant::now())).map_err(|e| e.to_string())? {
             if let Ok(Message::Status { node, statusword }) = bus.decode(&rx.frame) {
@@ -183,10 +231,18 @@ struct CycleIo {
     have: [bool; LEGS],
     missing_for: [u32; LEGS],
     states: [State; LEGS],
+    last_heartbeat_ns: [u64; LEGS],
+    /// Whether a leg has reported at least once (jumps are judged from the second report).
+    reported: [bool; LEGS],
 }
 
 impl RunOutcome {
     /// Everything the cyclic phase records into, allocated up front.
+    fn stop(&mut self, cause: StopCause, reason: String) {
+        self.stop_cause = Some(cause);
+        self.stop_reason = Some(reason);
+    }
+
     pub fn new() -> RunOutcome {
         RunOutcome {
             cycles_run: 0,
@@ -197,6 +253,9 @@ impl RunOutcome {
             undecoded: DecodeCounters::default(),
             latencies: Latencies::new(),
             stop_reason: None,
+            stop_cause: None,
+            bus_errors: 0,
+            emcy_received: 0,
         }
     }
 }
@@ -224,13 +283,16 @@ pub fn cyclic(
     out: &mut RunOutcome,
     telemetry: &mut dyn FnMut(&ControllerSample),
 ) {
-    let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS] };
     let period_ns = (opts.period_s * 1e9).round() as u64;
+    let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS], last_heartbeat_ns: [rt::now_ns(); LEGS], reported: [false; LEGS] };
+    let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / opts.period_s).round() as u64).max(1);
+    let controller_node = NodeId::new(opts.controller_node).unwrap_or(bus.nodes[0]);
+    let max_step_per_cycle = opts.max_leg_speed_m_s * opts.period_s;
     let t0 = rt::now_ns() + period_ns;
     let mut previous_wake = 0u64;
     for k in 0..opts.cycles {
         if stop.load(Ordering::Relaxed) {
-            out.stop_reason = Some("stopped by a signal".into());
+            out.stop(StopCause::Signal, "stopped by a signal".into());
             break;
         }
         let target = t0 + k * period_ns;
@@ -244,12 +306,24 @@ pub fn cyclic(
         previous_wake = wake;
 
         // Anything still queued belongs to earlier cycles: statuses count, feedback is late.
-        if let Err(reason) = drain(t, bus, &mut io, out) {
-            out.stop_reason = Some(reason);
+        if let Err((cause, reason)) = drain(t, bus, &mut io, out) {
+            out.stop(cause, reason);
+            break;
+        }
+        if k % heartbeat_every == 0 {
+            if let Err(e) = t.send(&bus.encode(&Message::Heartbeat { node: controller_node, state: bridge::canopen::NmtState::Operational })) {
+                out.stop(StopCause::SendFailed, format!("cycle {k}: heartbeat not sent: {e}"));
+                break;
+            }
+        }
+        // A drive whose heartbeat stopped is gone, even if frames of it are still queued.
+        let now = rt::now_ns();
+        if let Some(leg) = (0..LEGS).find(|&l| now.saturating_sub(io.last_heartbeat_ns[l]) > opts.drive_heartbeat_timeout.as_nanos() as u64) {
+            out.stop(StopCause::HeartbeatLost, format!("node {}: heartbeat lost (none for {} ms) at cycle {k}", bus.nodes[leg].get(), (now - io.last_heartbeat_ns[leg]) / 1_000_000));
             break;
         }
         if let Err(e) = t.send(&bus.encode(&Message::Sync { counter: None })) {
-            out.stop_reason = Some(format!("cycle {k}: SYNC not sent: {e}"));
+            out.stop(StopCause::SendFailed, format!("cycle {k}: SYNC not sent: {e}"));
             break;
         }
         let sync_sent = rt::now_ns();
@@ -269,7 +343,7 @@ pub fn cyclic(
                 Ok(Some(rx)) => rx,
                 Ok(None) => break,
                 Err(e) => {
-                    out.stop_reason = Some(format!("cycle {k}: receive failed: {e}"));
+                    out.stop(StopCause::ReceiveFailed, format!("cycle {k}: receive failed: {e}"));
                     break;
                 }
             };
@@ -277,8 +351,19 @@ pub fn cyclic(
                 Ok(Message::Feedback { node, position, velocity }) => {
                     if let Some(leg) = bus.leg_of(node) {
                         if !io.have[leg] {
-                            io.measurement.q[leg] = scaling.decode_position(position);
-                            io.measurement.qd[leg] = scaling.decode_velocity(velocity);
+                            let q = scaling.decode_position(position);
+                            let qd = scaling.decode_velocity(velocity);
+                            // Faster than the rig can move: a sensor or bus fault, never applied.
+                            let allowed = max_step_per_cycle * (io.missing_for[leg] + 1) as f64 + 1e-4;
+                            if io.reported[leg] && ((q - io.measurement.q[leg]).abs() > allowed || qd.abs() > opts.max_leg_speed_m_s) {
+                                out.stop(StopCause::FeedbackJump, format!(
+                                    "node {}: implausible feedback at cycle {k}: position {:.4} → {q:.4} m, velocity {qd:.3} m/s (the rig moves at most {} m/s)",
+                                    node.get(), io.measurement.q[leg], opts.max_leg_speed_m_s));
+                                break;
+                            }
+                            io.reported[leg] = true;
+                            io.measurement.q[leg] = q;
+                            io.measurement.qd[leg] = qd;
                             io.have[leg] = true;
                             count += 1;
                             last_in = rt::now_ns();
@@ -286,8 +371,8 @@ pub fn cyclic(
                     }
                 }
                 other => {
-                    if let Err(reason) = handle_async(bus, other, &mut io, out) {
-                        out.stop_reason = Some(reason);
+                    if let Err((cause, reason)) = handle_async(bus, other, &mut io, out) {
+                        out.stop(cause, reason);
                         break;
                     }
                 }
@@ -308,13 +393,13 @@ pub fn cyclic(
             }
         }
         if let Some(leg) = (0..LEGS).find(|&l| io.missing_for[l] > opts.max_missed_cycles) {
-            out.stop_reason = Some(format!("node {}: no feedback for {} consecutive cycles (at cycle {k})", bus.nodes[leg].get(), io.missing_for[leg]));
+            out.stop(StopCause::FeedbackMissing, format!("node {}: no feedback for {} consecutive cycles (at cycle {k})", bus.nodes[leg].get(), io.missing_for[leg]));
             break;
         }
         // Statuses settle within a few cycles of enabling; after that every drive must be enabled.
         if k >= 5 {
             if let Some(leg) = (0..LEGS).find(|&l| io.states[l] != State::OperationEnabled) {
-                out.stop_reason = Some(format!("node {}: drive left Operation enabled (now {:?}) at cycle {k}", bus.nodes[leg].get(), io.states[leg]));
+                out.stop(StopCause::DriveNotEnabled, format!("node {}: drive left Operation enabled (now {:?}) at cycle {k}", bus.nodes[leg].get(), io.states[leg]));
                 break;
             }
         }
@@ -322,7 +407,7 @@ pub fn cyclic(
         let law = match cycle.compute(k, k, &io.measurement) {
             Ok(o) => o,
             Err(e) => {
-                out.stop_reason = Some(e.to_string());
+                out.stop(StopCause::Law, e.to_string());
                 break;
             }
         };
@@ -337,7 +422,7 @@ pub fn cyclic(
             }
         }
         if let Some((node, e)) = send_failed {
-            out.stop_reason = Some(format!("cycle {k}: RPDO1 to node {} not sent: {e}", node.get()));
+            out.stop(StopCause::SendFailed, format!("cycle {k}: RPDO1 to node {} not sent: {e}", node.get()));
             break;
         }
         let end = rt::now_ns();
@@ -361,6 +446,7 @@ pub fn cyclic(
             nominal_period_ns: period_ns,
             missed_feedback_total: out.missed_feedback,
             overruns_total: out.overruns,
+            bus_errors_total: out.bus_errors,
             missing_legs: (0..LEGS).filter(|&l| !io.have[l]).fold(0, |m, l| m | 1 << l),
             flags: if overrun { flag::OVERRUN } else { 0 } | if count < LEGS { flag::FEEDBACK_MISSING } else { 0 } | if opts.lockstep { flag::LOCKSTEP } else { 0 },
             ..ControllerSample::default()
@@ -383,6 +469,8 @@ pub fn cyclic(
         nominal_period_ns: period_ns,
         missed_feedback_total: out.missed_feedback,
         overruns_total: out.overruns,
+        bus_errors_total: out.bus_errors,
+        stop_cause: out.stop_cause.map_or(0, |c| c as u32),
         flags: flag::FINAL | if out.stop_reason.is_some() { flag::SAFE_STOP } else { 0 },
         ..ControllerSample::default()
     };
@@ -390,8 +478,8 @@ pub fn cyclic(
 }
 
 /// Reads whatever is queued without waiting.
-fn drain(t: &mut dyn Transport, bus: &BusConfig, io: &mut CycleIo, out: &mut RunOutcome) -> Result<(), String> {
-    while let Some(rx) = t.recv(Duration::ZERO).map_err(|e| format!("receive failed: {e}"))? {
+fn drain(t: &mut dyn Transport, bus: &BusConfig, io: &mut CycleIo, out: &mut RunOutcome) -> Result<(), (StopCause, String)> {
+    while let Some(rx) = t.recv(Duration::ZERO).map_err(|e| (StopCause::ReceiveFailed, format!("receive failed: {e}")))? {
         match bus.decode(&rx.frame) {
             Ok(Message::Feedback { .. }) => out.late_feedback += 1,
             other => handle_async(bus, other, io, out)?,
@@ -400,8 +488,8 @@ fn drain(t: &mut dyn Transport, bus: &BusConfig, io: &mut CycleIo, out: &mut Run
     Ok(())
 }
 
-/// Statuses, EMCY, heartbeats and undecodable frames, whenever they arrive.
-fn handle_async(bus: &BusConfig, m: Result<Message, bridge::canopen::DecodeError>, io: &mut CycleIo, out: &mut RunOutcome) -> Result<(), String> {
+/// Statuses, EMCY, heartbeats, error frames and undecodable frames, whenever they arrive.
+fn handle_async(bus: &BusConfig, m: Result<Message, bridge::canopen::DecodeError>, io: &mut CycleIo, out: &mut RunOutcome) -> Result<(), (StopCause, String)> {
     match m {
         Ok(Message::Status { node, statusword }) => {
             if let Some(leg) = bus.leg_of(node) {
@@ -409,9 +497,21 @@ fn handle_async(bus: &BusConfig, m: Result<Message, bridge::canopen::DecodeError
             }
         }
         Ok(Message::Emcy { node, code, register, .. }) => {
-            return Err(format!("node {}: EMCY error code {code:#06x} (error register {register:#04x})", node.get()));
+            out.emcy_received += 1;
+            return Err((StopCause::Emcy, format!("node {}: EMCY error code {code:#06x} (error register {register:#04x})", node.get())));
+        }
+        Ok(Message::Heartbeat { node, .. }) => {
+            if let Some(leg) = bus.leg_of(node) {
+                io.last_heartbeat_ns[leg] = rt::now_ns();
+            }
         }
         Ok(_) => {}
+        Err(bridge::canopen::DecodeError::ErrorFrame { id }) => {
+            out.bus_errors += 1;
+            if id & can_error::BUS_OFF != 0 {
+                return Err((StopCause::BusOff, format!("bus-off (error frame class {id:#x})")));
+            }
+        }
         Err(e) => out.undecoded.count(&e),
     }
     Ok(())

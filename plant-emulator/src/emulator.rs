@@ -29,6 +29,14 @@ use crate::plant::Plant;
 pub mod emcy_code {
     /// Reference limit: a leg left its stroke limits.
     pub const STROKE_LIMIT: u16 = 0x8612;
+    /// Communication: no SYNC for N periods.
+    pub const SYNC_TIMEOUT: u16 = 0x8100;
+    /// RPDO timeout: no RPDO1 for N periods.
+    pub const RPDO_TIMEOUT: u16 = 0x8250;
+    /// Heartbeat consumer: the controller's heartbeat was lost.
+    pub const HEARTBEAT_LOST: u16 = 0x8130;
+    /// Excess force: the command exceeded the maximum force (0x6072) for N periods.
+    pub const OVER_FORCE: u16 = 0x8311;
 }
 
 #[derive(Debug, Clone)]
@@ -42,10 +50,13 @@ pub struct EmulatorConfig {
     pub integrator_step_s: f64,
     /// Stop when every drive has been started and then stopped by NMT.
     pub exit_on_nmt_stop: bool,
+    /// A drive in Operation enabled faults after this many periods without SYNC or RPDO1, or of
+    /// commands above its maximum force (real time only: lockstep time is the controller's).
+    pub watchdog_periods: u32,
 }
 
 /// What an emulator run did.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct EmulatorReport {
     pub syncs: u64,
     pub commands: u64,
@@ -57,6 +68,8 @@ pub struct EmulatorReport {
     pub max_sync_handling_us: f64,
     /// Longest time spent handling one RPDO1 (µs).
     pub max_command_handling_us: f64,
+    /// Every fault: leg, when, EMCY code.
+    pub fault_log: Vec<(usize, Instant, u16)>,
 }
 
 struct Drive {
@@ -68,6 +81,11 @@ struct Drive {
     command_n: f64,
     sent_statusword: Option<u16>,
     started: bool,
+    last_command: Instant,
+    over_force_periods: u32,
+    last_consumer_heartbeat: Option<Instant>,
+    /// When the drive last faulted, and why (EMCY code).
+    pub last_fault: Option<(Instant, u16)>,
 }
 
 impl Drive {
@@ -75,7 +93,20 @@ impl Drive {
         let rig = &cfg.rig;
         let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
         let od = ObjectDictionary::for_drive(node, &cfg.mapping, rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
-        let mut d = Drive { node, nmt: NmtState::PreOperational, state: State::NotReadyToSwitchOn.power_up(), od, controlword: 0, command_n: 0.0, sent_statusword: None, started: false };
+        let mut d = Drive {
+            node,
+            nmt: NmtState::PreOperational,
+            state: State::NotReadyToSwitchOn.power_up(),
+            od,
+            controlword: 0,
+            command_n: 0.0,
+            sent_statusword: None,
+            started: false,
+            last_command: Instant::now(),
+            over_force_periods: 0,
+            last_consumer_heartbeat: None,
+            last_fault: None,
+        };
         d.sync_objects();
         d
     }
@@ -90,6 +121,17 @@ impl Drive {
         self.od.set(object::STATUSWORD, 0, sw as u32);
         let mode = self.od.get(object::MODES_OF_OPERATION, 0).unwrap_or(0);
         self.od.set(object::MODES_OF_OPERATION_DISPLAY, 0, mode);
+    }
+
+    /// The heartbeat consumer entry 0x1016:1: (producer node, time in ms), if configured.
+    fn consumer(&self) -> Option<(u8, u64)> {
+        let e = self.od.get(object::HEARTBEAT_CONSUMER_TIME, 1)?;
+        let (node, ms) = ((e >> 16) as u8, (e & 0xFFFF) as u64);
+        if node == 0 || ms == 0 {
+            None
+        } else {
+            Some((node, ms))
+        }
     }
 
     fn cyclic_torque_mode(&self) -> bool {
@@ -121,6 +163,7 @@ pub struct Emulator {
     pub report: EmulatorReport,
     next_heartbeat: Instant,
     telemetry: Option<TelemetryPublisher<PlantSample>>,
+    last_sync: Instant,
 }
 
 impl Emulator {
@@ -131,7 +174,7 @@ impl Emulator {
             let _ = plant.set_brake(leg, true);
         }
         let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg)).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now(), telemetry: None }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now(), telemetry: None, last_sync: Instant::now() }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -238,7 +281,9 @@ impl Emulator {
         self.drives[leg].state = State::Fault;
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
         self.drives[leg].sync_objects();
+        self.drives[leg].last_fault = Some((Instant::now(), code));
         self.report.faults += 1;
+        self.report.fault_log.push((leg, Instant::now(), code));
         let node = self.drives[leg].node;
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
     }
@@ -254,6 +299,7 @@ impl Emulator {
         }
         self.syncs += 1;
         self.report.syncs += 1;
+        self.last_sync = Instant::now();
         self.check_limits(t)?;
         let m = self.plant.measure().map_err(|e| format!("plant: {e}"))?;
         let s = self.plant.scaling;
@@ -275,7 +321,16 @@ impl Emulator {
         self.catch_up()?;
         let d = &mut self.drives[leg];
         d.apply_controlword(cw);
+        d.last_command = Instant::now();
         d.command_n = self.plant.scaling.decode_force(torque);
+        if d.state.applies_force() && d.command_n.abs() > self.cfg.rig.max_force_n {
+            d.over_force_periods += 1;
+        } else {
+            d.over_force_periods = 0;
+        }
+        if d.over_force_periods > self.cfg.watchdog_periods {
+            return self.fault(t, leg, emcy_code::OVER_FORCE);
+        }
         d.od.set(object::TARGET_TORQUE, 0, torque as u16 as u32);
         let enabled = d.state.applies_force();
         self.plant.set_brake(leg, !enabled).map_err(|e| format!("plant: {e}"))?;
@@ -322,11 +377,55 @@ impl Emulator {
             d.apply_controlword(cw as u16);
         }
         d.sync_objects();
+        if d.consumer().is_some() && d.last_consumer_heartbeat.is_none() {
+            d.last_consumer_heartbeat = Some(Instant::now());
+        }
         if let Some(us) = d.od.get(object::COMMUNICATION_CYCLE_PERIOD, 0) {
             self.period_s = us as f64 * 1e-6;
         }
         let node = d.node;
         self.send(t, Message::SdoResponse { node, payload: response })
+    }
+
+    /// Watchdogs of drives in Operation enabled: SYNC and RPDO1 within N periods, the consumer
+    /// heartbeat within its time. A tripped watchdog faults the drive (brake, EMCY).
+    fn check_watchdogs(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+        if self.cfg.lockstep {
+            return Ok(());
+        }
+        let now = Instant::now();
+        let limit = Duration::from_secs_f64(self.period_s * self.cfg.watchdog_periods as f64);
+        for leg in 0..self.drives.len().min(6) {
+            let d = &self.drives[leg];
+            if d.nmt != NmtState::Operational || !d.state.applies_force() {
+                continue;
+            }
+            let code = if now.duration_since(self.last_sync) > limit {
+                Some(emcy_code::SYNC_TIMEOUT)
+            } else if now.duration_since(d.last_command) > limit {
+                Some(emcy_code::RPDO_TIMEOUT)
+            } else if let Some((_, ms)) = d.consumer() {
+                let since = d.last_consumer_heartbeat.map(|h| now.duration_since(h)).unwrap_or(Duration::ZERO);
+                (since > Duration::from_millis(ms)).then_some(emcy_code::HEARTBEAT_LOST)
+            } else {
+                None
+            };
+            if let Some(code) = code {
+                self.catch_up()?;
+                self.fault(t, leg, code)?;
+            }
+        }
+        self.send_status_changes(t)
+    }
+
+    /// A heartbeat from another node: the consumer's, if a drive watches that node.
+    fn on_foreign_heartbeat(&mut self, node: u8) {
+        let now = Instant::now();
+        for d in &mut self.drives {
+            if d.consumer().is_some_and(|(n, _)| n == node) {
+                d.last_consumer_heartbeat = Some(now);
+            }
+        }
     }
 
     fn send_heartbeats(&mut self, t: &mut dyn Transport) -> Result<(), String> {
@@ -348,8 +447,16 @@ impl Emulator {
         self.origin = Instant::now();
         self.send_heartbeats(t)?;
         while !stop.load(Ordering::Relaxed) {
-            let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(Duration::from_millis(20));
+            // While any drive is enabled, wake at least every half period to run the watchdogs.
+            let enabled = self.drives.iter().any(|d| d.state.applies_force());
+            let poll = if enabled { Duration::from_secs_f64(self.period_s / 2.0) } else { Duration::from_millis(20) };
+            let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
             if let Some(rx) = t.recv(wait).map_err(|e| e.to_string())? {
+                let f = rx.frame;
+                if !f.extended && !f.remote && !f.error && f.id & 0x780 == 0x700 && f.len() == 1 && self.cfg.bus.leg_of(NodeId::new((f.id & 0x7F) as u8).unwrap_or(self.drives[0].node)).is_none() {
+                    self.on_foreign_heartbeat((f.id & 0x7F) as u8);
+                    continue;
+                }
                 match self.cfg.bus.decode(&rx.frame) {
                     Ok(Message::Sync { .. }) => {
                         let start = Instant::now();
@@ -382,6 +489,7 @@ impl Emulator {
             if Instant::now() >= self.next_heartbeat {
                 self.send_heartbeats(t)?;
             }
+            self.check_watchdogs(t)?;
         }
         self.report.simulated_s = self.plant_time;
         Ok(self.report.clone())
@@ -389,5 +497,10 @@ impl Emulator {
 
     pub fn state_of(&self, leg: usize) -> State {
         self.drives[leg].state
+    }
+
+    /// When and why each drive last faulted.
+    pub fn last_faults(&self) -> Vec<Option<(Instant, u16)>> {
+        self.drives.iter().map(|d| d.last_fault).collect()
     }
 }

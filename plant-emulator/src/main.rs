@@ -44,6 +44,9 @@ struct Cli {
     /// Publish no telemetry.
     #[arg(long)]
     no_telemetry: bool,
+    /// A drive faults after this many periods without SYNC or RPDO1 (or of over-force).
+    #[arg(long, default_value_t = 3)]
+    watchdog_periods: u32,
     /// Keep running after an NMT stop of all drives (default: exit cleanly).
     #[arg(long)]
     stay: bool,
@@ -149,6 +152,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
         heartbeat_ms: cli.heartbeat_ms,
         integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
         exit_on_nmt_stop: !cli.stay,
+        watchdog_periods: cli.watchdog_periods,
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&cfg.rig.name));

@@ -37,6 +37,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         heartbeat_ms: 50,
         integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
         exit_on_nmt_stop: true,
+        watchdog_periods: 3,
     }
 }
 
@@ -76,8 +77,13 @@ pub fn run_controller_with(
     let mut outcome = RunOutcome::new();
     // Telemetry as the controller binary publishes it (a private service per test process).
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
-    let mut publisher = bridge::telemetry::TelemetryPublisher::<bridge::telemetry::ControllerSample>::create(&name)?;
-    around(&mut || run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, stop, &mut outcome, &mut |s| publisher.publish(s)));
+    let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name)?;
+    around(&mut || run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, stop, &mut outcome, &mut |s| relay.push(s)));
+    let dropped = relay.dropped;
+    let (_, failed) = relay.finish();
+    if dropped + failed > 0 {
+        return Err(format!("telemetry: {dropped} samples dropped, {failed} not sent"));
+    }
     run::shut_down(transport, &bus);
     Ok((cycle, outcome))
 }
