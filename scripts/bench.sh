@@ -48,11 +48,12 @@ def pct(q):
             return float(us)
     return float("inf")
 mx = max((us for us, c in counts.items() if c), default=0)
-ct = {"p50": pct(0.5), "p99": pct(0.99), "p999": pct(0.999), "max": float("inf") if overflow else float(mx)}
+# Beyond the 10 ms histogram the exact maximum is unknown: shown as >10000.
+ct = {"p50": pct(0.5), "p99": pct(0.99), "p999": pct(0.999), "max": float("nan") if overflow else float(mx)}
 loop = json.load(open(f"{out}/loop.json"))["latency_us"]["wakeup"]
 print(f"\nwake-up latency, µs ({total} cycles each)")
 print(f"{'':22}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}")
-print(f"{'cyclictest':22}" + "".join(f"{ct[k]:9.1f}" for k in ("p50", "p99", "p999", "max")))
+print(f"{'cyclictest':22}" + "".join(f"{ct[k]:9.1f}" if ct[k] == ct[k] else f"{'>10000':>9}" for k in ("p50", "p99", "p999", "max")))
 print(f"{'controller loop':22}" + "".join(f"{loop[k]:9.1f}" for k in ("p50", "p99", "p999", "max")))
-print(f"{'ratio loop/cyclictest':22}" + "".join(f"{loop[k] / ct[k] if ct[k] else float('nan'):9.2f}" for k in ("p50", "p99", "p999", "max")))
+print(f"{'ratio loop/cyclictest':22}" + "".join(f"{loop[k] / ct[k]:9.2f}" if ct[k] == ct[k] and ct[k] else f"{'-':>9}" for k in ("p50", "p99", "p999", "max")))
 PY

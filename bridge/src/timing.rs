@@ -9,7 +9,23 @@ pub struct RtSetup {
     pub fifo_priority: Option<i32>,
     pub memory_locked: bool,
     pub cpu: Option<usize>,
+    /// /dev/cpu_dma_latency held at 0 µs (no deep C-states), as cyclictest does.
+    pub cpu_dma_latency_zero: bool,
     pub warnings: Vec<String>,
+}
+
+/// Held open for the life of the process: the kernel keeps the latency request while it is.
+static DMA_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+fn request_zero_dma_latency() -> Result<(), String> {
+    use std::io::Write;
+    if DMA_LATENCY.get().is_some() {
+        return Ok(());
+    }
+    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency").map_err(|e| e.to_string())?;
+    f.write_all(&0i32.to_ne_bytes()).map_err(|e| e.to_string())?;
+    let _ = DMA_LATENCY.set(f);
+    Ok(())
 }
 
 pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
@@ -42,6 +58,10 @@ pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
                 r.warnings.push(format!("--cpu {c}: pinning failed ({})", std::io::Error::last_os_error()));
             }
         }
+    }
+    match request_zero_dma_latency() {
+        Ok(()) => r.cpu_dma_latency_zero = true,
+        Err(e) => r.warnings.push(format!("/dev/cpu_dma_latency: {e}; idle states may add wake-up latency")),
     }
     prefault_stack();
     r
