@@ -5,6 +5,7 @@ pub mod busload;
 pub mod canopen;
 pub mod cia402;
 pub mod cli;
+pub mod faults;
 pub mod files;
 pub mod frame;
 pub mod kinematics;

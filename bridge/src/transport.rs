@@ -58,6 +58,10 @@ pub trait Transport: Send {
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError>;
     /// Only frames matching one of these filters are received (empty: all frames).
     fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError>;
+    /// What a fault-injecting wrapper injected (None for a plain transport).
+    fn fault_counters(&self) -> Option<crate::faults::FaultCounters> {
+        None
+    }
 }
 
 /// Waits until `fd` is readable or `timeout` passes (ppoll, nanosecond resolution). True if readable.

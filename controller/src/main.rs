@@ -143,6 +143,12 @@ struct RunArgs {
     /// Publish no telemetry.
     #[arg(long)]
     no_telemetry: bool,
+    /// Inject faults into the frames the controller sends, e.g. drop=0.01,seed=7 (see README).
+    #[arg(long)]
+    faults: Option<String>,
+    /// Fastest plausible leg speed (m/s): faster feedback is a fault.
+    #[arg(long, default_value_t = 2.0)]
+    max_leg_speed: f64,
 }
 
 fn run_on_bus(a: RunArgs) -> Result<(), String> {
@@ -181,7 +187,11 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         eprintln!("controller: {}", bridge::transport::BusSpec::auto().1);
     }
     let mut transport = spec.open().map_err(|e| e.to_string())?;
+    if let Some(f) = &a.faults {
+        transport = Box::new(bridge::faults::FaultyTransport::new(transport, bridge::faults::FaultSpec::parse(f)?));
+    }
     let bus_name = transport.name();
+    let transport = transport.as_mut();
     let stop = bridge::signals::stop_flag();
     let opts = RunOptions {
         period_s: period,
@@ -189,6 +199,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         lockstep: a.lockstep,
         feedback_deadline_fraction: fraction,
         max_missed_cycles: a.max_missed,
+        max_leg_speed_m_s: positive("--max-leg-speed", a.max_leg_speed)?,
         boot_timeout: std::time::Duration::from_secs_f64(positive("--boot-timeout", a.boot_timeout)?),
         ..RunOptions::default()
     };
@@ -196,8 +207,8 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     for w in &setup.warnings {
         eprintln!("controller: warning: {w}");
     }
-    if let Err(e) = bus_run::start_up(transport.as_mut(), &bus, &mapping, rig.rated_force_n, &opts) {
-        bus_run::shut_down(transport.as_mut(), &bus);
+    if let Err(e) = bus_run::start_up(transport, &bus, &mapping, rig.rated_force_n, &opts) {
+        bus_run::shut_down(transport, &bus);
         return Err(format!("start-up: {e}"));
     }
     let scaling = PdoScaling::for_rig(&rig);
@@ -218,7 +229,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     // Samples for the report, all allocated before the first cycle.
     let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
     let keep = a.report.is_some();
-    bus_run::cyclic(transport.as_mut(), &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome, &mut |s| {
+    bus_run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome, &mut |s| {
         if let Some(r) = relay.as_mut() {
             r.push(s);
         }
@@ -226,7 +237,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
             samples.push(*s);
         }
     });
-    let shutdown_errors = bus_run::shut_down(transport.as_mut(), &bus);
+    let shutdown_errors = bus_run::shut_down(transport, &bus);
     let telemetry = relay.map(|r| {
         let dropped = r.dropped;
         let (published, failed) = r.finish();
@@ -248,6 +259,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "bus_errors": outcome.bus_errors,
         "emcy_received": outcome.emcy_received,
         "telemetry": telemetry,
+        "injected_faults": transport.fault_counters(),
         "realtime": setup,
         "latency_us": {
             "wakeup": bridge::timing::percentiles_us(&lat.wakeup),

@@ -234,6 +234,7 @@ struct CycleIo {
     last_heartbeat_ns: [u64; LEGS],
     /// Whether a leg has reported at least once (jumps are judged from the second report).
     reported: [bool; LEGS],
+    enabled_seen: [bool; LEGS],
 }
 
 impl RunOutcome {
@@ -284,7 +285,7 @@ pub fn cyclic(
     telemetry: &mut dyn FnMut(&ControllerSample),
 ) {
     let period_ns = (opts.period_s * 1e9).round() as u64;
-    let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS], last_heartbeat_ns: [rt::now_ns(); LEGS], reported: [false; LEGS] };
+    let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS], last_heartbeat_ns: [rt::now_ns(); LEGS], reported: [false; LEGS], enabled_seen: [false; LEGS] };
     let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / opts.period_s).round() as u64).max(1);
     let controller_node = NodeId::new(opts.controller_node).unwrap_or(bus.nodes[0]);
     let max_step_per_cycle = opts.max_leg_speed_m_s * opts.period_s;
@@ -396,9 +397,15 @@ pub fn cyclic(
             out.stop(StopCause::FeedbackMissing, format!("node {}: no feedback for {} consecutive cycles (at cycle {k})", bus.nodes[leg].get(), io.missing_for[leg]));
             break;
         }
-        // Statuses settle within a few cycles of enabling; after that every drive must be enabled.
-        if k >= 5 {
-            if let Some(leg) = (0..LEGS).find(|&l| io.states[l] != State::OperationEnabled) {
+        // A drive reported enabled must stay so; one never reported enabled gets 200 cycles (its
+        // status frame may be lost; TPDO2 repeats every 100 ms).
+        for leg in 0..LEGS {
+            if io.states[leg] == State::OperationEnabled {
+                io.enabled_seen[leg] = true;
+            }
+        }
+        {
+            if let Some(leg) = (0..LEGS).find(|&l| io.states[l] != State::OperationEnabled && (io.enabled_seen[l] || k >= 200)) {
                 out.stop(StopCause::DriveNotEnabled, format!("node {}: drive left Operation enabled (now {:?}) at cycle {k}", bus.nodes[leg].get(), io.states[leg]));
                 break;
             }

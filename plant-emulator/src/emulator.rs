@@ -248,6 +248,8 @@ impl Emulator {
         Ok(())
     }
 
+    /// TPDO2 on change (and, from `send_heartbeats`, on its 100 ms event timer, so a lost
+    /// status frame is repeated).
     fn send_status_changes(&mut self, t: &mut dyn Transport) -> Result<(), String> {
         for i in 0..self.drives.len() {
             let d = &self.drives[i];
@@ -434,6 +436,11 @@ impl Emulator {
                 self.send(t, Message::Heartbeat { node: d.node, state: d.nmt })?;
             }
         }
+        // TPDO2 event timer: repeat every statusword with the heartbeat.
+        for d in &mut self.drives {
+            d.sent_statusword = None;
+        }
+        self.send_status_changes(t)?;
         let ms = self.drives.first().and_then(|d| d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0)).unwrap_or(100).max(10);
         self.next_heartbeat = Instant::now() + Duration::from_millis(ms as u64);
         Ok(())
@@ -451,7 +458,13 @@ impl Emulator {
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
             let poll = if enabled { Duration::from_secs_f64(self.period_s / 2.0) } else { Duration::from_millis(20) };
             let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
-            if let Some(rx) = t.recv(wait).map_err(|e| e.to_string())? {
+            let received = t.recv(wait).map_err(|e| e.to_string())?;
+            if received.is_none() {
+                // Judge the watchdogs only with nothing queued: a drive that was itself held up
+                // by the OS must read what arrived meanwhile before it calls the peer silent.
+                self.check_watchdogs(t)?;
+            }
+            if let Some(rx) = received {
                 let f = rx.frame;
                 if !f.extended && !f.remote && !f.error && f.id & 0x780 == 0x700 && f.len() == 1 && self.cfg.bus.leg_of(NodeId::new((f.id & 0x7F) as u8).unwrap_or(self.drives[0].node)).is_none() {
                     self.on_foreign_heartbeat((f.id & 0x7F) as u8);
@@ -489,7 +502,6 @@ impl Emulator {
             if Instant::now() >= self.next_heartbeat {
                 self.send_heartbeats(t)?;
             }
-            self.check_watchdogs(t)?;
         }
         self.report.simulated_s = self.plant_time;
         Ok(self.report.clone())

@@ -44,6 +44,9 @@ struct Cli {
     /// Publish no telemetry.
     #[arg(long)]
     no_telemetry: bool,
+    /// Inject faults into the frames this process sends, e.g. drop=0.01,seed=7 (see README).
+    #[arg(long)]
+    faults: Option<String>,
     /// A drive faults after this many periods without SYNC or RPDO1 (or of over-force).
     #[arg(long, default_value_t = 3)]
     watchdog_periods: u32,
@@ -138,6 +141,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
         eprintln!("plant-emulator: {}", bridge::transport::BusSpec::auto().1);
     }
     let mut transport = spec.open().map_err(|e| e.to_string())?;
+    if let Some(f) = &cli.faults {
+        transport = Box::new(bridge::faults::FaultyTransport::new(transport, bridge::faults::FaultSpec::parse(f)?));
+    }
     let stop = bridge::signals::stop_flag();
     let setup = bridge::timing::setup(if cli.priority > 0 { Some(cli.priority) } else { None }, cli.cpu);
     for w in &setup.warnings {
@@ -164,6 +170,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
         }
     }
     let report = emulator.run(transport.as_mut(), &stop)?;
+    if let Some(c) = transport.fault_counters() {
+        eprintln!("plant-emulator: injected faults: {c:?}");
+    }
     eprintln!(
         "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated; longest SYNC handling {:.0} µs, RPDO handling {:.0} µs",
         report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s, report.max_sync_handling_us, report.max_command_handling_us

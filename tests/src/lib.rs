@@ -87,3 +87,38 @@ pub fn run_controller_with(
     run::shut_down(transport, &bus);
     Ok((cycle, outcome))
 }
+
+/// The controller's run with explicit options; `shut_down` false leaves the drives as a killed
+/// controller would. Returns the instant the cyclic phase ended.
+pub fn run_controller_opts(transport: &mut dyn Transport, kind: LawKind, opts: &RunOptions, stop: &AtomicBool, shut_down: bool) -> Result<(ControlCycle, RunOutcome, std::time::Instant), String> {
+    let rig = Rig::paper();
+    let mapping = PdoMapping::default();
+    let bus = BusConfig::default_six();
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), opts.period_s, 1.0);
+    run::start_up(transport, &bus, &mapping, rig.rated_force_n, opts)?;
+    let initial = run::initial_measurement(&cycle);
+    let mut outcome = RunOutcome::new();
+    run::cyclic(transport, &bus, &PdoScaling::for_rig(&rig), &mut cycle, initial, opts, stop, &mut outcome, &mut |_| {});
+    let ended = std::time::Instant::now();
+    if shut_down {
+        run::shut_down(transport, &bus);
+    }
+    Ok((cycle, outcome, ended))
+}
+
+/// An emulator on a thread over a fault-injecting transport; returns its report and what it injected.
+pub fn spawn_faulty_emulator(
+    bus: &str,
+    cfg: EmulatorConfig,
+    faults: &str,
+) -> (JoinHandle<Result<(EmulatorReport, [u64; 16]), String>>, Arc<AtomicBool>) {
+    let inner = BusSpec::parse(bus).unwrap().open().unwrap();
+    let mut t = bridge::faults::FaultyTransport::new(inner, bridge::faults::FaultSpec::parse(faults).unwrap());
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let handle = std::thread::spawn(move || {
+        let report = Emulator::new(cfg).run(&mut t, &flag)?;
+        Ok((report, t.dropped_by_function))
+    });
+    (handle, stop)
+}
