@@ -106,6 +106,8 @@ pub struct RunOutcome {
     /// Error frames received (SocketCAN), by any class.
     pub bus_errors: u64,
     pub emcy_received: u64,
+    /// The last cycle in which every drive's feedback came in.
+    pub last_complete_cycle: Option<u64>,
 }
 
 fn send(t: &mut dyn Transport, bus: &BusConfig, m: Message) -> Result<(), String> {
@@ -235,6 +237,8 @@ struct CycleIo {
     /// Whether a leg has reported at least once (jumps are judged from the second report).
     reported: [bool; LEGS],
     enabled_seen: [bool; LEGS],
+    /// When the SYNC of each leg's last accepted sample was sent.
+    last_sample_sync_ns: [u64; LEGS],
 }
 
 impl RunOutcome {
@@ -257,6 +261,7 @@ impl RunOutcome {
             stop_cause: None,
             bus_errors: 0,
             emcy_received: 0,
+            last_complete_cycle: None,
         }
     }
 }
@@ -285,10 +290,9 @@ pub fn cyclic(
     telemetry: &mut dyn FnMut(&ControllerSample),
 ) {
     let period_ns = (opts.period_s * 1e9).round() as u64;
-    let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS], last_heartbeat_ns: [rt::now_ns(); LEGS], reported: [false; LEGS], enabled_seen: [false; LEGS] };
+    let mut io = CycleIo { measurement: initial, have: [false; LEGS], missing_for: [0; LEGS], states: [State::SwitchedOn; LEGS], last_heartbeat_ns: [rt::now_ns(); LEGS], reported: [false; LEGS], enabled_seen: [false; LEGS], last_sample_sync_ns: [0; LEGS] };
     let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / opts.period_s).round() as u64).max(1);
     let controller_node = NodeId::new(opts.controller_node).unwrap_or(bus.nodes[0]);
-    let max_step_per_cycle = opts.max_leg_speed_m_s * opts.period_s;
     let t0 = rt::now_ns() + period_ns;
     let mut previous_wake = 0u64;
     for k in 0..opts.cycles {
@@ -354,8 +358,11 @@ pub fn cyclic(
                         if !io.have[leg] {
                             let q = scaling.decode_position(position);
                             let qd = scaling.decode_velocity(velocity);
-                            // Faster than the rig can move: a sensor or bus fault, never applied.
-                            let allowed = max_step_per_cycle * (io.missing_for[leg] + 1) as f64 + 1e-4;
+                            // Faster than the rig can move in the time since this leg's last sample
+                            // (latched at SYNC times, so the SYNC interval is the elapsed time): a
+                            // sensor or bus fault, never applied.
+                            let elapsed_s = (sync_sent.saturating_sub(io.last_sample_sync_ns[leg])) as f64 * 1e-9;
+                            let allowed = opts.max_leg_speed_m_s * elapsed_s.max(opts.period_s) * 1.5 + 1e-4;
                             if io.reported[leg] && ((q - io.measurement.q[leg]).abs() > allowed || qd.abs() > opts.max_leg_speed_m_s) {
                                 out.stop(StopCause::FeedbackJump, format!(
                                     "node {}: implausible feedback at cycle {k}: position {:.4} → {q:.4} m, velocity {qd:.3} m/s (the rig moves at most {} m/s)",
@@ -363,6 +370,7 @@ pub fn cyclic(
                                 break;
                             }
                             io.reported[leg] = true;
+                            io.last_sample_sync_ns[leg] = sync_sent;
                             io.measurement.q[leg] = q;
                             io.measurement.qd[leg] = qd;
                             io.have[leg] = true;
@@ -384,6 +392,7 @@ pub fn cyclic(
         }
         if count == LEGS {
             rt::record(&mut out.latencies.bus_rtt, last_in - sync_sent);
+            out.last_complete_cycle = Some(k);
         }
         for leg in 0..LEGS {
             if io.have[leg] {

@@ -68,8 +68,8 @@ pub struct EmulatorReport {
     pub max_sync_handling_us: f64,
     /// Longest time spent handling one RPDO1 (µs).
     pub max_command_handling_us: f64,
-    /// Every fault: leg, when, EMCY code.
-    pub fault_log: Vec<(usize, Instant, u16)>,
+    /// Every fault: leg, when, EMCY code, and how long after the last SYNC it came.
+    pub fault_log: Vec<(usize, Instant, u16, Duration)>,
 }
 
 struct Drive {
@@ -285,7 +285,8 @@ impl Emulator {
         self.drives[leg].sync_objects();
         self.drives[leg].last_fault = Some((Instant::now(), code));
         self.report.faults += 1;
-        self.report.fault_log.push((leg, Instant::now(), code));
+        let now = Instant::now();
+        self.report.fault_log.push((leg, now, code, now.duration_since(self.last_sync)));
         let node = self.drives[leg].node;
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
     }

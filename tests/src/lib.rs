@@ -46,7 +46,9 @@ pub fn spawn_emulator(bus: &str, cfg: EmulatorConfig) -> (JoinHandle<Result<Emul
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    let handle = std::thread::spawn(move || Emulator::new(cfg).run(t.as_mut(), &flag));
+    let handle = std::thread::spawn(move || {
+        Emulator::new(cfg).run(t.as_mut(), &flag)
+    });
     (handle, stop)
 }
 
