@@ -455,9 +455,9 @@ impl Emulator {
         self.origin = Instant::now();
         self.send_heartbeats(t)?;
         while !stop.load(Ordering::Relaxed) {
-            // While any drive is enabled, wake at least every half period to run the watchdogs.
+            // While any drive is enabled, wake at least every quarter period for the watchdogs.
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
-            let poll = if enabled { Duration::from_secs_f64(self.period_s / 2.0) } else { Duration::from_millis(20) };
+            let poll = if enabled { Duration::from_secs_f64(self.period_s / 4.0) } else { Duration::from_millis(20) };
             let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
             let received = t.recv(wait).map_err(|e| e.to_string())?;
             if received.is_none() {
