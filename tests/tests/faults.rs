@@ -160,3 +160,72 @@ fn a_killed_controller_leaves_every_drive_braked_within_n_plus_one_periods_and_a
     }
     panic!("every attempt was disturbed by the machine's scheduling");
 }
+
+fn lockstep_opts(cycles: u64) -> RunOptions {
+    RunOptions { cycles, lockstep: true, lockstep_feedback_timeout: Duration::from_millis(20), ..RunOptions::default() }
+}
+
+#[test]
+fn lost_drive_heartbeats_end_the_run_in_the_safe_state() {
+    let _serial = serial();
+    let bus = private_udp_bus(61);
+    // The drives' first heartbeats pass (start-up needs them); every later one is dropped.
+    let (emulator, _) = spawn_faulty_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true), "burst=400+1000000000,only=heartbeat");
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let (_, outcome, _) = run_controller_opts(t.as_mut(), LawKind::Ftsm, &lockstep_opts(3000), &AtomicBool::new(false), true).unwrap();
+    emulator.join().unwrap().unwrap();
+    assert_eq!(outcome.stop_cause, Some(StopCause::HeartbeatLost), "{:?}", outcome.stop_reason);
+    assert!(outcome.stop_reason.unwrap().contains("heartbeat lost"));
+}
+
+#[test]
+fn corrupted_feedback_is_caught_as_implausible_and_never_applied() {
+    let _serial = serial();
+    let bus = private_udp_bus(62);
+    let (emulator, _) = spawn_faulty_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true), "corrupt=0.02,only=tpdo,seed=5");
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let (cycle, outcome, _) = run_controller_opts(t.as_mut(), LawKind::Ftsm, &lockstep_opts(3000), &AtomicBool::new(false), true).unwrap();
+    emulator.join().unwrap().unwrap();
+    // Cut-short frames are counted as undecodable; a flipped high bit is a jump the rig cannot make.
+    assert_eq!(outcome.stop_cause, Some(StopCause::FeedbackJump), "{:?}", outcome.stop_reason);
+    // The implausible value never reached the law: the last recorded measurement is sane.
+    let last = cycle.last.unwrap();
+    assert!(last.joint_error.amax() < 0.01, "{}", last.joint_error);
+}
+
+#[test]
+fn a_bus_off_error_frame_ends_the_run_in_the_safe_state() {
+    let _serial = serial();
+    let bus = private_udp_bus(63);
+    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let mut other = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let injector = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(700));
+        // What SocketCAN delivers when the controller goes bus-off (CAN_ERR_BUSOFF = 0x40).
+        other.send(&bridge::frame::Frame::error_frame(0x40, &[0; 8])).unwrap();
+    });
+    let (_, outcome, _) = run_controller_opts(t.as_mut(), LawKind::Ftsm, &lockstep_opts(5000), &AtomicBool::new(false), true).unwrap();
+    injector.join().unwrap();
+    emulator.join().unwrap().unwrap();
+    assert_eq!(outcome.stop_cause, Some(StopCause::BusOff), "{:?}", outcome.stop_reason);
+    assert_eq!(outcome.bus_errors, 1);
+}
+
+#[test]
+fn a_command_of_the_wrong_length_or_from_a_stranger_is_dropped_counted_and_not_applied() {
+    let _serial = serial();
+    let bus = private_udp_bus(64);
+    let (emulator, stop) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    // Wait for the drives, then send malformed commands before any run.
+    controller::run::wait_for_nodes(t.as_mut(), &bridge::canopen::BusConfig::default_six(), Duration::from_secs(5)).unwrap();
+    t.send(&bridge::frame::Frame::new(0x201, &[0x0F, 0x00, 0x10]).unwrap()).unwrap(); // RPDO1, 3 bytes
+    t.send(&bridge::frame::Frame::new(0x209, &[0x0F, 0x00, 0x10, 0x00]).unwrap()).unwrap(); // node 9
+    t.send(&bridge::frame::Frame::build(0x201, true, false, &[0x0F, 0x00, 0x10, 0x00]).unwrap()).unwrap(); // 29-bit
+    std::thread::sleep(Duration::from_millis(100));
+    stop.store(true, Ordering::Relaxed);
+    let report = emulator.join().unwrap().unwrap();
+    assert_eq!(report.undecoded.total(), 3, "{:?}", report.undecoded);
+    assert_eq!(report.commands, 0, "none was applied");
+}
