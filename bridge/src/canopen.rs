@@ -108,6 +108,7 @@ impl NmtState {
 
 /// One object mapped into a PDO: index, subindex, length in bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MappedObject {
     pub index: u16,
     pub subindex: u8,
@@ -126,6 +127,7 @@ impl MappedObject {
 
 /// The PDO mapping: the one table the drives and the controller share.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PdoMapping {
     /// RPDO1 (controller → drive, on every cycle).
     pub rpdo1: Vec<MappedObject>,
@@ -160,7 +162,28 @@ impl Default for PdoMapping {
     }
 }
 
+/// The default mapping as a file (`--mapping FILE` takes one like it).
+pub const DEFAULT_MAPPING_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/default-mapping.toml"));
+
 impl PdoMapping {
+    /// Reads and checks a mapping file; the error names the file, the PDO and the object.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<PdoMapping, String> {
+        let m: PdoMapping = toml::from_str(text).map_err(|e| format!("{file}: {e}"))?;
+        m.layout().map_err(|e| format!("{file}: {e}"))?;
+        Ok(m)
+    }
+
+    /// `None`: the default mapping.
+    pub fn load_or_default(path: Option<&std::path::Path>) -> Result<PdoMapping, String> {
+        match path {
+            None => Ok(PdoMapping::default()),
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| format!("{}: cannot read: {e}", p.display()))?;
+                PdoMapping::from_toml_str(&text, &p.display().to_string())
+            }
+        }
+    }
+
     /// Checks the mapping and finds where each cyclic value sits. The error names the PDO.
     pub fn layout(&self) -> Result<PdoLayout, String> {
         fn find(pdo: &str, list: &[MappedObject], index: u16, bits: u8) -> Result<(usize, usize), String> {
@@ -484,6 +507,15 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_mapping_file_is_the_default_and_bad_files_are_named() {
+        assert_eq!(PdoMapping::from_toml_str(DEFAULT_MAPPING_TOML, "default-mapping.toml").unwrap(), PdoMapping::default());
+        let e = PdoMapping::from_toml_str(&DEFAULT_MAPPING_TOML.replace("bits = 32", "bits = 24"), "m.toml").unwrap_err();
+        assert!(e.contains("m.toml") && e.contains("tpdo1"), "{e}");
+        let e = PdoMapping::from_toml_str(&DEFAULT_MAPPING_TOML.replacen("subindex = 0", "subindex = 0\ncolour = 1", 1), "m.toml").unwrap_err();
+        assert!(e.contains("m.toml") && e.contains("colour"), "{e}");
+    }
+
+    #[test]
     fn mapping_must_carry_the_cyclic_objects() {
         let mut m = PdoMapping::default();
         m.tpdo1.retain(|o| o.index != object::VELOCITY_ACTUAL_VALUE);
@@ -500,7 +532,7 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 20_000, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig { cases: crate::fuzz_cases(20_000), ..ProptestConfig::default() })]
         #[test]
         fn decoder_never_panics(id in 0u32..0x2000_0000, extended: bool, remote: bool, fd: bool, data in proptest::collection::vec(any::<u8>(), 0..=64)) {
             let b = bus();

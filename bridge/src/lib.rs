@@ -22,3 +22,9 @@ pub mod timing;
 pub mod transport;
 
 pub use rig::{Rig, RigError, LEGS};
+
+/// Property-test case count: `HIL_FUZZ_CASES` (scripts/fuzz.sh sets a million), else `default`.
+#[doc(hidden)]
+pub fn fuzz_cases(default: u32) -> u32 {
+    std::env::var("HIL_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}

@@ -421,7 +421,7 @@ mod tests {
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig { cases: 20_000, ..Default::default() })]
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: crate::fuzz_cases(20_000), ..Default::default() })]
         #[test]
         fn server_answers_any_request_without_panicking(p: [u8; 8]) {
             let mut d = od();

@@ -143,6 +143,9 @@ struct RunArgs {
     /// Publish no telemetry.
     #[arg(long)]
     no_telemetry: bool,
+    /// PDO mapping file (TOML, like protocol/default-mapping.toml); the default mapping when absent.
+    #[arg(long)]
+    mapping: Option<PathBuf>,
     /// Inject faults into the frames the controller sends, e.g. drop=0.01,seed=7 (see README).
     #[arg(long)]
     faults: Option<String>,
@@ -172,7 +175,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     if nodes.len() != bridge::LEGS {
         return Err(format!("--nodes: six drives are needed, got {}", nodes.len()));
     }
-    let mapping = PdoMapping::default();
+    let mapping = PdoMapping::load_or_default(a.mapping.as_deref())?;
     let bus = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
     let cycles = (duration / period).round() as u64;
     let trajectory = PaperTrajectory::new(None);

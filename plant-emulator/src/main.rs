@@ -44,6 +44,9 @@ struct Cli {
     /// Publish no telemetry.
     #[arg(long)]
     no_telemetry: bool,
+    /// PDO mapping file (TOML, like protocol/default-mapping.toml); the default mapping when absent.
+    #[arg(long)]
+    mapping: Option<PathBuf>,
     /// Inject faults into the frames this process sends, e.g. drop=0.01,seed=7 (see README).
     #[arg(long)]
     faults: Option<String>,
@@ -129,7 +132,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
     if nodes.len() != bridge::LEGS {
         return Err(format!("--nodes: a 6-SPS platform has six drives, got {}", nodes.len()));
     }
-    let mapping = PdoMapping::default();
+    let mapping = PdoMapping::load_or_default(cli.mapping.as_deref())?;
     let bus_config = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
     let initial_pose = match &cli.initial_pose {
         Some(p) => parse_six(p, "--initial-pose")?,
