@@ -19,6 +19,22 @@ pub fn parse_six(text: &str, what: &str) -> Result<Vector6<f64>, String> {
     Ok(v)
 }
 
+/// `--nodes` and `--mapping`: the bus of six drives, checked (node ids 1..=127, no repeats, six
+/// of them; the mapping carrying the cyclic objects). Errors name the flag.
+pub fn bus_from_flags(nodes: &str, mapping: Option<&std::path::Path>) -> Result<(crate::canopen::BusConfig, crate::canopen::PdoMapping), String> {
+    use crate::canopen::{BusConfig, NodeId, PdoMapping};
+    let nodes = nodes
+        .split(',')
+        .map(|n| n.trim().parse::<u8>().map_err(|_| format!("--nodes: {n:?} is not a node id")).and_then(|n| NodeId::new(n).map_err(|e| format!("--nodes: {e}"))))
+        .collect::<Result<Vec<_>, _>>()?;
+    if nodes.len() != crate::LEGS {
+        return Err(format!("--nodes: a 6-SPS platform has six drives, got {}", nodes.len()));
+    }
+    let mapping = PdoMapping::load_or_default(mapping).map_err(|e| format!("--mapping: {e}"))?;
+    let bus = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
+    Ok((bus, mapping))
+}
+
 /// A flag that must be a finite number > 0; the error names the flag.
 pub fn positive(flag: &str, v: f64) -> Result<f64, String> {
     if v.is_finite() && v > 0.0 {

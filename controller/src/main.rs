@@ -155,7 +155,6 @@ struct RunArgs {
 }
 
 fn run_on_bus(a: RunArgs) -> Result<(), String> {
-    use bridge::canopen::{BusConfig, NodeId, PdoMapping};
     use bridge::scaling::PdoScaling;
     use controller::run::{self as bus_run, RunOptions};
     let kind = LawKind::parse(&a.law)?;
@@ -167,16 +166,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     if fraction >= 1.0 {
         return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
     }
-    let nodes = a
-        .nodes
-        .split(',')
-        .map(|n| n.trim().parse::<u8>().map_err(|_| format!("--nodes: {n:?} is not a node id")).and_then(|n| NodeId::new(n).map_err(|e| format!("--nodes: {e}"))))
-        .collect::<Result<Vec<_>, _>>()?;
-    if nodes.len() != bridge::LEGS {
-        return Err(format!("--nodes: six drives are needed, got {}", nodes.len()));
-    }
-    let mapping = PdoMapping::load_or_default(a.mapping.as_deref())?;
-    let bus = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
+    let (bus, mapping) = bridge::cli::bus_from_flags(&a.nodes, a.mapping.as_deref())?;
     let cycles = (duration / period).round() as u64;
     let trajectory = PaperTrajectory::new(None);
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, a.after);

@@ -122,18 +122,8 @@ fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematic
 const PAPER_START_POSE: [f64; 6] = [0.1, 0.1, 2.5, 0.0, 0.0, 0.0];
 
 fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
-    use bridge::canopen::{BusConfig, NodeId, PdoMapping};
     use plant_emulator::emulator::{Emulator, EmulatorConfig};
-    let nodes = cli
-        .nodes
-        .split(',')
-        .map(|n| n.trim().parse::<u8>().map_err(|_| format!("--nodes: {n:?} is not a node id")).and_then(|n| NodeId::new(n).map_err(|e| format!("--nodes: {e}"))))
-        .collect::<Result<Vec<_>, _>>()?;
-    if nodes.len() != bridge::LEGS {
-        return Err(format!("--nodes: a 6-SPS platform has six drives, got {}", nodes.len()));
-    }
-    let mapping = PdoMapping::load_or_default(cli.mapping.as_deref())?;
-    let bus_config = BusConfig::new(nodes, &mapping).map_err(|e| format!("--nodes: {e}"))?;
+    let (bus_config, mapping) = bridge::cli::bus_from_flags(&cli.nodes, cli.mapping.as_deref())?;
     let initial_pose = match &cli.initial_pose {
         Some(p) => parse_six(p, "--initial-pose")?,
         None => nalgebra::Vector6::from(PAPER_START_POSE),
