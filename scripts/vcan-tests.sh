@@ -49,6 +49,8 @@ cat > "$root/init" <<'INIT'
 #!/bin/busybox sh
 /bin/busybox --install -s /bin
 mount -t proc proc /proc; mount -t sysfs sys /sys; mount -t devtmpfs dev /dev
+# Shared memory for iceoryx2 (the HIL tests publish telemetry).
+mkdir -p /dev/shm && mount -t tmpfs shm /dev/shm && mount -t tmpfs tmp /tmp
 for m in can-dev vcan can can-raw; do insmod /mod/$m.ko || echo "guest: insmod $m failed"; done
 ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 && ip link set up vcan0 || echo "guest: vcan0 setup failed"
 ip link show vcan0
@@ -66,7 +68,7 @@ timeout 600 qemu-system-x86_64 -accel tcg -m 1024 -smp 1 -nographic -no-reboot -
   -kernel "$kernel" -initrd "$work/initrd.gz" -append "console=ttyS0 rdinit=/init quiet panic=-1" \
   </dev/null >"$work/guest.log" 2>&1 || true
 end=$(date +%s.%N)
-tr -d '\r' < "$work/guest.log" | grep -E '^(test |test result|running|== guest|guest:|thread|.*vcan0:)|panicked|FAILED' || true
+tr -d '\r' < "$work/guest.log" | grep -E '^(test |test result|running|== guest|guest:|thread|.*vcan0:)|panicked|FAILED|called `Result::unwrap' || true
 code=$(tr -d '\r' < "$work/guest.log" | sed -n 's/^HIL-GUEST-EXIT-CODE=\([0-9]*\)$/\1/p' | tail -n 1)
 if [ -z "$code" ]; then
   echo "vcan-tests: FAILED: the guest gave no exit code; the end of its log:" >&2
