@@ -365,7 +365,8 @@ impl<'a> SdoClient<'a> {
                 b[..len].copy_from_slice(&data[..len]);
                 Ok(u32::from_le_bytes(b))
             }
-            other => Err(SdoError::Malformed { node: node.get(), index, subindex, command: matches!(other, SdoResponse::Downloaded { .. }) as u8 * 0x60 }),
+            // A download acknowledgement to an upload request.
+            _ => Err(SdoError::Malformed { node: node.get(), index, subindex, command: 0x60 }),
         }
     }
 

@@ -121,9 +121,6 @@ impl Latencies {
         Latencies { wakeup: histogram(), period: histogram(), compute: histogram(), bus_rtt: histogram(), cycle: histogram() }
     }
 
-    pub fn all(&self) -> [(&'static str, &Histogram<u64>); 5] {
-        [("wakeup", &self.wakeup), ("period", &self.period), ("compute", &self.compute), ("bus_rtt", &self.bus_rtt), ("cycle", &self.cycle)]
-    }
 }
 
 impl Default for Latencies {

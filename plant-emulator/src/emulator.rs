@@ -84,8 +84,6 @@ struct Drive {
     last_command: Instant,
     over_force_periods: u32,
     last_consumer_heartbeat: Option<Instant>,
-    /// When the drive last faulted, and why (EMCY code).
-    pub last_fault: Option<(Instant, u16)>,
 }
 
 impl Drive {
@@ -105,7 +103,6 @@ impl Drive {
             last_command: Instant::now(),
             over_force_periods: 0,
             last_consumer_heartbeat: None,
-            last_fault: None,
         };
         d.sync_objects();
         d
@@ -283,7 +280,6 @@ impl Emulator {
         self.drives[leg].state = State::Fault;
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
         self.drives[leg].sync_objects();
-        self.drives[leg].last_fault = Some((Instant::now(), code));
         self.report.faults += 1;
         let now = Instant::now();
         self.report.fault_log.push((leg, now, code, now.duration_since(self.last_sync)));
@@ -467,8 +463,11 @@ impl Emulator {
             }
             if let Some(rx) = received {
                 let f = rx.frame;
-                if !f.extended && !f.remote && !f.error && f.id & 0x780 == 0x700 && f.len() == 1 && self.cfg.bus.leg_of(NodeId::new((f.id & 0x7F) as u8).unwrap_or(self.drives[0].node)).is_none() {
-                    self.on_foreign_heartbeat((f.id & 0x7F) as u8);
+                // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
+                let sender = (f.id & 0x7F) as u8;
+                let ours = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n)).is_some();
+                if !f.extended && !f.remote && !f.error && f.id & 0x780 == 0x700 && f.len() == 1 && sender != 0 && !ours {
+                    self.on_foreign_heartbeat(sender);
                     continue;
                 }
                 match self.cfg.bus.decode(&rx.frame) {
@@ -508,12 +507,5 @@ impl Emulator {
         Ok(self.report.clone())
     }
 
-    pub fn state_of(&self, leg: usize) -> State {
-        self.drives[leg].state
-    }
 
-    /// When and why each drive last faulted.
-    pub fn last_faults(&self) -> Vec<Option<(Instant, u16)>> {
-        self.drives.iter().map(|d| d.last_fault).collect()
-    }
 }
