@@ -8,7 +8,16 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 echo "== cargo test (workspace)"
+# Fault tests that repeat an attempt (only on measured host-stall evidence) log it here.
+export HIL_RETRY_LOG="$(pwd)/target/test-retries.log"
+mkdir -p target && : > "$HIL_RETRY_LOG"
 cargo test --workspace --locked 2>&1
+if [ -s "$HIL_RETRY_LOG" ]; then
+  echo "== repeated test attempts (host-stall evidence)"
+  cat "$HIL_RETRY_LOG"
+else
+  echo "== no test attempt was repeated"
+fi
 
 echo "== python-can peer on the UDP multicast bus"
 venv=target/pyvenv

@@ -29,7 +29,7 @@ done
 
 # Static test binaries: the guest has no libraries.
 echo "vcan-tests: building static test binaries"
-bins=$(RUSTFLAGS="-C target-feature=+crt-static" cargo test --locked --release -p bridge --test socketcan_vcan -p hil-tests --test hil_loop \
+bins=$(RUSTFLAGS="-C target-feature=+crt-static" cargo test --locked --release -p bridge --test socketcan_vcan -p hil-tests --test hil_loop --test rt_no_alloc \
   --target x86_64-unknown-linux-gnu --no-run --message-format=json 2>/dev/null \
   | python3 -c 'import json,sys
 for l in sys.stdin:

@@ -1,6 +1,6 @@
 //! Round-trip time of one frame over the UDP multicast bus on this host (diagnostic).
 use bridge::frame::Frame;
-use bridge::transport::{BusSpec, Transport};
+use bridge::transport::BusSpec;
 use std::time::{Duration, Instant};
 
 fn main() {

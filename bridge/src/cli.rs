@@ -44,9 +44,54 @@ pub fn positive(flag: &str, v: f64) -> Result<f64, String> {
     }
 }
 
+/// Longest time any flag accepts (s): a year, beyond any run, and far inside what `Duration`
+/// and `Instant` arithmetic can hold.
+pub const MAX_SECONDS: f64 = 366.0 * 86_400.0;
+
+/// A flag that is a time in seconds: finite, > 0 and at most `MAX_SECONDS`; the error names the flag.
+pub fn seconds(flag: &str, v: f64) -> Result<std::time::Duration, String> {
+    let v = positive(flag, v)?;
+    if v > MAX_SECONDS {
+        return Err(format!("{flag}: at most {MAX_SECONDS} s (a year), got {v}"));
+    }
+    Ok(std::time::Duration::from_secs_f64(v))
+}
+
+/// A rate in Hz between `min` and `max`; the error names the flag.
+pub fn rate(flag: &str, v: f64, min: f64, max: f64) -> Result<f64, String> {
+    let v = positive(flag, v)?;
+    if !(min..=max).contains(&v) {
+        return Err(format!("{flag}: must be between {min} and {max} Hz, got {v}"));
+    }
+    Ok(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn times_and_rates_are_bounded_and_name_the_flag() {
+        for bad in [f64::INFINITY, f64::NAN, 0.0, -1.0, 1e300] {
+            let e = seconds("--boot-timeout", bad).unwrap_err();
+            assert!(e.starts_with("--boot-timeout:"), "{e}");
+        }
+        assert_eq!(seconds("--d", 1.5).unwrap(), std::time::Duration::from_millis(1500));
+        assert!(rate("--rate", 1e-300, 1.0, 1e5).unwrap_err().contains("between"));
+        assert_eq!(rate("--rate", 250.0, 1.0, 1e5).unwrap(), 250.0);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn parse_six_never_panics(text in ".*") {
+            let _ = parse_six(&text, "--pose");
+        }
+
+        #[test]
+        fn bus_from_flags_never_panics(text in ".*") {
+            let _ = bus_from_flags(&text, None);
+        }
+    }
 
     #[test]
     fn parses_six_and_names_bad_elements() {

@@ -1,5 +1,5 @@
-//! One control cycle, shared by the offline simulation and the real-time loop:
-//! read feedback → reference → law → write forces, plus the Table 3 metrics.
+//! The controller's part of a cycle (reference → law → metrics), the same for every port of the
+//! control loop (`control_loop`), plus the Table 3 metrics.
 //!
 //! Nothing here allocates after construction (the optional trace has its capacity reserved).
 
@@ -10,15 +10,6 @@ use serde::Serialize;
 
 use crate::laws::{self, Law, LawOutput, Measurement};
 use crate::trajectory::{JointReference, PaperTrajectory};
-
-/// Where feedback comes from and forces go: the simulated plant offline, the bus in real time.
-pub trait PlantPort {
-    type Error: std::fmt::Display;
-    /// Feedback for cycle k, with the cycle at which it was latched.
-    fn read(&mut self, cycle: u64) -> Result<(u64, Measurement), Self::Error>;
-    /// Forces for cycle k, to act from t_k until the next write.
-    fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), Self::Error>;
-}
 
 /// Maxima of |error| over the samples with t ≥ `after_s`, like the paper's Table 3.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -79,6 +70,8 @@ pub enum CycleError {
     Reference { cycle: u64, reason: String },
     #[error("cycle {cycle}: the law produced a non-finite force {forces:?}")]
     NonFiniteForce { cycle: u64, forces: [f64; 6] },
+    #[error("the reference violates the law's assumptions: {0}")]
+    Assumption(String),
 }
 
 /// The controller's per-cycle state: law, reference, metrics and forward-kinematics warm start.
@@ -111,6 +104,11 @@ impl ControlCycle {
         self.trace.as_deref().unwrap_or(&[])
     }
 
+    /// The period in ns, as the clocks of the ports count it.
+    pub fn period_ns(&self) -> u64 {
+        (self.period_s * 1e9).round() as u64
+    }
+
     pub fn time_of(&self, cycle: u64) -> f64 {
         cycle as f64 * self.period_s
     }
@@ -121,18 +119,26 @@ impl ControlCycle {
             .map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })
     }
 
-    /// Checks (A1) and (A3) along the whole run before anything moves.
-    pub fn check_run(&self, cycles: u64) -> Result<(), String> {
+    /// Checks (A1) and (A3) along the whole run before anything moves (streamed: a long run
+    /// costs time here, not memory).
+    pub fn check_run(&self, cycles: u64) -> Result<(), CycleError> {
         let gamma = match &self.law {
             Law::Ftsm(l) => l.gains.gamma,
             _ => 0.0,
         };
-        let mut refs = Vec::with_capacity(cycles as usize + 1);
-        for k in 0..=cycles {
-            let r = self.reference(k).map_err(|e| e.to_string())?;
-            refs.push((self.time_of(k), r));
+        let mut unreachable = None;
+        let references = (0..=cycles).map_while(|k| match self.reference(k) {
+            Ok(r) => Some((self.time_of(k), r)),
+            Err(e) => {
+                unreachable = Some(e);
+                None
+            }
+        });
+        laws::check_reference(gamma, references).map_err(CycleError::Assumption)?;
+        match unreachable {
+            Some(e) => Err(e),
+            None => Ok(()),
         }
-        laws::check_reference(gamma, refs.into_iter())
     }
 
     /// The law's part of a cycle: forces for cycle k from feedback latched at cycle `latched`.
@@ -198,13 +204,6 @@ impl ControlCycle {
         Ok(())
     }
 
-    /// read → law → write for cycle k.
-    pub fn run_cycle<P: PlantPort>(&mut self, plant: &mut P, cycle: u64) -> Result<LawOutput, String> {
-        let (latched, m) = plant.read(cycle).map_err(|e| e.to_string())?;
-        let out = self.compute(cycle, latched, &m).map_err(|e| e.to_string())?;
-        plant.write(cycle, &out.forces).map_err(|e| e.to_string())?;
-        Ok(out)
-    }
 }
 
 /// Writes a trace as CSV: one row per cycle, every signal of `CycleRecord`.

@@ -1,12 +1,17 @@
 //! The controller of the HIL bridge: the paper's synchronised fast terminal sliding mode law and
-//! its two baselines, the reference trajectory, and the control cycle shared by the offline
-//! simulation and the real-time loop.
+//! its two baselines, the reference trajectory, and the one control loop
+//! (wait → read → supervise → compute → write → record) with its ports: the simulated plant, the
+//! bus in lockstep, the bus in real time.
 
+pub mod bus_port;
+pub mod control_loop;
 pub mod cycle;
 pub mod gains;
 pub mod laws;
 pub mod plots;
+pub mod port;
 pub mod report;
-pub mod run;
 pub mod sim;
+pub mod startup;
+pub mod supervisor;
 pub mod trajectory;

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use bridge::Rig;
-use bridge::cli::positive;
+use bridge::cli::{positive, rate, seconds};
 use clap::{Parser, Subcommand};
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
@@ -154,59 +154,80 @@ struct RunArgs {
     max_leg_speed: f64,
 }
 
+/// Bytes a per-cycle record of `what` may take in memory (trace, plots, report).
+const MAX_RECORD_BYTES: u64 = 8 << 30;
+
+fn check_record_memory(flag: &str, cycles: u64, bytes_per_cycle: usize) -> Result<(), String> {
+    let need = cycles.saturating_mul(bytes_per_cycle as u64);
+    if need > MAX_RECORD_BYTES {
+        return Err(format!("{flag}: recording {cycles} cycles needs {:.1} GiB (at most {} GiB); shorten --duration", need as f64 / (1u64 << 30) as f64, MAX_RECORD_BYTES >> 30));
+    }
+    Ok(())
+}
+
+/// Control rates the loop accepts (Hz).
+const RATE_RANGE: (f64, f64) = (1.0, 100_000.0);
+
 fn run_on_bus(a: RunArgs) -> Result<(), String> {
     use bridge::scaling::PdoScaling;
-    use controller::run::{self as bus_run, RunOptions};
+    use controller::bus_port::{self, RunOptions};
+    use controller::control_loop::LoopOutcome;
+    use controller::startup;
     let kind = LawKind::parse(&a.law)?;
     let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
     let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
-    let duration = positive("--duration", a.duration)?;
-    let period = 1.0 / positive("--rate", a.rate)?;
+    let duration = seconds("--duration", a.duration)?.as_secs_f64();
+    let rate = rate("--rate", a.rate, RATE_RANGE.0, RATE_RANGE.1)?;
+    let period = 1.0 / rate;
     let fraction = positive("--feedback-deadline", a.feedback_deadline)?;
     if fraction >= 1.0 {
         return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
     }
     let (bus, mapping) = bridge::cli::bus_from_flags(&a.nodes, a.mapping.as_deref())?;
     let cycles = (duration / period).round() as u64;
+    if a.plot.is_some() || a.trace.is_some() {
+        check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<controller::cycle::CycleRecord>())?;
+    }
+    if a.report.is_some() {
+        check_record_memory("--report", cycles, std::mem::size_of::<bridge::telemetry::ControllerSample>())?;
+    }
     let trajectory = PaperTrajectory::new(None);
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, a.after);
     if a.plot.is_some() || a.trace.is_some() {
         cycle = cycle.with_trace(cycles as usize);
     }
+    let opts = RunOptions {
+        lockstep: a.lockstep,
+        feedback_deadline_fraction: fraction,
+        max_missed_cycles: a.max_missed,
+        max_leg_speed_m_s: positive("--max-leg-speed", a.max_leg_speed)?,
+        boot_timeout: seconds("--boot-timeout", a.boot_timeout)?,
+        ..RunOptions::default()
+    };
+    let faults = a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose()?;
     // Everything that can be wrong with the inputs is found before anything moves.
-    cycle.check_run(cycles)?;
+    cycle.check_run(cycles).map_err(|e| e.to_string())?;
     let spec = bridge::transport::BusSpec::parse(&a.bus).map_err(|e| e.to_string())?;
     if a.bus == "auto" {
         eprintln!("controller: {}", bridge::transport::BusSpec::auto().1);
     }
     let mut transport = spec.open().map_err(|e| e.to_string())?;
-    if let Some(f) = &a.faults {
-        transport = Box::new(bridge::faults::FaultyTransport::new(transport, bridge::faults::FaultSpec::parse(f)?));
+    if let Some(f) = faults {
+        transport = Box::new(bridge::faults::FaultyTransport::new(transport, f));
     }
     let bus_name = transport.name();
     let transport = transport.as_mut();
     let stop = bridge::signals::stop_flag();
-    let opts = RunOptions {
-        period_s: period,
-        cycles,
-        lockstep: a.lockstep,
-        feedback_deadline_fraction: fraction,
-        max_missed_cycles: a.max_missed,
-        max_leg_speed_m_s: positive("--max-leg-speed", a.max_leg_speed)?,
-        boot_timeout: std::time::Duration::from_secs_f64(positive("--boot-timeout", a.boot_timeout)?),
-        ..RunOptions::default()
-    };
     let setup = bridge::timing::setup(if a.priority > 0 { Some(a.priority) } else { None }, a.cpu);
     for w in &setup.warnings {
         eprintln!("controller: warning: {w}");
     }
-    if let Err(e) = bus_run::start_up(transport, &bus, &mapping, rig.rated_force_n, &opts) {
-        bus_run::shut_down(transport, &bus);
+    if let Err(e) = startup::start_up(transport, &bus, &mapping, rig.rated_force_n, period, &opts) {
+        startup::shut_down(transport, &bus);
         return Err(format!("start-up: {e}"));
     }
     let scaling = PdoScaling::for_rig(&rig);
-    let initial = bus_run::initial_measurement(&cycle);
-    let mut outcome = bus_run::RunOutcome::new();
+    let mut outcome = LoopOutcome::new();
     let prefix = a.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&rig.name));
     let mut relay = if a.no_telemetry {
         None
@@ -222,7 +243,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     // Samples for the report, all allocated before the first cycle.
     let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
     let keep = a.report.is_some();
-    bus_run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, &stop, &mut outcome, &mut |s| {
+    let undecoded = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, &opts, cycles, &stop, &mut outcome, &mut |s| {
         if let Some(r) = relay.as_mut() {
             r.push(s);
         }
@@ -230,27 +251,29 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
             samples.push(*s);
         }
     });
-    let shutdown_errors = bus_run::shut_down(transport, &bus);
+    let shutdown_errors = startup::shut_down(transport, &bus);
+    let undecoded = undecoded.map_err(|e| e.to_string())?;
     let telemetry = relay.map(|r| {
         let dropped = r.dropped;
         let (published, failed) = r.finish();
         json!({ "service": bridge::telemetry::service_names(&prefix).0, "published": published, "dropped": dropped, "failed": failed })
     });
-    let mut summary = controller::report::metrics_json(kind.name(), duration, a.rate, outcome.cycles_run, &cycle.metrics);
+    let mut summary = controller::report::metrics_json(kind.name(), duration, rate, outcome.cycles_run, &cycle.metrics);
     let lat = &outcome.latencies;
+    let stop_reason = outcome.stop_reason();
     controller::report::extend(&mut summary, json!({
         "bus": bus_name,
         "lockstep": a.lockstep,
         "overruns": outcome.overruns,
         "overrun_cycles": outcome.overrun_cycles,
-        "missed_feedback": outcome.missed_feedback,
-        "late_feedback": outcome.late_feedback,
-        "undecoded_frames": outcome.undecoded.total(),
-        "completed": outcome.stop_reason.is_none(),
-        "stop_reason": outcome.stop_reason,
-        "stop_cause": outcome.stop_cause,
-        "bus_errors": outcome.bus_errors,
-        "emcy_received": outcome.emcy_received,
+        "missed_feedback": outcome.counts.missed_feedback,
+        "late_feedback": outcome.counts.late_feedback,
+        "undecoded_frames": undecoded.total(),
+        "completed": outcome.stop.is_none(),
+        "stop_reason": stop_reason,
+        "stop_cause": outcome.stop_cause(),
+        "bus_errors": outcome.counts.bus_errors,
+        "emcy_received": outcome.counts.emcy_received,
         "telemetry": telemetry,
         "injected_faults": transport.fault_counters(),
         "realtime": setup,
@@ -289,7 +312,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     for e in shutdown_errors {
         eprintln!("controller: safe stop: {e}");
     }
-    match outcome.stop_reason {
+    match stop_reason {
         Some(r) => Err(format!("run ended early in the safe state: {r}")),
         None => Ok(()),
     }
@@ -307,37 +330,38 @@ fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::LoopBench { cycles, interval_us, priority, cpu, json } => {
-            if cycles == 0 || interval_us == 0 {
-                return Err("--cycles and --interval-us must be positive".into());
+            if cycles == 0 {
+                return Err("--cycles: must be positive".into());
             }
-            let rig = Rig::paper();
-            let mut cycle = ControlCycle::new(rig, Law::new(LawKind::Ftsm, &Gains::paper()), PaperTrajectory::new(None), interval_us as f64 * 1e-6, 1.0);
+            if !(10..=1_000_000).contains(&interval_us) {
+                return Err(format!("--interval-us: must be between 10 and 1000000 µs, got {interval_us}"));
+            }
+            let period_s = interval_us as f64 * 1e-6;
+            let mut cycle = ControlCycle::new(Rig::paper(), Law::new(LawKind::Ftsm, &Gains::paper()), PaperTrajectory::new(None), period_s, 1.0);
             let setup = bridge::timing::setup(if priority > 0 { Some(priority) } else { None }, cpu);
             for w in &setup.warnings {
                 eprintln!("controller: warning: {w}");
             }
-            let mut wakeup = bridge::timing::histogram();
-            let mut compute = bridge::timing::histogram();
-            let period = interval_us * 1000;
-            let t0 = bridge::timing::now_ns() + period;
-            // The law runs on its own reference, 1 mm off: the same arithmetic as in a run.
-            let duration_cycles = (6.0 / (interval_us as f64 * 1e-6)) as u64;
-            for k in 0..cycles {
-                let target = t0 + k * period;
-                bridge::timing::sleep_until_ns(target);
-                let wake = bridge::timing::now_ns();
-                bridge::timing::record(&mut wakeup, wake - target);
-                let i = k % duration_cycles;
-                let r = cycle.reference(i).map_err(|e| e.to_string())?;
-                let m = controller::laws::Measurement { q: r.q.add_scalar(1e-3), qd: r.qd };
-                cycle.compute(i, i, &m).map_err(|e| e.to_string())?;
-                bridge::timing::record(&mut compute, bridge::timing::now_ns() - wake);
+            // The same loop as a run, on a port with no plant: the clock, the supervisor, the law.
+            let scenario_cycles = (6.0 / period_s).round() as u64;
+            let mut port = controller::port::NullPort::new(&cycle, scenario_cycles);
+            let mut supervisor = controller::sim::supervisor_for(&cycle);
+            let mut out = controller::control_loop::LoopOutcome::new();
+            let initial = controller::bus_port::initial_measurement(&cycle);
+            controller::control_loop::run_loop(&mut port, &mut cycle, &mut supervisor, initial, cycles, &bridge::signals::stop_flag(), &mut out, &mut |_| {});
+            if let Some(stop) = &out.stop {
+                return Err(format!("loop-bench stopped at cycle {}: {stop}", out.cycles_run));
             }
             let summary = json!({
                 "cycles": cycles,
                 "interval_us": interval_us,
                 "realtime": setup,
-                "latency_us": { "wakeup": bridge::timing::percentiles_us(&wakeup), "compute": bridge::timing::percentiles_us(&compute) },
+                "overruns": out.overruns,
+                "latency_us": {
+                    "wakeup": bridge::timing::percentiles_us(&out.latencies.wakeup),
+                    "compute": bridge::timing::percentiles_us(&out.latencies.compute),
+                    "cycle": bridge::timing::percentiles_us(&out.latencies.cycle),
+                },
             });
             if json {
                 println!("{summary}");
@@ -364,14 +388,24 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
             let gains = Gains::load_or_paper(gains.as_deref()).map_err(|e| e.to_string())?;
-            let duration = positive("--duration", duration)?;
-            let period = 1.0 / positive("--rate", rate)?;
+            let duration = seconds("--duration", duration)?.as_secs_f64();
+            let rate = self::rate("--rate", rate, RATE_RANGE.0, RATE_RANGE.1)?;
+            let period = 1.0 / rate;
             let plant_step = positive("--plant-step", plant_step)?;
+            if plant_step > period {
+                return Err(format!("--plant-step: {plant_step} s is longer than the period {period} s"));
+            }
             if let Some(w) = smooth_corners {
                 positive("--smooth-corners", w)?;
             }
             let cycles = (duration / period).round() as u64;
-            let options = SimOptions { period_s: period, integrator_step_s: plant_step, feedback_delay_cycles, quantise: !no_quantise };
+            if plot.is_some() || trace.is_some() {
+                check_record_memory(if plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<controller::cycle::CycleRecord>())?;
+            }
+            if feedback_delay_cycles > sim::MAX_FEEDBACK_DELAY_CYCLES {
+                return Err(format!("--feedback-delay-cycles: at most {}, got {feedback_delay_cycles}", sim::MAX_FEEDBACK_DELAY_CYCLES));
+            }
+            let options = SimOptions { integrator_step_s: plant_step, feedback_delay_cycles, quantise: !no_quantise };
             let mut results = Vec::new();
             let mut traces = Vec::new();
             for kind in kinds {
@@ -380,7 +414,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 if plot.is_some() || trace.is_some() {
                     cycle = cycle.with_trace(cycles as usize);
                 }
-                cycle.check_run(cycles)?;
+                cycle.check_run(cycles).map_err(|e| e.to_string())?;
                 sim::run(&mut cycle, options, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
                 let mut summary = controller::report::metrics_json(kind.name(), duration, rate, cycles, &cycle.metrics);
                 controller::report::extend(&mut summary, json!({

@@ -1,20 +1,28 @@
-//! The offline closed loop: the 1 kHz sampled controller against the RK4 plant, zero-order hold
-//! on the forces, feedback quantised as the PDOs carry it and optionally delayed by N periods.
+//! The offline closed loop: the in-process plant as a port of the one control loop. The sampled
+//! controller against the RK4 plant, zero-order hold on the forces, feedback quantised as the
+//! PDOs carry it and optionally delayed by N periods.
 
-use bridge::Rig;
+use std::sync::atomic::AtomicBool;
+
+use bridge::cia402::State;
+use bridge::{Rig, LEGS};
 use nalgebra::Vector6;
 use plant_emulator::dynamics::{DynamicsError, PlantState};
 use plant_emulator::plant::Plant;
 
-use crate::cycle::{ControlCycle, PlantPort};
+use crate::control_loop::{run_loop, LoopOutcome};
+use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
+use crate::port::{LegSample, PlantPort, PortError, PortKind, Readings, Wake};
+use crate::supervisor::{Stop, Supervisor, SupervisorConfig};
 
 /// Longest feedback delay the simulated bus models.
 pub const MAX_FEEDBACK_DELAY_CYCLES: usize = 64;
 
+/// How the simulated plant behaves. The period is the control cycle's (`ControlCycle::period_s`):
+/// there is one source for it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimOptions {
-    pub period_s: f64,
     pub integrator_step_s: f64,
     pub feedback_delay_cycles: usize,
     /// Quantise positions, velocities and forces exactly as the PDOs do.
@@ -23,31 +31,40 @@ pub struct SimOptions {
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { period_s: 1e-3, integrator_step_s: 1e-4, feedback_delay_cycles: 0, quantise: true }
+        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0, quantise: true }
     }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("--feedback-delay-cycles: at most {MAX_FEEDBACK_DELAY_CYCLES}, got {0}")]
+    DelayTooLong(usize),
+    #[error("the initial state: {0}")]
+    Initial(#[from] DynamicsError),
+    #[error("at t = {t_s:.3} s: {stop}")]
+    Stopped { t_s: f64, stop: Stop },
 }
 
 /// The plant behind a perfect bus: latches feedback at t_k, applies forces from t_k to t_k+1.
 pub struct SimulatedPlant {
     pub plant: Plant,
     options: SimOptions,
+    period_s: f64,
+    period_ns: u64,
     /// Ring buffer of latched feedback, so the controller can see it N periods late.
     latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 1],
 }
 
 impl SimulatedPlant {
-    pub fn new(rig: &Rig, initial: PlantState, options: SimOptions) -> Result<SimulatedPlant, String> {
+    pub fn new(rig: &Rig, initial: PlantState, period_s: f64, options: SimOptions) -> Result<SimulatedPlant, SimError> {
         if options.feedback_delay_cycles > MAX_FEEDBACK_DELAY_CYCLES {
-            return Err(format!(
-                "--feedback-delay-cycles: at most {MAX_FEEDBACK_DELAY_CYCLES}, got {}",
-                options.feedback_delay_cycles
-            ));
+            return Err(SimError::DelayTooLong(options.feedback_delay_cycles));
         }
         let plant = Plant::new(rig, initial, options.integrator_step_s, options.quantise);
-        let m0 = plant.measure().map_err(|e| e.to_string())?;
+        let m0 = plant.measure()?;
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
-        Ok(SimulatedPlant { plant, options, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 1] })
+        Ok(SimulatedPlant { plant, options, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 1] })
     }
 
     pub fn state(&self) -> PlantState {
@@ -56,36 +73,62 @@ impl SimulatedPlant {
 }
 
 impl PlantPort for SimulatedPlant {
-    type Error = DynamicsError;
+    fn kind(&self) -> PortKind {
+        PortKind::Simulation
+    }
 
-    fn read(&mut self, cycle: u64) -> Result<(u64, Measurement), DynamicsError> {
+    /// Simulated time needs no waiting: cycle k begins at k·period on the plant's own clock.
+    fn wait(&mut self, cycle: u64) -> Wake {
+        Wake { scheduled_ns: None, woke_ns: cycle * self.period_ns }
+    }
+
+    fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
         let n = MAX_FEEDBACK_DELAY_CYCLES + 1;
         let m = self.plant.measure()?;
         self.latched[cycle as usize % n] = (cycle, Measurement { q: m.q, qd: m.qd });
         let delay = self.options.feedback_delay_cycles as u64;
-        if cycle < delay {
-            return Ok((0, self.latched[0].1));
+        let (latched_cycle, seen) = if cycle < delay { (0, self.latched[0].1) } else { self.latched[((cycle - delay) as usize) % n] };
+        r.clear(cycle * self.period_ns);
+        r.latched_cycle = latched_cycle;
+        for leg in 0..LEGS {
+            r.feedback[leg] = Some(LegSample { q: seen.q[leg], qd: seen.qd[leg], latched_ns: latched_cycle * self.period_ns });
+            // The simulated drives are always in operation.
+            r.statusword[leg] = Some(State::OperationEnabled.statusword_bits());
         }
-        Ok(self.latched[((cycle - delay) as usize) % n])
+        Ok(())
     }
 
-    fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), DynamicsError> {
+    fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
         let applied = self.plant.applied_forces(forces);
-        self.plant.advance(&applied, self.options.period_s)
+        Ok(self.plant.advance(&applied, self.period_s)?)
     }
 }
 
+/// The supervisor of a simulated run: the bus's rules where they apply. Offline there are no
+/// heartbeats, and the feedback is the plant's truth, not a sensor that can fail: a plant driven
+/// unstable (PID with two periods of delay) is a result to report, not a fault to stop on.
+pub fn supervisor_for(cycle: &ControlCycle) -> Supervisor {
+    let mut cfg = SupervisorConfig::new([1, 2, 3, 4, 5, 6], cycle.period_s);
+    cfg.drive_heartbeat_timeout_ns = None;
+    cfg.max_leg_speed_m_s = f64::INFINITY;
+    Supervisor::new(cfg, 0)
+}
+
 /// Runs `cycles` control cycles; the plant starts at rest at the reference pose of t = 0.
-pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result<SimulatedPlant, String> {
+pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result<SimulatedPlant, SimError> {
     let initial = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
     run_from(cycle, options, cycles, initial)
 }
 
-/// Runs `cycles` control cycles from a given plant state.
-pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<SimulatedPlant, String> {
-    let mut plant = SimulatedPlant::new(&cycle.rig, initial, options)?;
-    for k in 0..cycles {
-        cycle.run_cycle(&mut plant, k).map_err(|e| format!("at t = {:.3} s: {e}", cycle.time_of(k)))?;
+/// Runs `cycles` control cycles from a given plant state, through the one control loop.
+pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<SimulatedPlant, SimError> {
+    let mut plant = SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, options)?;
+    let mut supervisor = supervisor_for(cycle);
+    let mut out = LoopOutcome::new();
+    let held = plant.latched[0].1;
+    run_loop(&mut plant, cycle, &mut supervisor, held, cycles, &AtomicBool::new(false), &mut out, &mut |_| {});
+    match out.stop {
+        Some(stop) => Err(SimError::Stopped { t_s: cycle.time_of(out.cycles_run), stop }),
+        None => Ok(plant),
     }
-    Ok(plant)
 }

@@ -68,8 +68,24 @@ pub struct EmulatorReport {
     pub max_sync_handling_us: f64,
     /// Longest time spent handling one RPDO1 (µs).
     pub max_command_handling_us: f64,
-    /// Every fault: leg, when, EMCY code, and how long after the last SYNC it came.
-    pub fault_log: Vec<(usize, Instant, u16, Duration)>,
+    /// Every fault, in order.
+    pub fault_log: Vec<FaultRecord>,
+    /// The longest time the drive loop ran past the wake-up it asked for (it asks for one at
+    /// least every quarter period while a drive is enabled): how long the OS held it at worst.
+    pub max_held: Duration,
+}
+
+/// One drive fault, with the evidence needed to judge its timing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultRecord {
+    pub leg: usize,
+    pub at: Instant,
+    pub code: u16,
+    /// How long after the drive's last SYNC it came.
+    pub since_last_sync: Duration,
+    /// How long past its requested wake-up the drive loop was when it judged the fault: a stall
+    /// of the host shows here, measured apart from the fault's own timing.
+    pub held_for: Duration,
 }
 
 struct Drive {
@@ -161,6 +177,10 @@ pub struct Emulator {
     next_heartbeat: Instant,
     telemetry: Option<TelemetryPublisher<PlantSample>>,
     last_sync: Instant,
+    /// The wake-up the drive loop asked for in its current turn.
+    wake_by: Instant,
+    /// How long past `wake_by` the loop woke in its current turn.
+    held: Duration,
 }
 
 impl Emulator {
@@ -171,7 +191,7 @@ impl Emulator {
             let _ = plant.set_brake(leg, true);
         }
         let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg)).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now(), telemetry: None, last_sync: Instant::now() }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now(), telemetry: None, last_sync: Instant::now(), wake_by: Instant::now(), held: Duration::ZERO }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -238,9 +258,14 @@ impl Emulator {
 
     /// Real time: bring the plant to the present.
     fn catch_up(&mut self) -> Result<(), String> {
+        self.catch_up_to(Instant::now())
+    }
+
+    /// Real time: bring the plant to the instant `to`.
+    fn catch_up_to(&mut self, to: Instant) -> Result<(), String> {
         if !self.cfg.lockstep {
-            let now = self.origin.elapsed().as_secs_f64();
-            self.advance_plant_by(now - self.plant_time)?;
+            let t = to.saturating_duration_since(self.origin).as_secs_f64();
+            self.advance_plant_by(t - self.plant_time)?;
         }
         Ok(())
     }
@@ -267,13 +292,14 @@ impl Emulator {
         for i in 0..self.drives.len().min(6) {
             let out = q[i] < lo || q[i] > hi;
             if out && !matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
-                self.fault(t, i, emcy_code::STROKE_LIMIT)?;
+                self.fault(t, i, emcy_code::STROKE_LIMIT, Instant::now())?;
             }
         }
         Ok(())
     }
 
-    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16) -> Result<(), String> {
+    /// `detected`: when the fault was found (the plant has been brought to that instant).
+    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected: Instant) -> Result<(), String> {
         // Fault reaction: brake now, then Fault.
         self.drives[leg].state = self.drives[leg].state.fault();
         let _ = self.plant.set_brake(leg, true);
@@ -281,8 +307,7 @@ impl Emulator {
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
         self.drives[leg].sync_objects();
         self.report.faults += 1;
-        let now = Instant::now();
-        self.report.fault_log.push((leg, now, code, now.duration_since(self.last_sync)));
+        self.report.fault_log.push(FaultRecord { leg, at: detected, code, since_last_sync: detected.saturating_duration_since(self.last_sync), held_for: self.held });
         let node = self.drives[leg].node;
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
     }
@@ -328,7 +353,7 @@ impl Emulator {
             d.over_force_periods = 0;
         }
         if d.over_force_periods > self.cfg.watchdog_periods {
-            return self.fault(t, leg, emcy_code::OVER_FORCE);
+            return self.fault(t, leg, emcy_code::OVER_FORCE, Instant::now());
         }
         d.od.set(object::TARGET_TORQUE, 0, torque as u16 as u32);
         let enabled = d.state.applies_force();
@@ -410,8 +435,8 @@ impl Emulator {
                 None
             };
             if let Some(code) = code {
-                self.catch_up()?;
-                self.fault(t, leg, code)?;
+                self.catch_up_to(now)?;
+                self.fault(t, leg, code, now)?;
             }
         }
         self.send_status_changes(t)
@@ -455,7 +480,13 @@ impl Emulator {
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
             let poll = if enabled { Duration::from_secs_f64(self.period_s / 4.0) } else { Duration::from_millis(20) };
             let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
+            self.wake_by = Instant::now() + wait;
             let received = t.recv(wait).map_err(|e| e.to_string())?;
+            // Lateness only counts on a timeout: a frame ends the wait early by design.
+            self.held = if received.is_none() { Instant::now().saturating_duration_since(self.wake_by) } else { Duration::ZERO };
+            if enabled {
+                self.report.max_held = self.report.max_held.max(self.held);
+            }
             if received.is_none() {
                 // Judge the watchdogs only with nothing queued: a drive that was itself held up
                 // by the OS must read what arrived meanwhile before it calls the peer silent.

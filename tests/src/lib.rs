@@ -11,7 +11,9 @@ use bridge::Rig;
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
-use controller::run::{self, RunOptions, RunOutcome};
+use controller::bus_port::{self, RunOptions};
+use controller::control_loop::LoopOutcome;
+use controller::startup;
 use controller::trajectory::PaperTrajectory;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorReport};
@@ -52,10 +54,10 @@ pub fn spawn_emulator(bus: &str, cfg: EmulatorConfig) -> (JoinHandle<Result<Emul
     (handle, stop)
 }
 
-/// The controller's bus run, in-process: start-up, `cycles` cycles, safe stop.
-pub fn run_controller(transport: &mut dyn Transport, kind: LawKind, cycles: u64, lockstep: bool, stop: &AtomicBool) -> Result<(ControlCycle, RunOutcome), String> {
+/// The controller's bus run, in-process: start-up, `cycles` cycles at 1 kHz, safe stop.
+pub fn run_controller(transport: &mut dyn Transport, kind: LawKind, cycles: u64, lockstep: bool, stop: &AtomicBool) -> Result<(ControlCycle, LoopOutcome), String> {
     let prefix = format!("hexapod/test-{}-{}", std::process::id(), kind.name());
-    run_controller_with(transport, kind, cycles, lockstep, stop, &prefix, |f| f())
+    run_controller_with(transport, kind, cycles, &RunOptions { lockstep, ..RunOptions::default() }, stop, &prefix, |f| f())
 }
 
 /// As `run_controller`, with `around` wrapped about the cyclic phase alone (to measure it).
@@ -63,49 +65,68 @@ pub fn run_controller_with(
     transport: &mut dyn Transport,
     kind: LawKind,
     cycles: u64,
-    lockstep: bool,
+    opts: &RunOptions,
     stop: &AtomicBool,
     telemetry_prefix: &str,
     around: impl FnOnce(&mut dyn FnMut()),
-) -> Result<(ControlCycle, RunOutcome), String> {
+) -> Result<(ControlCycle, LoopOutcome), String> {
     let rig = Rig::paper();
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
-    let opts = RunOptions { cycles, lockstep, ..RunOptions::default() };
-    run::start_up(transport, &bus, &mapping, rig.rated_force_n, &opts)?;
-    let initial = run::initial_measurement(&cycle);
+    startup::start_up(transport, &bus, &mapping, rig.rated_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
     let scaling = PdoScaling::for_rig(&rig);
-    let mut outcome = RunOutcome::new();
+    let mut outcome = LoopOutcome::new();
     // Telemetry as the controller binary publishes it (a private service per test process).
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
     let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name)?;
-    around(&mut || run::cyclic(transport, &bus, &scaling, &mut cycle, initial, &opts, stop, &mut outcome, &mut |s| relay.push(s)));
+    let mut result = Ok(Default::default());
+    around(&mut || result = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, opts, cycles, stop, &mut outcome, &mut |s| relay.push(s)));
+    result.map_err(|e| e.to_string())?;
     let dropped = relay.dropped;
     let (_, failed) = relay.finish();
     if dropped + failed > 0 {
         return Err(format!("telemetry: {dropped} samples dropped, {failed} not sent"));
     }
-    run::shut_down(transport, &bus);
+    startup::shut_down(transport, &bus);
     Ok((cycle, outcome))
 }
 
-/// The controller's run with explicit options; `shut_down` false leaves the drives as a killed
-/// controller would. Returns the instant the cyclic phase ended.
-pub fn run_controller_opts(transport: &mut dyn Transport, kind: LawKind, opts: &RunOptions, stop: &AtomicBool, shut_down: bool) -> Result<(ControlCycle, RunOutcome, std::time::Instant), String> {
+/// The controller's run with explicit period, cycles and options; `shut_down` false leaves the
+/// drives as a killed controller would. Returns the instant the cyclic phase ended.
+pub fn run_controller_opts(
+    transport: &mut dyn Transport,
+    kind: LawKind,
+    period_s: f64,
+    cycles: u64,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    shut_down: bool,
+) -> Result<(ControlCycle, LoopOutcome, std::time::Instant), String> {
     let rig = Rig::paper();
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), opts.period_s, 1.0);
-    run::start_up(transport, &bus, &mapping, rig.rated_force_n, opts)?;
-    let initial = run::initial_measurement(&cycle);
-    let mut outcome = RunOutcome::new();
-    run::cyclic(transport, &bus, &PdoScaling::for_rig(&rig), &mut cycle, initial, opts, stop, &mut outcome, &mut |_| {});
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), period_s, 1.0);
+    startup::start_up(transport, &bus, &mapping, rig.rated_force_n, period_s, opts).map_err(|e| e.to_string())?;
+    let mut outcome = LoopOutcome::new();
+    bus_port::cyclic(transport, &bus, &PdoScaling::for_rig(&rig), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
     let ended = std::time::Instant::now();
     if shut_down {
-        run::shut_down(transport, &bus);
+        startup::shut_down(transport, &bus);
     }
     Ok((cycle, outcome, ended))
+}
+
+/// Records a retried test attempt where the test run shows it: `scripts/test.sh` prints this
+/// file after `cargo test` (passing tests' own output is captured by the harness).
+pub fn log_retry(test: &str, attempt: usize, evidence: &str) {
+    use std::io::Write;
+    let line = format!("{test}: attempt {attempt} retried: {evidence}\n");
+    eprint!("{line}");
+    let path = std::env::var("HIL_RETRY_LOG").map(std::path::PathBuf::from).unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/test-retries.log"));
+    if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(path) {
+        let _ = f.write_all(line.as_bytes());
+    }
 }
 
 /// An emulator on a thread over a fault-injecting transport; returns its report and what it injected.

@@ -24,8 +24,8 @@ fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let never = AtomicBool::new(false);
     let (over_bus, outcome) = run_controller(t.as_mut(), kind, cycles, true, &never).unwrap();
-    assert_eq!(outcome.stop_reason, None);
-    assert_eq!((outcome.cycles_run, outcome.missed_feedback), (cycles, 0));
+    assert_eq!(outcome.stop_reason(), None);
+    assert_eq!((outcome.cycles_run, outcome.counts.missed_feedback), (cycles, 0));
     let report = emulator.join().unwrap().unwrap();
     assert_eq!(report.syncs, cycles, "one SYNC per cycle");
     let offline = sim_trace(kind, cycles);
@@ -56,7 +56,7 @@ fn a_drive_that_never_answers_is_named_within_the_boot_timeout() {
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let cfg = bridge::canopen::BusConfig::default_six();
     let start = Instant::now();
-    let e = controller::run::wait_for_nodes(t.as_mut(), &cfg, Duration::from_millis(500)).unwrap_err();
+    let e = controller::startup::wait_for_nodes(t.as_mut(), &cfg, Duration::from_millis(500)).unwrap_err().to_string();
     let took = start.elapsed();
     assert!(e.contains("node(s) 4 ") || e.ends_with("node(s) 4 within 0.5 s"), "{e}");
     assert!(took >= Duration::from_millis(500) && took < Duration::from_secs(2), "{took:?}");
@@ -72,12 +72,12 @@ fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     let stopper = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(1500));
+        std::thread::sleep(Duration::from_millis(300));
         flag.store(true, Ordering::Relaxed);
     });
     let (_, outcome) = run_controller(t.as_mut(), LawKind::Ftsm, 60_000, true, &stop).unwrap();
     stopper.join().unwrap();
-    assert_eq!(outcome.stop_reason.as_deref(), Some("stopped by a signal"));
+    assert_eq!(outcome.stop_cause(), Some(controller::supervisor::StopCause::Signal));
     assert!(outcome.cycles_run > 100 && outcome.cycles_run < 60_000);
     // The safe stop ends with NMT stop, on which the emulator exits by itself.
     let report = emulator.join().unwrap().unwrap();

@@ -1,13 +1,16 @@
-//! The control cycle allocates nothing in steady state: counted with a global allocator.
+//! The control loop on the simulated plant allocates nothing: counted with a global allocator.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use bridge::Rig;
-use controller::cycle::{ControlCycle, PlantPort};
+use std::sync::atomic::AtomicBool;
+
+use controller::control_loop::{run_loop, LoopOutcome};
+use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
-use controller::sim::{SimOptions, SimulatedPlant};
+use controller::sim::{self, SimOptions, SimulatedPlant};
 use controller::trajectory::PaperTrajectory;
 use plant_emulator::dynamics::PlantState;
 
@@ -32,25 +35,23 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 #[test]
-fn control_cycle_allocates_nothing() {
+fn the_simulated_control_loop_allocates_nothing() {
     let rig = Rig::paper();
     let gains = Gains::paper();
     for kind in LawKind::ALL {
         let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(3000);
-        let mut plant = SimulatedPlant::new(&rig, PlantState::at_rest(cycle.trajectory.pose(0.0).pose), SimOptions::default()).unwrap();
-        for k in 0..100 {
-            cycle.run_cycle(&mut plant, k).unwrap();
-        }
-        // Count only the controller's part (read is the plant's; the bus replaces it in real time).
-        let mut counted = 0;
-        for k in 100..2000 {
-            let (latched, m) = plant.read(k).unwrap();
-            let before = ALLOCATIONS.load(Ordering::Relaxed);
-            let out = cycle.compute(k, latched, &m).unwrap();
-            counted += ALLOCATIONS.load(Ordering::Relaxed) - before;
-            plant.write(k, &out.forces).unwrap();
-        }
-        assert_eq!(counted, 0, "{kind:?}: {counted} allocations in 1900 cycles");
+        let start = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+        let mut plant = SimulatedPlant::new(&rig, start, cycle.period_s, SimOptions::default()).unwrap();
+        let mut supervisor = sim::supervisor_for(&cycle);
+        let mut out = LoopOutcome::new();
+        let initial = controller::bus_port::initial_measurement(&cycle);
+        let never = AtomicBool::new(false);
+        // The whole loop: the port (plant), the supervisor, the law, the metrics, the trace.
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &never, &mut out, &mut |_| {});
+        let counted = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        assert!(out.stop.is_none(), "{:?}", out.stop);
+        assert_eq!(counted, 0, "{kind:?}: {counted} allocations in 2000 cycles");
         assert_eq!(cycle.trace().len(), 2000, "the trace recorded every cycle");
     }
 }

@@ -6,6 +6,7 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use bridge::transport::BusSpec;
+use controller::bus_port::RunOptions;
 use controller::laws::LawKind;
 use hil_tests::*;
 
@@ -39,32 +40,51 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-#[test]
-fn the_real_time_cyclic_phase_allocates_nothing() {
+fn counter_works() {
     // The counter itself works: one allocation while counting is one count.
     COUNTING.with(|c| c.set(true));
     let probe = std::hint::black_box(Box::new(7u64));
     COUNTING.with(|c| c.set(false));
     drop(probe);
     assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 1);
+}
 
-    let bus = private_udp_bus(11);
-    // Lockstep: the same cyclic code (only the feedback deadline differs), but a run that cannot
-    // be cut short by this noisy machine's scheduling, so the count covers every cycle.
-    let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
-    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+/// Counts the controller thread's allocations over whole cyclic phases on `bus`: every law in
+/// lockstep, and the proposed law in real time (the two pacings of the bus port).
+fn cyclic_phase_allocates_nothing(bus: &str) {
+    counter_works();
     let never = AtomicBool::new(false);
-    for kind in [LawKind::Ftsm] {
-        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, true, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
+    let runs = LawKind::ALL.iter().map(|k| (*k, true)).chain([(LawKind::Ftsm, false)]);
+    for (kind, lockstep) in runs {
+        let mut cfg = emulator_config(&[1, 2, 3, 4, 5, 6], lockstep);
+        // Real time on this VM: watchdogs that ride out its host stalls, so the run completes
+        // and the count covers all of it.
+        cfg.watchdog_periods = 100;
+        let (emulator, _) = spawn_emulator(bus, cfg);
+        let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
+        let opts = RunOptions { lockstep, max_missed_cycles: 100, ..RunOptions::default() };
+        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, &opts, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
             COUNTING.with(|c| c.set(true));
             cyclic();
             COUNTING.with(|c| c.set(false));
         })
         .unwrap();
-        assert_eq!(outcome.stop_reason, None, "the run must complete for the count to cover it");
+        let what = format!("{kind:?} {}", if lockstep { "in lockstep" } else { "in real time" });
+        assert_eq!(outcome.stop_reason(), None, "{what}: the run must complete for the count to cover it");
         assert_eq!(outcome.cycles_run, 2000);
-        assert!(outcome.latencies.cycle.len() == 2000);
+        assert_eq!(outcome.latencies.cycle.len(), 2000);
+        assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 0, "{what}: allocations in the cyclic phase");
+        emulator.join().unwrap().unwrap();
     }
-    assert_eq!(COUNTED.load(Ordering::Relaxed), 0, "allocations in the cyclic phase");
-    emulator.join().unwrap().unwrap();
+}
+
+#[test]
+fn the_cyclic_phase_over_udp_allocates_nothing() {
+    cyclic_phase_allocates_nothing(&private_udp_bus(11));
+}
+
+#[test]
+#[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
+fn the_cyclic_phase_over_vcan_allocates_nothing() {
+    cyclic_phase_allocates_nothing("socketcan:vcan0");
 }

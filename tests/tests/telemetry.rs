@@ -14,6 +14,7 @@ use hil_tests::*;
 
 #[test]
 fn the_monitor_records_every_sample_of_a_run() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("hexapod/monitor-test-{}", std::process::id());
     let bus = private_udp_bus(21);
     let dir = std::env::temp_dir().join(format!("monitor-test-{}", std::process::id()));
@@ -35,7 +36,7 @@ fn the_monitor_records_every_sample_of_a_run() {
     });
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let cycles = 3000;
-    let (_, outcome) = run_controller_with(t.as_mut(), LawKind::Ftsm, cycles, true, &never, &prefix, |f| f()).unwrap();
+    let (_, outcome) = run_controller_with(t.as_mut(), LawKind::Ftsm, cycles, &controller::bus_port::RunOptions { lockstep: true, ..Default::default() }, &never, &prefix, |f| f()).unwrap();
     assert_eq!(outcome.cycles_run, cycles);
     let report = emulator.join().unwrap().unwrap();
     let seen = monitor.join().unwrap().unwrap();
@@ -51,24 +52,16 @@ fn the_monitor_records_every_sample_of_a_run() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-const CHILD: &str = "HIL_TELEMETRY_CHILD_SERVICE";
-
-/// In the child: publish on the service, say "ready", wait to be killed.
-#[test]
-fn child_entry_point_of_the_sigkill_test() {
-    let Ok(name) = std::env::var(CHILD) else { return };
-    let mut p = TelemetryPublisher::<ControllerSample>::create(&name).unwrap();
-    p.publish(&ControllerSample::default());
-    println!("ready");
-    std::thread::sleep(Duration::from_secs(60));
-}
+/// Both tests create and remove iceoryx2 nodes: one at a time, so that the dead-node clean-up
+/// this one asserts is not done by the other test's node first.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[test]
 fn a_publisher_killed_with_sigkill_is_cleaned_up_by_the_next_start() {
     let name = format!("hexapod/kill-test-{}/controller", std::process::id());
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_entry_point_of_the_sigkill_test", "--nocapture", "--test-threads=1"])
-        .env(CHILD, &name)
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_telemetry-child"))
+        .arg(&name)
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();

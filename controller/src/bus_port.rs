@@ -1,0 +1,270 @@
+//! The bus as a port of the one control loop, in lockstep or in real time.
+//!
+//! read(k): take what is queued (late feedback, statuses, EMCY, heartbeats, error frames; at most
+//! `MAX_DRAINED_PER_CYCLE` frames) → the controller's heartbeat when due → SYNC → collect the six
+//! TPDO1 until the feedback deadline. write(k): six RPDO1. In real time cycle k begins at
+//! t0 + k·period (absolute sleeps) and the deadline sits inside the period; in lockstep the
+//! emulator advances one period per SYNC and the loop runs as fast as the bus answers, each
+//! cycle waiting for feedback up to `lockstep_feedback_timeout`.
+
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use bridge::canopen::{BusConfig, DecodeCounters, DecodeError, Message, NmtState, NodeId};
+use bridge::cia402::command;
+use bridge::scaling::PdoScaling;
+use bridge::telemetry::ControllerSample;
+use bridge::timing as rt;
+use bridge::transport::Transport;
+use bridge::LEGS;
+use nalgebra::Vector6;
+
+use crate::control_loop::{run_loop, LoopOutcome};
+use crate::cycle::ControlCycle;
+use crate::laws::Measurement;
+use crate::port::{EmcyReading, LegSample, PeriodClock, PlantPort, PortError, PortKind, Readings, SendWhat, Wake};
+use crate::supervisor::{can_error, Supervisor, SupervisorConfig};
+
+/// Most queued frames taken before a cycle's SYNC: a flood cannot hold the cycle.
+pub const MAX_DRAINED_PER_CYCLE: usize = 256;
+
+/// The bus run's options (the period is the control cycle's: `ControlCycle::period_s`).
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub lockstep: bool,
+    /// Feedback must be in within this fraction of the period after t_k (real time).
+    pub feedback_deadline_fraction: f64,
+    /// Consecutive cycles a drive's feedback may be missing (held) before the safe stop.
+    pub max_missed_cycles: u32,
+    pub boot_timeout: Duration,
+    pub sdo_timeout: Duration,
+    /// Lockstep waits this long for feedback before calling it missing.
+    pub lockstep_feedback_timeout: Duration,
+    /// The controller's own node id, for its heartbeat (consumed by the drives).
+    pub controller_node: u8,
+    /// Heartbeat producer period of the controller.
+    pub heartbeat_period: Duration,
+    /// The drives treat the controller as lost after this long without its heartbeat (0x1016).
+    pub controller_heartbeat_timeout: Duration,
+    /// The controller treats a drive as lost after this long without its heartbeat.
+    pub drive_heartbeat_timeout: Duration,
+    /// Feedback faster than this (m/s), or a position step the rig cannot make in the time
+    /// since the last sample, is implausible.
+    pub max_leg_speed_m_s: f64,
+}
+
+impl Default for RunOptions {
+    fn default() -> RunOptions {
+        RunOptions {
+            lockstep: false,
+            feedback_deadline_fraction: 0.8,
+            max_missed_cycles: 3,
+            boot_timeout: Duration::from_secs(5),
+            sdo_timeout: Duration::from_millis(300),
+            lockstep_feedback_timeout: Duration::from_secs(1),
+            controller_node: 127,
+            heartbeat_period: Duration::from_millis(100),
+            controller_heartbeat_timeout: Duration::from_millis(300),
+            drive_heartbeat_timeout: Duration::from_millis(350),
+            max_leg_speed_m_s: 2.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    #[error("controller node id: {0}")]
+    ControllerNode(String),
+    #[error("the bus has {0} drives; the platform has six legs")]
+    NotSixDrives(usize),
+}
+
+enum Pacing {
+    Lockstep { feedback_timeout_ns: u64 },
+    RealTime { clock: PeriodClock, window_ns: u64 },
+}
+
+pub struct BusPort<'a> {
+    t: &'a mut dyn Transport,
+    bus: &'a BusConfig,
+    scaling: PdoScaling,
+    pacing: Pacing,
+    controller_node: NodeId,
+    heartbeat_every: u64,
+    scheduled_ns: Option<u64>,
+    /// Frames of no known kind, counted by why they did not decode.
+    pub undecoded: DecodeCounters,
+}
+
+impl<'a> BusPort<'a> {
+    pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: PdoScaling, period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
+        if bus.nodes.len() != LEGS {
+            return Err(RunError::NotSixDrives(bus.nodes.len()));
+        }
+        let controller_node = NodeId::new(opts.controller_node).map_err(RunError::ControllerNode)?;
+        let period_ns = (period_s * 1e9).round() as u64;
+        let pacing = if opts.lockstep {
+            Pacing::Lockstep { feedback_timeout_ns: opts.lockstep_feedback_timeout.as_nanos() as u64 }
+        } else {
+            Pacing::RealTime { clock: PeriodClock::starting_now(period_ns), window_ns: (opts.feedback_deadline_fraction * period_ns as f64) as u64 }
+        };
+        let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, scheduled_ns: None, undecoded: DecodeCounters::default() })
+    }
+
+    fn send(&mut self, m: Message, what: SendWhat) -> Result<(), PortError> {
+        self.t.send(&self.bus.encode(&m)).map_err(|source| PortError::Send { what, source })
+    }
+
+    /// Sorts one frame into the readings; feedback counts as this cycle's when `sync_sent` is set.
+    fn take(&mut self, frame: &bridge::frame::Frame, r: &mut Readings, sync_sent: Option<u64>) {
+        match self.bus.decode(frame) {
+            Ok(Message::Feedback { node, position, velocity }) => match (self.bus.leg_of(node), sync_sent) {
+                (Some(leg), Some(latched_ns)) if r.feedback[leg].is_none() => {
+                    r.feedback[leg] = Some(LegSample { q: self.scaling.decode_position(position), qd: self.scaling.decode_velocity(velocity), latched_ns });
+                }
+                (Some(_), None) => r.late_feedback += 1,
+                _ => {}
+            },
+            Ok(Message::Status { node, statusword }) => {
+                if let Some(leg) = self.bus.leg_of(node) {
+                    r.statusword[leg] = Some(statusword);
+                }
+            }
+            Ok(Message::Emcy { node, code, register, .. }) => {
+                if r.emcy.is_none() {
+                    r.emcy = Some(EmcyReading { node: node.get(), code, register });
+                }
+            }
+            Ok(Message::Heartbeat { node, .. }) => {
+                if let Some(leg) = self.bus.leg_of(node) {
+                    r.heartbeat_ns[leg] = Some(rt::now_ns());
+                }
+            }
+            Ok(_) => {}
+            Err(DecodeError::ErrorFrame { id }) => {
+                r.error_frames += 1;
+                if id & can_error::BUS_OFF != 0 {
+                    r.bus_off = Some(id);
+                }
+            }
+            Err(e) => self.undecoded.count(&e),
+        }
+    }
+}
+
+impl PlantPort for BusPort<'_> {
+    fn kind(&self) -> PortKind {
+        match self.pacing {
+            Pacing::Lockstep { .. } => PortKind::Lockstep,
+            Pacing::RealTime { .. } => PortKind::RealTime,
+        }
+    }
+
+    fn wait(&mut self, cycle: u64) -> Wake {
+        let wake = match &self.pacing {
+            Pacing::Lockstep { .. } => Wake { scheduled_ns: None, woke_ns: rt::now_ns() },
+            Pacing::RealTime { clock, .. } => clock.wait(cycle),
+        };
+        self.scheduled_ns = wake.scheduled_ns;
+        wake
+    }
+
+    fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
+        r.clear(rt::now_ns());
+        r.latched_cycle = cycle;
+        // Anything still queued belongs to earlier cycles: statuses count, feedback is late.
+        for _ in 0..MAX_DRAINED_PER_CYCLE {
+            match self.t.recv(Duration::ZERO).map_err(PortError::Receive)? {
+                Some(rx) => self.take(&rx.frame, r, None),
+                None => break,
+            }
+        }
+        if cycle % self.heartbeat_every == 0 {
+            self.send(Message::Heartbeat { node: self.controller_node, state: NmtState::Operational }, SendWhat::Heartbeat)?;
+        }
+        self.send(Message::Sync { counter: None }, SendWhat::Sync)?;
+        let sync_sent = rt::now_ns();
+        let deadline = match &self.pacing {
+            Pacing::Lockstep { feedback_timeout_ns } => sync_sent + feedback_timeout_ns,
+            // A cycle that woke late (the OS held it) still gets half the window, so one late
+            // wake-up costs one late cycle, not a run of missed ones.
+            Pacing::RealTime { window_ns, .. } => (self.scheduled_ns.unwrap_or(sync_sent) + window_ns).max(sync_sent + window_ns / 2),
+        };
+        let mut last_in = sync_sent;
+        while r.feedback.iter().any(Option::is_none) && r.emcy.is_none() && r.bus_off.is_none() {
+            let now = rt::now_ns();
+            if now >= deadline {
+                break;
+            }
+            match self.t.recv(Duration::from_nanos(deadline - now)).map_err(PortError::Receive)? {
+                Some(rx) => {
+                    self.take(&rx.frame, r, Some(sync_sent));
+                    last_in = rt::now_ns();
+                }
+                None => break,
+            }
+        }
+        if r.feedback.iter().all(Option::is_some) {
+            r.bus_rtt_ns = Some(last_in - sync_sent);
+        }
+        r.now_ns = rt::now_ns();
+        Ok(())
+    }
+
+    fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
+        for leg in 0..LEGS {
+            let node = self.bus.nodes[leg];
+            let m = Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling.encode_force(forces[leg]) };
+            self.send(m, SendWhat::Rpdo1 { node: node.get() })?;
+        }
+        Ok(())
+    }
+}
+
+/// The supervisor of a bus run, from the run's options.
+pub fn supervisor_for(bus: &BusConfig, period_s: f64, opts: &RunOptions) -> Supervisor {
+    let mut nodes = [0u8; LEGS];
+    for (leg, n) in bus.nodes.iter().take(LEGS).enumerate() {
+        nodes[leg] = n.get();
+    }
+    let cfg = SupervisorConfig {
+        nodes,
+        period_s,
+        max_missed_cycles: opts.max_missed_cycles,
+        max_leg_speed_m_s: opts.max_leg_speed_m_s,
+        drive_heartbeat_timeout_ns: Some(opts.drive_heartbeat_timeout.as_nanos() as u64),
+        enable_grace_cycles: 200,
+    };
+    Supervisor::new(cfg, rt::now_ns())
+}
+
+/// The measurement the first cycle holds if a drive's first feedback is missing: the reference.
+pub fn initial_measurement(cycle: &ControlCycle) -> Measurement {
+    match cycle.reference(0) {
+        Ok(r) => Measurement { q: r.q, qd: r.qd },
+        Err(_) => Measurement { q: Vector6::zeros(), qd: Vector6::zeros() },
+    }
+}
+
+/// The cyclic phase on a bus: the one control loop with a bus port. `out` is allocated by the
+/// caller; the phase allocates nothing. Returns the frames that did not decode.
+#[allow(clippy::too_many_arguments)]
+pub fn cyclic(
+    t: &mut dyn Transport,
+    bus: &BusConfig,
+    scaling: &PdoScaling,
+    cycle: &mut ControlCycle,
+    opts: &RunOptions,
+    cycles: u64,
+    stop: &AtomicBool,
+    out: &mut LoopOutcome,
+    telemetry: &mut dyn FnMut(&ControllerSample),
+) -> Result<DecodeCounters, RunError> {
+    let period_s = cycle.period_s;
+    let mut port = BusPort::new(t, bus, *scaling, period_s, opts)?;
+    let mut supervisor = supervisor_for(bus, period_s, opts);
+    let initial = initial_measurement(cycle);
+    run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
+    Ok(port.undecoded)
+}

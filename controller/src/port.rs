@@ -1,0 +1,233 @@
+//! The plant port: where the control loop's feedback comes from and its forces go. Three
+//! implementations run the same loop: the in-process plant (`sim::SimulatedPlant`), the bus in
+//! lockstep and the bus in real time (`bus_port::BusPort`), plus a null port for `loop-bench`.
+//! The loop never sees the bus; a port never sees the law.
+
+use bridge::transport::TransportError;
+use bridge::LEGS;
+use nalgebra::Vector6;
+
+use crate::supervisor::StopCause;
+
+/// One leg's feedback sample as it arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LegSample {
+    pub q: f64,
+    pub qd: f64,
+    /// When it was latched, on the port's clock (ns): the SYNC's send time on a bus.
+    pub latched_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EmcyReading {
+    pub node: u8,
+    pub code: u16,
+    pub register: u8,
+}
+
+/// What a port read in one cycle: fixed size, so reading allocates nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Readings {
+    /// The cycle whose state the feedback is (k, or earlier with a modelled delay).
+    pub latched_cycle: u64,
+    /// The first feedback of each leg this cycle (None: missing).
+    pub feedback: [Option<LegSample>; LEGS],
+    /// The latest statusword of each leg seen since the last cycle.
+    pub statusword: [Option<u16>; LEGS],
+    /// The latest heartbeat arrival of each leg since the last cycle (port clock, ns).
+    pub heartbeat_ns: [Option<u64>; LEGS],
+    /// The first EMCY since the last cycle.
+    pub emcy: Option<EmcyReading>,
+    /// The class of a bus-off error frame, if one came.
+    pub bus_off: Option<u32>,
+    /// Error frames of any class.
+    pub error_frames: u64,
+    /// Feedback of earlier cycles that came after its deadline.
+    pub late_feedback: u64,
+    /// SYNC sent → the sixth feedback in (ns), when all six came.
+    pub bus_rtt_ns: Option<u64>,
+    /// The port's clock when reading ended (ns).
+    pub now_ns: u64,
+}
+
+impl Readings {
+    pub fn empty(now_ns: u64) -> Readings {
+        Readings {
+            latched_cycle: 0,
+            feedback: [None; LEGS],
+            statusword: [None; LEGS],
+            heartbeat_ns: [None; LEGS],
+            emcy: None,
+            bus_off: None,
+            error_frames: 0,
+            late_feedback: 0,
+            bus_rtt_ns: None,
+            now_ns,
+        }
+    }
+
+    pub fn clear(&mut self, now_ns: u64) {
+        *self = Readings::empty(now_ns);
+    }
+}
+
+/// When a cycle began: its scheduled start on a real-time clock (None where the port keeps no
+/// clock: simulation and lockstep run as fast as they can) and the moment it woke.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Wake {
+    pub scheduled_ns: Option<u64>,
+    pub woke_ns: u64,
+}
+
+/// What kind of port the loop runs on (for telemetry flags and reports).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PortKind {
+    Simulation,
+    Lockstep,
+    RealTime,
+    Null,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PortError {
+    #[error("{what} not sent: {source}")]
+    Send { what: SendWhat, source: TransportError },
+    #[error("receive failed: {0}")]
+    Receive(#[source] TransportError),
+    #[error("plant: {0}")]
+    Plant(#[from] plant_emulator::dynamics::DynamicsError),
+}
+
+impl Clone for PortError {
+    fn clone(&self) -> PortError {
+        // TransportError holds an io::Error (not Clone): keep its kind and message.
+        fn copy(e: &TransportError) -> TransportError {
+            match e {
+                TransportError::Io { bus, context, source } => TransportError::Io { bus: bus.clone(), context, source: std::io::Error::new(source.kind(), source.to_string()) },
+                TransportError::Spec { spec, reason } => TransportError::Spec { spec: spec.clone(), reason: reason.clone() },
+                TransportError::QueueFull { bus } => TransportError::QueueFull { bus: bus.clone() },
+            }
+        }
+        match self {
+            PortError::Send { what, source } => PortError::Send { what: *what, source: copy(source) },
+            PortError::Receive(e) => PortError::Receive(copy(e)),
+            PortError::Plant(e) => PortError::Plant(e.clone()),
+        }
+    }
+}
+
+impl PartialEq for PortError {
+    fn eq(&self, other: &PortError) -> bool {
+        self.to_string() == other.to_string()
+    }
+}
+
+/// Which frame a failed send carried.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SendWhat {
+    Sync,
+    Heartbeat,
+    Rpdo1 { node: u8 },
+}
+
+impl std::fmt::Display for SendWhat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SendWhat::Sync => write!(f, "SYNC"),
+            SendWhat::Heartbeat => write!(f, "heartbeat"),
+            SendWhat::Rpdo1 { node } => write!(f, "RPDO1 to node {node}"),
+        }
+    }
+}
+
+impl PortError {
+    pub fn cause(&self) -> StopCause {
+        match self {
+            PortError::Send { .. } => StopCause::SendFailed,
+            PortError::Receive(_) => StopCause::ReceiveFailed,
+            PortError::Plant(_) => StopCause::Plant,
+        }
+    }
+}
+
+pub trait PlantPort {
+    fn kind(&self) -> PortKind;
+    /// Waits (never without a deadline) until cycle k may begin.
+    fn wait(&mut self, cycle: u64) -> Wake;
+    /// Feedback and events for cycle k into `readings` (cleared by the port).
+    fn read(&mut self, cycle: u64, readings: &mut Readings) -> Result<(), PortError>;
+    /// Forces for cycle k, to act until the next write.
+    fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError>;
+}
+
+/// A fixed-period grid on CLOCK_MONOTONIC: cycle k begins at t0 + k·period (absolute sleeps,
+/// so a late cycle does not shift the ones after it).
+#[derive(Debug, Clone, Copy)]
+pub struct PeriodClock {
+    t0_ns: u64,
+    period_ns: u64,
+}
+
+impl PeriodClock {
+    /// The first cycle begins one period from now.
+    pub fn starting_now(period_ns: u64) -> PeriodClock {
+        PeriodClock { t0_ns: bridge::timing::now_ns() + period_ns, period_ns }
+    }
+
+    pub fn start_of(&self, cycle: u64) -> u64 {
+        self.t0_ns.saturating_add(cycle.saturating_mul(self.period_ns))
+    }
+
+    pub fn wait(&self, cycle: u64) -> Wake {
+        let target = self.start_of(cycle);
+        bridge::timing::sleep_until_ns(target);
+        Wake { scheduled_ns: Some(target), woke_ns: bridge::timing::now_ns() }
+    }
+}
+
+/// No plant at all: the loop's timing and the law, as `controller loop-bench` measures them. The
+/// feedback is the reference 1 mm off, so the law does the arithmetic of a real run.
+pub struct NullPort {
+    clock: PeriodClock,
+    rig: bridge::Rig,
+    trajectory: crate::trajectory::PaperTrajectory,
+    period_s: f64,
+    /// Cycles are mapped onto the scenario's length, so a long bench stays on the trajectory.
+    scenario_cycles: u64,
+}
+
+impl NullPort {
+    pub fn new(cycle: &crate::cycle::ControlCycle, scenario_cycles: u64) -> NullPort {
+        NullPort {
+            clock: PeriodClock::starting_now(cycle.period_ns()),
+            rig: cycle.rig.clone(),
+            trajectory: cycle.trajectory.clone(),
+            period_s: cycle.period_s,
+            scenario_cycles: scenario_cycles.max(1),
+        }
+    }
+}
+
+impl PlantPort for NullPort {
+    fn kind(&self) -> PortKind {
+        PortKind::Null
+    }
+    fn wait(&mut self, cycle: u64) -> Wake {
+        self.clock.wait(cycle)
+    }
+    fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
+        let now = bridge::timing::now_ns();
+        r.clear(now);
+        let t = (cycle % self.scenario_cycles) as f64 * self.period_s;
+        let reference = self.trajectory.joints(&self.rig, t).map_err(|e| PortError::Plant(e.into()))?;
+        r.latched_cycle = cycle;
+        for leg in 0..LEGS {
+            r.feedback[leg] = Some(LegSample { q: reference.q[leg] + 1e-3, qd: reference.qd[leg], latched_ns: now });
+            r.statusword[leg] = Some(bridge::cia402::State::OperationEnabled.statusword_bits());
+        }
+        Ok(())
+    }
+    fn write(&mut self, _cycle: u64, _forces: &Vector6<f64>) -> Result<(), PortError> {
+        Ok(())
+    }
+}

@@ -1,0 +1,155 @@
+//! Bringing six drives from boot-up to Switched on, and the safe state at the end.
+
+use std::time::{Duration, Instant};
+
+use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, PdoMapping, MODE_CYCLIC_SYNC_TORQUE};
+use bridge::cia402::{command, State};
+use bridge::sdo::{SdoClient, SdoError};
+use bridge::transport::{Transport, TransportError};
+use bridge::LEGS;
+
+use crate::bus_port::RunOptions;
+
+/// Why the drives could not be started; each names the node and the object.
+#[derive(Debug, thiserror::Error)]
+pub enum StartUpError {
+    #[error("no boot-up or heartbeat from node(s) {} within {:.1} s", list(.silent), .timeout.as_secs_f64())]
+    Silent { silent: Vec<u8>, timeout: Duration },
+    #[error(transparent)]
+    Sdo(#[from] SdoError),
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("node {node}: modes of operation display is {mode}, not 10 (cyclic synchronous torque)")]
+    Mode { node: u8, mode: i8 },
+    #[error("node {node}: rated force 0x6076 is {drive_n} N, the rig file says {rig_n} N")]
+    RatedForce { node: u8, drive_n: f64, rig_n: f64 },
+    #[error("node {node}: {pdo} mapping {index:#06x} is {found:?}, the controller expects {expected:?}")]
+    Mapping { node: u8, pdo: &'static str, index: u16, found: Vec<MappedObject>, expected: Vec<MappedObject> },
+    #[error("node {node}: statusword {statusword:#06x} is no CiA 402 state")]
+    Statusword { node: u8, statusword: u16 },
+    #[error("drives did not reach Switched on within 2 s: {}", .stuck.iter().map(|(n, s)| format!("node {n} in {s:?}")).collect::<Vec<_>>().join(", "))]
+    NotSwitchedOn { stuck: Vec<(u8, State)> },
+    #[error("--controller-node: {0}")]
+    ControllerNode(String),
+}
+
+fn list(nodes: &[u8]) -> String {
+    nodes.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+}
+
+fn send(t: &mut dyn Transport, bus: &BusConfig, m: Message) -> Result<(), TransportError> {
+    t.send(&bus.encode(&m))
+}
+
+/// Waits for a boot-up or heartbeat of every node; the error names the silent ones.
+pub fn wait_for_nodes(t: &mut dyn Transport, bus: &BusConfig, timeout: Duration) -> Result<(), StartUpError> {
+    let deadline = Instant::now() + timeout;
+    let mut seen = vec![false; bus.nodes.len()];
+    while seen.iter().any(|s| !s) {
+        let now = Instant::now();
+        if now >= deadline {
+            let silent = bus.nodes.iter().zip(&seen).filter(|(_, s)| !**s).map(|(n, _)| n.get()).collect();
+            return Err(StartUpError::Silent { silent, timeout });
+        }
+        if let Some(rx) = t.recv(deadline - now)? {
+            if let Ok(Message::Heartbeat { node, .. }) = bus.decode(&rx.frame) {
+                if let Some(leg) = bus.leg_of(node) {
+                    seen[leg] = true;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn check_mapping(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, index: u16, expected: &[MappedObject], pdo: &'static str) -> Result<(), StartUpError> {
+    let n = sdo.upload(t, node, index, 0)?;
+    let mut found = Vec::new();
+    for sub in 1..=n.min(8) as u8 {
+        found.push(MappedObject::from_entry(sdo.upload(t, node, index, sub)?));
+    }
+    if found != expected {
+        return Err(StartUpError::Mapping { node: node.get(), pdo, index, found, expected: expected.to_vec() });
+    }
+    Ok(())
+}
+
+/// Checks every drive over SDO (mode 10, rated force, PDO mappings), sets the cycle period,
+/// starts the nodes and walks every drive to Switched on. Operation is enabled by the first
+/// cyclic RPDO, so the legs are released exactly when the first law force arrives.
+pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, rated_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
+    let controller_node = NodeId::new(opts.controller_node).map_err(StartUpError::ControllerNode)?;
+    wait_for_nodes(t, bus, opts.boot_timeout)?;
+    let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
+    let mut states = [State::NotReadyToSwitchOn; LEGS];
+    for (leg, &node) in bus.nodes.iter().enumerate() {
+        sdo.download(t, node, object::MODES_OF_OPERATION, 0, &[MODE_CYCLIC_SYNC_TORQUE as u8])?;
+        let mode = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
+        if mode != MODE_CYCLIC_SYNC_TORQUE {
+            return Err(StartUpError::Mode { node: node.get(), mode });
+        }
+        let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)? as f64;
+        if (rated - rated_force_n).abs() > 0.5 {
+            return Err(StartUpError::RatedForce { node: node.get(), drive_n: rated, rig_n: rated_force_n });
+        }
+        check_mapping(&mut sdo, t, node, object::RPDO1_MAPPING, &mapping.rpdo1, "RPDO1")?;
+        check_mapping(&mut sdo, t, node, object::TPDO1_MAPPING, &mapping.tpdo1, "TPDO1")?;
+        check_mapping(&mut sdo, t, node, object::TPDO2_MAPPING, &mapping.tpdo2, "TPDO2")?;
+        let period_us = (period_s * 1e6).round() as u32;
+        sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes())?;
+        // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).
+        let consumer = (controller_node.get() as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis().min(0xFFFF) as u32);
+        sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes())?;
+        let sw = sdo.upload(t, node, object::STATUSWORD, 0)? as u16;
+        states[leg] = State::from_statusword(sw).ok_or(StartUpError::Statusword { node: node.get(), statusword: sw })?;
+    }
+    let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
+    send(t, bus, heartbeat)?;
+    send(t, bus, Message::Nmt { command: NmtCommand::Start, node: None })?;
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let mut controlwords = [0u16; LEGS];
+    while states.iter().any(|s| *s != State::SwitchedOn) {
+        if Instant::now() >= deadline {
+            let stuck = bus.nodes.iter().zip(&states).filter(|(_, s)| **s != State::SwitchedOn).map(|(n, s)| (n.get(), *s)).collect();
+            return Err(StartUpError::NotSwitchedOn { stuck });
+        }
+        for (leg, &node) in bus.nodes.iter().enumerate() {
+            let cw = match states[leg] {
+                State::SwitchedOn => continue,
+                State::OperationEnabled => command::DISABLE_OPERATION,
+                // A fault reset needs a rising edge of bit 7.
+                State::Fault if controlwords[leg] & 0x80 != 0 => command::DISABLE_VOLTAGE,
+                s => s.command_towards_operation().unwrap_or(command::DISABLE_VOLTAGE),
+            };
+            controlwords[leg] = cw;
+            send(t, bus, Message::Command { node, controlword: cw, target_torque: 0 })?;
+        }
+        send(t, bus, heartbeat)?;
+        let until = Instant::now() + Duration::from_millis(50);
+        while let Some(rx) = t.recv(until.saturating_duration_since(Instant::now()))? {
+            if let Ok(Message::Status { node, statusword }) = bus.decode(&rx.frame) {
+                if let (Some(leg), Some(s)) = (bus.leg_of(node), State::from_statusword(statusword)) {
+                    states[leg] = s;
+                }
+            }
+        }
+    }
+    Ok(states)
+}
+
+/// The safe state: quick stop, disable voltage, NMT stop. Best effort: every step is tried, and
+/// every failure is returned.
+pub fn shut_down(t: &mut dyn Transport, bus: &BusConfig) -> Vec<TransportError> {
+    let mut errors = Vec::new();
+    for cw in [command::QUICK_STOP, command::DISABLE_VOLTAGE] {
+        for &node in &bus.nodes {
+            if let Err(e) = send(t, bus, Message::Command { node, controlword: cw, target_torque: 0 }) {
+                errors.push(e);
+            }
+        }
+    }
+    if let Err(e) = send(t, bus, Message::Nmt { command: NmtCommand::Stop, node: None }) {
+        errors.push(e);
+    }
+    errors
+}

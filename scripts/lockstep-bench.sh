@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# How fast lockstep runs: the 6 s scenario over the UDP bus in lockstep (controller and emulator
+# as two processes, as a user runs them) against `controller sim`, wall time of each, the ratio
+# to real time, and whether the two traces are bit-identical.
+#   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+law=ftsm
+runs=3
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --law) law=$2; shift 2 ;;
+    --runs) runs=$2; shift 2 ;;
+    *) echo "lockstep-bench.sh: unknown argument $1 (use --law LAW, --runs N)" >&2; exit 2 ;;
+  esac
+done
+cargo build --release --locked -q -p controller -p plant-emulator
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+bus="udp:239.74.163.9:$((40000 + $$ % 20000))"
+now() { date +%s.%N; }
+t0=$(now)
+./target/release/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
+sim_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
+echo "controller sim --law $law: ${sim_s} s wall for 6 s simulated ($(awk -v s="$sim_s" 'BEGIN{printf "%.1f", 6/s}')x real time)"
+for r in $(seq 1 "$runs"); do
+  ./target/release/plant-emulator --bus "$bus" --lockstep --priority 0 2> "$out/emulator.log" &
+  emulator=$!
+  sleep 0.3
+  t0=$(now)
+  ./target/release/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry \
+      --trace "$out/lockstep.csv" > "$out/run.txt" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
+  run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
+  wait "$emulator" || true
+  same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
+  echo "run $r: controller run --lockstep over udp: ${run_s} s wall (start-up included) for 6 s of scenario ($(awk -v s="$run_s" 'BEGIN{printf "%.2f", 6/s}')x real time), trace $same"
+done
