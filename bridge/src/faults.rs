@@ -11,6 +11,9 @@ use std::time::{Duration, Instant};
 use crate::frame::Frame;
 use crate::transport::{IdFilter, Received, Transport, TransportError};
 
+/// Longest injected delay (µs).
+pub const MAX_DELAY_US: u64 = 10_000_000;
+
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FaultSpec {
     pub drop: f64,
@@ -46,7 +49,11 @@ impl FaultSpec {
                 "delay" => {
                     let (p, us) = value.split_once(':').ok_or_else(|| format!("--faults: delay={value}: expected P:MICROSECONDS"))?;
                     s.delay = prob(p)?;
-                    s.delay_by = Duration::from_micros(us.parse().map_err(|_| format!("--faults: delay: {us:?} is not a number of µs"))?);
+                    let us: u64 = us.parse().map_err(|_| format!("--faults: delay: {us:?} is not a number of µs"))?;
+                    if us > MAX_DELAY_US {
+                        return Err(format!("--faults: delay: at most {MAX_DELAY_US} µs (10 s), got {us}"));
+                    }
+                    s.delay_by = Duration::from_micros(us);
                 }
                 "seed" => s.seed = value.parse().map_err(|_| format!("--faults: seed: {value:?} is not an integer"))?,
                 "burst" => {
@@ -152,7 +159,7 @@ impl Transport for FaultyTransport {
         let index = self.counters.sent;
         self.counters.sent += 1;
         let targeted = self.spec.only.is_none_or(|f| (frame.id & 0x780) as u16 == f && !frame.extended);
-        let in_burst = self.spec.burst.is_some_and(|(a, n)| index >= a && index < a + n);
+        let in_burst = self.spec.burst.is_some_and(|(a, n)| index >= a && index - a < n);
         if targeted && (in_burst || self.rng.chance(self.spec.drop)) {
             self.counters.dropped += 1;
             self.dropped_by_function[((frame.id >> 7) & 0xF) as usize] += 1;
@@ -273,6 +280,27 @@ mod tests {
         let seqs: Vec<u32> = got.iter().filter(|f| f.len() == 4).map(|f| u32::from_le_bytes(f.data()[..4].try_into().unwrap())).collect();
         assert!(seqs.windows(2).any(|w| w[1] < w[0]), "out of order");
         assert!(got.iter().any(|f| f.len() == 3), "some frames were cut short");
+    }
+
+    #[test]
+    fn a_burst_at_the_end_of_the_counter_does_not_overflow() {
+        let s = FaultSpec::parse(&format!("burst={}+{}", u64::MAX - 1, u64::MAX)).unwrap();
+        let (a, n) = s.burst.unwrap();
+        assert!(!(5 >= a && 5 - a < n));
+        let (c, _) = run(&format!("burst=3+{}", u64::MAX), 10);
+        assert_eq!(c.dropped, 7);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn fault_spec_parse_never_panics(text in ".*") {
+            let _ = FaultSpec::parse(&text);
+        }
+
+        #[test]
+        fn fault_spec_parse_of_spec_like_text_never_panics(text in "((drop|delay|burst|only|seed|corrupt)=[0-9.:+a-z]{0,24},?){0,4}") {
+            let _ = FaultSpec::parse(&text);
+        }
     }
 
     #[test]

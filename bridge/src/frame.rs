@@ -124,13 +124,20 @@ impl Frame {
             8 => true,
             _ => return Err(format!("{text:?}: the id must have 3 (standard) or 8 (extended) hex digits")),
         };
-        let id = u32::from_str_radix(id_text, 16).map_err(|_| format!("{text:?}: id {id_text:?} is not hex"))?;
+        let id = Some(id_text).filter(|t| t.chars().all(|c| c.is_ascii_hexdigit())).and_then(|t| u32::from_str_radix(t, 16).ok()).ok_or_else(|| format!("{text:?}: id {id_text:?} is not hex"))?;
+        // By characters, not bytes: text is anything a user types, not only ASCII.
         let hex_bytes = |s: &str| -> Result<Vec<u8>, String> {
-            let s: String = s.chars().filter(|c| *c != '.').collect();
-            if s.len() % 2 != 0 {
+            let digits: Vec<char> = s.chars().filter(|c| *c != '.').collect();
+            if digits.len() % 2 != 0 {
                 return Err(format!("{text:?}: data must be whole bytes (an even number of hex digits)"));
             }
-            (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).map_err(|_| format!("{text:?}: {:?} is not a hex byte", &s[i..i + 2]))).collect()
+            digits
+                .chunks(2)
+                .map(|pair| {
+                    let byte: String = pair.iter().collect();
+                    u8::from_str_radix(&byte, 16).ok().filter(|_| pair.iter().all(char::is_ascii_hexdigit)).ok_or_else(|| format!("{text:?}: {byte:?} is not a hex byte"))
+                })
+                .collect()
         };
         if let Some(fd_rest) = rest.strip_prefix('#') {
             let mut chars = fd_rest.chars();
@@ -177,5 +184,24 @@ mod tests {
         assert!(Frame::parse_candump("123##1001122334455667788").unwrap_err().contains("CAN FD"));
         assert!(Frame::parse_candump("xyz#00").is_err());
         assert!(Frame::parse_candump("123").is_err());
+        // Multi-byte characters are text, not bytes to slice.
+        assert!(Frame::parse_candump("123#aé0").unwrap_err().contains("whole bytes"));
+        assert!(Frame::parse_candump("123#aé").unwrap_err().contains("not a hex byte"));
+        assert!(Frame::parse_candump("é#00").is_err());
+        assert!(Frame::parse_candump("+12#00").is_err(), "a sign is not a hex digit");
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn parse_candump_never_panics_and_what_parses_prints_back(text in ".*") {
+            if let Ok(f) = Frame::parse_candump(&text) {
+                proptest::prop_assert_eq!(Frame::parse_candump(&f.to_candump()).unwrap(), f);
+            }
+        }
+
+        #[test]
+        fn parse_candump_of_frame_like_text_never_panics(text in "[0-9a-fA-F]{0,9}#{1,2}[0-9a-fA-FR.é]{0,20}") {
+            let _ = Frame::parse_candump(&text);
+        }
     }
 }

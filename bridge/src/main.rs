@@ -107,6 +107,7 @@ fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport>, String>
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Dump { bus, log, decode, count, duration } => {
+            let duration = duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?;
             let mut transport = open_bus(&bus)?;
             let channel = match BusSpec::parse(&bus).map_err(|e| e.to_string())? {
                 BusSpec::SocketCan { interface } => interface,
@@ -119,7 +120,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let stop = bridge::signals::stop_flag();
             let config = BusConfig::default_six();
             let mut counters = DecodeCounters::default();
-            let deadline = duration.map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+            let deadline = duration.map(|d| Instant::now() + d);
             let mut seen = 0u64;
             let stdout = std::io::stdout();
             while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| seen < c) && deadline.is_none_or(|d| Instant::now() < d) {
@@ -152,10 +153,10 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Monitor { telemetry, duration, record, report, idle_timeout } => {
             let opts = bridge::monitor::MonitorOptions {
                 prefix: telemetry,
-                duration: duration.map(|d| positive("--duration", d).map(Duration::from_secs_f64)).transpose()?,
+                duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
                 record,
                 report: report.clone(),
-                idle_timeout: Duration::from_secs_f64(positive("--idle-timeout", idle_timeout)?),
+                idle_timeout: bridge::cli::seconds("--idle-timeout", idle_timeout)?,
                 status: true,
             };
             let stop = bridge::signals::stop_flag();

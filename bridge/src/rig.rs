@@ -377,3 +377,25 @@ mod tests {
         assert!(e.contains("geometry.home_pose") && e.contains("singular"), "{e}");
     }
 }
+
+#[cfg(test)]
+mod never_panics {
+    use super::*;
+
+    proptest::proptest! {
+        #[test]
+        fn any_text_is_a_rig_or_an_error(text in ".*") {
+            let _ = Rig::from_toml_str(&text, "fuzz.toml");
+        }
+
+        /// The paper's rig with one value replaced by arbitrary text: an error or a rig, never a panic.
+        #[test]
+        fn the_paper_rig_with_one_value_garbled_is_a_rig_or_an_error(line in 0usize..200, value in "[-+0-9.eEinfNa\"\\[\\],]{0,12}") {
+            let text: Vec<String> = PAPER_RIG_TOML.lines().enumerate().map(|(i, l)| match l.split_once('=') {
+                Some((k, _)) if i == line => format!("{k}= {value}"),
+                _ => l.to_string(),
+            }).collect();
+            let _ = Rig::from_toml_str(&text.join("\n"), "fuzz.toml");
+        }
+    }
+}

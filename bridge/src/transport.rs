@@ -168,6 +168,9 @@ fn epoch_seconds(t: SystemTime) -> f64 {
     t.duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
+/// How far past its deadline a receive may go on skipping datagrams that are not for the caller.
+pub const SKIP_GRACE: Duration = Duration::from_micros(50);
+
 /// The UDP multicast virtual bus. One socket receives from the group, another sends, so that
 /// a node's own frames can be told apart by their source port and dropped.
 pub struct UdpTransport {
@@ -216,6 +219,8 @@ impl UdpTransport {
             IpAddr::V6(_) => SocketAddr::from((Ipv6Addr::UNSPECIFIED, 0)),
             IpAddr::V4(_) => SocketAddr::from((Ipv4Addr::UNSPECIFIED, 0)),
         }.into()).map_err(io("bind the sender"))?;
+        // Never block the loop on a full send buffer: that is an error (QueueFull), reported.
+        tx.set_nonblocking(true).map_err(io("nonblocking sender"))?;
         let tx: std::net::UdpSocket = tx.into();
         let own_port = tx.local_addr().map_err(io("local address"))?.port();
         Ok(UdpTransport { group: SocketAddr::new(group, port), rx: rx.into(), tx, own_port, filters: Vec::new(), buffer: [0; 4096], send_buffer: [0; crate::python_can::MAX_DATAGRAM], malformed: 0 })
@@ -230,7 +235,7 @@ impl Transport for UdpTransport {
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
         let n = crate::python_can::encode(frame, epoch_seconds(SystemTime::now()), &mut self.send_buffer);
         self.tx.send_to(&self.send_buffer[..n], self.group).map_err(|source| match source.raw_os_error() {
-            Some(libc::ENOBUFS) => TransportError::QueueFull { bus: self.name() },
+            Some(libc::ENOBUFS) | Some(libc::EAGAIN) => TransportError::QueueFull { bus: self.name() },
             _ => TransportError::Io { bus: self.name(), context: "send", source },
         })?;
         Ok(())
@@ -241,17 +246,21 @@ impl Transport for UdpTransport {
         loop {
             match self.rx.recv_from(&mut self.buffer) {
                 Ok((n, from)) => {
-                    if from.port() == self.own_port {
-                        continue;
-                    }
-                    match crate::python_can::decode(&self.buffer[..n]) {
-                        Ok((frame, _sent)) => {
-                            if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) {
+                    if from.port() != self.own_port {
+                        match crate::python_can::decode(&self.buffer[..n]) {
+                            Ok((frame, _sent)) if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) => {
                                 // The receive time is ours (the sender's clock is another host's, in general).
                                 return Ok(Some(Received { frame, timestamp: SystemTime::now() }));
                             }
+                            Ok(_) => {}
+                            Err(_) => self.malformed += 1,
                         }
-                        Err(_) => self.malformed += 1,
+                    }
+                    // Own, filtered or malformed: skipped, and the deadline still holds (a flood
+                    // of such datagrams cannot keep the caller here; a zero timeout skips for at
+                    // most SKIP_GRACE past it, so a drain passes over the node's own frames).
+                    if std::time::Instant::now() > deadline + SKIP_GRACE {
+                        return Ok(None);
                     }
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
@@ -345,7 +354,7 @@ pub mod socketcan_transport {
             socket.set_nonblocking(true).map_err(|source| TransportError::Io { bus: bus.clone(), context: "nonblocking", source })?;
             // Error frames (bus-off, controller problems) are delivered and decoded as errors.
             socket.set_error_filter_accept_all().map_err(|source| TransportError::Io { bus: bus.clone(), context: "error filter", source })?;
-            socket.set_recv_timestamp(true).ok();
+            socket.set_recv_timestamp(true).map_err(|source| TransportError::Io { bus: bus.clone(), context: "receive timestamps (SO_TIMESTAMP)", source })?;
             Ok(SocketCanTransport { interface: interface.to_string(), socket })
         }
     }
@@ -411,6 +420,9 @@ pub mod socketcan_transport {
                         if let Some(frame) = from_socketcan(&f) {
                             return Ok(Some(Received { frame, timestamp }));
                         }
+                        if std::time::Instant::now() > deadline + SKIP_GRACE {
+                            return Ok(None);
+                        }
                     }
                     Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                         let now = std::time::Instant::now();
@@ -475,6 +487,13 @@ mod tests {
         let got = b.recv(Duration::from_secs(2)).unwrap().expect("b receives a's frame");
         assert_eq!(got.frame, f);
         assert!(a.recv(Duration::from_millis(50)).unwrap().is_none(), "a must not receive its own frame");
+        // A flood of a's own frames: a's receive skips them all and still returns by its deadline.
+        for _ in 0..100 {
+            a.send(&f).unwrap();
+        }
+        assert!(a.recv(Duration::ZERO).unwrap().is_none(), "own frames are never delivered");
+        assert!(a.recv(Duration::from_millis(20)).unwrap().is_none());
+        while b.recv(Duration::from_millis(20)).unwrap().is_some() {}
         b.set_filters(&[IdFilter::exact(0x200)]).unwrap();
         a.send(&f).unwrap();
         assert!(b.recv(Duration::from_millis(100)).unwrap().is_none(), "filtered out");

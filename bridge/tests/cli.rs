@@ -51,3 +51,20 @@ fn busload_warns_and_suggests_what_fits() {
     let bad = Command::new(exe()).args(["send", "--bus", "udp", "1234#00"]).output().unwrap();
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("3 (standard) or 8"));
 }
+
+/// Each of these once panicked; each is now an error that names the argument, exit status 1.
+#[test]
+fn bad_input_on_the_command_line_is_an_error_naming_the_argument() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["send", "--bus", "udp:239.74.163.79:40999", "123#aé0"], "whole bytes"),
+        (&["dump", "--bus", "udp:239.74.163.79:40999", "--duration", "inf"], "--duration"),
+        (&["monitor", "--duration", "inf"], "--duration"),
+        (&["monitor", "--idle-timeout", "1e300"], "--idle-timeout"),
+    ];
+    for (args, what) in cases {
+        let out = Command::new(exe()).args(*args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(what), "{args:?}: the error must say {what}: {err}");
+    }
+}

@@ -174,3 +174,29 @@ mod tests {
         assert!(e.to_string().contains("kf"), "{e}");
     }
 }
+
+#[cfg(test)]
+mod never_panics {
+    use super::*;
+
+    proptest::proptest! {
+        #[test]
+        fn any_text_is_gains_or_an_error(text in ".*") {
+            let _ = Gains::from_toml_str(&text, "fuzz.toml");
+        }
+
+        #[test]
+        fn table_2_with_one_value_garbled_is_gains_or_an_error(line in 0usize..80, value in "[-+0-9.eEinfNa\"\\[\\],]{0,12}") {
+            let text: Vec<String> = PAPER_GAINS_TOML.lines().enumerate().map(|(i, l)| match l.split_once('=') {
+                Some((k, _)) if i == line => format!("{k}= {value}"),
+                _ => l.to_string(),
+            }).collect();
+            let _ = Gains::from_toml_str(&text.join("\n"), "fuzz.toml");
+        }
+
+        #[test]
+        fn any_law_name_is_a_law_or_an_error(text in ".*") {
+            let _ = crate::laws::LawKind::parse(&text);
+        }
+    }
+}

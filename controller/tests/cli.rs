@@ -53,3 +53,28 @@ fn bad_gains_and_flags_are_rejected_before_anything_runs() {
     assert!(!ok && err.contains("--duration"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Each of these once panicked or aborted; each is now an error that names the argument, with
+/// exit status 1 (a panic is 101, an abort a signal).
+#[test]
+fn bad_numbers_on_the_command_line_are_errors_naming_the_argument() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["sim", "--duration", "1e9"], "--duration"),
+        (&["sim", "--duration", "inf"], "--duration"),
+        (&["sim", "--rate", "1e-300"], "--rate"),
+        (&["sim", "--plant-step", "0.5"], "--plant-step"),
+        (&["sim", "--feedback-delay-cycles", "1000"], "--feedback-delay-cycles"),
+        (&["loop-bench", "--interval-us", "7000000", "--cycles", "1"], "--interval-us"),
+        (&["run", "--bus", "udp", "--boot-timeout", "1e300"], "--boot-timeout"),
+        (&["run", "--bus", "udp", "--duration", "NaN"], "--duration"),
+        (&["run", "--bus", "udp", "--faults", "delay=0.5:99999999999"], "--faults"),
+        (&["run", "--bus", "udp", "--nodes", "1,2,3,4,5,200"], "--nodes"),
+    ];
+    for (args, flag) in cases {
+        let out = Command::new(env!("CARGO_BIN_EXE_controller")).args(*args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(flag), "{args:?}: the error must name {flag}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
