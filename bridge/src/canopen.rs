@@ -540,10 +540,23 @@ mod tests {
             let id = if extended { id } else { id & 0x7FF };
             if let Ok(mut f) = Frame::build(id, extended, fd, &data[..len]) {
                 f.remote = remote && !fd;
-                let mut counters = DecodeCounters::default();
                 match b.decode(&f) {
                     Ok(m) => prop_assert_eq!(b.decode(&b.encode(&m)).unwrap(), m),
-                    Err(e) => { counters.count(&e); prop_assert_eq!(counters.total(), 1); }
+                    // Every rejection's reason is true of the frame.
+                    Err(e) => match e {
+                        DecodeError::ExtendedId { id } => prop_assert!(f.extended && id == f.id),
+                        DecodeError::Remote { .. } => prop_assert!(f.remote && !f.extended),
+                        DecodeError::Fd { .. } => prop_assert!(f.fd && !f.extended && !f.remote),
+                        DecodeError::ErrorFrame { .. } => prop_assert!(f.error),
+                        DecodeError::UnknownId { id } => prop_assert_eq!(id, f.id),
+                        DecodeError::UnknownNode { node, .. } => {
+                            prop_assert_eq!(node as u32, f.id & 0x7F);
+                            prop_assert!(!b.nodes.iter().any(|n| n.get() == node));
+                        }
+                        DecodeError::WrongLength { expected, got, .. } => prop_assert!(got == f.len() && expected != got),
+                        DecodeError::BadNmtCommand { command, .. } => prop_assert!(f.id == 0 && f.data().first() == Some(&command)),
+                        DecodeError::BadHeartbeatState { state, .. } => prop_assert!(f.id & 0x780 == 0x700 && f.data().first() == Some(&state)),
+                    },
                 }
             }
         }

@@ -198,10 +198,11 @@ mod tests {
         }
     }
 
-    /// Reads the shipped EDS back as INI and checks each object against the drive's dictionary.
+    /// Reads the shipped EDS back as INI and checks it against CiA 301 / CiA 402 as the
+    /// standards state them (data types, access, PDO mappability, COB-IDs, the device type of a
+    /// CiA 402 servo drive), not against the table it was rendered from.
     #[test]
-    fn shipped_eds_matches_the_object_dictionary() {
-        let od = ObjectDictionary::for_drive(crate::canopen::NodeId::new(1).unwrap(), &PdoMapping::default(), 10_000, 10_000, 100);
+    fn shipped_eds_says_what_cia_301_and_402_say() {
         let mut sections = std::collections::HashMap::new();
         let mut name = String::new();
         for line in SHIPPED_EDS.lines() {
@@ -211,16 +212,42 @@ mod tests {
                 sections.entry(name.clone()).or_insert_with(std::collections::HashMap::new).insert(k.to_string(), v.to_string());
             }
         }
-        for e in &od.entries {
-            let single = od.entries.iter().filter(|x| x.index == e.index).count() == 1;
-            let key = if single { format!("{:04X}", e.index) } else { format!("{:04X}sub{:X}", e.index, e.subindex) };
-            let s = sections.get(&key).unwrap_or_else(|| panic!("EDS lacks [{key}]"));
-            assert_eq!(s["DataType"], format!("0x{:04X}", e.data_type as u16), "{key}");
-            let default = &s["DefaultValue"];
-            let value = if let Some(off) = default.strip_prefix("$NODEID+0x") { u32::from_str_radix(off, 16).unwrap() + 1 } else { u32::from_str_radix(default.trim_start_matches("0x"), 16).unwrap() };
-            assert_eq!(value, e.value, "{key}");
+        let get = |section: &str, key: &str| -> String {
+            sections.get(section).and_then(|s| s.get(key)).cloned().unwrap_or_else(|| panic!("EDS lacks {key} in [{section}]"))
+        };
+        // CiA 301 data type codes: INTEGER16 0x0003, INTEGER32 0x0004, UNSIGNED8 0x0005,
+        // UNSIGNED16 0x0006, UNSIGNED32 0x0007, INTEGER8 0x0002.
+        let standard = [
+            ("1000", "0x0007", "const", "0"),
+            ("1001", "0x0005", "ro", "0"),
+            ("1017", "0x0006", "rw", "0"),
+            ("6040", "0x0006", "rw", "1"),
+            ("6041", "0x0006", "ro", "1"),
+            ("6060", "0x0002", "rw", "0"),
+            ("6061", "0x0002", "ro", "0"),
+            ("6064", "0x0004", "ro", "1"),
+            ("606C", "0x0004", "ro", "1"),
+            ("6071", "0x0003", "rw", "1"),
+            ("6072", "0x0006", "rw", ""),
+            ("6076", "0x0007", "rw", ""),
+        ];
+        for (index, data_type, access, mappable) in standard {
+            assert_eq!(get(index, "DataType"), data_type, "[{index}] DataType");
+            assert_eq!(get(index, "AccessType"), access, "[{index}] AccessType");
+            // (Whether the limits 0x6072/0x6076 are mappable is the drive's choice.)
+            if !mappable.is_empty() {
+                assert_eq!(get(index, "PDOMapping"), mappable, "[{index}] PDOMapping");
+            }
         }
-        assert_eq!(sections["1A00sub1"]["DefaultValue"], "0x60640020");
-        assert_eq!(sections["6071"]["PDOMapping"], "1");
+        // Device profile 402 (0x0192) in the low word, bit 17 of the high word: servo drive.
+        let device = u32::from_str_radix(get("1000", "DefaultValue").trim_start_matches("0x"), 16).unwrap();
+        assert_eq!((device & 0xFFFF, device >> 16 & 0x2), (402, 0x2));
+        // The predefined connection set's COB-IDs, relative to the node id.
+        assert_eq!(get("1400sub1", "DefaultValue"), "$NODEID+0x200");
+        assert_eq!(get("1800sub1", "DefaultValue"), "$NODEID+0x180");
+        assert_eq!(get("1801sub1", "DefaultValue"), "$NODEID+0x280");
+        // Mapping entries are index << 16 | subindex << 8 | bits: position actual, 32 bits.
+        assert_eq!(get("1A00sub1", "DefaultValue"), "0x60640020");
+        assert_eq!(get("1600sub2", "DefaultValue"), "0x60710010");
     }
 }

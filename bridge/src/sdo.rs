@@ -244,8 +244,9 @@ impl ObjectDictionary {
         add(POSITION_ACTUAL_VALUE, 0, "Position actual value", DataType::I32, Access::ReadOnly, 0, None);
         add(VELOCITY_ACTUAL_VALUE, 0, "Velocity actual value", DataType::I32, Access::ReadOnly, 0, None);
         add(TARGET_TORQUE, 0, "Target torque", DataType::I16, Access::ReadWrite, 0, None);
-        add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadOnly, max_force_per_mille as u32, None);
-        add(MOTOR_RATED_TORQUE, 0, "Motor rated torque", DataType::U32, Access::ReadOnly, rated_force_n, None);
+        // Both rw, as CiA 402 has them: a controller may set the drive's limits.
+        add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadWrite, max_force_per_mille as u32, None);
+        add(MOTOR_RATED_TORQUE, 0, "Motor rated torque", DataType::U32, Access::ReadWrite, rated_force_n, None);
         e.sort_by_key(|x| (x.index, x.subindex));
         ObjectDictionary { entries: e }
     }

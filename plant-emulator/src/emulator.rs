@@ -347,7 +347,10 @@ impl Emulator {
         d.apply_controlword(cw);
         d.last_command = Instant::now();
         d.command_n = self.plant.scaling.decode_force(torque);
-        if d.state.applies_force() && d.command_n.abs() > self.cfg.rig.max_force_n {
+        // The limit is the drive's own (0x6072, ‰ of the rated force 0x6076), as a controller set it.
+        let rated_n = d.od.get(object::MOTOR_RATED_TORQUE, 0).map_or(self.cfg.rig.rated_force_n, |v| v as f64);
+        let max_n = d.od.get(object::MAX_TORQUE, 0).map_or(self.cfg.rig.max_force_n, |pm| pm as f64 * rated_n / 1000.0);
+        if d.state.applies_force() && d.command_n.abs() > max_n {
             d.over_force_periods += 1;
         } else {
             d.over_force_periods = 0;
