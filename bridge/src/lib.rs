@@ -8,12 +8,10 @@ pub mod cli;
 pub mod faults;
 pub mod files;
 pub mod frame;
-pub mod kinematics;
 pub mod monitor;
 pub mod plot;
 pub mod python_can;
 pub mod report;
-pub mod rig;
 pub mod scaling;
 pub mod sdo;
 pub mod signals;
@@ -21,7 +19,7 @@ pub mod telemetry;
 pub mod timing;
 pub mod transport;
 
-pub use rig::{Rig, RigError, LEGS};
+pub use hexapod_model::{kinematics, rig, Rig, RigError, LEGS};
 
 /// Property-test case count: `HIL_FUZZ_CASES` (scripts/fuzz.sh sets a million), else `default`.
 #[doc(hidden)]

@@ -6,12 +6,11 @@
 pub mod bus_port;
 pub mod control_loop;
 pub mod cycle;
-pub mod gains;
-pub mod laws;
 pub mod plots;
 pub mod port;
 pub mod report;
 pub mod sim;
 pub mod startup;
 pub mod supervisor;
-pub mod trajectory;
+
+pub use hexapod_laws::{gains, laws, trajectory};

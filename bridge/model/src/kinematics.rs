@@ -6,7 +6,19 @@
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
-use crate::rig::{Rig, LEGS};
+/// Legs of a 6-SPS platform.
+pub const LEGS: usize = 6;
+
+/// What the kinematics needs of a rig: where the legs are jointed and their length at zero
+/// stroke. (The rig implements it; the kinematics knows no rig file.)
+pub trait JointGeometry {
+    /// Base joints B_i, fixed frame (m).
+    fn base_joints(&self) -> &[Vector3<f64>; LEGS];
+    /// Platform joints T_i, moving frame (m).
+    fn platform_joints(&self) -> &[Vector3<f64>; LEGS];
+    /// Leg length at zero stroke L0 (m).
+    fn home_leg_length_m(&self) -> f64;
+}
 
 /// Newton–Raphson stops when every leg length residual is below this (m).
 pub const FK_TOLERANCE_M: f64 = 1e-12;
@@ -88,7 +100,7 @@ fn check_pose(pose: &Vector6<f64>) -> Result<(), KinematicsError> {
 }
 
 /// Inverse kinematics: P → leg lengths l and strokes q (and the geometry the Jacobian needs).
-pub fn inverse_kinematics(rig: &Rig, pose: &Vector6<f64>) -> Result<LegGeometry, KinematicsError> {
+pub fn inverse_kinematics<G: JointGeometry + ?Sized>(rig: &G, pose: &Vector6<f64>) -> Result<LegGeometry, KinematicsError> {
     check_pose(pose)?;
     let rotation = rotation(pose[3], pose[4], pose[5]);
     let centre = Vector3::new(pose[0], pose[1], pose[2]);
@@ -101,9 +113,9 @@ pub fn inverse_kinematics(rig: &Rig, pose: &Vector6<f64>) -> Result<LegGeometry,
         strokes: Vector6::zeros(),
     };
     for i in 0..LEGS {
-        let arm = rotation * rig.platform_joints[i];
+        let arm = rotation * rig.platform_joints()[i];
         let joint = centre + arm;
-        let leg = joint - rig.base_joints[i];
+        let leg = joint - rig.base_joints()[i];
         let l = leg.norm();
         if l < 1e-9 {
             return Err(KinematicsError::DegenerateLeg { pose: (*pose).into(), leg: i + 1 });
@@ -112,7 +124,7 @@ pub fn inverse_kinematics(rig: &Rig, pose: &Vector6<f64>) -> Result<LegGeometry,
         g.platform_joints[i] = joint;
         g.axes[i] = leg / l;
         g.lengths[i] = l;
-        g.strokes[i] = l - rig.home_leg_length_m;
+        g.strokes[i] = l - rig.home_leg_length_m();
     }
     Ok(g)
 }
@@ -133,7 +145,7 @@ pub fn jacobian_from_geometry(g: &LegGeometry, pose: &Vector6<f64>) -> Matrix6<f
 }
 
 /// J_P at a pose. Panics only if the pose is degenerate (use `inverse_kinematics` to check first).
-pub fn jacobian(rig: &Rig, pose: &Vector6<f64>) -> Matrix6<f64> {
+pub fn jacobian<G: JointGeometry + ?Sized>(rig: &G, pose: &Vector6<f64>) -> Matrix6<f64> {
     match inverse_kinematics(rig, pose) {
         Ok(g) => jacobian_from_geometry(&g, pose),
         Err(_) => Matrix6::from_element(f64::NAN),
@@ -178,7 +190,7 @@ pub fn condition_number(j: &Matrix6<f64>) -> f64 {
 ///
 /// Converges to |l(P) − l| < 1e-12 m on every leg or reports `NotConverged`; never returns a pose
 /// that does not reproduce the strokes.
-pub fn forward_kinematics(rig: &Rig, strokes: &Vector6<f64>, guess: &Vector6<f64>) -> Result<Vector6<f64>, KinematicsError> {
+pub fn forward_kinematics<G: JointGeometry + ?Sized>(rig: &G, strokes: &Vector6<f64>, guess: &Vector6<f64>) -> Result<Vector6<f64>, KinematicsError> {
     if strokes.iter().any(|v| !v.is_finite()) {
         return Err(KinematicsError::NonFinite { what: "strokes" });
     }
@@ -214,6 +226,7 @@ pub fn forward_kinematics(rig: &Rig, strokes: &Vector6<f64>, guess: &Vector6<f64
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rig::Rig;
 
     fn paper_pose() -> Vector6<f64> {
         Vector6::new(0.1, 0.1, 2.5, 0.03, -0.02, 0.05)

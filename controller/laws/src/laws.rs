@@ -289,7 +289,7 @@ pub fn check_reference(
             return Err(format!("reference: q_d of leg {} is zero at t = {t:.3} s (assumption A1)", i + 1));
         }
         let a = Matrix6::identity() + cyclic_laplacian() * Matrix6::from_diagonal(&r.q.map(|q| 1.0 / q)) * gamma;
-        let cond = bridge::kinematics::condition_number(&a);
+        let cond = hexapod_model::kinematics::condition_number(&a);
         if cond > 1e10 {
             return Err(format!("ftsm.gamma: I + γT is singular at t = {t:.3} s (condition {cond:.3e})"));
         }

@@ -1,7 +1,7 @@
 //! Reference trajectories: the paper's section-4 pose trajectory and its joint-space image.
 
-use bridge::kinematics::{self, KinematicsError};
-use bridge::Rig;
+use hexapod_model::kinematics::{self, KinematicsError};
+use hexapod_model::Rig;
 use nalgebra::Vector6;
 
 /// A scalar piecewise-linear function of time through breakpoints, constant outside them.

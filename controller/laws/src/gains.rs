@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-pub const PAPER_GAINS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../gains/paper.toml"));
+pub const PAPER_GAINS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../gains/paper.toml"));
 
 #[derive(Debug, thiserror::Error)]
 pub enum GainsError {

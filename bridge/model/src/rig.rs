@@ -7,13 +7,13 @@ use nalgebra::{Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-use crate::kinematics;
+use crate::kinematics::{self, JointGeometry};
+pub use crate::kinematics::LEGS;
 
 /// Number of legs (and drives) of a 6-SPS platform.
-pub const LEGS: usize = 6;
 
 /// The paper's rig (Table 1), embedded so that every binary has it without a file.
-pub const PAPER_RIG_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../rigs/paper.toml"));
+pub const PAPER_RIG_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/paper.toml"));
 
 /// Smallest distance (m) two joints of one side may be apart before the rig is rejected.
 const MIN_JOINT_SEPARATION_M: f64 = 1e-3;
@@ -111,6 +111,18 @@ pub struct Rig {
     pub stroke_max_m: f64,
     pub rated_force_n: f64,
     pub max_force_n: f64,
+}
+
+impl JointGeometry for Rig {
+    fn base_joints(&self) -> &[Vector3<f64>; LEGS] {
+        &self.base_joints
+    }
+    fn platform_joints(&self) -> &[Vector3<f64>; LEGS] {
+        &self.platform_joints
+    }
+    fn home_leg_length_m(&self) -> f64 {
+        self.home_leg_length_m
+    }
 }
 
 impl Rig {

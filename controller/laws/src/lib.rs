@@ -1,0 +1,12 @@
+//! The control laws, pure: `(measurement, reference) → forces`, no I/O, no clock, no allocation.
+//! The same law runs offline, in lockstep and in real time; this crate links no transport,
+//! telemetry or plotting crate (a test of the workspace checks it).
+//!
+//! - `laws`: the paper's synchronised fast terminal sliding mode law (20), ASSTC (Appendix C),
+//!   joint PID; the synchronisation and coupling errors.
+//! - `gains`: Table 2 and gains files, validated.
+//! - `trajectory`: section 4's pose trajectory and its joint-space image.
+
+pub mod gains;
+pub mod laws;
+pub mod trajectory;
