@@ -1,23 +1,23 @@
-//! The shared contract of the hexapod HIL bridge: the rig description and its kinematics (used by
-//! both the controller and the plant emulator), the CANopen protocol, the transports, bus timing.
+//! The shared contract of the hexapod HIL bridge, along its seams:
+//! - `protocol`: CAN frames, CANopen / CiA 402, SDO, PDO scaling, bus timing, DBC/EDS (pure);
+//! - `transport`: one `Transport` trait, one backend per file (UDP, SocketCAN, memory) and fault
+//!   injection;
+//! - `telemetry`: iceoryx2 publish-subscribe, the monitor, latency reports, plots;
+//! - `timing`: real-time set-up and the latency histograms;
+//! - the model (rig, kinematics) is the `hexapod-model` crate (`bridge/model`), re-exported here.
+//!
+//! The older flat paths (`bridge::canopen`, `bridge::faults`, …) are re-exports of the same modules.
 
-pub mod busload;
-pub mod canopen;
-pub mod cia402;
 pub mod cli;
-pub mod faults;
-pub mod files;
-pub mod frame;
-pub mod monitor;
-pub mod plot;
-pub mod python_can;
-pub mod report;
-pub mod scaling;
-pub mod sdo;
+pub mod protocol;
 pub mod signals;
 pub mod telemetry;
 pub mod timing;
 pub mod transport;
+
+pub use protocol::{busload, canopen, cia402, files, frame, scaling, sdo};
+pub use telemetry::{monitor, plot, report};
+pub use transport::{faults, python_can};
 
 pub use hexapod_model::{kinematics, rig, Rig, RigError, LEGS};
 

@@ -7,7 +7,6 @@ use bridge::transport::TransportError;
 use bridge::LEGS;
 use nalgebra::Vector6;
 
-use crate::supervisor::StopCause;
 
 /// One leg's feedback sample as it arrived.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -105,7 +104,7 @@ impl Clone for PortError {
             match e {
                 TransportError::Io { bus, context, source } => TransportError::Io { bus: bus.clone(), context, source: std::io::Error::new(source.kind(), source.to_string()) },
                 TransportError::Spec { spec, reason } => TransportError::Spec { spec: spec.clone(), reason: reason.clone() },
-                TransportError::QueueFull { bus } => TransportError::QueueFull { bus: bus.clone() },
+                TransportError::QueueFull { bus, waited_us } => TransportError::QueueFull { bus: bus.clone(), waited_us: *waited_us },
             }
         }
         match self {
@@ -136,16 +135,6 @@ impl std::fmt::Display for SendWhat {
             SendWhat::Sync => write!(f, "SYNC"),
             SendWhat::Heartbeat => write!(f, "heartbeat"),
             SendWhat::Rpdo1 { node } => write!(f, "RPDO1 to node {node}"),
-        }
-    }
-}
-
-impl PortError {
-    pub fn cause(&self) -> StopCause {
-        match self {
-            PortError::Send { .. } => StopCause::SendFailed,
-            PortError::Receive(_) => StopCause::ReceiveFailed,
-            PortError::Plant(_) => StopCause::Plant,
         }
     }
 }

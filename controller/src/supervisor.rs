@@ -15,7 +15,7 @@ use bridge::cia402::State;
 use bridge::LEGS;
 
 use crate::laws::Measurement;
-use crate::port::Readings;
+use crate::port::{PortError, Readings};
 
 /// SocketCAN error classes (linux/can/error.h) the supervisor tells apart.
 pub mod can_error {
@@ -57,7 +57,7 @@ pub enum Stop {
     #[error("node {node}: drive left Operation enabled (now {state:?}) at cycle {cycle}")]
     DriveNotEnabled { node: u8, state: Option<State>, cycle: u64 },
     #[error("cycle {cycle}: {source}")]
-    Port { cycle: u64, source: crate::port::PortError },
+    Port { cycle: u64, source: PortError },
     #[error("{0}")]
     Law(#[from] crate::cycle::CycleError),
 }
@@ -72,7 +72,9 @@ impl Stop {
             Stop::FeedbackJump { .. } => StopCause::FeedbackJump,
             Stop::BusOff { .. } => StopCause::BusOff,
             Stop::DriveNotEnabled { .. } => StopCause::DriveNotEnabled,
-            Stop::Port { source, .. } => source.cause(),
+            Stop::Port { source: PortError::Send { .. }, .. } => StopCause::SendFailed,
+            Stop::Port { source: PortError::Receive(_), .. } => StopCause::ReceiveFailed,
+            Stop::Port { source: PortError::Plant(_), .. } => StopCause::Plant,
             Stop::Law(_) => StopCause::Law,
         }
     }

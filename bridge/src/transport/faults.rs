@@ -9,7 +9,7 @@
 use std::time::{Duration, Instant};
 
 use crate::frame::Frame;
-use crate::transport::{IdFilter, Received, Transport, TransportError};
+use super::{FaultCounters, IdFilter, Received, Transport, TransportError};
 
 /// Longest injected delay (µs).
 pub const MAX_DELAY_US: u64 = 10_000_000;
@@ -78,17 +78,6 @@ impl FaultSpec {
         }
         Ok(s)
     }
-}
-
-/// What was injected, by kind.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct FaultCounters {
-    pub sent: u64,
-    pub dropped: u64,
-    pub delayed: u64,
-    pub duplicated: u64,
-    pub reordered: u64,
-    pub corrupted: u64,
 }
 
 /// SplitMix64: small, seeded, reproducible.

@@ -6,6 +6,11 @@
 //! subscriber loses its oldest samples; the publisher never waits), and a subscriber counts what
 //! it lost from the gaps in the cycle index.
 
+
+pub mod monitor;
+pub mod plot;
+pub mod report;
+
 use std::io::{Read, Write};
 
 use iceoryx2::port::publisher::Publisher;

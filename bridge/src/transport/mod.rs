@@ -1,0 +1,180 @@
+//! Transports: one trait, so the controller and the emulator never know which bus they are on.
+//! One backend per file: `udp` (python-can's UDP multicast bus, codec in `python_can`),
+//! `socketcan`, `memory` (in-process), and `faults` (a wrapper that injects faults).
+//!
+//! - `socketcan:<iface>`: Linux SocketCAN (classic and FD frames, kernel receive timestamps,
+//!   id filters in the kernel).
+//! - `udp` / `udp:<group>:<port>`: a virtual bus on UDP multicast, wire-compatible with
+//!   python-can's `udp_multicast` interface (one msgpack map per datagram). Needs no root and no
+//!   kernel CAN support.
+//! - `auto`: `socketcan:vcan0` when that interface exists, else `udp`.
+
+use std::net::IpAddr;
+use std::os::fd::RawFd;
+use std::time::{Duration, SystemTime};
+
+use crate::frame::Frame;
+
+pub mod faults;
+pub mod memory;
+pub mod python_can;
+pub mod socketcan;
+pub mod udp;
+
+pub use memory::{memory_bus, MemoryTransport};
+pub use udp::{decode_python_can, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};
+
+/// What a fault-injecting wrapper injected, by kind (see `faults`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct FaultCounters {
+    pub sent: u64,
+    pub dropped: u64,
+    pub delayed: u64,
+    pub duplicated: u64,
+    pub reordered: u64,
+    pub corrupted: u64,
+}
+
+
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("{bus}: {context}: {source}")]
+    Io { bus: String, context: &'static str, source: std::io::Error },
+    #[error("bus spec {spec:?}: {reason}")]
+    Spec { spec: String, reason: String },
+    #[error("{bus}: send failed, the transmit queue stayed full (ENOBUFS/EAGAIN) for {waited_us} µs")]
+    QueueFull { bus: String, waited_us: u64 },
+}
+
+/// A received frame with its receive time (wall clock; SocketCAN's kernel stamp where available).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received {
+    pub frame: Frame,
+    pub timestamp: SystemTime,
+}
+
+/// An acceptance filter: a frame passes if `frame.id & mask == id & mask` (and extended matches).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IdFilter {
+    pub id: u32,
+    pub mask: u32,
+}
+
+impl IdFilter {
+    pub fn exact(id: u32) -> IdFilter {
+        IdFilter { id, mask: 0x7FF }
+    }
+    pub fn accepts(&self, f: &Frame) -> bool {
+        f.id & self.mask == self.id & self.mask
+    }
+}
+
+pub trait Transport: Send {
+    /// Human-readable name, e.g. `socketcan:vcan0` or `udp:[ff15:...]:43113`.
+    fn name(&self) -> String;
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError>;
+    /// Waits at most `timeout` for a frame that passes the filters; `Ok(None)` on timeout.
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError>;
+    /// Only frames matching one of these filters are received (empty: all frames).
+    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError>;
+    /// What a fault-injecting wrapper injected (None for a plain transport).
+    fn fault_counters(&self) -> Option<FaultCounters> {
+        None
+    }
+}
+
+/// Waits until `fd` is writable or `timeout` passes (ppoll). True if writable.
+pub fn wait_writable(fd: RawFd, timeout: Duration) -> std::io::Result<bool> {
+    wait_for(fd, libc::POLLOUT, timeout)
+}
+
+/// Waits until `fd` is readable or `timeout` passes (ppoll, nanosecond resolution). True if readable.
+pub fn wait_readable(fd: RawFd, timeout: Duration) -> std::io::Result<bool> {
+    wait_for(fd, libc::POLLIN, timeout)
+}
+
+fn wait_for(fd: RawFd, events: libc::c_short, timeout: Duration) -> std::io::Result<bool> {
+    let mut pfd = libc::pollfd { fd, events, revents: 0 };
+    let ts = libc::timespec { tv_sec: timeout.as_secs() as libc::time_t, tv_nsec: timeout.subsec_nanos() as libc::c_long };
+    loop {
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+        let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+        if r >= 0 {
+            return Ok(r > 0);
+        }
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(e);
+        }
+    }
+}
+
+/// Parsed `--bus` argument.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusSpec {
+    SocketCan { interface: String },
+    Udp { group: IpAddr, port: u16 },
+}
+
+impl BusSpec {
+    pub fn parse(spec: &str) -> Result<BusSpec, TransportError> {
+        let bad = |reason: &str| TransportError::Spec { spec: spec.to_string(), reason: reason.to_string() };
+        if spec == "auto" {
+            return Ok(BusSpec::auto().0);
+        }
+        if let Some(iface) = spec.strip_prefix("socketcan:") {
+            if iface.is_empty() || iface.len() > 15 {
+                return Err(bad("interface name must have 1 to 15 characters"));
+            }
+            return Ok(BusSpec::SocketCan { interface: iface.to_string() });
+        }
+        if spec == "udp" {
+            return Ok(BusSpec::Udp { group: IpAddr::V6(PYTHON_CAN_GROUP_V6), port: PYTHON_CAN_PORT });
+        }
+        if let Some(rest) = spec.strip_prefix("udp:") {
+            // udp:<group>:<port>; an IPv6 group may be bracketed.
+            let (group, port) = rest.rsplit_once(':').ok_or_else(|| bad("expected udp:<group>:<port>"))?;
+            let group = group.trim_start_matches('[').trim_end_matches(']');
+            let group: IpAddr = group.parse().map_err(|_| bad("the group is not an IP address"))?;
+            if !group.is_multicast() {
+                return Err(bad("the group must be a multicast address"));
+            }
+            let port: u16 = port.parse().map_err(|_| bad("the port is not a number in 1..65535"))?;
+            if port == 0 {
+                return Err(bad("the port must not be 0"));
+            }
+            return Ok(BusSpec::Udp { group, port });
+        }
+        Err(bad("expected socketcan:<iface>, udp, udp:<group>:<port> or auto"))
+    }
+
+    /// `socketcan:vcan0` if the interface exists, else `udp`; with the reason for the choice.
+    pub fn auto() -> (BusSpec, String) {
+        if std::path::Path::new("/sys/class/net/vcan0").exists() {
+            (BusSpec::SocketCan { interface: "vcan0".into() }, "auto: vcan0 exists, using socketcan:vcan0".into())
+        } else {
+            (
+                BusSpec::Udp { group: IpAddr::V6(PYTHON_CAN_GROUP_V6), port: PYTHON_CAN_PORT },
+                "auto: no vcan0 interface, using the UDP multicast bus (udp)".into(),
+            )
+        }
+    }
+
+    pub fn open(&self) -> Result<Box<dyn Transport>, TransportError> {
+        match self {
+            BusSpec::SocketCan { interface } => Ok(Box::new(socketcan::SocketCanTransport::open(interface)?)),
+            BusSpec::Udp { group, port } => Ok(Box::new(UdpTransport::open(*group, *port)?)),
+        }
+    }
+}
+
+impl std::fmt::Display for BusSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BusSpec::SocketCan { interface } => write!(f, "socketcan:{interface}"),
+            BusSpec::Udp { group: IpAddr::V6(g), port } => write!(f, "udp:[{g}]:{port}"),
+            BusSpec::Udp { group, port } => write!(f, "udp:{group}:{port}"),
+        }
+    }
+}
+
