@@ -9,13 +9,14 @@
 //! The older flat paths (`bridge::canopen`, `bridge::faults`, …) are re-exports of the same modules.
 
 pub mod cli;
+pub mod sdo_client;
 pub mod protocol;
 pub mod signals;
 pub mod telemetry;
 pub mod timing;
 pub mod transport;
 
-pub use protocol::{busload, canopen, cia402, files, frame, scaling, sdo};
+pub use protocol::{busload, canopen, cia402, cob, files, frame, scaling, sdo};
 pub use telemetry::{monitor, plot, report};
 pub use transport::{faults, python_can};
 

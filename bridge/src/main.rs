@@ -70,9 +70,10 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Write the protocol files: `dbc` (cyclic frames with scaling) or `eds` (the emulated drive).
+    /// Write the protocol file `dbc` (cyclic frames with scaling); the emulated drive's EDS is
+    /// `plant-emulator eds`.
     Export {
-        /// dbc or eds
+        /// dbc
         what: String,
         /// Output file (stdout when absent).
         #[arg(long)]
@@ -188,8 +189,8 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Export { what, out } => {
             let text = match what.as_str() {
                 "dbc" => bridge::files::default_dbc(),
-                "eds" => bridge::files::default_eds(),
-                _ => return Err(format!("export: unknown file kind {what:?}: expected dbc or eds")),
+                "eds" => return Err("export eds: the emulated drive's EDS is `plant-emulator eds [--out FILE]`".into()),
+                _ => return Err(format!("export: unknown file kind {what:?}: expected dbc")),
             };
             match out {
                 Some(p) => std::fs::write(&p, text).map_err(|e| format!("--out {}: {e}", p.display()))?,

@@ -4,7 +4,7 @@ use std::time::{Duration, Instant};
 
 use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, PdoMapping, MODE_CYCLIC_SYNC_TORQUE};
 use bridge::cia402::{command, State};
-use bridge::sdo::{SdoClient, SdoError};
+use bridge::sdo_client::{SdoClient, SdoError};
 use bridge::transport::{Transport, TransportError};
 use bridge::LEGS;
 

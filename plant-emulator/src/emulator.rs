@@ -106,7 +106,7 @@ impl Drive {
     fn new(node: NodeId, cfg: &EmulatorConfig) -> Drive {
         let rig = &cfg.rig;
         let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
-        let od = ObjectDictionary::for_drive(node, &cfg.mapping, rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
+        let od = crate::dictionary::drive_dictionary(node, &cfg.mapping, rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
         let mut d = Drive {
             node,
             nmt: NmtState::PreOperational,
@@ -500,7 +500,7 @@ impl Emulator {
                 // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
                 let sender = (f.id & 0x7F) as u8;
                 let ours = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n)).is_some();
-                if !f.extended && !f.remote && !f.error && f.id & 0x780 == 0x700 && f.len() == 1 && sender != 0 && !ours {
+                if !f.extended && !f.remote && !f.error && bridge::cob::Function::of(f.id) == Some(bridge::cob::Function::Heartbeat) && f.len() == 1 && sender != 0 && !ours {
                     self.on_foreign_heartbeat(sender);
                     continue;
                 }

@@ -77,6 +77,12 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write the emulated drive's EDS (its object dictionary, for CANopen tools).
+    Eds {
+        /// Output file (stdout when absent).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The pose for six strokes q = l − L0 (m).
     Fk {
         #[arg(long, allow_hyphen_values = true)]
@@ -182,6 +188,13 @@ fn run(cli: Cli) -> Result<(), String> {
         };
     };
     match command {
+        Command::Eds { out } => {
+            let text = plant_emulator::dictionary::default_eds();
+            match out {
+                Some(p) => std::fs::write(&p, text).map_err(|e| format!("--out {}: {e}", p.display()))?,
+                None => print!("{text}"),
+            }
+        }
         Command::Statics { pose, json } => {
             let pose = parse_six(&pose, "--pose")?;
             let (_, cond) = reachable_legs(&rig, &pose)?;

@@ -106,14 +106,17 @@ pub fn cycle_load(layout: &PdoLayout, drives: usize, bitrate: f64, data_bitrate:
         None => classic_frame_bits(n, false),
     };
     let dr = data_bitrate.unwrap_or(bitrate);
-    let sync = classic_frame_bits(0, false);
-    let rpdo = pdo_bits(layout.rpdo1_len);
-    let tpdo = pdo_bits(layout.tpdo1_len);
-    let entries = [("SYNC", 0usize, 1usize, sync), ("RPDO1", layout.rpdo1_len, drives, rpdo), ("TPDO1", layout.tpdo1_len, drives, tpdo)];
     let mut worst = 0.0;
     let mut unstuffed = 0.0;
     let mut frames = Vec::new();
-    for (name, bytes, count, bits) in entries {
+    // The cyclic frames of the one frame table: SYNC once, the PDOs once per drive.
+    for kind in crate::cob::FRAMES.iter().filter(|k| k.cyclic) {
+        let (bytes, count, bits) = match kind.function {
+            crate::cob::Function::Rpdo1 => (layout.rpdo1_len, drives, pdo_bits(layout.rpdo1_len)),
+            crate::cob::Function::Tpdo1 => (layout.tpdo1_len, drives, pdo_bits(layout.tpdo1_len)),
+            _ => (0, 1, classic_frame_bits(0, false)),
+        };
+        let name = kind.name;
         worst += count as f64 * bits.seconds(bitrate, dr, true);
         unstuffed += count as f64 * bits.seconds(bitrate, dr, false);
         frames.push(CycleFrame { name: name.into(), bytes, count, worst_bits: bits.worst(), unstuffed_bits: bits.unstuffed() });

@@ -6,15 +6,16 @@
 
 use crate::frame::Frame;
 
-pub const NMT_ID: u16 = 0x000;
-pub const SYNC_ID: u16 = 0x080;
-pub const EMCY_BASE: u16 = 0x080;
-pub const TPDO1_BASE: u16 = 0x180;
-pub const RPDO1_BASE: u16 = 0x200;
-pub const TPDO2_BASE: u16 = 0x280;
-pub const SDO_TX_BASE: u16 = 0x580;
-pub const SDO_RX_BASE: u16 = 0x600;
-pub const HEARTBEAT_BASE: u16 = 0x700;
+// COB-ID bases, from the one frame table (`cob`).
+pub const NMT_ID: u16 = crate::cob::NMT.base;
+pub const SYNC_ID: u16 = crate::cob::SYNC.base;
+pub const EMCY_BASE: u16 = crate::cob::EMCY.base;
+pub const TPDO1_BASE: u16 = crate::cob::TPDO1.base;
+pub const RPDO1_BASE: u16 = crate::cob::RPDO1.base;
+pub const TPDO2_BASE: u16 = crate::cob::TPDO2.base;
+pub const SDO_TX_BASE: u16 = crate::cob::SDO_RESPONSE.base;
+pub const SDO_RX_BASE: u16 = crate::cob::SDO_REQUEST.base;
+pub const HEARTBEAT_BASE: u16 = crate::cob::HEARTBEAT.base;
 
 /// CiA 402 / CiA 301 object indices used by the bridge.
 pub mod object {
@@ -361,15 +362,10 @@ impl BusConfig {
         }
         let function = (id & 0x780) as u16;
         let n = (id & 0x7F) as u8;
-        let what = match function {
-            EMCY_BASE => "EMCY",
-            TPDO1_BASE => "TPDO1",
-            TPDO2_BASE => "TPDO2",
-            RPDO1_BASE => "RPDO1",
-            SDO_TX_BASE => "SDO response",
-            SDO_RX_BASE => "SDO request",
-            HEARTBEAT_BASE => "heartbeat",
-            _ => return Err(DecodeError::UnknownId { id }),
+        // The per-node frames of the table (NMT and SYNC were handled above).
+        let what = match crate::cob::FRAMES.iter().find(|k| k.base == function && k.function != crate::cob::Function::Nmt && **k != crate::cob::SYNC) {
+            Some(kind) => kind.name,
+            None => return Err(DecodeError::UnknownId { id }),
         };
         let node = match NodeId::new(n) {
             Ok(node) if self.nodes.contains(&node) => node,

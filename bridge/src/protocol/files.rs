@@ -1,16 +1,15 @@
-//! The protocol as files for other tools: a DBC of the cyclic frames (with scaling) and an EDS
-//! of the emulated drive, both rendered from the code's own tables (`PdoMapping`, `PdoScaling`,
-//! `ObjectDictionary`), so that the shipped files can be checked against them.
+//! The protocol as files for other tools: a DBC of the cyclic frames (with scaling), rendered
+//! from the code's own tables (`cob`, `PdoMapping`, `PdoScaling`), and the EDS renderer for any
+//! object dictionary (the emulated drive's EDS is the plant emulator's: `plant-emulator eds`).
 
 use std::fmt::Write;
 
-use crate::canopen::{object, BusConfig, PdoMapping, RPDO1_BASE, SYNC_ID, TPDO1_BASE, TPDO2_BASE};
+use crate::canopen::{object, BusConfig, PdoMapping};
 use crate::scaling::PdoScaling;
 use crate::sdo::{Access, ObjectDictionary};
 
-/// Shipped copies (regenerate with `hil-bridge export dbc|eds`).
+/// The shipped copy (regenerate with `hil-bridge export dbc`).
 pub const SHIPPED_DBC: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/hexapod.dbc"));
-pub const SHIPPED_EDS: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/hexapod-drive.eds"));
 
 /// One DBC signal of a mapped object: (name, unit, factor, signed).
 fn signal_of(index: u16, scaling: &PdoScaling) -> (&'static str, &'static str, f64, bool) {
@@ -33,16 +32,16 @@ pub fn render_dbc(bus: &BusConfig, mapping: &PdoMapping, scaling: &PdoScaling) -
     let mut out = String::new();
     let nodes: Vec<String> = bus.nodes.iter().map(|n| format!("Drive{}", n.get())).collect();
     let _ = writeln!(out, "VERSION \"hexapod-hil-bridge\"\n\nNS_ :\n\nBS_:\n\nBU_: Controller {}\n", nodes.join(" "));
-    let _ = writeln!(out, "BO_ {} SYNC: 0 Controller\n", SYNC_ID);
+    let _ = writeln!(out, "BO_ {} {}: 0 Controller\n", crate::cob::SYNC.base, crate::cob::SYNC.name);
     for n in &bus.nodes {
         let node = n.get() as u32;
         let drive = format!("Drive{node}");
-        let frames: [(&str, u16, &[crate::canopen::MappedObject], &str, &str); 3] = [
-            ("RPDO1", RPDO1_BASE, &mapping.rpdo1, "Controller", drive.as_str()),
-            ("TPDO1", TPDO1_BASE, &mapping.tpdo1, drive.as_str(), "Controller"),
-            ("TPDO2", TPDO2_BASE, &mapping.tpdo2, drive.as_str(), "Controller"),
-        ];
-        for (name, base, objects, sender, receiver) in frames {
+        for pdo in crate::cob::PDOS {
+            let (name, base, objects) = (pdo.frame.name, pdo.frame.base, pdo.objects(mapping));
+            let (sender, receiver) = match pdo.frame.sender {
+                crate::cob::Sender::Controller => ("Controller", drive.as_str()),
+                crate::cob::Sender::Drive => (drive.as_str(), "Controller"),
+            };
             let len: usize = objects.iter().map(|o| o.bits as usize / 8).sum();
             let _ = writeln!(out, "BO_ {} {name}_{drive}: {len} {sender}", base as u32 + node);
             let mut start = 0u32;
@@ -156,20 +155,13 @@ pub fn default_dbc() -> String {
     render_dbc(&BusConfig::default_six(), &PdoMapping::default(), &PdoScaling::new(crate::scaling::DEFAULT_POSITION_M_PER_INCREMENT, 10_000.0))
 }
 
-pub fn default_eds() -> String {
-    let node = crate::canopen::NodeId::new(1).expect("1 is a node id");
-    let od = ObjectDictionary::for_drive(node, &PdoMapping::default(), 10_000, 10_000, 100);
-    render_eds(&od, 1, &PdoMapping::default())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn shipped_files_are_what_the_tables_say() {
+    fn the_shipped_dbc_is_what_the_tables_say() {
         assert_eq!(SHIPPED_DBC, default_dbc(), "protocol/hexapod.dbc drifted: regenerate with `hil-bridge export dbc`");
-        assert_eq!(SHIPPED_EDS, default_eds(), "protocol/hexapod-drive.eds drifted: regenerate with `hil-bridge export eds`");
     }
 
     /// Parses the shipped DBC with an independent parser (can-dbc) and checks every frame and
@@ -196,58 +188,5 @@ mod tests {
             assert_eq!(signal(r, &format!("Controlword_{n}")), ((l.controlword_at * 8) as u64, 16, 1.0));
             assert_eq!(message(0x280 + n).size as usize, l.tpdo2_len);
         }
-    }
-
-    /// Reads the shipped EDS back as INI and checks it against CiA 301 / CiA 402 as the
-    /// standards state them (data types, access, PDO mappability, COB-IDs, the device type of a
-    /// CiA 402 servo drive), not against the table it was rendered from.
-    #[test]
-    fn shipped_eds_says_what_cia_301_and_402_say() {
-        let mut sections = std::collections::HashMap::new();
-        let mut name = String::new();
-        for line in SHIPPED_EDS.lines() {
-            if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-                name = s.to_string();
-            } else if let Some((k, v)) = line.split_once('=') {
-                sections.entry(name.clone()).or_insert_with(std::collections::HashMap::new).insert(k.to_string(), v.to_string());
-            }
-        }
-        let get = |section: &str, key: &str| -> String {
-            sections.get(section).and_then(|s| s.get(key)).cloned().unwrap_or_else(|| panic!("EDS lacks {key} in [{section}]"))
-        };
-        // CiA 301 data type codes: INTEGER16 0x0003, INTEGER32 0x0004, UNSIGNED8 0x0005,
-        // UNSIGNED16 0x0006, UNSIGNED32 0x0007, INTEGER8 0x0002.
-        let standard = [
-            ("1000", "0x0007", "const", "0"),
-            ("1001", "0x0005", "ro", "0"),
-            ("1017", "0x0006", "rw", "0"),
-            ("6040", "0x0006", "rw", "1"),
-            ("6041", "0x0006", "ro", "1"),
-            ("6060", "0x0002", "rw", "0"),
-            ("6061", "0x0002", "ro", "0"),
-            ("6064", "0x0004", "ro", "1"),
-            ("606C", "0x0004", "ro", "1"),
-            ("6071", "0x0003", "rw", "1"),
-            ("6072", "0x0006", "rw", ""),
-            ("6076", "0x0007", "rw", ""),
-        ];
-        for (index, data_type, access, mappable) in standard {
-            assert_eq!(get(index, "DataType"), data_type, "[{index}] DataType");
-            assert_eq!(get(index, "AccessType"), access, "[{index}] AccessType");
-            // (Whether the limits 0x6072/0x6076 are mappable is the drive's choice.)
-            if !mappable.is_empty() {
-                assert_eq!(get(index, "PDOMapping"), mappable, "[{index}] PDOMapping");
-            }
-        }
-        // Device profile 402 (0x0192) in the low word, bit 17 of the high word: servo drive.
-        let device = u32::from_str_radix(get("1000", "DefaultValue").trim_start_matches("0x"), 16).unwrap();
-        assert_eq!((device & 0xFFFF, device >> 16 & 0x2), (402, 0x2));
-        // The predefined connection set's COB-IDs, relative to the node id.
-        assert_eq!(get("1400sub1", "DefaultValue"), "$NODEID+0x200");
-        assert_eq!(get("1800sub1", "DefaultValue"), "$NODEID+0x180");
-        assert_eq!(get("1801sub1", "DefaultValue"), "$NODEID+0x280");
-        // Mapping entries are index << 16 | subindex << 8 | bits: position actual, 32 bits.
-        assert_eq!(get("1A00sub1", "DefaultValue"), "0x60640020");
-        assert_eq!(get("1600sub2", "DefaultValue"), "0x60710010");
     }
 }

@@ -1,10 +1,11 @@
-//! The bus contract, pure (no I/O): CAN frames (`frame`), CANopen messages and the PDO mapping
+//! The bus contract, pure (no I/O): the one frame table (`cob`), CAN frames (`frame`), CANopen messages and the PDO mapping
 //! (`canopen`), the SDO codec and server (`sdo`), the CiA 402 state machine (`cia402`), PDO units
 //! (`scaling`), bus timing (`busload`), and the DBC/EDS files rendered from the same tables
 //! (`files`).
 
 pub mod busload;
 pub mod canopen;
+pub mod cob;
 pub mod cia402;
 pub mod files;
 pub mod frame;

@@ -1,10 +1,7 @@
-//! SDO expedited transfers (CiA 301 §7.2.4): the client the controller uses at start-up, the
-//! server the emulated drives run, and the object dictionary behind the server.
-
-use std::time::{Duration, Instant};
-
-use crate::canopen::{object, BusConfig, Message, NodeId, PdoMapping, SDO_TX_BASE};
-use crate::transport::{Transport, TransportError};
+//! SDO expedited transfers (CiA 301 §7.2.4), pure: the request and response codec, and the
+//! server over an object dictionary (which dictionary a drive has is the drive's business: the
+//! emulated drive's is in the plant emulator). The client, which needs a transport, is
+//! `crate::sdo_client`.
 
 /// Standard SDO abort codes used here.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,7 +59,7 @@ pub enum SdoResponse {
     Aborted { index: u16, subindex: u8, code: u32 },
 }
 
-fn mux(p: &[u8; 8]) -> (u16, u8) {
+pub fn mux(p: &[u8; 8]) -> (u16, u8) {
     (u16::from_le_bytes([p[1], p[2]]), p[3])
 }
 
@@ -113,19 +110,17 @@ pub fn parse_request(p: &[u8; 8]) -> Result<SdoRequest, AbortCode> {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum SdoError {
-    #[error("node {node}: SDO {what} of {index:#06x}:{subindex}: no answer within {timeout_ms} ms")]
-    Timeout { node: u8, what: &'static str, index: u16, subindex: u8, timeout_ms: u64 },
-    #[error("node {node}: SDO {what} of {index:#06x}:{subindex} aborted: {code:#010x} ({})", AbortCode::describe(*.code))]
-    Aborted { node: u8, what: &'static str, index: u16, subindex: u8, code: u32 },
-    #[error("node {node}: SDO response of {index:#06x}:{subindex} is malformed (command byte {command:#04x})")]
-    Malformed { node: u8, index: u16, subindex: u8, command: u8 },
-    #[error(transparent)]
-    Transport(#[from] TransportError),
+/// A response no SDO server sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("node {node}: SDO response of {index:#06x}:{subindex} is malformed (command byte {command:#04x})")]
+pub struct MalformedResponse {
+    pub node: u8,
+    pub index: u16,
+    pub subindex: u8,
+    pub command: u8,
 }
 
-pub fn parse_response(node: u8, p: &[u8; 8]) -> Result<SdoResponse, SdoError> {
+pub fn parse_response(node: u8, p: &[u8; 8]) -> Result<SdoResponse, MalformedResponse> {
     let (index, subindex) = mux(p);
     match p[0] >> 5 {
         2 if p[0] & 0x02 != 0 => {
@@ -134,7 +129,7 @@ pub fn parse_response(node: u8, p: &[u8; 8]) -> Result<SdoResponse, SdoError> {
         }
         3 => Ok(SdoResponse::Downloaded { index, subindex }),
         4 => Ok(SdoResponse::Aborted { index, subindex, code: u32::from_le_bytes([p[4], p[5], p[6], p[7]]) }),
-        _ => Err(SdoError::Malformed { node, index, subindex, command: p[0] }),
+        _ => Err(MalformedResponse { node, index, subindex, command: p[0] }),
     }
 }
 
@@ -193,62 +188,11 @@ pub struct ObjectDictionary {
     pub entries: Vec<Entry>,
 }
 
-/// Identity object 0x1018 of the emulated drive.
-pub const VENDOR_ID: u32 = 0x0000_0E55;
-pub const PRODUCT_CODE: u32 = 0x0000_6402;
-pub const REVISION: u32 = 0x0001_0000;
-/// Device type 0x1000: CiA 402 drive (profile 402 = 0x0192), servo drive (bit 17).
-pub const DEVICE_TYPE_CIA402_SERVO: u32 = 0x0002_0192;
-
 impl ObjectDictionary {
-    /// The dictionary of one emulated drive: identity, heartbeat, PDO parameters and mappings from
-    /// `mapping`, the CiA 402 objects. `rated_force_n` goes into 0x6076 (N: linear actuator),
-    /// `max_force_per_mille` into 0x6072.
-    pub fn for_drive(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, max_force_per_mille: u16, heartbeat_ms: u16) -> ObjectDictionary {
-        use object::*;
-        let n = node.get() as u32;
-        let mut e = Vec::new();
-        let mut add = |index, subindex, name, data_type, access, value, allowed| {
-            e.push(Entry { index, subindex, name, data_type, access, value, allowed });
-        };
-        add(DEVICE_TYPE, 0, "Device type", DataType::U32, Access::Const, DEVICE_TYPE_CIA402_SERVO, None);
-        add(ERROR_REGISTER, 0, "Error register", DataType::U8, Access::ReadOnly, 0, None);
-        add(HEARTBEAT_CONSUMER_TIME, 0, "Consumer heartbeat time: number of entries", DataType::U8, Access::Const, 1, None);
-        add(HEARTBEAT_CONSUMER_TIME, 1, "Consumer heartbeat time 1", DataType::U32, Access::ReadWrite, 0, None);
-        add(COMMUNICATION_CYCLE_PERIOD, 0, "Communication cycle period", DataType::U32, Access::ReadWrite, 1000, Some((100, 1_000_000)));
-        add(HEARTBEAT_PRODUCER_TIME, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, heartbeat_ms as u32, None);
-        add(IDENTITY, 0, "Identity object: number of entries", DataType::U8, Access::Const, 4, None);
-        add(IDENTITY, 1, "Vendor-ID", DataType::U32, Access::ReadOnly, VENDOR_ID, None);
-        add(IDENTITY, 2, "Product code", DataType::U32, Access::ReadOnly, PRODUCT_CODE, None);
-        add(IDENTITY, 3, "Revision number", DataType::U32, Access::ReadOnly, REVISION, None);
-        add(IDENTITY, 4, "Serial number", DataType::U32, Access::ReadOnly, n, None);
-        let pdos: [(u16, u16, u32, u32, &[crate::canopen::MappedObject], &str); 3] = [
-            (RPDO1_COMMUNICATION, RPDO1_MAPPING, crate::canopen::RPDO1_BASE as u32 + n, 1, &mapping.rpdo1, "RPDO1"),
-            (TPDO1_COMMUNICATION, TPDO1_MAPPING, crate::canopen::TPDO1_BASE as u32 + n, 1, &mapping.tpdo1, "TPDO1"),
-            (TPDO2_COMMUNICATION, TPDO2_MAPPING, crate::canopen::TPDO2_BASE as u32 + n, 255, &mapping.tpdo2, "TPDO2"),
-        ];
-        for (comm, map, cob, transmission, objects, _) in pdos {
-            add(comm, 0, "Communication parameter: highest sub-index", DataType::U8, Access::Const, 2, None);
-            add(comm, 1, "COB-ID", DataType::U32, Access::ReadOnly, cob, None);
-            // 1: synchronous, every SYNC (TPDO1) / applied at once (RPDO1); 255: on change.
-            add(comm, 2, "Transmission type", DataType::U8, Access::ReadOnly, transmission, None);
-            add(map, 0, "Number of mapped objects", DataType::U8, Access::ReadOnly, objects.len() as u32, None);
-            for (k, o) in objects.iter().enumerate() {
-                add(map, k as u8 + 1, "Mapped object", DataType::U32, Access::ReadOnly, o.entry(), None);
-            }
-        }
-        add(CONTROLWORD, 0, "Controlword", DataType::U16, Access::ReadWrite, 0, None);
-        add(STATUSWORD, 0, "Statusword", DataType::U16, Access::ReadOnly, 0, None);
-        add(MODES_OF_OPERATION, 0, "Modes of operation", DataType::I8, Access::ReadWrite, 0, Some((10, 10)));
-        add(MODES_OF_OPERATION_DISPLAY, 0, "Modes of operation display", DataType::I8, Access::ReadOnly, 0, None);
-        add(POSITION_ACTUAL_VALUE, 0, "Position actual value", DataType::I32, Access::ReadOnly, 0, None);
-        add(VELOCITY_ACTUAL_VALUE, 0, "Velocity actual value", DataType::I32, Access::ReadOnly, 0, None);
-        add(TARGET_TORQUE, 0, "Target torque", DataType::I16, Access::ReadWrite, 0, None);
-        // Both rw, as CiA 402 has them: a controller may set the drive's limits.
-        add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadWrite, max_force_per_mille as u32, None);
-        add(MOTOR_RATED_TORQUE, 0, "Motor rated torque", DataType::U32, Access::ReadWrite, rated_force_n, None);
-        e.sort_by_key(|x| (x.index, x.subindex));
-        ObjectDictionary { entries: e }
+    /// A dictionary of these entries, sorted by (index, subindex) as the server looks them up.
+    pub fn new(mut entries: Vec<Entry>) -> ObjectDictionary {
+        entries.sort_by_key(|x| (x.index, x.subindex));
+        ObjectDictionary { entries }
     }
 
     fn find(&self, index: u16, subindex: u8) -> Result<usize, AbortCode> {
@@ -311,80 +255,26 @@ impl ObjectDictionary {
     }
 }
 
-/// The client side: expedited upload and download over a transport, with a deadline.
-/// Frames that are not the awaited answer are counted in `ignored` (start-up only: no cyclic
-/// traffic runs while the controller configures the drives).
-pub struct SdoClient<'a> {
-    pub bus: &'a BusConfig,
-    pub timeout: Duration,
-    pub ignored: u64,
-}
-
-impl<'a> SdoClient<'a> {
-    pub fn new(bus: &'a BusConfig, timeout: Duration) -> SdoClient<'a> {
-        SdoClient { bus, timeout, ignored: 0 }
-    }
-
-    fn transfer(&mut self, t: &mut dyn Transport, node: NodeId, what: &'static str, request: [u8; 8]) -> Result<SdoResponse, SdoError> {
-        let (index, subindex) = mux(&request);
-        t.send(&self.bus.encode(&Message::SdoRequest { node, payload: request }))?;
-        let deadline = Instant::now() + self.timeout;
-        loop {
-            let now = Instant::now();
-            if now >= deadline {
-                return Err(SdoError::Timeout { node: node.get(), what, index, subindex, timeout_ms: self.timeout.as_millis() as u64 });
-            }
-            let Some(rx) = t.recv(deadline - now)? else { continue };
-            if rx.frame.id != (SDO_TX_BASE + node.get() as u16) as u32 {
-                self.ignored += 1;
-                continue;
-            }
-            let Ok(Message::SdoResponse { payload, .. }) = self.bus.decode(&rx.frame) else {
-                self.ignored += 1;
-                continue;
-            };
-            let response = parse_response(node.get(), &payload)?;
-            let (ri, rs) = match response {
-                SdoResponse::Uploaded { index, subindex, .. } | SdoResponse::Downloaded { index, subindex } | SdoResponse::Aborted { index, subindex, .. } => (index, subindex),
-            };
-            if (ri, rs) != (index, subindex) {
-                self.ignored += 1;
-                continue;
-            }
-            if let SdoResponse::Aborted { code, .. } = response {
-                return Err(SdoError::Aborted { node: node.get(), what, index, subindex, code });
-            }
-            return Ok(response);
-        }
-    }
-
-    /// Reads an object of up to 4 bytes, zero-extended.
-    pub fn upload(&mut self, t: &mut dyn Transport, node: NodeId, index: u16, subindex: u8) -> Result<u32, SdoError> {
-        match self.transfer(t, node, "upload", upload_request(index, subindex))? {
-            SdoResponse::Uploaded { data, len, .. } => {
-                let mut b = [0u8; 4];
-                b[..len].copy_from_slice(&data[..len]);
-                Ok(u32::from_le_bytes(b))
-            }
-            // A download acknowledgement to an upload request.
-            _ => Err(SdoError::Malformed { node: node.get(), index, subindex, command: 0x60 }),
-        }
-    }
-
-    pub fn download(&mut self, t: &mut dyn Transport, node: NodeId, index: u16, subindex: u8, data: &[u8]) -> Result<(), SdoError> {
-        match self.transfer(t, node, "download", download_request(index, subindex, data))? {
-            SdoResponse::Downloaded { .. } => Ok(()),
-            _ => Err(SdoError::Malformed { node: node.get(), index, subindex, command: 0x43 }),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    const VENDOR_ID: u32 = 0x0000_0E55;
+
+    /// A small dictionary with one object of each kind the server treats differently.
     fn od() -> ObjectDictionary {
-        ObjectDictionary::for_drive(NodeId::new(2).unwrap(), &PdoMapping::default(), 10_000, 10_000, 100)
+        let e = |index, subindex, data_type, access, value, allowed| Entry { index, subindex, name: "test", data_type, access, value, allowed };
+        ObjectDictionary::new(vec![
+            e(0x1017, 0, DataType::U16, Access::ReadWrite, 100, None),
+            e(0x1018, 0, DataType::U8, Access::Const, 1, None),
+            e(0x1018, 1, DataType::U32, Access::ReadOnly, VENDOR_ID, None),
+            e(0x1A00, 0, DataType::U8, Access::ReadOnly, 2, None),
+            e(0x1A00, 1, DataType::U32, Access::ReadOnly, 0x6064_0020, None),
+            e(0x1A00, 2, DataType::U32, Access::ReadOnly, 0x606C_0020, None),
+            e(0x6041, 0, DataType::U16, Access::ReadOnly, 0, None),
+            e(0x6060, 0, DataType::I8, Access::ReadWrite, 0, Some((10, 10))),
+            e(0x6076, 0, DataType::U32, Access::ReadWrite, 10_000, None),
+        ])
     }
 
     #[test]
@@ -431,38 +321,5 @@ mod tests {
             // Always a valid response: upload, download acknowledgement or abort.
             proptest::prop_assert!(parse_response(2, &r).is_ok());
         }
-    }
-
-    #[test]
-    fn client_talks_to_a_server_over_a_bus_and_times_out_on_a_silent_node() {
-        use crate::transport::memory_bus;
-        let bus = BusConfig::default_six();
-        let mut ends = memory_bus(2);
-        let mut server_end = ends.pop().unwrap();
-        let mut client_end = ends.pop().unwrap();
-        let server_bus = bus.clone();
-        let server = std::thread::spawn(move || {
-            let mut d = od();
-            // Serve requests for node 2 until two have been answered.
-            let mut served = 0;
-            while served < 2 {
-                if let Some(rx) = server_end.recv(Duration::from_secs(5)).unwrap() {
-                    if let Ok(Message::SdoRequest { node, payload }) = server_bus.decode(&rx.frame) {
-                        if node.get() == 2 {
-                            server_end.send(&server_bus.encode(&Message::SdoResponse { node, payload: d.serve(&payload) })).unwrap();
-                            served += 1;
-                        }
-                    }
-                }
-            }
-        });
-        let mut client = SdoClient::new(&bus, Duration::from_millis(500));
-        let n2 = NodeId::new(2).unwrap();
-        assert_eq!(client.upload(&mut client_end, n2, 0x6076, 0).unwrap(), 10_000);
-        let e = client.download(&mut client_end, n2, 0x6041, 0, &[0, 0]).unwrap_err().to_string();
-        assert!(e.contains("node 2") && e.contains("0x06010002") && e.contains("read-only"), "{e}");
-        server.join().unwrap();
-        let e = client.upload(&mut client_end, NodeId::new(5).unwrap(), 0x1000, 0).unwrap_err().to_string();
-        assert!(e.contains("node 5") && e.contains("no answer within 500 ms"), "{e}");
     }
 }

@@ -24,8 +24,8 @@ pub struct FaultSpec {
     pub corrupt: f64,
     pub seed: u64,
     pub burst: Option<(u64, u64)>,
-    /// COB-ID function (id & 0x780) the faults apply to; None: all frames.
-    pub only: Option<u16>,
+    /// The frames (COB-ID function) the faults apply to; None: all frames.
+    pub only: Option<crate::cob::Function>,
 }
 
 impl FaultSpec {
@@ -63,15 +63,9 @@ impl FaultSpec {
                     s.burst = Some((a, b));
                 }
                 "only" => {
-                    s.only = Some(match value {
-                        "nmt" => 0x000,
-                        "sync" | "emcy" => 0x080,
-                        "tpdo" => 0x180,
-                        "rpdo" => 0x200,
-                        "sdo" => 0x580,
-                        "heartbeat" => 0x700,
-                        _ => return Err(format!("--faults: only: {value:?} is not one of nmt, sync, emcy, tpdo, rpdo, sdo, heartbeat")),
-                    })
+                    let names: Vec<&str> = crate::cob::Function::FAULT_NAMES.iter().map(|(n, _)| *n).collect();
+                    let function = crate::cob::Function::FAULT_NAMES.iter().find(|(n, _)| *n == value).map(|(_, f)| *f);
+                    s.only = Some(function.ok_or_else(|| format!("--faults: only: {value:?} is not one of {}", names.join(", ")))?);
                 }
                 _ => return Err(format!("--faults: unknown key {key:?} (drop, delay, duplicate, reorder, corrupt, seed, burst, only)")),
             }
@@ -147,7 +141,7 @@ impl Transport for FaultyTransport {
         self.flush_delayed()?;
         let index = self.counters.sent;
         self.counters.sent += 1;
-        let targeted = self.spec.only.is_none_or(|f| (frame.id & 0x780) as u16 == f && !frame.extended);
+        let targeted = self.spec.only.is_none_or(|f| !frame.extended && crate::cob::Function::of(frame.id) == Some(f));
         let in_burst = self.spec.burst.is_some_and(|(a, n)| index >= a && index - a < n);
         if targeted && (in_burst || self.rng.chance(self.spec.drop)) {
             self.counters.dropped += 1;
@@ -297,6 +291,7 @@ mod tests {
         assert!(FaultSpec::parse("drop=2").unwrap_err().contains("drop"));
         assert!(FaultSpec::parse("lag=0.1").unwrap_err().contains("unknown key"));
         assert!(FaultSpec::parse("delay=0.1").unwrap_err().contains("MICROSECONDS"));
-        assert_eq!(FaultSpec::parse("only=tpdo").unwrap().only, Some(0x180));
+        assert_eq!(FaultSpec::parse("only=tpdo").unwrap().only, Some(crate::cob::Function::Tpdo1));
+        assert!(FaultSpec::parse("only=pdo").unwrap_err().contains("nmt, sync, emcy, tpdo, rpdo, sdo, heartbeat"));
     }
 }

@@ -1,0 +1,130 @@
+//! The emulated drive's object dictionary: what a CiA 402 drive of this rig holds. It belongs
+//! to the drive, not to the shared protocol: a real drive brings its own.
+
+use bridge::canopen::{object, NodeId, PdoMapping};
+use bridge::sdo::{Access, DataType, Entry, ObjectDictionary};
+
+/// Identity object 0x1018 of the emulated drive.
+pub const VENDOR_ID: u32 = 0x0000_0E55;
+pub const PRODUCT_CODE: u32 = 0x0000_6402;
+pub const REVISION: u32 = 0x0001_0000;
+/// Device type 0x1000: CiA 402 drive (profile 402 = 0x0192), servo drive (bit 17).
+pub const DEVICE_TYPE_CIA402_SERVO: u32 = 0x0002_0192;
+
+/// The dictionary of one emulated drive: identity, heartbeat, PDO parameters and mappings from
+/// `mapping`, the CiA 402 objects. `rated_force_n` goes into 0x6076 (N: linear actuator),
+/// `max_force_per_mille` into 0x6072.
+pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, max_force_per_mille: u16, heartbeat_ms: u16) -> ObjectDictionary {
+    use object::*;
+    let n = node.get() as u32;
+    let mut e = Vec::new();
+    let mut add = |index, subindex, name, data_type, access, value, allowed| {
+        e.push(Entry { index, subindex, name, data_type, access, value, allowed });
+    };
+    add(DEVICE_TYPE, 0, "Device type", DataType::U32, Access::Const, DEVICE_TYPE_CIA402_SERVO, None);
+    add(ERROR_REGISTER, 0, "Error register", DataType::U8, Access::ReadOnly, 0, None);
+    add(HEARTBEAT_CONSUMER_TIME, 0, "Consumer heartbeat time: number of entries", DataType::U8, Access::Const, 1, None);
+    add(HEARTBEAT_CONSUMER_TIME, 1, "Consumer heartbeat time 1", DataType::U32, Access::ReadWrite, 0, None);
+    add(COMMUNICATION_CYCLE_PERIOD, 0, "Communication cycle period", DataType::U32, Access::ReadWrite, 1000, Some((100, 1_000_000)));
+    add(HEARTBEAT_PRODUCER_TIME, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, heartbeat_ms as u32, None);
+    add(IDENTITY, 0, "Identity object: number of entries", DataType::U8, Access::Const, 4, None);
+    add(IDENTITY, 1, "Vendor-ID", DataType::U32, Access::ReadOnly, VENDOR_ID, None);
+    add(IDENTITY, 2, "Product code", DataType::U32, Access::ReadOnly, PRODUCT_CODE, None);
+    add(IDENTITY, 3, "Revision number", DataType::U32, Access::ReadOnly, REVISION, None);
+    add(IDENTITY, 4, "Serial number", DataType::U32, Access::ReadOnly, n, None);
+    for pdo in bridge::cob::PDOS {
+        let (comm, map, cob, transmission, objects) = (pdo.communication, pdo.mapping, pdo.frame.cob_id(node) as u32, pdo.transmission_type as u32, pdo.objects(mapping));
+        add(comm, 0, "Communication parameter: highest sub-index", DataType::U8, Access::Const, 2, None);
+        add(comm, 1, "COB-ID", DataType::U32, Access::ReadOnly, cob, None);
+        // 1: synchronous, every SYNC (TPDO1) / applied at once (RPDO1); 255: on change.
+        add(comm, 2, "Transmission type", DataType::U8, Access::ReadOnly, transmission, None);
+        add(map, 0, "Number of mapped objects", DataType::U8, Access::ReadOnly, objects.len() as u32, None);
+        for (k, o) in objects.iter().enumerate() {
+            add(map, k as u8 + 1, "Mapped object", DataType::U32, Access::ReadOnly, o.entry(), None);
+        }
+    }
+    add(CONTROLWORD, 0, "Controlword", DataType::U16, Access::ReadWrite, 0, None);
+    add(STATUSWORD, 0, "Statusword", DataType::U16, Access::ReadOnly, 0, None);
+    add(MODES_OF_OPERATION, 0, "Modes of operation", DataType::I8, Access::ReadWrite, 0, Some((10, 10)));
+    add(MODES_OF_OPERATION_DISPLAY, 0, "Modes of operation display", DataType::I8, Access::ReadOnly, 0, None);
+    add(POSITION_ACTUAL_VALUE, 0, "Position actual value", DataType::I32, Access::ReadOnly, 0, None);
+    add(VELOCITY_ACTUAL_VALUE, 0, "Velocity actual value", DataType::I32, Access::ReadOnly, 0, None);
+    add(TARGET_TORQUE, 0, "Target torque", DataType::I16, Access::ReadWrite, 0, None);
+    // Both rw, as CiA 402 has them: a controller may set the drive's limits.
+    add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadWrite, max_force_per_mille as u32, None);
+    add(MOTOR_RATED_TORQUE, 0, "Motor rated torque", DataType::U32, Access::ReadWrite, rated_force_n, None);
+    ObjectDictionary::new(e)
+}
+
+/// The shipped EDS of the emulated drive (regenerate with `plant-emulator eds --out protocol/hexapod-drive.eds`).
+pub const SHIPPED_EDS: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/hexapod-drive.eds"));
+
+/// The EDS of the emulated drive: node 1, the default mapping, 10 kN rated, 100 kN maximum.
+pub fn default_eds() -> String {
+    let node = NodeId::new(1).expect("1 is a node id");
+    let mapping = PdoMapping::default();
+    bridge::files::render_eds(&drive_dictionary(node, &mapping, 10_000, 10_000, 100), 1, &mapping)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_eds_is_what_the_dictionary_says() {
+        assert_eq!(SHIPPED_EDS, default_eds(), "protocol/hexapod-drive.eds drifted: regenerate with `plant-emulator eds --out protocol/hexapod-drive.eds`");
+    }
+
+    /// Reads the shipped EDS back as INI and checks it against CiA 301 / CiA 402 as the
+    /// standards state them (data types, access, PDO mappability, COB-IDs, the device type of a
+    /// CiA 402 servo drive), not against the table it was rendered from.
+    #[test]
+    fn shipped_eds_says_what_cia_301_and_402_say() {
+        let mut sections = std::collections::HashMap::new();
+        let mut name = String::new();
+        for line in SHIPPED_EDS.lines() {
+            if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                name = s.to_string();
+            } else if let Some((k, v)) = line.split_once('=') {
+                sections.entry(name.clone()).or_insert_with(std::collections::HashMap::new).insert(k.to_string(), v.to_string());
+            }
+        }
+        let get = |section: &str, key: &str| -> String {
+            sections.get(section).and_then(|s| s.get(key)).cloned().unwrap_or_else(|| panic!("EDS lacks {key} in [{section}]"))
+        };
+        // CiA 301 data type codes: INTEGER16 0x0003, INTEGER32 0x0004, UNSIGNED8 0x0005,
+        // UNSIGNED16 0x0006, UNSIGNED32 0x0007, INTEGER8 0x0002.
+        let standard = [
+            ("1000", "0x0007", "const", "0"),
+            ("1001", "0x0005", "ro", "0"),
+            ("1017", "0x0006", "rw", "0"),
+            ("6040", "0x0006", "rw", "1"),
+            ("6041", "0x0006", "ro", "1"),
+            ("6060", "0x0002", "rw", "0"),
+            ("6061", "0x0002", "ro", "0"),
+            ("6064", "0x0004", "ro", "1"),
+            ("606C", "0x0004", "ro", "1"),
+            ("6071", "0x0003", "rw", "1"),
+            ("6072", "0x0006", "rw", ""),
+            ("6076", "0x0007", "rw", ""),
+        ];
+        for (index, data_type, access, mappable) in standard {
+            assert_eq!(get(index, "DataType"), data_type, "[{index}] DataType");
+            assert_eq!(get(index, "AccessType"), access, "[{index}] AccessType");
+            // (Whether the limits 0x6072/0x6076 are mappable is the drive's choice.)
+            if !mappable.is_empty() {
+                assert_eq!(get(index, "PDOMapping"), mappable, "[{index}] PDOMapping");
+            }
+        }
+        // Device profile 402 (0x0192) in the low word, bit 17 of the high word: servo drive.
+        let device = u32::from_str_radix(get("1000", "DefaultValue").trim_start_matches("0x"), 16).unwrap();
+        assert_eq!((device & 0xFFFF, device >> 16 & 0x2), (402, 0x2));
+        // The predefined connection set's COB-IDs, relative to the node id.
+        assert_eq!(get("1400sub1", "DefaultValue"), "$NODEID+0x200");
+        assert_eq!(get("1800sub1", "DefaultValue"), "$NODEID+0x180");
+        assert_eq!(get("1801sub1", "DefaultValue"), "$NODEID+0x280");
+        // Mapping entries are index << 16 | subindex << 8 | bits: position actual, 32 bits.
+        assert_eq!(get("1A00sub1", "DefaultValue"), "0x60640020");
+        assert_eq!(get("1600sub2", "DefaultValue"), "0x60710010");
+    }
+}
