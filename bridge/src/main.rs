@@ -147,7 +147,7 @@ fn run(cli: Cli) -> Result<(), String> {
             }
         }
         Command::Send { bus, frame } => {
-            let f = Frame::parse_candump(&frame)?;
+            let f = Frame::parse_candump(&frame).map_err(|e| e.to_string())?;
             let mut transport = open_bus(&bus)?;
             transport.send(&f).map_err(|e| e.to_string())?;
         }
@@ -161,7 +161,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 status: true,
             };
             let stop = bridge::signals::stop_flag();
-            let out = bridge::monitor::run(&opts, &stop)?;
+            let out = bridge::monitor::run(&opts, &stop).map_err(|e| e.to_string())?;
             println!(
                 "controller samples {} (lost {}, gaps {}), plant samples {} (lost {}){}",
                 out.controller.received,
@@ -206,7 +206,7 @@ fn run(cli: Cli) -> Result<(), String> {
             if drives == 0 {
                 return Err("--drives: at least one".into());
             }
-            let layout = PdoMapping::default().layout()?;
+            let layout = PdoMapping::default().layout().map_err(|e| e.to_string())?;
             let load = busload::cycle_load(&layout, drives, bitrate, data_bitrate, rate);
             if json {
                 println!("{}", serde_json::to_string(&load).map_err(|e| e.to_string())?);

@@ -17,13 +17,13 @@ pub struct RtSetup {
 /// Held open for the life of the process: the kernel keeps the latency request while it is.
 static DMA_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
 
-fn request_zero_dma_latency() -> Result<(), String> {
+fn request_zero_dma_latency() -> std::io::Result<()> {
     use std::io::Write;
     if DMA_LATENCY.get().is_some() {
         return Ok(());
     }
-    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency").map_err(|e| e.to_string())?;
-    f.write_all(&0i32.to_ne_bytes()).map_err(|e| e.to_string())?;
+    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency")?;
+    f.write_all(&0i32.to_ne_bytes())?;
     let _ = DMA_LATENCY.set(f);
     Ok(())
 }

@@ -74,7 +74,7 @@ impl Default for RunOptions {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RunError {
     #[error("controller node id: {0}")]
-    ControllerNode(String),
+    ControllerNode(#[from] bridge::canopen::InvalidNodeId),
     #[error("the bus has {0} drives; the platform has six legs")]
     NotSixDrives(usize),
 }
@@ -101,7 +101,7 @@ impl<'a> BusPort<'a> {
         if bus.nodes.len() != LEGS {
             return Err(RunError::NotSixDrives(bus.nodes.len()));
         }
-        let controller_node = NodeId::new(opts.controller_node).map_err(RunError::ControllerNode)?;
+        let controller_node = NodeId::new(opts.controller_node)?;
         let period_ns = (period_s * 1e9).round() as u64;
         let pacing = if opts.lockstep {
             Pacing::Lockstep { feedback_timeout_ns: opts.lockstep_feedback_timeout.as_nanos() as u64 }

@@ -71,7 +71,7 @@ pub enum CycleError {
     #[error("cycle {cycle}: the law produced a non-finite force {forces:?}")]
     NonFiniteForce { cycle: u64, forces: [f64; 6] },
     #[error("the reference violates the law's assumptions: {0}")]
-    Assumption(String),
+    Assumption(#[from] crate::laws::ReferenceError),
 }
 
 /// The controller's per-cycle state: law, reference, metrics and forward-kinematics warm start.
@@ -134,7 +134,7 @@ impl ControlCycle {
                 None
             }
         });
-        laws::check_reference(gamma, references).map_err(CycleError::Assumption)?;
+        laws::check_reference(gamma, references)?;
         match unreachable {
             Some(e) => Err(e),
             None => Ok(()),

@@ -173,7 +173,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     use controller::bus_port::{self, RunOptions};
     use controller::control_loop::LoopOutcome;
     use controller::startup;
-    let kind = LawKind::parse(&a.law)?;
+    let kind = LawKind::parse(&a.law).map_err(|e| e.to_string())?;
     let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
     let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
     let duration = seconds("--duration", a.duration)?.as_secs_f64();
@@ -204,7 +204,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         boot_timeout: seconds("--boot-timeout", a.boot_timeout)?,
         ..RunOptions::default()
     };
-    let faults = a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose()?;
+    let faults = a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?;
     // Everything that can be wrong with the inputs is found before anything moves.
     cycle.check_run(cycles).map_err(|e| e.to_string())?;
     let spec = bridge::transport::BusSpec::parse(&a.bus).map_err(|e| e.to_string())?;
@@ -322,7 +322,7 @@ fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {
     if spec == "all" {
         Ok(LawKind::ALL.to_vec())
     } else {
-        Ok(vec![LawKind::parse(spec)?])
+        Ok(vec![LawKind::parse(spec).map_err(|e| e.to_string())?])
     }
 }
 

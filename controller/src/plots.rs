@@ -34,7 +34,7 @@ fn figure<'a>(
 
 /// joint_errors, sync_errors, pose_errors, forces (.svg and .png), one panel per leg or axis,
 /// one line per law.
-pub fn write_run_plots(dir: &Path, runs: &[(LawKind, Vec<CycleRecord>)]) -> Result<(), String> {
+pub fn write_run_plots(dir: &Path, runs: &[(LawKind, Vec<CycleRecord>)]) -> Result<(), bridge::plot::PlotError> {
     let leg = |i: usize| format!("leg {}", i + 1);
     let axis = |i: usize| ["X (mm)", "Y (mm)", "Z (mm)", "alpha (mrad)", "beta (mrad)", "gamma (mrad)"][i].to_string();
     let eps = |i: usize| format!("epsilon {}", i + 1);

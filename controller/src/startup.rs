@@ -29,8 +29,8 @@ pub enum StartUpError {
     Statusword { node: u8, statusword: u16 },
     #[error("drives did not reach Switched on within 2 s: {}", .stuck.iter().map(|(n, s)| format!("node {n} in {s:?}")).collect::<Vec<_>>().join(", "))]
     NotSwitchedOn { stuck: Vec<(u8, State)> },
-    #[error("--controller-node: {0}")]
-    ControllerNode(String),
+    #[error("the controller's node id: {0}")]
+    ControllerNode(#[from] bridge::canopen::InvalidNodeId),
 }
 
 fn list(nodes: &[u8]) -> String {
@@ -78,7 +78,7 @@ fn check_mapping(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, index
 /// starts the nodes and walks every drive to Switched on. Operation is enabled by the first
 /// cyclic RPDO, so the legs are released exactly when the first law force arrives.
 pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, rated_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
-    let controller_node = NodeId::new(opts.controller_node).map_err(StartUpError::ControllerNode)?;
+    let controller_node = NodeId::new(opts.controller_node)?;
     wait_for_nodes(t, bus, opts.boot_timeout)?;
     let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
     let mut states = [State::NotReadyToSwitchOn; LEGS];

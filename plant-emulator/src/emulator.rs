@@ -39,6 +39,15 @@ pub mod emcy_code {
     pub const OVER_FORCE: u16 = 0x8311;
 }
 
+/// Why the emulator stopped: the bus failed it, or the plant did.
+#[derive(Debug, thiserror::Error)]
+pub enum EmulatorError {
+    #[error("bus: {0}")]
+    Bus(#[from] bridge::transport::TransportError),
+    #[error("plant: {0}")]
+    Plant(#[from] crate::dynamics::DynamicsError),
+}
+
 #[derive(Debug, Clone)]
 pub struct EmulatorConfig {
     pub rig: Rig,
@@ -225,11 +234,11 @@ impl Emulator {
         }
     }
 
-    fn send(&self, t: &mut dyn Transport, m: Message) -> Result<(), String> {
-        t.send(&self.cfg.bus.encode(&m)).map_err(|e| e.to_string())
+    fn send(&self, t: &mut dyn Transport, m: Message) -> Result<(), EmulatorError> {
+        Ok(t.send(&self.cfg.bus.encode(&m))?)
     }
 
-    fn boot(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), String> {
+    fn boot(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), EmulatorError> {
         self.drives[leg] = Drive::new(self.drives[leg].node, &self.cfg);
         let _ = self.plant.set_brake(leg, true);
         self.send(t, Message::Heartbeat { node: self.drives[leg].node, state: NmtState::BootUp })
@@ -247,22 +256,22 @@ impl Emulator {
     }
 
     /// Advances the plant by `dt` with the forces the legs carry now.
-    fn advance_plant_by(&mut self, dt: f64) -> Result<(), String> {
+    fn advance_plant_by(&mut self, dt: f64) -> Result<(), EmulatorError> {
         if dt > 0.0 {
             let f = self.applied_forces();
-            self.plant.advance(&f, dt).map_err(|e| format!("plant: {e}"))?;
+            self.plant.advance(&f, dt)?;
             self.plant_time += dt;
         }
         Ok(())
     }
 
     /// Real time: bring the plant to the present.
-    fn catch_up(&mut self) -> Result<(), String> {
+    fn catch_up(&mut self) -> Result<(), EmulatorError> {
         self.catch_up_to(Instant::now())
     }
 
     /// Real time: bring the plant to the instant `to`.
-    fn catch_up_to(&mut self, to: Instant) -> Result<(), String> {
+    fn catch_up_to(&mut self, to: Instant) -> Result<(), EmulatorError> {
         if !self.cfg.lockstep {
             let t = to.saturating_duration_since(self.origin).as_secs_f64();
             self.advance_plant_by(t - self.plant_time)?;
@@ -272,7 +281,7 @@ impl Emulator {
 
     /// TPDO2 on change (and, from `send_heartbeats`, on its 100 ms event timer, so a lost
     /// status frame is repeated).
-    fn send_status_changes(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+    fn send_status_changes(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         for i in 0..self.drives.len() {
             let d = &self.drives[i];
             let sw = d.statusword();
@@ -286,8 +295,8 @@ impl Emulator {
     }
 
     /// Stroke limits: a leg outside them faults its drive (brake, EMCY).
-    fn check_limits(&mut self, t: &mut dyn Transport) -> Result<(), String> {
-        let q = self.plant.legs().map_err(|e| format!("plant: {e}"))?.q;
+    fn check_limits(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        let q = self.plant.legs()?.q;
         let (lo, hi) = (self.cfg.rig.stroke_min_m, self.cfg.rig.stroke_max_m);
         for i in 0..self.drives.len().min(6) {
             let out = q[i] < lo || q[i] > hi;
@@ -299,7 +308,7 @@ impl Emulator {
     }
 
     /// `detected`: when the fault was found (the plant has been brought to that instant).
-    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected: Instant) -> Result<(), String> {
+    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected: Instant) -> Result<(), EmulatorError> {
         // Fault reaction: brake now, then Fault.
         self.drives[leg].state = self.drives[leg].state.fault();
         let _ = self.plant.set_brake(leg, true);
@@ -312,7 +321,7 @@ impl Emulator {
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
     }
 
-    fn on_sync(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+    fn on_sync(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         if self.cfg.lockstep {
             // Exactly one period (not a difference of times, which rounds differently).
             if self.syncs > 0 {
@@ -325,7 +334,7 @@ impl Emulator {
         self.report.syncs += 1;
         self.last_sync = Instant::now();
         self.check_limits(t)?;
-        let m = self.plant.measure().map_err(|e| format!("plant: {e}"))?;
+        let m = self.plant.measure()?;
         let s = self.plant.scaling;
         for i in 0..self.drives.len().min(6) {
             if self.drives[i].nmt == NmtState::Operational {
@@ -337,7 +346,7 @@ impl Emulator {
         self.send_status_changes(t)
     }
 
-    fn on_command(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16) -> Result<(), String> {
+    fn on_command(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16) -> Result<(), EmulatorError> {
         if self.drives[leg].nmt != NmtState::Operational {
             return Ok(());
         }
@@ -360,11 +369,11 @@ impl Emulator {
         }
         d.od.set(object::TARGET_TORQUE, 0, torque as u16 as u32);
         let enabled = d.state.applies_force();
-        self.plant.set_brake(leg, !enabled).map_err(|e| format!("plant: {e}"))?;
+        self.plant.set_brake(leg, !enabled)?;
         self.send_status_changes(t)
     }
 
-    fn on_nmt(&mut self, t: &mut dyn Transport, command: NmtCommand, node: Option<NodeId>) -> Result<(), String> {
+    fn on_nmt(&mut self, t: &mut dyn Transport, command: NmtCommand, node: Option<NodeId>) -> Result<(), EmulatorError> {
         for i in 0..self.drives.len() {
             if node.is_some_and(|n| n != self.drives[i].node) {
                 continue;
@@ -391,7 +400,7 @@ impl Emulator {
         self.send_status_changes(t)
     }
 
-    fn on_sdo(&mut self, t: &mut dyn Transport, leg: usize, payload: [u8; 8]) -> Result<(), String> {
+    fn on_sdo(&mut self, t: &mut dyn Transport, leg: usize, payload: [u8; 8]) -> Result<(), EmulatorError> {
         if self.drives[leg].nmt == NmtState::Stopped {
             return Ok(());
         }
@@ -416,7 +425,7 @@ impl Emulator {
 
     /// Watchdogs of drives in Operation enabled: SYNC and RPDO1 within N periods, the consumer
     /// heartbeat within its time. A tripped watchdog faults the drive (brake, EMCY).
-    fn check_watchdogs(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+    fn check_watchdogs(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         if self.cfg.lockstep {
             return Ok(());
         }
@@ -455,7 +464,7 @@ impl Emulator {
         }
     }
 
-    fn send_heartbeats(&mut self, t: &mut dyn Transport) -> Result<(), String> {
+    fn send_heartbeats(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         for d in &self.drives {
             if d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0).unwrap_or(0) > 0 {
                 self.send(t, Message::Heartbeat { node: d.node, state: d.nmt })?;
@@ -472,7 +481,7 @@ impl Emulator {
     }
 
     /// Runs until `stop` is set or (with `exit_on_nmt_stop`) every started drive is stopped.
-    pub fn run(&mut self, t: &mut dyn Transport, stop: &AtomicBool) -> Result<EmulatorReport, String> {
+    pub fn run(&mut self, t: &mut dyn Transport, stop: &AtomicBool) -> Result<EmulatorReport, EmulatorError> {
         for leg in 0..self.drives.len() {
             self.boot(t, leg)?;
         }
@@ -484,7 +493,7 @@ impl Emulator {
             let poll = if enabled { Duration::from_secs_f64(self.period_s / 4.0) } else { Duration::from_millis(20) };
             let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
             self.wake_by = Instant::now() + wait;
-            let received = t.recv(wait).map_err(|e| e.to_string())?;
+            let received = t.recv(wait)?;
             // Lateness only counts on a timeout: a frame ends the wait early by design.
             self.held = if received.is_none() { Instant::now().saturating_duration_since(self.wake_by) } else { Duration::ZERO };
             if enabled {

@@ -141,7 +141,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
     }
     let mut transport = spec.open().map_err(|e| e.to_string())?;
     if let Some(f) = &cli.faults {
-        transport = Box::new(bridge::faults::FaultyTransport::new(transport, bridge::faults::FaultSpec::parse(f)?));
+        transport = Box::new(bridge::faults::FaultyTransport::new(transport, bridge::faults::FaultSpec::parse(f).map_err(|e| e.to_string())?));
     }
     let stop = bridge::signals::stop_flag();
     let setup = bridge::timing::setup(if cli.priority > 0 { Some(cli.priority) } else { None }, cli.cpu);
@@ -168,7 +168,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
             Err(e) => eprintln!("plant-emulator: warning: no telemetry: {e}"),
         }
     }
-    let report = emulator.run(transport.as_mut(), &stop)?;
+    let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string())?;
     if let Some(c) = transport.fault_counters() {
         eprintln!("plant-emulator: injected faults: {c:?}");
     }

@@ -16,7 +16,7 @@ use controller::control_loop::LoopOutcome;
 use controller::startup;
 use controller::trajectory::PaperTrajectory;
 use nalgebra::Vector6;
-use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorReport};
+use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
 
 /// A UDP multicast bus private to one test (group and port from the test's name and process id).
 pub fn private_udp_bus(salt: u16) -> String {
@@ -44,7 +44,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
 }
 
 /// Starts an emulator on `bus` in a thread; set the flag to stop it (it also stops on NMT stop).
-pub fn spawn_emulator(bus: &str, cfg: EmulatorConfig) -> (JoinHandle<Result<EmulatorReport, String>>, Arc<AtomicBool>) {
+pub fn spawn_emulator(bus: &str, cfg: EmulatorConfig) -> (JoinHandle<Result<EmulatorReport, EmulatorError>>, Arc<AtomicBool>) {
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -79,7 +79,7 @@ pub fn run_controller_with(
     let mut outcome = LoopOutcome::new();
     // Telemetry as the controller binary publishes it (a private service per test process).
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
-    let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name)?;
+    let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name).map_err(|e| e.to_string())?;
     let mut result = Ok(Default::default());
     around(&mut || result = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, opts, cycles, stop, &mut outcome, &mut |s| relay.push(s)));
     result.map_err(|e| e.to_string())?;
@@ -134,7 +134,7 @@ pub fn spawn_faulty_emulator(
     bus: &str,
     cfg: EmulatorConfig,
     faults: &str,
-) -> (JoinHandle<Result<(EmulatorReport, [u64; 16]), String>>, Arc<AtomicBool>) {
+) -> (JoinHandle<Result<(EmulatorReport, [u64; 16]), EmulatorError>>, Arc<AtomicBool>) {
     let inner = BusSpec::parse(bus).unwrap().open().unwrap();
     let mut t = bridge::faults::FaultyTransport::new(inner, bridge::faults::FaultSpec::parse(faults).unwrap());
     let stop = Arc::new(AtomicBool::new(false));

@@ -2,8 +2,10 @@
 //! kinematics (`kinematics`), shared by the controller, the laws and the plant emulator. Pure:
 //! no I/O beyond reading the rig file, no clock, no allocation in the kinematics.
 
+pub mod config;
 pub mod kinematics;
 pub mod rig;
 
 pub use kinematics::{JointGeometry, LEGS};
+pub use config::ConfigError;
 pub use rig::{Rig, RigError};

@@ -20,15 +20,8 @@ const MIN_JOINT_SEPARATION_M: f64 = 1e-3;
 /// Largest Jacobian condition number accepted at the home pose.
 const MAX_HOME_CONDITION: f64 = 1e6;
 
-#[derive(Debug, thiserror::Error)]
-pub enum RigError {
-    #[error("{file}: cannot read: {source}")]
-    Io { file: String, source: std::io::Error },
-    #[error("{file}: {message}")]
-    Parse { file: String, message: String },
-    #[error("{file}: field `{field}`: {reason}")]
-    Invalid { file: String, field: String, reason: String },
-}
+/// A rig file's error is the configuration error every file has.
+pub type RigError = crate::config::ConfigError;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]

@@ -4,6 +4,7 @@
 //! RPDO1 0x200+n, SDO server→client 0x580+n, client→server 0x600+n, heartbeat 0x700+n.
 //! The PDO mapping is one table (`PdoMapping`); every PDO encoder and decoder uses it.
 
+use hexapod_model::ConfigError;
 use crate::frame::Frame;
 
 // COB-ID bases, from the one frame table (`cob`).
@@ -51,11 +52,11 @@ pub const MODE_CYCLIC_SYNC_TORQUE: i8 = 10;
 pub struct NodeId(u8);
 
 impl NodeId {
-    pub fn new(n: u8) -> Result<NodeId, String> {
+    pub fn new(n: u8) -> Result<NodeId, InvalidNodeId> {
         if (1..=127).contains(&n) {
             Ok(NodeId(n))
         } else {
-            Err(format!("node id {n} is outside 1..=127"))
+            Err(InvalidNodeId(n))
         }
     }
     pub fn get(self) -> u8 {
@@ -168,44 +169,41 @@ pub const DEFAULT_MAPPING_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST
 
 impl PdoMapping {
     /// Reads and checks a mapping file; the error names the file, the PDO and the object.
-    pub fn from_toml_str(text: &str, file: &str) -> Result<PdoMapping, String> {
-        let m: PdoMapping = toml::from_str(text).map_err(|e| format!("{file}: {e}"))?;
-        m.layout().map_err(|e| format!("{file}: {e}"))?;
+    pub fn from_toml_str(text: &str, file: &str) -> Result<PdoMapping, ConfigError> {
+        let m: PdoMapping = ConfigError::parse(text, file)?;
+        m.layout().map_err(|e| ConfigError::Invalid { file: file.to_string(), field: e.pdo().to_string(), reason: e.to_string() })?;
         Ok(m)
     }
 
     /// `None`: the default mapping.
-    pub fn load_or_default(path: Option<&std::path::Path>) -> Result<PdoMapping, String> {
+    pub fn load_or_default(path: Option<&std::path::Path>) -> Result<PdoMapping, ConfigError> {
         match path {
             None => Ok(PdoMapping::default()),
-            Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|e| format!("{}: cannot read: {e}", p.display()))?;
-                PdoMapping::from_toml_str(&text, &p.display().to_string())
-            }
+            Some(p) => PdoMapping::from_toml_str(&ConfigError::read(p)?, &p.display().to_string()),
         }
     }
 
     /// Checks the mapping and finds where each cyclic value sits. The error names the PDO.
-    pub fn layout(&self) -> Result<PdoLayout, String> {
-        fn find(pdo: &str, list: &[MappedObject], index: u16, bits: u8) -> Result<(usize, usize), String> {
+    pub fn layout(&self) -> Result<PdoLayout, MappingError> {
+        fn find(pdo: &'static str, list: &[MappedObject], index: u16, bits: u8) -> Result<(usize, usize), MappingError> {
             let mut offset_bits = 0usize;
             let mut found = None;
             for o in list {
                 if o.bits % 8 != 0 || o.bits == 0 {
-                    return Err(format!("{pdo}: object {:#06x} has {} bits; only whole bytes are supported", o.index, o.bits));
+                    return Err(MappingError::NotWholeBytes { pdo, index: o.index, bits: o.bits });
                 }
                 if o.index == index {
                     if o.bits != bits {
-                        return Err(format!("{pdo}: object {index:#06x} must be {bits} bits, mapped as {}", o.bits));
+                        return Err(MappingError::Width { pdo, index, expected: bits, mapped: o.bits });
                     }
                     found = Some(offset_bits / 8);
                 }
                 offset_bits += o.bits as usize;
             }
             if offset_bits > 64 {
-                return Err(format!("{pdo}: {} bytes do not fit a classic CAN frame", offset_bits / 8));
+                return Err(MappingError::TooLong { pdo, bytes: offset_bits / 8 });
             }
-            let at = found.ok_or_else(|| format!("{pdo}: object {index:#06x} is not mapped"))?;
+            let at = found.ok_or(MappingError::NotMapped { pdo, index })?;
             Ok((at, offset_bits / 8))
         }
         use object::*;
@@ -294,6 +292,41 @@ impl DecodeCounters {
     }
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("node id {0} is outside 1..=127")]
+pub struct InvalidNodeId(pub u8);
+
+/// What is wrong with a PDO mapping; each names the PDO and the object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum MappingError {
+    #[error("{pdo}: object {index:#06x} has {bits} bits; only whole bytes are supported")]
+    NotWholeBytes { pdo: &'static str, index: u16, bits: u8 },
+    #[error("{pdo}: object {index:#06x} must be {expected} bits, mapped as {mapped}")]
+    Width { pdo: &'static str, index: u16, expected: u8, mapped: u8 },
+    #[error("{pdo}: {bytes} bytes do not fit a classic CAN frame")]
+    TooLong { pdo: &'static str, bytes: usize },
+    #[error("{pdo}: object {index:#06x} is not mapped")]
+    NotMapped { pdo: &'static str, index: u16 },
+}
+
+impl MappingError {
+    pub fn pdo(&self) -> &'static str {
+        match *self {
+            MappingError::NotWholeBytes { pdo, .. } | MappingError::Width { pdo, .. } | MappingError::TooLong { pdo, .. } | MappingError::NotMapped { pdo, .. } => pdo,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum BusConfigError {
+    #[error("nodes: at least one drive is needed")]
+    NoDrives,
+    #[error("nodes: node id {0} appears twice")]
+    Repeated(u8),
+    #[error(transparent)]
+    Mapping(#[from] MappingError),
+}
+
 /// The bus's node set and PDO layout: what a decoder needs to know.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BusConfig {
@@ -302,13 +335,13 @@ pub struct BusConfig {
 }
 
 impl BusConfig {
-    pub fn new(nodes: Vec<NodeId>, mapping: &PdoMapping) -> Result<BusConfig, String> {
+    pub fn new(nodes: Vec<NodeId>, mapping: &PdoMapping) -> Result<BusConfig, BusConfigError> {
         if nodes.is_empty() {
-            return Err("nodes: at least one drive is needed".into());
+            return Err(BusConfigError::NoDrives);
         }
         for (i, a) in nodes.iter().enumerate() {
             if nodes[..i].contains(a) {
-                return Err(format!("nodes: node id {} appears twice", a.get()));
+                return Err(BusConfigError::Repeated(a.get()));
             }
         }
         Ok(BusConfig { nodes, layout: mapping.layout()? })
@@ -505,9 +538,9 @@ mod tests {
     #[test]
     fn the_shipped_mapping_file_is_the_default_and_bad_files_are_named() {
         assert_eq!(PdoMapping::from_toml_str(DEFAULT_MAPPING_TOML, "default-mapping.toml").unwrap(), PdoMapping::default());
-        let e = PdoMapping::from_toml_str(&DEFAULT_MAPPING_TOML.replace("bits = 32", "bits = 24"), "m.toml").unwrap_err();
+        let e = PdoMapping::from_toml_str(&DEFAULT_MAPPING_TOML.replace("bits = 32", "bits = 24"), "m.toml").unwrap_err().to_string();
         assert!(e.contains("m.toml") && e.contains("tpdo1"), "{e}");
-        let e = PdoMapping::from_toml_str(&DEFAULT_MAPPING_TOML.replacen("subindex = 0", "subindex = 0\ncolour = 1", 1), "m.toml").unwrap_err();
+        let e = PdoMapping::from_toml_str(&DEFAULT_MAPPING_TOML.replacen("subindex = 0", "subindex = 0\ncolour = 1", 1), "m.toml").unwrap_err().to_string();
         assert!(e.contains("m.toml") && e.contains("colour"), "{e}");
     }
 
@@ -515,10 +548,10 @@ mod tests {
     fn mapping_must_carry_the_cyclic_objects() {
         let mut m = PdoMapping::default();
         m.tpdo1.retain(|o| o.index != object::VELOCITY_ACTUAL_VALUE);
-        assert!(m.layout().unwrap_err().contains("tpdo1") );
+        assert_eq!(m.layout().unwrap_err(), MappingError::NotMapped { pdo: "tpdo1", index: object::VELOCITY_ACTUAL_VALUE });
         let mut m = PdoMapping::default();
         m.rpdo1[1].bits = 32;
-        assert!(m.layout().unwrap_err().contains("0x6071"));
+        assert!(m.layout().unwrap_err().to_string().contains("0x6071"));
         // Reordering is allowed and moves the offsets.
         let mut m = PdoMapping::default();
         m.tpdo1.reverse();

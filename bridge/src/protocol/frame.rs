@@ -116,44 +116,53 @@ impl Frame {
 
     /// Parses cansend's syntax (see `to_candump`); 3 hex digits or fewer is a standard id,
     /// 8 an extended one. Data bytes may be separated by '.'.
-    pub fn parse_candump(text: &str) -> Result<Frame, String> {
+    pub fn parse_candump(text: &str) -> Result<Frame, CandumpError> {
+        let bad = |reason: String| CandumpError { text: text.trim().to_string(), reason };
         let text = text.trim();
-        let (id_text, rest) = text.split_once('#').ok_or_else(|| format!("{text:?}: expected <id>#<data>"))?;
+        let (id_text, rest) = text.split_once('#').ok_or_else(|| bad("expected <id>#<data>".into()))?;
         let extended = match id_text.len() {
             1..=3 => false,
             8 => true,
-            _ => return Err(format!("{text:?}: the id must have 3 (standard) or 8 (extended) hex digits")),
+            _ => return Err(bad("the id must have 3 (standard) or 8 (extended) hex digits".into())),
         };
-        let id = Some(id_text).filter(|t| t.chars().all(|c| c.is_ascii_hexdigit())).and_then(|t| u32::from_str_radix(t, 16).ok()).ok_or_else(|| format!("{text:?}: id {id_text:?} is not hex"))?;
+        let id = Some(id_text).filter(|t| t.chars().all(|c| c.is_ascii_hexdigit())).and_then(|t| u32::from_str_radix(t, 16).ok()).ok_or_else(|| bad(format!("id {id_text:?} is not hex")))?;
         // By characters, not bytes: text is anything a user types, not only ASCII.
-        let hex_bytes = |s: &str| -> Result<Vec<u8>, String> {
+        let hex_bytes = |s: &str| -> Result<Vec<u8>, CandumpError> {
             let digits: Vec<char> = s.chars().filter(|c| *c != '.').collect();
             if digits.len() % 2 != 0 {
-                return Err(format!("{text:?}: data must be whole bytes (an even number of hex digits)"));
+                return Err(bad("data must be whole bytes (an even number of hex digits)".into()));
             }
             digits
                 .chunks(2)
                 .map(|pair| {
                     let byte: String = pair.iter().collect();
-                    u8::from_str_radix(&byte, 16).ok().filter(|_| pair.iter().all(char::is_ascii_hexdigit)).ok_or_else(|| format!("{text:?}: {byte:?} is not a hex byte"))
+                    u8::from_str_radix(&byte, 16).ok().filter(|_| pair.iter().all(char::is_ascii_hexdigit)).ok_or_else(|| bad(format!("{byte:?} is not a hex byte")))
                 })
                 .collect()
         };
         if let Some(fd_rest) = rest.strip_prefix('#') {
             let mut chars = fd_rest.chars();
-            let flags = chars.next().and_then(|c| c.to_digit(16)).ok_or_else(|| format!("{text:?}: CAN FD frames need a flags nibble after ##"))?;
+            let flags = chars.next().and_then(|c| c.to_digit(16)).ok_or_else(|| bad("CAN FD frames need a flags nibble after ##".into()))?;
             let data = hex_bytes(chars.as_str())?;
-            let mut f = Frame::build(id, extended, true, &data).map_err(|e| format!("{text:?}: {e}"))?;
+            let mut f = Frame::build(id, extended, true, &data).map_err(|e| bad(e.to_string()))?;
             f.bitrate_switch = flags & 1 != 0;
             return Ok(f);
         }
         if let Some(r) = rest.strip_prefix('R') {
-            let dlc = if r.is_empty() { 0 } else { r.parse::<u8>().map_err(|_| format!("{text:?}: bad remote length"))? };
-            return Frame::remote_request(id, extended, dlc).map_err(|e| format!("{text:?}: {e}"));
+            let dlc = if r.is_empty() { 0 } else { r.parse::<u8>().map_err(|_| bad("bad remote length".into()))? };
+            return Frame::remote_request(id, extended, dlc).map_err(|e| bad(e.to_string()));
         }
         let data = hex_bytes(rest)?;
-        Frame::build(id, extended, false, &data).map_err(|e| format!("{text:?}: {e}"))
+        Frame::build(id, extended, false, &data).map_err(|e| bad(e.to_string()))
     }
+}
+
+/// A candump/cansend text that is not a frame, and why.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{text:?}: {reason}")]
+pub struct CandumpError {
+    pub text: String,
+    pub reason: String,
 }
 
 impl fmt::Debug for Frame {
@@ -177,16 +186,16 @@ mod tests {
 
     #[test]
     fn bad_frames_are_rejected_with_a_reason() {
-        assert!(Frame::parse_candump("800#00").unwrap_err().contains("standard"));
-        assert!(Frame::parse_candump("123#001122334455667788").unwrap_err().contains("classic"));
-        assert!(Frame::parse_candump("123#0").unwrap_err().contains("whole bytes"));
+        assert!(Frame::parse_candump("800#00").unwrap_err().reason.contains("standard"));
+        assert!(Frame::parse_candump("123#001122334455667788").unwrap_err().reason.contains("classic"));
+        assert!(Frame::parse_candump("123#0").unwrap_err().reason.contains("whole bytes"));
         assert!(Frame::parse_candump("12#").is_ok());
-        assert!(Frame::parse_candump("123##1001122334455667788").unwrap_err().contains("CAN FD"));
+        assert!(Frame::parse_candump("123##1001122334455667788").unwrap_err().reason.contains("CAN FD"));
         assert!(Frame::parse_candump("xyz#00").is_err());
         assert!(Frame::parse_candump("123").is_err());
         // Multi-byte characters are text, not bytes to slice.
-        assert!(Frame::parse_candump("123#aé0").unwrap_err().contains("whole bytes"));
-        assert!(Frame::parse_candump("123#aé").unwrap_err().contains("not a hex byte"));
+        assert!(Frame::parse_candump("123#aé0").unwrap_err().reason.contains("whole bytes"));
+        assert!(Frame::parse_candump("123#aé").unwrap_err().reason.contains("not a hex byte"));
         assert!(Frame::parse_candump("é#00").is_err());
         assert!(Frame::parse_candump("+12#00").is_err(), "a sign is not a hex digit");
     }

@@ -118,7 +118,28 @@ fn quiet_logs() {
 
 /// A node whose creation also removes what dead nodes left in shared memory (a process killed
 /// with SIGKILL cannot clean up after itself).
-fn create_node() -> Result<(Node<ipc::Service>, usize), String> {
+/// What failed in the telemetry path, with iceoryx2's own error as the source.
+#[derive(Debug, thiserror::Error)]
+pub enum TelemetryError {
+    #[error("iceoryx2 node: {0}")]
+    Node(#[source] iceoryx2::node::NodeCreationFailure),
+    #[error("telemetry service {name:?}: not a service name: {source}")]
+    ServiceName { name: String, source: iceoryx2::service::service_name::ServiceNameError },
+    #[error("telemetry service {name:?}: {source}")]
+    Service { name: String, source: iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError },
+    #[error("telemetry publisher {name:?}: {source}")]
+    Publisher { name: String, source: iceoryx2::port::publisher::PublisherCreateError },
+    #[error("telemetry subscriber {name:?}: {source}")]
+    Subscriber { name: String, source: iceoryx2::port::subscriber::SubscriberCreateError },
+    #[error("telemetry receive: {0}")]
+    Receive(#[source] iceoryx2::port::ReceiveError),
+    #[error("telemetry thread: {0}")]
+    Thread(#[source] std::io::Error),
+    #[error("the telemetry thread ended before its publisher was made")]
+    ThreadDied,
+}
+
+fn create_node() -> Result<(Node<ipc::Service>, usize), TelemetryError> {
     quiet_logs();
     let mut cleaned = 0;
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
@@ -129,15 +150,15 @@ fn create_node() -> Result<(Node<ipc::Service>, usize), String> {
         }
         CallbackProgression::Continue
     });
-    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+    let node = NodeBuilder::new().create::<ipc::Service>().map_err(TelemetryError::Node)?;
     Ok((node, cleaned))
 }
 
 fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, String> {
-    let service_name: ServiceName = name.try_into().map_err(|e| format!("telemetry service {name:?}: {e:?}"))?;
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, TelemetryError> {
+    let service_name: ServiceName = name.try_into().map_err(|source| TelemetryError::ServiceName { name: name.to_string(), source })?;
     node.service_builder(&service_name)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
@@ -146,7 +167,7 @@ fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .max_publishers(2)
         .max_subscribers(8)
         .open_or_create()
-        .map_err(|e| format!("telemetry service {name:?}: {e:?}"))
+        .map_err(|source| TelemetryError::Service { name: name.to_string(), source })
 }
 
 /// Publishes one sample type; `publish` never blocks or allocates.
@@ -161,14 +182,14 @@ pub struct TelemetryPublisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetryPublisher<T> {
-    pub fn create(name: &str) -> Result<TelemetryPublisher<T>, String> {
+    pub fn create(name: &str) -> Result<TelemetryPublisher<T>, TelemetryError> {
         let (node, cleaned) = create_node()?;
         let publisher = service::<T>(&node, name)?
             .publisher_builder()
             .max_loaned_samples(1)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| format!("telemetry publisher {name:?}: {e:?}"))?;
+            .map_err(|source| TelemetryError::Publisher { name: name.to_string(), source })?;
         Ok(TelemetryPublisher { _node: node, publisher, published: 0, failed: 0, cleaned_dead_nodes: cleaned })
     }
 
@@ -201,7 +222,7 @@ pub const RELAY_QUEUE: usize = 8192;
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> TelemetryRelay<T> {
     /// Starts the relay thread and its publisher; fails if the publisher cannot be made.
-    pub fn start(name: &str) -> Result<TelemetryRelay<T>, String> {
+    pub fn start(name: &str) -> Result<TelemetryRelay<T>, TelemetryError> {
         let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(RELAY_QUEUE));
         let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
@@ -231,8 +252,8 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> TelemetryRelay<T
                     std::thread::sleep(std::time::Duration::from_millis(1));
                 }
             })
-            .map_err(|e| format!("telemetry thread: {e}"))?;
-        ready_rx.recv().map_err(|_| "telemetry thread died".to_string())??;
+            .map_err(TelemetryError::Thread)?;
+        ready_rx.recv().map_err(|_| TelemetryError::ThreadDied)??;
         Ok(TelemetryRelay { queue, done, thread: Some(thread), dropped: 0 })
     }
 
@@ -267,21 +288,21 @@ pub struct TelemetrySubscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'stati
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetrySubscriber<T> {
-    pub fn create(name: &str) -> Result<TelemetrySubscriber<T>, String> {
+    pub fn create(name: &str) -> Result<TelemetrySubscriber<T>, TelemetryError> {
         let (node, cleaned) = create_node()?;
         let subscriber = service::<T>(&node, name)?
             .subscriber_builder()
             .buffer_size(SUBSCRIBER_BUFFER)
             .create()
-            .map_err(|e| format!("telemetry subscriber {name:?}: {e:?}"))?;
+            .map_err(|source| TelemetryError::Subscriber { name: name.to_string(), source })?;
         Ok(TelemetrySubscriber { node, subscriber, cleaned_dead_nodes: cleaned })
     }
 
-    pub fn receive(&self) -> Result<Option<T>, String> {
+    pub fn receive(&self) -> Result<Option<T>, TelemetryError> {
         match self.subscriber.receive() {
             Ok(Some(s)) => Ok(Some(*s)),
             Ok(None) => Ok(None),
-            Err(e) => Err(format!("telemetry receive: {e:?}")),
+            Err(e) => Err(TelemetryError::Receive(e)),
         }
     }
 }
@@ -327,17 +348,30 @@ pub fn write_record(w: &mut impl Write, s: &ControllerSample) -> std::io::Result
     w.write_all(bytes)
 }
 
-pub fn read_records(r: &mut impl Read) -> Result<Vec<ControllerSample>, String> {
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("record header: {0}")]
+    Header(#[source] std::io::Error),
+    #[error("not a telemetry record file (bad magic)")]
+    BadMagic,
+    #[error("record samples are {found} bytes, this build's are {expected}")]
+    SampleSize { found: u64, expected: usize },
+    #[error("record: {0}")]
+    Read(#[source] std::io::Error),
+}
+
+pub fn read_records(r: &mut impl Read) -> Result<Vec<ControllerSample>, RecordError> {
     let mut magic = [0u8; 16];
-    r.read_exact(&mut magic).map_err(|e| format!("record header: {e}"))?;
+    r.read_exact(&mut magic).map_err(RecordError::Header)?;
     if &magic != RECORD_MAGIC {
-        return Err("not a telemetry record file (bad magic)".into());
+        return Err(RecordError::BadMagic);
     }
     let mut size = [0u8; 8];
-    r.read_exact(&mut size).map_err(|e| format!("record header: {e}"))?;
-    let size = u64::from_le_bytes(size) as usize;
+    r.read_exact(&mut size).map_err(RecordError::Header)?;
+    let found = u64::from_le_bytes(size);
+    let size = found as usize;
     if size != std::mem::size_of::<ControllerSample>() {
-        return Err(format!("record samples are {size} bytes, this build's are {}", std::mem::size_of::<ControllerSample>()));
+        return Err(RecordError::SampleSize { found, expected: std::mem::size_of::<ControllerSample>() });
     }
     let mut out = Vec::new();
     let mut buf = vec![0u8; size];
@@ -350,7 +384,7 @@ pub fn read_records(r: &mut impl Read) -> Result<Vec<ControllerSample>, String> 
                 out.push(s);
             }
             Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(out),
-            Err(e) => return Err(format!("record: {e}")),
+            Err(e) => return Err(RecordError::Read(e)),
         }
     }
 }

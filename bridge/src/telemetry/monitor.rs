@@ -37,15 +37,26 @@ fn progress_bar(done: f64, total: f64) -> String {
     format!("[{}{}] {done:5.1}/{total:.0} s", "#".repeat(filled), ".".repeat(n - filled))
 }
 
-pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, String> {
+#[derive(Debug, thiserror::Error)]
+pub enum MonitorError {
+    #[error(transparent)]
+    Telemetry(#[from] telemetry::TelemetryError),
+    #[error("--record {}: {source}", .path.display())]
+    Record { path: std::path::PathBuf, source: std::io::Error },
+    #[error("--report: {0}")]
+    Report(#[from] crate::report::ReportError),
+}
+
+pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, MonitorError> {
     let (controller_name, plant_name) = telemetry::service_names(&opts.prefix);
     let controller = TelemetrySubscriber::<ControllerSample>::create(&controller_name)?;
     let plant = TelemetrySubscriber::<PlantSample>::create(&plant_name)?;
     let mut out = MonitorOutcome { cleaned_dead_nodes: controller.cleaned_dead_nodes + plant.cleaned_dead_nodes, ..MonitorOutcome::default() };
     let mut recorder = match &opts.record {
         Some(p) => {
-            let mut w = std::io::BufWriter::new(std::fs::File::create(p).map_err(|e| format!("--record {}: {e}", p.display()))?);
-            telemetry::write_record_header(&mut w).map_err(|e| format!("--record: {e}"))?;
+            let record_error = |source| MonitorError::Record { path: p.clone(), source };
+            let mut w = std::io::BufWriter::new(std::fs::File::create(p).map_err(record_error)?);
+            telemetry::write_record_header(&mut w).map_err(record_error)?;
             Some(w)
         }
         None => None,
@@ -68,7 +79,7 @@ pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, S
             }
             out.controller.see(s.cycle);
             if let Some(w) = recorder.as_mut() {
-                telemetry::write_record(w, &s).map_err(|e| format!("--record: {e}"))?;
+                telemetry::write_record(w, &s).map_err(|source| MonitorError::Record { path: opts.record.clone().unwrap_or_default(), source })?;
             }
             if let Some(r) = report.as_mut() {
                 r.add(&s);
@@ -124,7 +135,7 @@ pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, S
         eprintln!();
     }
     if let Some(mut w) = recorder {
-        w.flush().map_err(|e| format!("--record: {e}"))?;
+        w.flush().map_err(|source| MonitorError::Record { path: opts.record.clone().unwrap_or_default(), source })?;
     }
     if let (Some(r), Some(dir)) = (report, &opts.report) {
         let summary = serde_json::json!({

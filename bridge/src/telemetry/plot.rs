@@ -78,7 +78,7 @@ fn bounds(panel: &Panel, log_x: bool, log_y: bool) -> (f64, f64, f64, f64) {
     b
 }
 
-fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, fig: &Figure, panel: &Panel) -> Result<(), String>
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, fig: &Figure, panel: &Panel) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
 {
@@ -98,7 +98,7 @@ where
                 .y_desc(fig.y_label.as_str())
                 .label_style(("sans-serif", 12))
                 .draw()
-                .map_err(|e| e.to_string())?;
+                .map_err(draw_error)?;
             for (k, line) in panel.lines.iter().enumerate() {
                 let colour = COLOURS[k % COLOURS.len()];
                 let pts = line.points.iter().copied().filter(|(x, y)| {
@@ -106,7 +106,7 @@ where
                 });
                 chart
                     .draw_series(LineSeries::new(pts, colour.stroke_width(1)))
-                    .map_err(|e| e.to_string())?
+                    .map_err(draw_error)?
                     .label(line.label)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
             }
@@ -117,40 +117,53 @@ where
                     .border_style(BLACK)
                     .label_font(("sans-serif", 12))
                     .draw()
-                    .map_err(|e| e.to_string())?;
+                    .map_err(draw_error)?;
             }
         }};
     }
     match (fig.log_x, fig.log_y) {
-        (false, false) => finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| e.to_string())?),
-        (false, true) => finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| e.to_string())?),
-        (true, false) => finish!(builder.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(|e| e.to_string())?),
+        (false, false) => finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(draw_error)?),
+        (false, true) => finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(draw_error)?),
+        (true, false) => finish!(builder.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(draw_error)?),
         (true, true) => finish!(builder
             .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
-            .map_err(|e| e.to_string())?),
+            .map_err(draw_error)?),
     }
     Ok(())
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Result<(), String>
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("{}: {source}", .path.display())]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    /// plotters' drawing error (generic over the backend: its text is kept).
+    #[error("drawing: {0}")]
+    Draw(String),
+}
+
+fn draw_error<E: std::error::Error + Send + Sync>(e: plotters::drawing::DrawingAreaErrorKind<E>) -> PlotError {
+    PlotError::Draw(e.to_string())
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let root = root.titled(&fig.title, ("sans-serif", 20)).map_err(|e| e.to_string())?;
+    root.fill(&WHITE).map_err(draw_error)?;
+    let root = root.titled(&fig.title, ("sans-serif", 20)).map_err(draw_error)?;
     let columns = fig.columns.max(1);
     let rows = fig.panels.len().div_ceil(columns).max(1);
     let areas = root.split_evenly((rows, columns));
     for (panel, area) in fig.panels.iter().zip(areas.iter()) {
         draw_panel(area, fig, panel)?;
     }
-    root.present().map_err(|e| e.to_string())
+    root.present().map_err(draw_error)
 }
 
 /// Writes `stem.svg` and `stem.png` in `dir`.
-pub fn write_figure(dir: &Path, stem: &str, fig: &Figure) -> Result<(), String> {
+pub fn write_figure(dir: &Path, stem: &str, fig: &Figure) -> Result<(), PlotError> {
     register_font();
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|source| PlotError::Io { path: dir.to_path_buf(), source })?;
     let columns = fig.columns.max(1) as u32;
     let rows = fig.panels.len().div_ceil(columns as usize).max(1) as u32;
     let size = (420 * columns, 280 * rows + 40);

@@ -41,6 +41,16 @@ struct Bucket {
     n: u32,
 }
 
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{}: {source}", .path.display())]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    #[error("summary.json: {0}")]
+    Json(#[source] serde_json::Error),
+    #[error(transparent)]
+    Plot(#[from] crate::plot::PlotError),
+}
+
 pub struct ReportBuilder {
     totals: [Histogram<u64>; 5],
     interval: [Histogram<u64>; 5],
@@ -196,8 +206,8 @@ impl ReportBuilder {
     }
 
     /// Writes the report directory; returns whether the loop was met.
-    pub fn finish(mut self, dir: &Path, summary: &Value) -> Result<bool, String> {
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    pub fn finish(mut self, dir: &Path, summary: &Value) -> Result<bool, ReportError> {
+        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.to_path_buf(), source })?;
         if let Some(b) = self.current.take() {
             self.buckets.push(b);
         }
@@ -217,8 +227,8 @@ impl ReportBuilder {
             o.insert("cycles_missing_feedback".into(), json!(self.missing_cycles));
             o.insert("samples_lost".into(), json!(self.gaps.lost));
         }
-        let write = |name: &str, bytes: &[u8]| std::fs::write(dir.join(name), bytes).map_err(|e| format!("{}: {e}", dir.join(name).display()));
-        write("summary.json", serde_json::to_string_pretty(&full).map_err(|e| e.to_string())?.as_bytes())?;
+        let write = |name: &str, bytes: &[u8]| std::fs::write(dir.join(name), bytes).map_err(|source| ReportError::Io { path: dir.join(name), source });
+        write("summary.json", serde_json::to_string_pretty(&full).map_err(ReportError::Json)?.as_bytes())?;
 
         let start = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0) - (self.last_t - self.first_t);
         let mut hlog = String::new();
@@ -250,7 +260,7 @@ impl ReportBuilder {
         Ok(met)
     }
 
-    fn plots(&self, dir: &Path) -> Result<(), String> {
+    fn plots(&self, dir: &Path) -> Result<(), ReportError> {
         // Percentile distribution: x = 1/(1 − q) on a log axis (1 = p0, 10 = p90, 100 = p99, …).
         let mut lines = Vec::new();
         for (k, name) in HISTOGRAMS.iter().enumerate() {
@@ -304,7 +314,8 @@ impl ReportBuilder {
             columns: 3,
             log_x: false,
             log_y: false,
-        })
+        })?;
+        Ok(())
     }
 }
 

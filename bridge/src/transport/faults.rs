@@ -28,17 +28,28 @@ pub struct FaultSpec {
     pub only: Option<crate::cob::Function>,
 }
 
+/// A `--faults` spec that does not parse; the message names the key.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("--faults: {0}")]
+pub struct FaultSpecError(pub String);
+
+impl FaultSpecError {
+    fn new(reason: String) -> FaultSpecError {
+        FaultSpecError(reason)
+    }
+}
+
 impl FaultSpec {
-    pub fn parse(text: &str) -> Result<FaultSpec, String> {
+    pub fn parse(text: &str) -> Result<FaultSpec, FaultSpecError> {
         let mut s = FaultSpec { seed: 1, ..FaultSpec::default() };
         for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-            let (key, value) = part.split_once('=').ok_or_else(|| format!("--faults: {part:?} is not key=value"))?;
-            let prob = |v: &str| -> Result<f64, String> {
-                let p: f64 = v.parse().map_err(|_| format!("--faults: {key}: {v:?} is not a number"))?;
+            let (key, value) = part.split_once('=').ok_or_else(|| FaultSpecError::new(format!("{part:?} is not key=value")))?;
+            let prob = |v: &str| -> Result<f64, FaultSpecError> {
+                let p: f64 = v.parse().map_err(|_| FaultSpecError::new(format!("{key}: {v:?} is not a number")))?;
                 if (0.0..=1.0).contains(&p) {
                     Ok(p)
                 } else {
-                    Err(format!("--faults: {key}: {p} is not a probability in [0, 1]"))
+                    Err(FaultSpecError::new(format!("{key}: {p} is not a probability in [0, 1]")))
                 }
             };
             match key {
@@ -47,27 +58,27 @@ impl FaultSpec {
                 "reorder" => s.reorder = prob(value)?,
                 "corrupt" => s.corrupt = prob(value)?,
                 "delay" => {
-                    let (p, us) = value.split_once(':').ok_or_else(|| format!("--faults: delay={value}: expected P:MICROSECONDS"))?;
+                    let (p, us) = value.split_once(':').ok_or_else(|| FaultSpecError::new(format!("delay={value}: expected P:MICROSECONDS")))?;
                     s.delay = prob(p)?;
-                    let us: u64 = us.parse().map_err(|_| format!("--faults: delay: {us:?} is not a number of µs"))?;
+                    let us: u64 = us.parse().map_err(|_| FaultSpecError::new(format!("delay: {us:?} is not a number of µs")))?;
                     if us > MAX_DELAY_US {
-                        return Err(format!("--faults: delay: at most {MAX_DELAY_US} µs (10 s), got {us}"));
+                        return Err(FaultSpecError::new(format!("delay: at most {MAX_DELAY_US} µs (10 s), got {us}")));
                     }
                     s.delay_by = Duration::from_micros(us);
                 }
-                "seed" => s.seed = value.parse().map_err(|_| format!("--faults: seed: {value:?} is not an integer"))?,
+                "seed" => s.seed = value.parse().map_err(|_| FaultSpecError::new(format!("seed: {value:?} is not an integer")))?,
                 "burst" => {
-                    let (a, b) = value.split_once('+').ok_or_else(|| format!("--faults: burst={value}: expected FIRST+COUNT"))?;
-                    let a = a.parse().map_err(|_| format!("--faults: burst: {a:?} is not a frame index"))?;
-                    let b = b.parse().map_err(|_| format!("--faults: burst: {b:?} is not a count"))?;
+                    let (a, b) = value.split_once('+').ok_or_else(|| FaultSpecError::new(format!("burst={value}: expected FIRST+COUNT")))?;
+                    let a = a.parse().map_err(|_| FaultSpecError::new(format!("burst: {a:?} is not a frame index")))?;
+                    let b = b.parse().map_err(|_| FaultSpecError::new(format!("burst: {b:?} is not a count")))?;
                     s.burst = Some((a, b));
                 }
                 "only" => {
                     let names: Vec<&str> = crate::cob::Function::FAULT_NAMES.iter().map(|(n, _)| *n).collect();
                     let function = crate::cob::Function::FAULT_NAMES.iter().find(|(n, _)| *n == value).map(|(_, f)| *f);
-                    s.only = Some(function.ok_or_else(|| format!("--faults: only: {value:?} is not one of {}", names.join(", ")))?);
+                    s.only = Some(function.ok_or_else(|| FaultSpecError::new(format!("only: {value:?} is not one of {}", names.join(", "))))?);
                 }
-                _ => return Err(format!("--faults: unknown key {key:?} (drop, delay, duplicate, reorder, corrupt, seed, burst, only)")),
+                _ => return Err(FaultSpecError::new(format!("unknown key {key:?} (drop, delay, duplicate, reorder, corrupt, seed, burst, only)"))),
             }
         }
         Ok(s)
@@ -288,10 +299,10 @@ mod tests {
 
     #[test]
     fn bad_specs_name_the_key() {
-        assert!(FaultSpec::parse("drop=2").unwrap_err().contains("drop"));
-        assert!(FaultSpec::parse("lag=0.1").unwrap_err().contains("unknown key"));
-        assert!(FaultSpec::parse("delay=0.1").unwrap_err().contains("MICROSECONDS"));
+        assert!(FaultSpec::parse("drop=2").unwrap_err().to_string().contains("drop"));
+        assert!(FaultSpec::parse("lag=0.1").unwrap_err().to_string().contains("unknown key"));
+        assert!(FaultSpec::parse("delay=0.1").unwrap_err().to_string().contains("MICROSECONDS"));
         assert_eq!(FaultSpec::parse("only=tpdo").unwrap().only, Some(crate::cob::Function::Tpdo1));
-        assert!(FaultSpec::parse("only=pdo").unwrap_err().contains("nmt, sync, emcy, tpdo, rpdo, sdo, heartbeat"));
+        assert!(FaultSpec::parse("only=pdo").unwrap_err().to_string().contains("nmt, sync, emcy, tpdo, rpdo, sdo, heartbeat"));
     }
 }

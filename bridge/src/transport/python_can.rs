@@ -153,7 +153,16 @@ impl<'a> Reader<'a> {
 }
 
 /// Decodes one datagram into a frame and its sender's timestamp (s since the epoch).
-pub fn decode(datagram: &[u8]) -> Result<(Frame, f64), &'static str> {
+pub fn decode(datagram: &[u8]) -> Result<(Frame, f64), NotPythonCan> {
+    decode_fields(datagram).map_err(NotPythonCan)
+}
+
+/// A datagram that is not a python-can message, and what gave it away.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("not a python-can message: {0}")]
+pub struct NotPythonCan(pub &'static str);
+
+fn decode_fields(datagram: &[u8]) -> Result<(Frame, f64), &'static str> {
     let mut r = Reader { d: datagram, at: 0 };
     let m = r.u8()?;
     let entries = match m {

@@ -20,8 +20,8 @@ pub fn encode_python_can(frame: &Frame, timestamp: SystemTime) -> Vec<u8> {
 }
 
 /// Decodes one python-can datagram; an error says what was wrong.
-pub fn decode_python_can(datagram: &[u8]) -> Result<(Frame, SystemTime), String> {
-    let (f, t) = super::python_can::decode(datagram).map_err(|e| format!("not a python-can message: {e}"))?;
+pub fn decode_python_can(datagram: &[u8]) -> Result<(Frame, SystemTime), super::python_can::NotPythonCan> {
+    let (f, t) = super::python_can::decode(datagram)?;
     let ts = if t.is_finite() && t >= 0.0 && t < 1e11 { UNIX_EPOCH + Duration::from_secs_f64(t) } else { SystemTime::now() };
     Ok((f, ts))
 }

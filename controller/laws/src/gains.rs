@@ -5,15 +5,8 @@ use std::path::Path;
 
 pub const PAPER_GAINS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../gains/paper.toml"));
 
-#[derive(Debug, thiserror::Error)]
-pub enum GainsError {
-    #[error("{file}: cannot read: {source}")]
-    Io { file: String, source: std::io::Error },
-    #[error("{file}: {message}")]
-    Parse { file: String, message: String },
-    #[error("{file}: field `{field}`: {reason}")]
-    Invalid { file: String, field: String, reason: String },
-}
+/// A gains file's error is the configuration error every file has.
+pub type GainsError = hexapod_model::ConfigError;
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]

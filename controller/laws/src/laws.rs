@@ -42,12 +42,12 @@ impl LawKind {
         }
     }
 
-    pub fn parse(s: &str) -> Result<LawKind, String> {
+    pub fn parse(s: &str) -> Result<LawKind, UnknownLaw> {
         match s {
             "ftsm" => Ok(LawKind::Ftsm),
             "asstc" => Ok(LawKind::Asstc),
             "pid" => Ok(LawKind::Pid),
-            _ => Err(format!("unknown law {s:?}: expected ftsm, asstc or pid")),
+            _ => Err(UnknownLaw(s.to_string())),
         }
     }
 }
@@ -278,20 +278,33 @@ impl Law {
     }
 }
 
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown law {0:?}: expected ftsm, asstc or pid")]
+pub struct UnknownLaw(pub String);
+
+/// A reference the proposed law's assumptions exclude.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ReferenceError {
+    #[error("reference: q_d of leg {leg} is zero at t = {t_s:.3} s (assumption A1)")]
+    ZeroStroke { leg: usize, t_s: f64 },
+    #[error("ftsm.gamma: I + γT is singular at t = {t_s:.3} s (condition {condition:.3e})")]
+    Singular { t_s: f64, condition: f64 },
+}
+
 /// Checks assumptions (A1) and (A3) along a reference before anything moves: q_d ≠ 0 and
 /// I + γT non-singular. `samples` yields (t, reference).
 pub fn check_reference(
     gamma: f64,
     samples: impl Iterator<Item = (f64, JointReference)>,
-) -> Result<(), String> {
+) -> Result<(), ReferenceError> {
     for (t, r) in samples {
         if let Some(i) = (0..6).find(|&i| r.q[i].abs() < 1e-6) {
-            return Err(format!("reference: q_d of leg {} is zero at t = {t:.3} s (assumption A1)", i + 1));
+            return Err(ReferenceError::ZeroStroke { leg: i + 1, t_s: t });
         }
         let a = Matrix6::identity() + cyclic_laplacian() * Matrix6::from_diagonal(&r.q.map(|q| 1.0 / q)) * gamma;
         let cond = hexapod_model::kinematics::condition_number(&a);
         if cond > 1e10 {
-            return Err(format!("ftsm.gamma: I + γT is singular at t = {t:.3} s (condition {cond:.3e})"));
+            return Err(ReferenceError::Singular { t_s: t, condition: cond });
         }
     }
     Ok(())
@@ -403,13 +416,13 @@ mod tests {
     fn check_reference_rejects_zero_stroke_and_accepts_the_paper() {
         let mut r = reference_at(0.0);
         r.q[4] = 0.0;
-        let e = check_reference(10.0, std::iter::once((0.25, r))).unwrap_err();
+        let e = check_reference(10.0, std::iter::once((0.25, r))).unwrap_err().to_string();
         assert!(e.contains("leg 5") && e.contains("A1"), "{e}");
         assert!(check_reference(10.0, std::iter::once((0.0, reference_at(0.0)))).is_ok());
         // All c_i = −0.1 puts the eigenvalue 1 of S at 1 + γ·(−0.1)·1 = 0 for γ = 10.
         let mut r = reference_at(0.0);
         r.q = Vector6::from_element(-10.0);
-        let e = check_reference(10.0, std::iter::once((1.5, r))).unwrap_err();
+        let e = check_reference(10.0, std::iter::once((1.5, r))).unwrap_err().to_string();
         assert!(e.contains("ftsm.gamma") && e.contains("singular"), "{e}");
     }
 }
