@@ -92,9 +92,18 @@ pub struct BusPort<'a> {
     controller_node: NodeId,
     heartbeat_every: u64,
     scheduled_ns: Option<u64>,
+    /// Send times of the last SYNCs, and how many were sent.
+    sync_times: [u64; SYNC_HISTORY],
+    syncs_sent: u64,
+    /// TPDO1 received from each leg (in a window or late).
+    answered: [u64; LEGS],
     /// Frames of no known kind, counted by why they did not decode.
     pub undecoded: DecodeCounters,
 }
+
+/// SYNCs remembered to date a drive's answers (a drive that fell this far behind is judged
+/// against the oldest).
+const SYNC_HISTORY: usize = 64;
 
 impl<'a> BusPort<'a> {
     pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: PdoScaling, period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
@@ -109,21 +118,42 @@ impl<'a> BusPort<'a> {
             Pacing::RealTime { clock: PeriodClock::starting_now(period_ns), window_ns: (opts.feedback_deadline_fraction * period_ns as f64) as u64 }
         };
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, scheduled_ns: None, undecoded: DecodeCounters::default() })
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default() })
     }
 
     fn send(&mut self, m: Message, what: SendWhat) -> Result<(), PortError> {
         self.t.send(&self.bus.encode(&m)).map_err(|source| PortError::Send { what, source })
     }
 
+    /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
+    /// order, one TPDO1 each: after a stall it may still be answering older ones, and then its
+    /// answer is as old as the oldest SYNC it has not answered (lost frames only make this
+    /// earlier, so the judgement more lenient, never stricter).
+    fn earliest_latch(&self, leg: usize, sync_sent: u64) -> u64 {
+        let oldest = self.syncs_sent.saturating_sub(SYNC_HISTORY as u64);
+        let index = self.answered[leg].max(oldest);
+        if index + 1 >= self.syncs_sent {
+            sync_sent
+        } else {
+            self.sync_times[(index % SYNC_HISTORY as u64) as usize].min(sync_sent)
+        }
+    }
+
     /// Sorts one frame into the readings; feedback counts as this cycle's when `sync_sent` is set.
     fn take(&mut self, frame: &bridge::frame::Frame, r: &mut Readings, sync_sent: Option<u64>) {
         match self.bus.decode(frame) {
             Ok(Message::Feedback { node, position, velocity }) => match (self.bus.leg_of(node), sync_sent) {
-                (Some(leg), Some(latched_ns)) if r.feedback[leg].is_none() => {
-                    r.feedback[leg] = Some(LegSample { q: self.scaling.decode_position(position), qd: self.scaling.decode_velocity(velocity), latched_ns });
+                (Some(leg), Some(sync_sent)) if r.feedback[leg].is_none() => {
+                    let latched_ns = self.earliest_latch(leg, sync_sent);
+                    self.answered[leg] += 1;
+                    let (q, qd) = (self.scaling.decode_position(position), self.scaling.decode_velocity(velocity));
+                    r.feedback[leg] = Some(LegSample { q, qd, latched_ns, received_ns: rt::now_ns() });
                 }
-                (Some(_), None) => r.late_feedback += 1,
+                (Some(leg), None) => {
+                    self.answered[leg] += 1;
+                    r.late_feedback += 1;
+                }
+                (Some(leg), Some(_)) => self.answered[leg] += 1,
                 _ => {}
             },
             Ok(Message::Status { node, statusword }) => {
@@ -185,6 +215,8 @@ impl PlantPort for BusPort<'_> {
         }
         self.send(Message::Sync { counter: None }, SendWhat::Sync)?;
         let sync_sent = rt::now_ns();
+        self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
+        self.syncs_sent += 1;
         let deadline = match &self.pacing {
             Pacing::Lockstep { feedback_timeout_ns } => sync_sent + feedback_timeout_ns,
             // A cycle that woke late (the OS held it) still gets half the window, so one late

@@ -24,6 +24,8 @@ pub struct TrackingMetrics {
     pub mean_abs_force_step_n: f64,
     /// Samples at which forward kinematics of the measured strokes failed (never expected).
     pub fk_failures: u64,
+    /// Samples with t ≥ `after_s` (0: the maxima are no data, not zeros).
+    pub samples: u64,
 }
 
 impl TrackingMetrics {
@@ -36,6 +38,7 @@ impl TrackingMetrics {
             max_abs_force_n: [0.0; 6],
             mean_abs_force_step_n: 0.0,
             fk_failures: 0,
+            samples: 0,
         }
     }
 }
@@ -170,6 +173,7 @@ impl ControlCycle {
             }
         };
         if t >= self.metrics.after_s - 1e-9 {
+            self.metrics.samples += 1;
             raise(&mut self.metrics.max_abs_joint_error_m, &joint_error);
             raise(&mut self.metrics.max_abs_sync_error, &sync_error);
             if pose_error.iter().all(|v| v.is_finite()) {

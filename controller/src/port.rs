@@ -13,8 +13,12 @@ use nalgebra::Vector6;
 pub struct LegSample {
     pub q: f64,
     pub qd: f64,
-    /// When it was latched, on the port's clock (ns): the SYNC's send time on a bus.
+    /// The earliest it can have been latched, on the port's clock (ns): the SYNC's send time on
+    /// a bus.
     pub latched_ns: u64,
+    /// The latest it can have been latched: when it arrived (ns). A host stall between the SYNC
+    /// and the drive's answer shows as the distance between the two.
+    pub received_ns: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -211,7 +215,7 @@ impl PlantPort for NullPort {
         let reference = self.trajectory.joints(&self.rig, t).map_err(|e| PortError::Plant(e.into()))?;
         r.latched_cycle = cycle;
         for leg in 0..LEGS {
-            r.feedback[leg] = Some(LegSample { q: reference.q[leg] + 1e-3, qd: reference.qd[leg], latched_ns: now });
+            r.feedback[leg] = Some(LegSample { q: reference.q[leg] + 1e-3, qd: reference.qd[leg], latched_ns: now, received_ns: now });
             r.statusword[leg] = Some(bridge::cia402::State::OperationEnabled.statusword_bits());
         }
         Ok(())

@@ -39,9 +39,13 @@ pub fn paper_rows(law: &str) -> Option<[f64; 18]> {
 /// "ours | paper" columns for each law in `summaries`.
 pub fn table3(summaries: &[Value]) -> String {
     let mut out = String::new();
-    let laws: Vec<(String, [f64; 18])> = summaries
+    // A run that ended before `after_s` has no maxima: it says so instead of printing zeros.
+    let laws: Vec<(String, Option<[f64; 18]>)> = summaries
         .iter()
-        .filter_map(|s| Some((s.get("law")?.as_str()?.to_string(), rows_of(s)?)))
+        .filter_map(|s| {
+            let empty = s.get("samples_after").and_then(Value::as_u64) == Some(0);
+            Some((s.get("law")?.as_str()?.to_string(), if empty { None } else { Some(rows_of(s)?) }))
+        })
         .collect();
     let after = summaries.first().and_then(|s| s.get("after_s")).and_then(Value::as_f64).unwrap_or(1.0);
     out.push_str(&format!("Max |error| for t >= {after} s (Table 3 analogue: this run | paper)\n"));
@@ -50,11 +54,17 @@ pub fn table3(summaries: &[Value]) -> String {
         out.push_str(&format!("{:>22}", format!("{law} | paper")));
     }
     out.push('\n');
+    for (law, ours) in &laws {
+        if ours.is_none() {
+            out.push_str(&format!("{law}: no data: the run ended before t = {after} s\n"));
+        }
+    }
     for (row, name) in ROW_NAMES.iter().enumerate() {
         out.push_str(&format!("{name:<14}"));
         for (law, ours) in &laws {
             let paper = paper_rows(law).map(|p| format!("{:.4}", p[row])).unwrap_or_else(|| "-".into());
-            out.push_str(&format!("{:>22}", format!("{:.4} | {paper}", ours[row])));
+            let ours = ours.map_or_else(|| "no data".to_string(), |o| format!("{:.4}", o[row]));
+            out.push_str(&format!("{:>22}", format!("{ours} | {paper}")));
         }
         out.push('\n');
     }
@@ -75,6 +85,7 @@ pub fn metrics_json(law: &str, duration_s: f64, rate_hz: f64, cycles: u64, m: &T
         "max_abs_force_n": m.max_abs_force_n,
         "mean_abs_force_step_n": m.mean_abs_force_step_n,
         "fk_failures": m.fk_failures,
+        "samples_after": m.samples,
     })
 }
 
@@ -109,4 +120,22 @@ pub fn latency_table(summaries: &[Value]) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_that_ended_before_the_window_says_no_data_instead_of_zeros() {
+        let mut m = TrackingMetrics::new(1.0);
+        let empty = metrics_json("ftsm", 6.0, 1000.0, 628, &m);
+        let t = table3(&[empty]);
+        assert!(t.contains("no data: the run ended before t = 1 s"), "{t}");
+        assert!(!t.contains("0.0000 |"), "{t}");
+        m.samples = 10;
+        m.max_abs_joint_error_m = [0.0027; 6];
+        let t = table3(&[metrics_json("ftsm", 6.0, 1000.0, 6000, &m)]);
+        assert!(t.contains("0.0027 | 0.0027") && !t.contains("no data"), "{t}");
+    }
 }

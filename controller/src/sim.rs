@@ -91,7 +91,8 @@ impl PlantPort for SimulatedPlant {
         r.clear(cycle * self.period_ns);
         r.latched_cycle = latched_cycle;
         for leg in 0..LEGS {
-            r.feedback[leg] = Some(LegSample { q: seen.q[leg], qd: seen.qd[leg], latched_ns: latched_cycle * self.period_ns });
+            let latched_ns = latched_cycle * self.period_ns;
+            r.feedback[leg] = Some(LegSample { q: seen.q[leg], qd: seen.qd[leg], latched_ns, received_ns: latched_ns });
             // The simulated drives are always in operation.
             r.statusword[leg] = Some(State::OperationEnabled.statusword_bits());
         }

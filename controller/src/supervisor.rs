@@ -166,7 +166,7 @@ impl Supervisor {
         let mut fresh = [false; LEGS];
         for leg in 0..LEGS {
             if let Some(s) = r.feedback[leg] {
-                self.judge_feedback(cycle, leg, s.q, s.qd, s.latched_ns, held.q[leg])?;
+                self.judge_feedback(cycle, leg, s.q, s.qd, s.received_ns, held.q[leg])?;
                 held.q[leg] = s.q;
                 held.qd[leg] = s.qd;
                 self.last_sample_ns[leg] = Some(s.latched_ns);
@@ -186,12 +186,14 @@ impl Supervisor {
         }
     }
 
-    /// Faster than the rig can move in the time since this leg's last sample (both latched at
-    /// SYNC, so their distance is the elapsed time; never less than one period): a sensor or bus
-    /// fault, never applied.
-    fn judge_feedback(&self, cycle: u64, leg: usize, q: f64, qd: f64, latched_ns: u64, previous_q: f64) -> Result<(), Stop> {
+    /// Faster than the rig can move in the longest time that can have passed between the two
+    /// samples — from the previous one's SYNC (the earliest it was latched) to this one's arrival
+    /// (the latest), never less than a period: a sensor or bus fault, never applied. A host
+    /// stall between a SYNC and the drive's answer lengthens that time, so it is not judged a
+    /// fault.
+    fn judge_feedback(&self, cycle: u64, leg: usize, q: f64, qd: f64, received_ns: u64, previous_q: f64) -> Result<(), Stop> {
         let Some(last) = self.last_sample_ns[leg] else { return Ok(()) };
-        let elapsed_s = (latched_ns.saturating_sub(last) as f64 * 1e-9).max(self.cfg.period_s);
+        let elapsed_s = (received_ns.saturating_sub(last) as f64 * 1e-9).max(self.cfg.period_s);
         let allowed = self.cfg.max_leg_speed_m_s * elapsed_s * 1.5 + 1e-4;
         if (q - previous_q).abs() > allowed || qd.abs() > self.cfg.max_leg_speed_m_s || !q.is_finite() || !qd.is_finite() {
             return Err(Stop::FeedbackJump {
@@ -254,7 +256,7 @@ mod tests {
     fn all_well(k: u64) -> Readings {
         let mut r = Readings::empty(k * MS);
         for leg in 0..LEGS {
-            r.feedback[leg] = Some(LegSample { q: 0.3, qd: 0.0, latched_ns: k * MS });
+            r.feedback[leg] = Some(LegSample { q: 0.3, qd: 0.0, latched_ns: k * MS, received_ns: k * MS + MS / 5 });
             r.statusword[leg] = Some(ENABLED);
             r.heartbeat_ns[leg] = Some(k * MS);
         }
@@ -355,11 +357,11 @@ mod tests {
         s.supervise(0, &all_well(0), &mut m).unwrap();
         // 2 m/s for 1 ms allows 3 mm + 0.1 mm: 2 mm passes.
         let mut r = all_well(1);
-        r.feedback[1] = Some(LegSample { q: 0.302, qd: 1.0, latched_ns: MS });
+        r.feedback[1] = Some(LegSample { q: 0.302, qd: 1.0, latched_ns: MS, received_ns: MS });
         s.supervise(1, &r, &mut m).unwrap();
         assert_eq!(m.q[1], 0.302);
         let mut r = all_well(2);
-        r.feedback[1] = Some(LegSample { q: 0.35, qd: 1.0, latched_ns: 2 * MS });
+        r.feedback[1] = Some(LegSample { q: 0.35, qd: 1.0, latched_ns: 2 * MS, received_ns: 2 * MS });
         let e = s.supervise(2, &r, &mut m).unwrap_err();
         assert_eq!(e.cause(), StopCause::FeedbackJump);
         assert_eq!(m.q[1], 0.302, "the implausible value did not reach the law");
@@ -367,7 +369,7 @@ mod tests {
         let mut s = supervisor();
         let mut r = all_well(0);
         s.supervise(0, &r, &mut held()).unwrap();
-        r.feedback[0] = Some(LegSample { q: 0.3, qd: 2.5, latched_ns: MS });
+        r.feedback[0] = Some(LegSample { q: 0.3, qd: 2.5, latched_ns: MS, received_ns: MS });
         assert_eq!(s.supervise(1, &r, &mut held()).unwrap_err().cause(), StopCause::FeedbackJump);
     }
 
@@ -379,8 +381,26 @@ mod tests {
         let mut m = held();
         s.supervise(0, &all_well(0), &mut m).unwrap();
         let mut r = all_well(11);
-        r.feedback[5] = Some(LegSample { q: 0.304, qd: 0.35, latched_ns: 11 * MS });
+        r.feedback[5] = Some(LegSample { q: 0.304, qd: 0.35, latched_ns: 11 * MS, received_ns: 11 * MS });
         s.supervise(1, &r, &mut m).unwrap();
+    }
+
+    /// The stall seen in the demo: SYNCs 1 ms apart, but the host held both processes ~10 ms
+    /// between the second SYNC and the drive's answer, and the plant (on CLOCK_MONOTONIC) moved
+    /// 3.9 mm meanwhile. The sample arrived 10.5 ms after the previous SYNC: plausible. The same
+    /// step arriving promptly is not.
+    #[test]
+    fn a_stall_between_sync_and_answer_is_not_a_fault() {
+        let mut s = supervisor();
+        let mut m = held();
+        s.supervise(0, &all_well(0), &mut m).unwrap();
+        let mut r = all_well(1);
+        r.feedback[0] = Some(LegSample { q: 0.3039, qd: 0.41, latched_ns: MS, received_ns: 10 * MS + MS / 2 });
+        s.supervise(1, &r, &mut m).unwrap();
+        let mut s = supervisor();
+        s.supervise(0, &all_well(0), &mut held()).unwrap();
+        r.feedback[0] = Some(LegSample { q: 0.3039, qd: 0.41, latched_ns: MS, received_ns: MS + MS / 5 });
+        assert_eq!(s.supervise(1, &r, &mut held()).unwrap_err().cause(), StopCause::FeedbackJump);
     }
 
     #[test]

@@ -10,8 +10,6 @@ use std::path::Path;
 use crate::kinematics::{self, JointGeometry};
 pub use crate::kinematics::LEGS;
 
-/// Number of legs (and drives) of a 6-SPS platform.
-
 /// The paper's rig (Table 1), embedded so that every binary has it without a file.
 pub const PAPER_RIG_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/paper.toml"));
 
