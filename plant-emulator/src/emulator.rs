@@ -25,6 +25,9 @@ use nalgebra::Vector6;
 use crate::dynamics::PlantState;
 use crate::plant::Plant;
 
+/// Most queued frames a drive reads before it judges its watchdogs.
+pub const MAX_CATCH_UP_FRAMES: usize = 256;
+
 /// EMCY error codes (CiA 301 / CiA 402).
 pub mod emcy_code {
     /// Reference limit: a leg left its stroke limits.
@@ -480,15 +483,59 @@ impl Emulator {
         Ok(())
     }
 
+    /// Handles one received frame; true when the run is over (every started drive NMT-stopped).
+    fn handle(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame) -> Result<bool, EmulatorError> {
+        // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
+        let sender = (f.id & 0x7F) as u8;
+        let ours = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n)).is_some();
+        if !f.extended && !f.remote && !f.error && bridge::cob::Function::of(f.id) == Some(bridge::cob::Function::Heartbeat) && f.len() == 1 && sender != 0 && !ours {
+            self.on_foreign_heartbeat(sender);
+            return Ok(false);
+        }
+        match self.cfg.bus.decode(f) {
+            Ok(Message::Sync { .. }) => {
+                let start = Instant::now();
+                self.on_sync(t)?;
+                self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
+            }
+            Ok(Message::Command { node, controlword, target_torque }) => {
+                if let Some(leg) = self.cfg.bus.leg_of(node) {
+                    let start = Instant::now();
+                    self.on_command(t, leg, controlword, target_torque)?;
+                    self.report.max_command_handling_us = self.report.max_command_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
+                }
+            }
+            Ok(Message::SdoRequest { node, payload }) => {
+                if let Some(leg) = self.cfg.bus.leg_of(node) {
+                    self.on_sdo(t, leg, payload)?;
+                }
+            }
+            Ok(Message::Nmt { command, node }) => {
+                self.on_nmt(t, command, node)?;
+                if self.cfg.exit_on_nmt_stop && self.drives.iter().all(|d| d.started && d.nmt == NmtState::Stopped) {
+                    return Ok(true);
+                }
+            }
+            // Our own kind of traffic from other drives, or the controller's heartbeat.
+            Ok(_) => {}
+            Err(e) => self.report.undecoded.count(&e),
+        }
+        Ok(false)
+    }
+
     /// Runs until `stop` is set or (with `exit_on_nmt_stop`) every started drive is stopped.
+    ///
+    /// The watchdogs are judged at least every quarter period, whatever the traffic, and only
+    /// with nothing queued: a drive that was itself held up by the OS reads what arrived
+    /// meanwhile (at most `MAX_CATCH_UP_FRAMES`) before it calls the peer silent.
     pub fn run(&mut self, t: &mut dyn Transport, stop: &AtomicBool) -> Result<EmulatorReport, EmulatorError> {
         for leg in 0..self.drives.len() {
             self.boot(t, leg)?;
         }
         self.origin = Instant::now();
         self.send_heartbeats(t)?;
-        while !stop.load(Ordering::Relaxed) {
-            // While any drive is enabled, wake at least every quarter period for the watchdogs.
+        let mut last_judged = Instant::now();
+        'run: while !stop.load(Ordering::Relaxed) {
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
             let poll = if enabled { Duration::from_secs_f64(self.period_s / 4.0) } else { Duration::from_millis(20) };
             let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
@@ -499,48 +546,26 @@ impl Emulator {
             if enabled {
                 self.report.max_held = self.report.max_held.max(self.held);
             }
-            if received.is_none() {
-                // Judge the watchdogs only with nothing queued: a drive that was itself held up
-                // by the OS must read what arrived meanwhile before it calls the peer silent.
+            let quiet = match received {
+                Some(rx) => {
+                    if self.handle(t, &rx.frame)? {
+                        break;
+                    }
+                    false
+                }
+                None => true,
+            };
+            if quiet || last_judged.elapsed() >= poll {
+                if !quiet {
+                    for _ in 0..MAX_CATCH_UP_FRAMES {
+                        let Some(rx) = t.recv(Duration::ZERO)? else { break };
+                        if self.handle(t, &rx.frame)? {
+                            break 'run;
+                        }
+                    }
+                }
                 self.check_watchdogs(t)?;
-            }
-            if let Some(rx) = received {
-                let f = rx.frame;
-                // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
-                let sender = (f.id & 0x7F) as u8;
-                let ours = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n)).is_some();
-                if !f.extended && !f.remote && !f.error && bridge::cob::Function::of(f.id) == Some(bridge::cob::Function::Heartbeat) && f.len() == 1 && sender != 0 && !ours {
-                    self.on_foreign_heartbeat(sender);
-                    continue;
-                }
-                match self.cfg.bus.decode(&rx.frame) {
-                    Ok(Message::Sync { .. }) => {
-                        let start = Instant::now();
-                        self.on_sync(t)?;
-                        self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
-                    }
-                    Ok(Message::Command { node, controlword, target_torque }) => {
-                        if let Some(leg) = self.cfg.bus.leg_of(node) {
-                            let start = Instant::now();
-                            self.on_command(t, leg, controlword, target_torque)?;
-                            self.report.max_command_handling_us = self.report.max_command_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
-                        }
-                    }
-                    Ok(Message::SdoRequest { node, payload }) => {
-                        if let Some(leg) = self.cfg.bus.leg_of(node) {
-                            self.on_sdo(t, leg, payload)?;
-                        }
-                    }
-                    Ok(Message::Nmt { command, node }) => {
-                        self.on_nmt(t, command, node)?;
-                        if self.cfg.exit_on_nmt_stop && self.drives.iter().all(|d| d.started && d.nmt == NmtState::Stopped) {
-                            break;
-                        }
-                    }
-                    // Our own kind of traffic from other drives, or the controller's heartbeat.
-                    Ok(_) => {}
-                    Err(e) => self.report.undecoded.count(&e),
-                }
+                last_judged = Instant::now();
             }
             if Instant::now() >= self.next_heartbeat {
                 self.send_heartbeats(t)?;
@@ -549,6 +574,4 @@ impl Emulator {
         self.report.simulated_s = self.plant_time;
         Ok(self.report.clone())
     }
-
-
 }
