@@ -22,3 +22,18 @@ impl ConfigError {
         toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.to_string(), message: e.to_string() })
     }
 }
+
+/// For property tests of the loaders: `text` with the value of its `line`-th line replaced (a line
+/// without `=` is left alone).
+#[doc(hidden)]
+pub fn with_one_value_replaced(text: &str, line: usize, value: &str) -> String {
+    let lines: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| match l.split_once('=') {
+            Some((k, _)) if i == line => format!("{k}= {value}"),
+            _ => l.to_string(),
+        })
+        .collect();
+    lines.join("\n")
+}

@@ -394,11 +394,7 @@ mod never_panics {
         /// The paper's rig with one value replaced by arbitrary text: an error or a rig, never a panic.
         #[test]
         fn the_paper_rig_with_one_value_garbled_is_a_rig_or_an_error(line in 0usize..200, value in "[-+0-9.eEinfNa\"\\[\\],]{0,12}") {
-            let text: Vec<String> = PAPER_RIG_TOML.lines().enumerate().map(|(i, l)| match l.split_once('=') {
-                Some((k, _)) if i == line => format!("{k}= {value}"),
-                _ => l.to_string(),
-            }).collect();
-            let _ = Rig::from_toml_str(&text.join("\n"), "fuzz.toml");
+            let _ = Rig::from_toml_str(&crate::config::with_one_value_replaced(PAPER_RIG_TOML, line, &value), "fuzz.toml");
         }
     }
 }

@@ -599,11 +599,7 @@ mod tests {
 
         #[test]
         fn the_default_mapping_with_one_value_garbled_is_a_mapping_or_an_error(line in 0usize..60, value in "[-+0-9xa-f.\"\\[\\],]{0,12}") {
-            let text: Vec<String> = DEFAULT_MAPPING_TOML.lines().enumerate().map(|(i, l)| match l.split_once('=') {
-                Some((k, _)) if i == line => format!("{k}= {value}"),
-                _ => l.to_string(),
-            }).collect();
-            let _ = PdoMapping::from_toml_str(&text.join("\n"), "fuzz.toml");
+            let _ = PdoMapping::from_toml_str(&hexapod_model::config::with_one_value_replaced(DEFAULT_MAPPING_TOML, line, &value), "fuzz.toml");
         }
     }
 

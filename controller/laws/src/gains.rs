@@ -180,11 +180,7 @@ mod never_panics {
 
         #[test]
         fn table_2_with_one_value_garbled_is_gains_or_an_error(line in 0usize..80, value in "[-+0-9.eEinfNa\"\\[\\],]{0,12}") {
-            let text: Vec<String> = PAPER_GAINS_TOML.lines().enumerate().map(|(i, l)| match l.split_once('=') {
-                Some((k, _)) if i == line => format!("{k}= {value}"),
-                _ => l.to_string(),
-            }).collect();
-            let _ = Gains::from_toml_str(&text.join("\n"), "fuzz.toml");
+            let _ = Gains::from_toml_str(&hexapod_model::config::with_one_value_replaced(PAPER_GAINS_TOML, line, &value), "fuzz.toml");
         }
 
         #[test]
