@@ -28,10 +28,11 @@ for r in $(seq 1 "$runs"); do
   emulator=$!
   sleep 0.3
   t0=$(now)
-  ./target/release/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry \
-      --trace "$out/lockstep.csv" > "$out/run.txt" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
+  ./target/release/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry --json \
+      --trace "$out/lockstep.csv" > "$out/run.json" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
   run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
   wait "$emulator" || true
   same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
-  echo "run $r: controller run --lockstep over udp: ${run_s} s wall (start-up included) for 6 s of scenario ($(awk -v s="$run_s" 'BEGIN{printf "%.2f", 6/s}')x real time), trace $same"
+  cyclic_s=$(python3 -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["cyclic_wall_s"])' "$out/run.json")
+  echo "run $r: controller run --lockstep over udp: ${run_s} s wall for the whole command, ${cyclic_s} s for the 6000 cycles ($(awk -v s="$cyclic_s" 'BEGIN{printf "%.2f", 6/s}')x real time), trace $same"
 done

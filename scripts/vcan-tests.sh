@@ -68,7 +68,7 @@ timeout 600 qemu-system-x86_64 -accel tcg -m 1024 -smp 1 -nographic -no-reboot -
   -kernel "$kernel" -initrd "$work/initrd.gz" -append "console=ttyS0 rdinit=/init quiet panic=-1" \
   </dev/null >"$work/guest.log" 2>&1 || true
 end=$(date +%s.%N)
-tr -d '\r' < "$work/guest.log" | grep -E '^(test |test result|running|== guest|guest:|thread|.*vcan0:)|panicked|FAILED|called `Result::unwrap' || true
+tr -d '\r' < "$work/guest.log" | grep -E '^(test |test result|running|== guest|guest:|thread|.*vcan0:|  left| right)|panicked|assertion|FAILED|called `Result::unwrap' || true
 code=$(tr -d '\r' < "$work/guest.log" | sed -n 's/^HIL-GUEST-EXIT-CODE=\([0-9]*\)$/\1/p' | tail -n 1)
 if [ -z "$code" ]; then
   echo "vcan-tests: FAILED: the guest gave no exit code; the end of its log:" >&2

@@ -243,6 +243,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     // Samples for the report, all allocated before the first cycle.
     let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
     let keep = a.report.is_some();
+    let cyclic_start = std::time::Instant::now();
     let undecoded = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, &opts, cycles, &stop, &mut outcome, &mut |s| {
         if let Some(r) = relay.as_mut() {
             r.push(s);
@@ -251,6 +252,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
             samples.push(*s);
         }
     });
+    let cyclic_s = cyclic_start.elapsed().as_secs_f64();
     let shutdown_errors = startup::shut_down(transport, &bus);
     let undecoded = undecoded.map_err(|e| e.to_string())?;
     let telemetry = relay.map(|r| {
@@ -264,6 +266,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     controller::report::extend(&mut summary, json!({
         "bus": bus_name,
         "lockstep": a.lockstep,
+        "cyclic_wall_s": cyclic_s,
         "overruns": outcome.overruns,
         "overrun_cycles": outcome.overrun_cycles,
         "missed_feedback": outcome.counts.missed_feedback,

@@ -50,11 +50,12 @@ fn counter_works() {
 }
 
 /// Counts the controller thread's allocations over whole cyclic phases on `bus`: every law in
-/// lockstep, and the proposed law in real time (the two pacings of the bus port).
-fn cyclic_phase_allocates_nothing(bus: &str) {
+/// lockstep, and with `real_time` the proposed law in real time too (the two pacings of the bus
+/// port).
+fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
     counter_works();
     let never = AtomicBool::new(false);
-    let runs = LawKind::ALL.iter().map(|k| (*k, true)).chain([(LawKind::Ftsm, false)]);
+    let runs = LawKind::ALL.iter().map(|k| (*k, true)).chain(real_time.then_some((LawKind::Ftsm, false)));
     for (kind, lockstep) in runs {
         let mut cfg = emulator_config(&[1, 2, 3, 4, 5, 6], lockstep);
         // Real time on this VM: watchdogs that ride out its host stalls, so the run completes
@@ -62,7 +63,10 @@ fn cyclic_phase_allocates_nothing(bus: &str) {
         cfg.watchdog_periods = 100;
         let (emulator, _) = spawn_emulator(bus, cfg);
         let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
-        let opts = RunOptions { lockstep, max_missed_cycles: 100, ..RunOptions::default() };
+        // The subject is allocation, not the watchdogs: the guest kernel of the vcan run, under
+        // software emulation, was seen holding a thread for 350 ms (heartbeat lost at cycle 1555
+        // of 2000), so the heartbeat timeout is generous here.
+        let opts = RunOptions { lockstep, max_missed_cycles: 100, drive_heartbeat_timeout: std::time::Duration::from_secs(10), ..RunOptions::default() };
         let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, &opts, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
             COUNTING.with(|c| c.set(true));
             cyclic();
@@ -80,11 +84,14 @@ fn cyclic_phase_allocates_nothing(bus: &str) {
 
 #[test]
 fn the_cyclic_phase_over_udp_allocates_nothing() {
-    cyclic_phase_allocates_nothing(&private_udp_bus(11));
+    cyclic_phase_allocates_nothing(&private_udp_bus(11), true);
 }
 
+/// Lockstep only: the guest kernel runs under software emulation (QEMU TCG), far too slow for a
+/// 1 kHz real-time loop (tried: no feedback within any cycle's deadline). The real-time pacing is
+/// the same code on every transport and is counted over UDP above.
 #[test]
 #[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn the_cyclic_phase_over_vcan_allocates_nothing() {
-    cyclic_phase_allocates_nothing("socketcan:vcan0");
+    cyclic_phase_allocates_nothing("socketcan:vcan0", false);
 }
