@@ -1,6 +1,6 @@
 //! The bus contract, pure (no I/O): the one frame table (`cob`), CAN frames (`frame`), CANopen messages and the PDO mapping
 //! (`canopen`), the SDO codec and server (`sdo`), the CiA 402 state machine (`cia402`), PDO units
-//! (`scaling`), bus timing (`busload`), and the DBC/EDS files rendered from the same tables
+//! (`scaling`), bus timing (`busload`: worst case; `frame_bits`: exact lengths), and the DBC/EDS files rendered from the same tables
 //! (`files`).
 
 pub mod busload;
@@ -9,5 +9,6 @@ pub mod cob;
 pub mod cia402;
 pub mod files;
 pub mod frame;
+pub mod frame_bits;
 pub mod scaling;
 pub mod sdo;
