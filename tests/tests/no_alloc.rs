@@ -16,17 +16,27 @@ use plant_emulator::dynamics::PlantState;
 
 struct Counting;
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    // Only the loop's own thread counts: the test harness's threads allocate when they like.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn note() {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        note();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        note();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -36,6 +46,12 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_simulated_control_loop_allocates_nothing() {
+    // The counter itself works: one allocation while counting is one count.
+    COUNTING.with(|c| c.set(true));
+    let probe = std::hint::black_box(Box::new(7u64));
+    COUNTING.with(|c| c.set(false));
+    drop(probe);
+    assert_eq!(ALLOCATIONS.swap(0, Ordering::Relaxed), 1);
     let rig = Rig::paper();
     let gains = Gains::paper();
     for kind in LawKind::ALL {
@@ -47,9 +63,10 @@ fn the_simulated_control_loop_allocates_nothing() {
         let initial = controller::bus_port::initial_measurement(&cycle);
         let never = AtomicBool::new(false);
         // The whole loop: the port (plant), the supervisor, the law, the metrics, the trace.
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        COUNTING.with(|c| c.set(true));
         run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &never, &mut out, &mut |_| {});
-        let counted = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        COUNTING.with(|c| c.set(false));
+        let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
         assert!(out.stop.is_none(), "{:?}", out.stop);
         assert_eq!(counted, 0, "{kind:?}: {counted} allocations in 2000 cycles");
         assert_eq!(cycle.trace().len(), 2000, "the trace recorded every cycle");
