@@ -4,7 +4,11 @@
 //! unstuffed tail added (CRC delimiter, ACK slot, ACK delimiter, seven EOF bits, three bits of
 //! interframe space). The worst-case formula of `busload` is an upper bound of this.
 //!
-//! (First step of the timed bus model; CAN FD frames follow.)
+//! CAN FD frames (ISO 11898-1:2015) are timed by phase: dynamic stuffing from SOF to the end of
+//! the data field (counted on the actual bits), then the stuff count and the CRC with their fixed
+//! stuff bits (one before the stuff count and one after every fourth bit of stuff count and CRC,
+//! whatever their values, so the CRC's value does not change the length); with bit rate switching
+//! ESI … CRC delimiter go at the data rate, the rest at the nominal rate.
 
 use crate::frame::Frame;
 
@@ -26,9 +30,9 @@ pub struct ExactBits {
     pub crc: u16,
 }
 
-/// A fixed-capacity bit stream (the longest classic frame has 118 bits before its CRC).
+/// A fixed-capacity bit stream (the longest: a 64-byte FD frame, 41 + 512 bits before its CRC).
 struct Bits {
-    bits: [bool; 160],
+    bits: [bool; 600],
     len: usize,
 }
 
@@ -58,10 +62,16 @@ fn crc15(bits: &[bool]) -> u16 {
 
 /// Stuff bits a transmitter inserts into `bits`.
 fn stuff_bits(bits: &[bool]) -> u32 {
-    let mut stuff = 0;
+    let (before, after) = stuff_bits_split(bits, bits.len());
+    before + after
+}
+
+/// Stuff bits inserted after the bits before index `split`, and after the rest.
+fn stuff_bits_split(bits: &[bool], split: usize) -> (u32, u32) {
+    let (mut before, mut after) = (0, 0);
     let mut last = None;
     let mut run = 0;
-    for &b in bits {
+    for (i, &b) in bits.iter().enumerate() {
         if Some(b) == last {
             run += 1;
         } else {
@@ -70,12 +80,74 @@ fn stuff_bits(bits: &[bool]) -> u32 {
         }
         if run == 5 {
             // The complement goes on the wire and starts a run of its own.
-            stuff += 1;
+            if i < split {
+                before += 1;
+            } else {
+                after += 1;
+            }
             last = Some(!b);
             run = 1;
         }
     }
-    stuff
+    (before, after)
+}
+
+/// What a CAN FD frame costs on the wire, by the rate each part is sent at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FdExactBits {
+    /// Bits at the nominal rate: SOF … BRS with their stuff bits, ACK slot and delimiter, EOF,
+    /// interframe space (all of the frame without bit rate switching).
+    pub nominal: u32,
+    /// Bits at the data rate (with bit rate switching): ESI … CRC delimiter.
+    pub data: u32,
+    /// Dynamic stuff bits (SOF to the end of the data field), of both phases.
+    pub dynamic_stuff: u32,
+}
+
+/// ACK slot, ACK delimiter, EOF (7) and the interframe space (3) of an FD frame.
+const FD_NOMINAL_TAIL_BITS: u32 = 1 + 1 + 7 + 3;
+
+/// The exact bit counts of a CAN FD data frame (None for a classic frame).
+pub fn fd_exact_bits(f: &Frame) -> Option<FdExactBits> {
+    if !f.fd || f.error || f.remote {
+        return None;
+    }
+    let mut b = Bits { bits: [false; 600], len: 0 };
+    b.push(0, 1); // SOF
+    if f.extended {
+        b.push(f.id >> 18, 11);
+        b.push(1, 1); // SRR
+        b.push(1, 1); // IDE
+        b.push(f.id & 0x3FFFF, 18);
+    } else {
+        b.push(f.id & 0x7FF, 11);
+    }
+    b.push(0, 1); // RRS
+    if !f.extended {
+        b.push(0, 1); // IDE
+    }
+    b.push(1, 1); // FDF
+    b.push(0, 1); // res
+    b.push(u32::from(f.bitrate_switch), 1); // BRS
+    let arbitration = b.len;
+    b.push(0, 1); // ESI (error active)
+    b.push(crate::frame::FD_LENGTHS.iter().position(|l| *l == f.len()).unwrap_or(0) as u32, 4); // DLC
+    for &byte in f.data() {
+        b.push(byte as u32, 8);
+    }
+    // A stuff condition on the data field's last bit inserts a dynamic stuff bit before the
+    // stuff count's fixed one (our reading of ISO 11898-1:2015 §10.5; at most one bit either way).
+    let (stuff_nominal, stuff_data) = stuff_bits_split(b.as_slice(), arbitration);
+    let crc = if f.len() > 16 { 21 } else { 17 };
+    let stuff_count = 4;
+    let fixed_stuff = 1 + (stuff_count + crc) / 4;
+    let nominal = arbitration as u32 + stuff_nominal + FD_NOMINAL_TAIL_BITS;
+    let data = (b.len - arbitration) as u32 + stuff_data + stuff_count + crc + fixed_stuff + 1; // + CRC delimiter
+    Some(if f.bitrate_switch {
+        FdExactBits { nominal, data, dynamic_stuff: stuff_nominal + stuff_data }
+    } else {
+        FdExactBits { nominal: nominal + data, data: 0, dynamic_stuff: stuff_nominal + stuff_data }
+    })
 }
 
 /// The exact bit count of a classic data or remote frame (None for FD and error frames, which
@@ -84,7 +156,7 @@ pub fn classic_exact_bits(f: &Frame) -> Option<ExactBits> {
     if f.fd || f.error {
         return None;
     }
-    let mut b = Bits { bits: [false; 160], len: 0 };
+    let mut b = Bits { bits: [false; 600], len: 0 };
     let dominant = 0;
     let rtr = u32::from(f.remote);
     b.push(dominant, 1); // SOF
@@ -170,6 +242,49 @@ mod tests {
         // run of four; the tenth 1 makes five and takes the second stuff bit.
         assert_eq!(stuff_bits(&[true; 9]), 1);
         assert_eq!(stuff_bits(&[true; 10]), 2);
+    }
+
+    /// CAN FD, id 0, no data, with BRS: SOF and the 11 id bits, RRS and IDE are 14 dominant bits
+    /// (stuff bits after the 5th and 10th; the 11th–14th zeros follow the second stuff bit: a run
+    /// of four), then FDF 1, res 0, BRS 1 — 17 arbitration bits and 2 stuff bits at the nominal
+    /// rate. Then ESI 0 and DLC 0000: after BRS's 1 that is five zeros, one stuff bit at the data
+    /// rate. Data phase: ESI + DLC 5, 1 stuff, stuff count 4, CRC-17, fixed stuff bits
+    /// 1 + (4 + 17)/4 = 6, CRC delimiter 1: 34. Nominal: 17 + 2 + ACK 2 + EOF 7 + IFS 3 = 31.
+    #[test]
+    fn an_empty_fd_frame_by_hand() {
+        let f = Frame::build(0x000, false, true, &[]).map(|mut f| {
+            f.bitrate_switch = true;
+            f
+        });
+        let e = fd_exact_bits(&f.unwrap()).unwrap();
+        assert_eq!((e.nominal, e.data, e.dynamic_stuff), (31, 34, 3));
+    }
+
+    /// FD lengths lie between the unstuffed and the worst-case counts of `busload`, phase by
+    /// phase, for any id, length and payload.
+    #[test]
+    fn fd_lengths_lie_between_unstuffed_and_worst_case() {
+        use crate::busload::fd_frame_bits;
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        for _ in 0..5_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let extended = x & 1 == 1;
+            let brs = x & 2 == 2;
+            let n = crate::frame::FD_LENGTHS[((x >> 2) % 16) as usize];
+            let id = if extended { (x >> 8) as u32 & 0x1FFF_FFFF } else { (x >> 8) as u32 & 0x7FF };
+            let data: Vec<u8> = (0..n).map(|k| ((x >> (8 * (k % 8))) as u8).wrapping_mul(k as u8 | 1)).collect();
+            let mut f = Frame::build(id, extended, true, &data).unwrap();
+            f.bitrate_switch = brs;
+            let e = fd_exact_bits(&f).unwrap();
+            let bound = fd_frame_bits(n, extended, brs);
+            assert!(e.nominal >= bound.nominal_unstuffed && e.nominal <= bound.nominal_worst, "{f:?}: nominal {} not in [{}, {}]", e.nominal, bound.nominal_unstuffed, bound.nominal_worst);
+            assert!(e.data >= bound.data_unstuffed && e.data <= bound.data_worst, "{f:?}: data {} not in [{}, {}]", e.data, bound.data_unstuffed, bound.data_worst);
+        }
+        // All zeros and all ones stuff the most.
+        let f = Frame::build(0x000, false, true, &[0; 64]).unwrap();
+        assert!(fd_exact_bits(&f).unwrap().dynamic_stuff > 100);
     }
 
     /// The exact length never exceeds the worst case of `busload` (Linux's length.h), and never
