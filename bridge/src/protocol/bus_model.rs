@@ -1,12 +1,13 @@
-//! A classic CAN bus in virtual time, pure: frames go in with the time they were queued, timed
-//! deliveries come out. Each frame takes its exact length (`frame_bits`) at the bit rate; when
+//! A CAN bus in virtual time, pure: frames go in with the time they were queued, timed
+//! deliveries come out. Each frame takes its exact length (`frame_bits`) at the bit rates (a
+//! classic bus, or CAN FD with a nominal and a data rate); when
 //! the bus goes idle the pending frame with the winning arbitration field (the lowest identifier;
 //! a standard frame beats an extended one with the same base id, a data frame a remote one)
 //! is sent; a node's own frames leave in its queue order (only the head of each node's queue
 //! competes); frames queued while the bus is busy wait.
 //!
-//! (Second step of the timed bus model: CAN FD, two buses, node timing and the virtual-time HIL
-//! run build on it.)
+//! (A step of the timed bus model: two buses, node timing and the virtual-time HIL run build on
+//! it.)
 
 use std::collections::VecDeque;
 
@@ -22,25 +23,24 @@ pub struct Delivery {
     pub queued_s: f64,
     /// Start of frame.
     pub start_s: f64,
-    /// End of the interframe space: the bus is free for the next frame from here; the frame is
-    /// received at `start_s + (bits − 3) / bitrate`, the end of its EOF (`received_s`).
+    /// End of the interframe space: the bus is free for the next frame from here.
     pub end_s: f64,
+    /// End of EOF, when receivers take the frame (3 interframe bits before `end_s`).
+    pub received_s: f64,
+    /// All the frame's bits, both phases.
     pub bits: u32,
-}
-
-impl Delivery {
-    /// End of EOF, when receivers take the frame (the 3 interframe bits follow).
-    pub fn received_s(&self, bitrate: f64) -> f64 {
-        self.end_s - 3.0 / bitrate
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BusModelError {
-    #[error("bitrate: {0} bit/s is not a classic CAN rate (above 0, at most 1 Mbit/s)")]
+    #[error("bitrate: {0} bit/s is not a nominal CAN rate (above 0, at most 1 Mbit/s)")]
     Bitrate(f64),
-    #[error("frame {0:?}: only classic data and remote frames are modelled on this bus")]
-    NotClassic(Frame),
+    #[error("data bitrate: {data} bit/s must lie between the nominal rate {nominal} bit/s and 8 Mbit/s")]
+    DataBitrate { nominal: f64, data: f64 },
+    #[error("frame {0:?}: a CAN FD frame on a classic bus")]
+    FdOnClassic(Frame),
+    #[error("frame {0:?}: error frames and FD remote frames are not modelled")]
+    NotModelled(Frame),
     #[error("node {node}: not one of the bus's {nodes} nodes")]
     UnknownNode { node: usize, nodes: usize },
     #[error("node {node}: frame queued at {at_s} s, before the bus's present {now_s} s")]
@@ -52,6 +52,9 @@ struct Pending {
     frame: Frame,
     queued_s: f64,
     bits: u32,
+    /// On the wire, and until EOF ends (3 interframe bits earlier).
+    duration_s: f64,
+    eof_to_end_s: f64,
 }
 
 /// The arbitration field as the bus compares it, most significant first: base id, then the bit
@@ -66,8 +69,10 @@ fn arbitration_key(f: &Frame) -> (u32, u8, u8, u32, u8) {
 }
 
 #[derive(Debug)]
-pub struct ClassicBus {
+pub struct TimedBus {
     bitrate: f64,
+    /// The data phase's rate (CAN FD); None for a classic bus.
+    data_bitrate: Option<f64>,
     queues: Vec<VecDeque<Pending>>,
     /// The bus is busy until here (end of the last frame's interframe space).
     free_at_s: f64,
@@ -76,16 +81,44 @@ pub struct ClassicBus {
     pub busy_s: f64,
 }
 
-impl ClassicBus {
-    pub fn new(bitrate: f64, nodes: usize) -> Result<ClassicBus, BusModelError> {
+impl TimedBus {
+    /// A classic bus at `bitrate`.
+    pub fn classic(bitrate: f64, nodes: usize) -> Result<TimedBus, BusModelError> {
+        TimedBus::new(bitrate, None, nodes)
+    }
+
+    /// A CAN FD bus: arbitration at `nominal`, the data phase of frames with BRS at `data`.
+    pub fn fd(nominal: f64, data: f64, nodes: usize) -> Result<TimedBus, BusModelError> {
+        TimedBus::new(nominal, Some(data), nodes)
+    }
+
+    fn new(bitrate: f64, data_bitrate: Option<f64>, nodes: usize) -> Result<TimedBus, BusModelError> {
         if !(bitrate > 0.0 && bitrate <= 1e6) {
             return Err(BusModelError::Bitrate(bitrate));
         }
-        Ok(ClassicBus { bitrate, queues: (0..nodes).map(|_| VecDeque::with_capacity(64)).collect(), free_at_s: 0.0, frames: 0, busy_s: 0.0 })
+        if let Some(data) = data_bitrate {
+            if !(data >= bitrate && data <= 8e6) {
+                return Err(BusModelError::DataBitrate { nominal: bitrate, data });
+            }
+        }
+        Ok(TimedBus { bitrate, data_bitrate, queues: (0..nodes).map(|_| VecDeque::with_capacity(64)).collect(), free_at_s: 0.0, frames: 0, busy_s: 0.0 })
     }
 
     pub fn bitrate(&self) -> f64 {
         self.bitrate
+    }
+
+    /// A frame's bits and time on this bus: (bits, duration, EOF end to frame end).
+    fn timing(&self, frame: &Frame) -> Result<(u32, f64, f64), BusModelError> {
+        let ifs = 3.0 / self.bitrate;
+        if frame.fd {
+            let data_rate = self.data_bitrate.ok_or(BusModelError::FdOnClassic(*frame))?;
+            let e = crate::frame_bits::fd_exact_bits(frame).ok_or(BusModelError::NotModelled(*frame))?;
+            Ok((e.nominal + e.data, e.nominal as f64 / self.bitrate + e.data as f64 / data_rate, ifs))
+        } else {
+            let e = classic_exact_bits(frame).ok_or(BusModelError::NotModelled(*frame))?;
+            Ok((e.total, e.total as f64 / self.bitrate, ifs))
+        }
     }
 
     /// Queues `frame` at node `node`'s controller at virtual time `at_s`.
@@ -95,8 +128,9 @@ impl ClassicBus {
         if q.back().is_some_and(|p| at_s < p.queued_s) {
             return Err(BusModelError::InThePast { node, at_s, now_s: q.back().map_or(0.0, |p| p.queued_s) });
         }
-        let bits = classic_exact_bits(&frame).ok_or(BusModelError::NotClassic(frame))?.total;
-        q.push_back(Pending { frame, queued_s: at_s, bits });
+        let (bits, duration_s, eof_to_end_s) = self.timing(&frame)?;
+        let q = &mut self.queues[node];
+        q.push_back(Pending { frame, queued_s: at_s, bits, duration_s, eof_to_end_s });
         Ok(())
     }
 
@@ -120,11 +154,11 @@ impl ClassicBus {
                 .min_by_key(|&n| arbitration_key(&self.queues[n][0].frame))
                 .expect("a head is queued by the start");
             let p = self.queues[winner].pop_front().expect("the winner has a frame");
-            let end_s = start_s + p.bits as f64 / self.bitrate;
+            let end_s = start_s + p.duration_s;
             self.free_at_s = end_s;
             self.frames += 1;
-            self.busy_s += end_s - start_s;
-            deliver(Delivery { node: winner, frame: p.frame, queued_s: p.queued_s, start_s, end_s, bits: p.bits });
+            self.busy_s += p.duration_s;
+            deliver(Delivery { node: winner, frame: p.frame, queued_s: p.queued_s, start_s, end_s, received_s: end_s - p.eof_to_end_s, bits: p.bits });
         }
     }
 }
@@ -134,7 +168,7 @@ mod tests {
     use super::*;
     use crate::busload::classic_frame_bits;
 
-    fn run(bus: &mut ClassicBus, until: f64) -> Vec<Delivery> {
+    fn run(bus: &mut TimedBus, until: f64) -> Vec<Delivery> {
         let mut out = Vec::new();
         bus.advance(until, &mut |d| out.push(d));
         out
@@ -142,7 +176,7 @@ mod tests {
 
     #[test]
     fn one_frame_takes_its_exact_length_at_the_bit_rate() {
-        let mut bus = ClassicBus::new(500_000.0, 2).unwrap();
+        let mut bus = TimedBus::classic(500_000.0, 2).unwrap();
         let f = Frame::standard(0x000, &[]);
         bus.queue(0, f, 1e-3).unwrap();
         let d = run(&mut bus, 1.0);
@@ -150,12 +184,12 @@ mod tests {
         assert_eq!(d.len(), 1);
         assert_eq!((d[0].start_s, d[0].bits), (1e-3, 53));
         assert!((d[0].end_s - (1e-3 + 106e-6)).abs() < 1e-12);
-        assert!((d[0].received_s(500_000.0) - (1e-3 + 100e-6)).abs() < 1e-12);
+        assert!((d[0].received_s - (1e-3 + 100e-6)).abs() < 1e-12);
     }
 
     #[test]
     fn the_lowest_identifier_wins_and_the_loser_follows_at_once() {
-        let mut bus = ClassicBus::new(1e6, 3).unwrap();
+        let mut bus = TimedBus::classic(1e6, 3).unwrap();
         bus.queue(0, Frame::standard(0x205, &[1, 2, 3, 4]), 0.0).unwrap();
         bus.queue(1, Frame::standard(0x080, &[]), 0.0).unwrap();
         bus.queue(2, Frame::standard(0x181, &[0; 8]), 0.0).unwrap();
@@ -168,7 +202,7 @@ mod tests {
 
     #[test]
     fn a_standard_frame_beats_an_extended_one_with_the_same_base_id_and_data_beats_remote() {
-        let mut bus = ClassicBus::new(1e6, 3).unwrap();
+        let mut bus = TimedBus::classic(1e6, 3).unwrap();
         bus.queue(0, Frame::build(0x123 << 18, true, false, &[]).unwrap(), 0.0).unwrap();
         bus.queue(1, Frame::remote_request(0x123, false, 0).unwrap(), 0.0).unwrap();
         bus.queue(2, Frame::standard(0x123, &[]), 0.0).unwrap();
@@ -178,7 +212,7 @@ mod tests {
 
     #[test]
     fn a_node_sends_in_its_own_order_and_frames_queued_while_busy_wait() {
-        let mut bus = ClassicBus::new(1e6, 2).unwrap();
+        let mut bus = TimedBus::classic(1e6, 2).unwrap();
         // Node 0: a high id first, then a low one; only its head competes.
         bus.queue(0, Frame::standard(0x700, &[5]), 0.0).unwrap();
         bus.queue(0, Frame::standard(0x001, &[]), 0.0).unwrap();
@@ -192,7 +226,7 @@ mod tests {
 
     #[test]
     fn advance_stops_at_its_horizon_and_resumes() {
-        let mut bus = ClassicBus::new(1e6, 1).unwrap();
+        let mut bus = TimedBus::classic(1e6, 1).unwrap();
         bus.queue(0, Frame::standard(0x080, &[]), 0.0).unwrap();
         bus.queue(0, Frame::standard(0x081, &[]), 0.0).unwrap();
         assert_eq!(run(&mut bus, 1e-6).len(), 1, "only the first starts before 1 µs");
@@ -206,7 +240,7 @@ mod tests {
     /// `busload` — more than the 1 ms period either way.
     #[test]
     fn the_default_cycle_lies_between_the_unstuffed_and_the_worst_case_count() {
-        let mut bus = ClassicBus::new(1e6, 7).unwrap();
+        let mut bus = TimedBus::classic(1e6, 7).unwrap();
         bus.queue(0, Frame::standard(0x080, &[]), 0.0).unwrap();
         for n in 1..=6u16 {
             bus.queue(0, Frame::standard(0x200 + n, &[0x0F, 0x00, 0x9C, 0x01]), 0.0).unwrap();
@@ -228,14 +262,52 @@ mod tests {
         assert!((bus.busy_s * 1e6 - busy_us).abs() < 1e-6, "back to back from t = 0");
     }
 
+    /// An FD frame with BRS: its nominal bits at the nominal rate, its data phase at the data
+    /// rate (the empty frame of `frame_bits`: 31 + 34 bits at 1 and 5 Mbit/s = 37.8 µs).
+    #[test]
+    fn an_fd_frame_takes_each_phase_at_its_rate() {
+        let mut bus = TimedBus::fd(1e6, 5e6, 1).unwrap();
+        let mut f = Frame::build(0x000, false, true, &[]).unwrap();
+        f.bitrate_switch = true;
+        bus.queue(0, f, 0.0).unwrap();
+        let d = run(&mut bus, 1.0);
+        assert_eq!(d[0].bits, 65);
+        assert!((d[0].end_s - (31e-6 + 34.0 / 5e6)).abs() < 1e-12, "{}", d[0].end_s);
+        assert!((d[0].end_s - d[0].received_s - 3e-6).abs() < 1e-12);
+    }
+
+    /// The default cycle as CAN FD frames with BRS at 1/5 Mbit/s fits the 1 ms period, within
+    /// `busload`'s FD bounds.
+    #[test]
+    fn the_default_cycle_fits_1_ms_on_can_fd() {
+        let mut bus = TimedBus::fd(1e6, 5e6, 7).unwrap();
+        bus.queue(0, Frame::standard(0x080, &[]), 0.0).unwrap();
+        let fd = |id: u32, data: &[u8]| {
+            let mut f = Frame::build(id, false, true, data).unwrap();
+            f.bitrate_switch = true;
+            f
+        };
+        for n in 1..=6u32 {
+            bus.queue(0, fd(0x200 + n, &[0x0F, 0x00, 0x9C, 0x01]), 0.0).unwrap();
+            bus.queue(n as usize, fd(0x180 + n, &(3_000_000u64 * n as u64).to_le_bytes()), 0.0).unwrap();
+        }
+        let d = run(&mut bus, 1.0);
+        let busy_us = d.last().unwrap().end_s * 1e6;
+        assert!(busy_us < 1000.0, "{busy_us} µs");
+        let load = crate::busload::cycle_load(&crate::canopen::PdoMapping::default().layout().unwrap(), 6, 1e6, Some(5e6), 1000.0);
+        assert!(busy_us <= load.cycle_worst_us + 1e-9 && busy_us >= load.cycle_unstuffed_us - 1e-9, "{busy_us} vs [{}, {}]", load.cycle_unstuffed_us, load.cycle_worst_us);
+    }
+
     #[test]
     fn bad_rates_nodes_and_frames_are_errors_that_say_which() {
-        assert!(ClassicBus::new(0.0, 1).unwrap_err().to_string().contains("bitrate"));
-        assert!(ClassicBus::new(8e6, 1).is_err());
-        let mut bus = ClassicBus::new(1e6, 1).unwrap();
+        assert!(TimedBus::classic(0.0, 1).unwrap_err().to_string().contains("bitrate"));
+        assert!(TimedBus::classic(8e6, 1).is_err());
+        let mut bus = TimedBus::classic(1e6, 1).unwrap();
         assert_eq!(bus.queue(3, Frame::standard(1, &[]), 0.0).unwrap_err(), BusModelError::UnknownNode { node: 3, nodes: 1 });
         let fd = Frame::build(0x100, false, true, &[0; 12]).unwrap();
-        assert!(matches!(bus.queue(0, fd, 0.0), Err(BusModelError::NotClassic(_))));
+        assert!(matches!(bus.queue(0, fd, 0.0), Err(BusModelError::FdOnClassic(_))));
+        assert!(matches!(TimedBus::fd(1e6, 5e5, 1), Err(BusModelError::DataBitrate { .. })), "a data rate below the nominal one");
+        assert!(TimedBus::fd(1e6, 10e6, 1).unwrap_err().to_string().contains("8 Mbit/s"));
         bus.queue(0, Frame::standard(1, &[]), 1.0).unwrap();
         assert!(matches!(bus.queue(0, Frame::standard(2, &[]), 0.5), Err(BusModelError::InThePast { .. })));
     }
