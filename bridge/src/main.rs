@@ -94,6 +94,23 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The control cycle on a modelled bus (exact frame lengths, arbitration), cycle after cycle:
+    /// which drives' feedback misses the deadline, bus round trip, bus load.
+    BusTimeline {
+        /// classic:<bitrate>, fd:<nominal>:<data> or two-bus:classic:<bitrate>.
+        #[arg(long)]
+        bus_model: String,
+        /// Control rate (Hz).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Feedback deadline as a fraction of the period.
+        #[arg(long, default_value_t = 0.8)]
+        feedback_deadline: f64,
+        #[arg(long, default_value_t = 100)]
+        cycles: u64,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport>, String> {
@@ -195,6 +212,43 @@ fn run(cli: Cli) -> Result<(), String> {
             match out {
                 Some(p) => std::fs::write(&p, text).map_err(|e| format!("--out {}: {e}", p.display()))?,
                 None => print!("{text}"),
+            }
+        }
+        Command::BusTimeline { bus_model, rate, feedback_deadline, cycles, json } => {
+            use bridge::bus_timeline::{run_cycles, BusProfile, NodeTiming};
+            let profile = BusProfile::parse(&bus_model).map_err(|e| e.to_string())?;
+            let rate = bridge::cli::rate("--rate", rate, 1.0, 100_000.0)?;
+            let fraction = positive("--feedback-deadline", feedback_deadline)?;
+            if fraction >= 1.0 {
+                return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
+            }
+            if !(1..=100_000).contains(&cycles) {
+                return Err(format!("--cycles: between 1 and 100000, got {cycles}"));
+            }
+            let t = run_cycles(profile, &BusConfig::default_six(), NodeTiming::default(), 1.0 / rate, fraction, cycles).map_err(|e| e.to_string())?;
+            let rtts: Vec<f64> = t.cycles.iter().filter_map(|c| c.bus_rtt_s).collect();
+            let worst_rtt = rtts.iter().copied().fold(f64::NAN, f64::max);
+            if json {
+                println!("{}", serde_json::json!({
+                    "bus_model": bus_model,
+                    "timing": t.timing,
+                    "period_s": t.period_s,
+                    "deadline_s": t.deadline_s,
+                    "cycles": cycles,
+                    "missed_feedback_per_leg": t.missed_per_leg,
+                    "bus_load": t.bus_load,
+                    "bus_rtt_max_s": if worst_rtt.is_finite() { Some(worst_rtt) } else { None },
+                    "last_cycle": t.cycles.last(),
+                }));
+            } else {
+                let last = t.cycles.last().expect("at least one cycle");
+                println!("{cycles} cycles at {rate} Hz on {bus_model} (deadline {:.0} µs after t_k):", t.deadline_s * 1e6);
+                println!("  bus load (busy time over the run's time; above 100 %: the queue grows): {}", t.bus_load.iter().map(|l| format!("{:.1} %", l * 100.0)).collect::<Vec<_>>().join(", "));
+                println!("  feedback missed, per leg: {:?} of {cycles}", t.missed_per_leg);
+                let us = |v: &Option<f64>| v.map_or("-".to_string(), |x| format!("{:.1}", x * 1e6));
+                println!("  last cycle, feedback in (µs after t_k): {}", last.feedback_in_s.iter().map(us).collect::<Vec<_>>().join(", "));
+                println!("  last cycle, force acts (µs after t_k):  {}", last.force_in_s.iter().map(us).collect::<Vec<_>>().join(", "));
+                println!("  bus round trip (SYNC start → sixth TPDO1 end): max {}", if worst_rtt.is_finite() { format!("{:.1} µs", worst_rtt * 1e6) } else { "- (never all six)".into() });
             }
         }
         Command::Busload { bitrate, data_bitrate, rate, drives, json } => {

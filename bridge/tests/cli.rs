@@ -68,3 +68,20 @@ fn bad_input_on_the_command_line_is_an_error_naming_the_argument() {
         assert!(err.contains(what), "{args:?}: the error must say {what}: {err}");
     }
 }
+
+#[test]
+fn bus_timeline_says_which_profiles_fit_and_names_bad_ones() {
+    let run = |args: &[&str]| Command::new(exe()).args(args).output().unwrap();
+    let fd = run(&["bus-timeline", "--bus-model", "fd:1000000:5000000", "--cycles", "50", "--json"]);
+    assert!(fd.status.success(), "{}", String::from_utf8_lossy(&fd.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&fd.stdout).unwrap();
+    assert_eq!(v["missed_feedback_per_leg"], serde_json::json!([0, 0, 0, 0, 0, 0]));
+    let classic = run(&["bus-timeline", "--bus-model", "classic:1000000", "--cycles", "50", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&classic.stdout).unwrap();
+    assert!(v["missed_feedback_per_leg"].as_array().unwrap().iter().all(|m| m.as_u64().unwrap() > 0), "{v}");
+    for bad in ["fd:1000000:100", "classic:-1", "can:1"] {
+        let out = run(&["bus-timeline", "--bus-model", bad]);
+        assert_eq!(out.status.code(), Some(1));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("--bus-model"), "{bad}");
+    }
+}

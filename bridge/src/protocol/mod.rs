@@ -1,10 +1,11 @@
 //! The bus contract, pure (no I/O): the one frame table (`cob`), CAN frames (`frame`), CANopen messages and the PDO mapping
 //! (`canopen`), the SDO codec and server (`sdo`), the CiA 402 state machine (`cia402`), PDO units
 //! (`scaling`), bus timing (`busload`: worst case; `frame_bits`: exact lengths; `bus_model`: a
-//! classic bus with arbitration in virtual time), and the DBC/EDS files rendered from the same tables
+//! classic or FD bus with arbitration in virtual time; `bus_timeline`: the control cycle on it), and the DBC/EDS files rendered from the same tables
 //! (`files`).
 
 pub mod bus_model;
+pub mod bus_timeline;
 pub mod busload;
 pub mod canopen;
 pub mod cob;
