@@ -110,6 +110,12 @@ enum Command {
         cycles: u64,
         #[arg(long)]
         json: bool,
+        /// Write every frame in candump's log format (virtual end-of-frame times) to this file.
+        #[arg(long)]
+        bus_log: Option<PathBuf>,
+        /// Write every frame as CSV (queued, start, end, id, dlc, data, bits, node, fd, brs).
+        #[arg(long)]
+        bus_csv: Option<PathBuf>,
     },
 }
 
@@ -214,7 +220,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 None => print!("{text}"),
             }
         }
-        Command::BusTimeline { bus_model, rate, feedback_deadline, cycles, json } => {
+        Command::BusTimeline { bus_model, rate, feedback_deadline, cycles, json, bus_log, bus_csv } => {
             use bridge::bus_timeline::{run_cycles, BusProfile, NodeTiming};
             let profile = BusProfile::parse(&bus_model).map_err(|e| e.to_string())?;
             let rate = bridge::cli::rate("--rate", rate, 1.0, 100_000.0)?;
@@ -226,6 +232,12 @@ fn run(cli: Cli) -> Result<(), String> {
                 return Err(format!("--cycles: between 1 and 100000, got {cycles}"));
             }
             let t = run_cycles(profile, &BusConfig::default_six(), NodeTiming::default(), 1.0 / rate, fraction, cycles).map_err(|e| e.to_string())?;
+            if let Some(p) = &bus_log {
+                std::fs::write(p, t.candump_log()).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
+            }
+            if let Some(p) = &bus_csv {
+                std::fs::write(p, t.frames_csv()).map_err(|e| format!("--bus-csv {}: {e}", p.display()))?;
+            }
             let rtts: Vec<f64> = t.cycles.iter().filter_map(|c| c.bus_rtt_s).collect();
             let worst_rtt = rtts.iter().copied().fold(f64::NAN, f64::max);
             if json {

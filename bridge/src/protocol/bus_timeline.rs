@@ -232,6 +232,41 @@ pub fn run_cycles(profile: BusProfile, bus: &BusConfig, timing: NodeTiming, peri
     Ok(Timeline { profile, timing, period_s, deadline_s, cycles: out, missed_per_leg, bus_load, frames })
 }
 
+impl Timeline {
+    /// Every frame in candump's log format, stamped with its end of EOF (when receivers take it),
+    /// as `hil-bridge dump` writes and `canplayer` reads: `(seconds) canN ID#DATA`.
+    pub fn candump_log(&self) -> String {
+        let mut out = String::new();
+        for (bus, d) in &self.frames {
+            out.push_str(&format!("({:.6}) can{bus} {}\n", d.received_s, d.frame.to_candump()));
+        }
+        out
+    }
+
+    /// One row per frame: `queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs` (id and data in
+    /// hex; `end_s` is the end of the interframe space; `node` 0 is the controller, k the k-th
+    /// drive of that bus).
+    pub fn frames_csv(&self) -> String {
+        let mut out = String::from("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs\n");
+        for (bus, d) in &self.frames {
+            let data: String = d.frame.data().iter().map(|b| format!("{b:02X}")).collect();
+            out.push_str(&format!(
+                "{bus},{:.9},{:.9},{:.9},{:X},{},{data},{},{},{},{}\n",
+                d.queued_s,
+                d.start_s,
+                d.end_s,
+                d.frame.id,
+                d.frame.len(),
+                d.bits,
+                d.node,
+                u8::from(d.frame.fd),
+                u8::from(d.frame.bitrate_switch)
+            ));
+        }
+        out
+    }
+}
+
 fn buses_len(p: &BusProfile) -> usize {
     if matches!(p, BusProfile::TwoBusClassic { .. }) {
         2
@@ -289,6 +324,21 @@ mod tests {
         let (sync, tpdo) = (t.frames[0].1, t.frames[1].1);
         let expected = t.timing.controller_wakeup_s + (sync.received_s - sync.start_s) + t.timing.drive_sync_to_tpdo_s + (tpdo.received_s - tpdo.start_s);
         assert!((t.cycles[0].feedback_in_s[0].unwrap() - expected).abs() < 1e-12);
+    }
+
+    /// The log reads back as frames, in bus order, and the same run gives the same bytes.
+    #[test]
+    fn the_bus_log_and_csv_are_deterministic_and_read_back() {
+        let a = timeline("fd:1000000:5000000");
+        let b = timeline("fd:1000000:5000000");
+        assert_eq!(a.candump_log(), b.candump_log());
+        assert_eq!(a.frames_csv(), b.frames_csv());
+        let log = a.candump_log();
+        let first = log.lines().next().unwrap();
+        let frame_text = first.split(' ').nth(2).unwrap();
+        assert_eq!(Frame::parse_candump(frame_text).unwrap(), a.frames[0].1.frame);
+        assert_eq!(log.lines().count(), a.frames.len());
+        assert_eq!(a.frames_csv().lines().count(), a.frames.len() + 1);
     }
 
     #[test]
