@@ -83,6 +83,16 @@ pub trait Transport: Send {
     }
 }
 
+/// For a receive that found nothing: waits for `fd` until `deadline`; false once it has passed
+/// (the receive then returns `Ok(None)`). `bus` names the transport in an error.
+pub(crate) fn wait_until_readable(fd: RawFd, deadline: std::time::Instant, bus: &dyn Fn() -> String) -> Result<bool, TransportError> {
+    let now = std::time::Instant::now();
+    if now >= deadline {
+        return Ok(false);
+    }
+    wait_readable(fd, deadline - now).map_err(|source| TransportError::Io { bus: bus(), context: "poll", source })
+}
+
 /// Waits until `fd` is writable or `timeout` passes (ppoll). True if writable.
 pub fn wait_writable(fd: RawFd, timeout: Duration) -> std::io::Result<bool> {
     wait_for(fd, libc::POLLOUT, timeout)

@@ -4,7 +4,7 @@
 use std::os::fd::AsRawFd;
 use std::time::Duration;
 
-use super::{wait_readable, IdFilter, Received, Transport, TransportError, SEND_WAIT, SKIP_GRACE};
+use super::{IdFilter, Received, Transport, TransportError, SEND_WAIT, SKIP_GRACE};
 use crate::frame::Frame;
 use socketcan::{CanAnyFrame, CanFdFrame, CanFdSocket, CanFilter, EmbeddedFrame, ExtendedId, Id, Socket, SocketOptions, StandardId};
 
@@ -103,11 +103,7 @@ impl Transport for SocketCanTransport {
                     }
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    let now = std::time::Instant::now();
-                    if now >= deadline {
-                        return Ok(None);
-                    }
-                    if !wait_readable(self.socket.as_raw_fd(), deadline - now).map_err(|source| TransportError::Io { bus: self.name(), context: "poll", source })? {
+                    if !super::wait_until_readable(self.socket.as_raw_fd(), deadline, &|| self.name())? {
                         return Ok(None);
                     }
                 }

@@ -5,7 +5,7 @@ use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::os::fd::AsRawFd;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use super::{wait_readable, BusSpec, IdFilter, Received, Transport, TransportError};
+use super::{BusSpec, IdFilter, Received, Transport, TransportError};
 use crate::frame::Frame;
 
 pub const PYTHON_CAN_GROUP_V6: Ipv6Addr = Ipv6Addr::new(0xff15, 0x7079, 0x7468, 0x6f6e, 0x6465, 0x6d6f, 0x6d63, 0x6173);
@@ -142,13 +142,7 @@ impl Transport for UdpTransport {
                     }
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    let now = std::time::Instant::now();
-                    if now >= deadline {
-                        return Ok(None);
-                    }
-                    let readable = wait_readable(self.rx.as_raw_fd(), deadline - now)
-                        .map_err(|source| TransportError::Io { bus: self.name(), context: "poll", source })?;
-                    if !readable {
+                    if !super::wait_until_readable(self.rx.as_raw_fd(), deadline, &|| self.name())? {
                         return Ok(None);
                     }
                 }
