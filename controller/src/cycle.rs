@@ -151,14 +151,15 @@ impl ControlCycle {
         if out.forces.iter().any(|f| !f.is_finite()) {
             return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
         }
-        self.record(cycle, latched, m, &out)?;
+        self.record(cycle, latched, &reference, m, &out)?;
         Ok(out)
     }
 
-    /// Metrics compare the measurement with the reference of the instant it was latched.
-    fn record(&mut self, cycle: u64, latched: u64, m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
+    /// Metrics compare the measurement with the reference of the instant it was latched (the
+    /// law's own reference when that is this cycle: no second inverse kinematics).
+    fn record(&mut self, cycle: u64, latched: u64, law_reference: &JointReference, m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
         let t = self.time_of(latched);
-        let reference = self.reference(latched)?;
+        let reference = if latched == cycle { *law_reference } else { self.reference(latched)? };
         let desired_pose = self.trajectory.pose(t).pose;
         let joint_error = m.q - reference.q;
         let sync_error = laws::synchronisation_error(m, &reference);

@@ -101,30 +101,6 @@ pub enum PortError {
     Plant(#[from] plant_emulator::dynamics::DynamicsError),
 }
 
-impl Clone for PortError {
-    fn clone(&self) -> PortError {
-        // TransportError holds an io::Error (not Clone): keep its kind and message.
-        fn copy(e: &TransportError) -> TransportError {
-            match e {
-                TransportError::Io { bus, context, source } => TransportError::Io { bus: bus.clone(), context, source: std::io::Error::new(source.kind(), source.to_string()) },
-                TransportError::Spec { spec, reason } => TransportError::Spec { spec: spec.clone(), reason: reason.clone() },
-                TransportError::QueueFull { bus, waited_us } => TransportError::QueueFull { bus: bus.clone(), waited_us: *waited_us },
-            }
-        }
-        match self {
-            PortError::Send { what, source } => PortError::Send { what: *what, source: copy(source) },
-            PortError::Receive(e) => PortError::Receive(copy(e)),
-            PortError::Plant(e) => PortError::Plant(e.clone()),
-        }
-    }
-}
-
-impl PartialEq for PortError {
-    fn eq(&self, other: &PortError) -> bool {
-        self.to_string() == other.to_string()
-    }
-}
-
 /// Which frame a failed send carried.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SendWhat {

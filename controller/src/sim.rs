@@ -35,7 +35,7 @@ impl Default for SimOptions {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum SimError {
     #[error("--feedback-delay-cycles: at most {MAX_FEEDBACK_DELAY_CYCLES}, got {0}")]
     DelayTooLong(usize),
@@ -77,9 +77,10 @@ impl PlantPort for SimulatedPlant {
         PortKind::Simulation
     }
 
-    /// Simulated time needs no waiting: cycle k begins at k·period on the plant's own clock.
-    fn wait(&mut self, cycle: u64) -> Wake {
-        Wake { scheduled_ns: None, woke_ns: cycle * self.period_ns }
+    /// Simulated time needs no waiting (no schedule); the wake time is the wall clock's, like the
+    /// loop's other timestamps (the plant's own clock is in the readings).
+    fn wait(&mut self, _cycle: u64) -> Wake {
+        Wake { scheduled_ns: None, woke_ns: bridge::timing::now_ns() }
     }
 
     fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {

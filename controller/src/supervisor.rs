@@ -40,7 +40,7 @@ pub enum StopCause {
 }
 
 /// Why the cyclic phase ended early, with what the operator needs to act on it.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum Stop {
     #[error("stopped by a signal")]
     Signal,
@@ -313,7 +313,7 @@ mod tests {
         let mut r = all_well(351);
         r.heartbeat_ns[2] = None;
         let e = s.supervise(351, &r, &mut m).unwrap_err();
-        assert_eq!(e, Stop::HeartbeatLost { node: 3, silent_ms: 351, cycle: 351 });
+        assert!(matches!(e, Stop::HeartbeatLost { node: 3, silent_ms: 351, cycle: 351 }), "{e:?}");
         // Without heartbeats on the port (the simulation) the rule is off.
         let mut cfg = SupervisorConfig::new([1, 2, 3, 4, 5, 6], 1e-3);
         cfg.drive_heartbeat_timeout_ns = None;
@@ -337,7 +337,8 @@ mod tests {
         }
         let mut r = all_well(4);
         r.feedback[5] = None;
-        assert_eq!(s.supervise(4, &r, &mut m).unwrap_err(), Stop::FeedbackMissing { node: 6, cycles: 4, cycle: 4 });
+        let e = s.supervise(4, &r, &mut m).unwrap_err();
+        assert!(matches!(e, Stop::FeedbackMissing { node: 6, cycles: 4, cycle: 4 }), "{e:?}");
         assert_eq!(s.counts.missed_feedback, 4);
         // A sample in between resets the count.
         let mut s = supervisor();
@@ -410,7 +411,8 @@ mod tests {
         s.supervise(0, &all_well(0), &mut m).unwrap();
         let mut r = all_well(1);
         r.statusword[3] = Some(0x0218); // Fault
-        assert_eq!(s.supervise(1, &r, &mut m).unwrap_err(), Stop::DriveNotEnabled { node: 4, state: Some(State::Fault), cycle: 1 });
+        let e = s.supervise(1, &r, &mut m).unwrap_err();
+        assert!(matches!(e, Stop::DriveNotEnabled { node: 4, state: Some(State::Fault), cycle: 1 }), "{e:?}");
     }
 
     #[test]

@@ -131,27 +131,41 @@ pub fn run_cycles(profile: BusProfile, bus: &BusConfig, timing: NodeTiming, peri
         .map(|k| CycleTimeline { cycle: k, feedback_in_s: vec![None; legs], missed_legs: Vec::new(), force_in_s: vec![None; legs], bus_rtt_s: None })
         .collect();
     let mut frames = Vec::new();
-    // The controller's pending work: (time, cycle, what).
-    #[derive(Clone, Copy, PartialEq)]
+    // The controller's pending work, earliest first: (time, cycle, what).
+    #[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
     enum Work {
         Wake,
         Deadline,
         Compute,
     }
-    let mut work: Vec<(f64, u64, Work)> = (0..cycles).flat_map(|k| [(k as f64 * period_s + timing.controller_wakeup_s, k, Work::Wake), (k as f64 * period_s + deadline_s, k, Work::Deadline)]).collect();
+    #[derive(PartialEq)]
+    struct Due(f64, u64, Work);
+    impl Eq for Due {}
+    impl PartialOrd for Due {
+        fn partial_cmp(&self, o: &Due) -> Option<std::cmp::Ordering> {
+            Some(self.cmp(o))
+        }
+    }
+    impl Ord for Due {
+        // Reversed: BinaryHeap pops its greatest, this pops the earliest.
+        fn cmp(&self, o: &Due) -> std::cmp::Ordering {
+            o.0.total_cmp(&self.0).then(o.1.cmp(&self.1)).then(o.2.cmp(&self.2))
+        }
+    }
+    let mut work: std::collections::BinaryHeap<Due> =
+        (0..cycles).flat_map(|k| [Due(k as f64 * period_s + timing.controller_wakeup_s, k, Work::Wake), Due(k as f64 * period_s + deadline_s, k, Work::Deadline)]).collect();
     // Which cycle each leg's next TPDO1 answers, and when that cycle's SYNC started.
     let mut sync_start: Vec<Vec<f64>> = vec![Vec::new(); buses.len()];
     let mut answered = vec![0usize; legs];
     let mut computed = vec![false; cycles as usize];
     let mut rpdos_of: Vec<usize> = vec![0; legs];
     loop {
-        work.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let next_work = work.last().map(|w| w.0);
+        let next_work = work.peek().map(|w| w.0);
         let next_frame = buses.iter().enumerate().filter_map(|(i, b)| b.next_start_s().map(|t| (t, i))).min_by(|a, b| a.0.total_cmp(&b.0));
         match (next_work, next_frame) {
             (None, None) => break,
             (Some(tw), nf) if nf.is_none_or(|(tf, _)| tw <= tf) => {
-                let (t, k, what) = work.pop().expect("a work item");
+                let Due(t, k, what) = work.pop().expect("a work item");
                 let ku = k as usize;
                 match what {
                     Work::Wake => {
@@ -202,7 +216,7 @@ pub fn run_cycles(profile: BusProfile, bus: &BusConfig, timing: NodeTiming, peri
                                 c.bus_rtt_s = Some(d.end_s - first_sync);
                                 let all_in = c.feedback_in_s.iter().all(|f| f.is_some_and(|f| f <= deadline_s));
                                 if all_in {
-                                    work.push((d.received_s, k as u64, Work::Compute));
+                                    work.push(Due(d.received_s, k as u64, Work::Compute));
                                 }
                             }
                         }
