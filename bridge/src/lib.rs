@@ -9,6 +9,7 @@
 //! The older flat paths (`bridge::canopen`, `bridge::faults`, …) are re-exports of the same modules.
 
 pub mod cli;
+pub mod latency_model;
 pub mod sdo_client;
 pub mod protocol;
 pub mod signals;

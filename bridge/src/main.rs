@@ -119,7 +119,7 @@ enum Command {
     },
 }
 
-fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport>, String> {
+fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport + Send>, String> {
     let parsed = BusSpec::parse(spec).map_err(|e| e.to_string())?;
     if spec == "auto" {
         eprintln!("{}", BusSpec::auto().1);

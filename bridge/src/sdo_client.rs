@@ -1,12 +1,12 @@
 //! The SDO client the controller uses at start-up: expedited upload and download over a
 //! transport, with a deadline; errors name the node, the object and the abort code's meaning.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use crate::canopen::{BusConfig, Message, NodeId};
 use crate::cob::SDO_RESPONSE;
 use crate::sdo::{download_request, mux, parse_response, upload_request, AbortCode, MalformedResponse, SdoResponse};
-use crate::transport::{Transport, TransportError};
+use crate::transport::{deadline_after, time_left, Transport, TransportError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SdoError {
@@ -37,13 +37,13 @@ impl<'a> SdoClient<'a> {
     fn transfer(&mut self, t: &mut dyn Transport, node: NodeId, what: &'static str, request: [u8; 8]) -> Result<SdoResponse, SdoError> {
         let (index, subindex) = mux(&request);
         t.send(&self.bus.encode(&Message::SdoRequest { node, payload: request }))?;
-        let deadline = Instant::now() + self.timeout;
+        let deadline = deadline_after(t, self.timeout);
         loop {
-            let now = Instant::now();
-            if now >= deadline {
+            let left = time_left(t, deadline);
+            if left.is_zero() {
                 return Err(SdoError::Timeout { node: node.get(), what, index, subindex, timeout_ms: self.timeout.as_millis() as u64 });
             }
-            let Some(rx) = t.recv(deadline - now)? else { continue };
+            let Some(rx) = t.recv(left)? else { continue };
             if rx.frame.id != SDO_RESPONSE.cob_id(node) as u32 {
                 self.ignored += 1;
                 continue;

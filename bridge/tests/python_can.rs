@@ -17,7 +17,7 @@ fn frames_cross_both_ways_with_python_can() {
     let mut bus = BusSpec::parse("udp").unwrap().open().unwrap();
     let mut peer = Command::new(python).arg(script).spawn().expect("start the python-can peer");
 
-    let wait_for = |bus: &mut Box<dyn Transport>, id: u32, what: &str| -> Frame {
+    let wait_for = |bus: &mut Box<dyn Transport + Send>, id: u32, what: &str| -> Frame {
         let deadline = Instant::now() + Duration::from_secs(20);
         while Instant::now() < deadline {
             if let Some(rx) = bus.recv(Duration::from_millis(100)).unwrap() {

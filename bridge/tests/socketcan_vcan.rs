@@ -7,7 +7,7 @@ use bridge::canopen::{BusConfig, Message, NodeId};
 use bridge::frame::Frame;
 use bridge::transport::{BusSpec, IdFilter, Transport};
 
-fn open() -> Box<dyn Transport> {
+fn open() -> Box<dyn Transport + Send> {
     BusSpec::parse("socketcan:vcan0").unwrap().open().expect("vcan0 must exist (scripts/vcan-tests.sh creates it)")
 }
 

@@ -14,7 +14,7 @@ use bridge::canopen::{BusConfig, DecodeCounters, DecodeError, Message, NmtState,
 use bridge::cia402::command;
 use bridge::scaling::PdoScaling;
 use bridge::telemetry::ControllerSample;
-use bridge::timing as rt;
+use bridge::latency_model::LatencyModel;
 use bridge::transport::Transport;
 use bridge::LEGS;
 use nalgebra::Vector6;
@@ -51,6 +51,26 @@ pub struct RunOptions {
     /// Feedback faster than this (m/s), or a position step the rig cannot make in the time
     /// since the last sample, is implausible.
     pub max_leg_speed_m_s: f64,
+    /// On a modelled bus (virtual clock): the controller node's wake-up latency and compute
+    /// time. None on a real bus, where the host brings its own.
+    pub modelled_controller: Option<ControllerTiming>,
+}
+
+/// The controller node's timing on a modelled bus, each fixed or drawn from a recorded run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerTiming {
+    /// From t_k to the cycle's start (its SYNC queued).
+    pub wakeup: LatencyModel,
+    /// From the feedback in (or the deadline) to the RPDO1s queued.
+    pub compute: LatencyModel,
+}
+
+impl Default for ControllerTiming {
+    /// The bus timeline's documented defaults (`bus_timeline::NodeTiming`).
+    fn default() -> ControllerTiming {
+        let n = bridge::bus_timeline::NodeTiming::default();
+        ControllerTiming { wakeup: LatencyModel::fixed_s(n.controller_wakeup_s), compute: LatencyModel::fixed_s(n.controller_compute_s) }
+    }
 }
 
 impl Default for RunOptions {
@@ -67,6 +87,7 @@ impl Default for RunOptions {
             controller_heartbeat_timeout: Duration::from_millis(300),
             drive_heartbeat_timeout: Duration::from_millis(350),
             max_leg_speed_m_s: 2.0,
+            modelled_controller: None,
         }
     }
 }
@@ -81,7 +102,8 @@ pub enum RunError {
 
 enum Pacing {
     Lockstep { feedback_timeout_ns: u64 },
-    RealTime { clock: PeriodClock, window_ns: u64 },
+    /// `modelled`: the bus's clock is virtual and the node's latencies are modelled.
+    RealTime { clock: PeriodClock, window_ns: u64, modelled: Option<ControllerTiming> },
 }
 
 pub struct BusPort<'a> {
@@ -115,7 +137,8 @@ impl<'a> BusPort<'a> {
         let pacing = if opts.lockstep {
             Pacing::Lockstep { feedback_timeout_ns: opts.lockstep_feedback_timeout.as_nanos() as u64 }
         } else {
-            Pacing::RealTime { clock: PeriodClock::starting_now(period_ns), window_ns: (opts.feedback_deadline_fraction * period_ns as f64) as u64 }
+            let clock = PeriodClock::starting_after(t.now_ns(), period_ns);
+            Pacing::RealTime { clock, window_ns: (opts.feedback_deadline_fraction * period_ns as f64) as u64, modelled: opts.modelled_controller.clone() }
         };
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
         Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default() })
@@ -147,7 +170,7 @@ impl<'a> BusPort<'a> {
                     let latched_ns = self.earliest_latch(leg, sync_sent);
                     self.answered[leg] += 1;
                     let (q, qd) = (self.scaling.decode_position(position), self.scaling.decode_velocity(velocity));
-                    r.feedback[leg] = Some(LegSample { q, qd, latched_ns, received_ns: rt::now_ns() });
+                    r.feedback[leg] = Some(LegSample { q, qd, latched_ns, received_ns: self.t.now_ns() });
                 }
                 (Some(leg), None) => {
                     self.answered[leg] += 1;
@@ -168,7 +191,7 @@ impl<'a> BusPort<'a> {
             }
             Ok(Message::Heartbeat { node, .. }) => {
                 if let Some(leg) = self.bus.leg_of(node) {
-                    r.heartbeat_ns[leg] = Some(rt::now_ns());
+                    r.heartbeat_ns[leg] = Some(self.t.now_ns());
                 }
             }
             Ok(_) => {}
@@ -187,21 +210,25 @@ impl PlantPort for BusPort<'_> {
     fn kind(&self) -> PortKind {
         match self.pacing {
             Pacing::Lockstep { .. } => PortKind::Lockstep,
-            Pacing::RealTime { .. } => PortKind::RealTime,
+            Pacing::RealTime { modelled: None, .. } => PortKind::RealTime,
+            Pacing::RealTime { modelled: Some(_), .. } => PortKind::Modelled,
         }
     }
 
     fn wait(&mut self, cycle: u64) -> Wake {
-        let wake = match &self.pacing {
-            Pacing::Lockstep { .. } => Wake { scheduled_ns: None, woke_ns: rt::now_ns() },
-            Pacing::RealTime { clock, .. } => clock.wait(cycle),
+        let wake = match &mut self.pacing {
+            Pacing::Lockstep { .. } => Wake { scheduled_ns: None, woke_ns: self.t.now_ns() },
+            Pacing::RealTime { clock, modelled, .. } => {
+                let latency = modelled.as_mut().map_or(0, |m| m.wakeup.draw());
+                clock.wait_on(cycle, self.t, latency)
+            }
         };
         self.scheduled_ns = wake.scheduled_ns;
         wake
     }
 
     fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
-        r.clear(rt::now_ns());
+        r.clear(self.t.now_ns());
         r.latched_cycle = cycle;
         // Anything still queued belongs to earlier cycles: statuses count, feedback is late.
         for _ in 0..MAX_DRAINED_PER_CYCLE {
@@ -214,7 +241,7 @@ impl PlantPort for BusPort<'_> {
             self.send(Message::Heartbeat { node: self.controller_node, state: NmtState::Operational }, SendWhat::Heartbeat)?;
         }
         self.send(Message::Sync { counter: None }, SendWhat::Sync)?;
-        let sync_sent = rt::now_ns();
+        let sync_sent = self.t.now_ns();
         self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
         self.syncs_sent += 1;
         let deadline = match &self.pacing {
@@ -225,14 +252,14 @@ impl PlantPort for BusPort<'_> {
         };
         let mut last_in = sync_sent;
         while r.feedback.iter().any(Option::is_none) && r.emcy.is_none() && r.bus_off.is_none() {
-            let now = rt::now_ns();
+            let now = self.t.now_ns();
             if now >= deadline {
                 break;
             }
             match self.t.recv(Duration::from_nanos(deadline - now)).map_err(PortError::Receive)? {
                 Some(rx) => {
                     self.take(&rx.frame, r, Some(sync_sent));
-                    last_in = rt::now_ns();
+                    last_in = self.t.now_ns();
                 }
                 None => break,
             }
@@ -240,8 +267,19 @@ impl PlantPort for BusPort<'_> {
         if r.feedback.iter().all(Option::is_some) {
             r.bus_rtt_ns = Some(last_in - sync_sent);
         }
-        r.now_ns = rt::now_ns();
+        r.now_ns = self.t.now_ns();
         Ok(())
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.t.now_ns()
+    }
+
+    fn compute_done(&mut self) {
+        if let Pacing::RealTime { modelled: Some(m), .. } = &mut self.pacing {
+            let until = self.t.now_ns() + m.compute.draw();
+            self.t.sleep_until_ns(until);
+        }
     }
 
     fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
@@ -254,8 +292,8 @@ impl PlantPort for BusPort<'_> {
     }
 }
 
-/// The supervisor of a bus run, from the run's options.
-pub fn supervisor_for(bus: &BusConfig, period_s: f64, opts: &RunOptions) -> Supervisor {
+/// The supervisor of a bus run, from the run's options; `now_ns` on the bus's clock.
+pub fn supervisor_for(bus: &BusConfig, period_s: f64, opts: &RunOptions, now_ns: u64) -> Supervisor {
     let mut nodes = [0u8; LEGS];
     for (leg, n) in bus.nodes.iter().take(LEGS).enumerate() {
         nodes[leg] = n.get();
@@ -268,7 +306,7 @@ pub fn supervisor_for(bus: &BusConfig, period_s: f64, opts: &RunOptions) -> Supe
         drive_heartbeat_timeout_ns: Some(opts.drive_heartbeat_timeout.as_nanos() as u64),
         enable_grace_cycles: 200,
     };
-    Supervisor::new(cfg, rt::now_ns())
+    Supervisor::new(cfg, now_ns)
 }
 
 /// The measurement the first cycle holds if a drive's first feedback is missing: the reference.
@@ -294,8 +332,8 @@ pub fn cyclic(
     telemetry: &mut dyn FnMut(&ControllerSample),
 ) -> Result<DecodeCounters, RunError> {
     let period_s = cycle.period_s;
+    let mut supervisor = supervisor_for(bus, period_s, opts, t.now_ns());
     let mut port = BusPort::new(t, bus, *scaling, period_s, opts)?;
-    let mut supervisor = supervisor_for(bus, period_s, opts);
     let initial = initial_measurement(cycle);
     run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
     Ok(port.undecoded)

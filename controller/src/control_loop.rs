@@ -120,7 +120,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
             }
         }
         // compute
-        let compute_start = rt::now_ns();
+        let compute_start = port.now_ns();
         let law = match cycle.compute(k, readings.latched_cycle, &held) {
             Ok(o) => o,
             Err(e) => {
@@ -128,7 +128,8 @@ pub fn run_loop<P: PlantPort + ?Sized>(
                 break;
             }
         };
-        let compute_end = rt::now_ns();
+        port.compute_done();
+        let compute_end = port.now_ns();
         rt::record(&mut out.latencies.compute, compute_end - compute_start);
         // write
         if let Err(source) = port.write(k, &law.forces) {
@@ -136,7 +137,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
             break;
         }
         // record
-        let end = rt::now_ns();
+        let end = port.now_ns();
         rt::record(&mut out.latencies.cycle, end.saturating_sub(wake.woke_ns));
         let overrun = wake.scheduled_ns.is_some_and(|s| end > s + period_ns);
         if overrun {

@@ -1,11 +1,12 @@
 //! The controller of the HIL bridge: the paper's synchronised fast terminal sliding mode law and
 //! its two baselines, the reference trajectory, and the one control loop
 //! (wait → read → supervise → compute → write → record) with its ports: the simulated plant, the
-//! bus in lockstep, the bus in real time.
+//! bus in lockstep, the bus in real time, and the whole run on a modelled bus in virtual time.
 
 pub mod bus_port;
 pub mod control_loop;
 pub mod cycle;
+pub mod modelled_run;
 pub mod plots;
 pub mod port;
 pub mod report;

@@ -83,7 +83,140 @@ enum Command {
         /// Record every cycle to this CSV file (one law only).
         #[arg(long)]
         trace: Option<PathBuf>,
+        #[command(flatten)]
+        bus: ModelledBusArgs,
     },
+}
+
+/// `controller sim --bus-model`: the whole protocol stack on a modelled CAN bus, in virtual time.
+#[derive(clap::Args)]
+struct ModelledBusArgs {
+    /// classic:<bitrate>, fd:<nominal>:<data> or two-bus:classic:<bitrate> (none: no bus at all).
+    #[arg(long)]
+    bus_model: Option<String>,
+    /// Write every frame in candump's log format, stamped with its end of EOF (one law only).
+    #[arg(long)]
+    bus_log: Option<PathBuf>,
+    /// Write one row per frame: bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs (one law only).
+    #[arg(long)]
+    bus_csv: Option<PathBuf>,
+    /// Feedback deadline as a fraction of the period after t_k.
+    #[arg(long, default_value_t = 0.8)]
+    feedback_deadline: f64,
+    /// Consecutive cycles a drive's feedback may be missing before the safe stop.
+    #[arg(long, default_value_t = 3)]
+    max_missed: u32,
+    /// The controller's wake-up latency (µs): its SYNC is queued this long after t_k.
+    #[arg(long, default_value_t = 50.0)]
+    wakeup_us: f64,
+    /// The controller's compute time (µs): from the feedback in to the RPDO1s queued.
+    #[arg(long, default_value_t = 10.0)]
+    compute_us: f64,
+    /// A drive's response latency (µs): from the end of a frame (SYNC) to its answer (TPDO1) queued.
+    #[arg(long, default_value_t = 50.0)]
+    drive_latency_us: f64,
+    /// Frames a node's transmit queue holds; a send to a full queue fails.
+    #[arg(long, default_value_t = 32)]
+    tx_queue: usize,
+    /// How a drive's transmit queue orders its frames: by-id (priority mailboxes) or fifo.
+    #[arg(long, default_value = "by-id")]
+    drive_tx_order: String,
+}
+
+/// Longest modelled node latency (µs): a second.
+const MAX_MODELLED_LATENCY_US: f64 = 1e6;
+
+fn latency_flag(flag: &str, us: f64) -> Result<bridge::latency_model::LatencyModel, String> {
+    if !(us.is_finite() && (0.0..=MAX_MODELLED_LATENCY_US).contains(&us)) {
+        return Err(format!("{flag}: must be between 0 and {MAX_MODELLED_LATENCY_US} µs, got {us}"));
+    }
+    Ok(bridge::latency_model::LatencyModel::fixed_s(us * 1e-6))
+}
+
+/// What `sim --bus-model` needs besides the law: checked before anything runs.
+struct ModelledSetup {
+    spec: String,
+    rig: controller::modelled_run::ModelledRig,
+    opts: controller::bus_port::RunOptions,
+}
+
+fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: nalgebra::Vector6<f64>) -> Result<ModelledSetup, String> {
+    use controller::bus_port::{ControllerTiming, RunOptions};
+    let profile = bridge::bus_timeline::BusProfile::parse(spec).map_err(|e| e.to_string())?;
+    let fraction = positive("--feedback-deadline", a.feedback_deadline)?;
+    if fraction >= 1.0 {
+        return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
+    }
+    if !(1..=4096).contains(&a.tx_queue) {
+        return Err(format!("--tx-queue: must be between 1 and 4096 frames, got {}", a.tx_queue));
+    }
+    let drive_tx_order = match a.drive_tx_order.as_str() {
+        "by-id" => bridge::bus_model::TxOrder::ByIdentifier,
+        "fifo" => bridge::bus_model::TxOrder::Fifo,
+        other => return Err(format!("--drive-tx-order: {other:?} is neither by-id nor fifo")),
+    };
+    let controller = ControllerTiming { wakeup: latency_flag("--wakeup-us", a.wakeup_us)?, compute: latency_flag("--compute-us", a.compute_us)? };
+    let mapping = bridge::canopen::PdoMapping::default();
+    let bus = bridge::canopen::BusConfig::default_six();
+    let rig = controller::modelled_run::ModelledRig {
+        profile,
+        mapping,
+        bus,
+        initial_pose: start_pose,
+        drive_response: latency_flag("--drive-latency-us", a.drive_latency_us)?,
+        heartbeat_ms: 100,
+        integrator_step_s: plant_step,
+        watchdog_periods: 3,
+        tx_queue_frames: a.tx_queue,
+        drive_tx_order,
+        keep_frames: a.bus_log.is_some() || a.bus_csv.is_some(),
+    };
+    let opts = RunOptions { feedback_deadline_fraction: fraction, max_missed_cycles: a.max_missed, modelled_controller: Some(controller), ..RunOptions::default() };
+    Ok(ModelledSetup { spec: spec.to_string(), rig, opts })
+}
+
+/// One law's run on the modelled bus: its summary, with the bus files written.
+fn sim_on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle: &mut ControlCycle, cycles: u64) -> Result<serde_json::Value, String> {
+    let run = controller::modelled_run::run_modelled(rig, &setup.rig, cycle, &setup.opts, cycles, &mut |_| {}).map_err(|e| e.to_string())?;
+    let out = &run.outcome;
+    let lat = &out.latencies;
+    let by_leg: Vec<serde_json::Value> = setup.rig.bus.nodes.iter().zip(out.counts.missed_feedback_by_leg).map(|(n, m)| json!({ "node": n.get(), "missed": m })).collect();
+    let load = run.cyclic_load.iter().copied().fold(0.0, f64::max);
+    let summary = json!({
+        "bus_model": setup.spec,
+        "bus_load": load,
+        "bus_load_per_bus": run.cyclic_load,
+        "frames_per_bus": run.counters.frames,
+        "missed_feedback": out.counts.missed_feedback,
+        "missed_feedback_by_node": by_leg,
+        "late_feedback": out.counts.late_feedback,
+        "feedback_deadline": setup.opts.feedback_deadline_fraction,
+        "overruns": out.overruns,
+        "completed": out.stop.is_none(),
+        "stop_reason": out.stop_reason(),
+        "stop_cause": out.stop_cause(),
+        "emcy_received": out.counts.emcy_received,
+        "undecoded_frames": run.undecoded.total(),
+        "startup_s": run.startup_s,
+        "drive_faults": run.emulator.faults,
+        "drive_error": run.emulator_error,
+        "drive_queue_full": run.counters.agent_queue_full,
+        "shutdown_errors": run.shutdown_errors,
+        "latency_us": {
+            "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
+            "period": bridge::timing::percentiles_us(&lat.period),
+            "compute": bridge::timing::percentiles_us(&lat.compute),
+            "bus_rtt": bridge::timing::percentiles_us(&lat.bus_rtt),
+            "cycle": bridge::timing::percentiles_us(&lat.cycle),
+        },
+    });
+    if let Some(p) = &a.bus_log {
+        std::fs::write(p, bridge::bus_timeline::candump_log(&run.frames)).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
+    }
+    if let Some(p) = &a.bus_csv {
+        std::fs::write(p, bridge::bus_timeline::frames_csv(&run.frames)).map_err(|e| format!("--bus-csv {}: {e}", p.display()))?;
+    }
+    Ok(summary)
 }
 
 #[derive(clap::Args)]
@@ -383,11 +516,23 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Run(a) => run_on_bus(a)?,
         Command::Sim {
-            law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, smooth_corners, plant_step, after, json, plot, trace,
+            law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, smooth_corners, plant_step, after, json, plot, trace, bus,
         } => {
             let kinds = laws_of(&law)?;
             if trace.is_some() && kinds.len() != 1 {
                 return Err("--trace: give one law, not all".into());
+            }
+            if bus.bus_model.is_none() {
+                for (flag, given) in [("--bus-log", bus.bus_log.is_some()), ("--bus-csv", bus.bus_csv.is_some())] {
+                    if given {
+                        return Err(format!("{flag}: needs --bus-model"));
+                    }
+                }
+            } else if kinds.len() != 1 && (bus.bus_log.is_some() || bus.bus_csv.is_some()) {
+                return Err("--bus-log/--bus-csv: give one law, not all".into());
+            }
+            if bus.bus_model.is_some() && (feedback_delay_cycles > 0 || no_quantise) {
+                return Err("--feedback-delay-cycles/--no-quantise: not with --bus-model (the modelled bus has its own delays and the PDOs quantise)".into());
             }
             let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
             let gains = Gains::load_or_paper(gains.as_deref()).map_err(|e| e.to_string())?;
@@ -409,6 +554,10 @@ fn run(cli: Cli) -> Result<(), String> {
                 return Err(format!("--feedback-delay-cycles: at most {}, got {feedback_delay_cycles}", sim::MAX_FEEDBACK_DELAY_CYCLES));
             }
             let options = SimOptions { integrator_step_s: plant_step, feedback_delay_cycles, quantise: !no_quantise };
+            let modelled = match &bus.bus_model {
+                Some(spec) => Some(modelled_setup(&bus, spec, plant_step, PaperTrajectory::new(smooth_corners).pose(0.0).pose)?),
+                None => None,
+            };
             let mut results = Vec::new();
             let mut traces = Vec::new();
             for kind in kinds {
@@ -418,13 +567,22 @@ fn run(cli: Cli) -> Result<(), String> {
                     cycle = cycle.with_trace(cycles as usize);
                 }
                 cycle.check_run(cycles).map_err(|e| e.to_string())?;
-                sim::run(&mut cycle, options, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
+                let bus_summary = match &modelled {
+                    Some(setup) => Some(sim_on_modelled_bus(setup, &bus, &rig, &mut cycle, cycles).map_err(|e| format!("{}: {e}", kind.name()))?),
+                    None => {
+                        sim::run(&mut cycle, options, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
+                        None
+                    }
+                };
                 let mut summary = controller::report::metrics_json(kind.name(), duration, rate, cycles, &cycle.metrics);
                 controller::report::extend(&mut summary, json!({
                     "feedback_delay_cycles": feedback_delay_cycles,
                     "quantised": !no_quantise,
                     "smooth_corners_s": smooth_corners,
                 }));
+                if let Some(b) = bus_summary {
+                    controller::report::extend(&mut summary, b);
+                }
                 results.push(summary);
                 if let Some(p) = &trace {
                     controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;

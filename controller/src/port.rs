@@ -88,6 +88,8 @@ pub enum PortKind {
     Simulation,
     Lockstep,
     RealTime,
+    /// Real-time pacing on a modelled bus's virtual clock.
+    Modelled,
     Null,
 }
 
@@ -127,6 +129,13 @@ pub trait PlantPort {
     fn read(&mut self, cycle: u64, readings: &mut Readings) -> Result<(), PortError>;
     /// Forces for cycle k, to act until the next write.
     fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError>;
+    /// The port's clock (ns): CLOCK_MONOTONIC, or a modelled bus's virtual time.
+    fn now_ns(&self) -> u64 {
+        bridge::timing::now_ns()
+    }
+    /// The law has computed: a port on a virtual clock lets it run for the node's modelled
+    /// compute time here (on a real clock the computation took its own time).
+    fn compute_done(&mut self) {}
 }
 
 /// A fixed-period grid on CLOCK_MONOTONIC: cycle k begins at t0 + k·period (absolute sleeps,
@@ -140,7 +149,12 @@ pub struct PeriodClock {
 impl PeriodClock {
     /// The first cycle begins one period from now.
     pub fn starting_now(period_ns: u64) -> PeriodClock {
-        PeriodClock { t0_ns: bridge::timing::now_ns() + period_ns, period_ns }
+        PeriodClock::starting_after(bridge::timing::now_ns(), period_ns)
+    }
+
+    /// The first cycle begins one period after `now_ns` (on whichever clock the caller keeps).
+    pub fn starting_after(now_ns: u64, period_ns: u64) -> PeriodClock {
+        PeriodClock { t0_ns: now_ns + period_ns, period_ns }
     }
 
     pub fn start_of(&self, cycle: u64) -> u64 {
@@ -151,6 +165,14 @@ impl PeriodClock {
         let target = self.start_of(cycle);
         bridge::timing::sleep_until_ns(target);
         Wake { scheduled_ns: Some(target), woke_ns: bridge::timing::now_ns() }
+    }
+
+    /// Waits on the bus's clock; `latency_ns` is a modelled wake-up latency (0 on a real clock,
+    /// where the OS brings its own).
+    pub fn wait_on(&self, cycle: u64, t: &mut dyn bridge::transport::Transport, latency_ns: u64) -> Wake {
+        let target = self.start_of(cycle);
+        t.sleep_until_ns(target.saturating_add(latency_ns));
+        Wake { scheduled_ns: Some(target), woke_ns: t.now_ns() }
     }
 }
 

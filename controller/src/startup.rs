@@ -1,11 +1,11 @@
 //! Bringing six drives from boot-up to Switched on, and the safe state at the end.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, PdoMapping, MODE_CYCLIC_SYNC_TORQUE};
 use bridge::cia402::{command, State};
 use bridge::sdo_client::{SdoClient, SdoError};
-use bridge::transport::{Transport, TransportError};
+use bridge::transport::{deadline_after, time_left, Transport, TransportError};
 use bridge::LEGS;
 
 use crate::bus_port::RunOptions;
@@ -43,15 +43,15 @@ fn send(t: &mut dyn Transport, bus: &BusConfig, m: Message) -> Result<(), Transp
 
 /// Waits for a boot-up or heartbeat of every node; the error names the silent ones.
 pub fn wait_for_nodes(t: &mut dyn Transport, bus: &BusConfig, timeout: Duration) -> Result<(), StartUpError> {
-    let deadline = Instant::now() + timeout;
+    let deadline = deadline_after(t, timeout);
     let mut seen = vec![false; bus.nodes.len()];
     while seen.iter().any(|s| !s) {
-        let now = Instant::now();
-        if now >= deadline {
+        let left = time_left(t, deadline);
+        if left.is_zero() {
             let silent = bus.nodes.iter().zip(&seen).filter(|(_, s)| !**s).map(|(n, _)| n.get()).collect();
             return Err(StartUpError::Silent { silent, timeout });
         }
-        if let Some(rx) = t.recv(deadline - now)? {
+        if let Some(rx) = t.recv(left)? {
             if let Ok(Message::Heartbeat { node, .. }) = bus.decode(&rx.frame) {
                 if let Some(leg) = bus.leg_of(node) {
                     seen[leg] = true;
@@ -106,10 +106,10 @@ pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, ra
     let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
     send(t, bus, heartbeat)?;
     send(t, bus, Message::Nmt { command: NmtCommand::Start, node: None })?;
-    let deadline = Instant::now() + Duration::from_secs(2);
+    let deadline = deadline_after(t, Duration::from_secs(2));
     let mut controlwords = [0u16; LEGS];
     while states.iter().any(|s| *s != State::SwitchedOn) {
-        if Instant::now() >= deadline {
+        if time_left(t, deadline).is_zero() {
             let stuck = bus.nodes.iter().zip(&states).filter(|(_, s)| **s != State::SwitchedOn).map(|(n, s)| (n.get(), *s)).collect();
             return Err(StartUpError::NotSwitchedOn { stuck });
         }
@@ -125,8 +125,8 @@ pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, ra
             send(t, bus, Message::Command { node, controlword: cw, target_torque: 0 })?;
         }
         send(t, bus, heartbeat)?;
-        let until = Instant::now() + Duration::from_millis(50);
-        while let Some(rx) = t.recv(until.saturating_duration_since(Instant::now()))? {
+        let until = deadline_after(t, Duration::from_millis(50));
+        while let Some(rx) = t.recv(time_left(t, until))? {
             if let Ok(Message::Status { node, statusword }) = bus.decode(&rx.frame) {
                 if let (Some(leg), Some(s)) = (bus.leg_of(node), State::from_statusword(statusword)) {
                     states[leg] = s;

@@ -108,6 +108,8 @@ impl SupervisorConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SupervisorCounts {
     pub missed_feedback: u64,
+    /// Which drives' feedback missed, and how often (by leg).
+    pub missed_feedback_by_leg: [u64; LEGS],
     pub late_feedback: u64,
     pub bus_errors: u64,
     pub emcy_received: u64,
@@ -215,6 +217,7 @@ impl Supervisor {
                 self.missing_for[leg] = 0;
             } else {
                 self.counts.missed_feedback += 1;
+                self.counts.missed_feedback_by_leg[leg] += 1;
                 self.missing_for[leg] += 1;
             }
         }
@@ -340,6 +343,7 @@ mod tests {
         let e = s.supervise(4, &r, &mut m).unwrap_err();
         assert!(matches!(e, Stop::FeedbackMissing { node: 6, cycles: 4, cycle: 4 }), "{e:?}");
         assert_eq!(s.counts.missed_feedback, 4);
+        assert_eq!(s.counts.missed_feedback_by_leg.iter().sum::<u64>(), 4);
         // A sample in between resets the count.
         let mut s = supervisor();
         for k in 0..20 {

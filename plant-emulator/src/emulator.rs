@@ -12,7 +12,7 @@
 //! during the previous cycle acting over it, whatever the wall clock does.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use bridge::canopen::{object, BusConfig, DecodeCounters, Message, NmtCommand, NmtState, NodeId, PdoMapping};
 use bridge::cia402::{self, State};
@@ -24,6 +24,9 @@ use nalgebra::Vector6;
 
 use crate::dynamics::PlantState;
 use crate::plant::Plant;
+
+/// Every drive heard the frame (one bus).
+pub const ALL_DRIVES: u64 = u64::MAX;
 
 /// Most queued frames a drive reads before it judges its watchdogs.
 pub const MAX_CATCH_UP_FRAMES: usize = 256;
@@ -91,7 +94,8 @@ pub struct EmulatorReport {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaultRecord {
     pub leg: usize,
-    pub at: Instant,
+    /// When the drive judged it, on the bus's clock (ns).
+    pub at_ns: u64,
     pub code: u16,
     /// How long after the drive's last SYNC it came.
     pub since_last_sync: Duration,
@@ -109,13 +113,15 @@ struct Drive {
     command_n: f64,
     sent_statusword: Option<u16>,
     started: bool,
-    last_command: Instant,
+    /// Bus clock (ns) of the last SYNC, the last RPDO1 and the watched heartbeat.
+    last_sync_ns: u64,
+    last_command_ns: u64,
     over_force_periods: u32,
-    last_consumer_heartbeat: Option<Instant>,
+    last_consumer_heartbeat_ns: Option<u64>,
 }
 
 impl Drive {
-    fn new(node: NodeId, cfg: &EmulatorConfig) -> Drive {
+    fn new(node: NodeId, cfg: &EmulatorConfig, now_ns: u64) -> Drive {
         let rig = &cfg.rig;
         let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
         let od = crate::dictionary::drive_dictionary(node, &cfg.mapping, rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
@@ -128,9 +134,10 @@ impl Drive {
             command_n: 0.0,
             sent_statusword: None,
             started: false,
-            last_command: Instant::now(),
+            last_sync_ns: now_ns,
+            last_command_ns: now_ns,
             over_force_periods: 0,
-            last_consumer_heartbeat: None,
+            last_consumer_heartbeat_ns: None,
         };
         d.sync_objects();
         d
@@ -183,15 +190,15 @@ pub struct Emulator {
     period_s: f64,
     /// Simulated time of the plant (s).
     plant_time: f64,
-    origin: Instant,
+    /// The bus clock's reading (ns) at plant time zero.
+    origin_ns: u64,
     syncs: u64,
     pub report: EmulatorReport,
-    next_heartbeat: Instant,
+    next_heartbeat_ns: u64,
     telemetry: Option<TelemetryPublisher<PlantSample>>,
-    last_sync: Instant,
-    /// The wake-up the drive loop asked for in its current turn.
-    wake_by: Instant,
-    /// How long past `wake_by` the loop woke in its current turn.
+    /// When the watchdogs were last judged (bus clock, ns).
+    last_judged_ns: u64,
+    /// How long past its requested wake-up the drive loop woke in its current turn.
     held: Duration,
 }
 
@@ -202,8 +209,8 @@ impl Emulator {
             // Brakes hold the legs until a drive enables operation.
             let _ = plant.set_brake(leg, true);
         }
-        let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg)).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin: Instant::now(), syncs: 0, report: EmulatorReport::default(), next_heartbeat: Instant::now(), telemetry: None, last_sync: Instant::now(), wake_by: Instant::now(), held: Duration::ZERO }
+        let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg, 0)).collect();
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -242,7 +249,7 @@ impl Emulator {
     }
 
     fn boot(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), EmulatorError> {
-        self.drives[leg] = Drive::new(self.drives[leg].node, &self.cfg);
+        self.drives[leg] = Drive::new(self.drives[leg].node, &self.cfg, t.now_ns());
         let _ = self.plant.set_brake(leg, true);
         self.send(t, Message::Heartbeat { node: self.drives[leg].node, state: NmtState::BootUp })
     }
@@ -268,15 +275,15 @@ impl Emulator {
         Ok(())
     }
 
-    /// Real time: bring the plant to the present.
-    fn catch_up(&mut self) -> Result<(), EmulatorError> {
-        self.catch_up_to(Instant::now())
+    /// Real time: bring the plant to the bus clock's present.
+    fn catch_up(&mut self, t: &dyn Transport) -> Result<(), EmulatorError> {
+        self.catch_up_to(t.now_ns())
     }
 
-    /// Real time: bring the plant to the instant `to`.
-    fn catch_up_to(&mut self, to: Instant) -> Result<(), EmulatorError> {
+    /// Real time: bring the plant to the bus clock's `to_ns`.
+    fn catch_up_to(&mut self, to_ns: u64) -> Result<(), EmulatorError> {
         if !self.cfg.lockstep {
-            let t = to.saturating_duration_since(self.origin).as_secs_f64();
+            let t = to_ns.saturating_sub(self.origin_ns) as f64 * 1e-9;
             self.advance_plant_by(t - self.plant_time)?;
         }
         Ok(())
@@ -304,14 +311,15 @@ impl Emulator {
         for i in 0..self.drives.len().min(6) {
             let out = q[i] < lo || q[i] > hi;
             if out && !matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
-                self.fault(t, i, emcy_code::STROKE_LIMIT, Instant::now())?;
+                let now = t.now_ns();
+                self.fault(t, i, emcy_code::STROKE_LIMIT, now)?;
             }
         }
         Ok(())
     }
 
-    /// `detected`: when the fault was found (the plant has been brought to that instant).
-    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected: Instant) -> Result<(), EmulatorError> {
+    /// `detected_ns`: when the fault was found (the plant has been brought to that instant).
+    fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected_ns: u64) -> Result<(), EmulatorError> {
         // Fault reaction: brake now, then Fault.
         self.drives[leg].state = self.drives[leg].state.fault();
         let _ = self.plant.set_brake(leg, true);
@@ -319,28 +327,34 @@ impl Emulator {
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
         self.drives[leg].sync_objects();
         self.report.faults += 1;
-        self.report.fault_log.push(FaultRecord { leg, at: detected, code, since_last_sync: detected.saturating_duration_since(self.last_sync), held_for: self.held });
+        self.report.fault_log.push(FaultRecord { leg, at_ns: detected_ns, code, since_last_sync: Duration::from_nanos(detected_ns.saturating_sub(self.drives[leg].last_sync_ns)), held_for: self.held });
         let node = self.drives[leg].node;
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
     }
 
-    fn on_sync(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+    /// `heard`: the drives (bit per drive index) on the bus the SYNC came on.
+    fn on_sync(&mut self, t: &mut dyn Transport, heard: u64) -> Result<(), EmulatorError> {
         if self.cfg.lockstep {
             // Exactly one period (not a difference of times, which rounds differently).
             if self.syncs > 0 {
                 self.advance_plant_by(self.period_s)?;
             }
         } else {
-            self.catch_up()?;
+            self.catch_up(t)?;
         }
         self.syncs += 1;
         self.report.syncs += 1;
-        self.last_sync = Instant::now();
+        let now = t.now_ns();
+        for (i, d) in self.drives.iter_mut().enumerate() {
+            if heard >> i.min(63) & 1 == 1 {
+                d.last_sync_ns = now;
+            }
+        }
         self.check_limits(t)?;
         let m = self.plant.measure()?;
         let s = self.plant.scaling;
         for i in 0..self.drives.len().min(6) {
-            if self.drives[i].nmt == NmtState::Operational {
+            if self.drives[i].nmt == NmtState::Operational && heard >> i & 1 == 1 {
                 let node = self.drives[i].node;
                 self.send(t, Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) })?;
             }
@@ -354,10 +368,11 @@ impl Emulator {
             return Ok(());
         }
         self.report.commands += 1;
-        self.catch_up()?;
+        self.catch_up(t)?;
+        let now = t.now_ns();
         let d = &mut self.drives[leg];
         d.apply_controlword(cw);
-        d.last_command = Instant::now();
+        d.last_command_ns = now;
         d.command_n = self.plant.scaling.decode_force(torque);
         // The limit is the drive's own (0x6072, ‰ of the rated force 0x6076), as a controller set it.
         let rated_n = d.od.get(object::MOTOR_RATED_TORQUE, 0).map_or(self.cfg.rig.rated_force_n, |v| v as f64);
@@ -368,7 +383,7 @@ impl Emulator {
             d.over_force_periods = 0;
         }
         if d.over_force_periods > self.cfg.watchdog_periods {
-            return self.fault(t, leg, emcy_code::OVER_FORCE, Instant::now());
+            return self.fault(t, leg, emcy_code::OVER_FORCE, now);
         }
         d.od.set(object::TARGET_TORQUE, 0, torque as u16 as u32);
         let enabled = d.state.applies_force();
@@ -376,9 +391,9 @@ impl Emulator {
         self.send_status_changes(t)
     }
 
-    fn on_nmt(&mut self, t: &mut dyn Transport, command: NmtCommand, node: Option<NodeId>) -> Result<(), EmulatorError> {
+    fn on_nmt(&mut self, t: &mut dyn Transport, command: NmtCommand, node: Option<NodeId>, heard: u64) -> Result<(), EmulatorError> {
         for i in 0..self.drives.len() {
-            if node.is_some_and(|n| n != self.drives[i].node) {
+            if node.is_some_and(|n| n != self.drives[i].node) || heard >> i.min(63) & 1 == 0 {
                 continue;
             }
             match command {
@@ -408,6 +423,7 @@ impl Emulator {
             return Ok(());
         }
         self.report.sdo_requests += 1;
+        let now = t.now_ns();
         let d = &mut self.drives[leg];
         let before = d.od.get(object::CONTROLWORD, 0);
         let response = d.od.serve(&payload);
@@ -416,8 +432,8 @@ impl Emulator {
             d.apply_controlword(cw as u16);
         }
         d.sync_objects();
-        if d.consumer().is_some() && d.last_consumer_heartbeat.is_none() {
-            d.last_consumer_heartbeat = Some(Instant::now());
+        if d.consumer().is_some() && d.last_consumer_heartbeat_ns.is_none() {
+            d.last_consumer_heartbeat_ns = Some(now);
         }
         if let Some(us) = d.od.get(object::COMMUNICATION_CYCLE_PERIOD, 0) {
             self.period_s = us as f64 * 1e-6;
@@ -432,20 +448,20 @@ impl Emulator {
         if self.cfg.lockstep {
             return Ok(());
         }
-        let now = Instant::now();
-        let limit = Duration::from_secs_f64(self.period_s * self.cfg.watchdog_periods as f64);
+        let now = t.now_ns();
+        let limit = (self.period_s * self.cfg.watchdog_periods as f64 * 1e9) as u64;
         for leg in 0..self.drives.len().min(6) {
             let d = &self.drives[leg];
             if d.nmt != NmtState::Operational || !d.state.applies_force() {
                 continue;
             }
-            let code = if now.duration_since(self.last_sync) > limit {
+            let code = if now.saturating_sub(d.last_sync_ns) > limit {
                 Some(emcy_code::SYNC_TIMEOUT)
-            } else if now.duration_since(d.last_command) > limit {
+            } else if now.saturating_sub(d.last_command_ns) > limit {
                 Some(emcy_code::RPDO_TIMEOUT)
             } else if let Some((_, ms)) = d.consumer() {
-                let since = d.last_consumer_heartbeat.map(|h| now.duration_since(h)).unwrap_or(Duration::ZERO);
-                (since > Duration::from_millis(ms)).then_some(emcy_code::HEARTBEAT_LOST)
+                let since = d.last_consumer_heartbeat_ns.map_or(0, |h| now.saturating_sub(h));
+                (since > ms * 1_000_000).then_some(emcy_code::HEARTBEAT_LOST)
             } else {
                 None
             };
@@ -458,11 +474,10 @@ impl Emulator {
     }
 
     /// A heartbeat from another node: the consumer's, if a drive watches that node.
-    fn on_foreign_heartbeat(&mut self, node: u8) {
-        let now = Instant::now();
+    fn on_foreign_heartbeat(&mut self, node: u8, now_ns: u64) {
         for d in &mut self.drives {
             if d.consumer().is_some_and(|(n, _)| n == node) {
-                d.last_consumer_heartbeat = Some(now);
+                d.last_consumer_heartbeat_ns = Some(now_ns);
             }
         }
     }
@@ -479,30 +494,38 @@ impl Emulator {
         }
         self.send_status_changes(t)?;
         let ms = self.drives.first().and_then(|d| d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0)).unwrap_or(100).max(10);
-        self.next_heartbeat = Instant::now() + Duration::from_millis(ms as u64);
+        self.next_heartbeat_ns = t.now_ns() + ms as u64 * 1_000_000;
         Ok(())
     }
 
     /// Handles one received frame; true when the run is over (every started drive NMT-stopped).
-    fn handle(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame) -> Result<bool, EmulatorError> {
+    pub fn on_frame(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame) -> Result<bool, EmulatorError> {
+        self.on_frame_heard_by(t, f, ALL_DRIVES)
+    }
+
+    /// As `on_frame`, for a frame only the drives in `heard` (bit per drive index) received: a
+    /// rig of several buses, where a SYNC or a broadcast reaches the drives of its own bus.
+    pub fn on_frame_heard_by(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame, heard: u64) -> Result<bool, EmulatorError> {
         // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
         let sender = (f.id & 0x7F) as u8;
         let ours = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n)).is_some();
         if !f.extended && !f.remote && !f.error && bridge::cob::Function::of(f.id) == Some(bridge::cob::Function::Heartbeat) && f.len() == 1 && sender != 0 && !ours {
-            self.on_foreign_heartbeat(sender);
+            self.on_foreign_heartbeat(sender, t.now_ns());
             return Ok(false);
         }
         match self.cfg.bus.decode(f) {
             Ok(Message::Sync { .. }) => {
-                let start = Instant::now();
-                self.on_sync(t)?;
-                self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
+                let start = bridge::timing::now_ns();
+                self.on_sync(t, heard)?;
+                let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
+                self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(took_us);
             }
             Ok(Message::Command { node, controlword, target_torque }) => {
                 if let Some(leg) = self.cfg.bus.leg_of(node) {
-                    let start = Instant::now();
+                    let start = bridge::timing::now_ns();
                     self.on_command(t, leg, controlword, target_torque)?;
-                    self.report.max_command_handling_us = self.report.max_command_handling_us.max(start.elapsed().as_secs_f64() * 1e6);
+                    let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
+                    self.report.max_command_handling_us = self.report.max_command_handling_us.max(took_us);
                 }
             }
             Ok(Message::SdoRequest { node, payload }) => {
@@ -511,7 +534,7 @@ impl Emulator {
                 }
             }
             Ok(Message::Nmt { command, node }) => {
-                self.on_nmt(t, command, node)?;
+                self.on_nmt(t, command, node, heard)?;
                 if self.cfg.exit_on_nmt_stop && self.drives.iter().all(|d| d.started && d.nmt == NmtState::Stopped) {
                     return Ok(true);
                 }
@@ -523,55 +546,108 @@ impl Emulator {
         Ok(false)
     }
 
+    /// How often the watchdogs are judged: every quarter period while a drive is enabled.
+    fn judge_every_ns(&self) -> u64 {
+        if self.drives.iter().any(|d| d.state.applies_force()) {
+            (self.period_s / 4.0 * 1e9) as u64
+        } else {
+            20_000_000
+        }
+    }
+
+    /// Boots every drive and sends the first heartbeats; plant time zero is now.
+    pub fn start(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        for leg in 0..self.drives.len() {
+            self.boot(t, leg)?;
+        }
+        self.origin_ns = t.now_ns();
+        self.last_judged_ns = self.origin_ns;
+        self.send_heartbeats(t)
+    }
+
+    /// When the drives next want to act without a frame (bus clock, ns): a watchdog judgement or
+    /// a heartbeat.
+    pub fn next_timer_ns(&self) -> u64 {
+        (self.last_judged_ns + self.judge_every_ns()).min(self.next_heartbeat_ns)
+    }
+
+    /// The drives' timed work that is due: watchdogs, heartbeats.
+    pub fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        let now = t.now_ns();
+        if now >= self.last_judged_ns + self.judge_every_ns() {
+            self.check_watchdogs(t)?;
+            self.last_judged_ns = now;
+        }
+        if now >= self.next_heartbeat_ns {
+            self.send_heartbeats(t)?;
+        }
+        Ok(())
+    }
+
+    /// The report so far (the plant's time brought up to date).
+    pub fn finish(&mut self) -> EmulatorReport {
+        self.report.simulated_s = self.plant_time;
+        self.report.clone()
+    }
+
     /// Runs until `stop` is set or (with `exit_on_nmt_stop`) every started drive is stopped.
     ///
     /// The watchdogs are judged at least every quarter period, whatever the traffic, and only
     /// with nothing queued: a drive that was itself held up by the OS reads what arrived
     /// meanwhile (at most `MAX_CATCH_UP_FRAMES`) before it calls the peer silent.
     pub fn run(&mut self, t: &mut dyn Transport, stop: &AtomicBool) -> Result<EmulatorReport, EmulatorError> {
-        for leg in 0..self.drives.len() {
-            self.boot(t, leg)?;
-        }
-        self.origin = Instant::now();
-        self.send_heartbeats(t)?;
-        let mut last_judged = Instant::now();
+        self.start(t)?;
         'run: while !stop.load(Ordering::Relaxed) {
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
-            let poll = if enabled { Duration::from_secs_f64(self.period_s / 4.0) } else { Duration::from_millis(20) };
-            let wait = self.next_heartbeat.saturating_duration_since(Instant::now()).min(poll);
-            self.wake_by = Instant::now() + wait;
-            let received = t.recv(wait)?;
+            let wake_by_ns = self.next_timer_ns().max(t.now_ns());
+            let received = t.recv(bridge::transport::time_left(t, wake_by_ns))?;
             // Lateness only counts on a timeout: a frame ends the wait early by design.
-            self.held = if received.is_none() { Instant::now().saturating_duration_since(self.wake_by) } else { Duration::ZERO };
+            self.held = if received.is_none() { Duration::from_nanos(t.now_ns().saturating_sub(wake_by_ns)) } else { Duration::ZERO };
             if enabled {
                 self.report.max_held = self.report.max_held.max(self.held);
             }
             let quiet = match received {
                 Some(rx) => {
-                    if self.handle(t, &rx.frame)? {
+                    if self.on_frame(t, &rx.frame)? {
                         break;
                     }
                     false
                 }
                 None => true,
             };
-            if quiet || last_judged.elapsed() >= poll {
-                if !quiet {
-                    for _ in 0..MAX_CATCH_UP_FRAMES {
-                        let Some(rx) = t.recv(Duration::ZERO)? else { break };
-                        if self.handle(t, &rx.frame)? {
-                            break 'run;
-                        }
+            if !quiet && t.now_ns() >= self.next_timer_ns() {
+                // Due work while frames keep coming: read what is queued first.
+                for _ in 0..MAX_CATCH_UP_FRAMES {
+                    let Some(rx) = t.recv(Duration::ZERO)? else { break };
+                    if self.on_frame(t, &rx.frame)? {
+                        break 'run;
                     }
                 }
-                self.check_watchdogs(t)?;
-                last_judged = Instant::now();
             }
-            if Instant::now() >= self.next_heartbeat {
-                self.send_heartbeats(t)?;
+            if quiet || t.now_ns() >= self.next_timer_ns() {
+                self.on_timer(t)?;
             }
         }
-        self.report.simulated_s = self.plant_time;
-        Ok(self.report.clone())
+        Ok(self.finish())
+    }
+}
+
+/// The six drives as the other nodes of a modelled bus: the same frame handling and timers as
+/// `run`, called by the bus at virtual times.
+impl bridge::transport::BusAgent for Emulator {
+    type Error = EmulatorError;
+    fn start(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        Emulator::start(self, t)
+    }
+    fn on_frame(&mut self, t: &mut dyn Transport, frame: &bridge::frame::Frame, heard_by: &[u8]) -> Result<(), EmulatorError> {
+        let heard = self.drives.iter().enumerate().filter(|(_, d)| heard_by.contains(&d.node.get())).fold(0u64, |m, (i, _)| m | 1 << i.min(63));
+        // Every drive stopped by NMT: they stay on the bus, silent but for their heartbeats.
+        Emulator::on_frame_heard_by(self, t, frame, heard).map(|_| ())
+    }
+    fn next_timer_ns(&self) -> u64 {
+        Emulator::next_timer_ns(self)
+    }
+    fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        Emulator::on_timer(self, t)
     }
 }

@@ -93,7 +93,7 @@ pub fn run_controller_with(
 }
 
 /// The controller's run with explicit period, cycles and options; `shut_down` false leaves the
-/// drives as a killed controller would. Returns the instant the cyclic phase ended.
+/// drives as a killed controller would. Returns when the cyclic phase ended (the bus's clock, ns).
 pub fn run_controller_opts(
     transport: &mut dyn Transport,
     kind: LawKind,
@@ -102,7 +102,7 @@ pub fn run_controller_opts(
     opts: &RunOptions,
     stop: &AtomicBool,
     shut_down: bool,
-) -> Result<(ControlCycle, LoopOutcome, std::time::Instant), String> {
+) -> Result<(ControlCycle, LoopOutcome, u64), String> {
     let rig = Rig::paper();
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
@@ -110,7 +110,7 @@ pub fn run_controller_opts(
     startup::start_up(transport, &bus, &mapping, rig.rated_force_n, period_s, opts).map_err(|e| e.to_string())?;
     let mut outcome = LoopOutcome::new();
     bus_port::cyclic(transport, &bus, &PdoScaling::for_rig(&rig), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
-    let ended = std::time::Instant::now();
+    let ended = transport.now_ns();
     if shut_down {
         startup::shut_down(transport, &bus);
     }

@@ -7,7 +7,7 @@
 //! and every repeat is written to `target/test-retries.log`, which `scripts/test.sh` prints.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use bridge::transport::BusSpec;
 use controller::bus_port::RunOptions;
@@ -125,7 +125,7 @@ fn a_killed_emulator_is_noticed_within_m_plus_one_periods_and_a_new_one_is_taken
         let killer = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(800));
             stop_emulator.store(true, Ordering::Relaxed);
-            Instant::now()
+            bridge::timing::now_ns()
         });
         let (_, outcome, ended) = run_controller_opts(t.as_mut(), LawKind::Ftsm, PERIOD, 5000, &opts, &AtomicBool::new(false), true).unwrap();
         let killed = killer.join().unwrap();
@@ -139,7 +139,7 @@ fn a_killed_emulator_is_noticed_within_m_plus_one_periods_and_a_new_one_is_taken
         // Reaction in periods of the protocol: from the last cycle with all feedback to the stop.
         // cycles_run is the index of the cycle that stopped (it did not complete).
         let periods = outcome.cycles_run - outcome.last_complete_cycle.unwrap();
-        let wall = ended.duration_since(killed).as_secs_f64() / PERIOD;
+        let wall = ended.saturating_sub(killed) as f64 * 1e-9 / PERIOD;
         println!("emulator killed: safe state after {periods} cycles without feedback ({wall:.1} periods of wall time)");
         assert_eq!(periods, (N + 1) as u64, "stops on the (M+1)-th missing cycle");
         // A new emulator: the same controller (transport, process) starts it up and runs.
@@ -176,12 +176,12 @@ fn a_killed_controller_leaves_every_drive_braked_within_n_plus_one_periods_and_a
             continue;
         }
         assert_eq!(outcome.stop_reason(), None, "the first controller ran all its cycles");
-        let faults: Vec<_> = report.fault_log.iter().filter(|f| f.at > gone && f.at < gone + Duration::from_millis(100)).collect();
+        let faults: Vec<_> = report.fault_log.iter().filter(|f| f.at_ns > gone && f.at_ns < gone + 100_000_000).collect();
         assert_eq!(faults.len(), 6, "every drive faulted after the controller was gone: {:?}", report.fault_log);
         assert!(faults.iter().all(|f| f.code == emcy_code::SYNC_TIMEOUT), "{faults:?}");
         // Reaction from the drive's own view: its last SYNC to its fault (and brake).
         let worst = faults.iter().map(|f| f.since_last_sync.as_secs_f64() / PERIOD).fold(0.0, f64::max);
-        let wall = faults.iter().map(|f| f.at.duration_since(gone).as_secs_f64() / PERIOD).fold(0.0, f64::max);
+        let wall = faults.iter().map(|f| (f.at_ns - gone) as f64 * 1e-9 / PERIOD).fold(0.0, f64::max);
         println!("controller killed: every drive braked at most {worst:.2} periods after its last SYNC ({wall:.1} periods after the controller's last cycle)");
         assert!(worst <= (N + 1) as f64, "{worst:.2} periods");
         let (_, outcome2, _) = second.expect("the second controller started the faulted drives up again");

@@ -4,7 +4,8 @@
 //! the bus goes idle the pending frame with the winning arbitration field (the lowest identifier;
 //! a standard frame beats an extended one with the same base id, a data frame a remote one)
 //! is sent; a node's own frames leave in its queue order (only the head of each node's queue
-//! competes); frames queued while the bus is busy wait.
+//! competes), or, for a node whose controller has priority-ordered mailboxes, its most urgent
+//! frame competes; frames queued while the bus is busy wait.
 //!
 //! (A step of the timed bus model: two buses, node timing and the virtual-time HIL run build on
 //! it.)
@@ -47,6 +48,17 @@ pub enum BusModelError {
     InThePast { node: usize, at_s: f64, now_s: f64 },
 }
 
+/// How a node's transmit queue orders its own frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum TxOrder {
+    /// In the order they were queued (SocketCAN's queue): a low-priority frame at the head holds
+    /// back the node's urgent ones (priority inversion).
+    Fifo,
+    /// The most urgent queued frame first, as CAN controllers with several transmit mailboxes
+    /// arbitrate internally by identifier.
+    ByIdentifier,
+}
+
 #[derive(Debug)]
 struct Pending {
     frame: Frame,
@@ -74,6 +86,8 @@ pub struct TimedBus {
     /// The data phase's rate (CAN FD); None for a classic bus.
     data_bitrate: Option<f64>,
     queues: Vec<VecDeque<Pending>>,
+    /// Per node: how its transmit queue orders its own frames.
+    order: Vec<TxOrder>,
     /// The bus is busy until here (end of the last frame's interframe space).
     free_at_s: f64,
     /// Frames sent, and the time the bus was busy.
@@ -101,7 +115,23 @@ impl TimedBus {
                 return Err(BusModelError::DataBitrate { nominal: bitrate, data });
             }
         }
-        Ok(TimedBus { bitrate, data_bitrate, queues: (0..nodes).map(|_| VecDeque::with_capacity(64)).collect(), free_at_s: 0.0, frames: 0, busy_s: 0.0 })
+        Ok(TimedBus { bitrate, data_bitrate, queues: (0..nodes).map(|_| VecDeque::with_capacity(64)).collect(), order: vec![TxOrder::Fifo; nodes], free_at_s: 0.0, frames: 0, busy_s: 0.0 })
+    }
+
+    /// How node `node`'s transmit queue orders its frames (every node is FIFO unless told).
+    pub fn set_order(&mut self, node: usize, order: TxOrder) {
+        if let Some(o) = self.order.get_mut(node) {
+            *o = order;
+        }
+    }
+
+    /// The frame node `n` offers to an arbitration at `start_s` (an index into its queue).
+    fn offered(&self, n: usize, start_s: f64) -> Option<usize> {
+        let q = &self.queues[n];
+        match self.order[n] {
+            TxOrder::Fifo => q.front().filter(|p| p.queued_s <= start_s).map(|_| 0),
+            TxOrder::ByIdentifier => (0..q.len()).take_while(|&i| q[i].queued_s <= start_s).min_by_key(|&i| arbitration_key(&q[i].frame)),
+        }
     }
 
     pub fn bitrate(&self) -> f64 {
@@ -140,25 +170,33 @@ impl TimedBus {
         self.queues.iter().filter_map(|q| q.front()).map(|p| p.queued_s.max(self.free_at_s)).reduce(f64::min)
     }
 
+    /// Frames waiting in node `node`'s transmit queue.
+    pub fn queued(&self, node: usize) -> usize {
+        self.queues.get(node).map_or(0, VecDeque::len)
+    }
+
+    /// Starts the next frame (at `next_start_s`): everyone whose head is queued by then competes
+    /// and the lowest arbitration field wins. None with nothing pending.
+    pub fn start_next(&mut self) -> Option<Delivery> {
+        let start_s = self.next_start_s()?;
+        let (winner, index) = (0..self.queues.len()).filter_map(|n| Some((n, self.offered(n, start_s)?))).min_by_key(|&(n, i)| arbitration_key(&self.queues[n][i].frame))?;
+        let p = self.queues[winner].remove(index)?;
+        let end_s = start_s + p.duration_s;
+        self.free_at_s = end_s;
+        self.frames += 1;
+        self.busy_s += p.duration_s;
+        Some(Delivery { node: winner, frame: p.frame, queued_s: p.queued_s, start_s, end_s, received_s: end_s - p.eof_to_end_s, bits: p.bits })
+    }
+
     /// Sends, in bus order, every frame that starts before `until_s`; each goes to `deliver`.
     /// A frame that starts before `until_s` is delivered whole, even if it ends after it (the bus
     /// is then busy past `until_s`).
     pub fn advance(&mut self, until_s: f64, deliver: &mut dyn FnMut(Delivery)) {
-        while let Some(start_s) = self.next_start_s() {
-            if start_s >= until_s {
-                break;
+        while self.next_start_s().is_some_and(|s| s < until_s) {
+            match self.start_next() {
+                Some(d) => deliver(d),
+                None => break,
             }
-            // Everyone whose head is queued by the start competes; the lowest field wins.
-            let winner = (0..self.queues.len())
-                .filter(|&n| self.queues[n].front().is_some_and(|p| p.queued_s <= start_s))
-                .min_by_key(|&n| arbitration_key(&self.queues[n][0].frame))
-                .expect("a head is queued by the start");
-            let p = self.queues[winner].pop_front().expect("the winner has a frame");
-            let end_s = start_s + p.duration_s;
-            self.free_at_s = end_s;
-            self.frames += 1;
-            self.busy_s += p.duration_s;
-            deliver(Delivery { node: winner, frame: p.frame, queued_s: p.queued_s, start_s, end_s, received_s: end_s - p.eof_to_end_s, bits: p.bits });
         }
     }
 }
@@ -222,6 +260,17 @@ mod tests {
         assert_eq!(d.iter().map(|x| x.frame.id).collect::<Vec<_>>(), [0x700, 0x001, 0x100]);
         assert_eq!(d[1].start_s, d[0].end_s, "0x001 won the arbitration at the end of 0x700 against 0x100");
         assert!(d[2].queued_s < d[2].start_s);
+    }
+
+    #[test]
+    fn a_node_ordering_by_identifier_offers_its_most_urgent_frame() {
+        let mut bus = TimedBus::classic(1e6, 2).unwrap();
+        bus.set_order(0, TxOrder::ByIdentifier);
+        bus.queue(0, Frame::standard(0x700, &[5]), 0.0).unwrap();
+        bus.queue(0, Frame::standard(0x181, &[0; 8]), 0.0).unwrap();
+        bus.queue(1, Frame::standard(0x200, &[0; 4]), 0.0).unwrap();
+        let d = run(&mut bus, 1.0);
+        assert_eq!(d.iter().map(|x| x.frame.id).collect::<Vec<_>>(), [0x181, 0x200, 0x700], "its heartbeat no longer holds back its TPDO1");
     }
 
     #[test]

@@ -46,7 +46,7 @@ impl BusProfile {
     }
 
     /// The buses of this profile, each with `nodes` nodes.
-    fn buses(&self, nodes: usize) -> Result<Vec<TimedBus>, BusModelError> {
+    pub fn buses(&self, nodes: usize) -> Result<Vec<TimedBus>, BusModelError> {
         Ok(match *self {
             BusProfile::Classic { bitrate } => vec![TimedBus::classic(bitrate, nodes)?],
             BusProfile::Fd { nominal, data } => vec![TimedBus::fd(nominal, data, nodes)?],
@@ -54,7 +54,7 @@ impl BusProfile {
         })
     }
 
-    fn fd(&self) -> bool {
+    pub fn fd(&self) -> bool {
         matches!(self, BusProfile::Fd { .. })
     }
 }
@@ -250,19 +250,31 @@ impl Timeline {
     /// Every frame in candump's log format, stamped with its end of EOF (when receivers take it),
     /// as `hil-bridge dump` writes and `canplayer` reads: `(seconds) canN ID#DATA`.
     pub fn candump_log(&self) -> String {
+        candump_log(&self.frames)
+    }
+
+    /// One row per frame (see [`frames_csv`]).
+    pub fn frames_csv(&self) -> String {
+        frames_csv(&self.frames)
+    }
+}
+
+/// Frames of one or more buses, `(bus, delivery)` in bus order, in candump's log format, stamped
+/// with their end of EOF (when receivers take them): `(seconds) canN ID#DATA`.
+pub fn candump_log(frames: &[(usize, Delivery)]) -> String {
         let mut out = String::new();
-        for (bus, d) in &self.frames {
+        for (bus, d) in frames {
             out.push_str(&format!("({:.6}) can{bus} {}\n", d.received_s, d.frame.to_candump()));
         }
         out
-    }
+}
 
-    /// One row per frame: `queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs` (id and data in
-    /// hex; `end_s` is the end of the interframe space; `node` 0 is the controller, k the k-th
-    /// drive of that bus).
-    pub fn frames_csv(&self) -> String {
+/// One row per frame: `bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs` (id and data in
+/// hex; `end_s` is the end of the interframe space; `node` 0 is the controller, k the k-th
+/// drive of that bus).
+pub fn frames_csv(frames: &[(usize, Delivery)]) -> String {
         let mut out = String::from("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs\n");
-        for (bus, d) in &self.frames {
+        for (bus, d) in frames {
             let data: String = d.frame.data().iter().map(|b| format!("{b:02X}")).collect();
             out.push_str(&format!(
                 "{bus},{:.9},{:.9},{:.9},{:X},{},{data},{},{},{},{}\n",
@@ -278,7 +290,6 @@ impl Timeline {
             ));
         }
         out
-    }
 }
 
 fn buses_len(p: &BusProfile) -> usize {

@@ -6,7 +6,7 @@
 //! `only=FUNCTION` (`sync`, `rpdo`, `tpdo`, `heartbeat`, `emcy`, `sdo`, `nmt`: inject into those
 //! frames only). P are probabilities in [0, 1]. Nothing allocates after construction.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use crate::frame::Frame;
 use super::{FaultCounters, IdFilter, Received, Transport, TransportError};
@@ -105,10 +105,11 @@ impl Rng {
 const MAX_DELAYED: usize = 64;
 
 pub struct FaultyTransport {
-    inner: Box<dyn Transport>,
+    inner: Box<dyn Transport + Send>,
     spec: FaultSpec,
     rng: Rng,
-    delayed: [(Option<Instant>, Frame); MAX_DELAYED],
+    /// Frames held back, with when they are due (ns, the inner bus's clock).
+    delayed: [(Option<u64>, Frame); MAX_DELAYED],
     held: Option<Frame>,
     pub counters: FaultCounters,
     /// Frames of each COB-ID function dropped (index: id >> 7).
@@ -116,7 +117,7 @@ pub struct FaultyTransport {
 }
 
 impl FaultyTransport {
-    pub fn new(inner: Box<dyn Transport>, spec: FaultSpec) -> FaultyTransport {
+    pub fn new(inner: Box<dyn Transport + Send>, spec: FaultSpec) -> FaultyTransport {
         let placeholder = Frame::standard(0, &[]);
         FaultyTransport {
             inner,
@@ -130,7 +131,7 @@ impl FaultyTransport {
     }
 
     fn flush_delayed(&mut self) -> Result<(), TransportError> {
-        let now = Instant::now();
+        let now = self.inner.now_ns();
         for i in 0..MAX_DELAYED {
             if let (Some(due), f) = self.delayed[i] {
                 if due <= now {
@@ -179,7 +180,7 @@ impl Transport for FaultyTransport {
         }
         if targeted && self.rng.chance(self.spec.delay) {
             if let Some(slot) = self.delayed.iter_mut().find(|d| d.0.is_none()) {
-                *slot = (Some(Instant::now() + self.spec.delay_by), f);
+                *slot = (Some(super::deadline_after(self.inner.as_ref(), self.spec.delay_by)), f);
                 self.counters.delayed += 1;
                 return Ok(());
             }
@@ -205,7 +206,7 @@ impl Transport for FaultyTransport {
         self.flush_delayed()?;
         // Wake for a due delayed frame, not only for traffic.
         let next_due = self.delayed.iter().filter_map(|d| d.0).min();
-        let wait = next_due.map_or(timeout, |due| due.saturating_duration_since(Instant::now()).min(timeout));
+        let wait = next_due.map_or(timeout, |due| super::time_left(self.inner.as_ref(), due).min(timeout));
         let r = self.inner.recv(wait)?;
         self.flush_delayed()?;
         if r.is_none() && wait < timeout {
@@ -220,6 +221,14 @@ impl Transport for FaultyTransport {
 
     fn fault_counters(&self) -> Option<FaultCounters> {
         Some(self.counters)
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.inner.now_ns()
+    }
+
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        self.inner.sleep_until_ns(t_ns)
     }
 }
 

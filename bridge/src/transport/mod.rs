@@ -17,11 +17,13 @@ use crate::frame::Frame;
 
 pub mod faults;
 pub mod memory;
+pub mod modelled;
 pub mod python_can;
 pub mod socketcan;
 pub mod udp;
 
 pub use memory::{memory_bus, MemoryTransport};
+pub use modelled::{BusAgent, ModelledBus, ModelledBusOptions};
 pub use udp::{decode_python_can, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};
 
 /// What a fault-injecting wrapper injected, by kind (see `faults`).
@@ -69,7 +71,9 @@ impl IdFilter {
     }
 }
 
-pub trait Transport: Send {
+/// Not `Send` by itself: a modelled bus carries its nodes, which may be single-threaded;
+/// `BusSpec::open` gives a transport that can move to another thread.
+pub trait Transport {
     /// Human-readable name, e.g. `socketcan:vcan0` or `udp:[ff15:...]:43113`.
     fn name(&self) -> String;
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError>;
@@ -81,6 +85,25 @@ pub trait Transport: Send {
     fn fault_counters(&self) -> Option<FaultCounters> {
         None
     }
+    /// The bus's clock (ns): CLOCK_MONOTONIC for a real bus, virtual time for a modelled one.
+    /// Every deadline of a node on this bus is taken on it.
+    fn now_ns(&self) -> u64 {
+        crate::timing::now_ns()
+    }
+    /// Sleeps until the bus's clock reads `t_ns`. A modelled bus runs its world meanwhile.
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        crate::timing::sleep_until_ns(t_ns)
+    }
+}
+
+/// `timeout` from now on the bus's clock, as an absolute time (ns).
+pub fn deadline_after(t: &dyn Transport, timeout: Duration) -> u64 {
+    t.now_ns().saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64)
+}
+
+/// What is left of the time until `deadline_ns` on the bus's clock (zero once it has passed).
+pub fn time_left(t: &dyn Transport, deadline_ns: u64) -> Duration {
+    Duration::from_nanos(deadline_ns.saturating_sub(t.now_ns()))
 }
 
 /// For a receive that found nothing: waits for `fd` until `deadline`; false once it has passed
@@ -170,7 +193,7 @@ impl BusSpec {
         }
     }
 
-    pub fn open(&self) -> Result<Box<dyn Transport>, TransportError> {
+    pub fn open(&self) -> Result<Box<dyn Transport + Send>, TransportError> {
         match self {
             BusSpec::SocketCan { interface } => Ok(Box::new(socketcan::SocketCanTransport::open(interface)?)),
             BusSpec::Udp { group, port } => Ok(Box::new(UdpTransport::open(*group, *port)?)),

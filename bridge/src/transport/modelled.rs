@@ -1,0 +1,366 @@
+//! A modelled CAN bus as the controller's transport: the whole protocol stack on one virtual
+//! clock, in one thread, deterministic.
+//!
+//! The controller talks to it like to any bus (`send`, `recv` with a timeout, `sleep_until_ns`,
+//! `now_ns`), and its blocking calls are where the world runs: frames start when their bus
+//! grants them (`bus_model::TimedBus`: exact lengths, arbitration), are received by everyone at
+//! their end of EOF, and the other nodes — a [`BusAgent`], the six emulated drives — answer each
+//! frame after their modelled response latency and act on their own timers. Nothing waits on a
+//! wall clock: a 6 s scenario runs as fast as the frames can be computed.
+//!
+//! Routing on a profile with two buses: a frame whose low 7 identifier bits (or an NMT command's
+//! node byte) name a drive goes on that drive's bus; everything else (SYNC, broadcast NMT, the
+//! controller's heartbeat) goes on every bus. On a CAN FD bus every frame but SYNC is sent as an
+//! FD frame with bit rate switching (its timing and its log entry); receivers get the frame the
+//! stack encoded.
+
+use std::collections::VecDeque;
+use std::time::{Duration, SystemTime};
+
+use super::{IdFilter, Received, Transport, TransportError};
+use crate::bus_model::{BusModelError, Delivery, TimedBus, TxOrder};
+use crate::bus_timeline::BusProfile;
+use crate::frame::Frame;
+use crate::latency_model::LatencyModel;
+
+/// The nodes other than the controller, driven by the modelled bus's clock: each call may send
+/// through `t` (whose `now_ns` is the virtual present) and must not block.
+pub trait BusAgent {
+    type Error: std::error::Error + 'static;
+    /// Once, at virtual time zero (boot-up).
+    fn start(&mut self, t: &mut dyn Transport) -> Result<(), Self::Error>;
+    /// A frame another node sent, at its end of EOF, heard by the agent's nodes `heard_by` (those
+    /// on the frame's bus).
+    fn on_frame(&mut self, t: &mut dyn Transport, frame: &Frame, heard_by: &[u8]) -> Result<(), Self::Error>;
+    /// When the agent next wants to act without a frame (virtual ns).
+    fn next_timer_ns(&self) -> u64;
+    /// Its timed work that is due.
+    fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), Self::Error>;
+}
+
+#[derive(Debug, Clone)]
+pub struct ModelledBusOptions {
+    pub profile: BusProfile,
+    /// The agent's node ids; with two buses the first half is on the first bus.
+    pub drive_nodes: Vec<u8>,
+    /// From a frame's end of EOF to the agent's answer queued (CiA 402 drives: SYNC to TPDO1).
+    pub drive_response: LatencyModel,
+    /// How the drives' transmit queues order their own frames (the controller's is FIFO, as
+    /// SocketCAN's queue is).
+    pub drive_tx_order: TxOrder,
+    /// A node's transmit queue holds this many frames (SocketCAN's default txqueuelen is 10;
+    /// drive controllers have a few mailboxes); a send to a full queue fails.
+    pub tx_queue_frames: usize,
+    /// Keep every frame for `frames()` (the bus log and CSV).
+    pub keep_frames: bool,
+}
+
+/// What the modelled bus counted.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ModelledBusCounters {
+    /// Frames on each bus.
+    pub frames: Vec<u64>,
+    /// Time each bus was busy (s).
+    pub busy_s: Vec<f64>,
+    /// Agent frames dropped because the drive's transmit queue was full.
+    pub agent_queue_full: u64,
+    /// Agent frames whose identifier names no drive on the bus (dropped).
+    pub agent_unroutable: u64,
+}
+
+/// Index of the controller on every bus; drive k of a bus is 1 + k.
+const CONTROLLER: usize = 0;
+
+pub struct ModelledBus<A: BusAgent> {
+    buses: Vec<TimedBus>,
+    /// The frame on each bus between its start and its end of EOF.
+    in_flight: Vec<Option<Delivery>>,
+    fd: bool,
+    now_ns: u64,
+    agent: A,
+    started: bool,
+    timer_called_ns: Option<u64>,
+    agent_error: Option<A::Error>,
+    /// Per node id: (bus, index on that bus).
+    route: [Option<(usize, usize)>; 128],
+    /// The agent's node ids on each bus.
+    nodes_on_bus: Vec<Vec<u8>>,
+    drive_response: LatencyModel,
+    tx_queue_frames: usize,
+    rx: VecDeque<Received>,
+    filters: Vec<IdFilter>,
+    /// The agent's sends during one call, queued when it returns.
+    outbox: Vec<Frame>,
+    frames: Option<Vec<(usize, Delivery)>>,
+    counters: ModelledBusCounters,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelledBusError {
+    #[error(transparent)]
+    Model(#[from] BusModelError),
+    #[error("drive node {0}: not a CANopen node id (1..=127), or listed twice")]
+    Node(u8),
+}
+
+impl<A: BusAgent> ModelledBus<A> {
+    pub fn new(options: ModelledBusOptions, agent: A) -> Result<ModelledBus<A>, ModelledBusError> {
+        let per_bus = options.drive_nodes.len();
+        let mut buses = options.profile.buses(per_bus + 1)?;
+        for bus in &mut buses {
+            for node in 1..=per_bus {
+                bus.set_order(node, options.drive_tx_order);
+            }
+        }
+        let mut route = [None; 128];
+        let n_buses = buses.len();
+        let per = options.drive_nodes.len().div_ceil(n_buses).max(1);
+        for (k, &node) in options.drive_nodes.iter().enumerate() {
+            let slot = route.get_mut(node as usize).filter(|r| node != 0 && r.is_none()).ok_or(ModelledBusError::Node(node))?;
+            *slot = Some((k / per, 1 + k % per));
+        }
+        let nodes_on_bus = (0..n_buses).map(|b| options.drive_nodes.iter().copied().filter(|&n| route[n as usize].is_some_and(|r| r.0 == b)).collect()).collect();
+        Ok(ModelledBus {
+            nodes_on_bus,
+            in_flight: vec![None; n_buses],
+            buses,
+            fd: options.profile.fd(),
+            now_ns: 0,
+            agent,
+            started: false,
+            timer_called_ns: None,
+            agent_error: None,
+            route,
+            drive_response: options.drive_response,
+            tx_queue_frames: options.tx_queue_frames.max(1),
+            rx: VecDeque::with_capacity(256),
+            filters: Vec::new(),
+            outbox: Vec::with_capacity(64),
+            frames: options.keep_frames.then(Vec::new),
+            counters: ModelledBusCounters::default(),
+        })
+    }
+
+    pub fn agent(&self) -> &A {
+        &self.agent
+    }
+
+    pub fn agent_mut(&mut self) -> &mut A {
+        &mut self.agent
+    }
+
+    /// The agent's first error (it is no longer called after one): the drives went silent.
+    pub fn agent_error(&self) -> Option<&A::Error> {
+        self.agent_error.as_ref()
+    }
+
+    /// Every frame so far, `(bus, delivery)` in bus order (with `keep_frames`).
+    pub fn frames(&self) -> &[(usize, Delivery)] {
+        self.frames.as_deref().unwrap_or(&[])
+    }
+
+    pub fn counters(&self) -> ModelledBusCounters {
+        let mut c = self.counters.clone();
+        c.frames = self.buses.iter().map(|b| b.frames).collect();
+        c.busy_s = self.buses.iter().map(|b| b.busy_s).collect();
+        c
+    }
+
+    /// Fraction of the time so far each bus was busy.
+    pub fn load(&self) -> Vec<f64> {
+        let span = self.now_ns as f64 * 1e-9;
+        self.buses.iter().map(|b| if span > 0.0 { b.busy_s / span } else { 0.0 }).collect()
+    }
+
+    pub fn profile_fd(&self) -> bool {
+        self.fd
+    }
+
+    /// The frame as it goes on the wire: FD with bit rate switching on an FD bus, but SYNC.
+    fn on_wire(&self, f: &Frame) -> Frame {
+        if self.fd && !f.fd && !f.extended && f.id != crate::cob::SYNC.base as u32 {
+            if let Ok(mut g) = Frame::build(f.id, false, true, f.data()) {
+                g.bitrate_switch = true;
+                return g;
+            }
+        }
+        *f
+    }
+
+    /// The buses a controller frame goes on: the addressed drive's, or all.
+    fn buses_for(&self, f: &Frame) -> std::ops::Range<usize> {
+        let addressed = if f.extended {
+            None
+        } else if f.id == 0 {
+            f.data().get(1).copied().filter(|&n| n != 0)
+        } else {
+            Some((f.id & 0x7F) as u8)
+        };
+        match addressed.and_then(|n| self.route[n as usize]) {
+            Some((bus, _)) => bus..bus + 1,
+            None => 0..self.buses.len(),
+        }
+    }
+
+    fn queue(&mut self, bus: usize, node: usize, f: &Frame, at_ns: u64) -> Result<(), BusModelError> {
+        let wire = self.on_wire(f);
+        self.buses[bus].queue(node, wire, at_ns as f64 * 1e-9)
+    }
+
+    /// Queues what the agent sent in its last call, `latency_ns` after now.
+    fn flush_outbox(&mut self, latency_ns: u64) {
+        let at = self.now_ns + latency_ns;
+        for i in 0..self.outbox.len() {
+            let f = self.outbox[i];
+            let Some((bus, node)) = (if f.extended { None } else { self.route[(f.id & 0x7F) as usize] }) else {
+                self.counters.agent_unroutable += 1;
+                continue;
+            };
+            if self.buses[bus].queued(node) >= self.tx_queue_frames {
+                self.counters.agent_queue_full += 1;
+                continue;
+            }
+            if self.queue(bus, node, &f, at).is_err() {
+                self.counters.agent_unroutable += 1;
+            }
+        }
+        self.outbox.clear();
+    }
+
+    /// Calls the agent with a transport that queues its sends.
+    fn call_agent(&mut self, call: impl FnOnce(&mut A, &mut dyn Transport) -> Result<(), A::Error>, latency_ns: u64) {
+        if self.agent_error.is_some() {
+            return;
+        }
+        let mut sink = AgentSink { now_ns: self.now_ns, outbox: std::mem::take(&mut self.outbox) };
+        let result = call(&mut self.agent, &mut sink);
+        self.outbox = sink.outbox;
+        if let Err(e) = result {
+            self.agent_error = Some(e);
+            self.outbox.clear();
+            return;
+        }
+        self.flush_outbox(latency_ns);
+    }
+
+    /// Runs the world until `until_ns` (events strictly before it), or until a frame for the
+    /// controller has arrived when `stop_at_frame`. Receptions come before timers, and timers
+    /// before a frame's start, at the same instant: an answer queued at a frame's end of EOF
+    /// still competes when the bus goes idle.
+    fn run_until(&mut self, until_ns: u64, stop_at_frame: bool) {
+        if !self.started {
+            self.started = true;
+            self.call_agent(|a, t| a.start(t), 0);
+        }
+        loop {
+            if stop_at_frame && !self.rx.is_empty() {
+                return;
+            }
+            let to_ns = |s: f64| (s * 1e9).round() as u64;
+            let reception = self.in_flight.iter().enumerate().filter_map(|(b, d)| d.map(|d| (to_ns(d.received_s), b))).min();
+            // An agent whose timer stays due after it ran is called again a nanosecond later, not
+            // in a loop at the same instant.
+            let floor = self.timer_called_ns.map_or(0, |t| t + 1);
+            let timer = if self.agent_error.is_none() { Some(self.agent.next_timer_ns().max(floor)) } else { None };
+            let start = self.buses.iter().enumerate().filter(|(b, _)| self.in_flight[*b].is_none()).filter_map(|(b, bus)| bus.next_start_s().map(|s| (to_ns(s), b))).min();
+            let next = [reception.map(|r| r.0), timer, start.map(|s| s.0)].into_iter().flatten().min();
+            match next {
+                Some(t) if t < until_ns => self.now_ns = self.now_ns.max(t),
+                _ => {
+                    self.now_ns = self.now_ns.max(until_ns);
+                    return;
+                }
+            }
+            if let Some((_, bus)) = reception.filter(|r| r.0 <= self.now_ns) {
+                self.receive(bus);
+            } else if timer.is_some_and(|t| t <= self.now_ns) {
+                self.call_agent(|a, t| a.on_timer(t), 0);
+                self.timer_called_ns = Some(self.now_ns);
+            } else if let Some((_, bus)) = start {
+                self.in_flight[bus] = self.buses[bus].start_next();
+            }
+        }
+    }
+
+    /// The frame in flight on `bus` reaches its end of EOF: everyone but its sender takes it.
+    fn receive(&mut self, bus: usize) {
+        let Some(d) = self.in_flight[bus].take() else { return };
+        if let Some(log) = self.frames.as_mut() {
+            log.push((bus, d));
+        }
+        // The CANopen stack speaks classic CAN: receivers get the classic frame the FD one carried.
+        let frame = if self.fd && d.frame.fd && d.frame.bitrate_switch && d.frame.len() <= 8 { Frame::build(d.frame.id, d.frame.extended, false, d.frame.data()).unwrap_or(d.frame) } else { d.frame };
+        if d.node == CONTROLLER {
+            let latency = self.drive_response.draw();
+            let heard_by = std::mem::take(&mut self.nodes_on_bus[bus]);
+            self.call_agent(|a, t| a.on_frame(t, &frame, &heard_by), latency);
+            self.nodes_on_bus[bus] = heard_by;
+        } else if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) {
+            self.rx.push_back(Received { frame, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns) });
+        }
+    }
+}
+
+/// The transport an agent sends through during one call.
+struct AgentSink {
+    now_ns: u64,
+    outbox: Vec<Frame>,
+}
+
+impl Transport for AgentSink {
+    fn name(&self) -> String {
+        "modelled bus (agent)".into()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        self.outbox.push(*frame);
+        Ok(())
+    }
+    /// An agent is called with its frames; it never waits for one.
+    fn recv(&mut self, _timeout: Duration) -> Result<Option<Received>, TransportError> {
+        Ok(None)
+    }
+    fn set_filters(&mut self, _filters: &[IdFilter]) -> Result<(), TransportError> {
+        Ok(())
+    }
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+    fn sleep_until_ns(&mut self, _t_ns: u64) {}
+}
+
+impl<A: BusAgent> Transport for ModelledBus<A> {
+    fn name(&self) -> String {
+        "modelled bus".into()
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        let model = |e: BusModelError| TransportError::Spec { spec: "modelled bus".into(), reason: e.to_string() };
+        for bus in self.buses_for(frame) {
+            if self.buses[bus].queued(CONTROLLER) >= self.tx_queue_frames {
+                return Err(TransportError::QueueFull { bus: format!("modelled bus {bus}"), waited_us: 0 });
+            }
+            let now = self.now_ns;
+            self.queue(bus, CONTROLLER, frame, now).map_err(model)?;
+        }
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
+        let deadline = self.now_ns.saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64);
+        self.run_until(deadline, true);
+        Ok(self.rx.pop_front())
+    }
+
+    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
+        self.filters = filters.to_vec();
+        Ok(())
+    }
+
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        self.run_until(t_ns, false);
+    }
+}
