@@ -121,6 +121,9 @@ struct ModelledBusArgs {
     /// How a drive's transmit queue orders its frames: by-id (priority mailboxes) or fifo.
     #[arg(long, default_value = "by-id")]
     drive_tx_order: String,
+    /// Inject faults into the frames the controller sends, e.g. drop=0.01,seed=7 (as `run --faults`).
+    #[arg(long)]
+    faults: Option<String>,
 }
 
 /// Longest modelled node latency (µs): a second.
@@ -170,6 +173,7 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
         tx_queue_frames: a.tx_queue,
         drive_tx_order,
         keep_frames: a.bus_log.is_some() || a.bus_csv.is_some(),
+        faults: a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?,
     };
     let opts = RunOptions { feedback_deadline_fraction: fraction, max_missed_cycles: a.max_missed, modelled_controller: Some(controller), ..RunOptions::default() };
     Ok(ModelledSetup { spec: spec.to_string(), rig, opts })
@@ -202,6 +206,8 @@ fn sim_on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cy
         "drive_error": run.emulator_error,
         "drive_queue_full": run.counters.agent_queue_full,
         "shutdown_errors": run.shutdown_errors,
+        "injected_faults": run.injected,
+        "cycles": out.cycles_run,
         "latency_us": {
             "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
             "period": bridge::timing::percentiles_us(&lat.period),
@@ -560,6 +566,7 @@ fn run(cli: Cli) -> Result<(), String> {
             };
             let mut results = Vec::new();
             let mut traces = Vec::new();
+            let mut stopped = Vec::new();
             for kind in kinds {
                 let trajectory = PaperTrajectory::new(smooth_corners);
                 let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, after);
@@ -581,6 +588,9 @@ fn run(cli: Cli) -> Result<(), String> {
                     "smooth_corners_s": smooth_corners,
                 }));
                 if let Some(b) = bus_summary {
+                    if let Some(r) = b.get("stop_reason").and_then(|r| r.as_str()) {
+                        stopped.push(format!("{}: ended early in the safe state: {r}", kind.name()));
+                    }
                     controller::report::extend(&mut summary, b);
                 }
                 results.push(summary);
@@ -602,9 +612,15 @@ fn run(cli: Cli) -> Result<(), String> {
                 }
             } else {
                 print!("{}", controller::report::table3(&results));
+                if modelled.is_some() {
+                    print!("{}", controller::report::bus_table(&results));
+                }
                 if let Some(dir) = &plot {
                     println!("plots written to {}", dir.display());
                 }
+            }
+            if !stopped.is_empty() {
+                return Err(stopped.join("; "));
             }
         }
     }

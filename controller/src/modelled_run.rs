@@ -13,7 +13,8 @@ use bridge::latency_model::LatencyModel;
 use bridge::scaling::PdoScaling;
 use bridge::telemetry::ControllerSample;
 use bridge::transport::modelled::{ModelledBusCounters, ModelledBusError};
-use bridge::transport::{ModelledBus, ModelledBusOptions, Transport};
+use bridge::transport::faults::{FaultSpec, FaultyTransport};
+use bridge::transport::{FaultCounters, ModelledBus, ModelledBusOptions, Transport};
 use bridge::Rig;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
@@ -40,6 +41,8 @@ pub struct ModelledRig {
     pub drive_tx_order: bridge::bus_model::TxOrder,
     /// Keep every frame (for `--bus-log` and `--bus-csv`).
     pub keep_frames: bool,
+    /// Faults injected into the frames the controller sends (as `controller run --faults`).
+    pub faults: Option<FaultSpec>,
 }
 
 /// What a modelled run did.
@@ -57,6 +60,8 @@ pub struct ModelledOutcome {
     pub frames: Vec<(usize, Delivery)>,
     /// Failures of the safe stop's sends.
     pub shutdown_errors: Vec<String>,
+    /// What the fault injection did to the controller's frames.
+    pub injected: Option<FaultCounters>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -102,34 +107,96 @@ pub fn run_modelled(
     let mut opts = opts.clone();
     opts.lockstep = false;
     opts.modelled_controller.get_or_insert_with(Default::default);
-    let period_s = cycle.period_s;
-    if let Err(source) = startup::start_up(&mut world, &modelled.bus, &modelled.mapping, rig.rated_force_n, period_s, &opts) {
-        let drives = world.agent_error().map(|e| e.to_string());
-        startup::shut_down(&mut world, &modelled.bus);
-        return Err(ModelledRunError::StartUp { source, drives });
-    }
-    let startup_ns = world.now_ns();
-    let busy_at_start: Vec<f64> = world.counters().busy_s;
-    let mut outcome = LoopOutcome::new();
-    let scaling = PdoScaling::for_rig(rig);
-    let undecoded = bus_port::cyclic(&mut world, &modelled.bus, &scaling, cycle, &opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry)?;
-    let cyclic_s = (world.now_ns() - startup_ns) as f64 * 1e-9;
-    let cyclic_load = world.counters().busy_s.iter().zip(&busy_at_start).map(|(end, start)| if cyclic_s > 0.0 { (end - start) / cyclic_s } else { 0.0 }).collect();
-    let shutdown_errors = startup::shut_down(&mut world, &modelled.bus).into_iter().map(|e| e.to_string()).collect();
-    // Let the safe stop's frames reach the drives.
-    let settle = world.now_ns() + 10_000_000;
-    world.sleep_until_ns(settle);
-    let emulator_error = world.agent_error().map(|e: &EmulatorError| e.to_string());
+    let phases = match &modelled.faults {
+        Some(spec) => {
+            let mut faulty = FaultyTransport::new(&mut world, *spec);
+            let p = run_phases(&mut faulty, rig, modelled, cycle, &opts, cycles, telemetry);
+            p.map(|mut p| {
+                p.injected = Some(faulty.counters);
+                p
+            })
+        }
+        None => run_phases(&mut world, rig, modelled, cycle, &opts, cycles, telemetry),
+    };
+    let drives = world.agent_error().map(|e: &EmulatorError| e.to_string());
+    let p = match phases {
+        Ok(p) => p,
+        Err(PhaseError::StartUp(source)) => return Err(ModelledRunError::StartUp { source, drives }),
+        Err(PhaseError::Run(e)) => return Err(e.into()),
+    };
+    let cyclic_s = (p.cyclic_end_ns - p.startup_ns) as f64 * 1e-9;
+    let cyclic_load = p.busy_at_end.iter().zip(&p.busy_at_start).map(|(end, start)| if cyclic_s > 0.0 { (end - start) / cyclic_s } else { 0.0 }).collect();
     let emulator = world.agent_mut().finish();
     Ok(ModelledOutcome {
-        outcome,
-        undecoded,
+        outcome: p.outcome,
+        undecoded: p.undecoded,
         emulator,
-        emulator_error,
+        emulator_error: drives,
         counters: world.counters(),
         cyclic_load,
-        startup_s: startup_ns as f64 * 1e-9,
+        startup_s: p.startup_ns as f64 * 1e-9,
         frames: world.frames().to_vec(),
-        shutdown_errors,
+        shutdown_errors: p.shutdown_errors,
+        injected: p.injected,
     })
+}
+
+/// How long each modelled bus has been busy (s), through whatever sits in front of it.
+trait BusBusy {
+    fn busy_s(&self) -> Vec<f64>;
+}
+
+impl<A: bridge::transport::BusAgent> BusBusy for ModelledBus<A> {
+    fn busy_s(&self) -> Vec<f64> {
+        self.counters().busy_s
+    }
+}
+
+impl<T: BusBusy + ?Sized> BusBusy for &mut T {
+    fn busy_s(&self) -> Vec<f64> {
+        (**self).busy_s()
+    }
+}
+
+impl<T: Transport + BusBusy> BusBusy for FaultyTransport<T> {
+    fn busy_s(&self) -> Vec<f64> {
+        self.inner().busy_s()
+    }
+}
+
+struct Phases {
+    outcome: LoopOutcome,
+    undecoded: DecodeCounters,
+    startup_ns: u64,
+    cyclic_end_ns: u64,
+    busy_at_start: Vec<f64>,
+    busy_at_end: Vec<f64>,
+    shutdown_errors: Vec<String>,
+    injected: Option<FaultCounters>,
+}
+
+enum PhaseError {
+    StartUp(StartUpError),
+    Run(RunError),
+}
+
+/// Start-up, cyclic phase, safe stop, exactly as on a real bus, on `t` (the modelled bus, or
+/// the fault injection in front of it). Bus time is read through `t` alone.
+fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledRig, cycle: &mut ControlCycle, opts: &RunOptions, cycles: u64, telemetry: &mut dyn FnMut(&ControllerSample)) -> Result<Phases, PhaseError> {
+    if let Err(e) = startup::start_up(t, &modelled.bus, &modelled.mapping, rig.rated_force_n, cycle.period_s, opts) {
+        startup::shut_down(t, &modelled.bus);
+        return Err(PhaseError::StartUp(e));
+    }
+    let startup_ns = t.now_ns();
+    let busy_at_start = t.busy_s();
+    let mut outcome = LoopOutcome::new();
+    let scaling = PdoScaling::for_rig(rig);
+    let undecoded = bus_port::cyclic(t, &modelled.bus, &scaling, cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
+    let cyclic_end_ns = t.now_ns();
+    let busy_at_end = t.busy_s();
+    let shutdown_errors = startup::shut_down(t, &modelled.bus).into_iter().map(|e| e.to_string()).collect();
+    // Let the safe stop's frames reach the drives.
+    let settle = t.now_ns() + 10_000_000;
+    t.sleep_until_ns(settle);
+    Ok(Phases { outcome, undecoded, startup_ns, cyclic_end_ns, busy_at_start, busy_at_end, shutdown_errors, injected: None })
 }

@@ -139,3 +139,27 @@ mod tests {
         assert!(t.contains("0.0027 | 0.0027") && !t.contains("no data"), "{t}");
     }
 }
+
+/// One line per law of a run on a modelled bus: load, feedback, round trip, force step.
+pub fn bus_table(summaries: &[Value]) -> String {
+    let mut out = String::from("law      bus model                  load   missed   late  bus_rtt p50/p99/max (µs)  mean force step (N)  completed\n");
+    for s in summaries {
+        let f = |k: &str| s.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
+        let rtt = |p: &str| s.pointer(&format!("/latency_us/bus_rtt/{p}")).and_then(Value::as_f64).map_or("-".to_string(), |v| format!("{v:.0}"));
+        out.push_str(&format!(
+            "{:<8} {:<24} {:>6.1}% {:>7} {:>6}  {:>22}  {:>19.0}  {}\n",
+            s.get("law").and_then(Value::as_str).unwrap_or("?"),
+            s.get("bus_model").and_then(Value::as_str).unwrap_or("-"),
+            100.0 * f("bus_load"),
+            s.get("missed_feedback").and_then(Value::as_u64).unwrap_or(0),
+            s.get("late_feedback").and_then(Value::as_u64).unwrap_or(0),
+            format!("{}/{}/{}", rtt("p50"), rtt("p99"), rtt("max")),
+            f("mean_abs_force_step_n"),
+            match s.get("stop_reason").and_then(Value::as_str) {
+                None => "yes".to_string(),
+                Some(r) => format!("no: {r}"),
+            }
+        ));
+    }
+    out
+}

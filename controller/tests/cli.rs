@@ -78,3 +78,56 @@ fn bad_numbers_on_the_command_line_are_errors_naming_the_argument() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn sim_on_a_modelled_bus_rejects_bad_profiles_naming_the_argument() {
+    for (spec, says) in [
+        ("classic", "unknown profile"),
+        ("token-ring:4000000", "unknown profile"),
+        ("classic:0", "bitrate"),
+        ("classic:abc", "not a number"),
+        ("fd:1000000:9000000", "8 Mbit/s"),
+        ("fd:1000000:500000", "between the nominal rate"),
+        ("two-bus:fd:1000000", "unknown profile"),
+    ] {
+        let (ok, _, err) = run(&["sim", "--bus-model", spec, "--duration", "0.1"]);
+        assert!(!ok, "{spec} accepted");
+        assert!(err.contains("--bus-model") && err.contains(says), "{spec}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let (ok, _, err) = run(&["sim", "--bus-log", "/tmp/x.log", "--duration", "0.1"]);
+    assert!(!ok && err.contains("--bus-log: needs --bus-model"), "{err}");
+    let (ok, _, err) = run(&["sim", "--bus-model", "classic:1000000", "--feedback-delay-cycles", "1"]);
+    assert!(!ok && err.contains("not with --bus-model"), "{err}");
+    let (ok, _, err) = run(&["sim", "--bus-model", "classic:1000000", "--drive-latency-us=-3"]);
+    assert!(!ok && err.contains("--drive-latency-us"), "{err}");
+}
+
+/// Two runs with the same arguments write byte-identical JSON, trace and bus files.
+#[test]
+fn sim_on_a_modelled_bus_is_deterministic_to_the_byte() {
+    let dir = std::env::temp_dir().join(format!("modelled-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut outputs = Vec::new();
+    for k in 0..2 {
+        let p = |name: &str| dir.join(format!("{k}-{name}")).to_str().unwrap().to_string();
+        let (ok, json, err) = run(&[
+            "sim", "--law", "ftsm", "--bus-model", "two-bus:classic:1000000", "--duration", "0.3", "--json",
+            "--trace", &p("trace.csv"), "--bus-log", &p("bus.log"), "--bus-csv", &p("bus.csv"),
+        ]);
+        assert!(ok, "{err}");
+        let files: Vec<Vec<u8>> = ["trace.csv", "bus.log", "bus.csv"].iter().map(|f| std::fs::read(p(f)).unwrap()).collect();
+        outputs.push((json, files));
+    }
+    assert_eq!(outputs[0], outputs[1]);
+    let v: Value = serde_json::from_str(&outputs[0].0).unwrap();
+    assert_eq!(v["bus_model"], "two-bus:classic:1000000");
+    assert_eq!(v["missed_feedback"], 0);
+    assert!(v["bus_load"].as_f64().unwrap() > 0.5, "{}", v["bus_load"]);
+    assert!(v["latency_us"]["bus_rtt"]["p99"].as_f64().unwrap() > 100.0);
+    let log = String::from_utf8(outputs[0].1[1].clone()).unwrap();
+    assert!(log.lines().next().unwrap().starts_with('(') && log.contains(" can1 ") && log.contains("080#"), "{}", &log[..200]);
+    let csv = String::from_utf8(outputs[0].1[2].clone()).unwrap();
+    assert!(csv.starts_with("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs\n"));
+    std::fs::remove_dir_all(&dir).ok();
+}

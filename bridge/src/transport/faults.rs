@@ -104,8 +104,10 @@ impl Rng {
 
 const MAX_DELAYED: usize = 64;
 
-pub struct FaultyTransport {
-    inner: Box<dyn Transport + Send>,
+/// Injects faults into the frames sent through `inner` (any transport: a boxed real bus, or a
+/// modelled one by reference).
+pub struct FaultyTransport<T: Transport = Box<dyn Transport + Send>> {
+    inner: T,
     spec: FaultSpec,
     rng: Rng,
     /// Frames held back, with when they are due (ns, the inner bus's clock).
@@ -116,8 +118,8 @@ pub struct FaultyTransport {
     pub dropped_by_function: [u64; 16],
 }
 
-impl FaultyTransport {
-    pub fn new(inner: Box<dyn Transport + Send>, spec: FaultSpec) -> FaultyTransport {
+impl<T: Transport> FaultyTransport<T> {
+    pub fn new(inner: T, spec: FaultSpec) -> FaultyTransport<T> {
         let placeholder = Frame::standard(0, &[]);
         FaultyTransport {
             inner,
@@ -128,6 +130,11 @@ impl FaultyTransport {
             counters: FaultCounters::default(),
             dropped_by_function: [0; 16],
         }
+    }
+
+    /// The transport behind the fault injection.
+    pub fn inner(&self) -> &T {
+        &self.inner
     }
 
     fn flush_delayed(&mut self) -> Result<(), TransportError> {
@@ -144,7 +151,7 @@ impl FaultyTransport {
     }
 }
 
-impl Transport for FaultyTransport {
+impl<T: Transport> Transport for FaultyTransport<T> {
     fn name(&self) -> String {
         format!("{} (fault injection)", self.inner.name())
     }
@@ -180,7 +187,7 @@ impl Transport for FaultyTransport {
         }
         if targeted && self.rng.chance(self.spec.delay) {
             if let Some(slot) = self.delayed.iter_mut().find(|d| d.0.is_none()) {
-                *slot = (Some(super::deadline_after(self.inner.as_ref(), self.spec.delay_by)), f);
+                *slot = (Some(super::deadline_after(&self.inner, self.spec.delay_by)), f);
                 self.counters.delayed += 1;
                 return Ok(());
             }
@@ -206,7 +213,7 @@ impl Transport for FaultyTransport {
         self.flush_delayed()?;
         // Wake for a due delayed frame, not only for traffic.
         let next_due = self.delayed.iter().filter_map(|d| d.0).min();
-        let wait = next_due.map_or(timeout, |due| super::time_left(self.inner.as_ref(), due).min(timeout));
+        let wait = next_due.map_or(timeout, |due| super::time_left(&self.inner, due).min(timeout));
         let r = self.inner.recv(wait)?;
         self.flush_delayed()?;
         if r.is_none() && wait < timeout {

@@ -46,6 +46,8 @@ pub enum TransportError {
     Spec { spec: String, reason: String },
     #[error("{bus}: send failed, the transmit queue stayed full (ENOBUFS/EAGAIN) for {waited_us} µs")]
     QueueFull { bus: String, waited_us: u64 },
+    #[error("{bus}: send failed, the node's transmit queue already holds {frames} frames (the bus does not carry the traffic)")]
+    TxQueueFull { bus: String, frames: usize },
 }
 
 /// A received frame with its receive time (wall clock; SocketCAN's kernel stamp where available).
@@ -93,6 +95,55 @@ pub trait Transport {
     /// Sleeps until the bus's clock reads `t_ns`. A modelled bus runs its world meanwhile.
     fn sleep_until_ns(&mut self, t_ns: u64) {
         crate::timing::sleep_until_ns(t_ns)
+    }
+}
+
+/// A boxed or borrowed transport is one (so wrappers such as `faults` take either).
+impl<T: Transport + ?Sized> Transport for Box<T> {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
+        (**self).recv(timeout)
+    }
+    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
+        (**self).set_filters(filters)
+    }
+    fn fault_counters(&self) -> Option<FaultCounters> {
+        (**self).fault_counters()
+    }
+    fn now_ns(&self) -> u64 {
+        (**self).now_ns()
+    }
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        (**self).sleep_until_ns(t_ns)
+    }
+}
+
+impl<T: Transport + ?Sized> Transport for &mut T {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
+        (**self).recv(timeout)
+    }
+    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
+        (**self).set_filters(filters)
+    }
+    fn fault_counters(&self) -> Option<FaultCounters> {
+        (**self).fault_counters()
+    }
+    fn now_ns(&self) -> u64 {
+        (**self).now_ns()
+    }
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        (**self).sleep_until_ns(t_ns)
     }
 }
 

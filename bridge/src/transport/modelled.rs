@@ -337,7 +337,7 @@ impl<A: BusAgent> Transport for ModelledBus<A> {
         let model = |e: BusModelError| TransportError::Spec { spec: "modelled bus".into(), reason: e.to_string() };
         for bus in self.buses_for(frame) {
             if self.buses[bus].queued(CONTROLLER) >= self.tx_queue_frames {
-                return Err(TransportError::QueueFull { bus: format!("modelled bus {bus}"), waited_us: 0 });
+                return Err(TransportError::TxQueueFull { bus: format!("modelled bus {bus}"), frames: self.tx_queue_frames });
             }
             let now = self.now_ns;
             self.queue(bus, CONTROLLER, frame, now).map_err(model)?;

@@ -1,0 +1,165 @@
+//! The whole protocol stack on a modelled CAN bus, in virtual time: whether the paper's cycle fits
+//! each bus profile, that the bus obeys its rules over a whole run (exact frame times, no
+//! overlap, arbitration, queue order), determinism, fault injection, and the tracking against the
+//! offline simulation (the delay the bus adds must cost little accuracy).
+
+use bridge::bus_model::{Delivery, TxOrder};
+use bridge::bus_timeline::BusProfile;
+use bridge::canopen::{BusConfig, PdoMapping};
+use bridge::frame_bits::{classic_exact_bits, fd_exact_bits};
+use bridge::latency_model::LatencyModel;
+use bridge::Rig;
+use controller::bus_port::RunOptions;
+use controller::cycle::ControlCycle;
+use controller::gains::Gains;
+use controller::laws::{Law, LawKind};
+use controller::modelled_run::{run_modelled, ModelledOutcome, ModelledRig};
+use controller::sim::{self, SimOptions};
+use controller::supervisor::StopCause;
+use controller::trajectory::PaperTrajectory;
+use hil_tests::paper_start_pose;
+
+const PERIOD: f64 = 1e-3;
+
+fn modelled_rig(spec: &str) -> ModelledRig {
+    ModelledRig {
+        profile: BusProfile::parse(spec).unwrap(),
+        mapping: PdoMapping::default(),
+        bus: BusConfig::default_six(),
+        initial_pose: paper_start_pose(),
+        drive_response: LatencyModel::fixed_s(50e-6),
+        heartbeat_ms: 100,
+        integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
+        watchdog_periods: 3,
+        tx_queue_frames: 32,
+        drive_tx_order: TxOrder::ByIdentifier,
+        keep_frames: true,
+        faults: None,
+    }
+}
+
+fn cycle_of(kind: LawKind, cycles: u64) -> ControlCycle {
+    ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), PERIOD, 1.0).with_trace(cycles as usize)
+}
+
+fn run(spec: &str, kind: LawKind, cycles: u64, rig: Option<ModelledRig>) -> (ControlCycle, ModelledOutcome) {
+    let mut cycle = cycle_of(kind, cycles);
+    let rig = rig.unwrap_or_else(|| modelled_rig(spec));
+    let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &RunOptions::default(), cycles, &mut |_| {}).unwrap();
+    (cycle, out)
+}
+
+#[test]
+fn can_fd_and_two_classic_buses_carry_the_cycle_with_no_missed_feedback() {
+    for spec in ["fd:1000000:5000000", "two-bus:classic:1000000"] {
+        let (_, out) = run(spec, LawKind::Ftsm, 2000, None);
+        let o = &out.outcome;
+        assert!(o.stop.is_none(), "{spec}: {:?}", o.stop_reason());
+        assert_eq!(o.cycles_run, 2000, "{spec}");
+        assert_eq!(o.counts.missed_feedback, 0, "{spec}: {:?}", o.counts.missed_feedback_by_leg);
+        assert_eq!(o.counts.late_feedback, 0, "{spec}");
+        assert_eq!(o.latencies.bus_rtt.len(), 2000, "{spec}: every cycle's six TPDO1 in");
+        // SYNC to the sixth TPDO1 within the 0.8 ms deadline, and each bus busy less than the period.
+        assert!(o.latencies.bus_rtt.max() < 800_000, "{spec}: bus_rtt max {} ns", o.latencies.bus_rtt.max());
+        assert!(out.cyclic_load.iter().all(|&l| l > 0.3 && l < 0.9), "{spec}: load {:?}", out.cyclic_load);
+        assert_eq!(out.emulator.faults, 0, "{spec}");
+        assert!(out.emulator_error.is_none());
+    }
+}
+
+#[test]
+fn a_classic_1_mbit_bus_does_not_carry_the_cycle_and_the_run_says_which_drives_miss() {
+    let (_, out) = run("classic:1000000", LawKind::Ftsm, 2000, None);
+    let o = &out.outcome;
+    // More traffic than the bus carries: feedback misses its deadline, the lowest-priority
+    // drives most, until the supervisor (or a full transmit queue) ends the run in the safe state.
+    assert!(o.stop.is_some(), "the run completed on a bus with too little capacity");
+    assert!(matches!(o.stop_cause(), Some(StopCause::FeedbackMissing) | Some(StopCause::SendFailed)), "{:?}", o.stop_reason());
+    let by_leg = o.counts.missed_feedback_by_leg;
+    assert!(by_leg.iter().sum::<u64>() > 0, "{by_leg:?}");
+    assert!(by_leg[5] >= by_leg[0], "node 6 (lowest priority TPDO1) misses at least as often as node 1: {by_leg:?}");
+    assert!(out.cyclic_load[0] > 0.9, "load {:?}", out.cyclic_load);
+}
+
+/// Every frame on every bus, checked against the rules the model claims: each frame lasts its
+/// exact bit count at the bus's rates, frames never overlap, a drive's queued frame with a lower
+/// identifier never waits while a higher one starts, and the controller's frames leave in the
+/// order it queued them.
+#[test]
+fn over_a_whole_run_the_bus_keeps_its_rules() {
+    for (spec, nominal, data) in [("two-bus:classic:1000000", 1e6, None), ("fd:1000000:5000000", 1e6, Some(5e6))] {
+        let (_, out) = run(spec, LawKind::Pid, 300, None);
+        let buses = out.frames.iter().map(|(b, _)| *b).max().unwrap() + 1;
+        for bus in 0..buses {
+            let frames: Vec<&Delivery> = out.frames.iter().filter(|(b, _)| *b == bus).map(|(_, d)| d).collect();
+            // Per cycle: SYNC, and a TPDO1 and an RPDO1 per drive of this bus.
+            let per_cycle = 1 + 2 * 6 / buses;
+            assert!(frames.len() > 300 * per_cycle, "{spec} bus {bus}: {} frames", frames.len());
+            for w in frames.windows(2) {
+                assert!(w[1].start_s >= w[0].end_s - 1e-12, "{spec}: overlap {:?} {:?}", w[0], w[1]);
+            }
+            for d in &frames {
+                let seconds = match (d.frame.fd, data) {
+                    (true, Some(rate)) => {
+                        let e = fd_exact_bits(&d.frame).unwrap();
+                        e.nominal as f64 / nominal + e.data as f64 / rate
+                    }
+                    _ => classic_exact_bits(&d.frame).unwrap().total as f64 / nominal,
+                };
+                assert!((d.end_s - d.start_s - seconds).abs() < 1e-12, "{spec}: {d:?} lasts {} s, its bits {seconds} s", d.end_s - d.start_s);
+                assert!((d.end_s - d.received_s - 3.0 / nominal).abs() < 1e-12, "received at the end of EOF, 3 bits before the bus is free");
+                assert!(d.queued_s <= d.start_s);
+            }
+            for (i, d) in frames.iter().enumerate() {
+                // A drive frame that was queued when `d` started, waited past it, and would have won.
+                let overtaken = frames[i + 1..].iter().find(|y| y.node != 0 && y.node != d.node && y.queued_s <= d.start_s && y.frame.id < d.frame.id);
+                assert!(overtaken.is_none(), "{spec}: {:?} started while {:?} waited", d, overtaken);
+            }
+            let controller: Vec<&&Delivery> = frames.iter().filter(|d| d.node == 0).collect();
+            assert!(controller.windows(2).all(|w| w[0].queued_s <= w[1].queued_s), "{spec}: the controller's queue is FIFO");
+        }
+    }
+}
+
+#[test]
+fn the_same_arguments_give_the_same_frames_trace_and_outcome() {
+    let (c1, a) = run("fd:1000000:5000000", LawKind::Ftsm, 400, None);
+    let (c2, b) = run("fd:1000000:5000000", LawKind::Ftsm, 400, None);
+    assert_eq!(a.frames, b.frames);
+    assert_eq!(c1.trace(), c2.trace());
+    assert_eq!(a.outcome.counts, b.outcome.counts);
+    assert_eq!(a.startup_s, b.startup_s);
+}
+
+/// The bus adds at most one period of delay (feedback latched at SYNC, force at its RPDO1's end
+/// of frame): the joint errors stay near the offline simulation's (no bus at all), the more so
+/// for the robust baseline.
+#[test]
+fn tracking_on_the_modelled_bus_stays_near_the_offline_simulation() {
+    let cycles = 2000;
+    for kind in [LawKind::Ftsm, LawKind::Asstc] {
+        let (on_bus, out) = run("fd:1000000:5000000", kind, cycles, None);
+        assert!(out.outcome.stop.is_none(), "{:?}", out.outcome.stop_reason());
+        let mut offline = cycle_of(kind, cycles);
+        sim::run(&mut offline, SimOptions::default(), cycles).unwrap();
+        for leg in 0..6 {
+            let (bus, sim) = (on_bus.metrics.max_abs_joint_error_m[leg], offline.metrics.max_abs_joint_error_m[leg]);
+            assert!(bus <= 1.2 * sim && bus >= 0.5 * sim, "{kind:?} leg {}: {bus} on the bus, {sim} offline", leg + 1);
+        }
+    }
+}
+
+/// On a virtual clock nothing is noise: every dropped SYNC costs exactly the six TPDO1 of its
+/// cycle (dropped SYNCs are sparse enough that no drive's SYNC watchdog trips).
+#[test]
+fn each_dropped_sync_costs_exactly_six_feedback_samples() {
+    let mut rig = modelled_rig("fd:1000000:5000000");
+    rig.faults = Some(bridge::faults::FaultSpec::parse("drop=0.01,only=sync,seed=5").unwrap());
+    rig.keep_frames = false;
+    let (_, out) = run("", LawKind::Asstc, 3000, Some(rig));
+    let injected = out.injected.unwrap();
+    assert!(injected.dropped >= 10, "{injected:?}");
+    assert!(out.outcome.stop.is_none(), "{:?}", out.outcome.stop_reason());
+    assert_eq!(out.outcome.counts.missed_feedback, 6 * injected.dropped);
+    assert_eq!(out.emulator.faults, 0);
+}
