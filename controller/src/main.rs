@@ -100,6 +100,12 @@ struct ModelledBusArgs {
     /// Write one row per frame: bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs (one law only).
     #[arg(long)]
     bus_csv: Option<PathBuf>,
+    /// Draw one cycle's frames as a Gantt chart (bus-cycle-K.svg and .png) in this directory.
+    #[arg(long)]
+    bus_gantt: Option<PathBuf>,
+    /// The cycle --bus-gantt draws.
+    #[arg(long, default_value_t = 1000)]
+    gantt_cycle: u64,
     /// Feedback deadline as a fraction of the period after t_k.
     #[arg(long, default_value_t = 0.8)]
     feedback_deadline: f64,
@@ -172,7 +178,7 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
         watchdog_periods: 3,
         tx_queue_frames: a.tx_queue,
         drive_tx_order,
-        keep_frames: a.bus_log.is_some() || a.bus_csv.is_some(),
+        keep_frames: a.bus_log.is_some() || a.bus_csv.is_some() || a.bus_gantt.is_some(),
         faults: a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?,
     };
     let opts = RunOptions { feedback_deadline_fraction: fraction, max_missed_cycles: a.max_missed, modelled_controller: Some(controller), ..RunOptions::default() };
@@ -221,6 +227,11 @@ fn sim_on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cy
     }
     if let Some(p) = &a.bus_csv {
         std::fs::write(p, bridge::bus_timeline::frames_csv(&run.frames)).map_err(|e| format!("--bus-csv {}: {e}", p.display()))?;
+    }
+    if let Some(dir) = &a.bus_gantt {
+        let k = a.gantt_cycle.min(out.cycles_run.saturating_sub(1));
+        let gantt = controller::modelled_run::cycle_gantt(&run, k, cycle.period_s, setup.opts.feedback_deadline_fraction);
+        bridge::plot::write_gantt(dir, &format!("bus-cycle-{k}"), &gantt).map_err(|e| format!("--bus-gantt {}: {e}", dir.display()))?;
     }
     Ok(summary)
 }
@@ -529,13 +540,13 @@ fn run(cli: Cli) -> Result<(), String> {
                 return Err("--trace: give one law, not all".into());
             }
             if bus.bus_model.is_none() {
-                for (flag, given) in [("--bus-log", bus.bus_log.is_some()), ("--bus-csv", bus.bus_csv.is_some())] {
+                for (flag, given) in [("--bus-log", bus.bus_log.is_some()), ("--bus-csv", bus.bus_csv.is_some()), ("--bus-gantt", bus.bus_gantt.is_some())] {
                     if given {
                         return Err(format!("{flag}: needs --bus-model"));
                     }
                 }
-            } else if kinds.len() != 1 && (bus.bus_log.is_some() || bus.bus_csv.is_some()) {
-                return Err("--bus-log/--bus-csv: give one law, not all".into());
+            } else if kinds.len() != 1 && (bus.bus_log.is_some() || bus.bus_csv.is_some() || bus.bus_gantt.is_some()) {
+                return Err("--bus-log/--bus-csv/--bus-gantt: give one law, not all".into());
             }
             if bus.bus_model.is_some() && (feedback_delay_cycles > 0 || no_quantise) {
                 return Err("--feedback-delay-cycles/--no-quantise: not with --bus-model (the modelled bus has its own delays and the PDOs quantise)".into());

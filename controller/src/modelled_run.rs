@@ -57,6 +57,8 @@ pub struct ModelledOutcome {
     pub cyclic_load: Vec<f64>,
     /// Virtual time the start-up took (s).
     pub startup_s: f64,
+    /// When cycle 0 began on the bus's clock (s): cycle k begins a k periods later.
+    pub first_cycle_s: f64,
     pub frames: Vec<(usize, Delivery)>,
     /// Failures of the safe stop's sends.
     pub shutdown_errors: Vec<String>,
@@ -135,6 +137,7 @@ pub fn run_modelled(
         counters: world.counters(),
         cyclic_load,
         startup_s: p.startup_ns as f64 * 1e-9,
+        first_cycle_s: p.startup_ns as f64 * 1e-9 + cycle.period_s,
         frames: world.frames().to_vec(),
         shutdown_errors: p.shutdown_errors,
         injected: p.injected,
@@ -199,4 +202,34 @@ fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledR
     let settle = t.now_ns() + 10_000_000;
     t.sleep_until_ns(settle);
     Ok(Phases { outcome, undecoded, startup_ns, cyclic_end_ns, busy_at_start, busy_at_end, shutdown_errors, injected: None })
+}
+
+/// The frames that start in cycle `k` (`first_cycle_s` + k·period, one period long), as a Gantt
+/// chart: one row per sending node of each bus, the feedback deadline and the next cycle marked.
+pub fn cycle_gantt(out: &ModelledOutcome, k: u64, period_s: f64, deadline_fraction: f64) -> bridge::plot::Gantt<'static> {
+    const KINDS: [&str; 5] = ["SYNC", "TPDO1 (feedback)", "RPDO1 (force)", "TPDO2 (status)", "other (heartbeat, SDO, NMT, EMCY)"];
+    let t_k = out.first_cycle_s + k as f64 * period_s;
+    let boxes = out
+        .frames
+        .iter()
+        .filter(|(_, d)| d.start_s >= t_k && d.start_s < t_k + period_s)
+        .map(|(bus, d)| {
+            let id = d.frame.id;
+            let kind = match id & !0x7F {
+                0x080 if id == 0x080 => 0,
+                0x180 => 1,
+                0x200 => 2,
+                0x280 => 3,
+                _ => 4,
+            };
+            let row = if d.node == 0 { format!("bus {bus} · controller") } else { format!("bus {bus} · node {}", id & 0x7F) };
+            bridge::plot::GanttBox { row, start_us: (d.start_s - t_k) * 1e6, end_us: (d.end_s - t_k) * 1e6, label: format!("{id:03X}"), kind }
+        })
+        .collect();
+    bridge::plot::Gantt {
+        title: format!("cycle {k}: every frame from its start of frame to the end of its interframe space"),
+        boxes,
+        kinds: &KINDS,
+        marks: vec![(deadline_fraction * period_s * 1e6, "feedback deadline".into()), (period_s * 1e6, "t_k+1".into())],
+    }
 }

@@ -174,6 +174,93 @@ pub fn write_figure(dir: &Path, stem: &str, fig: &Figure) -> Result<(), PlotErro
     Ok(())
 }
 
+/// One frame of a bus timeline: its row (e.g. "bus 0 · node 3"), its time on the wire (µs from
+/// the chart's origin), its label and its kind (for the colour).
+pub struct GanttBox {
+    pub row: String,
+    pub start_us: f64,
+    pub end_us: f64,
+    pub label: String,
+    pub kind: usize,
+}
+
+/// A Gantt-style chart: frame boxes on a time axis, one row per sending node; `kinds` name the
+/// colours (legend). A dashed vertical line at each of `marks` (µs, label).
+pub struct Gantt<'a> {
+    pub title: String,
+    pub boxes: Vec<GanttBox>,
+    pub kinds: &'a [&'a str],
+    pub marks: Vec<(f64, String)>,
+}
+
+fn draw_gantt<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, g: &Gantt) -> Result<(), PlotError>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(draw_error)?;
+    let mut rows: Vec<&str> = g.boxes.iter().map(|b| b.row.as_str()).collect();
+    rows.sort();
+    rows.dedup();
+    let x0 = g.boxes.iter().map(|b| b.start_us).chain(g.marks.iter().map(|m| m.0)).fold(f64::INFINITY, f64::min).min(0.0);
+    // Room right of the last mark for its label.
+    let x1 = g.boxes.iter().map(|b| b.end_us).chain(g.marks.iter().map(|m| m.0)).fold(f64::NEG_INFINITY, f64::max).max(x0 + 1.0) * 1.08;
+    let n = rows.len().max(1) as f64;
+    let labels: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
+    let mut chart = ChartBuilder::on(&root)
+        .caption(&g.title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(36)
+        .y_label_area_size(110)
+        .build_cartesian_2d(x0..x1, -0.5..n - 0.5)
+        .map_err(draw_error)?;
+    chart
+        .configure_mesh()
+        .x_desc("µs from t_k")
+        .y_labels(rows.len().max(1) * 4)
+        .y_label_formatter(&|y| if (y - y.round()).abs() < 1e-6 && *y >= 0.0 { labels.get(y.round() as usize).cloned().unwrap_or_default() } else { String::new() })
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(draw_error)?;
+    for (k, name) in g.kinds.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        let boxes: Vec<&GanttBox> = g.boxes.iter().filter(|b| b.kind == k).collect();
+        let rect = |b: &GanttBox| {
+            let r = rows.iter().position(|r| *r == b.row).unwrap_or(0) as f64;
+            Rectangle::new([(b.start_us, r - 0.35), (b.end_us, r + 0.35)], colour.mix(0.7).filled())
+        };
+        chart
+            .draw_series(boxes.iter().map(|b| rect(b)))
+            .map_err(draw_error)?
+            .label(*name)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled()));
+        chart
+            .draw_series(boxes.iter().map(|b| {
+                let r = rows.iter().position(|r| *r == b.row).unwrap_or(0) as f64;
+                Text::new(b.label.clone(), (b.start_us, r + 0.1), ("sans-serif", 10).into_font())
+            }))
+            .map_err(draw_error)?;
+    }
+    for (x, label) in &g.marks {
+        chart.draw_series(DashedLineSeries::new(vec![(*x, -0.5), (*x, n - 0.5)], 4, 4, BLACK.stroke_width(1))).map_err(draw_error)?;
+        chart.draw_series(std::iter::once(Text::new(label.clone(), (*x, n - 0.6), ("sans-serif", 11).into_font()))).map_err(draw_error)?;
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(draw_error)?;
+    root.present().map_err(draw_error)
+}
+
+/// Writes `stem.svg` and `stem.png` of a Gantt chart in `dir`.
+pub fn write_gantt(dir: &Path, stem: &str, g: &Gantt) -> Result<(), PlotError> {
+    register_font();
+    std::fs::create_dir_all(dir).map_err(|source| PlotError::Io { path: dir.to_path_buf(), source })?;
+    let rows = g.boxes.iter().map(|b| b.row.as_str()).collect::<std::collections::BTreeSet<_>>().len() as u32;
+    let size = (1100, 120 + 34 * rows.max(1));
+    let svg = dir.join(format!("{stem}.svg"));
+    draw_gantt(SVGBackend::new(&svg, size).into_drawing_area(), g)?;
+    let png = dir.join(format!("{stem}.png"));
+    draw_gantt(BitMapBackend::new(&png, size).into_drawing_area(), g)?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -195,6 +282,20 @@ mod tests {
         assert!(svg.contains("test figure") && svg.contains("<polyline"));
         let png = std::fs::read(dir.join("t.png")).unwrap();
         assert_eq!(&png[1..4], b"PNG");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_gantt_chart_draws_a_box_per_frame_in_its_row() {
+        let dir = std::env::temp_dir().join(format!("hil-gantt-test-{}", std::process::id()));
+        let boxes = vec![
+            GanttBox { row: "node 0".into(), start_us: 50.0, end_us: 101.0, label: "080".into(), kind: 0 },
+            GanttBox { row: "node 1".into(), start_us: 160.0, end_us: 280.0, label: "181".into(), kind: 1 },
+        ];
+        write_gantt(&dir, "g", &Gantt { title: "one cycle".into(), boxes, kinds: &["SYNC", "TPDO1"], marks: vec![(800.0, "deadline".into())] }).unwrap();
+        let svg = std::fs::read_to_string(dir.join("g.svg")).unwrap();
+        assert!(svg.contains("one cycle") && svg.contains("181") && svg.contains("deadline"));
+        assert!(svg.matches("<rect").count() >= 3, "two frame boxes and the background");
         std::fs::remove_dir_all(&dir).ok();
     }
 }
