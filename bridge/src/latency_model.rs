@@ -28,6 +28,37 @@ pub enum LatencyModel {
 pub enum LatencyModelError {
     #[error("the recorded histogram has no samples")]
     Empty,
+    #[error("interval log, entry {entry}: {reason}")]
+    Log { entry: usize, reason: String },
+    #[error("interval log: no interval tagged {tag:?} (tags found: {found})")]
+    NoTag { tag: String, found: String },
+}
+
+/// All intervals tagged `tag` of an HdrHistogram interval log (the `latency.hlog` a run's report
+/// writes: tags wakeup, period, compute, bus_rtt, cycle; values in ns), added into one histogram.
+pub fn histogram_from_hlog(log: &[u8], tag: &str) -> Result<Histogram<u64>, LatencyModelError> {
+    use base64::Engine;
+    use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+    use hdrhistogram::serialization::Deserializer;
+    let mut total: Option<Histogram<u64>> = None;
+    let mut found = std::collections::BTreeSet::new();
+    let mut deserializer = Deserializer::new();
+    for (entry, e) in IntervalLogIterator::new(log).enumerate() {
+        let bad = |reason: String| LatencyModelError::Log { entry, reason };
+        let LogEntry::Interval(interval) = e.map_err(|e| bad(format!("{e:?}")))? else { continue };
+        let name = interval.tag().map(|t| t.as_str()).unwrap_or("");
+        found.insert(name.to_string());
+        if name != tag {
+            continue;
+        }
+        let bytes = base64::engine::general_purpose::STANDARD.decode(interval.encoded_histogram()).map_err(|e| bad(format!("base64: {e}")))?;
+        let h: Histogram<u64> = deserializer.deserialize(&mut &bytes[..]).map_err(|e| bad(format!("histogram: {e:?}")))?;
+        match total.as_mut() {
+            Some(t) => t.add(&h).map_err(|e| bad(format!("histogram bounds: {e:?}")))?,
+            None => total = Some(h),
+        }
+    }
+    total.ok_or_else(|| LatencyModelError::NoTag { tag: tag.to_string(), found: found.into_iter().collect::<Vec<_>>().join(", ") })
 }
 
 impl LatencyModel {
@@ -103,6 +134,32 @@ mod tests {
         let mut b = LatencyModel::recorded(&h, 7).unwrap();
         assert_eq!(draws, (0..10_000).map(|_| b.draw()).collect::<Vec<_>>());
         assert!((a.mean_ns() - (0.9 * 10_000.0 + 0.1 * 2_000_000.0)).abs() < 0.01 * 209_000.0);
+    }
+
+    /// A report's interval log read back: the draws follow what the run recorded.
+    #[test]
+    fn draws_from_a_reports_interval_log_follow_the_recorded_run() {
+        use crate::telemetry::ControllerSample;
+        let dir = std::env::temp_dir().join(format!("hlog-model-{}", std::process::id()));
+        let mut b = crate::report::ReportBuilder::new();
+        for k in 0..3000u64 {
+            // Every tenth cycle woke 2 ms late; the others 20 µs.
+            let wakeup_ns = if k % 10 == 0 { 2_000_000 } else { 20_000 };
+            b.add(&ControllerSample { cycle: k, t_s: k as f64 * 1e-3, wakeup_ns, compute_ns: 7_000, cycle_ns: 100_000, period_ns: 1_000_000, nominal_period_ns: 1_000_000, ..ControllerSample::default() });
+        }
+        b.finish(&dir, &serde_json::json!({})).unwrap();
+        let log = std::fs::read(dir.join("latency.hlog")).unwrap();
+        let wakeup = histogram_from_hlog(&log, "wakeup").unwrap();
+        assert_eq!(wakeup.len(), 3000);
+        let mut m = LatencyModel::recorded(&wakeup, 3).unwrap();
+        let long = (0..10_000).map(|_| m.draw()).filter(|&d| d > 1_000_000).count();
+        assert!((850..=1150).contains(&long), "{long}");
+        let compute = histogram_from_hlog(&log, "compute").unwrap();
+        assert!(compute.equivalent(compute.max(), 7_000));
+        let e = histogram_from_hlog(&log, "nonsense").unwrap_err();
+        assert!(e.to_string().contains("wakeup") && e.to_string().contains("nonsense"), "{e}");
+        assert!(matches!(histogram_from_hlog(b"Tag=wakeup,0.0,1.0,1.0,@@@@\n", "wakeup"), Err(LatencyModelError::Log { .. })));
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -46,6 +46,7 @@ fn scenario(c: &mut Criterion) {
             drive_tx_order: TxOrder::ByIdentifier,
             keep_frames: false,
             faults: None,
+            bit_errors: None,
         };
         group.bench_function(format!("modelled_bus_{}", spec.replace(':', "_")), |b| {
             b.iter(|| {

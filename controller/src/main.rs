@@ -118,6 +118,13 @@ struct ModelledBusArgs {
     /// The controller's compute time (µs): from the feedback in to the RPDO1s queued.
     #[arg(long, default_value_t = 10.0)]
     compute_us: f64,
+    /// Draw the controller's wake-up latency and compute time from a recorded run's latency.hlog
+    /// (`controller run --report DIR`), instead of --wakeup-us and --compute-us.
+    #[arg(long)]
+    timing_hlog: Option<PathBuf>,
+    /// Seed of the draws from --timing-hlog.
+    #[arg(long, default_value_t = 1)]
+    timing_seed: u64,
     /// A drive's response latency (µs): from the end of a frame (SYNC) to its answer (TPDO1) queued.
     #[arg(long, default_value_t = 50.0)]
     drive_latency_us: f64,
@@ -130,7 +137,16 @@ struct ModelledBusArgs {
     /// Inject faults into the frames the controller sends, e.g. drop=0.01,seed=7 (as `run --faults`).
     #[arg(long)]
     faults: Option<String>,
+    /// Each bit on the wire is hit with this probability (error frame, retransmission, error counters).
+    #[arg(long, default_value_t = 0.0)]
+    bit_error_rate: f64,
+    /// Seed of the bit errors.
+    #[arg(long, default_value_t = 1)]
+    bit_error_seed: u64,
 }
+
+/// Highest --bit-error-rate accepted (per bit): beyond it hardly a frame gets through.
+const MAX_BIT_ERROR_RATE: f64 = 0.01;
 
 /// Longest modelled node latency (µs): a second.
 const MAX_MODELLED_LATENCY_US: f64 = 1e6;
@@ -164,7 +180,17 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
         "fifo" => bridge::bus_model::TxOrder::Fifo,
         other => return Err(format!("--drive-tx-order: {other:?} is neither by-id nor fifo")),
     };
-    let controller = ControllerTiming { wakeup: latency_flag("--wakeup-us", a.wakeup_us)?, compute: latency_flag("--compute-us", a.compute_us)? };
+    let controller = match &a.timing_hlog {
+        Some(path) => {
+            let log = std::fs::read(path).map_err(|e| format!("--timing-hlog {}: {e}", path.display()))?;
+            let draw = |tag: &str, seed: u64| -> Result<bridge::latency_model::LatencyModel, String> {
+                let h = bridge::latency_model::histogram_from_hlog(&log, tag).map_err(|e| format!("--timing-hlog {}: {e}", path.display()))?;
+                bridge::latency_model::LatencyModel::recorded(&h, seed).map_err(|e| format!("--timing-hlog {}: {tag}: {e}", path.display()))
+            };
+            ControllerTiming { wakeup: draw("wakeup", a.timing_seed)?, compute: draw("compute", a.timing_seed.wrapping_add(1))? }
+        }
+        None => ControllerTiming { wakeup: latency_flag("--wakeup-us", a.wakeup_us)?, compute: latency_flag("--compute-us", a.compute_us)? },
+    };
     let mapping = bridge::canopen::PdoMapping::default();
     let bus = bridge::canopen::BusConfig::default_six();
     let rig = controller::modelled_run::ModelledRig {
@@ -180,7 +206,11 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
         drive_tx_order,
         keep_frames: a.bus_log.is_some() || a.bus_csv.is_some() || a.bus_gantt.is_some(),
         faults: a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?,
+        bit_errors: if a.bit_error_rate > 0.0 { Some(bridge::bus_model::BitErrors { per_bit: a.bit_error_rate, seed: a.bit_error_seed }) } else { None },
     };
+    if !(a.bit_error_rate.is_finite() && (0.0..=MAX_BIT_ERROR_RATE).contains(&a.bit_error_rate)) {
+        return Err(format!("--bit-error-rate: a probability per bit between 0 and {MAX_BIT_ERROR_RATE}, got {}", a.bit_error_rate));
+    }
     let opts = RunOptions { feedback_deadline_fraction: fraction, max_missed_cycles: a.max_missed, modelled_controller: Some(controller), ..RunOptions::default() };
     Ok(ModelledSetup { spec: spec.to_string(), rig, opts })
 }
@@ -213,6 +243,8 @@ fn sim_on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cy
         "drive_queue_full": run.counters.agent_queue_full,
         "shutdown_errors": run.shutdown_errors,
         "injected_faults": run.injected,
+        "bit_errors": run.counters.bit_errors,
+        "error_states": run.counters.error_states.iter().map(|(bus, node, state, t)| json!({ "bus": bus, "node": node, "state": state, "t_s": t })).collect::<Vec<_>>(),
         "cycles": out.cycles_run,
         "latency_us": {
             "wakeup": bridge::timing::percentiles_us(&lat.wakeup),

@@ -43,6 +43,8 @@ pub struct ModelledRig {
     pub keep_frames: bool,
     /// Faults injected into the frames the controller sends (as `controller run --faults`).
     pub faults: Option<FaultSpec>,
+    /// Seeded random bit errors on the wire (error frames, retransmissions, fault confinement).
+    pub bit_errors: Option<bridge::bus_model::BitErrors>,
 }
 
 /// What a modelled run did.
@@ -104,6 +106,7 @@ pub fn run_modelled(
         tx_queue_frames: modelled.tx_queue_frames,
         drive_tx_order: modelled.drive_tx_order,
         keep_frames: modelled.keep_frames,
+        bit_errors: modelled.bit_errors,
     };
     let mut world = ModelledBus::new(options, emulator)?;
     let mut opts = opts.clone();

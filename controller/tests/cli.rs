@@ -128,6 +128,19 @@ fn sim_on_a_modelled_bus_is_deterministic_to_the_byte() {
     let log = String::from_utf8(outputs[0].1[1].clone()).unwrap();
     assert!(log.lines().next().unwrap().starts_with('(') && log.contains(" can1 ") && log.contains("080#"), "{}", &log[..200]);
     let csv = String::from_utf8(outputs[0].1[2].clone()).unwrap();
-    assert!(csv.starts_with("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs\n"));
+    assert!(csv.starts_with("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs,bit_error_at\n"));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn sim_on_a_modelled_bus_rejects_bad_node_timing_and_bit_error_rates() {
+    let (ok, _, err) = run(&["sim", "--bus-model", "fd:1000000:5000000", "--bit-error-rate", "0.5"]);
+    assert!(!ok && err.contains("--bit-error-rate"), "{err}");
+    let (ok, _, err) = run(&["sim", "--bus-model", "fd:1000000:5000000", "--timing-hlog", "/nonexistent/latency.hlog"]);
+    assert!(!ok && err.contains("--timing-hlog /nonexistent/latency.hlog"), "{err}");
+    let junk = std::env::temp_dir().join(format!("junk-{}.hlog", std::process::id()));
+    std::fs::write(&junk, "Tag=period,0.0,1.0,1.0,AAAA\n").unwrap();
+    let (ok, _, err) = run(&["sim", "--bus-model", "fd:1000000:5000000", "--timing-hlog", junk.to_str().unwrap()]);
+    assert!(!ok && err.contains("--timing-hlog") && !err.contains("panicked"), "{err}");
+    std::fs::remove_file(&junk).ok();
 }

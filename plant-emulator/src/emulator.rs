@@ -43,6 +43,8 @@ pub mod emcy_code {
     pub const HEARTBEAT_LOST: u16 = 0x8130;
     /// Excess force: the command exceeded the maximum force (0x6072) for N periods.
     pub const OVER_FORCE: u16 = 0x8311;
+    /// CAN in error passive mode (CiA 301).
+    pub const CAN_ERROR_PASSIVE: u16 = 0x8120;
 }
 
 /// Why the emulator stopped: the bus failed it, or the plant did.
@@ -649,5 +651,15 @@ impl bridge::transport::BusAgent for Emulator {
     }
     fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         Emulator::on_timer(self, t)
+    }
+    /// CiA 301: a node whose CAN controller went error passive says so by EMCY (error register:
+    /// generic + communication); a bus-off node can say nothing.
+    fn on_error_state(&mut self, t: &mut dyn Transport, node: u8, state: bridge::bus_model::ErrorState) -> Result<(), EmulatorError> {
+        if state == bridge::bus_model::ErrorState::Passive {
+            if let Ok(node) = NodeId::new(node) {
+                self.send(t, Message::Emcy { node, code: emcy_code::CAN_ERROR_PASSIVE, register: 0x11, vendor: [0; 5] })?;
+            }
+        }
+        Ok(())
     }
 }

@@ -35,6 +35,7 @@ fn modelled_rig(spec: &str) -> ModelledRig {
         drive_tx_order: TxOrder::ByIdentifier,
         keep_frames: true,
         faults: None,
+        bit_errors: None,
     }
 }
 
@@ -162,4 +163,38 @@ fn each_dropped_sync_costs_exactly_six_feedback_samples() {
     assert!(out.outcome.stop.is_none(), "{:?}", out.outcome.stop_reason());
     assert_eq!(out.outcome.counts.missed_feedback, 6 * injected.dropped);
     assert_eq!(out.emulator.faults, 0);
+}
+
+/// Rare bit errors: each destroyed transmission is sent again (the same frame, from the same node,
+/// later on the same bus), the cycle still fits, and nothing else changes.
+#[test]
+fn rare_bit_errors_cost_retransmissions_and_no_feedback() {
+    let mut rig = modelled_rig("fd:1000000:5000000");
+    rig.bit_errors = Some(bridge::bus_model::BitErrors { per_bit: 1e-5, seed: 11 });
+    let (_, out) = run("", LawKind::Asstc, 2000, Some(rig));
+    assert!(out.outcome.stop.is_none(), "{:?}", out.outcome.stop_reason());
+    let destroyed: Vec<&(usize, Delivery)> = out.frames.iter().filter(|(_, d)| d.bit_error_at.is_some()).collect();
+    assert!(destroyed.len() >= 5, "{} bit errors", destroyed.len());
+    assert_eq!(out.counters.bit_errors.iter().sum::<u64>(), destroyed.len() as u64);
+    for (bus, e) in &destroyed {
+        let resent = out.frames.iter().any(|(b, d)| b == bus && d.node == e.node && d.frame == e.frame && d.bit_error_at.is_none() && d.start_s >= e.end_s);
+        assert!(resent, "{e:?} was not sent again");
+    }
+    assert!(out.counters.error_states.is_empty(), "no node left error active: {:?}", out.counters.error_states);
+}
+
+/// Frequent bit errors: a node's transmit error count reaches error passive; the drive says so by
+/// EMCY 0x8120 (CiA 301) or the controller is told by its interface, and the rig goes to its safe
+/// state.
+#[test]
+fn frequent_bit_errors_drive_a_node_error_passive_and_the_rig_to_its_safe_state() {
+    let mut rig = modelled_rig("fd:1000000:5000000");
+    rig.bit_errors = Some(bridge::bus_model::BitErrors { per_bit: 2e-3, seed: 2 });
+    let (_, out) = run("", LawKind::Asstc, 2000, Some(rig));
+    assert!(out.counters.error_states.iter().any(|(_, _, s, _)| *s != bridge::bus_model::ErrorState::Active), "{:?}", out.counters.error_states);
+    let cause = out.outcome.stop_cause();
+    assert!(matches!(cause, Some(StopCause::Emcy) | Some(StopCause::BusOff) | Some(StopCause::FeedbackMissing)), "{:?}", out.outcome.stop_reason());
+    if cause == Some(StopCause::Emcy) {
+        assert!(out.outcome.stop_reason().unwrap().contains("0x8120"), "{:?}", out.outcome.stop_reason());
+    }
 }

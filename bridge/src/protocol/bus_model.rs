@@ -30,7 +30,33 @@ pub struct Delivery {
     pub received_s: f64,
     /// All the frame's bits, both phases.
     pub bits: u32,
+    /// A bit error was detected at this bit of the frame: nobody received it, an error frame
+    /// followed (`end_s` is then the end of the error frame's interframe space) and the frame
+    /// stays queued for retransmission.
+    pub bit_error_at: Option<u32>,
 }
+
+/// A node's fault confinement state (ISO 11898-1): error active below a transmit error count of
+/// 128, error passive from 128, bus-off above 255 (the node then sends nothing more: SocketCAN's
+/// default, no automatic restart).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum ErrorState {
+    Active,
+    Passive,
+    BusOff,
+}
+
+/// Seeded random bit errors: each bit of a frame on the wire is hit with probability `per_bit`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BitErrors {
+    pub per_bit: f64,
+    pub seed: u64,
+}
+
+/// Error flag (6) + error delimiter (8) + interframe space (3): the bus time an error frame adds.
+pub const ERROR_FRAME_BITS: u32 = 17;
+/// An error-passive transmitter waits this many more bits before it may send again.
+pub const SUSPEND_TRANSMISSION_BITS: u32 = 8;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BusModelError {
@@ -88,6 +114,13 @@ pub struct TimedBus {
     queues: Vec<VecDeque<Pending>>,
     /// Per node: how its transmit queue orders its own frames.
     order: Vec<TxOrder>,
+    /// Per node: transmit error counter, and the earliest it may start a frame (an error-passive
+    /// node's suspend transmission).
+    tec: Vec<u16>,
+    ready_at_s: Vec<f64>,
+    bit_errors: Option<(BitErrors, crate::latency_model::SplitMix64)>,
+    /// Transmissions that a bit error destroyed.
+    pub errors: u64,
     /// The bus is busy until here (end of the last frame's interframe space).
     free_at_s: f64,
     /// Frames sent, and the time the bus was busy.
@@ -115,7 +148,37 @@ impl TimedBus {
                 return Err(BusModelError::DataBitrate { nominal: bitrate, data });
             }
         }
-        Ok(TimedBus { bitrate, data_bitrate, queues: (0..nodes).map(|_| VecDeque::with_capacity(64)).collect(), order: vec![TxOrder::Fifo; nodes], free_at_s: 0.0, frames: 0, busy_s: 0.0 })
+        Ok(TimedBus { bitrate, data_bitrate, queues: (0..nodes).map(|_| VecDeque::with_capacity(64)).collect(), order: vec![TxOrder::Fifo; nodes], tec: vec![0; nodes], ready_at_s: vec![0.0; nodes], bit_errors: None, errors: 0, free_at_s: 0.0, frames: 0, busy_s: 0.0 })
+    }
+
+    /// Seeded random bit errors on every frame from now on.
+    pub fn set_bit_errors(&mut self, e: BitErrors) {
+        self.bit_errors = (e.per_bit > 0.0).then_some((e, crate::latency_model::SplitMix64(e.seed)));
+    }
+
+    /// Node `node`'s transmit error counter.
+    pub fn tec(&self, node: usize) -> u16 {
+        self.tec.get(node).copied().unwrap_or(0)
+    }
+
+    pub fn error_state(&self, node: usize) -> ErrorState {
+        match self.tec(node) {
+            0..=127 => ErrorState::Active,
+            128..=255 => ErrorState::Passive,
+            _ => ErrorState::BusOff,
+        }
+    }
+
+    /// Whether the next frame's attempt meets a bit error, and at which bit (seeded).
+    fn draw_bit_error(&mut self, bits: u32) -> Option<u32> {
+        let (e, rng) = self.bit_errors.as_mut()?;
+        let uniform = |r: &mut crate::latency_model::SplitMix64| (r.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let p_frame = 1.0 - (1.0 - e.per_bit).powi(bits as i32);
+        if uniform(rng) >= p_frame {
+            return None;
+        }
+        // Detected at a bit before the end of EOF (the interframe space carries no frame).
+        Some((uniform(rng) * bits.saturating_sub(3).max(1) as f64) as u32)
     }
 
     /// How node `node`'s transmit queue orders its frames (every node is FIFO unless told).
@@ -128,6 +191,9 @@ impl TimedBus {
     /// The frame node `n` offers to an arbitration at `start_s` (an index into its queue).
     fn offered(&self, n: usize, start_s: f64) -> Option<usize> {
         let q = &self.queues[n];
+        if self.ready_at_s[n] > start_s || self.tec[n] > 255 {
+            return None;
+        }
         match self.order[n] {
             TxOrder::Fifo => q.front().filter(|p| p.queued_s <= start_s).map(|_| 0),
             TxOrder::ByIdentifier => (0..q.len()).take_while(|&i| q[i].queued_s <= start_s).min_by_key(|&i| arbitration_key(&q[i].frame)),
@@ -167,7 +233,11 @@ impl TimedBus {
     /// When the next frame would start: the bus's free time or the earliest queued head, or None
     /// with nothing pending.
     pub fn next_start_s(&self) -> Option<f64> {
-        self.queues.iter().filter_map(|q| q.front()).map(|p| p.queued_s.max(self.free_at_s)).reduce(f64::min)
+        (0..self.queues.len())
+            .filter(|&n| self.tec[n] <= 255)
+            .filter_map(|n| Some(self.queues[n].front()?.queued_s.max(self.ready_at_s[n])))
+            .map(|t| t.max(self.free_at_s))
+            .reduce(f64::min)
     }
 
     /// Frames waiting in node `node`'s transmit queue.
@@ -180,12 +250,38 @@ impl TimedBus {
     pub fn start_next(&mut self) -> Option<Delivery> {
         let start_s = self.next_start_s()?;
         let (winner, index) = (0..self.queues.len()).filter_map(|n| Some((n, self.offered(n, start_s)?))).min_by_key(|&(n, i)| arbitration_key(&self.queues[n][i].frame))?;
+        let (bits, duration_s) = (self.queues[winner][index].bits, self.queues[winner][index].duration_s);
+        if let Some(at) = self.draw_bit_error(bits) {
+            // The error frame starts after the erroneous bit; the frame stays queued and competes
+            // again. The transmitter's count rises by 8 (ISO 11898-1 fault confinement).
+            let p = &self.queues[winner][index];
+            let (frame, queued_s) = (p.frame, p.queued_s);
+            let until_error = duration_s * (at + 1) as f64 / bits as f64;
+            let end_s = start_s + until_error + ERROR_FRAME_BITS as f64 / self.bitrate;
+            let passive = self.error_state(winner) != ErrorState::Active;
+            self.tec[winner] = self.tec[winner].saturating_add(8);
+            if passive {
+                self.ready_at_s[winner] = end_s + SUSPEND_TRANSMISSION_BITS as f64 / self.bitrate;
+            }
+            if self.tec[winner] > 255 {
+                self.queues[winner].clear();
+            }
+            self.free_at_s = end_s;
+            self.errors += 1;
+            self.busy_s += end_s - start_s;
+            return Some(Delivery { node: winner, frame, queued_s, start_s, end_s, received_s: end_s, bits, bit_error_at: Some(at) });
+        }
         let p = self.queues[winner].remove(index)?;
         let end_s = start_s + p.duration_s;
+        // An error-passive node suspends transmission after every frame it sent.
+        if self.error_state(winner) == ErrorState::Passive {
+            self.ready_at_s[winner] = end_s + SUSPEND_TRANSMISSION_BITS as f64 / self.bitrate;
+        }
+        self.tec[winner] = self.tec[winner].saturating_sub(1);
         self.free_at_s = end_s;
         self.frames += 1;
         self.busy_s += p.duration_s;
-        Some(Delivery { node: winner, frame: p.frame, queued_s: p.queued_s, start_s, end_s, received_s: end_s - p.eof_to_end_s, bits: p.bits })
+        Some(Delivery { node: winner, frame: p.frame, queued_s: p.queued_s, start_s, end_s, received_s: end_s - p.eof_to_end_s, bits: p.bits, bit_error_at: None })
     }
 
     /// Sends, in bus order, every frame that starts before `until_s`; each goes to `deliver`.
@@ -271,6 +367,55 @@ mod tests {
         bus.queue(1, Frame::standard(0x200, &[0; 4]), 0.0).unwrap();
         let d = run(&mut bus, 1.0);
         assert_eq!(d.iter().map(|x| x.frame.id).collect::<Vec<_>>(), [0x181, 0x200, 0x700], "its heartbeat no longer holds back its TPDO1");
+    }
+
+    /// With every frame hit, a transmitter's count rises by 8 per attempt: error passive after
+    /// 16 attempts (128), bus-off after 32 (256), and then it sends nothing; the other node's
+    /// frames still get through in between and after.
+    #[test]
+    fn bit_errors_raise_the_transmit_error_count_to_error_passive_and_bus_off() {
+        let mut bus = TimedBus::classic(1e6, 2).unwrap();
+        bus.set_bit_errors(BitErrors { per_bit: 1.0, seed: 1 });
+        bus.queue(0, Frame::standard(0x181, &[0; 8]), 0.0).unwrap();
+        let mut attempts = Vec::new();
+        for _ in 0..16 {
+            attempts.push(bus.start_next().unwrap());
+        }
+        assert!(attempts.iter().all(|d| d.bit_error_at.is_some() && d.frame.id == 0x181), "the frame is retransmitted after each error");
+        assert_eq!((bus.tec(0), bus.error_state(0)), (128, ErrorState::Passive));
+        // The 16th error came while it was still active; from now on, as an error-passive node, it
+        // suspends transmission 8 bits after each attempt.
+        let d17 = bus.start_next().unwrap();
+        assert!((d17.start_s - attempts[15].end_s).abs() < 1e-12);
+        let d18 = bus.start_next().unwrap();
+        assert!((d18.start_s - (d17.end_s + 8e-6)).abs() < 1e-12, "{} vs {}", d18.start_s, d17.end_s);
+        for _ in 0..14 {
+            bus.start_next().unwrap();
+        }
+        assert_eq!(bus.error_state(0), ErrorState::BusOff);
+        assert_eq!(bus.next_start_s(), None, "a bus-off node sends nothing");
+        bus.queue(0, Frame::standard(0x181, &[0; 8]), 1.0).unwrap();
+        assert_eq!(bus.next_start_s(), None);
+        assert_eq!(bus.errors, 32);
+    }
+
+    /// A rare error costs one retransmission: every frame arrives once, in order, and the count
+    /// goes back down by one per good frame.
+    #[test]
+    fn a_rare_bit_error_costs_a_retransmission_and_the_count_recovers() {
+        let mut bus = TimedBus::classic(1e6, 1).unwrap();
+        bus.set_bit_errors(BitErrors { per_bit: 2e-4, seed: 9 });
+        for k in 0..2000u32 {
+            bus.queue(0, Frame::standard(0x181, &k.to_le_bytes()), 0.0).unwrap();
+        }
+        let d = run(&mut bus, 10.0);
+        let good: Vec<u32> = d.iter().filter(|x| x.bit_error_at.is_none()).map(|x| u32::from_le_bytes(x.frame.data()[..4].try_into().unwrap())).collect();
+        assert_eq!(good, (0..2000).collect::<Vec<_>>());
+        let errors = d.iter().filter(|x| x.bit_error_at.is_some()).count() as f64;
+        // About 1 - (1 - 2e-4)^~90 ≈ 1.8 % of attempts.
+        assert!(errors > 15.0 && errors < 60.0, "{errors} errors in {} attempts", d.len());
+        assert_eq!(bus.error_state(0), ErrorState::Active);
+        assert!(bus.tec(0) < 16, "{}", bus.tec(0));
     }
 
     #[test]

@@ -263,21 +263,23 @@ impl Timeline {
 /// with their end of EOF (when receivers take them): `(seconds) canN ID#DATA`.
 pub fn candump_log(frames: &[(usize, Delivery)]) -> String {
         let mut out = String::new();
-        for (bus, d) in frames {
+        // A transmission a bit error destroyed reached nobody: it is in the CSV, not the log.
+        for (bus, d) in frames.iter().filter(|(_, d)| d.bit_error_at.is_none()) {
             out.push_str(&format!("({:.6}) can{bus} {}\n", d.received_s, d.frame.to_candump()));
         }
         out
 }
 
-/// One row per frame: `bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs` (id and data in
-/// hex; `end_s` is the end of the interframe space; `node` 0 is the controller, k the k-th
-/// drive of that bus).
+/// One row per frame: `bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs,bit_error_at` (id
+/// and data in hex; `end_s` is the end of the interframe space; `node` 0 is the controller, k the
+/// k-th drive of that bus; `bit_error_at` the bit where an error destroyed this attempt, empty for
+/// a good frame).
 pub fn frames_csv(frames: &[(usize, Delivery)]) -> String {
-        let mut out = String::from("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs\n");
+        let mut out = String::from("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs,bit_error_at\n");
         for (bus, d) in frames {
             let data: String = d.frame.data().iter().map(|b| format!("{b:02X}")).collect();
             out.push_str(&format!(
-                "{bus},{:.9},{:.9},{:.9},{:X},{},{data},{},{},{},{}\n",
+                "{bus},{:.9},{:.9},{:.9},{:X},{},{data},{},{},{},{},{}\n",
                 d.queued_s,
                 d.start_s,
                 d.end_s,
@@ -286,7 +288,8 @@ pub fn frames_csv(frames: &[(usize, Delivery)]) -> String {
                 d.bits,
                 d.node,
                 u8::from(d.frame.fd),
-                u8::from(d.frame.bitrate_switch)
+                u8::from(d.frame.bitrate_switch),
+                d.bit_error_at.map_or(String::new(), |b| b.to_string())
             ));
         }
         out

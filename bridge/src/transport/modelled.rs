@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, SystemTime};
 
 use super::{IdFilter, Received, Transport, TransportError};
-use crate::bus_model::{BusModelError, Delivery, TimedBus, TxOrder};
+use crate::bus_model::{BitErrors, BusModelError, Delivery, ErrorState, TimedBus, TxOrder};
 use crate::bus_timeline::BusProfile;
 use crate::frame::Frame;
 use crate::latency_model::LatencyModel;
@@ -36,6 +36,19 @@ pub trait BusAgent {
     fn next_timer_ns(&self) -> u64;
     /// Its timed work that is due.
     fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), Self::Error>;
+    /// Node `node`'s CAN controller changed its fault confinement state (bit errors).
+    fn on_error_state(&mut self, _t: &mut dyn Transport, _node: u8, _state: ErrorState) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// SocketCAN's error classes and controller status bits (linux/can/error.h), as the controller
+/// receives them from a real interface.
+pub mod can_err {
+    pub const CRTL: u32 = 0x0004;
+    pub const BUSOFF: u32 = 0x0040;
+    /// data[1] of a CRTL error: the transmit error count reached the error-passive level.
+    pub const CRTL_TX_PASSIVE: u8 = 0x20;
 }
 
 #[derive(Debug, Clone)]
@@ -53,6 +66,8 @@ pub struct ModelledBusOptions {
     pub tx_queue_frames: usize,
     /// Keep every frame for `frames()` (the bus log and CSV).
     pub keep_frames: bool,
+    /// Seeded random bit errors on every bus (each bus its own stream: seed + bus index).
+    pub bit_errors: Option<BitErrors>,
 }
 
 /// What the modelled bus counted.
@@ -66,6 +81,11 @@ pub struct ModelledBusCounters {
     pub agent_queue_full: u64,
     /// Agent frames whose identifier names no drive on the bus (dropped).
     pub agent_unroutable: u64,
+    /// Transmissions destroyed by a bit error (and retransmitted), per bus.
+    pub bit_errors: Vec<u64>,
+    /// Every node whose fault confinement state changed: (bus, node id or 0 for the controller,
+    /// the state, when in s).
+    pub error_states: Vec<(usize, u8, ErrorState, f64)>,
 }
 
 /// Index of the controller on every bus; drive k of a bus is 1 + k.
@@ -85,6 +105,8 @@ pub struct ModelledBus<A: BusAgent> {
     route: [Option<(usize, usize)>; 128],
     /// The agent's node ids on each bus.
     nodes_on_bus: Vec<Vec<u8>>,
+    /// Last known fault confinement state of each node on each bus.
+    error_state: Vec<Vec<ErrorState>>,
     drive_response: LatencyModel,
     tx_queue_frames: usize,
     rx: VecDeque<Received>,
@@ -107,9 +129,12 @@ impl<A: BusAgent> ModelledBus<A> {
     pub fn new(options: ModelledBusOptions, agent: A) -> Result<ModelledBus<A>, ModelledBusError> {
         let per_bus = options.drive_nodes.len();
         let mut buses = options.profile.buses(per_bus + 1)?;
-        for bus in &mut buses {
+        for (b, bus) in buses.iter_mut().enumerate() {
             for node in 1..=per_bus {
                 bus.set_order(node, options.drive_tx_order);
+            }
+            if let Some(e) = options.bit_errors {
+                bus.set_bit_errors(BitErrors { seed: e.seed.wrapping_add(b as u64), ..e });
             }
         }
         let mut route = [None; 128];
@@ -121,6 +146,7 @@ impl<A: BusAgent> ModelledBus<A> {
         }
         let nodes_on_bus = (0..n_buses).map(|b| options.drive_nodes.iter().copied().filter(|&n| route[n as usize].is_some_and(|r| r.0 == b)).collect()).collect();
         Ok(ModelledBus {
+            error_state: vec![vec![ErrorState::Active; per_bus + 1]; n_buses],
             nodes_on_bus,
             in_flight: vec![None; n_buses],
             buses,
@@ -163,6 +189,7 @@ impl<A: BusAgent> ModelledBus<A> {
         let mut c = self.counters.clone();
         c.frames = self.buses.iter().map(|b| b.frames).collect();
         c.busy_s = self.buses.iter().map(|b| b.busy_s).collect();
+        c.bit_errors = self.buses.iter().map(|b| b.errors).collect();
         c
     }
 
@@ -288,6 +315,11 @@ impl<A: BusAgent> ModelledBus<A> {
         if let Some(log) = self.frames.as_mut() {
             log.push((bus, d));
         }
+        self.note_error_state(bus, d.node, &d.frame);
+        if d.bit_error_at.is_some() {
+            // Nobody received it; the frame waits in its queue for the retransmission.
+            return;
+        }
         // The CANopen stack speaks classic CAN: receivers get the classic frame the FD one carried.
         let frame = if self.fd && d.frame.fd && d.frame.bitrate_switch && d.frame.len() <= 8 { Frame::build(d.frame.id, d.frame.extended, false, d.frame.data()).unwrap_or(d.frame) } else { d.frame };
         if d.node == CONTROLLER {
@@ -297,6 +329,30 @@ impl<A: BusAgent> ModelledBus<A> {
             self.nodes_on_bus[bus] = heard_by;
         } else if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) {
             self.rx.push_back(Received { frame, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns) });
+        }
+    }
+}
+
+impl<A: BusAgent> ModelledBus<A> {
+    /// A node whose fault confinement state changed is told as a real one would be: the
+    /// controller by a SocketCAN error frame, a drive through its agent.
+    fn note_error_state(&mut self, bus: usize, node: usize, frame: &Frame) {
+        let state = self.buses[bus].error_state(node);
+        if state == self.error_state[bus][node] {
+            return;
+        }
+        self.error_state[bus][node] = state;
+        let id = if node == CONTROLLER { 0 } else { (frame.id & 0x7F) as u8 };
+        self.counters.error_states.push((bus, id, state, self.now_ns as f64 * 1e-9));
+        if node == CONTROLLER {
+            let error = match state {
+                ErrorState::Passive => Frame::error_frame(can_err::CRTL, &[0, can_err::CRTL_TX_PASSIVE, 0, 0, 0, 0, 0, 0]),
+                ErrorState::BusOff => Frame::error_frame(can_err::BUSOFF, &[0; 8]),
+                ErrorState::Active => return,
+            };
+            self.rx.push_back(Received { frame: error, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns) });
+        } else {
+            self.call_agent(|a, t| a.on_error_state(t, id, state), 0);
         }
     }
 }
@@ -362,5 +418,99 @@ impl<A: BusAgent> Transport for ModelledBus<A> {
 
     fn sleep_until_ns(&mut self, t_ns: u64) {
         self.run_until(t_ns, false);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Drives that answer every frame they hear with a frame from each of them, 0x180 + node.
+    #[derive(Default)]
+    struct Echo {
+        heard: Vec<(u64, u32, Vec<u8>)>,
+        states: Vec<(u8, ErrorState)>,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("never")]
+    struct Never;
+
+    impl BusAgent for Echo {
+        type Error = Never;
+        fn start(&mut self, _t: &mut dyn Transport) -> Result<(), Never> {
+            Ok(())
+        }
+        fn on_frame(&mut self, t: &mut dyn Transport, frame: &Frame, heard_by: &[u8]) -> Result<(), Never> {
+            self.heard.push((t.now_ns(), frame.id, heard_by.to_vec()));
+            for &n in heard_by {
+                let _ = t.send(&Frame::standard(0x180 + n as u16, &[n]));
+            }
+            Ok(())
+        }
+        fn next_timer_ns(&self) -> u64 {
+            u64::MAX
+        }
+        fn on_timer(&mut self, _t: &mut dyn Transport) -> Result<(), Never> {
+            Ok(())
+        }
+        fn on_error_state(&mut self, _t: &mut dyn Transport, node: u8, state: ErrorState) -> Result<(), Never> {
+            self.states.push((node, state));
+            Ok(())
+        }
+    }
+
+    fn bus(spec: &str, bit_errors: Option<BitErrors>) -> ModelledBus<Echo> {
+        let options = ModelledBusOptions {
+            profile: BusProfile::parse(spec).unwrap(),
+            drive_nodes: (1..=6).collect(),
+            drive_response: LatencyModel::fixed_s(50e-6),
+            drive_tx_order: TxOrder::ByIdentifier,
+            tx_queue_frames: 64,
+            keep_frames: true,
+            bit_errors,
+        };
+        ModelledBus::new(options, Echo::default()).unwrap()
+    }
+
+    #[test]
+    fn on_two_buses_a_sync_reaches_both_and_each_drive_hears_only_its_own_bus() {
+        let mut b = bus("two-bus:classic:1000000", None);
+        b.send(&Frame::standard(0x080, &[])).unwrap();
+        b.send(&Frame::standard(0x205, &[1, 2])).unwrap();
+        let mut got = Vec::new();
+        while let Some(r) = b.recv(Duration::from_millis(2)).unwrap() {
+            got.push((r.frame.id, r.timestamp.duration_since(SystemTime::UNIX_EPOCH).unwrap().as_nanos() as u64));
+        }
+        let heard: Vec<(u32, Vec<u8>)> = b.agent().heard.iter().map(|(_, id, by)| (*id, by.clone())).collect();
+        assert!(heard.contains(&(0x080, vec![1, 2, 3])) && heard.contains(&(0x080, vec![4, 5, 6])), "{heard:?}");
+        assert!(heard.contains(&(0x205, vec![4, 5, 6])) && heard.len() == 3, "the RPDO to node 5 went on bus 1 only: {heard:?}");
+        // SYNC (51 bits at 1 Mbit/s: received at its end of EOF, 48 µs) + 50 µs: the answers
+        // are queued at 98 µs on both buses at once.
+        let sync_heard = b.agent().heard[0].0;
+        assert_eq!(sync_heard, 48_000);
+        let ids: Vec<u32> = got.iter().map(|g| g.0).collect();
+        for n in 1..=6 {
+            assert_eq!(ids.iter().filter(|&&i| i == 0x180 + n).count(), if n >= 4 { 2 } else { 1 }, "{ids:?}");
+        }
+        assert!(got.iter().all(|g| g.1 > sync_heard + 50_000), "every answer after the drive's latency");
+        assert_eq!(b.frames().iter().filter(|(_, d)| d.frame.id == 0x080).count(), 2, "one SYNC per bus");
+    }
+
+    /// The controller learns of its own error passive and bus-off states as from SocketCAN: an
+    /// error frame of class CRTL (TX passive) and then of class BUSOFF; a drive through its agent.
+    #[test]
+    fn bit_errors_are_reported_to_the_controller_as_socketcan_error_frames() {
+        let mut b = bus("classic:1000000", Some(BitErrors { per_bit: 1.0, seed: 3 }));
+        b.send(&Frame::standard(0x080, &[])).unwrap();
+        let mut errors = Vec::new();
+        while let Some(r) = b.recv(Duration::from_millis(20)).unwrap() {
+            assert!(r.frame.error, "no frame gets through: {:?}", r.frame);
+            errors.push((r.frame.id, r.frame.data()[1]));
+        }
+        assert_eq!(errors, [(can_err::CRTL, can_err::CRTL_TX_PASSIVE), (can_err::BUSOFF, 0)]);
+        assert_eq!(b.counters().bit_errors, [32]);
+        assert!(b.agent().heard.is_empty(), "nobody received a destroyed frame");
+        assert!(b.frames().iter().all(|(_, d)| d.bit_error_at.is_some()));
     }
 }
