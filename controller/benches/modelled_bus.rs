@@ -2,10 +2,7 @@
 //! whole protocol stack in virtual time — beside the offline simulation without a bus, which does
 //! the same law and plant arithmetic and nothing else. `scripts/modelled-bench.sh` prints the ratio.
 
-use bridge::bus_model::TxOrder;
 use bridge::bus_timeline::BusProfile;
-use bridge::canopen::{BusConfig, PdoMapping};
-use bridge::latency_model::LatencyModel;
 use bridge::Rig;
 use controller::bus_port::RunOptions;
 use controller::cycle::ControlCycle;
@@ -33,21 +30,7 @@ fn scenario(c: &mut Criterion) {
         })
     });
     for spec in ["fd:1000000:5000000", "two-bus:classic:1000000"] {
-        let rig = ModelledRig {
-            profile: BusProfile::parse(spec).unwrap(),
-            mapping: PdoMapping::default(),
-            bus: BusConfig::default_six(),
-            initial_pose: PaperTrajectory::new(None).pose(0.0).pose,
-            drive_response: LatencyModel::fixed_s(50e-6),
-            heartbeat_ms: 100,
-            integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
-            watchdog_periods: 3,
-            tx_queue_frames: 32,
-            drive_tx_order: TxOrder::ByIdentifier,
-            keep_frames: false,
-            faults: None,
-            bit_errors: None,
-        };
+        let rig = ModelledRig::defaults(BusProfile::parse(spec).unwrap(), PaperTrajectory::new(None).pose(0.0).pose);
         group.bench_function(format!("modelled_bus_{}", spec.replace(':', "_")), |b| {
             b.iter(|| {
                 let mut cy = cycle();

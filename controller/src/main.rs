@@ -191,22 +191,15 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
         }
         None => ControllerTiming { wakeup: latency_flag("--wakeup-us", a.wakeup_us)?, compute: latency_flag("--compute-us", a.compute_us)? },
     };
-    let mapping = bridge::canopen::PdoMapping::default();
-    let bus = bridge::canopen::BusConfig::default_six();
     let rig = controller::modelled_run::ModelledRig {
-        profile,
-        mapping,
-        bus,
-        initial_pose: start_pose,
         drive_response: latency_flag("--drive-latency-us", a.drive_latency_us)?,
-        heartbeat_ms: 100,
         integrator_step_s: plant_step,
-        watchdog_periods: 3,
         tx_queue_frames: a.tx_queue,
         drive_tx_order,
         keep_frames: a.bus_log.is_some() || a.bus_csv.is_some() || a.bus_gantt.is_some(),
         faults: a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?,
         bit_errors: if a.bit_error_rate > 0.0 { Some(bridge::bus_model::BitErrors { per_bit: a.bit_error_rate, seed: a.bit_error_seed }) } else { None },
+        ..controller::modelled_run::ModelledRig::defaults(profile, start_pose)
     };
     if !(a.bit_error_rate.is_finite() && (0.0..=MAX_BIT_ERROR_RATE).contains(&a.bit_error_rate)) {
         return Err(format!("--bit-error-rate: a probability per bit between 0 and {MAX_BIT_ERROR_RATE}, got {}", a.bit_error_rate));
@@ -246,13 +239,7 @@ fn sim_on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cy
         "bit_errors": run.counters.bit_errors,
         "error_states": run.counters.error_states.iter().map(|(bus, node, state, t)| json!({ "bus": bus, "node": node, "state": state, "t_s": t })).collect::<Vec<_>>(),
         "cycles": out.cycles_run,
-        "latency_us": {
-            "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
-            "period": bridge::timing::percentiles_us(&lat.period),
-            "compute": bridge::timing::percentiles_us(&lat.compute),
-            "bus_rtt": bridge::timing::percentiles_us(&lat.bus_rtt),
-            "cycle": bridge::timing::percentiles_us(&lat.cycle),
-        },
+        "latency_us": controller::report::latencies_json(lat),
     });
     if let Some(p) = &a.bus_log {
         std::fs::write(p, bridge::bus_timeline::candump_log(&run.frames)).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
@@ -462,13 +449,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "telemetry": telemetry,
         "injected_faults": transport.fault_counters(),
         "realtime": setup,
-        "latency_us": {
-            "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
-            "period": bridge::timing::percentiles_us(&lat.period),
-            "compute": bridge::timing::percentiles_us(&lat.compute),
-            "bus_rtt": bridge::timing::percentiles_us(&lat.bus_rtt),
-            "cycle": bridge::timing::percentiles_us(&lat.cycle),
-        },
+        "latency_us": controller::report::latencies_json(lat),
     }));
     if let Some(dir) = &a.plot {
         controller::plots::write_run_plots(dir, &[(kind, cycle.trace().to_vec())]).map_err(|e| format!("--plot {}: {e}", dir.display()))?;

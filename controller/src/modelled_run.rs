@@ -47,6 +47,29 @@ pub struct ModelledRig {
     pub bit_errors: Option<bridge::bus_model::BitErrors>,
 }
 
+impl ModelledRig {
+    /// The emulator's six drives on `profile` with the documented defaults: the default mapping,
+    /// drives answering 50 µs after a frame's end of EOF with priority-ordered mailboxes, 100 ms
+    /// heartbeats, three-period watchdogs, 32-frame transmit queues, no faults, no bit errors.
+    pub fn defaults(profile: BusProfile, initial_pose: Vector6<f64>) -> ModelledRig {
+        ModelledRig {
+            profile,
+            mapping: PdoMapping::default(),
+            bus: BusConfig::default_six(),
+            initial_pose,
+            drive_response: LatencyModel::fixed_s(bridge::bus_timeline::NodeTiming::default().drive_sync_to_tpdo_s),
+            heartbeat_ms: 100,
+            integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
+            watchdog_periods: 3,
+            tx_queue_frames: 32,
+            drive_tx_order: bridge::bus_model::TxOrder::ByIdentifier,
+            keep_frames: false,
+            faults: None,
+            bit_errors: None,
+        }
+    }
+}
+
 /// What a modelled run did.
 pub struct ModelledOutcome {
     pub outcome: LoopOutcome,

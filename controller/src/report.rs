@@ -89,6 +89,17 @@ pub fn metrics_json(law: &str, duration_s: f64, rate_hz: f64, cycles: u64, m: &T
     })
 }
 
+/// The five latency histograms of a run as percentiles (µs), as every summary carries them.
+pub fn latencies_json(lat: &bridge::timing::Latencies) -> Value {
+    json!({
+        "wakeup": bridge::timing::percentiles_us(&lat.wakeup),
+        "period": bridge::timing::percentiles_us(&lat.period),
+        "compute": bridge::timing::percentiles_us(&lat.compute),
+        "bus_rtt": bridge::timing::percentiles_us(&lat.bus_rtt),
+        "cycle": bridge::timing::percentiles_us(&lat.cycle),
+    })
+}
+
 /// Adds fields to a JSON object.
 pub fn extend(v: &mut Value, extra: Value) {
     if let (Some(a), Value::Object(b)) = (v.as_object_mut(), extra) {
@@ -122,24 +133,6 @@ pub fn latency_table(summaries: &[Value]) -> String {
     out
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_run_that_ended_before_the_window_says_no_data_instead_of_zeros() {
-        let mut m = TrackingMetrics::new(1.0);
-        let empty = metrics_json("ftsm", 6.0, 1000.0, 628, &m);
-        let t = table3(&[empty]);
-        assert!(t.contains("no data: the run ended before t = 1 s"), "{t}");
-        assert!(!t.contains("0.0000 |"), "{t}");
-        m.samples = 10;
-        m.max_abs_joint_error_m = [0.0027; 6];
-        let t = table3(&[metrics_json("ftsm", 6.0, 1000.0, 6000, &m)]);
-        assert!(t.contains("0.0027 | 0.0027") && !t.contains("no data"), "{t}");
-    }
-}
-
 /// One line per law of a run on a modelled bus: load, feedback, round trip, force step.
 pub fn bus_table(summaries: &[Value]) -> String {
     let mut out = String::from("law      bus model                  load   missed   late  bus_rtt p50/p99/max (µs)  mean force step (N)  completed\n");
@@ -163,3 +156,22 @@ pub fn bus_table(summaries: &[Value]) -> String {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_that_ended_before_the_window_says_no_data_instead_of_zeros() {
+        let mut m = TrackingMetrics::new(1.0);
+        let empty = metrics_json("ftsm", 6.0, 1000.0, 628, &m);
+        let t = table3(&[empty]);
+        assert!(t.contains("no data: the run ended before t = 1 s"), "{t}");
+        assert!(!t.contains("0.0000 |"), "{t}");
+        m.samples = 10;
+        m.max_abs_joint_error_m = [0.0027; 6];
+        let t = table3(&[metrics_json("ftsm", 6.0, 1000.0, 6000, &m)]);
+        assert!(t.contains("0.0027 | 0.0027") && !t.contains("no data"), "{t}");
+    }
+}
+

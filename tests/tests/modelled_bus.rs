@@ -3,11 +3,9 @@
 //! overlap, arbitration, queue order), determinism, fault injection, and the tracking against the
 //! offline simulation (the delay the bus adds must cost little accuracy).
 
-use bridge::bus_model::{Delivery, TxOrder};
+use bridge::bus_model::Delivery;
 use bridge::bus_timeline::BusProfile;
-use bridge::canopen::{BusConfig, PdoMapping};
 use bridge::frame_bits::{classic_exact_bits, fd_exact_bits};
-use bridge::latency_model::LatencyModel;
 use bridge::Rig;
 use controller::bus_port::RunOptions;
 use controller::cycle::ControlCycle;
@@ -22,21 +20,7 @@ use hil_tests::paper_start_pose;
 const PERIOD: f64 = 1e-3;
 
 fn modelled_rig(spec: &str) -> ModelledRig {
-    ModelledRig {
-        profile: BusProfile::parse(spec).unwrap(),
-        mapping: PdoMapping::default(),
-        bus: BusConfig::default_six(),
-        initial_pose: paper_start_pose(),
-        drive_response: LatencyModel::fixed_s(50e-6),
-        heartbeat_ms: 100,
-        integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
-        watchdog_periods: 3,
-        tx_queue_frames: 32,
-        drive_tx_order: TxOrder::ByIdentifier,
-        keep_frames: true,
-        faults: None,
-        bit_errors: None,
-    }
+    ModelledRig { keep_frames: true, ..ModelledRig::defaults(BusProfile::parse(spec).unwrap(), paper_start_pose()) }
 }
 
 fn cycle_of(kind: LawKind, cycles: u64) -> ControlCycle {

@@ -99,53 +99,34 @@ pub trait Transport {
 }
 
 /// A boxed or borrowed transport is one (so wrappers such as `faults` take either).
-impl<T: Transport + ?Sized> Transport for Box<T> {
-    fn name(&self) -> String {
-        (**self).name()
-    }
-    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
-        (**self).send(frame)
-    }
-    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
-        (**self).recv(timeout)
-    }
-    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
-        (**self).set_filters(filters)
-    }
-    fn fault_counters(&self) -> Option<FaultCounters> {
-        (**self).fault_counters()
-    }
-    fn now_ns(&self) -> u64 {
-        (**self).now_ns()
-    }
-    fn sleep_until_ns(&mut self, t_ns: u64) {
-        (**self).sleep_until_ns(t_ns)
-    }
+macro_rules! forward_transport {
+    ($($target:ty),*) => {$(
+        impl<T: Transport + ?Sized> Transport for $target {
+            fn name(&self) -> String {
+                (**self).name()
+            }
+            fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+                (**self).send(frame)
+            }
+            fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
+                (**self).recv(timeout)
+            }
+            fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
+                (**self).set_filters(filters)
+            }
+            fn fault_counters(&self) -> Option<FaultCounters> {
+                (**self).fault_counters()
+            }
+            fn now_ns(&self) -> u64 {
+                (**self).now_ns()
+            }
+            fn sleep_until_ns(&mut self, t_ns: u64) {
+                (**self).sleep_until_ns(t_ns)
+            }
+        }
+    )*};
 }
-
-impl<T: Transport + ?Sized> Transport for &mut T {
-    fn name(&self) -> String {
-        (**self).name()
-    }
-    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
-        (**self).send(frame)
-    }
-    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
-        (**self).recv(timeout)
-    }
-    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
-        (**self).set_filters(filters)
-    }
-    fn fault_counters(&self) -> Option<FaultCounters> {
-        (**self).fault_counters()
-    }
-    fn now_ns(&self) -> u64 {
-        (**self).now_ns()
-    }
-    fn sleep_until_ns(&mut self, t_ns: u64) {
-        (**self).sleep_until_ns(t_ns)
-    }
-}
+forward_transport!(Box<T>, &mut T);
 
 /// `timeout` from now on the bus's clock, as an absolute time (ns).
 pub fn deadline_after(t: &dyn Transport, timeout: Duration) -> u64 {
