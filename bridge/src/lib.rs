@@ -13,6 +13,7 @@ pub mod latency_model;
 pub mod sdo_client;
 pub mod protocol;
 pub mod signals;
+pub mod stall_probe;
 pub mod telemetry;
 pub mod timing;
 pub mod transport;

@@ -112,7 +112,12 @@ pub struct BusPort<'a> {
     scaling: PdoScaling,
     pacing: Pacing,
     controller_node: NodeId,
+    /// Lockstep: a heartbeat every this many cycles (no clock to go by).
     heartbeat_every: u64,
+    /// Real time: the heartbeat is due at this time (the port's clock), whatever cycles a stall
+    /// skipped.
+    next_heartbeat_ns: u64,
+    heartbeat_period_ns: u64,
     scheduled_ns: Option<u64>,
     /// Send times of the last SYNCs, and how many were sent.
     sync_times: [u64; SYNC_HISTORY],
@@ -141,7 +146,9 @@ impl<'a> BusPort<'a> {
             Pacing::RealTime { clock, window_ns: (opts.feedback_deadline_fraction * period_ns as f64) as u64, modelled: opts.modelled_controller.clone() }
         };
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default() })
+        let heartbeat_period_ns = opts.heartbeat_period.as_nanos() as u64;
+        let next_heartbeat_ns = t.now_ns();
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default() })
     }
 
     fn send(&mut self, m: Message, what: SendWhat) -> Result<(), PortError> {
@@ -217,7 +224,7 @@ impl PlantPort for BusPort<'_> {
 
     fn wait(&mut self, cycle: u64) -> Wake {
         let wake = match &mut self.pacing {
-            Pacing::Lockstep { .. } => Wake { scheduled_ns: None, woke_ns: self.t.now_ns() },
+            Pacing::Lockstep { .. } => Wake { scheduled_ns: None, woke_ns: self.t.now_ns(), cycle },
             Pacing::RealTime { clock, modelled, .. } => {
                 let latency = modelled.as_mut().map_or(0, |m| m.wakeup.draw());
                 clock.wait_on(cycle, self.t, latency)
@@ -237,7 +244,18 @@ impl PlantPort for BusPort<'_> {
                 None => break,
             }
         }
-        if cycle % self.heartbeat_every == 0 {
+        let heartbeat_due = match self.pacing {
+            Pacing::Lockstep { .. } => cycle % self.heartbeat_every == 0,
+            Pacing::RealTime { .. } => {
+                let now = self.t.now_ns();
+                let due = now >= self.next_heartbeat_ns;
+                if due {
+                    self.next_heartbeat_ns = now + self.heartbeat_period_ns;
+                }
+                due
+            }
+        };
+        if heartbeat_due {
             self.send(Message::Heartbeat { node: self.controller_node, state: NmtState::Operational }, SendWhat::Heartbeat)?;
         }
         self.send(Message::Sync { counter: None }, SendWhat::Sync)?;

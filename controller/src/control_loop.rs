@@ -21,6 +21,8 @@ use crate::supervisor::{Stop, StopCause, Supervisor, SupervisorCounts};
 
 /// Most overrunning cycles listed by index (all are counted).
 pub const MAX_LISTED_OVERRUNS: usize = 1000;
+/// Most runs of consecutive overrunning cycles kept (a run of 6000 cycles has at most 3000).
+pub const MAX_OVERRUN_RANGES: usize = 100_000;
 
 /// What a run of the loop did. Allocated by the caller before the first cycle.
 pub struct LoopOutcome {
@@ -28,6 +30,12 @@ pub struct LoopOutcome {
     pub cycles_run: u64,
     pub overruns: u64,
     pub overrun_cycles: Vec<u64>,
+    /// Every run of consecutive overrunning (or missed) cycles, first and last.
+    pub overrun_ranges: Vec<(u64, u64)>,
+    /// Periods that went by without a cycle (a stall longer than a period), counted as overruns.
+    pub missed_periods: u64,
+    /// When cycle 0 was scheduled (the port's clock, ns): cycle k is scheduled a k periods later.
+    pub first_scheduled_ns: Option<u64>,
     pub latencies: Latencies,
     /// Why the loop ended early (None: it ran all its cycles).
     pub stop: Option<Stop>,
@@ -42,10 +50,27 @@ impl LoopOutcome {
             cycles_run: 0,
             overruns: 0,
             overrun_cycles: Vec::with_capacity(MAX_LISTED_OVERRUNS),
+            overrun_ranges: Vec::with_capacity(MAX_OVERRUN_RANGES),
+            missed_periods: 0,
+            first_scheduled_ns: None,
             latencies: Latencies::new(),
             stop: None,
             counts: SupervisorCounts::default(),
             last_complete_cycle: None,
+        }
+    }
+
+    /// Counts cycle `k` as overrun (listed, and in its range of consecutive ones).
+    fn overrun(&mut self, k: u64) {
+        self.overruns += 1;
+        if self.overrun_cycles.len() < self.overrun_cycles.capacity() {
+            self.overrun_cycles.push(k);
+        }
+        let room = self.overrun_ranges.len() < self.overrun_ranges.capacity();
+        match self.overrun_ranges.last_mut() {
+            Some(r) if r.1 + 1 == k => r.1 = k,
+            _ if room => self.overrun_ranges.push((k, k)),
+            _ => {}
         }
     }
 
@@ -84,13 +109,27 @@ pub fn run_loop<P: PlantPort + ?Sized>(
     let mut held = initial;
     let mut readings = Readings::empty(0);
     let mut previous_wake: Option<u64> = None;
-    for k in 0..cycles {
+    let mut next = 0;
+    while next < cycles {
         if stop.load(Ordering::Relaxed) {
             out.stop = Some(Stop::Signal);
             break;
         }
         // wait
-        let wake = port.wait(k);
+        let wake = port.wait(next);
+        // A stall of a period or more: the periods it took are missed (overruns), not caught up.
+        for missed in next..wake.cycle.min(cycles) {
+            out.missed_periods += 1;
+            out.overrun(missed);
+        }
+        let k = wake.cycle;
+        next = k + 1;
+        if k >= cycles {
+            break;
+        }
+        if out.first_scheduled_ns.is_none() {
+            out.first_scheduled_ns = wake.scheduled_ns.map(|s| s.saturating_sub(k * period_ns));
+        }
         let period_of_this_cycle = previous_wake.map_or(0, |p| wake.woke_ns.saturating_sub(p));
         if let Some(scheduled) = wake.scheduled_ns {
             rt::record(&mut out.latencies.wakeup, wake.woke_ns.saturating_sub(scheduled));
@@ -141,10 +180,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         rt::record(&mut out.latencies.cycle, end.saturating_sub(wake.woke_ns));
         let overrun = wake.scheduled_ns.is_some_and(|s| end > s + period_ns);
         if overrun {
-            out.overruns += 1;
-            if out.overrun_cycles.len() < out.overrun_cycles.capacity() {
-                out.overrun_cycles.push(k);
-            }
+            out.overrun(k);
         }
         out.cycles_run = k + 1;
         out.counts = supervisor.counts;
@@ -189,4 +225,68 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         ..ControllerSample::default()
     };
     telemetry(&last);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::port::{PeriodClock, PortError, Wake};
+    use nalgebra::Vector6;
+
+    /// The simulated plant behind a virtual period clock that the test stalls once.
+    struct StallingPort {
+        plant: crate::sim::SimulatedPlant,
+        clock: PeriodClock,
+        now_ns: u64,
+        stall_at: u64,
+        stall_ns: u64,
+        ran: Vec<u64>,
+    }
+
+    impl PlantPort for StallingPort {
+        fn kind(&self) -> PortKind {
+            PortKind::RealTime
+        }
+        fn wait(&mut self, cycle: u64) -> Wake {
+            if cycle == self.stall_at {
+                self.now_ns += self.stall_ns;
+            }
+            let k = self.clock.resume_at(cycle, self.now_ns);
+            self.now_ns = self.now_ns.max(self.clock.start_of(k));
+            self.ran.push(k);
+            Wake { scheduled_ns: Some(self.clock.start_of(k)), woke_ns: self.now_ns, cycle: k }
+        }
+        fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
+            self.plant.read(cycle, r)
+        }
+        fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
+            self.plant.write(cycle, forces)
+        }
+        fn now_ns(&self) -> u64 {
+            self.now_ns
+        }
+    }
+
+    /// A stall of 5.5 periods after cycle 9 began (at 10 ms, to 15.5 ms): cycles 10–14, due at
+    /// 11–15 ms, are missed and counted as one range of overruns, and the loop resumes on the
+    /// grid with cycle 15 at 16 ms — no burst of back-to-back catch-up cycles.
+    #[test]
+    fn a_stall_longer_than_a_period_skips_to_the_grid_instead_of_catching_up() {
+        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+        let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+        let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
+        let clock = PeriodClock::starting_after(0, 1_000_000);
+        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new() };
+        let mut supervisor = crate::sim::supervisor_for(&cycle);
+        let mut out = LoopOutcome::new();
+        let initial = crate::bus_port::initial_measurement(&cycle);
+        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, &mut |_| {});
+        assert!(out.stop.is_none(), "{:?}", out.stop_reason());
+        assert_eq!(&port.ran[8..12], [8, 9, 15, 16], "{:?}", port.ran);
+        assert_eq!(out.missed_periods, 5);
+        assert_eq!(out.overrun_ranges, [(10, 14)]);
+        assert_eq!(out.overruns, 5);
+        assert_eq!(out.cycles_run, 30);
+        assert_eq!(out.first_scheduled_ns, Some(1_000_000));
+    }
 }

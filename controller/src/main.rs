@@ -321,6 +321,9 @@ struct RunArgs {
     /// Fastest plausible leg speed (m/s): faster feedback is a fault.
     #[arg(long, default_value_t = 2.0)]
     max_leg_speed: f64,
+    /// Run no stall probe beside the loop (it attributes each overrun burst to the host or to us).
+    #[arg(long)]
+    no_probe: bool,
 }
 
 /// Bytes a per-cycle record of `what` may take in memory (trace, plots, report).
@@ -412,6 +415,17 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     // Samples for the report, all allocated before the first cycle.
     let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
     let keep = a.report.is_some();
+    // Stall probes: one per CPU, one priority above the loop, sharing nothing with it.
+    let probes = if a.no_probe {
+        Vec::new()
+    } else {
+        let priority = if a.priority > 0 { Some((a.priority + 1).min(99)) } else { None };
+        bridge::stall_probe::start_on_every_cpu((period * 1e9) as u64, priority).unwrap_or_else(|e| {
+            eprintln!("controller: warning: no stall probes: {e}");
+            Vec::new()
+        })
+    };
+    let cpu_before = bridge::stall_probe::CpuTimes::read();
     let cyclic_start = std::time::Instant::now();
     let undecoded = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, &opts, cycles, &stop, &mut outcome, &mut |s| {
         if let Some(r) = relay.as_mut() {
@@ -422,6 +436,27 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         }
     });
     let cyclic_s = cyclic_start.elapsed().as_secs_f64();
+    let steal_percent = cpu_before.zip(bridge::stall_probe::CpuTimes::read()).and_then(|(a, b)| b.steal_percent_since(&a));
+    let probes: Vec<bridge::stall_probe::ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
+    let bursts = match outcome.first_scheduled_ns {
+        Some(t0) if !probes.is_empty() => Some(bridge::stall_probe::attribute(&outcome.overrun_ranges, t0, (period * 1e9).round() as u64, &probes)),
+        _ => None,
+    };
+    let probe_json: Vec<serde_json::Value> = probes
+        .iter()
+        .map(|p| {
+            for w in &p.warnings {
+                eprintln!("controller: warning: {w}");
+            }
+            json!({
+                "cpu": p.cpu,
+                "priority": p.priority,
+                "wakeup": bridge::timing::percentiles_us(&p.wakeup),
+                "over_3ms": p.count_over(3_000_000),
+                "stalls_over_0_5ms": p.stalls_total,
+            })
+        })
+        .collect();
     let shutdown_errors = startup::shut_down(transport, &bus);
     let undecoded = undecoded.map_err(|e| e.to_string())?;
     let telemetry = relay.map(|r| {
@@ -438,6 +473,11 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "cyclic_wall_s": cyclic_s,
         "overruns": outcome.overruns,
         "overrun_cycles": outcome.overrun_cycles,
+        "overrun_ranges": outcome.overrun_ranges,
+        "missed_periods": outcome.missed_periods,
+        "overrun_bursts": bursts,
+        "probes": probe_json,
+        "steal_percent": steal_percent,
         "missed_feedback": outcome.counts.missed_feedback,
         "late_feedback": outcome.counts.late_feedback,
         "undecoded_frames": undecoded.total(),

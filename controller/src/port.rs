@@ -80,6 +80,9 @@ impl Readings {
 pub struct Wake {
     pub scheduled_ns: Option<u64>,
     pub woke_ns: u64,
+    /// The cycle that begins: the one asked for, or a later one when a whole period or more
+    /// went by before the wait (the periods between were missed, not caught up).
+    pub cycle: u64,
 }
 
 /// What kind of port the loop runs on (for telemetry flags and reports).
@@ -161,18 +164,30 @@ impl PeriodClock {
         self.t0_ns.saturating_add(cycle.saturating_mul(self.period_ns))
     }
 
+    /// The cycle to begin when `cycle` is due and the clock reads `now_ns`: `cycle` itself
+    /// unless its whole period has passed already; then the next one on the grid (a cycle that
+    /// starts on time), never a burst of back-to-back catch-up cycles.
+    pub fn resume_at(&self, cycle: u64, now_ns: u64) -> u64 {
+        if self.period_ns == 0 || now_ns < self.start_of(cycle.saturating_add(1)) {
+            return cycle;
+        }
+        (now_ns - self.t0_ns) / self.period_ns + 1
+    }
+
     pub fn wait(&self, cycle: u64) -> Wake {
+        let cycle = self.resume_at(cycle, bridge::timing::now_ns());
         let target = self.start_of(cycle);
         bridge::timing::sleep_until_ns(target);
-        Wake { scheduled_ns: Some(target), woke_ns: bridge::timing::now_ns() }
+        Wake { scheduled_ns: Some(target), woke_ns: bridge::timing::now_ns(), cycle }
     }
 
     /// Waits on the bus's clock; `latency_ns` is a modelled wake-up latency (0 on a real clock,
     /// where the OS brings its own).
     pub fn wait_on(&self, cycle: u64, t: &mut dyn bridge::transport::Transport, latency_ns: u64) -> Wake {
+        let cycle = self.resume_at(cycle, t.now_ns());
         let target = self.start_of(cycle);
         t.sleep_until_ns(target.saturating_add(latency_ns));
-        Wake { scheduled_ns: Some(target), woke_ns: t.now_ns() }
+        Wake { scheduled_ns: Some(target), woke_ns: t.now_ns(), cycle }
     }
 }
 

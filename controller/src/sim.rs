@@ -79,8 +79,8 @@ impl PlantPort for SimulatedPlant {
 
     /// Simulated time needs no waiting (no schedule); the wake time is the wall clock's, like the
     /// loop's other timestamps (the plant's own clock is in the readings).
-    fn wait(&mut self, _cycle: u64) -> Wake {
-        Wake { scheduled_ns: None, woke_ns: bridge::timing::now_ns() }
+    fn wait(&mut self, cycle: u64) -> Wake {
+        Wake { scheduled_ns: None, woke_ns: bridge::timing::now_ns(), cycle }
     }
 
     fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {

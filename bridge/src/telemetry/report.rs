@@ -21,6 +21,50 @@ const QUANTILES: [(&str, f64); 5] = [("p50", 0.5), ("p90", 0.9), ("p99", 0.99), 
 const BUCKET_S: f64 = 0.01;
 /// Overrunning cycles listed by index (all are counted).
 const LISTED_OVERRUNS: usize = 1000;
+/// Runs of overrunning cycles listed in report.md (all are in summary.json).
+const LISTED_RANGES: usize = 20;
+
+/// "71–82, 171–186, 300" — at most `max` runs, then how many more.
+pub fn ranges_text(ranges: &[(u64, u64)], max: usize) -> String {
+    let mut parts: Vec<String> = ranges.iter().take(max).map(|&(a, b)| if a == b { a.to_string() } else { format!("{a}–{b}") }).collect();
+    if ranges.len() > max {
+        parts.push(format!("… ({} more runs)", ranges.len() - max));
+    }
+    parts.join(", ")
+}
+
+/// The stall attribution a controller run put in its summary (probe and steal), in words.
+fn attribution_text(summary: &Value) -> String {
+    let mut md = String::new();
+    if let Some(steal) = summary.get("steal_percent").and_then(Value::as_f64) {
+        md.push_str(&format!("\nSteal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).\n"));
+    }
+    for p in summary.get("probes").and_then(Value::as_array).into_iter().flatten() {
+        md.push_str(&format!(
+            "\nStall probe ({}, {}, 1 ms grid): wake-up p99 {} µs, p99.9 {} µs, max {} µs; {} wake-ups over 3 ms.\n",
+            p.get("cpu").and_then(Value::as_u64).map_or("not pinned".into(), |c| format!("CPU {c}")),
+            p.get("priority").and_then(Value::as_i64).map_or("normal scheduling".into(), |c| format!("SCHED_FIFO {c}")),
+            p.pointer("/wakeup/p99").and_then(Value::as_f64).map_or("-".into(), |v| format!("{v:.0}")),
+            p.pointer("/wakeup/p999").and_then(Value::as_f64).map_or("-".into(), |v| format!("{v:.0}")),
+            p.pointer("/wakeup/max").and_then(Value::as_f64).map_or("-".into(), |v| format!("{v:.0}")),
+            p.get("over_3ms").and_then(Value::as_u64).unwrap_or(0),
+        ));
+    }
+    if let Some(bursts) = summary.get("overrun_bursts").and_then(Value::as_array).filter(|b| !b.is_empty()) {
+        let host = bursts.iter().filter(|b| b["cause"] == "host").count();
+        md.push_str(&format!("\nOverrun bursts: {} — {host} while a probe above the loop's priority was held too (the host took a vCPU away), {} ours:\n\n", bursts.len(), bursts.len() - host));
+        for b in bursts.iter().take(LISTED_RANGES) {
+            let (first, last) = (b["first"].as_u64().unwrap_or(0), b["last"].as_u64().unwrap_or(0));
+            let cycles = if first == last { first.to_string() } else { format!("{first}–{last}") };
+            let held = b.get("probe_held_us").and_then(Value::as_f64).map_or(String::new(), |h| format!(" (probe held {:.1} ms)", h / 1e3));
+            md.push_str(&format!("- cycles {cycles}: {}{held}\n", b["cause"].as_str().unwrap_or("?")));
+        }
+        if bursts.len() > LISTED_RANGES {
+            md.push_str(&format!("- … {} more in summary.json\n", bursts.len() - LISTED_RANGES));
+        }
+    }
+    md
+}
 
 fn values(s: &ControllerSample) -> [Option<u64>; 5] {
     [
@@ -61,6 +105,8 @@ pub struct ReportBuilder {
     pub overruns: u64,
     pub missing_cycles: u64,
     pub overrun_cycles: Vec<u64>,
+    /// Every run of consecutive overrunning cycles (first, last).
+    pub overrun_ranges: Vec<(u64, u64)>,
     pub gaps: GapCounter,
     buckets: Vec<Bucket>,
     current: Option<Bucket>,
@@ -88,6 +134,7 @@ impl ReportBuilder {
             overruns: 0,
             missing_cycles: 0,
             overrun_cycles: Vec::new(),
+            overrun_ranges: Vec::new(),
             gaps: GapCounter::default(),
             buckets: Vec::new(),
             current: None,
@@ -134,6 +181,10 @@ impl ReportBuilder {
             self.overruns += 1;
             if self.overrun_cycles.len() < LISTED_OVERRUNS {
                 self.overrun_cycles.push(s.cycle);
+            }
+            match self.overrun_ranges.last_mut() {
+                Some(r) if r.1 + 1 == s.cycle => r.1 = s.cycle,
+                _ => self.overrun_ranges.push((s.cycle, s.cycle)),
             }
         }
         if s.missing_legs != 0 {
@@ -186,13 +237,11 @@ impl ReportBuilder {
         } else {
             let mut why = Vec::new();
             if self.overruns > 0 {
-                let listed: Vec<String> = self.overrun_cycles.iter().take(20).map(|c| c.to_string()).collect();
                 why.push(format!(
-                    "{} of {} cycles overran their period (worst cycle {worst:.1} µs; cycles {}{})",
+                    "{} of {} cycles overran their period (worst cycle {worst:.1} µs; cycles {})",
                     self.overruns,
                     self.samples,
-                    listed.join(", "),
-                    if self.overruns > 20 { ", …" } else { "" }
+                    ranges_text(&self.overrun_ranges, LISTED_RANGES)
                 ));
             }
             if self.missing_cycles > 0 {
@@ -224,6 +273,10 @@ impl ReportBuilder {
             o.insert("recorded_cycles".into(), json!(self.samples));
             o.insert("overruns".into(), json!(self.overruns));
             o.insert("overrun_cycles".into(), json!(self.overrun_cycles));
+            // The controller's own list (it also counts the periods a stall swallowed) wins.
+            if !o.contains_key("overrun_ranges") {
+                o.insert("overrun_ranges".into(), json!(self.overrun_ranges));
+            }
             o.insert("cycles_missing_feedback".into(), json!(self.missing_cycles));
             o.insert("samples_lost".into(), json!(self.gaps.lost));
         }
@@ -250,10 +303,10 @@ impl ReportBuilder {
             md.push_str(&format!("| {name} | {} | {} | {} | {} | {} | {} | {} |\n", row["count"], f("p50"), f("p90"), f("p99"), f("p99.9"), f("p99.99"), f("max")));
         }
         md.push_str("\nwakeup: actual wake − scheduled t_k; period: wake_k − wake_k−1; compute: the control law; bus_rtt: SYNC sent → sixth TPDO1 in; cycle: wake → last RPDO1 out. An overrun is a cycle that ends after the next cycle's start.\n");
-        if !self.overrun_cycles.is_empty() {
-            let listed: Vec<String> = self.overrun_cycles.iter().map(|c| c.to_string()).collect();
-            md.push_str(&format!("\nOverrunning cycles ({} in all{}): {}\n", self.overruns, if self.overruns as usize > self.overrun_cycles.len() { ", first listed" } else { "" }, listed.join(", ")));
+        if !self.overrun_ranges.is_empty() {
+            md.push_str(&format!("\nOverrunning cycles ({} in all, {} runs): {}\n", self.overruns, self.overrun_ranges.len(), ranges_text(&self.overrun_ranges, LISTED_RANGES)));
         }
+        md.push_str(&attribution_text(summary));
         md.push_str("\nFiles: `summary.json`, `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
         write("report.md", md.as_bytes())?;
         self.plots(dir)?;

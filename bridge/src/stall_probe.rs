@@ -1,0 +1,225 @@
+//! Who stalled the loop: a cyclictest-like probe thread beside it, and the host's steal time.
+//!
+//! A probe sleeps on an absolute 1 ms grid of CLOCK_MONOTONIC one SCHED_FIFO priority above the
+//! loop and records how late it woke; one probe is pinned to each CPU. It shares nothing with the
+//! loop (the loop neither reads nor waits for it). Above the loop's priority a probe is held only
+//! by what is not ours — the hypervisor taking its vCPU away, or the kernel — so an overrun burst
+//! during which a probe was held is the host's, and a burst no probe saw is ours. One probe per
+//! CPU rather than one on another CPU: measured on this machine kind, the host takes one vCPU
+//! away at a time (the probe on the other CPU saw only 11 of 46 bursts), so a probe elsewhere
+//! would call most host stalls ours.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use hdrhistogram::Histogram;
+
+/// The probe counts a wake-up this late as a stall.
+pub const PROBE_STALL_NS: u64 = 500_000;
+/// Most stalls the probe lists (it counts all).
+const MAX_LISTED_STALLS: usize = 100_000;
+
+/// One wake-up of the probe that came late: scheduled at `at_ns`, woke `late_ns` after it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct ProbeStall {
+    pub at_ns: u64,
+    pub late_ns: u64,
+}
+
+/// What the probe saw.
+#[derive(Debug, Clone)]
+pub struct ProbeRecord {
+    pub wakeup: Histogram<u64>,
+    pub stalls: Vec<ProbeStall>,
+    pub stalls_total: u64,
+    pub cpu: Option<usize>,
+    pub priority: Option<i32>,
+    pub warnings: Vec<String>,
+}
+
+impl ProbeRecord {
+    /// Wake-ups later than `ns` (the cyclictest figure: "cycles over 3 ms").
+    pub fn count_over(&self, ns: u64) -> u64 {
+        self.wakeup.count_between(ns.saturating_add(1), u64::MAX)
+    }
+
+    /// Whether the probe was held at any moment of `[from_ns, to_ns]`, and its longest hold there.
+    pub fn held_during(&self, from_ns: u64, to_ns: u64) -> Option<u64> {
+        self.stalls.iter().filter(|s| s.at_ns <= to_ns && s.at_ns + s.late_ns >= from_ns).map(|s| s.late_ns).max()
+    }
+}
+
+pub struct StallProbe {
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<ProbeRecord>,
+}
+
+impl StallProbe {
+    /// Starts the probe: `priority` (SCHED_FIFO, None for normal scheduling) and `cpu` (None: not
+    /// pinned). It wakes every `interval_ns`.
+    pub fn start(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>) -> std::io::Result<StallProbe> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let handle = std::thread::Builder::new().name("stall-probe".into()).spawn(move || probe(interval_ns.max(10_000), priority, cpu, &flag))?;
+        Ok(StallProbe { stop, handle })
+    }
+
+    /// Stops the probe and returns what it saw (None if its thread died).
+    pub fn finish(self) -> Option<ProbeRecord> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().ok()
+    }
+}
+
+fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &AtomicBool) -> ProbeRecord {
+    let mut warnings = Vec::new();
+    let mut got_priority = None;
+    if let Some(p) = priority {
+        let param = libc::sched_param { sched_priority: p };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            got_priority = Some(p);
+        } else {
+            warnings.push(format!("probe: SCHED_FIFO {p} not permitted ({})", std::io::Error::last_os_error()));
+        }
+    }
+    let mut got_cpu = None;
+    if let Some(c) = cpu.filter(|&c| c < libc::CPU_SETSIZE as usize) {
+        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it for c < CPU_SETSIZE.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(c, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+                got_cpu = Some(c);
+            } else {
+                warnings.push(format!("probe: pinning to CPU {c} failed ({})", std::io::Error::last_os_error()));
+            }
+        }
+    }
+    let mut wakeup = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
+    let mut stalls = Vec::with_capacity(MAX_LISTED_STALLS);
+    let mut stalls_total = 0;
+    let mut next = crate::timing::now_ns() + interval_ns;
+    while !stop.load(Ordering::Relaxed) {
+        crate::timing::sleep_until_ns(next);
+        let now = crate::timing::now_ns();
+        let late = now.saturating_sub(next);
+        let _ = wakeup.record(late.max(1));
+        if late >= PROBE_STALL_NS {
+            stalls_total += 1;
+            if stalls.len() < MAX_LISTED_STALLS {
+                stalls.push(ProbeStall { at_ns: next, late_ns: late });
+            }
+        }
+        // Stay on the grid: after a stall, the next grid point after now.
+        next += interval_ns * ((now - next) / interval_ns + 1);
+    }
+    ProbeRecord { wakeup, stalls, stalls_total, cpu: got_cpu, priority: got_priority, warnings }
+}
+
+/// One probe pinned to each CPU the process may use.
+pub fn start_on_every_cpu(interval_ns: u64, priority: Option<i32>) -> std::io::Result<Vec<StallProbe>> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (0..n).map(|cpu| StallProbe::start(interval_ns, priority, Some(cpu))).collect()
+}
+
+/// The machine's CPU time from /proc/stat (ticks of USER_HZ): all of it, and what the
+/// hypervisor stole (time a vCPU wanted to run and the host ran something else).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CpuTimes {
+    pub total: u64,
+    pub steal: u64,
+}
+
+impl CpuTimes {
+    pub fn read() -> Option<CpuTimes> {
+        CpuTimes::parse(&std::fs::read_to_string("/proc/stat").ok()?)
+    }
+
+    /// The first line of /proc/stat: `cpu user nice system idle iowait irq softirq steal …`.
+    pub fn parse(stat: &str) -> Option<CpuTimes> {
+        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+        let v: Vec<u64> = line.split_whitespace().skip(1).map(|x| x.parse().ok()).collect::<Option<_>>()?;
+        // guest and guest_nice (9th, 10th) are already in user and nice.
+        let total = v.iter().take(8).sum();
+        Some(CpuTimes { total, steal: *v.get(7)? })
+    }
+
+    /// Steal as a share of the CPU time since `earlier` (percent).
+    pub fn steal_percent_since(&self, earlier: &CpuTimes) -> Option<f64> {
+        let total = self.total.checked_sub(earlier.total)?;
+        (total > 0).then(|| 100.0 * self.steal.saturating_sub(earlier.steal) as f64 / total as f64)
+    }
+}
+
+/// One run of consecutive overrunning cycles, and who held it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct OverrunBurst {
+    pub first: u64,
+    pub last: u64,
+    /// "host": the probe on another CPU was held during the burst too (the VM was taken away);
+    /// "ours": it was not.
+    pub cause: &'static str,
+    /// The probe's longest hold during the burst (µs).
+    pub probe_held_us: Option<f64>,
+}
+
+/// Attributes each overrun range (`first..=last` cycle indices, cycle k scheduled at
+/// `first_scheduled_ns + k·period_ns`) to the host or to us by the probes' stalls in the window
+/// from one period before the range to its end.
+pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64, probes: &[ProbeRecord]) -> Vec<OverrunBurst> {
+    ranges
+        .iter()
+        .map(|&(first, last)| {
+            let from = first_scheduled_ns + first.saturating_sub(1) * period_ns;
+            let to = first_scheduled_ns + (last + 1) * period_ns;
+            let held = probes.iter().filter_map(|p| p.held_during(from, to)).max();
+            OverrunBurst { first, last, cause: if held.is_some() { "host" } else { "ours" }, probe_held_us: held.map(|ns| ns as f64 / 1e3) }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(stalls: &[(u64, u64)]) -> ProbeRecord {
+        let mut wakeup = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
+        for &(_, late) in stalls {
+            wakeup.record(late).unwrap();
+        }
+        ProbeRecord { wakeup, stalls: stalls.iter().map(|&(at_ns, late_ns)| ProbeStall { at_ns, late_ns }).collect(), stalls_total: stalls.len() as u64, cpu: None, priority: None, warnings: vec![] }
+    }
+
+    #[test]
+    fn a_burst_the_probe_was_held_in_is_the_hosts_and_one_it_was_not_is_ours() {
+        // Cycle k at 1 ms + k ms. The probe was held 10 ms from 70.5 ms.
+        let probe = record(&[(70_500_000, 10_000_000)]);
+        let bursts = attribute(&[(71, 80), (150, 151)], 1_000_000, 1_000_000, &[record(&[]), probe.clone()]);
+        assert_eq!(bursts[0].cause, "host");
+        assert_eq!(bursts[0].probe_held_us, Some(10_000.0));
+        assert_eq!(bursts[1].cause, "ours");
+        assert_eq!(probe.count_over(3_000_000), 1);
+    }
+
+    #[test]
+    fn steal_is_read_from_proc_stat() {
+        let a = CpuTimes::parse("cpu  100 0 50 800 0 0 0 50 0 0\ncpu0 1 2 3\n").unwrap();
+        let b = CpuTimes::parse("cpu  200 0 100 1600 0 0 0 100 0 0\n").unwrap();
+        assert_eq!(a, CpuTimes { total: 1000, steal: 50 });
+        assert_eq!(b.steal_percent_since(&a), Some(5.0));
+        assert!(CpuTimes::parse("intr 1 2").is_none());
+        assert!(CpuTimes::read().is_some(), "this machine has /proc/stat");
+    }
+
+    #[test]
+    fn the_probe_runs_and_stops() {
+        let probes = start_on_every_cpu(1_000_000, None).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        for (cpu, p) in probes.into_iter().enumerate() {
+            let r = p.finish().unwrap();
+            assert!(r.wakeup.len() >= 10, "{} wake-ups in 30 ms", r.wakeup.len());
+            assert_eq!(r.cpu, Some(cpu), "{:?}", r.warnings);
+        }
+    }
+}
