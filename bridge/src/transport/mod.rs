@@ -6,7 +6,8 @@
 //!   id filters in the kernel).
 //! - `udp` / `udp:<group>:<port>`: a virtual bus on UDP multicast, wire-compatible with
 //!   python-can's `udp_multicast` interface (one msgpack map per datagram). Needs no root and no
-//!   kernel CAN support.
+//!   kernel CAN support. Its datagrams stay on this host (hop limit 0); `udp-lan` /
+//!   `udp-lan:<group>:<port>` sends them to the LAN too (hop limit 1, python-can's default).
 //! - `auto`: `socketcan:vcan0` when that interface exists, else `udp`.
 
 use std::net::IpAddr;
@@ -178,7 +179,16 @@ fn wait_for(fd: RawFd, events: libc::c_short, timeout: Duration) -> std::io::Res
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum BusSpec {
     SocketCan { interface: String },
-    Udp { group: IpAddr, port: u16 },
+    Udp { group: IpAddr, port: u16, reach: UdpReach },
+}
+
+/// How far a UDP bus's datagrams go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UdpReach {
+    /// This host's sockets only (hop limit 0): the default.
+    Host,
+    /// The local network too (hop limit 1), for peers on other machines.
+    Lan,
 }
 
 impl BusSpec {
@@ -193,10 +203,14 @@ impl BusSpec {
             }
             return Ok(BusSpec::SocketCan { interface: iface.to_string() });
         }
-        if spec == "udp" {
-            return Ok(BusSpec::Udp { group: IpAddr::V6(PYTHON_CAN_GROUP_V6), port: PYTHON_CAN_PORT });
+        let (reach, udp) = match spec.strip_prefix("udp-lan") {
+            Some(rest) => (UdpReach::Lan, format!("udp{rest}")),
+            None => (UdpReach::Host, spec.to_string()),
+        };
+        if udp == "udp" {
+            return Ok(BusSpec::Udp { group: IpAddr::V6(PYTHON_CAN_GROUP_V6), port: PYTHON_CAN_PORT, reach });
         }
-        if let Some(rest) = spec.strip_prefix("udp:") {
+        if let Some(rest) = udp.strip_prefix("udp:") {
             // udp:<group>:<port>; an IPv6 group may be bracketed.
             let (group, port) = rest.rsplit_once(':').ok_or_else(|| bad("expected udp:<group>:<port>"))?;
             let group = group.trim_start_matches('[').trim_end_matches(']');
@@ -208,9 +222,9 @@ impl BusSpec {
             if port == 0 {
                 return Err(bad("the port must not be 0"));
             }
-            return Ok(BusSpec::Udp { group, port });
+            return Ok(BusSpec::Udp { group, port, reach });
         }
-        Err(bad("expected socketcan:<iface>, udp, udp:<group>:<port> or auto"))
+        Err(bad("expected socketcan:<iface>, udp, udp:<group>:<port>, udp-lan, udp-lan:<group>:<port> or auto"))
     }
 
     /// `socketcan:vcan0` if the interface exists, else `udp`; with the reason for the choice.
@@ -219,7 +233,7 @@ impl BusSpec {
             (BusSpec::SocketCan { interface: "vcan0".into() }, "auto: vcan0 exists, using socketcan:vcan0".into())
         } else {
             (
-                BusSpec::Udp { group: IpAddr::V6(PYTHON_CAN_GROUP_V6), port: PYTHON_CAN_PORT },
+                BusSpec::Udp { group: IpAddr::V6(PYTHON_CAN_GROUP_V6), port: PYTHON_CAN_PORT, reach: UdpReach::Host },
                 "auto: no vcan0 interface, using the UDP multicast bus (udp)".into(),
             )
         }
@@ -228,7 +242,7 @@ impl BusSpec {
     pub fn open(&self) -> Result<Box<dyn Transport + Send>, TransportError> {
         match self {
             BusSpec::SocketCan { interface } => Ok(Box::new(socketcan::SocketCanTransport::open(interface)?)),
-            BusSpec::Udp { group, port } => Ok(Box::new(UdpTransport::open(*group, *port)?)),
+            BusSpec::Udp { group, port, reach } => Ok(Box::new(UdpTransport::open(*group, *port, *reach)?)),
         }
     }
 }
@@ -237,8 +251,13 @@ impl std::fmt::Display for BusSpec {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             BusSpec::SocketCan { interface } => write!(f, "socketcan:{interface}"),
-            BusSpec::Udp { group: IpAddr::V6(g), port } => write!(f, "udp:[{g}]:{port}"),
-            BusSpec::Udp { group, port } => write!(f, "udp:{group}:{port}"),
+            BusSpec::Udp { group, port, reach } => {
+                let scheme = if *reach == UdpReach::Lan { "udp-lan" } else { "udp" };
+                match group {
+                    IpAddr::V6(g) => write!(f, "{scheme}:[{g}]:{port}"),
+                    IpAddr::V4(g) => write!(f, "{scheme}:{g}:{port}"),
+                }
+            }
         }
     }
 }

@@ -5,7 +5,7 @@ use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::os::fd::AsRawFd;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use super::{BusSpec, IdFilter, Received, Transport, TransportError};
+use super::{BusSpec, IdFilter, Received, Transport, TransportError, UdpReach};
 use crate::frame::Frame;
 
 pub const PYTHON_CAN_GROUP_V6: Ipv6Addr = Ipv6Addr::new(0xff15, 0x7079, 0x7468, 0x6f6e, 0x6465, 0x6d6f, 0x6d63, 0x6173);
@@ -40,6 +40,7 @@ pub const SKIP_GRACE: Duration = Duration::from_micros(50);
 /// a node's own frames can be told apart by their source port and dropped.
 pub struct UdpTransport {
     group: SocketAddr,
+    reach: UdpReach,
     rx: std::net::UdpSocket,
     tx: std::net::UdpSocket,
     own_port: u16,
@@ -51,9 +52,16 @@ pub struct UdpTransport {
 }
 
 impl UdpTransport {
-    pub fn open(group: IpAddr, port: u16) -> Result<UdpTransport, TransportError> {
+    pub fn open(group: IpAddr, port: u16, reach: UdpReach) -> Result<UdpTransport, TransportError> {
         use socket2::{Domain, Protocol, Socket, Type};
-        let name = BusSpec::Udp { group, port }.to_string();
+        let name = BusSpec::Udp { group, port, reach }.to_string();
+        // Hop limit 0: the kernel delivers to this host's sockets and never puts the datagram on a
+        // wire (measured on this machine kind: with 1, every frame went out the VM's NIC, 13 000
+        // packets a second, and the host took the VM away ~10 ms in every 100 ms).
+        let hops = match reach {
+            UdpReach::Host => 0,
+            UdpReach::Lan => 1,
+        };
         let io = |context: &'static str| { let name = name.clone(); move |source| TransportError::Io { bus: name.clone(), context, source } };
         let domain = if group.is_ipv6() { Domain::IPV6 } else { Domain::IPV4 };
         let rx = Socket::new(domain, Type::DGRAM, Some(Protocol::UDP)).map_err(io("socket"))?;
@@ -72,11 +80,11 @@ impl UdpTransport {
         let tx = Socket::new(domain, Type::DGRAM, Some(Protocol::UDP)).map_err(io("socket"))?;
         match group {
             IpAddr::V6(_) => {
-                tx.set_multicast_hops_v6(1).map_err(io("hop limit"))?;
+                tx.set_multicast_hops_v6(hops).map_err(io("hop limit"))?;
                 tx.set_multicast_loop_v6(true).map_err(io("multicast loop"))?;
             }
             IpAddr::V4(_) => {
-                tx.set_multicast_ttl_v4(1).map_err(io("TTL"))?;
+                tx.set_multicast_ttl_v4(hops).map_err(io("TTL"))?;
                 tx.set_multicast_loop_v4(true).map_err(io("multicast loop"))?;
             }
         }
@@ -90,13 +98,13 @@ impl UdpTransport {
         tx.set_send_buffer_size(1 << 20).map_err(io("SO_SNDBUF"))?;
         let tx: std::net::UdpSocket = tx.into();
         let own_port = tx.local_addr().map_err(io("local address"))?.port();
-        Ok(UdpTransport { group: SocketAddr::new(group, port), rx: rx.into(), tx, own_port, filters: Vec::new(), buffer: [0; 4096], send_buffer: [0; super::python_can::MAX_DATAGRAM], malformed: 0 })
+        Ok(UdpTransport { group: SocketAddr::new(group, port), reach, rx: rx.into(), tx, own_port, filters: Vec::new(), buffer: [0; 4096], send_buffer: [0; super::python_can::MAX_DATAGRAM], malformed: 0 })
     }
 }
 
 impl Transport for UdpTransport {
     fn name(&self) -> String {
-        BusSpec::Udp { group: self.group.ip(), port: self.group.port() }.to_string()
+        BusSpec::Udp { group: self.group.ip(), port: self.group.port(), reach: self.reach }.to_string()
     }
 
     /// Never blocks longer than `SEND_WAIT`: a full send buffer (the group's receivers are behind)
@@ -166,7 +174,10 @@ mod tests {
     fn bus_specs_parse_and_reject_with_reasons() {
         assert_eq!(BusSpec::parse("socketcan:can0").unwrap(), BusSpec::SocketCan { interface: "can0".into() });
         assert_eq!(BusSpec::parse("udp").unwrap().to_string(), "udp:[ff15:7079:7468:6f6e:6465:6d6f:6d63:6173]:43113");
-        assert_eq!(BusSpec::parse("udp:239.74.163.2:43113").unwrap(), BusSpec::Udp { group: IpAddr::V4(PYTHON_CAN_GROUP_V4), port: 43113 });
+        assert_eq!(BusSpec::parse("udp:239.74.163.2:43113").unwrap(), BusSpec::Udp { group: IpAddr::V4(PYTHON_CAN_GROUP_V4), port: 43113, reach: UdpReach::Host });
+        assert_eq!(BusSpec::parse("udp-lan:239.74.163.2:43113").unwrap(), BusSpec::Udp { group: IpAddr::V4(PYTHON_CAN_GROUP_V4), port: 43113, reach: UdpReach::Lan });
+        assert_eq!(BusSpec::parse("udp-lan").unwrap().to_string(), "udp-lan:[ff15:7079:7468:6f6e:6465:6d6f:6d63:6173]:43113");
+        assert!(BusSpec::parse("udp-lan:x").is_err());
         assert!(BusSpec::parse("udp:10.0.0.1:5").unwrap_err().to_string().contains("multicast"));
         assert!(BusSpec::parse("udp:239.1.1.1:x").unwrap_err().to_string().contains("port"));
         assert!(BusSpec::parse("serial:/dev/tty").is_err());
@@ -188,8 +199,8 @@ mod tests {
         // A private group and port so parallel tests and demos do not interfere.
         let port = 40000 + (std::process::id() % 20000) as u16;
         let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 77));
-        let mut a = UdpTransport::open(group, port).unwrap();
-        let mut b = UdpTransport::open(group, port).unwrap();
+        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
         let f = Frame::parse_candump("181#0102030405060708").unwrap();
         a.send(&f).unwrap();
         let got = b.recv(Duration::from_secs(2)).unwrap().expect("b receives a's frame");
@@ -206,5 +217,40 @@ mod tests {
         a.send(&f).unwrap();
         assert!(b.recv(Duration::from_millis(100)).unwrap().is_none(), "filtered out");
     }
-}
 
+    /// Packets this machine's network interfaces (all but loopback) have sent.
+    fn wire_packets() -> u64 {
+        std::fs::read_dir("/sys/class/net")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|e| e.file_name() != "lo")
+            .filter_map(|e| std::fs::read_to_string(e.path().join("statistics/tx_packets")).ok()?.trim().parse::<u64>().ok())
+            .sum()
+    }
+
+    /// The default UDP bus keeps its datagrams on this host: 3000 frames reach the other node and
+    /// put (almost) nothing on a wire. (With hop limit 1 every one of them left through the NIC.)
+    #[test]
+    fn the_host_bus_delivers_locally_and_sends_nothing_on_the_wire() {
+        let port = 40000 + ((std::process::id() + 7) % 20000) as u16;
+        let group = IpAddr::V6(Ipv6Addr::new(0xff15, 0, 0, 0, 0, 0, 0x7e57, 0x0001));
+        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let before = wire_packets();
+        let f = Frame::parse_candump("181#0011223344556677").unwrap();
+        let mut got = 0;
+        for _ in 0..3000 {
+            a.send(&f).unwrap();
+            while b.recv(Duration::ZERO).unwrap().is_some() {
+                got += 1;
+            }
+        }
+        while b.recv(Duration::from_millis(20)).unwrap().is_some() {
+            got += 1;
+        }
+        let sent_on_wire = wire_packets() - before;
+        assert_eq!(got, 3000);
+        assert!(sent_on_wire < 300, "{sent_on_wire} packets left through a network interface");
+    }
+}
