@@ -239,6 +239,7 @@ fn sim_on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cy
         "bit_errors": run.counters.bit_errors,
         "error_states": run.counters.error_states.iter().map(|(bus, node, state, t)| json!({ "bus": bus, "node": node, "state": state, "t_s": t })).collect::<Vec<_>>(),
         "cycles": out.cycles_run,
+        "ended_at_s": out.cycles_run as f64 * cycle.period_s,
         "latency_us": controller::report::latencies_json(lat),
     });
     if let Some(p) = &a.bus_log {

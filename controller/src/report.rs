@@ -56,7 +56,11 @@ pub fn table3(summaries: &[Value]) -> String {
     out.push('\n');
     for (law, ours) in &laws {
         if ours.is_none() {
-            out.push_str(&format!("{law}: no data: the run ended before t = {after} s\n"));
+            let ended = summaries.iter().find(|s| s.get("law").and_then(Value::as_str) == Some(law.as_str())).and_then(|s| s.get("ended_at_s")).and_then(Value::as_f64);
+            match ended {
+                Some(t) => out.push_str(&format!("{law}: no data for t >= {after} s: the run ended at {t:.2} s\n")),
+                None => out.push_str(&format!("{law}: no data: the run ended before t = {after} s\n")),
+            }
         }
     }
     for (row, name) in ROW_NAMES.iter().enumerate() {
@@ -73,17 +77,20 @@ pub fn table3(summaries: &[Value]) -> String {
 
 /// The Table 3 metrics of a run, as `controller sim --json` and `controller run --json` print them.
 pub fn metrics_json(law: &str, duration_s: f64, rate_hz: f64, cycles: u64, m: &TrackingMetrics) -> Value {
+    // A run that ended before the Table 3 window has no maxima: null, not zeros.
+    let measured = |v: Value| if m.samples > 0 { v } else { Value::Null };
     json!({
         "law": law,
         "duration_s": duration_s,
         "rate_hz": rate_hz,
         "cycles": cycles,
+        "ended_at_s": cycles as f64 / rate_hz,
         "after_s": m.after_s,
-        "max_abs_joint_error_m": m.max_abs_joint_error_m,
-        "max_abs_sync_error": m.max_abs_sync_error,
-        "max_abs_pose_error": m.max_abs_pose_error,
-        "max_abs_force_n": m.max_abs_force_n,
-        "mean_abs_force_step_n": m.mean_abs_force_step_n,
+        "max_abs_joint_error_m": measured(json!(m.max_abs_joint_error_m)),
+        "max_abs_sync_error": measured(json!(m.max_abs_sync_error)),
+        "max_abs_pose_error": measured(json!(m.max_abs_pose_error)),
+        "max_abs_force_n": measured(json!(m.max_abs_force_n)),
+        "mean_abs_force_step_n": measured(json!(m.mean_abs_force_step_n)),
         "fk_failures": m.fk_failures,
         "samples_after": m.samples,
     })
@@ -165,8 +172,9 @@ mod tests {
     fn a_run_that_ended_before_the_window_says_no_data_instead_of_zeros() {
         let mut m = TrackingMetrics::new(1.0);
         let empty = metrics_json("ftsm", 6.0, 1000.0, 628, &m);
+        assert!(empty["max_abs_joint_error_m"].is_null() && empty["mean_abs_force_step_n"].is_null(), "{empty}");
         let t = table3(&[empty]);
-        assert!(t.contains("no data: the run ended before t = 1 s"), "{t}");
+        assert!(t.contains("no data for t >= 1 s: the run ended at 0.63 s"), "{t}");
         assert!(!t.contains("0.0000 |"), "{t}");
         m.samples = 10;
         m.max_abs_joint_error_m = [0.0027; 6];

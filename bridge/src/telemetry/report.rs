@@ -36,6 +36,18 @@ pub fn ranges_text(ranges: &[(u64, u64)], max: usize) -> String {
 /// The stall attribution a controller run put in its summary (probe and steal), in words.
 fn attribution_text(summary: &Value) -> String {
     let mut md = String::new();
+    let after = summary.get("after_s").and_then(Value::as_f64).unwrap_or(1.0);
+    match summary.get("max_abs_joint_error_m").and_then(Value::as_array) {
+        Some(joints) => {
+            let mm: Vec<String> = joints.iter().filter_map(Value::as_f64).map(|e| format!("{:.2}", e * 1e3)).collect();
+            md.push_str(&format!("\nMax |joint error| for t ≥ {after} s (mm, legs 1–6): {}\n", mm.join(", ")));
+        }
+        None if summary.get("samples_after").and_then(Value::as_u64) == Some(0) => {
+            let ended = summary.get("ended_at_s").and_then(Value::as_f64).map_or(String::new(), |t| format!(": the run ended at {t:.2} s"));
+            md.push_str(&format!("\nTracking: no data for t ≥ {after} s{ended}.\n"));
+        }
+        None => {}
+    }
     if let Some(steal) = summary.get("steal_percent").and_then(Value::as_f64) {
         md.push_str(&format!("\nSteal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).\n"));
     }
