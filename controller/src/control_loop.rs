@@ -117,10 +117,21 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         }
         // wait
         let wake = port.wait(next);
-        // A stall of a period or more: the periods it took are missed (overruns), not caught up.
+        // A stall of a period or more: the periods it took are missed (overruns), not caught up;
+        // each still gets its telemetry sample, so a monitor sees the sequence whole.
         for missed in next..wake.cycle.min(cycles) {
             out.missed_periods += 1;
             out.overrun(missed);
+            telemetry(&ControllerSample {
+                cycle: missed,
+                t_s: cycle.time_of(missed),
+                nominal_period_ns: period_ns,
+                missed_feedback_total: out.counts.missed_feedback,
+                overruns_total: out.overruns,
+                bus_errors_total: out.counts.bus_errors,
+                flags: flag::OVERRUN | flag::MISSED_PERIOD | kind_flag,
+                ..ControllerSample::default()
+            });
         }
         let k = wake.cycle;
         next = k + 1;
@@ -280,7 +291,11 @@ mod tests {
         let mut supervisor = crate::sim::supervisor_for(&cycle);
         let mut out = LoopOutcome::new();
         let initial = crate::bus_port::initial_measurement(&cycle);
-        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, &mut |_| {});
+        let mut seen = Vec::new();
+        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, &mut |s| seen.push((s.cycle, s.flags)));
+        let cycles_seen: Vec<u64> = seen.iter().map(|s| s.0).collect();
+        assert_eq!(cycles_seen, (0..=30).collect::<Vec<_>>(), "one sample per period, then the final one");
+        assert!(seen[10..15].iter().all(|s| s.1 & bridge::telemetry::flag::MISSED_PERIOD != 0));
         assert!(out.stop.is_none(), "{:?}", out.stop_reason());
         assert_eq!(&port.ran[8..12], [8, 9, 15, 16], "{:?}", port.ran);
         assert_eq!(out.missed_periods, 5);

@@ -32,6 +32,9 @@ pub mod flag {
     pub const SAFE_STOP: u32 = 8;
     /// The run is lockstep (simulated time).
     pub const LOCKSTEP: u32 = 16;
+    /// No cycle ran in this period: a stall took it whole (also OVERRUN). The sample only keeps
+    /// the sequence of cycles whole; it carries no latencies or state.
+    pub const MISSED_PERIOD: u32 = 32;
 }
 
 /// One control cycle, as the controller saw it.

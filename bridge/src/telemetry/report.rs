@@ -171,6 +171,17 @@ impl ReportBuilder {
         self.interval_start_s = Some(end_s);
     }
 
+    fn overrun(&mut self, cycle: u64) {
+        self.overruns += 1;
+        if self.overrun_cycles.len() < LISTED_OVERRUNS {
+            self.overrun_cycles.push(cycle);
+        }
+        match self.overrun_ranges.last_mut() {
+            Some(r) if r.1 + 1 == cycle => r.1 = cycle,
+            _ => self.overrun_ranges.push((cycle, cycle)),
+        }
+    }
+
     pub fn add(&mut self, s: &ControllerSample) {
         if self.samples == 0 {
             self.first_t = s.t_s;
@@ -183,6 +194,11 @@ impl ReportBuilder {
         if self.interval_start_s.is_some_and(|start| s.t_s - start >= 1.0 - 1e-9) {
             self.close_interval(s.t_s);
         }
+        if s.flags & flag::MISSED_PERIOD != 0 {
+            // A period a stall took whole: an overrun, with no latencies to record.
+            self.overrun(s.cycle);
+            return;
+        }
         for (k, v) in values(s).iter().enumerate() {
             if let Some(v) = v {
                 record(&mut self.totals[k], *v);
@@ -190,14 +206,7 @@ impl ReportBuilder {
             }
         }
         if s.flags & flag::OVERRUN != 0 {
-            self.overruns += 1;
-            if self.overrun_cycles.len() < LISTED_OVERRUNS {
-                self.overrun_cycles.push(s.cycle);
-            }
-            match self.overrun_ranges.last_mut() {
-                Some(r) if r.1 + 1 == s.cycle => r.1 = s.cycle,
-                _ => self.overrun_ranges.push((s.cycle, s.cycle)),
-            }
+            self.overrun(s.cycle);
         }
         if s.missing_legs != 0 {
             self.missing_cycles += 1;
