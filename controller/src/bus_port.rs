@@ -151,10 +151,6 @@ impl<'a> BusPort<'a> {
         Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default() })
     }
 
-    fn send(&mut self, m: Message, what: SendWhat) -> Result<(), PortError> {
-        self.t.send(&self.bus.encode(&m)).map_err(|source| PortError::Send { what, source })
-    }
-
     /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
     /// order, one TPDO1 each: after a stall it may still be answering older ones, and then its
     /// answer is as old as the oldest SYNC it has not answered (lost frames only make this
@@ -255,10 +251,15 @@ impl PlantPort for BusPort<'_> {
                 due
             }
         };
-        if heartbeat_due {
-            self.send(Message::Heartbeat { node: self.controller_node, state: NmtState::Operational }, SendWhat::Heartbeat)?;
-        }
-        self.send(Message::Sync { counter: None }, SendWhat::Sync)?;
+        // The heartbeat, when due, and SYNC as one burst.
+        let sync = self.bus.encode(&Message::Sync { counter: None });
+        let sent = if heartbeat_due {
+            let heartbeat = self.bus.encode(&Message::Heartbeat { node: self.controller_node, state: NmtState::Operational });
+            self.t.send_all(&[heartbeat, sync])
+        } else {
+            self.t.send(&sync)
+        };
+        sent.map_err(|source| PortError::Send { what: SendWhat::Sync, source })?;
         let sync_sent = self.t.now_ns();
         self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
         self.syncs_sent += 1;
@@ -301,12 +302,13 @@ impl PlantPort for BusPort<'_> {
     }
 
     fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
-        for leg in 0..LEGS {
+        // The six RPDO1 as one burst (one sendmmsg on the UDP bus).
+        let mut frames = [bridge::frame::Frame::standard(0, &[]); LEGS];
+        for (leg, f) in frames.iter_mut().enumerate() {
             let node = self.bus.nodes[leg];
-            let m = Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling.encode_force(forces[leg]) };
-            self.send(m, SendWhat::Rpdo1 { node: node.get() })?;
+            *f = self.bus.encode(&Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling.encode_force(forces[leg]) });
         }
-        Ok(())
+        self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1Burst, source })
     }
 }
 

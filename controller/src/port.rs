@@ -112,6 +112,8 @@ pub enum SendWhat {
     Sync,
     Heartbeat,
     Rpdo1 { node: u8 },
+    /// The cycle's six RPDO1, sent as one burst.
+    Rpdo1Burst,
 }
 
 impl std::fmt::Display for SendWhat {
@@ -120,6 +122,7 @@ impl std::fmt::Display for SendWhat {
             SendWhat::Sync => write!(f, "SYNC"),
             SendWhat::Heartbeat => write!(f, "heartbeat"),
             SendWhat::Rpdo1 { node } => write!(f, "RPDO1 to node {node}"),
+            SendWhat::Rpdo1Burst => write!(f, "the six RPDO1"),
         }
     }
 }

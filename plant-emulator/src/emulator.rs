@@ -355,12 +355,17 @@ impl Emulator {
         self.check_limits(t)?;
         let m = self.plant.measure()?;
         let s = self.plant.scaling;
+        // The TPDO1 of every operational drive as one burst (one sendmmsg on the UDP bus).
+        let mut burst = [bridge::frame::Frame::standard(0, &[]); 6];
+        let mut n = 0;
         for i in 0..self.drives.len().min(6) {
             if self.drives[i].nmt == NmtState::Operational && heard >> i & 1 == 1 {
                 let node = self.drives[i].node;
-                self.send(t, Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) })?;
+                burst[n] = self.cfg.bus.encode(&Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) });
+                n += 1;
             }
         }
+        t.send_all(&burst[..n])?;
         self.publish_ground_truth();
         self.send_status_changes(t)
     }

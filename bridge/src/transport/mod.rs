@@ -80,6 +80,10 @@ pub trait Transport {
     /// Human-readable name, e.g. `socketcan:vcan0` or `udp:[ff15:...]:43113`.
     fn name(&self) -> String;
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError>;
+    /// Sends a burst (one system call where the transport can: the UDP bus's sendmmsg), in order.
+    fn send_all(&mut self, frames: &[Frame]) -> Result<(), TransportError> {
+        frames.iter().try_for_each(|f| self.send(f))
+    }
     /// Waits at most `timeout` for a frame that passes the filters; `Ok(None)` on timeout.
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError>;
     /// Only frames matching one of these filters are received (empty: all frames).
@@ -108,6 +112,9 @@ macro_rules! forward_transport {
             }
             fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
                 (**self).send(frame)
+            }
+            fn send_all(&mut self, frames: &[Frame]) -> Result<(), TransportError> {
+                (**self).send_all(frames)
             }
             fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
                 (**self).recv(timeout)

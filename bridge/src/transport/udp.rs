@@ -40,15 +40,45 @@ pub const SKIP_GRACE: Duration = Duration::from_micros(50);
 /// a node's own frames can be told apart by their source port and dropped.
 pub struct UdpTransport {
     group: SocketAddr,
+    group_addr: socket2::SockAddr,
     reach: UdpReach,
     rx: std::net::UdpSocket,
     tx: std::net::UdpSocket,
     own_port: u16,
     filters: Vec<IdFilter>,
-    buffer: [u8; 4096],
-    send_buffer: [u8; super::python_can::MAX_DATAGRAM],
+    /// One recvmmsg fills these; `recv` hands them out one by one before it asks again.
+    batch: Box<[[u8; DATAGRAM_BUFFER]; BATCH]>,
+    batch_len: [usize; BATCH],
+    batch_port: [u16; BATCH],
+    batch_truncated: [bool; BATCH],
+    batch_count: usize,
+    batch_next: usize,
+    send_buffers: Box<[[u8; super::python_can::MAX_DATAGRAM]; BATCH]>,
     /// Datagrams that were not python-can messages (counted, dropped).
     pub malformed: u64,
+    /// The node's own datagrams that reached its receive socket (the kernel filter drops them;
+    /// a kernel without socket filters leaves them to this count).
+    pub own_seen: u64,
+    /// Receive and send system calls made (the frugality a cycle costs).
+    pub syscalls: u64,
+}
+
+/// Datagrams one recvmmsg or sendmmsg moves at most.
+pub const BATCH: usize = 16;
+/// Room for one received datagram (ours are at most `python_can::MAX_DATAGRAM`; a longer one from
+/// another implementation is truncated and counted as malformed).
+const DATAGRAM_BUFFER: usize = 1024;
+
+/// A classic BPF program for the receive socket: drop datagrams whose UDP source port is
+/// `own_port` (the node's own frames, which multicast loopback delivers back to it), accept the
+/// rest. A UDP socket's filter sees the datagram from its UDP header on.
+fn drop_own_datagrams(own_port: u16) -> [libc::sock_filter; 4] {
+    [
+        libc::sock_filter { code: 0x28, jt: 0, jf: 0, k: 0 },                  // ldh [0]: source port
+        libc::sock_filter { code: 0x15, jt: 0, jf: 1, k: own_port as u32 },    // jeq own_port
+        libc::sock_filter { code: 0x06, jt: 0, jf: 0, k: 0 },                  // ret 0: drop
+        libc::sock_filter { code: 0x06, jt: 0, jf: 0, k: u32::MAX },           // ret all: accept
+    ]
 }
 
 impl UdpTransport {
@@ -98,7 +128,91 @@ impl UdpTransport {
         tx.set_send_buffer_size(1 << 20).map_err(io("SO_SNDBUF"))?;
         let tx: std::net::UdpSocket = tx.into();
         let own_port = tx.local_addr().map_err(io("local address"))?.port();
-        Ok(UdpTransport { group: SocketAddr::new(group, port), reach, rx: rx.into(), tx, own_port, filters: Vec::new(), buffer: [0; 4096], send_buffer: [0; super::python_can::MAX_DATAGRAM], malformed: 0 })
+        let rx: std::net::UdpSocket = rx.into();
+        let program = drop_own_datagrams(own_port);
+        let fprog = libc::sock_fprog { len: program.len() as u16, filter: program.as_ptr() as *mut libc::sock_filter };
+        // SAFETY: a valid socket and a valid program that outlives the call (the kernel copies it).
+        let attached = unsafe { libc::setsockopt(rx.as_raw_fd(), libc::SOL_SOCKET, libc::SO_ATTACH_FILTER, &fprog as *const _ as *const libc::c_void, std::mem::size_of::<libc::sock_fprog>() as u32) };
+        if attached != 0 {
+            return Err(io("SO_ATTACH_FILTER")(std::io::Error::last_os_error()));
+        }
+        let group_addr = SocketAddr::new(group, port);
+        Ok(UdpTransport {
+            group: group_addr,
+            group_addr: group_addr.into(),
+            reach,
+            rx,
+            tx,
+            own_port,
+            filters: Vec::new(),
+            batch: Box::new([[0; DATAGRAM_BUFFER]; BATCH]),
+            batch_len: [0; BATCH],
+            batch_port: [0; BATCH],
+            batch_truncated: [false; BATCH],
+            batch_count: 0,
+            batch_next: 0,
+            send_buffers: Box::new([[0; super::python_can::MAX_DATAGRAM]; BATCH]),
+            malformed: 0,
+            own_seen: 0,
+            syscalls: 0,
+        })
+    }
+
+    /// One recvmmsg into the batch (without waiting): how many datagrams came.
+    fn receive_batch(&mut self) -> std::io::Result<usize> {
+        // SAFETY: zeroed msghdr/mmsghdr/sockaddr_storage are valid; every pointer below points
+        // into buffers that live until the call returns, with their true lengths.
+        unsafe {
+            let mut addrs: [libc::sockaddr_storage; BATCH] = std::mem::zeroed();
+            let mut iov: [libc::iovec; BATCH] = std::mem::zeroed();
+            let mut msgs: [libc::mmsghdr; BATCH] = std::mem::zeroed();
+            for i in 0..BATCH {
+                iov[i] = libc::iovec { iov_base: self.batch[i].as_mut_ptr() as *mut libc::c_void, iov_len: DATAGRAM_BUFFER };
+                msgs[i].msg_hdr.msg_name = &mut addrs[i] as *mut _ as *mut libc::c_void;
+                msgs[i].msg_hdr.msg_namelen = std::mem::size_of::<libc::sockaddr_storage>() as u32;
+                msgs[i].msg_hdr.msg_iov = &mut iov[i];
+                msgs[i].msg_hdr.msg_iovlen = 1;
+            }
+            self.syscalls += 1;
+            let n = libc::recvmmsg(self.rx.as_raw_fd(), msgs.as_mut_ptr(), BATCH as u32, libc::MSG_DONTWAIT, std::ptr::null_mut());
+            if n < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let n = n as usize;
+            for i in 0..n {
+                self.batch_len[i] = (msgs[i].msg_len as usize).min(DATAGRAM_BUFFER);
+                self.batch_truncated[i] = msgs[i].msg_hdr.msg_flags & libc::MSG_TRUNC != 0;
+                // Both sockaddr_in and sockaddr_in6 keep the port right after the family.
+                let sa = &addrs[i] as *const libc::sockaddr_storage as *const libc::sockaddr_in;
+                self.batch_port[i] = u16::from_be((*sa).sin_port);
+            }
+            self.batch_count = n;
+            self.batch_next = 0;
+            Ok(n)
+        }
+    }
+
+    /// One sendmmsg of the encoded send buffers `from..to`: how many went.
+    fn send_batch(&mut self, from: usize, to: usize, lens: &[usize; BATCH]) -> std::io::Result<usize> {
+        let n = to - from;
+        // SAFETY: as in receive_batch; the destination address lives in self for the call.
+        unsafe {
+            let mut iov: [libc::iovec; BATCH] = std::mem::zeroed();
+            let mut msgs: [libc::mmsghdr; BATCH] = std::mem::zeroed();
+            for i in 0..n {
+                iov[i] = libc::iovec { iov_base: self.send_buffers[from + i].as_mut_ptr() as *mut libc::c_void, iov_len: lens[from + i] };
+                msgs[i].msg_hdr.msg_name = self.group_addr.as_ptr() as *mut libc::c_void;
+                msgs[i].msg_hdr.msg_namelen = self.group_addr.len();
+                msgs[i].msg_hdr.msg_iov = &mut iov[i];
+                msgs[i].msg_hdr.msg_iovlen = 1;
+            }
+            self.syscalls += 1;
+            let sent = libc::sendmmsg(self.tx.as_raw_fd(), msgs.as_mut_ptr(), n as u32, 0);
+            if sent < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(sent as usize)
+        }
     }
 }
 
@@ -107,54 +221,76 @@ impl Transport for UdpTransport {
         BusSpec::Udp { group: self.group.ip(), port: self.group.port(), reach: self.reach }.to_string()
     }
 
-    /// Never blocks longer than `SEND_WAIT`: a full send buffer (the group's receivers are behind)
-    /// is waited out that long, then it is an error.
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
-        let n = super::python_can::encode(frame, epoch_seconds(SystemTime::now()), &mut self.send_buffer);
-        let start = std::time::Instant::now();
-        loop {
-            match self.tx.send_to(&self.send_buffer[..n], self.group) {
-                Ok(_) => return Ok(()),
-                Err(e) if matches!(e.raw_os_error(), Some(libc::ENOBUFS) | Some(libc::EAGAIN)) => {
-                    let waited = start.elapsed();
-                    if waited >= SEND_WAIT {
-                        return Err(TransportError::QueueFull { bus: self.name(), waited_us: waited.as_micros() as u64 });
+        self.send_all(std::slice::from_ref(frame))
+    }
+
+    /// Up to `BATCH` frames per sendmmsg. Never blocks longer than `SEND_WAIT`: a full send
+    /// buffer (the group's receivers are behind) is waited out that long, then it is an error.
+    fn send_all(&mut self, frames: &[Frame]) -> Result<(), TransportError> {
+        let now = epoch_seconds(SystemTime::now());
+        for chunk in frames.chunks(BATCH) {
+            let mut lens = [0usize; BATCH];
+            for (i, f) in chunk.iter().enumerate() {
+                lens[i] = super::python_can::encode(f, now, &mut self.send_buffers[i]);
+            }
+            let start = std::time::Instant::now();
+            let mut done = 0;
+            while done < chunk.len() {
+                match self.send_batch(done, chunk.len(), &lens) {
+                    Ok(n) => done += n,
+                    Err(e) if matches!(e.raw_os_error(), Some(libc::ENOBUFS) | Some(libc::EAGAIN)) => {
+                        let waited = start.elapsed();
+                        if waited >= SEND_WAIT {
+                            return Err(TransportError::QueueFull { bus: self.name(), waited_us: waited.as_micros() as u64 });
+                        }
+                        super::wait_writable(self.tx.as_raw_fd(), SEND_WAIT - waited).map_err(|source| TransportError::Io { bus: self.name(), context: "poll (send)", source })?;
                     }
-                    super::wait_writable(self.tx.as_raw_fd(), SEND_WAIT - waited).map_err(|source| TransportError::Io { bus: self.name(), context: "poll (send)", source })?;
+                    Err(source) => return Err(TransportError::Io { bus: self.name(), context: "send", source }),
                 }
-                Err(source) => return Err(TransportError::Io { bus: self.name(), context: "send", source }),
             }
         }
+        Ok(())
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
-            match self.rx.recv_from(&mut self.buffer) {
-                Ok((n, from)) => {
-                    if from.port() != self.own_port {
-                        match super::python_can::decode(&self.buffer[..n]) {
-                            Ok((frame, _sent)) if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) => {
-                                // The receive time is ours (the sender's clock is another host's, in general).
-                                return Ok(Some(Received { frame, timestamp: SystemTime::now() }));
-                            }
-                            Ok(_) => {}
-                            Err(_) => self.malformed += 1,
+            if self.batch_next == self.batch_count {
+                if let Err(e) = self.receive_batch() {
+                    if e.kind() == std::io::ErrorKind::WouldBlock {
+                        if !super::wait_until_readable(self.rx.as_raw_fd(), deadline, &|| self.name())? {
+                            return Ok(None);
                         }
+                        continue;
                     }
-                    // Own, filtered or malformed: skipped, and the deadline still holds (a flood
-                    // of such datagrams cannot keep the caller here; a zero timeout skips for at
-                    // most SKIP_GRACE past it, so a drain passes over the node's own frames).
-                    if std::time::Instant::now() > deadline + SKIP_GRACE {
-                        return Ok(None);
+                    return Err(TransportError::Io { bus: self.name(), context: "receive", source: e });
+                }
+                continue;
+            }
+            {
+                let i = self.batch_next;
+                self.batch_next += 1;
+                if self.batch_port[i] == self.own_port {
+                    self.own_seen += 1;
+                } else if self.batch_truncated[i] {
+                    self.malformed += 1;
+                } else {
+                    match super::python_can::decode(&self.batch[i][..self.batch_len[i]]) {
+                        Ok((frame, _sent)) if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) => {
+                            // The receive time is ours (the sender's clock is another host's, in general).
+                            return Ok(Some(Received { frame, timestamp: SystemTime::now() }));
+                        }
+                        Ok(_) => {}
+                        Err(_) => self.malformed += 1,
                     }
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    if !super::wait_until_readable(self.rx.as_raw_fd(), deadline, &|| self.name())? {
-                        return Ok(None);
-                    }
-                }
-                Err(source) => return Err(TransportError::Io { bus: self.name(), context: "receive", source }),
+            }
+            // Own, filtered or malformed: skipped, and the deadline still holds (a flood of such
+            // datagrams cannot keep the caller here; a zero timeout skips for at most SKIP_GRACE
+            // past it).
+            if std::time::Instant::now() > deadline + SKIP_GRACE {
+                return Ok(None);
             }
         }
     }
@@ -252,5 +388,32 @@ mod tests {
         let sent_on_wire = wire_packets() - before;
         assert_eq!(got, 3000);
         assert!(sent_on_wire < 300, "{sent_on_wire} packets left through a network interface");
+    }
+
+    /// A burst goes in one sendmmsg and arrives whole and in order; the sender's own datagrams
+    /// are dropped by its kernel filter before they reach it; the receiver takes the burst in
+    /// one recvmmsg per 16.
+    #[test]
+    fn a_burst_is_one_system_call_each_way_and_own_frames_never_come_back() {
+        let port = 40000 + ((std::process::id() + 13) % 20000) as u16;
+        let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 78));
+        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let burst: Vec<Frame> = (0..6u8).map(|n| Frame::new(0x201 + n as u32, &[n, 0x0F, 0, 0]).unwrap()).collect();
+        let before = a.syscalls;
+        a.send_all(&burst).unwrap();
+        assert_eq!(a.syscalls - before, 1, "six RPDO1 in one sendmmsg");
+        std::thread::sleep(Duration::from_millis(5));
+        let before = b.syscalls;
+        let got: Vec<Frame> = std::iter::from_fn(|| b.recv(Duration::ZERO).unwrap().map(|r| r.frame)).collect();
+        assert_eq!(got, burst);
+        assert!(b.syscalls - before <= 2, "{} receive calls for one burst", b.syscalls - before);
+        let long: Vec<Frame> = (0..40u32).map(|n| Frame::new(0x181, &n.to_le_bytes()).unwrap()).collect();
+        a.send_all(&long).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        let got: Vec<Frame> = std::iter::from_fn(|| b.recv(Duration::from_millis(5)).unwrap().map(|r| r.frame)).collect();
+        assert_eq!(got, long, "more than a batch, in order");
+        assert!(a.recv(Duration::from_millis(5)).unwrap().is_none());
+        assert_eq!(a.own_seen, 0, "the sender's own 46 datagrams were dropped in its kernel");
     }
 }
