@@ -443,6 +443,19 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         Some(t0) if !probes.is_empty() => Some(bridge::stall_probe::attribute(&outcome.overrun_ranges, t0, (period * 1e9).round() as u64, &probes)),
         _ => None,
     };
+    // A stop right after a stall: did a probe see the host hold a vCPU in the ten periods before?
+    let stop_attribution = match (&outcome.stop, outcome.first_scheduled_ns) {
+        (Some(_), Some(t0)) if !probes.is_empty() => {
+            let period_ns = (period * 1e9).round() as u64;
+            let at = t0 + outcome.cycles_run * period_ns;
+            let held = probes.iter().filter_map(|p| p.held_during(at.saturating_sub(10 * period_ns), at + period_ns)).max();
+            Some(match held {
+                Some(ns) => format!("host: a stall probe was held {:.1} ms in the ten periods before the stop", ns as f64 / 1e6),
+                None => "no probe on this host was held in the ten periods before the stop (the peer's host, or ours)".to_string(),
+            })
+        }
+        _ => None,
+    };
     let probe_json: Vec<serde_json::Value> = probes
         .iter()
         .map(|p| {
@@ -479,6 +492,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "overrun_bursts": bursts,
         "probes": probe_json,
         "steal_percent": steal_percent,
+        "stop_attribution": stop_attribution,
         "missed_feedback": outcome.counts.missed_feedback,
         "late_feedback": outcome.counts.late_feedback,
         "undecoded_frames": undecoded.total(),
@@ -520,7 +534,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         eprintln!("controller: safe stop: {e}");
     }
     match stop_reason {
-        Some(r) => Err(format!("run ended early in the safe state: {r}")),
+        Some(r) => Err(format!("run ended early in the safe state: {r}{}", stop_attribution.map(|a| format!(" [{a}]")).unwrap_or_default())),
         None => Ok(()),
     }
 }

@@ -48,6 +48,9 @@ fn attribution_text(summary: &Value) -> String {
         }
         None => {}
     }
+    if let Some(a) = summary.get("stop_attribution").and_then(Value::as_str) {
+        md.push_str(&format!("\nThe run ended in the safe state ({}); stall attribution: {a}.\n", summary.get("stop_reason").and_then(Value::as_str).unwrap_or("?")));
+    }
     if let Some(steal) = summary.get("steal_percent").and_then(Value::as_f64) {
         md.push_str(&format!("\nSteal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).\n"));
     }
