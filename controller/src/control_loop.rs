@@ -171,7 +171,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         }
         // compute
         let compute_start = port.now_ns();
-        let law = match cycle.compute(k, readings.latched_cycle, &held) {
+        let law = match cycle.compute_latched(k, readings.latched_cycle, readings.latched_lead_s, &held) {
             Ok(o) => o,
             Err(e) => {
                 out.stop = Some(Stop::Law(e));

@@ -146,20 +146,30 @@ impl ControlCycle {
 
     /// The law's part of a cycle: forces for cycle k from feedback latched at cycle `latched`.
     pub fn compute(&mut self, cycle: u64, latched: u64, m: &Measurement) -> Result<LawOutput, CycleError> {
+        self.compute_latched(cycle, latched, 0.0, m)
+    }
+
+    /// As `compute`, for feedback latched `lead_s` before t of cycle `latched` (a fractional
+    /// delay): the metrics compare it with the reference of that instant.
+    pub fn compute_latched(&mut self, cycle: u64, latched: u64, lead_s: f64, m: &Measurement) -> Result<LawOutput, CycleError> {
         let reference = self.reference(cycle)?;
         let out = self.law.update(m, &reference, self.period_s);
         if out.forces.iter().any(|f| !f.is_finite()) {
             return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
         }
-        self.record(cycle, latched, &reference, m, &out)?;
+        self.record(cycle, latched, lead_s, &reference, m, &out)?;
         Ok(out)
     }
 
     /// Metrics compare the measurement with the reference of the instant it was latched (the
     /// law's own reference when that is this cycle: no second inverse kinematics).
-    fn record(&mut self, cycle: u64, latched: u64, law_reference: &JointReference, m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
-        let t = self.time_of(latched);
-        let reference = if latched == cycle { *law_reference } else { self.reference(latched)? };
+    fn record(&mut self, cycle: u64, latched: u64, lead_s: f64, law_reference: &JointReference, m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
+        let t = (self.time_of(latched) - lead_s).max(0.0);
+        let reference = if latched == cycle && lead_s == 0.0 {
+            *law_reference
+        } else {
+            self.trajectory.joints(&self.rig, t).map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })?
+        };
         let desired_pose = self.trajectory.pose(t).pose;
         let joint_error = m.q - reference.q;
         let sync_error = laws::synchronisation_error(m, &reference);

@@ -60,9 +60,9 @@ enum Command {
         /// Gains file (TOML); Table 2 when absent.
         #[arg(long)]
         gains: Option<PathBuf>,
-        /// Feedback reaches the law this many periods late.
-        #[arg(long, default_value_t = 0)]
-        feedback_delay_cycles: usize,
+        /// Feedback reaches the law this many periods late (fractions allowed: 0.3).
+        #[arg(long, default_value_t = 0.0)]
+        feedback_delay_cycles: f64,
         /// Do not quantise feedback and forces as the PDOs do.
         #[arg(long)]
         no_quantise: bool,
@@ -616,7 +616,7 @@ fn run(cli: Cli) -> Result<(), String> {
             } else if kinds.len() != 1 && (bus.bus_log.is_some() || bus.bus_csv.is_some() || bus.bus_gantt.is_some()) {
                 return Err("--bus-log/--bus-csv/--bus-gantt: give one law, not all".into());
             }
-            if bus.bus_model.is_some() && (feedback_delay_cycles > 0 || no_quantise) {
+            if bus.bus_model.is_some() && (feedback_delay_cycles != 0.0 || no_quantise) {
                 return Err("--feedback-delay-cycles/--no-quantise: not with --bus-model (the modelled bus has its own delays and the PDOs quantise)".into());
             }
             let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
@@ -635,8 +635,8 @@ fn run(cli: Cli) -> Result<(), String> {
             if plot.is_some() || trace.is_some() {
                 check_record_memory(if plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<controller::cycle::CycleRecord>())?;
             }
-            if feedback_delay_cycles > sim::MAX_FEEDBACK_DELAY_CYCLES {
-                return Err(format!("--feedback-delay-cycles: at most {}, got {feedback_delay_cycles}", sim::MAX_FEEDBACK_DELAY_CYCLES));
+            if !(feedback_delay_cycles.is_finite() && (0.0..=sim::MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&feedback_delay_cycles)) {
+                return Err(format!("--feedback-delay-cycles: between 0 and {} periods, got {feedback_delay_cycles}", sim::MAX_FEEDBACK_DELAY_CYCLES));
             }
             let options = SimOptions { integrator_step_s: plant_step, feedback_delay_cycles, quantise: !no_quantise };
             let modelled = match &bus.bus_model {

@@ -33,6 +33,8 @@ pub struct EmcyReading {
 pub struct Readings {
     /// The cycle whose state the feedback is (k, or earlier with a modelled delay).
     pub latched_cycle: u64,
+    /// The feedback was latched this long before t of `latched_cycle` (s): a fractional delay.
+    pub latched_lead_s: f64,
     /// The first feedback of each leg this cycle (None: missing).
     pub feedback: [Option<LegSample>; LEGS],
     /// The latest statusword of each leg seen since the last cycle.
@@ -57,6 +59,7 @@ impl Readings {
     pub fn empty(now_ns: u64) -> Readings {
         Readings {
             latched_cycle: 0,
+            latched_lead_s: 0.0,
             feedback: [None; LEGS],
             statusword: [None; LEGS],
             heartbeat_ns: [None; LEGS],

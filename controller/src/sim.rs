@@ -16,7 +16,7 @@ use crate::laws::Measurement;
 use crate::port::{LegSample, PlantPort, PortError, PortKind, Readings, Wake};
 use crate::supervisor::{Stop, Supervisor, SupervisorConfig};
 
-/// Longest feedback delay the simulated bus models.
+/// Longest feedback delay the simulated bus models (periods).
 pub const MAX_FEEDBACK_DELAY_CYCLES: usize = 64;
 
 /// How the simulated plant behaves. The period is the control cycle's (`ControlCycle::period_s`):
@@ -24,21 +24,22 @@ pub const MAX_FEEDBACK_DELAY_CYCLES: usize = 64;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimOptions {
     pub integrator_step_s: f64,
-    pub feedback_delay_cycles: usize,
+    /// The feedback is this many periods old (fractions allowed: 0.3 = latched 0.3 T before t_k).
+    pub feedback_delay_cycles: f64,
     /// Quantise positions, velocities and forces exactly as the PDOs do.
     pub quantise: bool,
 }
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0, quantise: true }
+        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true }
     }
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("--feedback-delay-cycles: at most {MAX_FEEDBACK_DELAY_CYCLES}, got {0}")]
-    DelayTooLong(usize),
+    #[error("--feedback-delay-cycles: between 0 and {MAX_FEEDBACK_DELAY_CYCLES} periods, got {0}")]
+    DelayTooLong(f64),
     #[error("the initial state: {0}")]
     Initial(#[from] DynamicsError),
     #[error("at t = {t_s:.3} s: {stop}")]
@@ -48,23 +49,27 @@ pub enum SimError {
 /// The plant behind a perfect bus: latches feedback at t_k, applies forces from t_k to t_k+1.
 pub struct SimulatedPlant {
     pub plant: Plant,
-    options: SimOptions,
     period_s: f64,
     period_ns: u64,
-    /// Ring buffer of latched feedback, so the controller can see it N periods late.
-    latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 1],
+    /// Ring buffer of latched feedback, so the controller can see it N periods late: at t_k, or,
+    /// with a fractional delay n + f, at t_k − f·T (latched inside the period before).
+    latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 2],
+    whole_cycles: u64,
+    fraction: f64,
 }
 
 impl SimulatedPlant {
     pub fn new(rig: &Rig, initial: PlantState, period_s: f64, options: SimOptions) -> Result<SimulatedPlant, SimError> {
-        if options.feedback_delay_cycles > MAX_FEEDBACK_DELAY_CYCLES {
-            return Err(SimError::DelayTooLong(options.feedback_delay_cycles));
+        let d = options.feedback_delay_cycles;
+        if !(d.is_finite() && (0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&d)) {
+            return Err(SimError::DelayTooLong(d));
         }
         let plant = Plant::new(rig, initial, options.integrator_step_s, options.quantise);
         let m0 = plant.measure()?;
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
-        Ok(SimulatedPlant { plant, options, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 1] })
+        let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction })
     }
 
     pub fn state(&self) -> PlantState {
@@ -84,13 +89,17 @@ impl PlantPort for SimulatedPlant {
     }
 
     fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
-        let n = MAX_FEEDBACK_DELAY_CYCLES + 1;
-        let m = self.plant.measure()?;
-        self.latched[cycle as usize % n] = (cycle, Measurement { q: m.q, qd: m.qd });
-        let delay = self.options.feedback_delay_cycles as u64;
+        let n = self.latched.len();
+        if self.fraction == 0.0 {
+            let m = self.plant.measure()?;
+            self.latched[cycle as usize % n] = (cycle, Measurement { q: m.q, qd: m.qd });
+        }
+        let delay = self.whole_cycles;
         let (latched_cycle, seen) = if cycle < delay { (0, self.latched[0].1) } else { self.latched[((cycle - delay) as usize) % n] };
         r.clear(cycle * self.period_ns);
         r.latched_cycle = latched_cycle;
+        // Before the first fractional latch the feedback is the initial state (t = 0).
+        r.latched_lead_s = if latched_cycle > 0 { self.fraction * self.period_s } else { 0.0 };
         for leg in 0..LEGS {
             let latched_ns = latched_cycle * self.period_ns;
             r.feedback[leg] = Some(LegSample { q: seen.q[leg], qd: seen.qd[leg], latched_ns, received_ns: latched_ns });
@@ -100,9 +109,18 @@ impl PlantPort for SimulatedPlant {
         Ok(())
     }
 
-    fn write(&mut self, _cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
+    fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
         let applied = self.plant.applied_forces(forces);
-        Ok(self.plant.advance(&applied, self.period_s)?)
+        if self.fraction == 0.0 {
+            return Ok(self.plant.advance(&applied, self.period_s)?);
+        }
+        // A fractional delay: latch at t_{k+1} − f·T, inside this period.
+        let before = (1.0 - self.fraction) * self.period_s;
+        self.plant.advance(&applied, before)?;
+        let m = self.plant.measure()?;
+        let n = self.latched.len();
+        self.latched[(cycle + 1) as usize % n] = (cycle + 1, Measurement { q: m.q, qd: m.qd });
+        Ok(self.plant.advance(&applied, self.period_s - before)?)
     }
 }
 

@@ -144,3 +144,16 @@ fn sim_on_a_modelled_bus_rejects_bad_node_timing_and_bit_error_rates() {
     assert!(!ok && err.contains("--timing-hlog") && !err.contains("panicked"), "{err}");
     std::fs::remove_file(&junk).ok();
 }
+
+#[test]
+fn sim_takes_a_fractional_feedback_delay_and_rejects_a_bad_one() {
+    let (ok, out, err) = run(&["sim", "--law", "asstc", "--duration", "0.2", "--feedback-delay-cycles", "0.3", "--json"]);
+    assert!(ok, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["feedback_delay_cycles"], 0.3);
+    for bad in ["-1", "65", "NaN", "x"] {
+        let (ok, _, err) = run(&["sim", "--duration", "0.1", &format!("--feedback-delay-cycles={bad}")]);
+        assert!(!ok && err.contains("--feedback-delay-cycles") || err.contains("invalid value"), "{bad}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

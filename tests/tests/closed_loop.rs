@@ -110,9 +110,43 @@ fn one_period_of_feedback_delay_makes_the_proposed_law_chatter() {
     let gains = Gains::paper();
     let chatter = |delay: usize| {
         let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains), PaperTrajectory::new(None), 1e-3, 1.0);
-        sim::run(&mut c, SimOptions { feedback_delay_cycles: delay, ..SimOptions::default() }, 2000).unwrap();
+        sim::run(&mut c, SimOptions { feedback_delay_cycles: delay as f64, ..SimOptions::default() }, 2000).unwrap();
         c.metrics.mean_abs_force_step_n
     };
     let (now, late) = (chatter(0), chatter(1));
     assert!(late > 10.0 * now, "force step per cycle: {now} N without delay, {late} N with one period");
+}
+
+/// A fractional feedback delay is the plant's state that long before t_k: it tends to no delay as
+/// the fraction goes to zero (the same run), and the chatter of law (20) grows with it towards the
+/// whole period's; the metrics judge the feedback against the reference of its own instant.
+#[test]
+fn a_fractional_feedback_delay_lies_between_none_and_one_period() {
+    let rig = Rig::paper();
+    let gains = Gains::paper();
+    let run = |delay: f64| {
+        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains), PaperTrajectory::new(None), 1e-3, 1.0);
+        sim::run(&mut c, SimOptions { feedback_delay_cycles: delay, ..SimOptions::default() }, 2000).unwrap();
+        c.metrics
+    };
+    let (zero, tiny) = (run(0.0), run(1e-6));
+    // (The sliding-mode law with its 1 mm/s boundary layer amplifies the split integration step's
+    // rounding: the same run to within a percent.)
+    assert!((zero.mean_abs_force_step_n - tiny.mean_abs_force_step_n).abs() < 1e-2 * zero.mean_abs_force_step_n, "{} vs {}", zero.mean_abs_force_step_n, tiny.mean_abs_force_step_n);
+    for leg in 0..6 {
+        let (a, b) = (zero.max_abs_joint_error_m[leg], tiny.max_abs_joint_error_m[leg]);
+        assert!((a - b).abs() < 1e-2 * a, "leg {}: {a} vs {b}", leg + 1);
+    }
+    let steps: Vec<f64> = [0.0, 0.3, 0.6, 1.0].iter().map(|&d| run(d).mean_abs_force_step_n).collect();
+    // A third of a period costs little; from about half a period the chatter grows with the delay.
+    assert!(steps[1] < 1.5 * steps[0] && steps[2] > 2.0 * steps[0] && steps[3] > 2.0 * steps[2], "force step per cycle against delay 0, 0.3, 0.6, 1: {steps:?}");
+    assert!(SimulatedPlantCheck::rejects(-0.5) && SimulatedPlantCheck::rejects(f64::NAN) && SimulatedPlantCheck::rejects(65.0));
+}
+
+struct SimulatedPlantCheck;
+impl SimulatedPlantCheck {
+    fn rejects(delay: f64) -> bool {
+        let mut c = ControlCycle::new(Rig::paper(), Law::new(LawKind::Pid, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0);
+        matches!(sim::run(&mut c, SimOptions { feedback_delay_cycles: delay, ..SimOptions::default() }, 10), Err(sim::SimError::DelayTooLong(_)))
+    }
 }
