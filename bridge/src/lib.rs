@@ -22,7 +22,7 @@ pub use protocol::{bus_model, bus_timeline, busload, canopen, cia402, cob, files
 pub use telemetry::{monitor, plot, report};
 pub use transport::{faults, python_can};
 
-pub use hexapod_model::{kinematics, rig, Rig, RigError, LEGS};
+pub use hexapod_model::{dynamics, kinematics, rig, Rig, RigError, LEGS};
 
 /// Property-test case count: `HIL_FUZZ_CASES` (scripts/fuzz.sh sets a million), else `default`.
 #[doc(hidden)]

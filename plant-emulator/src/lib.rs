@@ -2,7 +2,9 @@
 //! emulated CiA 402 drives in front of it.
 
 pub mod dictionary;
-pub mod dynamics;
+/// The platform's rigid-body dynamics live in the model crate (the laws' nominal model uses them
+/// too); re-exported here where the plant's users have always found them.
+pub use bridge::dynamics;
 pub mod emulator;
 pub mod plant;
 

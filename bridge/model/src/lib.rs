@@ -3,6 +3,7 @@
 //! no I/O beyond reading the rig file, no clock, no allocation in the kinematics.
 
 pub mod config;
+pub mod dynamics;
 pub mod kinematics;
 pub mod rig;
 

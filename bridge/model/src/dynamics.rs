@@ -10,8 +10,8 @@
 //! the parts are axisymmetric, so that spin is dynamically decoupled from everything else and the
 //! axial inertia never enters (ω_leg = u × u̇ is always perpendicular to u).
 
-use bridge::kinematics::{self, skew, KinematicsError, LegGeometry};
-use bridge::{Rig, LEGS};
+use crate::kinematics::{self, skew, KinematicsError, LegGeometry};
+use crate::{Rig, LEGS};
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 type Jac3 = SMatrix<f64, 3, 6>;
@@ -249,7 +249,7 @@ impl PlatformDynamics {
             let (vl, vu, w) = (j.lower[i] * r, j.upper[i] * r, j.leg_omega[i] * r);
             let u = j.geometry.axes[i];
             // Full leg inertia tensor; with zero spin the axial part contributes nothing.
-            let tensor = |p: &bridge::rig::LegPart| {
+            let tensor = |p: &crate::rig::LegPart| {
                 p.transverse_inertia_kg_m2 * (Matrix3::identity() - u * u.transpose())
                     + p.axial_inertia_kg_m2 * u * u.transpose()
             };
@@ -452,7 +452,7 @@ mod tests {
         let m = model();
         let pose = holding_pose();
         let tau = m.holding_forces(&pose).unwrap();
-        let j = bridge::kinematics::jacobian(m.rig(), &pose);
+        let j = crate::kinematics::jacobian(m.rig(), &pose);
         let virtual_work = j.transpose().lu().solve(&potential_gradient(&m, &pose)).unwrap();
         assert!((tau - virtual_work).amax() < 1e-3, "{tau} vs {virtual_work}");
         // The legs carry the weight: each pushes a few kN.
@@ -471,7 +471,7 @@ mod tests {
         // A physical sanity check: the legs together carry the weight of everything (about 2080 kg).
         let m = model();
         let tau = m.holding_forces(&holding_pose()).unwrap();
-        let j = bridge::kinematics::jacobian(m.rig(), &holding_pose());
+        let j = crate::kinematics::jacobian(m.rig(), &holding_pose());
         let total_vertical: f64 = (0..6).map(|i| tau[i] * j[(i, 2)]).sum();
         let rig = m.rig();
         let weight = rig.gravity_m_s2 * (rig.platform_mass_kg + 6.0 * (rig.lower.mass_kg + rig.upper.mass_kg));
@@ -557,10 +557,10 @@ mod tests {
         };
         let tau = Vector6::new(4000.0, 3500.0, 3000.0, 4200.0, 3900.0, 3700.0);
         let acc = m.pose_acceleration(&s, &tau).unwrap();
-        let g = bridge::kinematics::inverse_kinematics(m.rig(), &s.pose).unwrap();
-        let j = bridge::kinematics::jacobian_from_geometry(&g, &s.pose);
+        let g = crate::kinematics::inverse_kinematics(m.rig(), &s.pose).unwrap();
+        let j = crate::kinematics::jacobian_from_geometry(&g, &s.pose);
         let qd = j * s.rates;
-        let qdd = j * acc + bridge::kinematics::jacobian_rate_times_rates(&g, &s.pose, &s.rates);
+        let qdd = j * acc + crate::kinematics::jacobian_rate_times_rates(&g, &s.pose, &s.rates);
         let js = m.joint_space_terms_at(&g.strokes, &qd, &m.rig().home_pose).unwrap();
         let lhs = js.mass_matrix * qdd + js.coriolis * qd + js.gravity;
         assert!((lhs - tau).amax() < 1e-3, "{lhs} vs {tau}");
