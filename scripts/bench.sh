@@ -31,41 +31,22 @@ cyclictest -m -p "$priority" -i "$interval" -l "$cycles" -q -h 10000 > "$out/cyc
 echo "bench: controller loop-bench --cycles $cycles --interval-us $interval --priority $priority"
 ./target/release/controller loop-bench --cycles "$cycles" --interval-us "$interval" --priority "$priority" --json > "$out/loop.json"
 python3 - "$out" <<'PY'
-import json, sys
+import json, subprocess, sys
 out = sys.argv[1]
-counts, overflow = {}, 0
-for line in open(f"{out}/cyclictest.txt"):
-    if line.startswith("#"):
-        if "Histogram Overflows" in line:
-            overflow = int(line.split(":")[1].split()[0])
-        continue
-    parts = line.split()
-    if len(parts) >= 2 and parts[0].isdigit():
-        counts[int(parts[0])] = int(parts[1])
-total = sum(counts.values()) + overflow
-def pct(q):
-    need, acc = q * total, 0
-    for us in sorted(counts):
-        acc += counts[us]
-        if acc >= need:
-            return float(us)
-    return float("inf")
-mx = max((us for us, c in counts.items() if c), default=0)
-# Beyond the 10 ms histogram the exact maximum is unknown: shown as >10000.
-ct = {"p50": pct(0.5), "p99": pct(0.99), "p999": pct(0.999), "max": float("nan") if overflow else float(mx)}
+ct = json.loads(subprocess.check_output(["python3", "scripts/cyclictest_hist.py", f"{out}/cyclictest.txt"]))
 loop = json.load(open(f"{out}/loop.json"))["latency_us"]["wakeup"]
-print(f"\nwake-up latency, µs ({total} cycles each)")
+cell = lambda v: f"{v:9.1f}" if v is not None else f"{'>10000':>9}"
+print(f"\nwake-up latency, µs ({ct['total']} cycles each)")
 print(f"{'':22}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}")
-print(f"{'cyclictest':22}" + "".join(f"{ct[k]:9.1f}" if ct[k] == ct[k] else f"{'>10000':>9}" for k in ("p50", "p99", "p999", "max")))
+print(f"{'cyclictest':22}" + "".join(cell(ct[k]) for k in ("p50", "p99", "p999", "max")))
 print(f"{'controller loop':22}" + "".join(f"{loop[k]:9.1f}" for k in ("p50", "p99", "p999", "max")))
-print(f"{'ratio loop/cyclictest':22}" + "".join(f"{loop[k] / ct[k]:9.2f}" if ct[k] == ct[k] and ct[k] else f"{'-':>9}" for k in ("p50", "p99", "p999", "max")))
+print(f"{'ratio loop/cyclictest':22}" + "".join(f"{loop[k] / ct[k]:9.2f}" if ct[k] else f"{'-':>9}" for k in ("p50", "p99", "p999", "max")))
 PY
 
 # --- the HIL loop with cyclictest concurrently -------------------------------------------------
 seconds=$(( cycles * interval / 1000000 ))
 [ "$seconds" -ge 2 ] || seconds=2
 probe_loops=$(( seconds * 1000000 / interval ))
-over3ms() { awk '/^[0-9]/{for(i=2;i<=NF;i++) if ($1+0 > 3000) n+=$i} /Overflows/{split($0,a,":"); split(a[2],b," "); for(i in b) o+=b[i]} END{print n+o}' "$1"; }
 echo
 echo "bench: cyclictest alone, 2 threads, ${seconds} s"
 cyclictest -m -p $((priority + 1)) -t 2 -a -i "$interval" -l "$probe_loops" -q -h 10000 > "$out/probe-alone.txt"
@@ -81,35 +62,18 @@ ct=$!
 wait $ct
 kill $emu 2>/dev/null || true
 wait $emu 2>/dev/null || true
-python3 - "$out" "$(over3ms "$out/probe-alone.txt")" "$(over3ms "$out/probe-beside.txt")" <<'PY'
-import json, sys
-out, alone, beside = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-def pcts(path):
-    counts, overflow = {}, 0
-    for line in open(path):
-        if line.startswith("#"):
-            if "Histogram Overflows" in line:
-                overflow = sum(int(x) for x in line.split(":")[1].split())
-            continue
-        parts = line.split()
-        if len(parts) >= 2 and parts[0].isdigit():
-            counts[int(parts[0])] = sum(int(x) for x in parts[1:])
-    total = sum(counts.values()) + overflow
-    def pct(q):
-        need, acc = q * total, 0
-        for us in sorted(counts):
-            acc += counts[us]
-            if acc >= need:
-                return float(us)
-        return float("inf")
-    return {"p50": pct(0.5), "p99": pct(0.99), "p999": pct(0.999)}
+python3 - "$out" <<'PY'
+import json, subprocess, sys
+out = sys.argv[1]
+hist = lambda name: json.loads(subprocess.check_output(["python3", "scripts/cyclictest_hist.py", f"{out}/{name}"]))
+alone, probe = hist("probe-alone.txt"), hist("probe-beside.txt")
 try:
     hil = json.load(open(f"{out}/hil.json"))
 except Exception:
     print(open(f"{out}/hil.log").read()[-400:])
     sys.exit(1)
-loop, probe = hil["latency_us"]["wakeup"], pcts(f"{out}/probe-beside.txt")
-print(f"\ncyclictest wake-ups over 3 ms: alone {alone}, beside the HIL loop {beside}")
+loop = hil["latency_us"]["wakeup"]
+print(f"\ncyclictest wake-ups over 3 ms: alone {alone['over_3ms']}, beside the HIL loop {probe['over_3ms']}")
 print(f"{'wake-up, µs':22}{'p50':>9}{'p99':>9}{'p99.9':>9}")
 print(f"{'cyclictest beside':22}" + "".join(f"{probe[k]:9.1f}" for k in ("p50", "p99", "p999")))
 print(f"{'HIL loop':22}" + "".join(f"{loop[k]:9.1f}" for k in ("p50", "p99", "p999")))

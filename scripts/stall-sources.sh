@@ -13,7 +13,7 @@ cargo build --release --locked -q -p controller -p plant-emulator
 cargo build --release --locked -q -p bridge --example udp_load
 out=$(mktemp -d)
 trap 'rm -rf "$out"; kill $(jobs -p) 2>/dev/null || true' EXIT
-over3ms() { awk '/^[0-9]/{for(i=2;i<=NF;i++) if ($1+0 > 3000) n+=$i} /Overflows/{split($0,a,":"); split(a[2],b," "); for(i in b) o+=b[i]} END{print n+o}' "$1"; }
+over3ms() { python3 scripts/cyclictest_hist.py "$1" | python3 -c 'import json,sys; print(json.load(sys.stdin)["over_3ms"])'; }
 steal() { awk '/^cpu /{print $9, $2+$3+$4+$5+$6+$7+$8+$9}' /proc/stat; }
 measure() {  # name, then the load command (run in the background, killed after cyclictest)
   local name=$1; shift

@@ -92,22 +92,6 @@ impl LatencyModel {
             }
         }
     }
-
-    /// The mean of what `draw` gives (ns).
-    pub fn mean_ns(&self) -> f64 {
-        match self {
-            LatencyModel::Fixed { ns } => *ns as f64,
-            LatencyModel::Recorded { values, cumulative, .. } => {
-                let mut previous = 0;
-                let sum: f64 = values.iter().zip(cumulative).map(|(v, &c)| {
-                    let n = c - previous;
-                    previous = c;
-                    *v as f64 * n as f64
-                }).sum();
-                sum / *cumulative.last().unwrap_or(&1) as f64
-            }
-        }
-    }
 }
 
 #[cfg(test)]
@@ -133,7 +117,8 @@ mod tests {
         assert!(draws.iter().all(|&d| h.equivalent(d, 10_000) || h.equivalent(d, 2_000_000)));
         let mut b = LatencyModel::recorded(&h, 7).unwrap();
         assert_eq!(draws, (0..10_000).map(|_| b.draw()).collect::<Vec<_>>());
-        assert!((a.mean_ns() - (0.9 * 10_000.0 + 0.1 * 2_000_000.0)).abs() < 0.01 * 209_000.0);
+        let mean = draws.iter().sum::<u64>() as f64 / draws.len() as f64;
+        assert!((mean - (0.9 * 10_000.0 + 0.1 * 2_000_000.0)).abs() < 0.15 * 209_000.0, "mean draw {mean} ns");
     }
 
     /// A report's interval log read back: the draws follow what the run recorded.

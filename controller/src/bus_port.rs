@@ -308,7 +308,7 @@ impl PlantPort for BusPort<'_> {
             let node = self.bus.nodes[leg];
             *f = self.bus.encode(&Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling.encode_force(forces[leg]) });
         }
-        self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1Burst, source })
+        self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1, source })
     }
 }
 

@@ -42,6 +42,9 @@ pub struct LoopOutcome {
     pub counts: SupervisorCounts,
     /// The last cycle in which every drive's feedback came in.
     pub last_complete_cycle: Option<u64>,
+    /// Periods a stall took whole since that cycle: cycle indices advanced by them, but no cycle
+    /// ran (the supervisor counts cycles that ran).
+    pub missed_since_complete: u64,
 }
 
 impl LoopOutcome {
@@ -57,6 +60,7 @@ impl LoopOutcome {
             stop: None,
             counts: SupervisorCounts::default(),
             last_complete_cycle: None,
+            missed_since_complete: 0,
         }
     }
 
@@ -121,6 +125,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         // each still gets its telemetry sample, so a monitor sees the sequence whole.
         for missed in next..wake.cycle.min(cycles) {
             out.missed_periods += 1;
+            out.missed_since_complete += 1;
             out.overrun(missed);
             telemetry(&ControllerSample {
                 cycle: missed,
@@ -165,6 +170,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         let complete = fresh.iter().all(|f| *f);
         if complete {
             out.last_complete_cycle = Some(k);
+            out.missed_since_complete = 0;
             if let Some(rtt) = readings.bus_rtt_ns {
                 rt::record(&mut out.latencies.bus_rtt, rtt);
             }

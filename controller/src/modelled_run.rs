@@ -155,6 +155,8 @@ pub fn run_modelled(
     let cyclic_s = (p.cyclic_end_ns - p.startup_ns) as f64 * 1e-9;
     let cyclic_load = p.busy_at_end.iter().zip(&p.busy_at_start).map(|(end, start)| if cyclic_s > 0.0 { (end - start) / cyclic_s } else { 0.0 }).collect();
     let emulator = world.agent_mut().finish();
+    // The loop's own record of when cycle 0 was due (the start-up's end + one period).
+    let first_cycle_s = p.outcome.first_scheduled_ns.map_or(p.startup_ns as f64 * 1e-9, |ns| ns as f64 * 1e-9);
     Ok(ModelledOutcome {
         outcome: p.outcome,
         undecoded: p.undecoded,
@@ -163,7 +165,7 @@ pub fn run_modelled(
         counters: world.counters(),
         cyclic_load,
         startup_s: p.startup_ns as f64 * 1e-9,
-        first_cycle_s: p.startup_ns as f64 * 1e-9 + cycle.period_s,
+        first_cycle_s,
         frames: world.frames().to_vec(),
         shutdown_errors: p.shutdown_errors,
         injected: p.injected,

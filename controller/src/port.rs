@@ -114,9 +114,8 @@ pub enum PortError {
 pub enum SendWhat {
     Sync,
     Heartbeat,
-    Rpdo1 { node: u8 },
-    /// The cycle's six RPDO1, sent as one burst.
-    Rpdo1Burst,
+    /// The cycle's six RPDO1 (one burst).
+    Rpdo1,
 }
 
 impl std::fmt::Display for SendWhat {
@@ -124,8 +123,7 @@ impl std::fmt::Display for SendWhat {
         match self {
             SendWhat::Sync => write!(f, "SYNC"),
             SendWhat::Heartbeat => write!(f, "heartbeat"),
-            SendWhat::Rpdo1 { node } => write!(f, "RPDO1 to node {node}"),
-            SendWhat::Rpdo1Burst => write!(f, "the six RPDO1"),
+            SendWhat::Rpdo1 => write!(f, "the six RPDO1"),
         }
     }
 }

@@ -153,7 +153,7 @@ fn sim_takes_a_fractional_feedback_delay_and_rejects_a_bad_one() {
     assert_eq!(v["feedback_delay_cycles"], 0.3);
     for bad in ["-1", "65", "NaN", "x"] {
         let (ok, _, err) = run(&["sim", "--duration", "0.1", &format!("--feedback-delay-cycles={bad}")]);
-        assert!(!ok && err.contains("--feedback-delay-cycles") || err.contains("invalid value"), "{bad}: {err}");
+        assert!(!ok && (err.contains("--feedback-delay-cycles") || err.contains("invalid value")), "{bad}: {err}");
         assert!(!err.contains("panicked"), "{err}");
     }
 }

@@ -136,9 +136,10 @@ fn a_killed_emulator_is_noticed_within_m_plus_one_periods_and_a_new_one_is_taken
         }
         assert_eq!(outcome.stop_cause(), Some(StopCause::FeedbackMissing), "{:?}", outcome.stop_reason());
         assert!(ended >= killed, "the run stopped before the emulator was killed: {:?}", outcome.stop_reason());
-        // Reaction in periods of the protocol: from the last cycle with all feedback to the stop.
-        // cycles_run is the index of the cycle that stopped (it did not complete).
-        let periods = outcome.cycles_run - outcome.last_complete_cycle.unwrap();
+        // Reaction in cycles of the protocol: from the last cycle with all feedback to the stop
+        // (cycles_run is the index of the cycle that stopped; periods a stall took whole advanced
+        // the index without a cycle, and are not cycles the controller waited through).
+        let periods = outcome.cycles_run - outcome.last_complete_cycle.unwrap() - outcome.missed_since_complete;
         let wall = ended.saturating_sub(killed) as f64 * 1e-9 / PERIOD;
         println!("emulator killed: safe state after {periods} cycles without feedback ({wall:.1} periods of wall time)");
         assert_eq!(periods, (N + 1) as u64, "stops on the (M+1)-th missing cycle");

@@ -33,8 +33,9 @@ pub fn ranges_text(ranges: &[(u64, u64)], max: usize) -> String {
     parts.join(", ")
 }
 
-/// The stall attribution a controller run put in its summary (probe and steal), in words.
-fn attribution_text(summary: &Value) -> String {
+/// What a controller run put in its summary beyond the histograms, in words: tracking (or that
+/// there is none), why it stopped, steal, the stall probes and each overrun burst's cause.
+fn run_findings(summary: &Value) -> String {
     let mut md = String::new();
     let after = summary.get("after_s").and_then(Value::as_f64).unwrap_or(1.0);
     match summary.get("max_abs_joint_error_m").and_then(Value::as_array) {
@@ -330,7 +331,7 @@ impl ReportBuilder {
         if !self.overrun_ranges.is_empty() {
             md.push_str(&format!("\nOverrunning cycles ({} in all, {} runs): {}\n", self.overruns, self.overrun_ranges.len(), ranges_text(&self.overrun_ranges, LISTED_RANGES)));
         }
-        md.push_str(&attribution_text(summary));
+        md.push_str(&run_findings(summary));
         md.push_str("\nFiles: `summary.json`, `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
         write("report.md", md.as_bytes())?;
         self.plots(dir)?;

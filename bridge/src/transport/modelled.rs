@@ -127,10 +127,11 @@ pub enum ModelledBusError {
 
 impl<A: BusAgent> ModelledBus<A> {
     pub fn new(options: ModelledBusOptions, agent: A) -> Result<ModelledBus<A>, ModelledBusError> {
-        let per_bus = options.drive_nodes.len();
-        let mut buses = options.profile.buses(per_bus + 1)?;
+        // Every bus has room for all drives (a two-bus rig uses half of each).
+        let drives = options.drive_nodes.len();
+        let mut buses = options.profile.buses(drives + 1)?;
         for (b, bus) in buses.iter_mut().enumerate() {
-            for node in 1..=per_bus {
+            for node in 1..=drives {
                 bus.set_order(node, options.drive_tx_order);
             }
             if let Some(e) = options.bit_errors {
@@ -146,7 +147,7 @@ impl<A: BusAgent> ModelledBus<A> {
         }
         let nodes_on_bus = (0..n_buses).map(|b| options.drive_nodes.iter().copied().filter(|&n| route[n as usize].is_some_and(|r| r.0 == b)).collect()).collect();
         Ok(ModelledBus {
-            error_state: vec![vec![ErrorState::Active; per_bus + 1]; n_buses],
+            error_state: vec![vec![ErrorState::Active; drives + 1]; n_buses],
             nodes_on_bus,
             in_flight: vec![None; n_buses],
             buses,
@@ -191,16 +192,6 @@ impl<A: BusAgent> ModelledBus<A> {
         c.busy_s = self.buses.iter().map(|b| b.busy_s).collect();
         c.bit_errors = self.buses.iter().map(|b| b.errors).collect();
         c
-    }
-
-    /// Fraction of the time so far each bus was busy.
-    pub fn load(&self) -> Vec<f64> {
-        let span = self.now_ns as f64 * 1e-9;
-        self.buses.iter().map(|b| if span > 0.0 { b.busy_s / span } else { 0.0 }).collect()
-    }
-
-    pub fn profile_fd(&self) -> bool {
-        self.fd
     }
 
     /// The frame as it goes on the wire: FD with bit rate switching on an FD bus, but SYNC.
