@@ -101,8 +101,9 @@ pub struct FaultRecord {
     pub code: u16,
     /// How long after the drive's last SYNC it came.
     pub since_last_sync: Duration,
-    /// How long past its requested wake-up the drive loop was when it judged the fault: a stall
-    /// of the host shows here, measured apart from the fault's own timing.
+    /// How late the drive loop was when it judged the fault — past its requested wake-up, or past
+    /// the watchdog judgement's schedule when a frame woke it: a stall of the host shows here,
+    /// measured apart from the fault's own timing.
     pub held_for: Duration,
 }
 
@@ -581,7 +582,11 @@ impl Emulator {
     /// The drives' timed work that is due: watchdogs, heartbeats.
     pub fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         let now = t.now_ns();
-        if now >= self.last_judged_ns + self.judge_every_ns() {
+        let due = self.last_judged_ns + self.judge_every_ns();
+        if now >= due {
+            // How late this judgement is against its schedule, whether the loop woke on its timer
+            // or on a frame: a host stall shows here, apart from the fault's own timing.
+            self.held = self.held.max(Duration::from_nanos(now - due));
             self.check_watchdogs(t)?;
             self.last_judged_ns = now;
         }
