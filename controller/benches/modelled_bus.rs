@@ -16,7 +16,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 const CYCLES: u64 = 6000;
 
 fn cycle() -> ControlCycle {
-    ControlCycle::new(Rig::paper(), Law::new(LawKind::Ftsm, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0)
+    ControlCycle::new(Rig::paper(), Law::new(LawKind::Ftsm, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), 1e-3, 1.0)
 }
 
 fn scenario(c: &mut Criterion) {

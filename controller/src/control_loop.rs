@@ -177,7 +177,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         }
         // compute
         let compute_start = port.now_ns();
-        let law = match cycle.compute_latched(k, readings.latched_cycle, readings.latched_lead_s, &held) {
+        let law = match cycle.compute_latched(k, readings.latched_cycle, readings.latched_lead_s, readings.actuation_lag_s, &held) {
             Ok(o) => o,
             Err(e) => {
                 out.stop = Some(Stop::Law(e));
@@ -289,7 +289,7 @@ mod tests {
     /// grid with cycle 15 at 16 ms — no burst of back-to-back catch-up cycles.
     #[test]
     fn a_stall_longer_than_a_period_skips_to_the_grid_instead_of_catching_up() {
-        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
         let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
         let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
         let clock = PeriodClock::starting_after(0, 1_000_000);

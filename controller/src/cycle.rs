@@ -125,10 +125,7 @@ impl ControlCycle {
     /// Checks (A1) and (A3) along the whole run before anything moves (streamed: a long run
     /// costs time here, not memory).
     pub fn check_run(&self, cycles: u64) -> Result<(), CycleError> {
-        let gamma = match &self.law {
-            Law::Ftsm(l) => l.gains.gamma,
-            _ => 0.0,
-        };
+        let gamma = self.law.sync_gamma();
         let mut unreachable = None;
         let references = (0..=cycles).map_while(|k| match self.reference(k) {
             Ok(r) => Some((self.time_of(k), r)),
@@ -146,14 +143,17 @@ impl ControlCycle {
 
     /// The law's part of a cycle: forces for cycle k from feedback latched at cycle `latched`.
     pub fn compute(&mut self, cycle: u64, latched: u64, m: &Measurement) -> Result<LawOutput, CycleError> {
-        self.compute_latched(cycle, latched, 0.0, m)
+        self.compute_latched(cycle, latched, 0.0, 0.0, m)
     }
 
     /// As `compute`, for feedback latched `lead_s` before t of cycle `latched` (a fractional
-    /// delay): the metrics compare it with the reference of that instant.
-    pub fn compute_latched(&mut self, cycle: u64, latched: u64, lead_s: f64, m: &Measurement) -> Result<LawOutput, CycleError> {
+    /// delay) whose forces act `actuation_lag_s` after the latch of this cycle's feedback would
+    /// be (the bus's lag): the law is told the feedback's age when its forces act, and the
+    /// metrics compare the feedback with the reference of its own instant.
+    pub fn compute_latched(&mut self, cycle: u64, latched: u64, lead_s: f64, actuation_lag_s: f64, m: &Measurement) -> Result<LawOutput, CycleError> {
         let reference = self.reference(cycle)?;
-        let out = self.law.update(m, &reference, self.period_s);
+        let age_s = cycle.saturating_sub(latched) as f64 * self.period_s + lead_s + actuation_lag_s;
+        let out = self.law.update(m, &reference, self.period_s, age_s);
         if out.forces.iter().any(|f| !f.is_finite()) {
             return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
         }

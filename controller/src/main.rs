@@ -46,7 +46,7 @@ enum Command {
     Run(RunArgs),
     /// Offline closed loop at 1 kHz against the simulated plant (the paper's section 4).
     Sim {
-        /// ftsm, asstc, pid, or all.
+        /// ftsm, ftsm-dc, asstc, pid, or all.
         #[arg(long, default_value = "ftsm")]
         law: String,
         #[arg(long, default_value_t = 6.0)]
@@ -66,6 +66,9 @@ enum Command {
         /// Do not quantise feedback and forces as the PDOs do.
         #[arg(long)]
         no_quantise: bool,
+        /// Scale the plant's masses and inertias (platform and legs) by this; the laws' model keeps the rig's.
+        #[arg(long, default_value_t = 1.0)]
+        plant_mass_scale: f64,
         /// Blend the trajectory's corners over this many seconds (sharp corners when absent).
         #[arg(long)]
         smooth_corners: Option<f64>,
@@ -261,7 +264,7 @@ struct RunArgs {
     /// socketcan:<iface>, udp, udp:<group>:<port>, or auto.
     #[arg(long, default_value = "auto")]
     bus: String,
-    /// ftsm, asstc or pid.
+    /// ftsm, ftsm-dc, asstc or pid.
     #[arg(long, default_value = "ftsm")]
     law: String,
     #[arg(long, default_value_t = 6.0)]
@@ -365,7 +368,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         check_record_memory("--report", cycles, std::mem::size_of::<bridge::telemetry::ControllerSample>())?;
     }
     let trajectory = PaperTrajectory::new(None);
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, a.after);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), trajectory, period, a.after);
     if a.plot.is_some() || a.trace.is_some() {
         cycle = cycle.with_trace(cycles as usize);
     }
@@ -558,7 +561,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 return Err(format!("--interval-us: must be between 10 and 1000000 µs, got {interval_us}"));
             }
             let period_s = interval_us as f64 * 1e-6;
-            let mut cycle = ControlCycle::new(Rig::paper(), Law::new(LawKind::Ftsm, &Gains::paper()), PaperTrajectory::new(None), period_s, 1.0);
+            let mut cycle = ControlCycle::new(Rig::paper(), Law::new(LawKind::Ftsm, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), period_s, 1.0);
             let setup = bridge::timing::setup(if priority > 0 { Some(priority) } else { None }, cpu);
             for w in &setup.warnings {
                 eprintln!("controller: warning: {w}");
@@ -601,7 +604,7 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Run(a) => run_on_bus(a)?,
         Command::Sim {
-            law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, smooth_corners, plant_step, after, json, plot, trace, bus,
+            law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, plant_mass_scale, smooth_corners, plant_step, after, json, plot, trace, bus,
         } => {
             let kinds = laws_of(&law)?;
             if trace.is_some() && kinds.len() != 1 {
@@ -638,7 +641,14 @@ fn run(cli: Cli) -> Result<(), String> {
             if !(feedback_delay_cycles.is_finite() && (0.0..=sim::MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&feedback_delay_cycles)) {
                 return Err(format!("--feedback-delay-cycles: between 0 and {} periods, got {feedback_delay_cycles}", sim::MAX_FEEDBACK_DELAY_CYCLES));
             }
-            let options = SimOptions { integrator_step_s: plant_step, feedback_delay_cycles, quantise: !no_quantise };
+            let (lo, hi) = sim::PLANT_MASS_SCALE_RANGE;
+            if !(plant_mass_scale.is_finite() && (lo..=hi).contains(&plant_mass_scale)) {
+                return Err(format!("--plant-mass-scale: between {lo} and {hi}, got {plant_mass_scale}"));
+            }
+            if bus.bus_model.is_some() && plant_mass_scale != 1.0 {
+                return Err("--plant-mass-scale: not with --bus-model (the emulated drives' plant is the rig's)".into());
+            }
+            let options = SimOptions { integrator_step_s: plant_step, feedback_delay_cycles, quantise: !no_quantise, plant_mass_scale };
             let modelled = match &bus.bus_model {
                 Some(spec) => Some(modelled_setup(&bus, spec, plant_step, PaperTrajectory::new(smooth_corners).pose(0.0).pose)?),
                 None => None,
@@ -648,7 +658,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let mut stopped = Vec::new();
             for kind in kinds {
                 let trajectory = PaperTrajectory::new(smooth_corners);
-                let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), trajectory, period, after);
+                let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), trajectory, period, after);
                 if plot.is_some() || trace.is_some() {
                     cycle = cycle.with_trace(cycles as usize);
                 }
@@ -663,6 +673,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 let mut summary = controller::report::metrics_json(kind.name(), duration, rate, cycles, &cycle.metrics);
                 controller::report::extend(&mut summary, json!({
                     "feedback_delay_cycles": feedback_delay_cycles,
+                    "plant_mass_scale": plant_mass_scale,
                     "quantised": !no_quantise,
                     "smooth_corners_s": smooth_corners,
                 }));

@@ -35,6 +35,10 @@ pub struct Readings {
     pub latched_cycle: u64,
     /// The feedback was latched this long before t of `latched_cycle` (s): a fractional delay.
     pub latched_lead_s: f64,
+    /// The port's estimate of how long after the feedback's latch the forces computed from it
+    /// begin to act (s): 0 where they act at t_k (simulation, lockstep); on a bus in real time
+    /// the lag it measured (SYNC → RPDO1 out) plus the RPDO1s' transit.
+    pub actuation_lag_s: f64,
     /// The first feedback of each leg this cycle (None: missing).
     pub feedback: [Option<LegSample>; LEGS],
     /// The latest statusword of each leg seen since the last cycle.
@@ -60,6 +64,7 @@ impl Readings {
         Readings {
             latched_cycle: 0,
             latched_lead_s: 0.0,
+            actuation_lag_s: 0.0,
             feedback: [None; LEGS],
             statusword: [None; LEGS],
             heartbeat_ns: [None; LEGS],

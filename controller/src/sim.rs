@@ -28,11 +28,17 @@ pub struct SimOptions {
     pub feedback_delay_cycles: f64,
     /// Quantise positions, velocities and forces exactly as the PDOs do.
     pub quantise: bool,
+    /// The plant's masses and inertias are the rig's times this (the controller's model keeps
+    /// the rig's): the model error of a robustness test.
+    pub plant_mass_scale: f64,
 }
+
+/// Plant mass scales accepted (a plant a fifth or five times the model's).
+pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true }
+        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0 }
     }
 }
 
@@ -40,6 +46,8 @@ impl Default for SimOptions {
 pub enum SimError {
     #[error("--feedback-delay-cycles: between 0 and {MAX_FEEDBACK_DELAY_CYCLES} periods, got {0}")]
     DelayTooLong(f64),
+    #[error("--plant-mass-scale: between {lo} and {hi}, got {0}", lo = PLANT_MASS_SCALE_RANGE.0, hi = PLANT_MASS_SCALE_RANGE.1)]
+    MassScale(f64),
     #[error("the initial state: {0}")]
     Initial(#[from] DynamicsError),
     #[error("at t = {t_s:.3} s: {stop}")]
@@ -64,7 +72,15 @@ impl SimulatedPlant {
         if !(d.is_finite() && (0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&d)) {
             return Err(SimError::DelayTooLong(d));
         }
-        let plant = Plant::new(rig, initial, options.integrator_step_s, options.quantise);
+        let scale = options.plant_mass_scale;
+        if !(scale.is_finite() && (PLANT_MASS_SCALE_RANGE.0..=PLANT_MASS_SCALE_RANGE.1).contains(&scale)) {
+            return Err(SimError::MassScale(scale));
+        }
+        let plant = if scale == 1.0 {
+            Plant::new(rig, initial, options.integrator_step_s, options.quantise)
+        } else {
+            Plant::new(&rig.with_masses_scaled(scale), initial, options.integrator_step_s, options.quantise)
+        };
         let m0 = plant.measure()?;
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };

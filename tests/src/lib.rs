@@ -73,7 +73,7 @@ pub fn run_controller_with(
     let rig = Rig::paper();
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
     startup::start_up(transport, &bus, &mapping, rig.rated_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
     let scaling = PdoScaling::for_rig(&rig);
     let mut outcome = LoopOutcome::new();
@@ -106,7 +106,7 @@ pub fn run_controller_opts(
     let rig = Rig::paper();
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), period_s, 1.0);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), PaperTrajectory::new(None), period_s, 1.0);
     startup::start_up(transport, &bus, &mapping, rig.rated_force_n, period_s, opts).map_err(|e| e.to_string())?;
     let mut outcome = LoopOutcome::new();
     bus_port::cyclic(transport, &bus, &PdoScaling::for_rig(&rig), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;

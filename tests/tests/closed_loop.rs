@@ -19,7 +19,7 @@ fn set_point() -> Vector6<f64> {
 fn step_response(kind: LawKind) -> (f64, f64) {
     let rig = Rig::paper();
     let gains = Gains::paper();
-    let mut cycle = ControlCycle::new(rig, Law::new(kind, &gains), PaperTrajectory::constant(set_point()), 1e-3, 0.0).with_trace(3000);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::constant(set_point()), 1e-3, 0.0).with_trace(3000);
     let mut start = set_point();
     start[2] -= 0.02;
     sim::run_from(&mut cycle, SimOptions::default(), 3000, PlantState::at_rest(start)).unwrap();
@@ -77,8 +77,8 @@ fn paper_scenario_ranks_the_laws_as_the_paper_does() {
     let rig = Rig::paper();
     let gains = Gains::paper();
     let mut worst = Vec::new();
-    for kind in LawKind::ALL {
-        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), PaperTrajectory::new(None), 1e-3, 1.0);
+    for kind in LawKind::PAPER {
+        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(None), 1e-3, 1.0);
         cycle.check_run(6000).unwrap();
         sim::run(&mut cycle, SimOptions::default(), 6000).unwrap();
         assert_eq!(cycle.metrics.fk_failures, 0);
@@ -94,7 +94,7 @@ fn quantisation_changes_the_result_only_slightly() {
     let rig = Rig::paper();
     let gains = Gains::paper();
     let run = |quantise: bool| {
-        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains), PaperTrajectory::new(None), 1e-3, 1.0);
+        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains, &rig), PaperTrajectory::new(None), 1e-3, 1.0);
         sim::run(&mut c, SimOptions { quantise, ..SimOptions::default() }, 2500).unwrap();
         Vector6::from(c.metrics.max_abs_joint_error_m)
     };
@@ -109,7 +109,7 @@ fn one_period_of_feedback_delay_makes_the_proposed_law_chatter() {
     let rig = Rig::paper();
     let gains = Gains::paper();
     let chatter = |delay: usize| {
-        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains), PaperTrajectory::new(None), 1e-3, 1.0);
+        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains, &rig), PaperTrajectory::new(None), 1e-3, 1.0);
         sim::run(&mut c, SimOptions { feedback_delay_cycles: delay as f64, ..SimOptions::default() }, 2000).unwrap();
         c.metrics.mean_abs_force_step_n
     };
@@ -125,7 +125,7 @@ fn a_fractional_feedback_delay_lies_between_none_and_one_period() {
     let rig = Rig::paper();
     let gains = Gains::paper();
     let run = |delay: f64| {
-        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains), PaperTrajectory::new(None), 1e-3, 1.0);
+        let mut c = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &gains, &rig), PaperTrajectory::new(None), 1e-3, 1.0);
         sim::run(&mut c, SimOptions { feedback_delay_cycles: delay, ..SimOptions::default() }, 2000).unwrap();
         c.metrics
     };
@@ -146,7 +146,7 @@ fn a_fractional_feedback_delay_lies_between_none_and_one_period() {
 struct SimulatedPlantCheck;
 impl SimulatedPlantCheck {
     fn rejects(delay: f64) -> bool {
-        let mut c = ControlCycle::new(Rig::paper(), Law::new(LawKind::Pid, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0);
+        let mut c = ControlCycle::new(Rig::paper(), Law::new(LawKind::Pid, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), 1e-3, 1.0);
         matches!(sim::run(&mut c, SimOptions { feedback_delay_cycles: delay, ..SimOptions::default() }, 10), Err(sim::SimError::DelayTooLong(_)))
     }
 }

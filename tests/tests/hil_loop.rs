@@ -14,7 +14,7 @@ use controller::trajectory::PaperTrajectory;
 use hil_tests::*;
 
 fn sim_trace(kind: LawKind, cycles: u64) -> ControlCycle {
-    let mut c = ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
+    let mut c = ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
     sim::run(&mut c, SimOptions::default(), cycles).unwrap();
     c
 }

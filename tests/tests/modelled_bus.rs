@@ -24,7 +24,7 @@ fn modelled_rig(spec: &str) -> ModelledRig {
 }
 
 fn cycle_of(kind: LawKind, cycles: u64) -> ControlCycle {
-    ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper()), PaperTrajectory::new(None), PERIOD, 1.0).with_trace(cycles as usize)
+    ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), PERIOD, 1.0).with_trace(cycles as usize)
 }
 
 fn run(spec: &str, kind: LawKind, cycles: u64, rig: Option<ModelledRig>) -> (ControlCycle, ModelledOutcome) {

@@ -55,7 +55,7 @@ fn the_simulated_control_loop_allocates_nothing() {
     let rig = Rig::paper();
     let gains = Gains::paper();
     for kind in LawKind::ALL {
-        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(3000);
+        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(3000);
         let start = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
         let mut plant = SimulatedPlant::new(&rig, start, cycle.period_s, SimOptions::default()).unwrap();
         let mut supervisor = sim::supervisor_for(&cycle);

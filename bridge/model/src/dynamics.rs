@@ -114,6 +114,14 @@ pub struct JointSpaceTerms {
     pub gravity: Vector6<f64>,
 }
 
+/// The joint-space form of the equations of motion at one state: τ = M·q̈ + bias, so bias is the
+/// force that gives q̈ = 0 (velocity products and gravity).
+#[derive(Debug, Clone, Copy)]
+pub struct JointSpaceForm {
+    pub mass_matrix: Matrix6<f64>,
+    pub bias: Vector6<f64>,
+}
+
 /// State of the plant: pose and pose rates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantState {
@@ -311,6 +319,19 @@ impl PlatformDynamics {
             mass_matrix: inverse.transpose() * t.mass_matrix * inverse,
             coriolis: inverse.transpose() * (cx - t.mass_matrix * inverse * jacobian_rate) * inverse,
             gravity: inverse.transpose() * t.gravity,
+        })
+    }
+
+    /// τ = M·q̈ + bias at a state, exactly (no finite differences): with K = J_P⁻¹ and
+    /// q̈ = J_P·P̈ + J̇_P·Ṗ, M = Kᵀ·M_x·K and bias = Kᵀ·(h_x − M_x·K·J̇_P·Ṗ).
+    pub fn joint_space_form(&self, state: &PlantState) -> Result<JointSpaceForm, DynamicsError> {
+        let t = self.task_space_terms(state)?;
+        let inverse = t.jacobian.try_inverse().ok_or(DynamicsError::Singular(state.pose.into()))?;
+        let g = kinematics::inverse_kinematics(&self.rig, &state.pose)?;
+        let stroke_bias = kinematics::jacobian_rate_times_rates(&g, &state.pose, &state.rates);
+        Ok(JointSpaceForm {
+            mass_matrix: inverse.transpose() * t.mass_matrix * inverse,
+            bias: inverse.transpose() * (t.bias - t.mass_matrix * (inverse * stroke_bias)),
         })
     }
 
@@ -564,6 +585,28 @@ mod tests {
         let js = m.joint_space_terms_at(&g.strokes, &qd, &m.rig().home_pose).unwrap();
         let lhs = js.mass_matrix * qdd + js.coriolis * qd + js.gravity;
         assert!((lhs - tau).amax() < 1e-3, "{lhs} vs {tau}");
+    }
+
+    #[test]
+    fn joint_space_form_gives_the_stroke_accelerations_of_forward_dynamics() {
+        // τ = M·q̈ + bias: the q̈ it implies equals J_P·P̈ + J̇_P·Ṗ of the task-space model, and
+        // it agrees with the finite-difference view M·q̈ + C·q̇ + G.
+        let m = model();
+        let s = PlantState {
+            pose: Vector6::new(0.2, 0.1, 2.7, 0.05, 0.02, -0.03),
+            rates: Vector6::new(0.2, 0.0, -0.3, 0.1, 0.05, 0.0),
+        };
+        let tau = Vector6::new(4000.0, 3500.0, 3000.0, 4200.0, 3900.0, 3700.0);
+        let form = m.joint_space_form(&s).unwrap();
+        let qdd_form = form.mass_matrix.cholesky().unwrap().solve(&(tau - form.bias));
+        let g = crate::kinematics::inverse_kinematics(m.rig(), &s.pose).unwrap();
+        let j = crate::kinematics::jacobian_from_geometry(&g, &s.pose);
+        let qdd = j * m.pose_acceleration(&s, &tau).unwrap() + crate::kinematics::jacobian_rate_times_rates(&g, &s.pose, &s.rates);
+        assert!((qdd_form - qdd).amax() < 1e-9 * qdd.amax().max(1.0), "{qdd_form} vs {qdd}");
+        let terms = m.joint_space_terms(&s).unwrap();
+        assert!((form.mass_matrix - terms.mass_matrix).amax() < 1e-9 * terms.mass_matrix.amax());
+        let bias = terms.coriolis * (j * s.rates) + terms.gravity;
+        assert!((form.bias - bias).amax() < 1e-4 * bias.amax(), "{} vs {bias}", form.bias);
     }
 
     #[test]

@@ -304,6 +304,24 @@ impl Rig {
         Ok(rig)
     }
 
+    /// The same rig with every mass and inertia (platform and both leg parts) scaled by
+    /// `factor`: a plant that differs from the model the controller was given.
+    pub fn with_masses_scaled(&self, factor: f64) -> Rig {
+        let part = |p: &LegPart| LegPart {
+            mass_kg: p.mass_kg * factor,
+            transverse_inertia_kg_m2: p.transverse_inertia_kg_m2 * factor,
+            axial_inertia_kg_m2: p.axial_inertia_kg_m2 * factor,
+            com_from_joint_m: p.com_from_joint_m,
+        };
+        Rig {
+            platform_mass_kg: self.platform_mass_kg * factor,
+            platform_inertia_kg_m2: self.platform_inertia_kg_m2 * factor,
+            lower: part(&self.lower),
+            upper: part(&self.upper),
+            ..self.clone()
+        }
+    }
+
     /// Strokes of the legs at the rig's home pose.
     pub fn home_strokes(&self) -> Vector6<f64> {
         kinematics::inverse_kinematics(self, &self.home_pose).expect("validated").strokes

@@ -27,6 +27,21 @@ pub struct FtsmGains {
     pub phi: f64,
 }
 
+/// The delay-compensated variant's own gains (`ftsm-dc` uses `[ftsm]` for law (20) itself).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FtsmDcGains {
+    /// RK4 step of the nominal model over the delay (s).
+    pub predictor_step_s: f64,
+    /// κ: on the nominal model, law (20)'s sliding variable may cross its surface within one
+    /// period by at most κ·|s|; beyond, the forces move toward the implicit (backward-Euler)
+    /// step's. `inf`: law (20) as printed (explicit).
+    pub max_overshoot: f64,
+}
+
+/// Longest predictor step accepted (s): beyond it RK4 of the platform is no longer accurate.
+pub const MAX_PREDICTOR_STEP_S: f64 = 0.01;
+
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct AsstcGains {
@@ -55,6 +70,7 @@ pub struct PidGains {
 #[serde(deny_unknown_fields)]
 pub struct Gains {
     pub ftsm: FtsmGains,
+    pub ftsm_dc: FtsmDcGains,
     pub asstc: AsstcGains,
     pub pid: PidGains,
 }
@@ -121,6 +137,14 @@ impl Gains {
         if !(f.beta > 0.0 && f.beta < 1.0) {
             return Err(bad("ftsm.beta", format!("must lie in (0, 1), got {}", f.beta)));
         }
+        let step = self.ftsm_dc.predictor_step_s;
+        if !(step.is_finite() && step > 0.0 && step <= MAX_PREDICTOR_STEP_S) {
+            return Err(bad("ftsm_dc.predictor_step_s", format!("must lie in (0, {MAX_PREDICTOR_STEP_S}] s, got {step}")));
+        }
+        let kappa = self.ftsm_dc.max_overshoot;
+        if kappa.is_nan() || kappa < 0.0 {
+            return Err(bad("ftsm_dc.max_overshoot", format!("must be >= 0 (inf: law (20) as printed), got {kappa}")));
+        }
         let a = &self.asstc;
         for (name, v) in [("asstc.km", a.km), ("asstc.kc", a.kc), ("asstc.kg", a.kg), ("asstc.dm", a.dm), ("asstc.dc", a.dc), ("asstc.dg", a.dg), ("asstc.mu", a.mu)] {
             non_negative(name, v)?;
@@ -156,6 +180,10 @@ mod tests {
             ("kr = 100000.0", "kr = 0.0", "asstc.kr"),
             ("kd = 4500.0", "kd = -4500.0", "pid.kd"),
             ("beta = 0.6", "beta = 1.5", "ftsm.beta"),
+            ("predictor_step_s = 0.0005", "predictor_step_s = 0.0", "ftsm_dc.predictor_step_s"),
+            ("predictor_step_s = 0.0005", "predictor_step_s = 1.0", "ftsm_dc.predictor_step_s"),
+            ("max_overshoot = 1.0", "max_overshoot = -0.5", "ftsm_dc.max_overshoot"),
+            ("max_overshoot = 1.0", "max_overshoot = nan", "ftsm_dc.max_overshoot"),
         ];
         for (from, to, field) in cases {
             let text = PAPER_GAINS_TOML.replacen(from, to, 1);

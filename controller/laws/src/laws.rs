@@ -5,6 +5,9 @@
 
 use nalgebra::{Matrix6, Vector6};
 
+use hexapod_model::Rig;
+
+pub use crate::delay_compensated::FtsmDc;
 use crate::gains::{AsstcGains, FtsmGains, PidGains};
 use crate::trajectory::JointReference;
 
@@ -24,31 +27,31 @@ pub struct LawOutput {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum LawKind {
     Ftsm,
+    /// Law (20) on the state predicted over the feedback's delay (`delay_compensated`).
+    FtsmDc,
     Asstc,
     Pid,
 }
 
 impl LawKind {
-    pub const ALL: [LawKind; 3] = [LawKind::Ftsm, LawKind::Asstc, LawKind::Pid];
+    pub const ALL: [LawKind; 4] = [LawKind::Ftsm, LawKind::FtsmDc, LawKind::Asstc, LawKind::Pid];
+    /// The paper's three laws (Table 3).
+    pub const PAPER: [LawKind; 3] = [LawKind::Ftsm, LawKind::Asstc, LawKind::Pid];
 
     pub fn name(self) -> &'static str {
         match self {
             LawKind::Ftsm => "ftsm",
+            LawKind::FtsmDc => "ftsm-dc",
             LawKind::Asstc => "asstc",
             LawKind::Pid => "pid",
         }
     }
 
     pub fn parse(s: &str) -> Result<LawKind, UnknownLaw> {
-        match s {
-            "ftsm" => Ok(LawKind::Ftsm),
-            "asstc" => Ok(LawKind::Asstc),
-            "pid" => Ok(LawKind::Pid),
-            _ => Err(UnknownLaw(s.to_string())),
-        }
+        LawKind::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| UnknownLaw(s.to_string()))
     }
 }
 
@@ -244,18 +247,22 @@ impl Ftsm {
     }
 }
 
-/// One of the three laws, dispatched without allocation.
-#[derive(Debug, Clone, Copy)]
+/// One of the laws, dispatched without allocation (the delay-compensated law's model is built
+/// once, with the law).
+#[derive(Debug, Clone)]
 pub enum Law {
     Ftsm(Ftsm),
+    FtsmDc(Box<FtsmDc>),
     Asstc(Asstc),
     Pid(Pid),
 }
 
 impl Law {
-    pub fn new(kind: LawKind, gains: &crate::gains::Gains) -> Law {
+    /// `rig` is the nominal model a model-based law may use (the rig file, not the plant).
+    pub fn new(kind: LawKind, gains: &crate::gains::Gains, rig: &Rig) -> Law {
         match kind {
             LawKind::Ftsm => Law::Ftsm(Ftsm { gains: gains.ftsm }),
+            LawKind::FtsmDc => Law::FtsmDc(Box::new(FtsmDc::new(gains.ftsm, gains.ftsm_dc, rig))),
             LawKind::Asstc => Law::Asstc(Asstc::new(gains.asstc)),
             LawKind::Pid => Law::Pid(Pid::new(gains.pid)),
         }
@@ -264,14 +271,27 @@ impl Law {
     pub fn kind(&self) -> LawKind {
         match self {
             Law::Ftsm(_) => LawKind::Ftsm,
+            Law::FtsmDc(_) => LawKind::FtsmDc,
             Law::Asstc(_) => LawKind::Asstc,
             Law::Pid(_) => LawKind::Pid,
         }
     }
 
-    pub fn update(&mut self, m: &Measurement, r: &JointReference, dt: f64) -> LawOutput {
+    /// The γ of the synchronisation (0 for the laws without one).
+    pub fn sync_gamma(&self) -> f64 {
+        match self {
+            Law::Ftsm(l) => l.gains.gamma,
+            Law::FtsmDc(l) => l.gains.gamma,
+            _ => 0.0,
+        }
+    }
+
+    /// Forces for cycle period `dt`; `feedback_age_s`: how old the measurement will be when the
+    /// forces act (only a delay-aware law uses it).
+    pub fn update(&mut self, m: &Measurement, r: &JointReference, dt: f64, feedback_age_s: f64) -> LawOutput {
         match self {
             Law::Ftsm(l) => l.update(m, r),
+            Law::FtsmDc(l) => l.update(m, r, dt, feedback_age_s),
             Law::Asstc(l) => l.update(m, r, dt),
             Law::Pid(l) => l.update(m, r, dt),
         }
@@ -279,7 +299,7 @@ impl Law {
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown law {0:?}: expected ftsm, asstc or pid")]
+#[error("unknown law {0:?}: expected ftsm, ftsm-dc, asstc or pid")]
 pub struct UnknownLaw(pub String);
 
 /// A reference the proposed law's assumptions exclude.
@@ -404,8 +424,9 @@ mod tests {
         let base = Measurement { q: r.q, qd: r.qd };
         let lag = Measurement { q: r.q * 0.98, qd: r.qd };
         for kind in LawKind::ALL {
-            let f0 = Law::new(kind, &gains).update(&base, &r, 1e-3).forces;
-            let f1 = Law::new(kind, &gains).update(&lag, &r, 1e-3).forces;
+            let rig = Rig::paper();
+            let f0 = Law::new(kind, &gains, &rig).update(&base, &r, 1e-3, 0.0).forces;
+            let f1 = Law::new(kind, &gains, &rig).update(&lag, &r, 1e-3, 0.0).forces;
             for i in 0..6 {
                 assert!(f1[i] > f0[i] + 100.0, "{kind:?} leg {}: {} vs {}", i + 1, f1[i], f0[i]);
             }

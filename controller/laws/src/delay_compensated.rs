@@ -1,0 +1,186 @@
+//! `ftsm-dc`: the proposed law (20) applied to the state the legs will have when its force acts.
+//!
+//! Why a predictor: law (20) is a sampled sliding-mode law whose switching and power terms have a
+//! very high gain near s = 0. Fed feedback one period old it acts on where the legs were, not
+//! where they are, and chatters (154 N → 6.7 kN mean force step per cycle). The delay is known
+//! (the simulation's, or the bus's measured latch-to-actuation lag), and so are the forces the law
+//! itself commanded over it, so the nominal rigid-body model of the rig (the same dynamics the
+//! emulator integrates, with the rig file's nominal masses) can carry the measured state forward
+//! over the delay: a predictor-based (Smith/Artstein-style) sliding mode. The law then sees an
+//! undelayed state up to the model's error over the few milliseconds of delay; with no delay it is
+//! exactly law (20).
+//!
+//! Pure like the other laws: no I/O, no clock, no allocation after construction (the nominal
+//! model is built once; the force history is a fixed ring).
+
+use nalgebra::Vector6;
+
+use hexapod_model::dynamics::{PlantState, PlatformDynamics, Rk4Integrator};
+use hexapod_model::kinematics;
+use hexapod_model::Rig;
+
+use crate::gains::{FtsmDcGains, FtsmGains};
+use crate::implicit_step::{self, SlidingFeedback};
+use crate::laws::{ftsm_forces, ftsm_signals, FtsmSignals, LawOutput, Measurement};
+use crate::trajectory::JointReference;
+
+/// The longest delay the predictor spans (periods): beyond it the model's error over the window,
+/// not the delay, limits the law, and the cost of the prediction grows with the window.
+pub const MAX_COMPENSATED_DELAY_CYCLES: usize = 8;
+
+const HISTORY: usize = MAX_COMPENSATED_DELAY_CYCLES + 1;
+
+/// The implicit step is solved to this change in s per sweep (m/s): far below the PDO's
+/// velocity resolution.
+const IMPLICIT_TOLERANCE_M_S: f64 = 1e-9;
+
+/// The delay-compensated law and its memory.
+#[derive(Debug, Clone)]
+pub struct FtsmDc {
+    pub gains: FtsmGains,
+    pub compensation: FtsmDcGains,
+    model: Rk4Integrator,
+    max_force_n: f64,
+    /// Forces the law commanded, newest at `(cycles - 1) % HISTORY`.
+    past_forces: [Vector6<f64>; HISTORY],
+    cycles: u64,
+    pose_guess: Vector6<f64>,
+    /// Cycles whose prediction failed (forward kinematics or the model): law (20) on the delayed
+    /// feedback instead.
+    pub prediction_failures: u64,
+    /// The last prediction the law acted on.
+    pub last_prediction: Option<Measurement>,
+    /// Gauss–Seidel sweeps of the last implicit step.
+    pub last_sweeps: usize,
+    /// Cycles in which the overshoot bound moved the forces.
+    pub bounded_cycles: u64,
+}
+
+impl FtsmDc {
+    /// `rig`: the nominal model (the rig file); never the plant's true state or parameters.
+    pub fn new(gains: FtsmGains, compensation: FtsmDcGains, rig: &Rig) -> FtsmDc {
+        FtsmDc {
+            gains,
+            compensation,
+            model: Rk4Integrator::new(PlatformDynamics::new(rig.clone()), compensation.predictor_step_s),
+            max_force_n: rig.max_force_n,
+            past_forces: [Vector6::zeros(); HISTORY],
+            cycles: 0,
+            pose_guess: rig.home_pose,
+            prediction_failures: 0,
+            last_prediction: None,
+            last_sweeps: 0,
+            bounded_cycles: 0,
+        }
+    }
+
+    /// The force the law commanded `back` cycles ago (1: the last one); zero before it began.
+    fn force_back(&self, back: usize) -> Vector6<f64> {
+        if back as u64 > self.cycles {
+            Vector6::zeros()
+        } else {
+            self.past_forces[((self.cycles - back as u64) % HISTORY as u64) as usize]
+        }
+    }
+
+    /// The legs' state `age_s` after the measurement, under the forces the law commanded since:
+    /// over the last whole periods the last forces, before them a fraction of a period of the
+    /// one before (the force of cycle j acts for one period from its actuation). Also the
+    /// platform's state there, for the model's terms.
+    pub fn predict(&mut self, m: &Measurement, age_s: f64, period_s: f64) -> Option<(Measurement, PlantState)> {
+        let rig = self.model.dynamics.rig();
+        let pose = kinematics::forward_kinematics(rig, &m.q, &self.pose_guess).ok()?;
+        self.pose_guess = pose;
+        let rates = kinematics::jacobian(rig, &pose).lu().solve(&m.qd)?;
+        let mut state = PlantState { pose, rates };
+        if age_s <= 0.0 {
+            return Some((*m, state));
+        }
+        let age_s = age_s.min(MAX_COMPENSATED_DELAY_CYCLES as f64 * period_s);
+        let whole = ((age_s / period_s) * (1.0 + 1e-12)).floor() as usize;
+        let fraction_s = (age_s - whole as f64 * period_s).max(0.0);
+        if fraction_s > 1e-12 * period_s {
+            state = self.model.advance(&state, &self.force_back(whole + 1), fraction_s).ok()?;
+        }
+        for back in (1..=whole).rev() {
+            state = self.model.advance(&state, &self.force_back(back), period_s).ok()?;
+        }
+        let g = kinematics::inverse_kinematics(self.model.dynamics.rig(), &state.pose).ok()?;
+        let qd = kinematics::jacobian_from_geometry(&g, &state.pose) * state.rates;
+        let predicted = Measurement { q: g.strokes, qd };
+        predicted.q.iter().chain(predicted.qd.iter()).all(|v| v.is_finite()).then_some((predicted, state))
+    }
+
+    /// Law (20)'s forces, kept from overshooting the surface: on the nominal model (its
+    /// joint-space form at the predicted state, ṙ held over the period) the explicit law's s at
+    /// the period's end may lie at most `max_overshoot`·|s| beyond s = 0; where it would lie
+    /// further, the forces move toward the implicit (backward-Euler) step's, which does not cross,
+    /// just far enough. (r̈ is left out of the one-step model: right after a reference corner the
+    /// terminal surface's r̈ ∝ |E|^(α−1)·Ė is huge for an instant and says nothing about the
+    /// period.)
+    fn bounded_forces(&mut self, signals: &FtsmSignals, state: &PlantState, period_s: f64) -> Option<Vector6<f64>> {
+        let g = &self.gains;
+        let explicit = ftsm_forces(g, signals);
+        let kappa = self.compensation.max_overshoot;
+        if kappa.is_infinite() {
+            return Some(explicit);
+        }
+        let form = self.model.dynamics.joint_space_form(state).ok()?;
+        let mass = form.mass_matrix.cholesky()?;
+        let s = &signals.s;
+        let after = |forces: &Vector6<f64>| s + mass.solve(&(forces - form.bias)) * period_s;
+        let s_explicit = after(&explicit);
+        let crosses = (0..6).any(|i| s[i].signum() * s_explicit[i] < -kappa * s[i].abs());
+        if !crosses {
+            return Some(explicit);
+        }
+        let feedback = SlidingFeedback {
+            k1: g.k1,
+            k2: g.k2,
+            beta: g.beta,
+            robust: g.delta_m * signals.r_acc.norm() + g.delta_c * signals.r_rate.norm() + g.delta_g,
+            phi: g.phi,
+        };
+        let equivalent = signals.r_acc * g.km + signals.r_rate * g.kc + Vector6::from_element(g.kg);
+        let a = form.mass_matrix / period_s;
+        let c = a * s + equivalent - form.bias;
+        let step = implicit_step::solve(&[feedback; 6], &a, &c, s, IMPLICIT_TOLERANCE_M_S);
+        self.last_sweeps = step.sweeps;
+        let implicit = equivalent - step.x.map(|x| feedback.value(x));
+        // s after the blend is affine in the blend: the largest share of the explicit forces
+        // that keeps every leg within its bound.
+        let mut share: f64 = 1.0;
+        for i in 0..6 {
+            let side = s[i].signum();
+            let (near, far, bound) = (side * step.x[i], side * s_explicit[i], -kappa * s[i].abs());
+            if far < bound && near > far {
+                share = share.min(((near - bound) / (near - far)).clamp(0.0, 1.0));
+            }
+        }
+        self.bounded_cycles += 1;
+        let forces = implicit + (explicit - implicit) * share;
+        forces.iter().all(|f| f.is_finite()).then_some(forces)
+    }
+
+    /// Forces for feedback `age_s` old at the instant they act (cycle period `period_s`).
+    pub fn update(&mut self, m: &Measurement, r: &JointReference, period_s: f64, age_s: f64) -> LawOutput {
+        let predicted = self.predict(m, age_s, period_s);
+        let seen = predicted.map_or(*m, |p| p.0);
+        if predicted.is_none() {
+            self.prediction_failures += 1;
+        }
+        self.last_prediction = Some(seen);
+        let out = match ftsm_signals(&self.gains, &seen, r) {
+            Some(signals) => {
+                let bounded = predicted.and_then(|(_, state)| self.bounded_forces(&signals, &state, period_s));
+                LawOutput { forces: bounded.unwrap_or_else(|| ftsm_forces(&self.gains, &signals)), sliding: signals.s }
+            }
+            None => LawOutput { forces: Vector6::from_element(f64::NAN), sliding: Vector6::from_element(f64::NAN) },
+        };
+        // The drive saturates at the rig's peak force: the model is carried with what acts.
+        let max = self.max_force_n;
+        self.past_forces[(self.cycles % HISTORY as u64) as usize] = out.forces.map(|f| f.clamp(-max, max));
+        self.cycles += 1;
+        out
+    }
+}
