@@ -1,7 +1,8 @@
 //! The controller of the HIL bridge: the paper's synchronised fast terminal sliding mode law and
 //! its two baselines, the reference trajectory, and the one control loop
 //! (wait → read → supervise → compute → write → record) with its ports: the simulated plant, the
-//! bus in lockstep, the bus in real time, and the whole run on a modelled bus in virtual time.
+//! bus in lockstep, the bus in real time, and the whole run on a modelled bus in virtual time;
+//! `sweep` runs the offline loop over a grid of laws, delays and plant model errors.
 
 pub mod bus_port;
 pub mod control_loop;
@@ -13,5 +14,6 @@ pub mod report;
 pub mod sim;
 pub mod startup;
 pub mod supervisor;
+pub mod sweep;
 
 pub use hexapod_laws::{gains, laws, trajectory};

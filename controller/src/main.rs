@@ -89,6 +89,73 @@ enum Command {
         #[command(flatten)]
         bus: ModelledBusArgs,
     },
+    /// The offline loop over a grid: laws × feedback delays × plant mass scales, on all cores.
+    Sweep {
+        /// Laws, comma-separated (or all).
+        #[arg(long, default_value = "all")]
+        laws: String,
+        /// Feedback delays (periods, fractions allowed), comma-separated.
+        #[arg(long, default_value = "0,0.5,1,1.5,2")]
+        delays: String,
+        /// Plant mass and inertia scales (the laws keep the rig file's), comma-separated.
+        #[arg(long, default_value = "0.8,1,1.2")]
+        mass_scales: String,
+        #[arg(long, default_value_t = 6.0)]
+        duration: f64,
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        #[arg(long)]
+        gains: Option<PathBuf>,
+        /// Write one row per grid point to this CSV file.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Write sweep.svg and sweep.png to this directory.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Worker threads (all cores when absent).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
+}
+
+/// A comma-separated list of numbers, each checked by `check`.
+fn number_list(flag: &str, text: &str, check: &dyn Fn(f64) -> Result<(), String>) -> Result<Vec<f64>, String> {
+    let mut out = Vec::new();
+    for item in text.split(',').map(str::trim) {
+        let v: f64 = item.parse().map_err(|_| format!("{flag}: {item:?} is not a number"))?;
+        check(v).map_err(|e| format!("{flag}: {e}"))?;
+        out.push(v);
+    }
+    if out.is_empty() {
+        return Err(format!("{flag}: give at least one value"));
+    }
+    Ok(out)
+}
+
+fn sweep(laws: &str, delays: &str, mass_scales: &str, duration: f64, rig: Option<PathBuf>, gains: Option<PathBuf>, csv: Option<PathBuf>, plot: Option<PathBuf>, jobs: Option<usize>) -> Result<(), String> {
+    use controller::sweep;
+    let kinds = if laws == "all" { LawKind::ALL.to_vec() } else { laws.split(',').map(|l| LawKind::parse(l.trim()).map_err(|e| format!("--laws: {e}"))).collect::<Result<Vec<_>, _>>()? };
+    let max_delay = sim::MAX_FEEDBACK_DELAY_CYCLES as f64;
+    let delays = number_list("--delays", delays, &|d| if d.is_finite() && (0.0..=max_delay).contains(&d) { Ok(()) } else { Err(format!("a delay between 0 and {max_delay} periods, got {d}")) })?;
+    let (lo, hi) = sim::PLANT_MASS_SCALE_RANGE;
+    let scales = number_list("--mass-scales", mass_scales, &|m| if m.is_finite() && (lo..=hi).contains(&m) { Ok(()) } else { Err(format!("a scale between {lo} and {hi}, got {m}")) })?;
+    if jobs == Some(0) {
+        return Err("--jobs: at least one".into());
+    }
+    let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
+    let gains = Gains::load_or_paper(gains.as_deref()).map_err(|e| e.to_string())?;
+    let scenario = sweep::Scenario { duration_s: seconds("--duration", duration)?.as_secs_f64(), ..sweep::Scenario::default() };
+    let points = sweep::grid(&kinds, &delays, &scales);
+    let results = sweep::run_grid(&rig, &gains, &scenario, &points, jobs)?;
+    print!("{}", sweep::table(&results));
+    if let Some(p) = &csv {
+        std::fs::write(p, sweep::csv(&results)).map_err(|e| format!("--csv {}: {e}", p.display()))?;
+    }
+    if let Some(dir) = &plot {
+        sweep::write_plot(dir, &results).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+        println!("plot written to {}", dir.join("sweep.svg").display());
+    }
+    Ok(())
 }
 
 /// `controller sim --bus-model`: the whole protocol stack on a modelled CAN bus, in virtual time.
@@ -603,6 +670,7 @@ fn run(cli: Cli) -> Result<(), String> {
             print!("{}", controller::report::latency_table(&summaries));
         }
         Command::Run(a) => run_on_bus(a)?,
+        Command::Sweep { laws, delays, mass_scales, duration, rig, gains, csv, plot, jobs } => sweep(&laws, &delays, &mass_scales, duration, rig, gains, csv, plot, jobs)?,
         Command::Sim {
             law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, plant_mass_scale, smooth_corners, plant_step, after, json, plot, trace, bus,
         } => {

@@ -54,10 +54,12 @@ fn the_simulated_control_loop_allocates_nothing() {
     assert_eq!(ALLOCATIONS.swap(0, Ordering::Relaxed), 1);
     let rig = Rig::paper();
     let gains = Gains::paper();
-    for kind in LawKind::ALL {
+    // With a delay the delay-compensated law runs its predictor and its bounded step too.
+    for (kind, delay) in LawKind::ALL.iter().map(|k| (*k, 0.0)).chain([(LawKind::FtsmDc, 1.5)]) {
         let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(3000);
         let start = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
-        let mut plant = SimulatedPlant::new(&rig, start, cycle.period_s, SimOptions::default()).unwrap();
+        let options = SimOptions { feedback_delay_cycles: delay, ..SimOptions::default() };
+        let mut plant = SimulatedPlant::new(&rig, start, cycle.period_s, options).unwrap();
         let mut supervisor = sim::supervisor_for(&cycle);
         let mut out = LoopOutcome::new();
         let initial = controller::bus_port::initial_measurement(&cycle);
@@ -68,7 +70,11 @@ fn the_simulated_control_loop_allocates_nothing() {
         COUNTING.with(|c| c.set(false));
         let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
         assert!(out.stop.is_none(), "{:?}", out.stop);
-        assert_eq!(counted, 0, "{kind:?}: {counted} allocations in 2000 cycles");
+        assert_eq!(counted, 0, "{kind:?} (delay {delay}): {counted} allocations in 2000 cycles");
         assert_eq!(cycle.trace().len(), 2000, "the trace recorded every cycle");
+        if let controller::laws::Law::FtsmDc(law) = &cycle.law {
+            assert!(delay == 0.0 || law.bounded_cycles > 0, "the bounded step must have run");
+            assert_eq!(law.prediction_failures, 0);
+        }
     }
 }
