@@ -184,3 +184,105 @@ impl FtsmDc {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gains::Gains;
+    use nalgebra::Vector6;
+
+    fn measurement_of(model: &PlatformDynamics, s: &PlantState) -> Measurement {
+        let g = kinematics::inverse_kinematics(model.rig(), &s.pose).unwrap();
+        Measurement { q: g.strokes, qd: kinematics::jacobian_from_geometry(&g, &s.pose) * s.rates }
+    }
+
+    /// The predictor carries the measured state over the delay under exactly the forces the law
+    /// commanded, oldest first, a fraction of a period of the older one first: against an
+    /// independent fine-step integration of the same model.
+    #[test]
+    fn the_prediction_is_the_model_driven_by_the_laws_own_forces() {
+        let rig = Rig::paper();
+        let gains = Gains::paper();
+        let model = PlatformDynamics::new(rig.clone());
+        let start = PlantState { pose: Vector6::new(0.12, 0.08, 2.6, 0.02, -0.01, 0.01), rates: Vector6::new(0.05, -0.02, 0.1, 0.01, 0.0, -0.02) };
+        let m0 = measurement_of(&model, &start);
+        let period = 1e-3;
+        for age_cycles in [2.0, 1.4, 0.3] {
+            let mut law = FtsmDc::new(gains.ftsm, gains.ftsm_dc, &rig);
+            // Two cycles of the law from a state 5 mm off: forces f1 then f2.
+            let r = crate::trajectory::JointReference { q: m0.q + Vector6::from_element(0.005), qd: Vector6::zeros(), qdd: Vector6::zeros() };
+            let f1 = law.update(&m0, &r, period, 0.0).forces;
+            let f2 = law.update(&m0, &r, period, 0.0).forces;
+            assert!((f1 - f2).amax() < 1e-9 && f1.amax() > 1e3, "the same input gives the same forces: {f1} {f2}");
+            let fine = Rk4Integrator::new(model.clone(), 1e-5);
+            let whole = (age_cycles as f64).floor();
+            let mut truth = start;
+            let fraction = (age_cycles - whole) * period;
+            if fraction > 0.0 {
+                // The force before the last `whole` periods: f1 if whole == 1, none (zero) if whole == 2.
+                let before = if whole >= 2.0 { Vector6::zeros() } else { f1 };
+                truth = fine.advance(&truth, &before, fraction).unwrap();
+            }
+            let forces = [f1, f2];
+            for back in (1..=whole as usize).rev() {
+                truth = fine.advance(&truth, &forces[2 - back], period).unwrap();
+            }
+            let (predicted, state) = law.predict(&m0, age_cycles * period, period).unwrap();
+            let expected = measurement_of(&model, &truth);
+            assert!((state.pose - truth.pose).amax() < 1e-9, "age {age_cycles}: {} vs {}", state.pose, truth.pose);
+            assert!((predicted.q - expected.q).amax() < 1e-9 && (predicted.qd - expected.qd).amax() < 1e-7, "age {age_cycles}");
+            // And it moved: the prediction is not the measurement.
+            assert!((predicted.qd - m0.qd).amax() > 1e-3, "age {age_cycles}");
+        }
+    }
+
+    #[test]
+    fn with_no_delay_and_no_bound_it_is_law_20_exactly() {
+        let rig = Rig::paper();
+        let mut gains = Gains::paper();
+        gains.ftsm_dc.max_overshoot = f64::INFINITY;
+        let mut law = FtsmDc::new(gains.ftsm, gains.ftsm_dc, &rig);
+        let model = PlatformDynamics::new(rig.clone());
+        for k in 0..20 {
+            let t = k as f64 * 0.05;
+            let s = PlantState { pose: Vector6::new(0.1 + 0.01 * t, 0.1, 2.5 + 0.02 * t, 0.0, 0.01 * t, 0.0), rates: Vector6::new(0.01, 0.0, 0.02, 0.0, 0.01, 0.0) };
+            let m = measurement_of(&model, &s);
+            let r = crate::trajectory::JointReference { q: m.q + Vector6::from_element(0.001 * (t - 0.5)), qd: Vector6::from_element(0.01), qdd: Vector6::zeros() };
+            let expected = ftsm_forces(&gains.ftsm, &ftsm_signals(&gains.ftsm, &m, &r).unwrap());
+            assert_eq!(law.update(&m, &r, 1e-3, 0.0).forces, expected, "cycle {k}");
+        }
+        assert_eq!(law.bounded_cycles, 0);
+    }
+
+    #[test]
+    fn the_bound_keeps_the_models_sliding_variable_from_crossing_further_than_allowed() {
+        // Near the surface the explicit law's gain overshoots s = 0 many times over in one period;
+        // bounded, the nominal model's s at the period's end lies at most κ·|s| beyond it. (At
+        // the centred pose, with K^G holding the weight, the model has no drift of its own that
+        // could carry s across: what crosses is the feedback's overshoot.)
+        let rig = Rig::paper();
+        let mut gains = Gains::paper();
+        let model = PlatformDynamics::new(rig.clone());
+        let state = PlantState::at_rest(Vector6::new(0.0, 0.0, 2.5, 0.0, 0.0, 0.0));
+        let hold = model.holding_forces(&state.pose).unwrap();
+        assert!((hold.max() - hold.min()) < 1e-4 * hold.max(), "the centred pose loads the legs equally (to Table 1's rounding): {hold}");
+        gains.ftsm.kg = hold[0];
+        gains.ftsm_dc.max_overshoot = 1.0;
+        let m = measurement_of(&model, &state);
+        let form = model.joint_space_form(&state).unwrap();
+        let kappa = gains.ftsm_dc.max_overshoot;
+        for offset in [1e-5, 5e-5, 2e-4] {
+            let r = crate::trajectory::JointReference { q: m.q + Vector6::new(offset, -offset, 0.5 * offset, 0.0, offset, -0.3 * offset), qd: Vector6::zeros(), qdd: Vector6::zeros() };
+            let signals = ftsm_signals(&gains.ftsm, &m, &r).unwrap();
+            let mut law = FtsmDc::new(gains.ftsm, gains.ftsm_dc, &rig);
+            let forces = law.update(&m, &r, 1e-3, 0.0).forces;
+            let after = |f: &Vector6<f64>| signals.s + form.mass_matrix.cholesky().unwrap().solve(&(f - form.bias)) * 1e-3;
+            let explicit = after(&ftsm_forces(&gains.ftsm, &signals));
+            let bounded = after(&forces);
+            let crossed = |s_next: &Vector6<f64>| (0..6).map(|i| -signals.s[i].signum() * s_next[i] / signals.s[i].abs()).fold(f64::MIN, f64::max);
+            assert!(crossed(&explicit) > kappa, "offset {offset}: the explicit step should overshoot ({})", crossed(&explicit));
+            assert!(crossed(&bounded) <= kappa + 1e-6, "offset {offset}: crossed by {} of |s|", crossed(&bounded));
+            assert_eq!(law.bounded_cycles, 1);
+        }
+    }
+}

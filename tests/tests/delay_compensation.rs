@@ -1,0 +1,75 @@
+//! Issue 4/6's claims for `ftsm-dc`, measured on the paper's 6 s scenario against the simulated
+//! plant (the same runs as `controller sim --json` and `controller sweep`): behaviour, not timing.
+
+use bridge::Rig;
+use controller::gains::Gains;
+use controller::laws::LawKind;
+use controller::report::ROW_NAMES;
+use controller::sweep::{self, GridPoint, PointResult, Scenario};
+
+/// The 18 Table 3 rows of a run: pose (6), joints (6), synchronisation errors (6).
+fn rows(r: &PointResult) -> [f64; 18] {
+    let m = &r.metrics;
+    let mut out = [0.0; 18];
+    for i in 0..6 {
+        out[i] = m.max_abs_pose_error[i];
+        out[6 + i] = m.max_abs_joint_error_m[i];
+        out[12 + i] = m.max_abs_sync_error[i];
+    }
+    out
+}
+
+fn runs(points: &[GridPoint]) -> Vec<PointResult> {
+    let results = sweep::run_grid(&Rig::paper(), &Gains::paper(), &Scenario::default(), points, None).unwrap();
+    for r in &results {
+        assert!(r.stopped.is_none(), "{:?}: {:?}", r.point, r.stopped);
+        assert_eq!(r.metrics.fk_failures, 0);
+    }
+    results
+}
+
+fn point(law: LawKind, delay_cycles: f64, plant_mass_scale: f64) -> GridPoint {
+    GridPoint { law, delay_cycles, plant_mass_scale }
+}
+
+#[test]
+fn without_delay_ftsm_dc_stays_within_five_percent_of_law_20_on_every_table_3_row() {
+    let r = runs(&[point(LawKind::Ftsm, 0.0, 1.0), point(LawKind::FtsmDc, 0.0, 1.0)]);
+    let (law20, dc) = (rows(&r[0]), rows(&r[1]));
+    for i in 0..18 {
+        let ratio = dc[i] / law20[i];
+        assert!((ratio - 1.0).abs() <= 0.05, "{}: ftsm-dc {:.4e} vs ftsm {:.4e} ({ratio:.3})", ROW_NAMES[i], dc[i], law20[i]);
+    }
+    // And it does not chatter more than the law it refines.
+    assert!(r[1].metrics.mean_abs_force_step_n <= 1.05 * r[0].metrics.mean_abs_force_step_n);
+}
+
+/// One and two periods of delay, the plant's masses at 0.8×, 1× and 1.2× the model's: the mean
+/// force step ≤ 300 N (1 period) and ≤ 600 N (2), every Table 3 row ≤ 1.1× the undelayed law
+/// (20)'s on the same plant (1 period) and the joints ≤ 1.2× (2). Law (20) itself, delayed one
+/// period, is far outside the first bound (the test can tell them apart).
+#[test]
+fn with_one_and_two_periods_of_delay_ftsm_dc_keeps_law_20s_accuracy_without_its_chatter() {
+    let scales = [0.8, 1.0, 1.2];
+    let mut points = Vec::new();
+    for &m in &scales {
+        points.extend([point(LawKind::Ftsm, 0.0, m), point(LawKind::FtsmDc, 1.0, m), point(LawKind::FtsmDc, 2.0, m)]);
+    }
+    points.push(point(LawKind::Ftsm, 1.0, 1.0));
+    let r = runs(&points);
+    for (k, &m) in scales.iter().enumerate() {
+        let (undelayed, one, two) = (&r[3 * k], &r[3 * k + 1], &r[3 * k + 2]);
+        let (base, one_rows, two_rows) = (rows(undelayed), rows(one), rows(two));
+        println!("plant mass x{m}: force step {:.0} N undelayed law (20), ftsm-dc {:.0} N (1 period), {:.0} N (2)", undelayed.metrics.mean_abs_force_step_n, one.metrics.mean_abs_force_step_n, two.metrics.mean_abs_force_step_n);
+        assert!(one.metrics.mean_abs_force_step_n <= 300.0, "x{m}, 1 period: {} N", one.metrics.mean_abs_force_step_n);
+        assert!(two.metrics.mean_abs_force_step_n <= 600.0, "x{m}, 2 periods: {} N", two.metrics.mean_abs_force_step_n);
+        for i in 0..18 {
+            assert!(one_rows[i] <= 1.1 * base[i], "x{m}, 1 period, {}: {:.4e} vs {:.4e}", ROW_NAMES[i], one_rows[i], base[i]);
+        }
+        for i in 6..12 {
+            assert!(two_rows[i] <= 1.2 * base[i], "x{m}, 2 periods, {}: {:.4e} vs {:.4e}", ROW_NAMES[i], two_rows[i], base[i]);
+        }
+    }
+    let law20_delayed = &r[9];
+    assert!(law20_delayed.metrics.mean_abs_force_step_n > 10.0 * 300.0, "law (20) delayed: {} N", law20_delayed.metrics.mean_abs_force_step_n);
+}
