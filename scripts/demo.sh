@@ -2,7 +2,7 @@
 # The product's main job (README, first command): build, pick the bus, start the six emulated
 # drives, run the 1 kHz controller on the paper's scenario over the bus, print the Table 3
 # analogue next to the paper's and the latency percentiles, and say where plots and reports went.
-#   scripts/demo.sh [--law ftsm|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--out DIR]
+#   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--out DIR]
 # Works without root (real-time scheduling is then refused with a warning and the run goes on).
 # The demo lets a drive miss up to 50 periods (drive watchdog and controller alike) before the
 # safe stop, because shared VMs hold processes for several milliseconds at times; --strict uses
@@ -24,7 +24,7 @@ while [ $# -gt 0 ]; do
     *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --strict, --out DIR)" >&2; exit 2 ;;
   esac
 done
-case "$law" in all) laws=(ftsm asstc pid) ;; ftsm|asstc|pid) laws=("$law") ;; *) echo "demo.sh: --law must be ftsm, asstc, pid or all" >&2; exit 2 ;; esac
+case "$law" in all) laws=(ftsm ftsm-dc asstc pid) ;; ftsm|ftsm-dc|asstc|pid) laws=("$law") ;; *) echo "demo.sh: --law must be ftsm, ftsm-dc, asstc, pid or all" >&2; exit 2 ;; esac
 
 echo "== building"
 cargo build --release --locked -q -p controller -p plant-emulator

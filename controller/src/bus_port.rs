@@ -54,6 +54,10 @@ pub struct RunOptions {
     /// On a modelled bus (virtual clock): the controller node's wake-up latency and compute
     /// time. None on a real bus, where the host brings its own.
     pub modelled_controller: Option<ControllerTiming>,
+    /// What the port adds to the lag it measures (SYNC sent → RPDO1s sent) to tell the law how
+    /// old its feedback is when the forces act (s): the RPDO1s' mean time to their drives less
+    /// the SYNC's (`BusProfile::command_transit_s` on a modelled bus; 0 by default).
+    pub command_transit_s: f64,
 }
 
 /// The controller node's timing on a modelled bus, each fixed or drawn from a recorded run.
@@ -88,6 +92,7 @@ impl Default for RunOptions {
             drive_heartbeat_timeout: Duration::from_millis(350),
             max_leg_speed_m_s: 2.0,
             modelled_controller: None,
+            command_transit_s: 0.0,
         }
     }
 }
@@ -126,7 +131,16 @@ pub struct BusPort<'a> {
     answered: [u64; LEGS],
     /// Frames of no known kind, counted by why they did not decode.
     pub undecoded: DecodeCounters,
+    /// When this cycle's SYNC went out (port clock, ns).
+    sync_sent_ns: u64,
+    /// The latch-to-actuation lag (s), smoothed over the cycles measured so far (real time only).
+    actuation_lag: Option<f64>,
+    command_transit_s: f64,
 }
+
+/// Weight of a new measurement in the smoothed actuation lag (a time constant of 16 cycles:
+/// one late cycle moves it little, a changed bus within a few dozen).
+const LAG_SMOOTHING: f64 = 1.0 / 16.0;
 
 /// SYNCs remembered to date a drive's answers (a drive that fell this far behind is judged
 /// against the oldest).
@@ -148,7 +162,7 @@ impl<'a> BusPort<'a> {
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
         let heartbeat_period_ns = opts.heartbeat_period.as_nanos() as u64;
         let next_heartbeat_ns = t.now_ns();
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default() })
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, actuation_lag: None, command_transit_s: opts.command_transit_s })
     }
 
     /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
@@ -261,6 +275,12 @@ impl PlantPort for BusPort<'_> {
         };
         sent.map_err(|source| PortError::Send { what: SendWhat::Sync, source })?;
         let sync_sent = self.t.now_ns();
+        self.sync_sent_ns = sync_sent;
+        // In lockstep the forces act from the next SYNC's period, as if at t_k: no lag.
+        r.actuation_lag_s = match self.pacing {
+            Pacing::Lockstep { .. } => 0.0,
+            Pacing::RealTime { .. } => self.actuation_lag.unwrap_or(self.command_transit_s).max(0.0),
+        };
         self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
         self.syncs_sent += 1;
         let deadline = match &self.pacing {
@@ -308,7 +328,15 @@ impl PlantPort for BusPort<'_> {
             let node = self.bus.nodes[leg];
             *f = self.bus.encode(&Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling.encode_force(forces[leg]) });
         }
-        self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1, source })
+        self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1, source })?;
+        if let Pacing::RealTime { .. } = self.pacing {
+            let lag = self.t.now_ns().saturating_sub(self.sync_sent_ns) as f64 * 1e-9 + self.command_transit_s;
+            self.actuation_lag = Some(match self.actuation_lag {
+                Some(smoothed) => smoothed + LAG_SMOOTHING * (lag - smoothed),
+                None => lag,
+            });
+        }
+        Ok(())
     }
 }
 

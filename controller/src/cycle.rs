@@ -26,6 +26,10 @@ pub struct TrackingMetrics {
     pub fk_failures: u64,
     /// Samples with t ≥ `after_s` (0: the maxima are no data, not zeros).
     pub samples: u64,
+    /// Mean age of the feedback when the forces computed from it act, as the law was told (s),
+    /// and the largest, over every cycle.
+    pub mean_feedback_age_s: f64,
+    pub max_feedback_age_s: f64,
 }
 
 impl TrackingMetrics {
@@ -39,6 +43,8 @@ impl TrackingMetrics {
             mean_abs_force_step_n: 0.0,
             fk_failures: 0,
             samples: 0,
+            mean_feedback_age_s: 0.0,
+            max_feedback_age_s: 0.0,
         }
     }
 }
@@ -87,6 +93,7 @@ pub struct ControlCycle {
     fk_guess: Vector6<f64>,
     previous_forces: Option<Vector6<f64>>,
     force_steps: u64,
+    cycles_computed: u64,
     trace: Option<Vec<CycleRecord>>,
     pub last: Option<CycleRecord>,
 }
@@ -94,7 +101,7 @@ pub struct ControlCycle {
 impl ControlCycle {
     pub fn new(rig: Rig, law: Law, trajectory: PaperTrajectory, period_s: f64, after_s: f64) -> ControlCycle {
         let fk_guess = trajectory.pose(0.0).pose;
-        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, trace: None, last: None }
+        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, cycles_computed: 0, trace: None, last: None }
     }
 
     /// Keep every cycle's record (capacity reserved now, so recording allocates nothing later).
@@ -154,6 +161,9 @@ impl ControlCycle {
         let reference = self.reference(cycle)?;
         let age_s = cycle.saturating_sub(latched) as f64 * self.period_s + lead_s + actuation_lag_s;
         let out = self.law.update(m, &reference, self.period_s, age_s);
+        self.cycles_computed += 1;
+        self.metrics.mean_feedback_age_s += (age_s - self.metrics.mean_feedback_age_s) / self.cycles_computed as f64;
+        self.metrics.max_feedback_age_s = self.metrics.max_feedback_age_s.max(age_s);
         if out.forces.iter().any(|f| !f.is_finite()) {
             return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
         }

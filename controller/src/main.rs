@@ -395,6 +395,12 @@ struct RunArgs {
     /// Run no stall probe beside the loop (it attributes each overrun burst to the host or to us).
     #[arg(long)]
     no_probe: bool,
+    /// The RPDO1s' mean time from queued to received by their drives, less the SYNC's (µs), added
+    /// to the latch-to-actuation lag the controller measures; the delay-aware law is told the
+    /// sum. 0 suits UDP and vcan; on a real CAN bus e.g. 6 RPDO1 of 4 bytes at 1 Mbit/s:
+    /// 79 µs × 3.5 − 47 µs ≈ 230 µs.
+    #[arg(long, default_value_t = 0.0)]
+    command_transit_us: f64,
 }
 
 /// Bytes a per-cycle record of `what` may take in memory (trace, plots, report).
@@ -445,6 +451,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         max_missed_cycles: a.max_missed,
         max_leg_speed_m_s: positive("--max-leg-speed", a.max_leg_speed)?,
         boot_timeout: seconds("--boot-timeout", a.boot_timeout)?,
+        command_transit_s: latency_flag("--command-transit-us", a.command_transit_us).map(|_| a.command_transit_us * 1e-6)?,
         ..RunOptions::default()
     };
     let faults = a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?;

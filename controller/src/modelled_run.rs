@@ -99,6 +99,8 @@ pub enum ModelledRunError {
     StartUp { source: StartUpError, drives: Option<String> },
     #[error(transparent)]
     Run(#[from] RunError),
+    #[error("PDO mapping: {0}")]
+    Mapping(String),
 }
 
 /// Runs `cycles` control cycles of `cycle`'s law on the modelled rig; `opts.modelled_controller`
@@ -135,6 +137,8 @@ pub fn run_modelled(
     let mut opts = opts.clone();
     opts.lockstep = false;
     opts.modelled_controller.get_or_insert_with(Default::default);
+    let layout = modelled.mapping.layout().map_err(|e| ModelledRunError::Mapping(e.to_string()))?;
+    opts.command_transit_s = modelled.profile.command_transit_s(layout.rpdo1_len, modelled.bus.nodes.len());
     let phases = match &modelled.faults {
         Some(spec) => {
             let mut faulty = FaultyTransport::new(&mut world, *spec);

@@ -92,6 +92,7 @@ pub fn metrics_json(law: &str, duration_s: f64, rate_hz: f64, cycles: u64, m: &T
         "max_abs_force_n": measured(json!(m.max_abs_force_n)),
         "mean_abs_force_step_n": measured(json!(m.mean_abs_force_step_n)),
         "fk_failures": m.fk_failures,
+        "feedback_age_us": { "mean": m.mean_feedback_age_s * 1e6, "max": m.max_feedback_age_s * 1e6 },
         "samples_after": m.samples,
     })
 }

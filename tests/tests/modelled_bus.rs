@@ -182,3 +182,49 @@ fn frequent_bit_errors_drive_a_node_error_passive_and_the_rig_to_its_safe_state(
         assert!(out.outcome.stop_reason().unwrap().contains("0x8120"), "{:?}", out.outcome.stop_reason());
     }
 }
+
+/// On the timed CAN FD bus the delay-aware law is told the lag the bus has (the port measures
+/// SYNC sent → RPDO1s sent and adds the RPDO1s' time on the wire from the profile), not a number
+/// typed in: that lag matches the bus's own record of when the drives latched (end of the SYNC)
+/// and when their forces began to act (end of each RPDO1), and with it ftsm-dc keeps issue 4/6's
+/// bounds over the paper's scenario while law (20) on the same bus does not.
+#[test]
+fn on_can_fd_ftsm_dc_is_told_the_buses_lag_and_keeps_law_20s_accuracy_without_its_chatter() {
+    let cycles = 6000;
+    let (dc, out) = run("fd:1000000:5000000", LawKind::FtsmDc, cycles, None);
+    assert!(out.outcome.stop.is_none(), "{:?}", out.outcome.stop_reason());
+    let (mut lag_sum, mut lags, mut last_sync) = (0.0, 0u64, None);
+    let cyclic_from = out.first_cycle_s - PERIOD;
+    for (_, d) in out.frames.iter().filter(|(_, d)| d.bit_error_at.is_none() && d.received_s >= cyclic_from) {
+        match d.frame.id {
+            0x080 => last_sync = Some(d.received_s),
+            id if (0x201..=0x27f).contains(&id) => {
+                if let Some(sync) = last_sync {
+                    lag_sum += d.received_s - sync;
+                    lags += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+    let bus_lag = lag_sum / lags as f64;
+    let told = dc.metrics.mean_feedback_age_s;
+    println!("latch → actuation on the bus {:.1} µs (mean of {lags} RPDO1), the law was told {:.1} µs", bus_lag * 1e6, told * 1e6);
+    assert!(lags >= 6 * (cycles - 1), "{lags} RPDO1 after a SYNC");
+    assert!((told - bus_lag).abs() < 0.05 * bus_lag, "told {told} s, the bus's lag {bus_lag} s");
+    let mut offline = cycle_of(LawKind::Ftsm, cycles);
+    sim::run(&mut offline, SimOptions::default(), cycles).unwrap();
+    let (on_bus, undelayed) = (&dc.metrics, &offline.metrics);
+    assert!(on_bus.mean_abs_force_step_n <= 300.0, "ftsm-dc on CAN FD: {} N per cycle", on_bus.mean_abs_force_step_n);
+    for leg in 0..6 {
+        for (what, bus, sim) in [
+            ("joint", on_bus.max_abs_joint_error_m[leg], undelayed.max_abs_joint_error_m[leg]),
+            ("sync", on_bus.max_abs_sync_error[leg], undelayed.max_abs_sync_error[leg]),
+            ("pose", on_bus.max_abs_pose_error[leg], undelayed.max_abs_pose_error[leg]),
+        ] {
+            assert!(bus <= 1.1 * sim, "{what} {}: {bus} on the bus, {sim} offline without delay", leg + 1);
+        }
+    }
+    let (law20, _) = run("fd:1000000:5000000", LawKind::Ftsm, cycles, None);
+    assert!(law20.metrics.mean_abs_force_step_n > 300.0, "law (20) on CAN FD: {} N", law20.metrics.mean_abs_force_step_n);
+}

@@ -57,6 +57,28 @@ impl BusProfile {
     pub fn fd(&self) -> bool {
         matches!(self, BusProfile::Fd { .. })
     }
+
+    /// A standard-identifier data frame of `len` bytes on this profile's wire, without stuff
+    /// bits beyond the fixed ones (s): CAN FD frames switch their bit rate.
+    pub fn frame_s(&self, len: usize) -> f64 {
+        match *self {
+            BusProfile::Classic { bitrate } | BusProfile::TwoBusClassic { bitrate } => crate::busload::classic_frame_bits(len, false).seconds(bitrate, bitrate, false),
+            BusProfile::Fd { nominal, data } => crate::busload::fd_frame_bits(len, false, true).seconds(nominal, data, false),
+        }
+    }
+
+    /// How long after the controller queues its `drives` command frames (of `len` bytes, one per
+    /// drive) they reach their drives, on average, less the SYNC's own time on the wire: the
+    /// part of the latch-to-actuation lag the controller cannot measure itself (it sees when it
+    /// sent the SYNC and the commands, not when the drives latched and received them). The
+    /// commands go one after another on each bus.
+    pub fn command_transit_s(&self, len: usize, drives: usize) -> f64 {
+        let per_bus = match self {
+            BusProfile::TwoBusClassic { .. } => drives.div_ceil(2),
+            _ => drives,
+        };
+        self.frame_s(len) * (per_bus as f64 + 1.0) / 2.0 - self.frame_s(0)
+    }
 }
 
 /// The nodes' own timing (s), each a parameter; defaults documented in the README.

@@ -180,8 +180,8 @@ mod tests {
             ("kr = 100000.0", "kr = 0.0", "asstc.kr"),
             ("kd = 4500.0", "kd = -4500.0", "pid.kd"),
             ("beta = 0.6", "beta = 1.5", "ftsm.beta"),
-            ("predictor_step_s = 0.0005", "predictor_step_s = 0.0", "ftsm_dc.predictor_step_s"),
-            ("predictor_step_s = 0.0005", "predictor_step_s = 1.0", "ftsm_dc.predictor_step_s"),
+            ("predictor_step_s = 0.001", "predictor_step_s = 0.0", "ftsm_dc.predictor_step_s"),
+            ("predictor_step_s = 0.001", "predictor_step_s = 1.0", "ftsm_dc.predictor_step_s"),
             ("max_overshoot = 2.0", "max_overshoot = -0.5", "ftsm_dc.max_overshoot"),
             ("max_overshoot = 2.0", "max_overshoot = nan", "ftsm_dc.max_overshoot"),
         ];

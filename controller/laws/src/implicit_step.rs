@@ -39,31 +39,28 @@ impl SlidingFeedback {
         self.k1 * self.beta * y.powf(self.beta - 1.0) + self.k2 + self.robust / self.phi * sech * sech
     }
 
-    /// Solves F(y) + a·y = b (a > 0). F + a·y is odd, strictly increasing and concave for y > 0,
-    /// so the root has the sign of b and Newton kept inside a bracket finds it.
+    /// Solves F(y) + a·y = b (a > 0). g(y) = F(y) + a·y − |b| is increasing and concave for
+    /// y > 0, so Newton started left of the root climbs to it without overshooting; the root has
+    /// the sign of b.
     pub fn solve_scalar(&self, a: f64, b: f64) -> f64 {
         let z = b.abs();
         if z == 0.0 {
             return 0.0;
         }
         let g = |y: f64| self.value(y) + a * y - z;
-        // F(y) ≥ K2·y for y ≥ 0, so the root lies below z / (a + K2).
-        let (mut lo, mut hi) = (0.0_f64, z / (a + self.k2));
-        let mut y = hi;
+        // Left of the root: there K1·y^β < z/2 and (K2 + a + R/φ)·y < z/2 (tanh x ≤ x), so g < 0.
+        let linear = self.k2 + a + self.robust / self.phi;
+        let mut y = (z / (2.0 * self.k1)).powf(1.0 / self.beta).min(z / (2.0 * linear));
         for _ in 0..MAX_SCALAR_ITERATIONS {
             let gy = g(y);
-            if gy > 0.0 {
-                hi = y;
-            } else {
-                lo = y;
-            }
-            let next = y - gy / (self.slope(y) + a);
-            let next = if next > lo && next < hi { next } else { 0.5 * (lo + hi) };
-            if (next - y).abs() <= 1e-14 * hi.max(f64::MIN_POSITIVE) {
-                y = next;
+            if gy >= 0.0 {
                 break;
             }
-            y = next;
+            let step = -gy / (self.slope(y) + a);
+            y += step;
+            if step <= 1e-13 * y {
+                break;
+            }
         }
         y.copysign(b)
     }
