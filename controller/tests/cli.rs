@@ -157,3 +157,40 @@ fn sim_takes_a_fractional_feedback_delay_and_rejects_a_bad_one() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+/// `controller sweep`: every grid point a row of the table and the CSV (the same run as `sim`
+/// with those flags), the plot written, and bad lists rejected naming the flag.
+#[test]
+fn sweep_runs_the_grid_and_writes_its_csv_and_plot() {
+    let dir = std::env::temp_dir().join(format!("sweep-{}", std::process::id()));
+    let csv = dir.join("grid.csv");
+    std::fs::create_dir_all(&dir).unwrap();
+    let (ok, out, err) = run(&["sweep", "--laws", "ftsm,ftsm-dc", "--delays", "0,1", "--mass-scales", "1,1.2", "--duration", "1.2", "--csv", csv.to_str().unwrap(), "--plot", dir.to_str().unwrap(), "--jobs", "2"]);
+    assert!(ok, "{err}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<&str> = text.lines().collect();
+    assert_eq!(rows[0], controller::sweep::CSV_HEADER);
+    assert_eq!(rows.len(), 1 + 2 * 2 * 2, "{text}");
+    assert!(out.lines().filter(|l| l.contains("completed")).count() == 8, "{out}");
+    // A grid point is the sim run with the same flags.
+    let (ok, sim_out, err) = run(&["sim", "--law", "ftsm-dc", "--feedback-delay-cycles", "1", "--plant-mass-scale", "1.2", "--duration", "1.2", "--json"]);
+    assert!(ok, "{err}");
+    let sim: Value = serde_json::from_str(&sim_out).unwrap();
+    let row = rows.iter().find(|r| r.starts_with("ftsm-dc,1,1.2,")).unwrap();
+    let step: f64 = row.split(',').nth(3).unwrap().parse().unwrap();
+    assert!((step - sim["mean_abs_force_step_n"].as_f64().unwrap()).abs() < 1e-5, "{row} vs {sim_out}");
+    assert!(std::fs::read_to_string(dir.join("sweep.svg")).unwrap().contains("ftsm-dc"));
+    for (args, flag) in [
+        (vec!["sweep", "--delays", "0,x"], "--delays"),
+        (vec!["sweep", "--delays", "99"], "--delays"),
+        (vec!["sweep", "--mass-scales", "0"], "--mass-scales"),
+        (vec!["sweep", "--laws", "ftsm,lqr"], "--laws"),
+        (vec!["sweep", "--jobs", "0"], "--jobs"),
+        (vec!["sim", "--plant-mass-scale", "nan"], "--plant-mass-scale"),
+        (vec!["sim", "--plant-mass-scale", "1.2", "--bus-model", "fd:1000000:5000000"], "--plant-mass-scale"),
+    ] {
+        let (ok, _, err) = run(&args);
+        assert!(!ok && err.contains(flag), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
