@@ -131,15 +131,17 @@ pub struct BusPort<'a> {
     answered: [u64; LEGS],
     /// Frames of no known kind, counted by why they did not decode.
     pub undecoded: DecodeCounters,
-    /// When this cycle's SYNC went out (port clock, ns).
+    /// When this cycle's SYNC went out and when its reading ended (port clock, ns).
     sync_sent_ns: u64,
-    /// The latch-to-actuation lag (s), smoothed over the cycles measured so far (real time only).
-    actuation_lag: Option<f64>,
+    read_end_ns: u64,
+    /// Reading's end → RPDO1s sent (s): the law's compute and the send, smoothed over the cycles
+    /// so far (real time only).
+    read_to_write: Option<f64>,
     command_transit_s: f64,
 }
 
-/// Weight of a new measurement in the smoothed actuation lag (a time constant of 16 cycles:
-/// one late cycle moves it little, a changed bus within a few dozen).
+/// Weight of a new measurement in the smoothed read-to-write time (a time constant of 16
+/// cycles: one slow cycle moves it little).
 const LAG_SMOOTHING: f64 = 1.0 / 16.0;
 
 /// SYNCs remembered to date a drive's answers (a drive that fell this far behind is judged
@@ -162,7 +164,7 @@ impl<'a> BusPort<'a> {
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
         let heartbeat_period_ns = opts.heartbeat_period.as_nanos() as u64;
         let next_heartbeat_ns = t.now_ns();
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, actuation_lag: None, command_transit_s: opts.command_transit_s })
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s })
     }
 
     /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
@@ -276,11 +278,6 @@ impl PlantPort for BusPort<'_> {
         sent.map_err(|source| PortError::Send { what: SendWhat::Sync, source })?;
         let sync_sent = self.t.now_ns();
         self.sync_sent_ns = sync_sent;
-        // In lockstep the forces act from the next SYNC's period, as if at t_k: no lag.
-        r.actuation_lag_s = match self.pacing {
-            Pacing::Lockstep { .. } => 0.0,
-            Pacing::RealTime { .. } => self.actuation_lag.unwrap_or(self.command_transit_s).max(0.0),
-        };
         self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
         self.syncs_sent += 1;
         let deadline = match &self.pacing {
@@ -307,6 +304,15 @@ impl PlantPort for BusPort<'_> {
             r.bus_rtt_ns = Some(last_in - sync_sent);
         }
         r.now_ns = self.t.now_ns();
+        self.read_end_ns = r.now_ns;
+        // The lag of this cycle's forces behind its latch: measured up to now, the compute and
+        // send as they took lately, the RPDO1s' transit. In lockstep the forces act over the
+        // next SYNC's period as if from t_k: no lag.
+        r.actuation_lag_s = match self.pacing {
+            Pacing::Lockstep { .. } => 0.0,
+            Pacing::RealTime { .. } => (r.now_ns - sync_sent) as f64 * 1e-9 + self.read_to_write.unwrap_or(0.0) + self.command_transit_s,
+        }
+        .max(0.0);
         Ok(())
     }
 
@@ -330,10 +336,10 @@ impl PlantPort for BusPort<'_> {
         }
         self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1, source })?;
         if let Pacing::RealTime { .. } = self.pacing {
-            let lag = self.t.now_ns().saturating_sub(self.sync_sent_ns) as f64 * 1e-9 + self.command_transit_s;
-            self.actuation_lag = Some(match self.actuation_lag {
-                Some(smoothed) => smoothed + LAG_SMOOTHING * (lag - smoothed),
-                None => lag,
+            let took = self.t.now_ns().saturating_sub(self.read_end_ns) as f64 * 1e-9;
+            self.read_to_write = Some(match self.read_to_write {
+                Some(smoothed) => smoothed + LAG_SMOOTHING * (took - smoothed),
+                None => took,
             });
         }
         Ok(())
