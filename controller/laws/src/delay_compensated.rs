@@ -21,7 +21,7 @@ use hexapod_model::Rig;
 
 use crate::gains::{FtsmDcGains, FtsmGains};
 use crate::implicit_step::{self, SlidingFeedback};
-use crate::laws::{ftsm_forces, ftsm_signals, FtsmSignals, LawOutput, Measurement};
+use crate::ftsm::{ftsm_forces, ftsm_signals, FtsmSignals, LawOutput, Measurement};
 use crate::trajectory::JointReference;
 
 /// The longest delay the predictor spans (periods): beyond it the model's error over the window,

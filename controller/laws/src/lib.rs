@@ -9,6 +9,7 @@
 //! - `trajectory`: section 4's pose trajectory and its joint-space image.
 
 pub mod delay_compensated;
+pub mod ftsm;
 pub mod gains;
 pub mod implicit_step;
 pub mod laws;
