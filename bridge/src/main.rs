@@ -94,6 +94,26 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Read or write one object of one node by SDO (expedited or segmented), e.g.
+    /// `hil-bridge sdo --bus udp read --node 3 0x1008:0`, `... write --node 3 0x1017:0 250 --type u16`.
+    Sdo {
+        #[arg(long, default_value = "auto")]
+        bus: String,
+        /// read or write
+        op: String,
+        /// INDEX:SUBINDEX, e.g. 0x6041:0
+        object: String,
+        /// The value to write (numbers decimal or 0x-hex).
+        value: Option<String>,
+        #[arg(long)]
+        node: u8,
+        /// How to write the value, or show the read one (read: numbers up to 4 bytes, text beyond).
+        #[arg(long, value_enum)]
+        r#type: Option<SdoType>,
+        /// How long to wait for each answer (ms).
+        #[arg(long, default_value_t = 500)]
+        timeout_ms: u64,
+    },
     /// The control cycle on a modelled bus (exact frame lengths, arbitration), cycle after cycle:
     /// which drives' feedback misses the deadline, bus round trip, bus load.
     BusTimeline {
@@ -117,6 +137,77 @@ enum Command {
         #[arg(long)]
         bus_csv: Option<PathBuf>,
     },
+}
+
+/// The type an SDO value is read or written as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SdoType {
+    U8,
+    U16,
+    U32,
+    I8,
+    I16,
+    I32,
+    String,
+}
+
+/// `0x6041:0` (index hex, with or without 0x; sub-index decimal or 0x-hex).
+fn parse_object(text: &str) -> Result<(u16, u8), String> {
+    let bad = || format!("object {text:?}: expected INDEX:SUBINDEX, e.g. 0x6041:0");
+    let (index, sub) = text.split_once(':').ok_or_else(bad)?;
+    let index = u16::from_str_radix(index.trim_start_matches("0x").trim_start_matches("0X"), 16).map_err(|_| bad())?;
+    let sub = match sub.strip_prefix("0x").or_else(|| sub.strip_prefix("0X")) {
+        Some(h) => u8::from_str_radix(h, 16),
+        None => sub.parse::<u8>(),
+    }
+    .map_err(|_| bad())?;
+    Ok((index, sub))
+}
+
+/// The bytes of `value` as `kind` (little-endian), range-checked.
+fn encode_value(value: &str, kind: SdoType) -> Result<Vec<u8>, String> {
+    let number = |lo: i64, hi: i64| -> Result<i64, String> {
+        let v = match value.strip_prefix("0x").or_else(|| value.strip_prefix("0X")) {
+            Some(h) => i64::from_str_radix(h, 16),
+            None => value.parse::<i64>(),
+        }
+        .map_err(|_| format!("value {value:?}: not a number"))?;
+        if v < lo || v > hi {
+            return Err(format!("value {value}: outside {lo}..={hi} for {kind:?}"));
+        }
+        Ok(v)
+    };
+    Ok(match kind {
+        SdoType::U8 => vec![number(0, 0xFF)? as u8],
+        SdoType::U16 => (number(0, 0xFFFF)? as u16).to_le_bytes().to_vec(),
+        SdoType::U32 => (number(0, 0xFFFF_FFFF)? as u32).to_le_bytes().to_vec(),
+        SdoType::I8 => vec![number(-128, 127)? as i8 as u8],
+        SdoType::I16 => (number(-32768, 32767)? as i16).to_le_bytes().to_vec(),
+        SdoType::I32 => (number(i32::MIN as i64, i32::MAX as i64)? as i32).to_le_bytes().to_vec(),
+        SdoType::String => value.as_bytes().to_vec(),
+    })
+}
+
+/// An uploaded value in words: the number (hex and decimal, signed when asked) or the text.
+fn describe_value(data: &[u8], kind: Option<SdoType>) -> String {
+    let is_text = matches!(kind, Some(SdoType::String)) || (kind.is_none() && data.len() > 4);
+    if is_text {
+        return format!("{:?} ({} bytes)", String::from_utf8_lossy(data), data.len());
+    }
+    let mut b = [0u8; 4];
+    b[..data.len().min(4)].copy_from_slice(&data[..data.len().min(4)]);
+    let unsigned = u32::from_le_bytes(b);
+    let signed = match kind {
+        Some(SdoType::I8) => Some(unsigned as u8 as i8 as i64),
+        Some(SdoType::I16) => Some(unsigned as u16 as i16 as i64),
+        Some(SdoType::I32) => Some(unsigned as i32 as i64),
+        _ => None,
+    };
+    let width = data.len().max(1) * 2;
+    match signed {
+        Some(v) => format!("{v} (0x{unsigned:0width$X}, {} bytes)", data.len()),
+        None => format!("0x{unsigned:0width$X} ({unsigned}, {} bytes)", data.len()),
+    }
 }
 
 fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport + Send>, String> {
@@ -167,6 +258,33 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             if decode {
                 eprintln!("{seen} frames, {} not decoded", counters.total());
+            }
+        }
+        Command::Sdo { bus, op, object, value, node, r#type, timeout_ms } => {
+            let node_id = bridge::canopen::NodeId::new(node).map_err(|e| format!("--node: {e}"))?;
+            let (index, subindex) = parse_object(&object)?;
+            let write = match (op.as_str(), &value) {
+                ("read", None) => None,
+                ("read", Some(v)) => return Err(format!("read takes no value (got {v:?})")),
+                ("write", Some(v)) => Some(encode_value(v, r#type.ok_or("write: give --type (u8, u16, u32, i8, i16, i32 or string)")?)?),
+                ("write", None) => return Err("write: give the value to write".into()),
+                (other, _) => return Err(format!("{other:?}: expected read or write")),
+            };
+            if timeout_ms == 0 || timeout_ms > 60_000 {
+                return Err(format!("--timeout-ms: between 1 and 60000, got {timeout_ms}"));
+            }
+            let config = BusConfig::new(vec![node_id], &PdoMapping::default()).map_err(|e| e.to_string())?;
+            let mut transport = open_bus(&bus)?;
+            let mut client = bridge::sdo_client::SdoClient::new(&config, Duration::from_millis(timeout_ms));
+            match write {
+                None => {
+                    let data = client.upload_bytes(transport.as_mut(), node_id, index, subindex).map_err(|e| e.to_string())?;
+                    println!("node {node} {index:#06x}:{subindex} = {}", describe_value(&data, r#type));
+                }
+                Some(data) => {
+                    client.download(transport.as_mut(), node_id, index, subindex, &data).map_err(|e| e.to_string())?;
+                    println!("node {node} {index:#06x}:{subindex} written ({} bytes)", data.len());
+                }
             }
         }
         Command::Send { bus, frame } => {

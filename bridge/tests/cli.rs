@@ -85,3 +85,64 @@ fn bus_timeline_says_which_profiles_fit_and_names_bad_ones() {
         assert!(String::from_utf8_lossy(&out.stderr).contains("--bus-model"), "{bad}");
     }
 }
+
+/// `hil-bridge sdo` against an SDO server on the UDP bus (the bridge's own server over a small
+/// dictionary, in a thread): a segmented read of a name, an expedited write read back, a signed
+/// read, a refused write named with its abort code, and bad arguments named before anything is sent.
+#[test]
+fn sdo_reads_and_writes_one_object_expedited_or_segmented() {
+    use bridge::canopen::{BusConfig, Message};
+    use bridge::sdo::{Access, DataType, Entry, ObjectDictionary, SdoServer};
+    let port = 20000 + ((std::process::id() + 7) % 20000) as u16;
+    let bus = format!("udp:239.74.163.79:{port}");
+    let mut server_end = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let server = std::thread::spawn(move || {
+        let config = BusConfig::default_six();
+        let mut od = ObjectDictionary::new(vec![
+            Entry::string(0x1008, 0, "Manufacturer device name", Access::Const, "leg drive 3 of the test bench"),
+            Entry::number(0x1017, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, 100, None),
+            Entry::number(0x6064, 0, "Position actual value", DataType::I32, Access::ReadOnly, (-1234i32) as u32, None),
+        ]);
+        let mut sdo = SdoServer::new();
+        while let Some(rx) = server_end.recv(Duration::from_secs(3)).unwrap() {
+            if let Ok(Message::SdoRequest { node, payload }) = config.decode(&rx.frame) {
+                if node.get() == 3 {
+                    if let Some(answer) = sdo.serve(&mut od, &payload) {
+                        server_end.send(&config.encode(&Message::SdoResponse { node, payload: answer })).unwrap();
+                    }
+                }
+            }
+        }
+    });
+    std::thread::sleep(Duration::from_millis(200));
+    let sdo = |args: &[&str]| {
+        let out = Command::new(exe()).args(["sdo", "--bus", &bus]).args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (code, out, err) = sdo(&["read", "--node", "3", "0x1008:0"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("node 3 0x1008:0 = \"leg drive 3 of the test bench\" (29 bytes)"), "{out}");
+    let (code, out, err) = sdo(&["write", "--node", "3", "0x1017:0", "250", "--type", "u16"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("written (2 bytes)"), "{out}");
+    let (_, out, _) = sdo(&["read", "--node", "3", "0x1017:0"]);
+    assert!(out.contains("= 0x00FA (250, 2 bytes)"), "{out}");
+    let (_, out, _) = sdo(&["read", "--node", "3", "0x6064:0", "--type", "i32"]);
+    assert!(out.contains("= -1234 (0xFFFFFB2E, 4 bytes)"), "{out}");
+    let (code, _, err) = sdo(&["write", "--node", "3", "0x1008:0", "bench 3", "--type", "string"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("0x1008") && err.contains("0x06010002") && err.contains("read-only"), "{err}");
+    for (args, expect) in [
+        (vec!["read", "--node", "3", "0x6041"], "INDEX:SUBINDEX"),
+        (vec!["write", "--node", "3", "0x1017:0", "70000", "--type", "u16"], "outside"),
+        (vec!["write", "--node", "3", "0x1017:0", "7"], "--type"),
+        (vec!["read", "--node", "0", "0x1000:0"], "--node"),
+        (vec!["erase", "--node", "3", "0x1000:0"], "read or write"),
+        (vec!["read", "--node", "9", "0x1000:0", "--timeout-ms", "100"], "no answer within 100 ms"),
+    ] {
+        let (code, _, err) = sdo(&args);
+        assert_eq!(code, Some(1), "{args:?}");
+        assert!(err.contains(expect), "{args:?}: {err}");
+    }
+    server.join().unwrap();
+}

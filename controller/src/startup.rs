@@ -31,6 +31,44 @@ pub enum StartUpError {
     NotSwitchedOn { stuck: Vec<(u8, State)> },
     #[error("the controller's node id: {0}")]
     ControllerNode(#[from] bridge::canopen::InvalidNodeId),
+    #[error("node {node}: device type 0x1000 is {device_type:#010x}, not a CiA 402 drive (profile {} in its low word)", .device_type & 0xFFFF)]
+    NotCia402 { node: u8, device_type: u32 },
+}
+
+/// What a drive says it is, read before anything is written to it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct DriveIdentity {
+    pub node: u8,
+    /// 0x1000: the profile (402) in the low word, the drive kind in the high word.
+    pub device_type: u32,
+    /// 0x1018:1–4 (0 where the drive has fewer entries).
+    pub vendor_id: u32,
+    pub product_code: u32,
+    pub revision: u32,
+    pub serial: u32,
+    /// 0x1008 by segmented upload (None: the drive has no such object).
+    pub name: Option<String>,
+}
+
+/// Reads a drive's identity (0x1000, 0x1018, 0x1008) and refuses a device that is not a
+/// CiA 402 drive.
+pub fn identify(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId) -> Result<DriveIdentity, StartUpError> {
+    let device_type = sdo.upload(t, node, object::DEVICE_TYPE, 0)?;
+    if device_type & 0xFFFF != 402 {
+        return Err(StartUpError::NotCia402 { node: node.get(), device_type });
+    }
+    let entries = sdo.upload(t, node, object::IDENTITY, 0)?.min(4) as u8;
+    let mut identity = [0u32; 4];
+    for sub in 1..=entries {
+        identity[sub as usize - 1] = sdo.upload(t, node, object::IDENTITY, sub)?;
+    }
+    let name = match sdo.upload_string(t, node, object::DEVICE_NAME, 0) {
+        Ok(name) => Some(name),
+        Err(SdoError::Aborted { code, .. }) if code == bridge::sdo::AbortCode::NoObject as u32 => None,
+        Err(e) => return Err(e.into()),
+    };
+    let [vendor_id, product_code, revision, serial] = identity;
+    Ok(DriveIdentity { node: node.get(), device_type, vendor_id, product_code, revision, serial, name })
 }
 
 fn list(nodes: &[u8]) -> String {
@@ -74,7 +112,8 @@ fn check_mapping(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, index
     Ok(())
 }
 
-/// Checks every drive over SDO (mode 10, rated force, PDO mappings), sets the cycle period,
+/// Identifies every drive (a CiA 402 drive, its identity and name), checks it over SDO (mode 10,
+/// rated force, PDO mappings), sets the cycle period,
 /// starts the nodes and walks every drive to Switched on. Operation is enabled by the first
 /// cyclic RPDO, so the legs are released exactly when the first law force arrives.
 pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, rated_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
@@ -83,6 +122,7 @@ pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, ra
     let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
     let mut states = [State::NotReadyToSwitchOn; LEGS];
     for (leg, &node) in bus.nodes.iter().enumerate() {
+        identify(&mut sdo, t, node)?;
         sdo.download(t, node, object::MODES_OF_OPERATION, 0, &[MODE_CYCLIC_SYNC_TORQUE as u8])?;
         let mode = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
         if mode != MODE_CYCLIC_SYNC_TORQUE {

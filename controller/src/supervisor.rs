@@ -46,7 +46,7 @@ pub enum Stop {
     Signal,
     #[error("node {node}: no feedback for {cycles} consecutive cycles (at cycle {cycle})")]
     FeedbackMissing { node: u8, cycles: u32, cycle: u64 },
-    #[error("node {node}: EMCY error code {code:#06x} (error register {register:#04x})")]
+    #[error("node {node}: EMCY error code {code:#06x}: {} (error register {register:#04x}: {})", bridge::emcy::describe_code(*.code), bridge::emcy::describe_register(*.register))]
     Emcy { node: u8, code: u16, register: u8 },
     #[error("node {node}: heartbeat lost (none for {silent_ms} ms) at cycle {cycle}")]
     HeartbeatLost { node: u8, silent_ms: u64, cycle: u64 },

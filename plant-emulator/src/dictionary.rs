@@ -8,6 +8,8 @@ use bridge::sdo::{Access, DataType, Entry, ObjectDictionary};
 pub const VENDOR_ID: u32 = 0x0000_0E55;
 pub const PRODUCT_CODE: u32 = 0x0000_6402;
 pub const REVISION: u32 = 0x0001_0000;
+/// Device name 0x1008 of the emulated drive (longer than 4 bytes: a segmented upload).
+pub const DEVICE_NAME_TEXT: &str = "hexapod HIL emulated CiA 402 leg drive";
 /// Device type 0x1000: CiA 402 drive (profile 402 = 0x0192), servo drive (bit 17).
 pub const DEVICE_TYPE_CIA402_SERVO: u32 = 0x0002_0192;
 
@@ -19,7 +21,7 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     let n = node.get() as u32;
     let mut e = Vec::new();
     let mut add = |index, subindex, name, data_type, access, value, allowed| {
-        e.push(Entry { index, subindex, name, data_type, access, value, allowed });
+        e.push(Entry::number(index, subindex, name, data_type, access, value, allowed));
     };
     add(DEVICE_TYPE, 0, "Device type", DataType::U32, Access::Const, DEVICE_TYPE_CIA402_SERVO, None);
     add(ERROR_REGISTER, 0, "Error register", DataType::U8, Access::ReadOnly, 0, None);
@@ -53,6 +55,9 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     // Both rw, as CiA 402 has them: a controller may set the drive's limits.
     add(MAX_TORQUE, 0, "Max torque", DataType::U16, Access::ReadWrite, max_force_per_mille as u32, None);
     add(MOTOR_RATED_TORQUE, 0, "Motor rated torque", DataType::U32, Access::ReadWrite, rated_force_n, None);
+    e.push(Entry::string(DEVICE_NAME, 0, "Manufacturer device name", Access::Const, DEVICE_NAME_TEXT));
+    e.push(Entry::string(HARDWARE_VERSION, 0, "Manufacturer hardware version", Access::Const, "none (emulated)"));
+    e.push(Entry::string(SOFTWARE_VERSION, 0, "Manufacturer software version", Access::Const, env!("CARGO_PKG_VERSION")));
     ObjectDictionary::new(e)
 }
 

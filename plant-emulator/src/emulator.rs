@@ -112,6 +112,8 @@ struct Drive {
     nmt: NmtState,
     state: State,
     od: ObjectDictionary,
+    /// The drive's SDO server (a segmented transfer spans several requests).
+    sdo: bridge::sdo::SdoServer,
     controlword: u16,
     command_n: f64,
     sent_statusword: Option<u16>,
@@ -133,6 +135,7 @@ impl Drive {
             nmt: NmtState::PreOperational,
             state: State::NotReadyToSwitchOn.power_up(),
             od,
+            sdo: bridge::sdo::SdoServer::new(),
             controlword: 0,
             command_n: 0.0,
             sent_statusword: None,
@@ -434,7 +437,7 @@ impl Emulator {
         let now = t.now_ns();
         let d = &mut self.drives[leg];
         let before = d.od.get(object::CONTROLWORD, 0);
-        let response = d.od.serve(&payload);
+        let response = d.sdo.serve(&mut d.od, &payload);
         // Side effects of writes.
         if let Some(cw) = d.od.get(object::CONTROLWORD, 0).filter(|cw| Some(*cw) != before) {
             d.apply_controlword(cw as u16);
@@ -447,7 +450,11 @@ impl Emulator {
             self.period_s = us as f64 * 1e-6;
         }
         let node = d.node;
-        self.send(t, Message::SdoResponse { node, payload: response })
+        match response {
+            Some(payload) => self.send(t, Message::SdoResponse { node, payload }),
+            // A client's abort has no answer.
+            None => Ok(()),
+        }
     }
 
     /// Watchdogs of drives in Operation enabled: SYNC and RPDO1 within N periods, the consumer

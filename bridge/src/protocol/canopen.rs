@@ -24,6 +24,10 @@ pub mod object {
     pub const ERROR_REGISTER: u16 = 0x1001;
     /// Communication cycle period (µs): the SYNC interval, which the lockstep emulator steps by.
     pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
+    /// VISIBLE_STRING objects a drive names itself by (read by segmented upload).
+    pub const DEVICE_NAME: u16 = 0x1008;
+    pub const HARDWARE_VERSION: u16 = 0x1009;
+    pub const SOFTWARE_VERSION: u16 = 0x100A;
     pub const HEARTBEAT_CONSUMER_TIME: u16 = 0x1016;
     pub const HEARTBEAT_PRODUCER_TIME: u16 = 0x1017;
     pub const IDENTITY: u16 = 0x1018;
@@ -480,8 +484,15 @@ impl BusConfig {
     }
 
     /// Human-readable name of a frame for `dump --decode`.
+    /// A frame in words (EMCY with its code and error register spelled out).
     pub fn describe(&self, f: &Frame) -> String {
         match self.decode(f) {
+            Ok(Message::Emcy { node, code, register, vendor }) => format!(
+                "EMCY node {}: {code:#06x} {} (error register {register:#04x}: {}) vendor {vendor:02x?}",
+                node.get(),
+                crate::emcy::describe_code(code),
+                crate::emcy::describe_register(register)
+            ),
             Ok(m) => format!("{m:?}"),
             Err(e) => format!("undecoded: {e}"),
         }

@@ -119,7 +119,7 @@ pub fn render_eds(od: &ObjectDictionary, node: u32, mapping: &PdoMapping) -> Str
                 e.name,
                 e.data_type as u16,
                 eds_access(e.access),
-                eds_default(e.index, e.subindex, e.value, node),
+                if e.data_type == crate::sdo::DataType::VisibleString { String::from_utf8_lossy(&e.text).into_owned() } else { eds_default(e.index, e.subindex, e.value, node) },
                 if mapped.contains(&e.index) { 1 } else { 0 }
             );
         };

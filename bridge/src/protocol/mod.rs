@@ -1,5 +1,5 @@
 //! The bus contract, pure (no I/O): the one frame table (`cob`), CAN frames (`frame`), CANopen messages and the PDO mapping
-//! (`canopen`), the SDO codec and server (`sdo`), the CiA 402 state machine (`cia402`), PDO units
+//! (`canopen`), the SDO codec and server (`sdo`), EMCY codes in words (`emcy`), the CiA 402 state machine (`cia402`), PDO units
 //! (`scaling`), bus timing (`busload`: worst case; `frame_bits`: exact lengths; `bus_model`: a
 //! classic or FD bus with arbitration in virtual time; `bus_timeline`: the control cycle on it), and the DBC/EDS files rendered from the same tables
 //! (`files`).
@@ -10,6 +10,7 @@ pub mod busload;
 pub mod canopen;
 pub mod cob;
 pub mod cia402;
+pub mod emcy;
 pub mod files;
 pub mod frame;
 pub mod frame_bits;
