@@ -1,0 +1,379 @@
+//! The bus configuration file (`--bus-config FILE`): the drives on the bus, in leg order, with
+//! what the controller writes into each at boot (the PDO mapping and transmission types, the
+//! heartbeat producer time) and how each counts (per-drive scaling: increments per metre, a
+//! linear drive's rated force or a rotary drive's rated torque behind a screw, a polarity), plus
+//! the bus's SYNC options. Every field is validated before anything moves; an error names the
+//! file, the node and the field. An EDS may be given per node: it must describe every object the
+//! boot reads or writes.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::canopen::{object, BusConfig, MappedObject, NodeId, PdoMapping};
+use crate::scaling::PdoScaling;
+use hexapod_model::ConfigError;
+
+/// The emulator's drives as the controller has always expected them (`controller run` without
+/// `--bus-config`).
+pub const DEFAULT_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/bus-default.toml"));
+/// The worked example of the README: six rotary drives behind 10 mm ball screws, starting from
+/// CiA 402's predefined mappings (the python-canopen drives of the tests are exactly these).
+pub const ROTARY_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/bus-rotary.toml"));
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BusFile {
+    nodes: Vec<u8>,
+    bus: SyncFile,
+    pdo: PdoFile,
+    drive: DriveFile,
+    #[serde(default)]
+    node: HashMap<String, DriveFile>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SyncFile {
+    sync_counter_overflow: u8,
+    sync_window_us: u32,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PdoFile {
+    configure: bool,
+    rpdo1: Vec<String>,
+    tpdo1: Vec<String>,
+    tpdo2: Vec<String>,
+    rpdo1_transmission: u8,
+    tpdo1_transmission: u8,
+    tpdo2_transmission: u8,
+}
+
+/// Every field optional: `[drive]` must give them all, a `[node.N]` table any of them.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DriveFile {
+    heartbeat_producer_ms: Option<u16>,
+    polarity: Option<i8>,
+    increments_per_m: Option<f64>,
+    increments_per_m_s: Option<f64>,
+    force: Option<ForceFile>,
+    eds: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum ForceFile {
+    /// A linear drive: 0x6076 is the rated force in N.
+    Linear { rated_force_n: f64 },
+    /// A rotary drive behind a screw: 0x6076 is the rated torque in mNm.
+    Rotary { rated_torque_mnm: f64, increments_per_rev: f64, lead_m: f64, efficiency: f64 },
+}
+
+/// One drive as the boot configures and the loop scales it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveSetup {
+    pub node: NodeId,
+    pub heartbeat_producer_ms: u16,
+    pub scaling: PdoScaling,
+    /// What 0x6076 must hold (N for a linear drive, mNm for a rotary one).
+    pub rated_object: u32,
+    pub force: ForceSetup,
+    pub eds: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub enum ForceSetup {
+    Linear,
+    Rotary,
+}
+
+/// Which transmission type each PDO gets (CiA 301: 1 = every SYNC, 255 = event-driven).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Transmission {
+    pub rpdo1: u8,
+    pub tpdo1: u8,
+    pub tpdo2: u8,
+}
+
+/// A validated bus configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BusSetup {
+    pub bus: BusConfig,
+    pub mapping: PdoMapping,
+    /// Write the mapping at boot (false: only check the drives' own).
+    pub configure_pdos: bool,
+    pub transmission: Transmission,
+    /// 0x1019: 0 = SYNC without a counter, else the counter's overflow value (2..=240).
+    pub sync_counter_overflow: u8,
+    /// 0x1007 (µs, 0 = none).
+    pub sync_window_us: u32,
+    pub drives: Vec<DriveSetup>,
+}
+
+fn invalid(file: &str, field: impl Into<String>, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { file: file.to_string(), field: field.into(), reason: reason.into() }
+}
+
+/// `0x6040:0:16`: index (hex), sub-index, length in bits.
+fn mapped_object(file: &str, field: &str, text: &str) -> Result<MappedObject, ConfigError> {
+    let bad = || invalid(file, field, format!("{text:?} is not INDEX:SUBINDEX:BITS, e.g. \"0x6040:0:16\""));
+    let parts: Vec<&str> = text.split(':').collect();
+    let [index, sub, bits] = parts.as_slice() else { return Err(bad()) };
+    let index = u16::from_str_radix(index.trim_start_matches("0x").trim_start_matches("0X"), 16).map_err(|_| bad())?;
+    let subindex = sub.parse::<u8>().map_err(|_| bad())?;
+    let bits = bits.parse::<u8>().map_err(|_| bad())?;
+    Ok(MappedObject { index, subindex, bits })
+}
+
+fn transmission(file: &str, field: &str, v: u8) -> Result<u8, ConfigError> {
+    // CiA 301: 0 acyclic synchronous, 1..=240 every n-th SYNC, 254/255 event-driven.
+    if v <= 240 || v >= 254 {
+        Ok(v)
+    } else {
+        Err(invalid(file, field, format!("{v} is reserved (0..=240 synchronous, 254 or 255 event-driven)")))
+    }
+}
+
+impl BusSetup {
+    /// The emulator's six drives (the built-in default file).
+    pub fn default_six() -> BusSetup {
+        BusSetup::from_toml_str(DEFAULT_BUS_TOML, "<built-in protocol/bus-default.toml>").expect("the built-in bus file is valid")
+    }
+
+    pub fn load(path: &Path) -> Result<BusSetup, ConfigError> {
+        let setup = BusSetup::from_toml_str(&ConfigError::read(path)?, &path.display().to_string())?;
+        // EDS paths are relative to the bus file.
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let mut setup = setup;
+        for d in &mut setup.drives {
+            if let Some(eds) = &d.eds {
+                let eds_path = if eds.is_absolute() { eds.clone() } else { dir.join(eds) };
+                check_eds(&path.display().to_string(), d.node, &eds_path, &setup.mapping)?;
+                d.eds = Some(eds_path);
+            }
+        }
+        Ok(setup)
+    }
+
+    pub fn from_toml_str(text: &str, file: &str) -> Result<BusSetup, ConfigError> {
+        let f: BusFile = ConfigError::parse(text, file)?;
+        let mut nodes = Vec::new();
+        for (leg, &n) in f.nodes.iter().enumerate() {
+            let id = NodeId::new(n).map_err(|e| invalid(file, format!("nodes[{leg}]"), e.to_string()))?;
+            if nodes.contains(&id) {
+                return Err(invalid(file, format!("nodes[{leg}]"), format!("node {n} appears twice")));
+            }
+            nodes.push(id);
+        }
+        if nodes.len() != crate::LEGS {
+            return Err(invalid(file, "nodes", format!("a 6-SPS platform has six drives, the file lists {}", nodes.len())));
+        }
+        let objects = |field: &str, list: &[String]| list.iter().enumerate().map(|(k, o)| mapped_object(file, &format!("pdo.{field}[{k}]"), o)).collect::<Result<Vec<_>, _>>();
+        let mapping = PdoMapping { rpdo1: objects("rpdo1", &f.pdo.rpdo1)?, tpdo1: objects("tpdo1", &f.pdo.tpdo1)?, tpdo2: objects("tpdo2", &f.pdo.tpdo2)? };
+        let bus = BusConfig::new(nodes.clone(), &mapping).map_err(|e| invalid(file, "pdo", e.to_string()))?;
+        let transmission = Transmission {
+            rpdo1: transmission(file, "pdo.rpdo1_transmission", f.pdo.rpdo1_transmission)?,
+            tpdo1: transmission(file, "pdo.tpdo1_transmission", f.pdo.tpdo1_transmission)?,
+            tpdo2: transmission(file, "pdo.tpdo2_transmission", f.pdo.tpdo2_transmission)?,
+        };
+        let overflow = f.bus.sync_counter_overflow;
+        if overflow == 1 || overflow > 240 {
+            return Err(invalid(file, "bus.sync_counter_overflow", format!("0 (no counter) or 2..=240 (CiA 301 0x1019), got {overflow}")));
+        }
+        for key in f.node.keys() {
+            if !key.parse::<u8>().is_ok_and(|n| f.nodes.contains(&n)) {
+                return Err(invalid(file, format!("node.{key}"), format!("{key:?} is not one of the nodes {:?}", f.nodes)));
+            }
+        }
+        let mut drives = Vec::new();
+        for &node in &nodes {
+            let over = f.node.get(&node.get().to_string()).cloned().unwrap_or_default();
+            drives.push(drive(file, node, &f.drive, &over)?);
+        }
+        Ok(BusSetup { bus, mapping, configure_pdos: f.pdo.configure, transmission, sync_counter_overflow: overflow, sync_window_us: f.bus.sync_window_us, drives })
+    }
+
+    /// The drives' scaling in leg order.
+    pub fn scaling(&self) -> [PdoScaling; crate::LEGS] {
+        std::array::from_fn(|leg| self.drives[leg].scaling)
+    }
+}
+
+/// One drive: `[drive]` with the node's own table over it.
+fn drive(file: &str, node: NodeId, base: &DriveFile, over: &DriveFile) -> Result<DriveSetup, ConfigError> {
+    let n = node.get();
+    let field = |name: &str| if over_has(over, name) { format!("node.{n}.{name}") } else { format!("drive.{name} (node {n})") };
+    let need = |name: &str| invalid(file, format!("drive.{name}"), "required (here or in every [node.N])");
+    let heartbeat = over.heartbeat_producer_ms.or(base.heartbeat_producer_ms).ok_or_else(|| need("heartbeat_producer_ms"))?;
+    if heartbeat == 0 {
+        return Err(invalid(file, field("heartbeat_producer_ms"), "0 would switch the drive's heartbeat off: the controller watches it"));
+    }
+    let polarity = over.polarity.or(base.polarity).ok_or_else(|| need("polarity"))?;
+    if polarity != 1 && polarity != -1 {
+        return Err(invalid(file, field("polarity"), format!("1 or -1, got {polarity}")));
+    }
+    let positive = |name: &str, v: Option<f64>| -> Result<f64, ConfigError> {
+        let v = v.ok_or_else(|| need(name))?;
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(invalid(file, field(name), format!("must be a finite number > 0, got {v}")))
+        }
+    };
+    let increments_per_m = positive("increments_per_m", over.increments_per_m.or(base.increments_per_m))?;
+    let increments_per_m_s = positive("increments_per_m_s", over.increments_per_m_s.or(base.increments_per_m_s))?;
+    let force = over.force.or(base.force).ok_or_else(|| need("force"))?;
+    let (rated_force_n, rated_object, kind) = match force {
+        ForceFile::Linear { rated_force_n } => {
+            let f = positive("force.rated_force_n", Some(rated_force_n))?;
+            (f, f.round() as u32, ForceSetup::Linear)
+        }
+        ForceFile::Rotary { rated_torque_mnm, increments_per_rev, lead_m, efficiency } => {
+            let t = positive("force.rated_torque_mnm", Some(rated_torque_mnm))?;
+            positive("force.increments_per_rev", Some(increments_per_rev))?;
+            let lead = positive("force.lead_m", Some(lead_m))?;
+            if !(efficiency > 0.0 && efficiency <= 1.0) {
+                return Err(invalid(file, field("force.efficiency"), format!("in (0, 1], got {efficiency}")));
+            }
+            // The screw's increments per metre must agree with the drive's per revolution.
+            let per_m = increments_per_rev / lead;
+            if (per_m - increments_per_m).abs() > 1e-6 * per_m {
+                return Err(invalid(file, field("increments_per_m"), format!("{increments_per_m} does not match the screw: {increments_per_rev} per revolution / {lead_m} m lead = {per_m}")));
+            }
+            (2.0 * std::f64::consts::PI * efficiency * t * 1e-3 / lead, t.round() as u32, ForceSetup::Rotary)
+        }
+    };
+    if rated_object == 0 || rated_force_n > 1e7 {
+        return Err(invalid(file, field("force"), format!("a rated force of {rated_force_n} N is not a drive's")));
+    }
+    let scaling = PdoScaling { position_m_per_increment: 1.0 / increments_per_m, velocity_m_s_per_increment: 1.0 / increments_per_m_s, rated_force_n, polarity: polarity as f64 };
+    Ok(DriveSetup { node, heartbeat_producer_ms: heartbeat, scaling, rated_object, force: kind, eds: over.eds.clone().or_else(|| base.eds.clone()) })
+}
+
+fn over_has(over: &DriveFile, name: &str) -> bool {
+    match name.split('.').next().unwrap_or(name) {
+        "heartbeat_producer_ms" => over.heartbeat_producer_ms.is_some(),
+        "polarity" => over.polarity.is_some(),
+        "increments_per_m" => over.increments_per_m.is_some(),
+        "increments_per_m_s" => over.increments_per_m_s.is_some(),
+        "force" => over.force.is_some(),
+        _ => false,
+    }
+}
+
+/// The objects the boot reads or writes, each of which the drive's EDS must describe.
+pub fn objects_used(mapping: &PdoMapping) -> Vec<u16> {
+    use object::*;
+    let mut used = vec![
+        DEVICE_TYPE, IDENTITY, HEARTBEAT_CONSUMER_TIME, HEARTBEAT_PRODUCER_TIME, COMMUNICATION_CYCLE_PERIOD, RPDO1_COMMUNICATION, RPDO1_MAPPING, TPDO1_COMMUNICATION, TPDO1_MAPPING,
+        TPDO2_COMMUNICATION, TPDO2_MAPPING, CONTROLWORD, STATUSWORD, MODES_OF_OPERATION, MODES_OF_OPERATION_DISPLAY, MAX_TORQUE, MOTOR_RATED_TORQUE,
+    ];
+    used.extend(mapping.rpdo1.iter().chain(&mapping.tpdo1).chain(&mapping.tpdo2).map(|o| o.index));
+    used.sort_unstable();
+    used.dedup();
+    used
+}
+
+/// Checks an EDS (INI: one `[XXXX]` section per object) against the objects the boot uses.
+fn check_eds(file: &str, node: NodeId, eds: &Path, mapping: &PdoMapping) -> Result<(), ConfigError> {
+    let field = format!("node {}: eds {}", node.get(), eds.display());
+    let text = std::fs::read_to_string(eds).map_err(|e| invalid(file, &field, format!("cannot read: {e}")))?;
+    let sections: Vec<u16> = text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix('[')?.strip_suffix(']').map(str::to_string))
+        .filter_map(|s| u16::from_str_radix(&s, 16).ok())
+        .collect();
+    let missing: Vec<String> = objects_used(mapping).into_iter().filter(|o| !sections.contains(o)).map(|o| format!("{o:#06x}")).collect();
+    if !missing.is_empty() {
+        return Err(invalid(file, field, format!("does not describe {} (the boot reads or writes them)", missing.join(", "))));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_file_is_the_emulators_drives_as_before() {
+        let s = BusSetup::default_six();
+        assert_eq!(s.bus, BusConfig::default_six());
+        assert_eq!(s.mapping, PdoMapping::default());
+        let rig = crate::Rig::paper();
+        for d in &s.drives {
+            assert_eq!(d.scaling, PdoScaling::for_rig(&rig), "node {}", d.node.get());
+            assert_eq!((d.rated_object, d.heartbeat_producer_ms, d.force), (10_000, 100, ForceSetup::Linear));
+        }
+        assert_eq!(s.transmission, Transmission { rpdo1: 1, tpdo1: 1, tpdo2: 255 });
+        assert_eq!((s.sync_counter_overflow, s.sync_window_us, s.configure_pdos), (0, 0, true));
+    }
+
+    #[test]
+    fn the_rotary_example_scales_by_its_screw() {
+        let s = BusSetup::from_toml_str(ROTARY_BUS_TOML, "bus-rotary.toml").unwrap();
+        let expected = PdoScaling::rotary(131_072.0, 0.01, 2.5, 0.9);
+        for d in &s.drives {
+            assert!((d.scaling.position_m_per_increment - expected.position_m_per_increment).abs() < 1e-18);
+            assert!((d.scaling.rated_force_n - expected.rated_force_n).abs() < 1e-9);
+            assert_eq!((d.rated_object, d.force), (2500, ForceSetup::Rotary));
+        }
+    }
+
+    #[test]
+    fn every_bad_field_is_named_with_its_node() {
+        let cases: [(&str, &str, &str); 9] = [
+            ("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [1, 2, 3, 4, 5]", "six drives"),
+            ("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [1, 2, 3, 4, 5, 5]", "nodes[5]"),
+            ("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [1, 2, 3, 4, 5, 0]", "nodes[5]"),
+            ("sync_counter_overflow = 0", "sync_counter_overflow = 1", "bus.sync_counter_overflow"),
+            ("tpdo1_transmission = 1", "tpdo1_transmission = 250", "pdo.tpdo1_transmission"),
+            ("\"0x6064:0:32\"", "\"0x6064:0\"", "pdo.tpdo1[0]"),
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 0", "heartbeat_producer_ms"),
+            ("polarity = 1", "polarity = 2", "drive.polarity (node 1)"),
+            ("rated_force_n = 10000.0", "rated_force_n = -1.0", "force.rated_force_n"),
+        ];
+        for (from, to, field) in cases {
+            let text = DEFAULT_BUS_TOML.replacen(from, to, 1);
+            assert_ne!(text, DEFAULT_BUS_TOML, "{from}");
+            let e = BusSetup::from_toml_str(&text, "b.toml").unwrap_err().to_string();
+            assert!(e.contains(field) && e.contains("b.toml"), "{to}: {e}");
+        }
+        // A node's own table, and one for a node that is not on the bus.
+        let e = BusSetup::from_toml_str(&format!("{DEFAULT_BUS_TOML}\n[node.4]\npolarity = 3\n"), "b.toml").unwrap_err().to_string();
+        assert!(e.contains("node.4.polarity"), "{e}");
+        let e = BusSetup::from_toml_str(&format!("{DEFAULT_BUS_TOML}\n[node.9]\npolarity = -1\n"), "b.toml").unwrap_err().to_string();
+        assert!(e.contains("node.9"), "{e}");
+        let s = BusSetup::from_toml_str(&format!("{DEFAULT_BUS_TOML}\n[node.4]\npolarity = -1\n"), "b.toml").unwrap();
+        assert_eq!((s.drives[3].scaling.polarity, s.drives[2].scaling.polarity), (-1.0, 1.0));
+        // A screw whose increments do not add up.
+        let e = BusSetup::from_toml_str(&ROTARY_BUS_TOML.replacen("increments_per_m = 13107200.0", "increments_per_m = 1e7", 1), "r.toml").unwrap_err().to_string();
+        assert!(e.contains("increments_per_m") && e.contains("does not match the screw"), "{e}");
+    }
+
+    #[test]
+    fn an_eds_must_describe_every_object_the_boot_uses() {
+        let dir = std::env::temp_dir().join(format!("bus-eds-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let shipped = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/hexapod-drive.eds"));
+        std::fs::write(dir.join("drive.eds"), shipped).unwrap();
+        std::fs::write(dir.join("thin.eds"), shipped.replace("[6072]", "[7072]")).unwrap();
+        let with = |eds: &str| DEFAULT_BUS_TOML.replacen("\n[drive]", &format!("\n[drive]\neds = \"{eds}\""), 1);
+        std::fs::write(dir.join("ok.toml"), with("drive.eds")).unwrap();
+        std::fs::write(dir.join("thin.toml"), with("thin.eds")).unwrap();
+        assert!(BusSetup::load(&dir.join("ok.toml")).is_ok());
+        let e = BusSetup::load(&dir.join("thin.toml")).unwrap_err().to_string();
+        assert!(e.contains("node 1") && e.contains("thin.eds") && e.contains("0x6072"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_garbled_value_is_a_setup_or_an_error(line in 0usize..60, value in "[-+0-9.eEinfNa\"\\[\\],x:]{0,14}") {
+            let _ = BusSetup::from_toml_str(&hexapod_model::config::with_one_value_replaced(DEFAULT_BUS_TOML, line, &value), "fuzz.toml");
+        }
+    }
+}
