@@ -114,7 +114,8 @@ enum Pacing {
 pub struct BusPort<'a> {
     t: &'a mut dyn Transport,
     bus: &'a BusConfig,
-    scaling: PdoScaling,
+    /// Each leg's drive counts in its own units (the bus configuration file's scaling).
+    scaling: [PdoScaling; LEGS],
     pacing: Pacing,
     controller_node: NodeId,
     /// Lockstep: a heartbeat every this many cycles (no clock to go by).
@@ -149,7 +150,7 @@ const LAG_SMOOTHING: f64 = 1.0 / 16.0;
 const SYNC_HISTORY: usize = 64;
 
 impl<'a> BusPort<'a> {
-    pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: PdoScaling, period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
+    pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: [PdoScaling; LEGS], period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
         if bus.nodes.len() != LEGS {
             return Err(RunError::NotSixDrives(bus.nodes.len()));
         }
@@ -188,7 +189,7 @@ impl<'a> BusPort<'a> {
                 (Some(leg), Some(sync_sent)) if r.feedback[leg].is_none() => {
                     let latched_ns = self.earliest_latch(leg, sync_sent);
                     self.answered[leg] += 1;
-                    let (q, qd) = (self.scaling.decode_position(position), self.scaling.decode_velocity(velocity));
+                    let (q, qd) = (self.scaling[leg].decode_position(position), self.scaling[leg].decode_velocity(velocity));
                     r.feedback[leg] = Some(LegSample { q, qd, latched_ns, received_ns: self.t.now_ns() });
                 }
                 (Some(leg), None) => {
@@ -332,7 +333,7 @@ impl PlantPort for BusPort<'_> {
         let mut frames = [bridge::frame::Frame::standard(0, &[]); LEGS];
         for (leg, f) in frames.iter_mut().enumerate() {
             let node = self.bus.nodes[leg];
-            *f = self.bus.encode(&Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling.encode_force(forces[leg]) });
+            *f = self.bus.encode(&Message::Command { node, controlword: command::ENABLE_OPERATION, target_torque: self.scaling[leg].encode_force(forces[leg]) });
         }
         self.t.send_all(&frames).map_err(|source| PortError::Send { what: SendWhat::Rpdo1, source })?;
         if let Pacing::RealTime { .. } = self.pacing {
@@ -377,7 +378,7 @@ pub fn initial_measurement(cycle: &ControlCycle) -> Measurement {
 pub fn cyclic(
     t: &mut dyn Transport,
     bus: &BusConfig,
-    scaling: &PdoScaling,
+    scaling: &[PdoScaling; LEGS],
     cycle: &mut ControlCycle,
     opts: &RunOptions,
     cycles: u64,

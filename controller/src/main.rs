@@ -346,9 +346,13 @@ struct RunArgs {
     rig: Option<PathBuf>,
     #[arg(long)]
     gains: Option<PathBuf>,
-    /// Node ids of the six drives, comma-separated.
-    #[arg(long, default_value = "1,2,3,4,5,6")]
+    /// Node ids of the six drives, comma-separated (without --bus-config).
+    #[arg(long, default_value = DEFAULT_NODES)]
     nodes: String,
+    /// Bus configuration file (TOML, like protocol/bus-default.toml): the drives, their PDO
+    /// mappings to write at boot and their scaling. Default: the emulator's six drives.
+    #[arg(long)]
+    bus_config: Option<PathBuf>,
     /// SCHED_FIFO priority (0 for normal scheduling).
     #[arg(long, default_value_t = 80)]
     priority: i32,
@@ -403,6 +407,8 @@ struct RunArgs {
     command_transit_us: f64,
 }
 
+const DEFAULT_NODES: &str = "1,2,3,4,5,6";
+
 /// Bytes a per-cycle record of `what` may take in memory (trace, plots, report).
 const MAX_RECORD_BYTES: u64 = 8 << 30;
 
@@ -418,7 +424,6 @@ fn check_record_memory(flag: &str, cycles: u64, bytes_per_cycle: usize) -> Resul
 const RATE_RANGE: (f64, f64) = (1.0, 100_000.0);
 
 fn run_on_bus(a: RunArgs) -> Result<(), String> {
-    use bridge::scaling::PdoScaling;
     use controller::bus_port::{self, RunOptions};
     use controller::control_loop::LoopOutcome;
     use controller::startup;
@@ -432,7 +437,20 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     if fraction >= 1.0 {
         return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
     }
-    let (bus, mapping) = bridge::cli::bus_from_flags(&a.nodes, a.mapping.as_deref())?;
+    // The drives: a bus configuration file, or the emulator's drives on --nodes with --mapping.
+    let bus_setup = match &a.bus_config {
+        Some(path) => {
+            if a.nodes != DEFAULT_NODES || a.mapping.is_some() {
+                return Err("--bus-config: the file names the nodes and the mapping; drop --nodes and --mapping".into());
+            }
+            bridge::bus_file::BusSetup::load(path).map_err(|e| format!("--bus-config: {e}"))?
+        }
+        None => {
+            let (bus, mapping) = bridge::cli::bus_from_flags(&a.nodes, a.mapping.as_deref())?;
+            bridge::bus_file::BusSetup::linear(bus, mapping, rig.rated_force_n, 100)
+        }
+    };
+    let bus = bus_setup.bus.clone();
     let cycles = (duration / period).round() as u64;
     if a.plot.is_some() || a.trace.is_some() {
         check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<controller::cycle::CycleRecord>())?;
@@ -472,11 +490,11 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     for w in &setup.warnings {
         eprintln!("controller: warning: {w}");
     }
-    if let Err(e) = startup::start_up(transport, &bus, &mapping, rig.rated_force_n, period, &opts) {
+    if let Err(e) = startup::start_up(transport, &bus_setup, rig.max_force_n, period, &opts) {
         startup::shut_down(transport, &bus);
         return Err(format!("start-up: {e}"));
     }
-    let scaling = PdoScaling::for_rig(&rig);
+    let scaling = bus_setup.scaling();
     let mut outcome = LoopOutcome::new();
     let prefix = a.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&rig.name));
     let mut relay = if a.no_telemetry {

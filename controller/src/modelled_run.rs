@@ -10,7 +10,6 @@ use bridge::bus_model::Delivery;
 use bridge::bus_timeline::BusProfile;
 use bridge::canopen::{BusConfig, DecodeCounters, PdoMapping};
 use bridge::latency_model::LatencyModel;
-use bridge::scaling::PdoScaling;
 use bridge::telemetry::ControllerSample;
 use bridge::transport::modelled::{ModelledBusCounters, ModelledBusError};
 use bridge::transport::faults::{FaultSpec, FaultyTransport};
@@ -123,6 +122,7 @@ pub fn run_modelled(
         integrator_step_s: modelled.integrator_step_s,
         exit_on_nmt_stop: false,
         watchdog_periods: modelled.watchdog_periods,
+        power_up_mapping: None,
     });
     let options = ModelledBusOptions {
         profile: modelled.profile,
@@ -218,15 +218,15 @@ enum PhaseError {
 /// Start-up, cyclic phase, safe stop, exactly as on a real bus, on `t` (the modelled bus, or
 /// the fault injection in front of it). Bus time is read through `t` alone.
 fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledRig, cycle: &mut ControlCycle, opts: &RunOptions, cycles: u64, telemetry: &mut dyn FnMut(&ControllerSample)) -> Result<Phases, PhaseError> {
-    if let Err(e) = startup::start_up(t, &modelled.bus, &modelled.mapping, rig.rated_force_n, cycle.period_s, opts) {
+    let setup = bridge::bus_file::BusSetup::linear(modelled.bus.clone(), modelled.mapping.clone(), rig.rated_force_n, modelled.heartbeat_ms);
+    if let Err(e) = startup::start_up(t, &setup, rig.max_force_n, cycle.period_s, opts) {
         startup::shut_down(t, &modelled.bus);
         return Err(PhaseError::StartUp(e));
     }
     let startup_ns = t.now_ns();
     let busy_at_start = t.busy_s();
     let mut outcome = LoopOutcome::new();
-    let scaling = PdoScaling::for_rig(rig);
-    let undecoded = bus_port::cyclic(t, &modelled.bus, &scaling, cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
+    let undecoded = bus_port::cyclic(t, &modelled.bus, &setup.scaling(), cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
     let cyclic_end_ns = t.now_ns();
     let busy_at_end = t.busy_s();
     let shutdown_errors = startup::shut_down(t, &modelled.bus).into_iter().map(|e| e.to_string()).collect();

@@ -2,7 +2,9 @@
 
 use std::time::Duration;
 
-use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, PdoMapping, MODE_CYCLIC_SYNC_TORQUE};
+use bridge::bus_file::{BusSetup, ForceSetup};
+use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, MODE_CYCLIC_SYNC_TORQUE};
+use bridge::cob::PdoKind;
 use bridge::cia402::{command, State};
 use bridge::sdo_client::{SdoClient, SdoError};
 use bridge::transport::{deadline_after, time_left, Transport, TransportError};
@@ -21,8 +23,10 @@ pub enum StartUpError {
     Transport(#[from] TransportError),
     #[error("node {node}: modes of operation display is {mode}, not 10 (cyclic synchronous torque)")]
     Mode { node: u8, mode: i8 },
-    #[error("node {node}: rated force 0x6076 is {drive_n} N, the rig file says {rig_n} N")]
-    RatedForce { node: u8, drive_n: f64, rig_n: f64 },
+    #[error("node {node}: rated {what} 0x6076 is {drive} {unit}, the bus configuration says {configured} {unit}")]
+    Rated { node: u8, what: &'static str, unit: &'static str, drive: u32, configured: u32 },
+    #[error("node {node}: {pdo} transmission type {index:#06x}:2 is {found}, the bus configuration says {expected}")]
+    Transmission { node: u8, pdo: &'static str, index: u16, found: u32, expected: u8 },
     #[error("node {node}: {pdo} mapping {index:#06x} is {found:?}, the controller expects {expected:?}")]
     Mapping { node: u8, pdo: &'static str, index: u16, found: Vec<MappedObject>, expected: Vec<MappedObject> },
     #[error("node {node}: statusword {statusword:#06x} is no CiA 402 state")]
@@ -112,29 +116,70 @@ fn check_mapping(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, index
     Ok(())
 }
 
-/// Identifies every drive (a CiA 402 drive, its identity and name), checks it over SDO (mode 10,
-/// rated force, PDO mappings), sets the cycle period,
+/// Writes one PDO's mapping and transmission type by CiA 301's sequence: disable the PDO (bit 31
+/// of its COB-ID), clear the number of mapped objects, write the entries, set the number, set
+/// the transmission type, enable the PDO on its predefined identifier. Then reads it all back.
+pub fn configure_pdo(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, pdo: &PdoKind, objects: &[MappedObject], transmission: u8, name: &'static str) -> Result<(), StartUpError> {
+    let cob = pdo.frame.cob_id(node) as u32;
+    sdo.download(t, node, pdo.communication, 1, &(cob | 0x8000_0000).to_le_bytes())?;
+    sdo.download(t, node, pdo.mapping, 0, &[0])?;
+    for (k, o) in objects.iter().enumerate() {
+        sdo.download(t, node, pdo.mapping, k as u8 + 1, &o.entry().to_le_bytes())?;
+    }
+    sdo.download(t, node, pdo.mapping, 0, &[objects.len() as u8])?;
+    sdo.download(t, node, pdo.communication, 2, &[transmission])?;
+    sdo.download(t, node, pdo.communication, 1, &cob.to_le_bytes())?;
+    check_mapping(sdo, t, node, pdo.mapping, objects, name)?;
+    let found = sdo.upload(t, node, pdo.communication, 2)?;
+    if found != transmission as u32 {
+        return Err(StartUpError::Transmission { node: node.get(), pdo: name, index: pdo.communication, found, expected: transmission });
+    }
+    Ok(())
+}
+
+/// Identifies every drive (a CiA 402 drive, its identity and name), configures its PDOs (or,
+/// with `configure = false` in the bus file, checks them), checks mode 10 and the rated torque
+/// or force, sets the maximum force, the heartbeat and the cycle period,
 /// starts the nodes and walks every drive to Switched on. Operation is enabled by the first
 /// cyclic RPDO, so the legs are released exactly when the first law force arrives.
-pub fn start_up(t: &mut dyn Transport, bus: &BusConfig, mapping: &PdoMapping, rated_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
+pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
+    let bus = &setup.bus;
     let controller_node = NodeId::new(opts.controller_node)?;
     wait_for_nodes(t, bus, opts.boot_timeout)?;
+    // PDO parameters are written in pre-operational: a drive a previous controller left
+    // operational is brought back there first (its PDOs stop until NMT start).
+    send(t, bus, Message::Nmt { command: NmtCommand::EnterPreOperational, node: None })?;
     let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
     let mut states = [State::NotReadyToSwitchOn; LEGS];
     for (leg, &node) in bus.nodes.iter().enumerate() {
+        let drive = &setup.drives[leg];
         identify(&mut sdo, t, node)?;
+        let pdos = bridge::cob::PDOS;
+        let tx = setup.transmission;
+        for (pdo, objects, transmission, name) in [(&pdos[0], &setup.mapping.rpdo1, tx.rpdo1, "RPDO1"), (&pdos[1], &setup.mapping.tpdo1, tx.tpdo1, "TPDO1"), (&pdos[2], &setup.mapping.tpdo2, tx.tpdo2, "TPDO2")] {
+            if setup.configure_pdos {
+                configure_pdo(&mut sdo, t, node, pdo, objects, transmission, name)?;
+            } else {
+                check_mapping(&mut sdo, t, node, pdo.mapping, objects, name)?;
+            }
+        }
         sdo.download(t, node, object::MODES_OF_OPERATION, 0, &[MODE_CYCLIC_SYNC_TORQUE as u8])?;
         let mode = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
         if mode != MODE_CYCLIC_SYNC_TORQUE {
             return Err(StartUpError::Mode { node: node.get(), mode });
         }
-        let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)? as f64;
-        if (rated - rated_force_n).abs() > 0.5 {
-            return Err(StartUpError::RatedForce { node: node.get(), drive_n: rated, rig_n: rated_force_n });
+        let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
+        if rated != drive.rated_object {
+            let (what, unit) = match drive.force {
+                ForceSetup::Linear => ("force", "N"),
+                ForceSetup::Rotary => ("torque", "mNm"),
+            };
+            return Err(StartUpError::Rated { node: node.get(), what, unit, drive: rated, configured: drive.rated_object });
         }
-        check_mapping(&mut sdo, t, node, object::RPDO1_MAPPING, &mapping.rpdo1, "RPDO1")?;
-        check_mapping(&mut sdo, t, node, object::TPDO1_MAPPING, &mapping.tpdo1, "TPDO1")?;
-        check_mapping(&mut sdo, t, node, object::TPDO2_MAPPING, &mapping.tpdo2, "TPDO2")?;
+        // The drive's own limit at the rig's peak force, in ‰ of its rated torque.
+        let max_per_mille = (max_force_n / drive.scaling.rated_force_n * 1000.0).round().clamp(1.0, u16::MAX as f64) as u16;
+        sdo.download(t, node, object::MAX_TORQUE, 0, &max_per_mille.to_le_bytes())?;
+        sdo.download(t, node, object::HEARTBEAT_PRODUCER_TIME, 0, &drive.heartbeat_producer_ms.to_le_bytes())?;
         let period_us = (period_s * 1e6).round() as u32;
         sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes())?;
         // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).

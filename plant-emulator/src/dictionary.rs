@@ -2,7 +2,7 @@
 //! to the drive, not to the shared protocol: a real drive brings its own.
 
 use bridge::canopen::{object, NodeId, PdoMapping};
-use bridge::sdo::{Access, DataType, Entry, ObjectDictionary};
+use bridge::sdo::{AbortCode, Access, DataType, Entry, ObjectDictionary};
 
 /// Identity object 0x1018 of the emulated drive.
 pub const VENDOR_ID: u32 = 0x0000_0E55;
@@ -34,15 +34,17 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     add(IDENTITY, 2, "Product code", DataType::U32, Access::ReadOnly, PRODUCT_CODE, None);
     add(IDENTITY, 3, "Revision number", DataType::U32, Access::ReadOnly, REVISION, None);
     add(IDENTITY, 4, "Serial number", DataType::U32, Access::ReadOnly, n, None);
+    // The PDO parameters are writable (in pre-operational, by CiA 301's sequence: see
+    // `check_pdo_write`), so a controller configures the drive at boot.
     for pdo in bridge::cob::PDOS {
         let (comm, map, cob, transmission, objects) = (pdo.communication, pdo.mapping, pdo.frame.cob_id(node) as u32, pdo.transmission_type as u32, pdo.objects(mapping));
         add(comm, 0, "Communication parameter: highest sub-index", DataType::U8, Access::Const, 2, None);
-        add(comm, 1, "COB-ID", DataType::U32, Access::ReadOnly, cob, None);
+        add(comm, 1, "COB-ID", DataType::U32, Access::ReadWrite, cob, None);
         // 1: synchronous, every SYNC (TPDO1) / applied at once (RPDO1); 255: on change.
-        add(comm, 2, "Transmission type", DataType::U8, Access::ReadOnly, transmission, None);
-        add(map, 0, "Number of mapped objects", DataType::U8, Access::ReadOnly, objects.len() as u32, None);
-        for (k, o) in objects.iter().enumerate() {
-            add(map, k as u8 + 1, "Mapped object", DataType::U32, Access::ReadOnly, o.entry(), None);
+        add(comm, 2, "Transmission type", DataType::U8, Access::ReadWrite, transmission, None);
+        add(map, 0, "Number of mapped objects", DataType::U8, Access::ReadWrite, objects.len() as u32, Some((0, MAX_MAPPED as u32)));
+        for k in 0..MAX_MAPPED {
+            add(map, k as u8 + 1, "Mapped object", DataType::U32, Access::ReadWrite, objects.get(k).map_or(0, |o| o.entry()), None);
         }
     }
     add(CONTROLWORD, 0, "Controlword", DataType::U16, Access::ReadWrite, 0, None);
@@ -59,6 +61,69 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     e.push(Entry::string(HARDWARE_VERSION, 0, "Manufacturer hardware version", Access::Const, "none (emulated)"));
     e.push(Entry::string(SOFTWARE_VERSION, 0, "Manufacturer software version", Access::Const, env!("CARGO_PKG_VERSION")));
     ObjectDictionary::new(e)
+}
+
+/// Objects a PDO of the emulated drive can map (CiA 301 allows up to 64).
+pub const MAX_MAPPED: usize = 8;
+
+/// CiA 402's predefined mappings, as a drive comes out of the box: RPDO1 the controlword,
+/// TPDO1 the statusword, TPDO2 statusword and modes of operation display.
+pub fn cia402_predefined_mapping() -> PdoMapping {
+    use bridge::canopen::MappedObject;
+    let m = |index, bits| MappedObject { index, subindex: 0, bits };
+    PdoMapping { rpdo1: vec![m(object::CONTROLWORD, 16)], tpdo1: vec![m(object::STATUSWORD, 16)], tpdo2: vec![m(object::STATUSWORD, 16), m(object::MODES_OF_OPERATION_DISPLAY, 8)] }
+}
+
+/// The mapping the dictionary holds now (what the drive uses once started).
+pub fn mapping_of(od: &ObjectDictionary) -> PdoMapping {
+    use bridge::canopen::MappedObject;
+    let list = |map: u16| -> Vec<MappedObject> {
+        let n = od.get(map, 0).unwrap_or(0) as usize;
+        (1..=n.min(MAX_MAPPED)).map(|k| MappedObject::from_entry(od.get(map, k as u8).unwrap_or(0))).collect()
+    };
+    PdoMapping { rpdo1: list(object::RPDO1_MAPPING), tpdo1: list(object::TPDO1_MAPPING), tpdo2: list(object::TPDO2_MAPPING) }
+}
+
+/// CiA 301's rules for writing PDO parameters, checked before a download is served: only in
+/// pre-operational; the COB-ID keeps its identifier (bit 31 disables the PDO, bit 30 is kept
+/// as the drive has it); the number of mapped objects and the entries change only while the PDO
+/// is disabled, the entries only while that number is 0; every mapped object must exist and
+/// fit the PDO's 8 bytes.
+pub fn check_pdo_write(od: &ObjectDictionary, operational: bool, index: u16, subindex: u8, value: u32) -> Result<(), AbortCode> {
+    let Some(pdo) = bridge::cob::PDOS.iter().find(|p| p.communication == index || p.mapping == index) else { return Ok(()) };
+    if operational {
+        return Err(AbortCode::DeviceState);
+    }
+    let cob = od.get(pdo.communication, 1).unwrap_or(0);
+    let disabled = cob & 0x8000_0000 != 0;
+    if index == pdo.communication {
+        return match subindex {
+            1 if value & 0x7FF != cob & 0x7FF => Err(AbortCode::ValueRange),
+            2 if !(value <= 240 || value >= 254) => Err(AbortCode::ValueRange),
+            _ => Ok(()),
+        };
+    }
+    if !disabled {
+        return Err(AbortCode::DeviceState);
+    }
+    if subindex == 0 {
+        let mut bits = 0u32;
+        for k in 1..=value.min(MAX_MAPPED as u32) as u8 {
+            let o = bridge::canopen::MappedObject::from_entry(od.get(index, k).unwrap_or(0));
+            if od.get(o.index, o.subindex).is_none() || o.bits == 0 || o.bits % 8 != 0 {
+                return Err(AbortCode::NotMappable);
+            }
+            bits += o.bits as u32;
+        }
+        if bits > 64 {
+            return Err(AbortCode::MappingTooLong);
+        }
+        return Ok(());
+    }
+    if od.get(index, 0).unwrap_or(0) != 0 {
+        return Err(AbortCode::DeviceState);
+    }
+    Ok(())
 }
 
 /// The shipped EDS of the emulated drive (regenerate with `plant-emulator eds --out protocol/hexapod-drive.eds`).

@@ -45,6 +45,8 @@ pub mod emcy_code {
     pub const OVER_FORCE: u16 = 0x8311;
     /// CAN in error passive mode (CiA 301).
     pub const CAN_ERROR_PASSIVE: u16 = 0x8120;
+    /// Device software, parameter error: told to start with a mapping it cannot run.
+    pub const PARAMETER_ERROR: u16 = 0x6320;
 }
 
 /// Why the emulator stopped: the bus failed it, or the plant did.
@@ -70,6 +72,10 @@ pub struct EmulatorConfig {
     /// A drive in Operation enabled faults after this many periods without SYNC or RPDO1, or of
     /// commands above its maximum force (real time only: lockstep time is the controller's).
     pub watchdog_periods: u32,
+    /// The mappings the drives have at power-up (None: `mapping`, ready for the controller;
+    /// CiA 402's predefined ones for a drive out of the box). A controller may rewrite them in
+    /// pre-operational; a drive uses what its dictionary holds when it is started.
+    pub power_up_mapping: Option<PdoMapping>,
 }
 
 /// What an emulator run did.
@@ -114,6 +120,10 @@ struct Drive {
     od: ObjectDictionary,
     /// The drive's SDO server (a segmented transfer spans several requests).
     sdo: bridge::sdo::SdoServer,
+    /// This drive's PDO layout, from its dictionary when it was started (None: the mapping
+    /// there carries no controlword, target torque, position, velocity and statusword, so
+    /// the drive cannot run cyclic synchronous torque and refuses to start).
+    pdos: Option<BusConfig>,
     controlword: u16,
     command_n: f64,
     sent_statusword: Option<u16>,
@@ -129,13 +139,15 @@ impl Drive {
     fn new(node: NodeId, cfg: &EmulatorConfig, now_ns: u64) -> Drive {
         let rig = &cfg.rig;
         let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
-        let od = crate::dictionary::drive_dictionary(node, &cfg.mapping, rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
+        let od = crate::dictionary::drive_dictionary(node, cfg.power_up_mapping.as_ref().unwrap_or(&cfg.mapping), rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
+        let pdos = BusConfig::new(vec![node], &crate::dictionary::mapping_of(&od)).ok();
         let mut d = Drive {
             node,
             nmt: NmtState::PreOperational,
             state: State::NotReadyToSwitchOn.power_up(),
             od,
             sdo: bridge::sdo::SdoServer::new(),
+            pdos,
             controlword: 0,
             command_n: 0.0,
             sent_statusword: None,
@@ -303,7 +315,9 @@ impl Emulator {
             let sw = d.statusword();
             if d.nmt == NmtState::Operational && d.sent_statusword != Some(sw) {
                 let node = d.node;
-                self.send(t, Message::Status { node, statusword: sw })?;
+                if let Some(pdos) = &self.drives[i].pdos {
+                    t.send(&pdos.encode(&Message::Status { node, statusword: sw }))?;
+                }
                 self.drives[i].sent_statusword = Some(sw);
             }
         }
@@ -365,8 +379,10 @@ impl Emulator {
         for i in 0..self.drives.len().min(6) {
             if self.drives[i].nmt == NmtState::Operational && heard >> i & 1 == 1 {
                 let node = self.drives[i].node;
-                burst[n] = self.cfg.bus.encode(&Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) });
-                n += 1;
+                if let Some(pdos) = &self.drives[i].pdos {
+                    burst[n] = pdos.encode(&Message::Feedback { node, position: s.encode_position(m.q[i]), velocity: s.encode_velocity(m.qd[i]) });
+                    n += 1;
+                }
             }
         }
         t.send_all(&burst[..n])?;
@@ -409,6 +425,13 @@ impl Emulator {
             }
             match command {
                 NmtCommand::Start => {
+                    let node = self.drives[i].node;
+                    self.drives[i].pdos = BusConfig::new(vec![node], &crate::dictionary::mapping_of(&self.drives[i].od)).ok();
+                    if self.drives[i].pdos.is_none() {
+                        // Parameter error: the mapping it was left with is not one it can run.
+                        self.send(t, Message::Emcy { node, code: emcy_code::PARAMETER_ERROR, register: 0x01, vendor: [0; 5] })?;
+                        continue;
+                    }
                     self.drives[i].nmt = NmtState::Operational;
                     self.drives[i].started = true;
                     self.drives[i].sent_statusword = None;
@@ -437,7 +460,17 @@ impl Emulator {
         let now = t.now_ns();
         let d = &mut self.drives[leg];
         let before = d.od.get(object::CONTROLWORD, 0);
-        let response = d.sdo.serve(&mut d.od, &payload);
+        let response = match bridge::sdo::parse_request(&payload) {
+            Ok(bridge::sdo::SdoRequest::Download { index, subindex, data, len }) => {
+                let mut b = [0u8; 4];
+                b[..len].copy_from_slice(&data[..len]);
+                match crate::dictionary::check_pdo_write(&d.od, d.nmt == NmtState::Operational, index, subindex, u32::from_le_bytes(b)) {
+                    Ok(()) => d.sdo.serve(&mut d.od, &payload),
+                    Err(code) => Some(bridge::sdo::abort(index, subindex, code as u32)),
+                }
+            }
+            _ => d.sdo.serve(&mut d.od, &payload),
+        };
         // Side effects of writes.
         if let Some(cw) = d.od.get(object::CONTROLWORD, 0).filter(|cw| Some(*cw) != before) {
             d.apply_controlword(cw as u16);
@@ -528,7 +561,14 @@ impl Emulator {
             self.on_foreign_heartbeat(sender, t.now_ns());
             return Ok(false);
         }
-        match self.cfg.bus.decode(f) {
+        // A drive's own PDOs decode by its layout (what it was configured with).
+        let leg_of_sender = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n));
+        let rpdo = bridge::cob::Function::of(f.id) == Some(bridge::cob::Function::Rpdo1);
+        let decoded = match (rpdo, leg_of_sender.and_then(|leg| self.drives[leg].pdos.as_ref())) {
+            (true, Some(pdos)) => pdos.decode(f),
+            _ => self.cfg.bus.decode(f),
+        };
+        match decoded {
             Ok(Message::Sync { .. }) => {
                 let start = bridge::timing::now_ns();
                 self.on_sync(t, heard)?;

@@ -56,6 +56,10 @@ struct Cli {
     /// Keep running after an NMT stop of all drives (default: exit cleanly).
     #[arg(long)]
     stay: bool,
+    /// Power the drives up with CiA 402's predefined mappings (RPDO1 = controlword, TPDO1 =
+    /// statusword), as drives come out of the box: the controller's boot must configure them.
+    #[arg(long)]
+    cia402_predefined: bool,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -158,6 +162,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
         integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
         exit_on_nmt_stop: !cli.stay,
         watchdog_periods: cli.watchdog_periods,
+        power_up_mapping: cli.cia402_predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&cfg.rig.name));

@@ -5,7 +5,6 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use bridge::canopen::{BusConfig, NodeId, PdoMapping};
-use bridge::scaling::PdoScaling;
 use bridge::transport::{BusSpec, Transport};
 use bridge::Rig;
 use controller::cycle::ControlCycle;
@@ -40,6 +39,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
         exit_on_nmt_stop: true,
         watchdog_periods: 3,
+        power_up_mapping: None,
     }
 }
 
@@ -74,8 +74,9 @@ pub fn run_controller_with(
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
-    startup::start_up(transport, &bus, &mapping, rig.rated_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
-    let scaling = PdoScaling::for_rig(&rig);
+    let setup = bridge::bus_file::BusSetup::linear(bus.clone(), mapping, rig.rated_force_n, 100);
+    startup::start_up(transport, &setup, rig.max_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
+    let scaling = setup.scaling();
     let mut outcome = LoopOutcome::new();
     // Telemetry as the controller binary publishes it (a private service per test process).
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
@@ -107,9 +108,10 @@ pub fn run_controller_opts(
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), PaperTrajectory::new(None), period_s, 1.0);
-    startup::start_up(transport, &bus, &mapping, rig.rated_force_n, period_s, opts).map_err(|e| e.to_string())?;
+    let setup = bridge::bus_file::BusSetup::linear(bus.clone(), mapping, rig.rated_force_n, 100);
+    startup::start_up(transport, &setup, rig.max_force_n, period_s, opts).map_err(|e| e.to_string())?;
     let mut outcome = LoopOutcome::new();
-    bus_port::cyclic(transport, &bus, &PdoScaling::for_rig(&rig), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
+    bus_port::cyclic(transport, &bus, &setup.scaling(), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
     let ended = transport.now_ns();
     if shut_down {
         startup::shut_down(transport, &bus);

@@ -173,7 +173,7 @@ fn rare_bit_errors_cost_retransmissions_and_no_feedback() {
 #[test]
 fn frequent_bit_errors_drive_a_node_error_passive_and_the_rig_to_its_safe_state() {
     let mut rig = modelled_rig("fd:1000000:5000000");
-    rig.bit_errors = Some(bridge::bus_model::BitErrors { per_bit: 2e-3, seed: 2 });
+    rig.bit_errors = Some(bridge::bus_model::BitErrors { per_bit: 1.2e-3, seed: 2 });
     let (_, out) = run("", LawKind::Asstc, 2000, Some(rig));
     assert!(out.counters.error_states.iter().any(|(_, _, s, _)| *s != bridge::bus_model::ErrorState::Active), "{:?}", out.counters.error_states);
     let cause = out.outcome.stop_cause();

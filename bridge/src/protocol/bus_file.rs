@@ -197,6 +197,26 @@ impl BusSetup {
         Ok(BusSetup { bus, mapping, configure_pdos: f.pdo.configure, transmission, sync_counter_overflow: overflow, sync_window_us: f.bus.sync_window_us, drives })
     }
 
+    /// Linear drives like the emulator's on `bus` with `mapping`: 0.1 µm increments, rated
+    /// `rated_force_n`, the PDO table's transmission types, configured at boot (what `--nodes`
+    /// and `--mapping` describe without a bus file).
+    pub fn linear(bus: BusConfig, mapping: PdoMapping, rated_force_n: f64, heartbeat_producer_ms: u16) -> BusSetup {
+        let [rpdo1, tpdo1, tpdo2] = crate::cob::PDOS.map(|p| p.transmission_type);
+        let drives = bus
+            .nodes
+            .iter()
+            .map(|&node| DriveSetup {
+                node,
+                heartbeat_producer_ms,
+                scaling: PdoScaling::new(crate::scaling::DEFAULT_POSITION_M_PER_INCREMENT, rated_force_n),
+                rated_object: rated_force_n.round() as u32,
+                force: ForceSetup::Linear,
+                eds: None,
+            })
+            .collect();
+        BusSetup { bus, mapping, configure_pdos: true, transmission: Transmission { rpdo1, tpdo1, tpdo2 }, sync_counter_overflow: 0, sync_window_us: 0, drives }
+    }
+
     /// The drives' scaling in leg order.
     pub fn scaling(&self) -> [PdoScaling; crate::LEGS] {
         std::array::from_fn(|leg| self.drives[leg].scaling)
@@ -301,6 +321,7 @@ mod tests {
     #[test]
     fn the_default_file_is_the_emulators_drives_as_before() {
         let s = BusSetup::default_six();
+        assert_eq!(s, BusSetup::linear(BusConfig::default_six(), PdoMapping::default(), 10_000.0, 100));
         assert_eq!(s.bus, BusConfig::default_six());
         assert_eq!(s.mapping, PdoMapping::default());
         let rig = crate::Rig::paper();

@@ -15,6 +15,8 @@ pub enum AbortCode {
     WriteOnly = 0x0601_0001,
     ReadOnly = 0x0601_0002,
     NoObject = 0x0602_0000,
+    NotMappable = 0x0604_0041,
+    MappingTooLong = 0x0604_0042,
     LengthMismatch = 0x0607_0010,
     TooLong = 0x0607_0012,
     TooShort = 0x0607_0013,
@@ -27,7 +29,7 @@ pub enum AbortCode {
 impl AbortCode {
     pub fn from_u32(v: u32) -> Option<AbortCode> {
         use AbortCode::*;
-        [ToggleNotAlternated, Timeout, InvalidCommand, OutOfMemory, UnsupportedAccess, WriteOnly, ReadOnly, NoObject, LengthMismatch, TooLong, TooShort, NoSubindex, ValueRange, DeviceState, General]
+        [ToggleNotAlternated, Timeout, InvalidCommand, OutOfMemory, UnsupportedAccess, WriteOnly, ReadOnly, NoObject, NotMappable, MappingTooLong, LengthMismatch, TooLong, TooShort, NoSubindex, ValueRange, DeviceState, General]
             .into_iter()
             .find(|c| *c as u32 == v)
     }
@@ -41,6 +43,8 @@ impl AbortCode {
             Some(AbortCode::WriteOnly) => "attempt to read a write-only object",
             Some(AbortCode::ReadOnly) => "attempt to write a read-only object",
             Some(AbortCode::NoObject) => "object does not exist in the object dictionary",
+            Some(AbortCode::NotMappable) => "object cannot be mapped to the PDO",
+            Some(AbortCode::MappingTooLong) => "the number and length of the objects to be mapped would exceed the PDO length",
             Some(AbortCode::LengthMismatch) => "data type does not match, length of service parameter does not match",
             Some(AbortCode::TooLong) => "data type does not match, length of service parameter too high",
             Some(AbortCode::TooShort) => "data type does not match, length of service parameter too low",
