@@ -194,3 +194,19 @@ fn sweep_runs_the_grid_and_writes_its_csv_and_plot() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A bad bus configuration file is rejected before any bus is opened, naming the file and field.
+#[test]
+fn run_rejects_a_bad_bus_config_before_anything_moves() {
+    let dir = std::env::temp_dir().join(format!("busconf-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bus.toml");
+    std::fs::write(&bad, bridge::bus_file::DEFAULT_BUS_TOML.replacen("polarity = 1", "polarity = 0", 1)).unwrap();
+    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--duration", "0.1"]);
+    assert!(!ok && err.contains("--bus-config") && err.contains("bus.toml") && err.contains("drive.polarity (node 1)"), "{err}");
+    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", "protocol/none.toml"]);
+    assert!(!ok && err.contains("none.toml") && err.contains("cannot read"), "{err}");
+    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--nodes", "1,2,3,4,5,7"]);
+    assert!(!ok && err.contains("drop --nodes"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -20,7 +20,13 @@ fn sim_trace(kind: LawKind, cycles: u64) -> ControlCycle {
 }
 
 fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
-    let (emulator, _) = spawn_emulator(bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
+    lockstep_equals_sim_from(bus, kind, cycles, None)
+}
+
+/// `power_up_mapping`: what the drives carry before the controller's boot configures them.
+fn lockstep_equals_sim_from(bus: &str, kind: LawKind, cycles: u64, power_up_mapping: Option<bridge::canopen::PdoMapping>) {
+    let cfg = plant_emulator::emulator::EmulatorConfig { power_up_mapping, ..emulator_config(&[1, 2, 3, 4, 5, 6], true) };
+    let (emulator, _) = spawn_emulator(bus, cfg);
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let never = AtomicBool::new(false);
     let mut opts = controller::bus_port::RunOptions { lockstep: true, ..Default::default() };
@@ -55,6 +61,14 @@ fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
 #[test]
 fn lockstep_run_over_udp_reproduces_controller_sim_exactly() {
     lockstep_equals_sim(&private_udp_bus(1), LawKind::Ftsm, 1500);
+}
+
+/// Drives out of the box (CiA 402's predefined mappings: RPDO1 = controlword, TPDO1 =
+/// statusword): the boot writes the controller's mapping into each by CiA 301's sequence, the
+/// drives run what they were given, and the run is still `controller sim` to the bit.
+#[test]
+fn drives_with_cia402_predefined_mappings_are_configured_at_boot_and_reproduce_controller_sim() {
+    lockstep_equals_sim_from(&private_udp_bus(9), LawKind::Ftsm, 500, Some(plant_emulator::dictionary::cia402_predefined_mapping()));
 }
 
 #[test]
