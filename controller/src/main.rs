@@ -44,6 +44,23 @@ enum Command {
     },
     /// The 1 kHz loop on a bus against six CiA 402 drives (emulated or real).
     Run(RunArgs),
+    /// A dry run for the first contact with a rig: find the nodes, identify each, print its
+    /// mappings and what the boot would write. Reads only: no SDO download, no NMT command.
+    Check {
+        /// socketcan:<iface>, udp, udp:<group>:<port>, or auto.
+        #[arg(long, default_value = "auto")]
+        bus: String,
+        /// Bus configuration file; the emulator's six drives when absent.
+        #[arg(long)]
+        bus_config: Option<PathBuf>,
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Seconds to wait for every node's heartbeat or boot-up.
+        #[arg(long, default_value_t = 5.0)]
+        boot_timeout: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Offline closed loop at 1 kHz against the simulated plant (the paper's section 4).
     Sim {
         /// ftsm, ftsm-dc, asstc, pid, or all.
@@ -695,6 +712,22 @@ fn run(cli: Cli) -> Result<(), String> {
             print!("{}", controller::report::latency_table(&summaries));
         }
         Command::Run(a) => run_on_bus(a)?,
+        Command::Check { bus, bus_config, rig, boot_timeout, json } => {
+            let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
+            let setup = match &bus_config {
+                Some(p) => bridge::bus_file::BusSetup::load(p).map_err(|e| format!("--bus-config: {e}"))?,
+                None => bridge::bus_file::BusSetup::linear(bridge::canopen::BusConfig::default_six(), bridge::canopen::PdoMapping::default(), rig.rated_force_n, 100),
+            };
+            let opts = controller::bus_port::RunOptions { boot_timeout: seconds("--boot-timeout", boot_timeout)?, ..Default::default() };
+            let spec = bridge::transport::BusSpec::parse(&bus).map_err(|e| e.to_string())?;
+            let mut transport = spec.open().map_err(|e| e.to_string())?;
+            let drives = controller::startup::survey(transport.as_mut(), &setup, &opts).map_err(|e| e.to_string())?;
+            if json {
+                println!("{}", serde_json::to_string(&drives).map_err(|e| e.to_string())?);
+            } else {
+                print!("{}", controller::startup::describe_survey(&setup, &drives));
+            }
+        }
         Command::Sweep { laws, delays, mass_scales, duration, rig, gains, csv, plot, jobs } => sweep(&laws, &delays, &mass_scales, duration, rig, gains, csv, plot, jobs)?,
         Command::Sim {
             law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, plant_mass_scale, smooth_corners, plant_step, after, json, plot, trace, bus,

@@ -137,6 +137,91 @@ pub fn configure_pdo(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, p
     Ok(())
 }
 
+/// What a drive holds now, read without writing anything (`controller check`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DriveSurvey {
+    pub identity: DriveIdentity,
+    /// RPDO1, TPDO1, TPDO2: the COB-ID, the transmission type and the mapped objects as the drive
+    /// has them (index, subindex, bits).
+    pub pdos: Vec<PdoSurvey>,
+    pub rated_object: u32,
+    pub mode_display: i8,
+    pub heartbeat_producer_ms: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PdoSurvey {
+    pub name: &'static str,
+    pub cob_id: u32,
+    pub transmission: u32,
+    pub mapped: Vec<(u16, u8, u8)>,
+    /// What the boot would write here (None: the drive already has it).
+    pub boot_writes: Option<Vec<(u16, u8, u8)>>,
+}
+
+/// Finds the nodes, identifies each and reads its PDO parameters, rated torque or force, mode
+/// and heartbeat, and says what the boot would change. Reads only: no SDO download, no NMT.
+pub fn survey(t: &mut dyn Transport, setup: &BusSetup, opts: &RunOptions) -> Result<Vec<DriveSurvey>, StartUpError> {
+    let bus = &setup.bus;
+    wait_for_nodes(t, bus, opts.boot_timeout)?;
+    let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
+    let mut out = Vec::new();
+    for &node in &bus.nodes {
+        let identity = identify(&mut sdo, t, node)?;
+        let mut pdos = Vec::new();
+        let tx = setup.transmission;
+        for (pdo, wanted, transmission, name) in [(&bridge::cob::PDOS[0], &setup.mapping.rpdo1, tx.rpdo1, "RPDO1"), (&bridge::cob::PDOS[1], &setup.mapping.tpdo1, tx.tpdo1, "TPDO1"), (&bridge::cob::PDOS[2], &setup.mapping.tpdo2, tx.tpdo2, "TPDO2")] {
+            let cob_id = sdo.upload(t, node, pdo.communication, 1)?;
+            let found_tx = sdo.upload(t, node, pdo.communication, 2)?;
+            let n = sdo.upload(t, node, pdo.mapping, 0)?;
+            let mut mapped = Vec::new();
+            for sub in 1..=n.min(64) as u8 {
+                let o = MappedObject::from_entry(sdo.upload(t, node, pdo.mapping, sub)?);
+                mapped.push((o.index, o.subindex, o.bits));
+            }
+            let want: Vec<(u16, u8, u8)> = wanted.iter().map(|o| (o.index, o.subindex, o.bits)).collect();
+            let enabled_here = cob_id & 0x8000_0000 == 0 && cob_id & 0x7FF == pdo.frame.cob_id(node) as u32;
+            let same = want == mapped && found_tx == transmission as u32 && enabled_here;
+            pdos.push(PdoSurvey { name, cob_id, transmission: found_tx, mapped, boot_writes: (!same).then_some(want) });
+        }
+        let rated_object = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
+        let mode_display = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
+        let heartbeat_producer_ms = sdo.upload(t, node, object::HEARTBEAT_PRODUCER_TIME, 0)?;
+        out.push(DriveSurvey { identity, pdos, rated_object, mode_display, heartbeat_producer_ms });
+    }
+    Ok(out)
+}
+
+/// A survey in words: per node what it is, what it holds, what the boot would do.
+pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
+    use std::fmt::Write;
+    let objects = |list: &[(u16, u8, u8)]| list.iter().map(|(i, s, b)| format!("{i:#06x}:{s}/{b}")).collect::<Vec<_>>().join(" ");
+    let mut out = String::new();
+    for (leg, d) in drives.iter().enumerate() {
+        let id = &d.identity;
+        let want = &setup.drives[leg];
+        let _ = writeln!(out, "node {} (leg {}): {} — device type {:#010x}, vendor {:#010x}, product {:#010x}, revision {:#010x}, serial {}",
+            id.node, leg + 1, id.name.as_deref().unwrap_or("(no name, 0x1008 absent)"), id.device_type, id.vendor_id, id.product_code, id.revision, id.serial);
+        for p in &d.pdos {
+            let state = if p.cob_id & 0x8000_0000 != 0 { "disabled" } else { "enabled" };
+            let _ = writeln!(out, "  {}: COB-ID {:#x} ({state}), transmission {}, mapped [{}]", p.name, p.cob_id & 0x7FF, p.transmission, objects(&p.mapped));
+            match &p.boot_writes {
+                Some(w) if setup.configure_pdos => { let _ = writeln!(out, "    boot would write [{}], transmission {}", objects(w), match p.name { "RPDO1" => setup.transmission.rpdo1, "TPDO1" => setup.transmission.tpdo1, _ => setup.transmission.tpdo2 }); }
+                Some(_) => { let _ = writeln!(out, "    differs from the bus file, which says not to configure: the boot would refuse this drive"); }
+                None => { let _ = writeln!(out, "    as the bus file says"); }
+            }
+        }
+        let (unit, ok) = match want.force {
+            ForceSetup::Linear => ("N", d.rated_object == want.rated_object),
+            ForceSetup::Rotary => ("mNm", d.rated_object == want.rated_object),
+        };
+        let _ = writeln!(out, "  rated 0x6076 = {} {unit} ({}), mode display {}, heartbeat producer {} ms (boot sets {} ms)",
+            d.rated_object, if ok { "as the bus file says".to_string() } else { format!("the bus file says {}: the boot would refuse this drive", want.rated_object) }, d.mode_display, d.heartbeat_producer_ms, want.heartbeat_producer_ms);
+    }
+    out.push_str("nothing was written and no node was started\n");
+    out
+}
+
 /// Identifies every drive (a CiA 402 drive, its identity and name), configures its PDOs (or,
 /// with `configure = false` in the bus file, checks them), checks mode 10 and the rated torque
 /// or force, sets the maximum force, the heartbeat and the cycle period,

@@ -112,3 +112,31 @@ fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
     let report = emulator.join().unwrap().unwrap();
     assert!(report.syncs >= outcome.cycles_run);
 }
+
+/// `controller check` on drives out of the box: it names each, shows their CiA 402 predefined
+/// mappings and what the boot would write, and touches nothing (a second look finds the same,
+/// and no drive was started: no SYNC, command or NMT reached them).
+#[test]
+fn the_dry_run_reports_what_the_boot_would_write_and_writes_nothing() {
+    let bus = private_udp_bus(10);
+    let cfg = plant_emulator::emulator::EmulatorConfig { power_up_mapping: Some(plant_emulator::dictionary::cia402_predefined_mapping()), ..emulator_config(&[1, 2, 3, 4, 5, 6], false) };
+    let (emulator, stop) = spawn_emulator(&bus, cfg);
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let setup = bridge::bus_file::BusSetup::default_six();
+    let opts = controller::bus_port::RunOptions::default();
+    let first = controller::startup::survey(t.as_mut(), &setup, &opts).unwrap();
+    let second = controller::startup::survey(t.as_mut(), &setup, &opts).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    let report = emulator.join().unwrap().unwrap();
+    assert_eq!(first, second, "the dry run changed something");
+    assert_eq!(first.len(), 6);
+    for d in &first {
+        assert_eq!(d.identity.name.as_deref(), Some(plant_emulator::dictionary::DEVICE_NAME_TEXT));
+        assert_eq!(d.pdos[0].mapped, vec![(0x6040, 0, 16)], "node {}", d.identity.node);
+        assert_eq!(d.pdos[0].boot_writes, Some(vec![(0x6040, 0, 16), (0x6071, 0, 16)]));
+        assert_eq!(d.pdos[1].boot_writes, Some(vec![(0x6064, 0, 32), (0x606C, 0, 32)]));
+    }
+    assert_eq!((report.syncs, report.commands), (0, 0), "the dry run started nothing");
+    let text = controller::startup::describe_survey(&setup, &first);
+    assert!(text.contains("boot would write [0x6040:0/16 0x6071:0/16]") && text.contains("nothing was written"), "{text}");
+}
