@@ -58,6 +58,8 @@ pub struct RunOptions {
     /// old its feedback is when the forces act (s): the RPDO1s' mean time to their drives less
     /// the SYNC's (`BusProfile::command_transit_s` on a modelled bus; 0 by default).
     pub command_transit_s: f64,
+    /// The SYNC carries a counter from 1 to this value (CiA 301 0x1019; 0: no counter).
+    pub sync_counter_overflow: u8,
 }
 
 /// The controller node's timing on a modelled bus, each fixed or drawn from a recorded run.
@@ -93,6 +95,7 @@ impl Default for RunOptions {
             max_leg_speed_m_s: 2.0,
             modelled_controller: None,
             command_transit_s: 0.0,
+            sync_counter_overflow: 0,
         }
     }
 }
@@ -139,6 +142,7 @@ pub struct BusPort<'a> {
     /// so far (real time only).
     read_to_write: Option<f64>,
     command_transit_s: f64,
+    sync_counter_overflow: u8,
 }
 
 /// Weight of a new measurement in the smoothed read-to-write time (a time constant of 16
@@ -165,7 +169,7 @@ impl<'a> BusPort<'a> {
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
         let heartbeat_period_ns = opts.heartbeat_period.as_nanos() as u64;
         let next_heartbeat_ns = t.now_ns();
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s })
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s, sync_counter_overflow: opts.sync_counter_overflow })
     }
 
     /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
@@ -269,7 +273,9 @@ impl PlantPort for BusPort<'_> {
             }
         };
         // The heartbeat, when due, and SYNC as one burst.
-        let sync = self.bus.encode(&Message::Sync { counter: None });
+        // The counter runs 1..=overflow (CiA 301), from 1 at the first SYNC.
+        let counter = (self.sync_counter_overflow > 0).then(|| (self.syncs_sent % self.sync_counter_overflow as u64) as u8 + 1);
+        let sync = self.bus.encode(&Message::Sync { counter });
         let sent = if heartbeat_due {
             let heartbeat = self.bus.encode(&Message::Heartbeat { node: self.controller_node, state: NmtState::Operational });
             self.t.send_all(&[heartbeat, sync])

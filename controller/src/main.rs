@@ -468,6 +468,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         }
     };
     let bus = bus_setup.bus.clone();
+    let sync_counter_overflow = bus_setup.sync_counter_overflow;
     let cycles = (duration / period).round() as u64;
     if a.plot.is_some() || a.trace.is_some() {
         check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<controller::cycle::CycleRecord>())?;
@@ -487,6 +488,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         max_leg_speed_m_s: positive("--max-leg-speed", a.max_leg_speed)?,
         boot_timeout: seconds("--boot-timeout", a.boot_timeout)?,
         command_transit_s: latency_flag("--command-transit-us", a.command_transit_us).map(|_| a.command_transit_us * 1e-6)?,
+        sync_counter_overflow,
         ..RunOptions::default()
     };
     let faults = a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?;

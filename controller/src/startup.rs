@@ -265,6 +265,14 @@ pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, perio
         let max_per_mille = (max_force_n / drive.scaling.rated_force_n * 1000.0).round().clamp(1.0, u16::MAX as f64) as u16;
         sdo.download(t, node, object::MAX_TORQUE, 0, &max_per_mille.to_le_bytes())?;
         sdo.download(t, node, object::HEARTBEAT_PRODUCER_TIME, 0, &drive.heartbeat_producer_ms.to_le_bytes())?;
+        // The SYNC options only where the bus file asks for them (a drive without a counter
+        // need not have the objects).
+        if setup.sync_counter_overflow > 0 {
+            sdo.download(t, node, object::SYNC_COUNTER_OVERFLOW, 0, &[setup.sync_counter_overflow])?;
+        }
+        if setup.sync_window_us > 0 {
+            sdo.download(t, node, object::SYNC_WINDOW, 0, &setup.sync_window_us.to_le_bytes())?;
+        }
         let period_us = (period_s * 1e6).round() as u32;
         sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes())?;
         // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).

@@ -29,6 +29,9 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     add(HEARTBEAT_CONSUMER_TIME, 1, "Consumer heartbeat time 1", DataType::U32, Access::ReadWrite, 0, None);
     add(COMMUNICATION_CYCLE_PERIOD, 0, "Communication cycle period", DataType::U32, Access::ReadWrite, 1000, Some((100, 1_000_000)));
     add(HEARTBEAT_PRODUCER_TIME, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, heartbeat_ms as u32, None);
+    add(SYNC_WINDOW, 0, "Synchronous window length", DataType::U32, Access::ReadWrite, 0, None);
+    // 0: no counter; 1 is not allowed (CiA 301), 2..=240 the counter's overflow value.
+    add(SYNC_COUNTER_OVERFLOW, 0, "Synchronous counter overflow value", DataType::U8, Access::ReadWrite, 0, Some((0, 240)));
     add(IDENTITY, 0, "Identity object: number of entries", DataType::U8, Access::Const, 4, None);
     add(IDENTITY, 1, "Vendor-ID", DataType::U32, Access::ReadOnly, VENDOR_ID, None);
     add(IDENTITY, 2, "Product code", DataType::U32, Access::ReadOnly, PRODUCT_CODE, None);

@@ -47,6 +47,8 @@ pub mod emcy_code {
     pub const CAN_ERROR_PASSIVE: u16 = 0x8120;
     /// Device software, parameter error: told to start with a mapping it cannot run.
     pub const PARAMETER_ERROR: u16 = 0x6320;
+    /// Protocol: a SYNC's length does not match 0x1019 (a counter expected or not).
+    pub const SYNC_LENGTH: u16 = 0x8240;
 }
 
 /// Why the emulator stopped: the bus failed it, or the plant did.
@@ -96,6 +98,11 @@ pub struct EmulatorReport {
     /// The longest time the drive loop ran past the wake-up it asked for (it asks for one at
     /// least every quarter period while a drive is enabled): how long the OS held it at worst.
     pub max_held: Duration,
+    /// SYNCs whose counter was not the one after the last (a SYNC lost or repeated), summed
+    /// over the drives that expect a counter.
+    pub sync_counter_gaps: u64,
+    /// SYNCs without a counter to a drive that expects one, or with one it does not expect.
+    pub sync_length_errors: u64,
 }
 
 /// One drive fault, with the evidence needed to judge its timing.
@@ -124,6 +131,9 @@ struct Drive {
     /// there carries no controlword, target torque, position, velocity and statusword, so
     /// the drive cannot run cyclic synchronous torque and refuses to start).
     pdos: Option<BusConfig>,
+    /// The last SYNC counter seen (0x1019 > 0), and whether the SYNCs have the wrong length now.
+    last_sync_counter: Option<u8>,
+    sync_length_wrong: bool,
     controlword: u16,
     command_n: f64,
     sent_statusword: Option<u16>,
@@ -148,6 +158,8 @@ impl Drive {
             od,
             sdo: bridge::sdo::SdoServer::new(),
             pdos,
+            last_sync_counter: None,
+            sync_length_wrong: false,
             controlword: 0,
             command_n: 0.0,
             sent_statusword: None,
@@ -350,6 +362,40 @@ impl Emulator {
         self.report.fault_log.push(FaultRecord { leg, at_ns: detected_ns, code, since_last_sync: Duration::from_nanos(detected_ns.saturating_sub(self.drives[leg].last_sync_ns)), held_for: self.held });
         let node = self.drives[leg].node;
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
+    }
+
+    /// CiA 301 0x1019: a drive that expects a counter checks it follows the last one (1 after
+    /// the overflow value); a SYNC of the wrong length is an EMCY 0x8240, once per drive until
+    /// SYNCs are right again.
+    fn check_sync_counter(&mut self, t: &mut dyn Transport, counter: Option<u8>, heard: u64) -> Result<(), EmulatorError> {
+        for i in 0..self.drives.len() {
+            if heard >> i.min(63) & 1 == 0 || self.drives[i].nmt != NmtState::Operational {
+                continue;
+            }
+            let overflow = self.drives[i].od.get(object::SYNC_COUNTER_OVERFLOW, 0).unwrap_or(0) as u8;
+            match (overflow, counter) {
+                (0, None) => self.drives[i].sync_length_wrong = false,
+                (0, Some(_)) | (_, None) => {
+                    self.report.sync_length_errors += 1;
+                    if !self.drives[i].sync_length_wrong {
+                        self.drives[i].sync_length_wrong = true;
+                        let node = self.drives[i].node;
+                        self.send(t, Message::Emcy { node, code: emcy_code::SYNC_LENGTH, register: 0x11, vendor: [0; 5] })?;
+                    }
+                }
+                (overflow, Some(c)) => {
+                    self.drives[i].sync_length_wrong = false;
+                    if let Some(last) = self.drives[i].last_sync_counter {
+                        let expected = if last >= overflow { 1 } else { last + 1 };
+                        if c != expected {
+                            self.report.sync_counter_gaps += 1;
+                        }
+                    }
+                    self.drives[i].last_sync_counter = Some(c);
+                }
+            }
+        }
+        Ok(())
     }
 
     /// `heard`: the drives (bit per drive index) on the bus the SYNC came on.
@@ -569,8 +615,9 @@ impl Emulator {
             _ => self.cfg.bus.decode(f),
         };
         match decoded {
-            Ok(Message::Sync { .. }) => {
+            Ok(Message::Sync { counter }) => {
                 let start = bridge::timing::now_ns();
+                self.check_sync_counter(t, counter, heard)?;
                 self.on_sync(t, heard)?;
                 let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
                 self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(took_us);

@@ -140,3 +140,35 @@ fn the_dry_run_reports_what_the_boot_would_write_and_writes_nothing() {
     let text = controller::startup::describe_survey(&setup, &first);
     assert!(text.contains("boot would write [0x6040:0/16 0x6071:0/16]") && text.contains("nothing was written"), "{text}");
 }
+
+/// One lockstep run with its own bus setup and options: the outcome and the emulator's report.
+fn lockstep_with(bus: &str, setup: &bridge::bus_file::BusSetup, opts: &controller::bus_port::RunOptions, cycles: u64) -> (controller::control_loop::LoopOutcome, plant_emulator::emulator::EmulatorReport) {
+    let (emulator, _) = spawn_emulator(bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
+    let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
+    let rig = Rig::paper();
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0);
+    controller::startup::start_up(t.as_mut(), setup, rig.max_force_n, 1e-3, opts).unwrap();
+    let mut outcome = controller::control_loop::LoopOutcome::new();
+    controller::bus_port::cyclic(t.as_mut(), &setup.bus, &setup.scaling(), &mut cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
+    controller::startup::shut_down(t.as_mut(), &setup.bus);
+    (outcome, emulator.join().unwrap().unwrap())
+}
+
+/// CiA 301 0x1019: with a counter configured at boot every SYNC carries it (1..=16, again from
+/// 1) and the drives find none missing; drives told to expect a counter that the SYNCs do not
+/// carry say so by EMCY 0x8240, which stops the run.
+#[test]
+fn a_sync_counter_configured_at_boot_is_carried_and_checked() {
+    let mut setup = bridge::bus_file::BusSetup::default_six();
+    setup.sync_counter_overflow = 16;
+    let opts = controller::bus_port::RunOptions { lockstep: true, sync_counter_overflow: 16, ..Default::default() };
+    let (outcome, report) = lockstep_with(&private_udp_bus(11), &setup, &opts, 300);
+    assert_eq!(outcome.stop_reason(), None);
+    assert_eq!((report.syncs, report.sync_counter_gaps, report.sync_length_errors), (300, 0, 0));
+    // The drives expect a counter; the controller sends none.
+    let opts = controller::bus_port::RunOptions { sync_counter_overflow: 0, ..opts };
+    let (outcome, report) = lockstep_with(&private_udp_bus(12), &setup, &opts, 300);
+    let why = outcome.stop_reason().expect("the drives' EMCY stops the run");
+    assert!(why.contains("0x8240") && why.contains("unexpected SYNC data length"), "{why}");
+    assert!(report.sync_length_errors > 0);
+}

@@ -24,6 +24,10 @@ pub mod object {
     pub const ERROR_REGISTER: u16 = 0x1001;
     /// Communication cycle period (µs): the SYNC interval, which the lockstep emulator steps by.
     pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
+    /// Synchronous window length (µs).
+    pub const SYNC_WINDOW: u16 = 0x1007;
+    /// Synchronous counter overflow value: 0 = SYNC without a counter.
+    pub const SYNC_COUNTER_OVERFLOW: u16 = 0x1019;
     /// VISIBLE_STRING objects a drive names itself by (read by segmented upload).
     pub const DEVICE_NAME: u16 = 0x1008;
     pub const HARDWARE_VERSION: u16 = 0x1009;
