@@ -211,10 +211,11 @@ pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
                 None => { let _ = writeln!(out, "    as the bus file says"); }
             }
         }
-        let (unit, ok) = match want.force {
-            ForceSetup::Linear => ("N", d.rated_object == want.rated_object),
-            ForceSetup::Rotary => ("mNm", d.rated_object == want.rated_object),
+        let unit = match want.force {
+            ForceSetup::Linear => "N",
+            ForceSetup::Rotary => "mNm",
         };
+        let ok = d.rated_object == want.rated_object;
         let _ = writeln!(out, "  rated 0x6076 = {} {unit} ({}), mode display {}, heartbeat producer {} ms (boot sets {} ms)",
             d.rated_object, if ok { "as the bus file says".to_string() } else { format!("the bus file says {}: the boot would refuse this drive", want.rated_object) }, d.mode_display, d.heartbeat_producer_ms, want.heartbeat_producer_ms);
     }
