@@ -227,27 +227,31 @@ mod tests {
         ])
     }
 
-    #[test]
-    fn client_talks_to_a_server_over_a_bus_expedited_and_segmented_and_times_out_on_a_silent_node() {
-        use crate::transport::memory_bus;
+    /// A server thread on one end of a memory bus: each SDO request goes to `answer` with the
+    /// thread's state, its reply (if any) back as that node's response; the thread ends, returning
+    /// its state, once the bus has been quiet for `quiet`. Returns the client's end.
+    fn spawn_server<S: Send + 'static>(quiet: Duration, mut state: S, mut answer: impl FnMut(&mut S, NodeId, [u8; 8]) -> Option<[u8; 8]> + Send + 'static) -> (crate::transport::MemoryTransport, std::thread::JoinHandle<S>) {
         let bus = BusConfig::default_six();
-        let mut ends = memory_bus(2);
+        let mut ends = crate::transport::memory_bus(2);
         let mut server_end = ends.pop().unwrap();
-        let mut client_end = ends.pop().unwrap();
-        let server_bus = bus.clone();
+        let client_end = ends.pop().unwrap();
         let server = std::thread::spawn(move || {
-            let (mut d, mut sdo) = (od(), SdoServer::new());
-            // Serve node 2 until the bus has been quiet for a second.
-            while let Some(rx) = server_end.recv(Duration::from_secs(1)).unwrap() {
-                if let Ok(Message::SdoRequest { node, payload }) = server_bus.decode(&rx.frame) {
-                    if node.get() == 2 {
-                        if let Some(answer) = sdo.serve(&mut d, &payload) {
-                            server_end.send(&server_bus.encode(&Message::SdoResponse { node, payload: answer })).unwrap();
-                        }
-                    }
+            while let Some(rx) = server_end.recv(quiet).unwrap() {
+                let Ok(Message::SdoRequest { node, payload }) = bus.decode(&rx.frame) else { continue };
+                if let Some(reply) = answer(&mut state, node, payload) {
+                    server_end.send(&bus.encode(&Message::SdoResponse { node, payload: reply })).unwrap();
                 }
             }
+            state
         });
+        (client_end, server)
+    }
+
+    #[test]
+    fn client_talks_to_a_server_over_a_bus_expedited_and_segmented_and_times_out_on_a_silent_node() {
+        let bus = BusConfig::default_six();
+        // Node 2 is served; the others are silent.
+        let (mut client_end, server) = spawn_server(Duration::from_secs(1), (od(), SdoServer::new()), |(d, sdo), node, payload| if node.get() == 2 { sdo.serve(d, &payload) } else { None });
         let mut client = SdoClient::new(&bus, Duration::from_millis(500));
         let n2 = NodeId::new(2).unwrap();
         assert_eq!(client.upload(&mut client_end, n2, 0x6076, 0).unwrap(), 10_000);
@@ -272,25 +276,14 @@ mod tests {
     #[test]
     fn a_toggle_bit_not_alternated_is_named_and_aborted() {
         use crate::sdo::{upload_segment_response, upload_segmented_response};
-        use crate::transport::memory_bus;
         let bus = BusConfig::default_six();
-        let mut ends = memory_bus(2);
-        let mut server_end = ends.pop().unwrap();
-        let mut client_end = ends.pop().unwrap();
-        let server_bus = bus.clone();
-        let server = std::thread::spawn(move || {
-            let mut seen = Vec::new();
-            while let Some(rx) = server_end.recv(Duration::from_millis(500)).unwrap() {
-                let Ok(Message::SdoRequest { node, payload }) = server_bus.decode(&rx.frame) else { continue };
-                seen.push(payload);
-                let answer = match payload[0] >> 5 {
-                    2 => upload_segmented_response(0x1008, 0, 20),
-                    3 => upload_segment_response(false, b"abcdefg", false),
-                    _ => continue,
-                };
-                server_end.send(&server_bus.encode(&Message::SdoResponse { node, payload: answer })).unwrap();
+        let (mut client_end, server) = spawn_server(Duration::from_millis(500), Vec::new(), |seen: &mut Vec<[u8; 8]>, _, payload| {
+            seen.push(payload);
+            match payload[0] >> 5 {
+                2 => Some(upload_segmented_response(0x1008, 0, 20)),
+                3 => Some(upload_segment_response(false, b"abcdefg", false)),
+                _ => None,
             }
-            seen
         });
         let mut client = SdoClient::new(&bus, Duration::from_millis(300));
         let e = client.upload_bytes(&mut client_end, NodeId::new(3).unwrap(), 0x1008, 0).unwrap_err().to_string();
@@ -304,25 +297,12 @@ mod tests {
     /// client's abort of the abandoned transfer, then the transfer again.
     #[test]
     fn a_lost_answer_is_retried_from_the_initiate() {
-        use crate::transport::memory_bus;
         let bus = BusConfig::default_six();
-        let mut ends = memory_bus(2);
-        let mut server_end = ends.pop().unwrap();
-        let mut client_end = ends.pop().unwrap();
-        let server_bus = bus.clone();
-        let server = std::thread::spawn(move || {
-            let (mut d, mut sdo) = (od(), SdoServer::new());
-            let mut answered = 0;
-            while let Some(rx) = server_end.recv(Duration::from_millis(800)).unwrap() {
-                let Ok(Message::SdoRequest { node, payload }) = server_bus.decode(&rx.frame) else { continue };
-                if let Some(answer) = sdo.serve(&mut d, &payload) {
-                    answered += 1;
-                    // The third answer (a segment of the name) is lost on the bus.
-                    if answered != 3 {
-                        server_end.send(&server_bus.encode(&Message::SdoResponse { node, payload: answer })).unwrap();
-                    }
-                }
-            }
+        // The third answer (a segment of the name) is lost on the bus.
+        let (mut client_end, server) = spawn_server(Duration::from_millis(800), (od(), SdoServer::new(), 0), |(d, sdo, answered), _, payload| {
+            let reply = sdo.serve(d, &payload)?;
+            *answered += 1;
+            (*answered != 3).then_some(reply)
         });
         let mut client = SdoClient::new(&bus, Duration::from_millis(200));
         let n2 = NodeId::new(2).unwrap();
