@@ -56,7 +56,8 @@ pub struct RunOptions {
     pub modelled_controller: Option<ControllerTiming>,
     /// What the port adds to the lag it measures (SYNC sent → RPDO1s sent) to tell the law how
     /// old its feedback is when the forces act (s): the RPDO1s' mean time to their drives less
-    /// the SYNC's (`BusProfile::command_transit_s` on a modelled bus; 0 by default).
+    /// the SYNC's, which it cannot see (`BusProfile::command_transit_s` on a modelled bus;
+    /// `--command-transit-us` on a real one; 0 by default).
     pub command_transit_s: f64,
     /// The SYNC carries a counter from 1 to this value (CiA 301 0x1019; 0: no counter).
     pub sync_counter_overflow: u8,
@@ -317,7 +318,7 @@ impl PlantPort for BusPort<'_> {
         // next SYNC's period as if from t_k: no lag.
         r.actuation_lag_s = match self.pacing {
             Pacing::Lockstep { .. } => 0.0,
-            Pacing::RealTime { .. } => (r.now_ns - sync_sent) as f64 * 1e-9 + self.read_to_write.unwrap_or(0.0) + self.command_transit_s,
+            Pacing::RealTime { .. } => r.now_ns.saturating_sub(sync_sent) as f64 * 1e-9 + self.read_to_write.unwrap_or(0.0) + self.command_transit_s,
         }
         .max(0.0);
         Ok(())

@@ -16,4 +16,4 @@ pub mod startup;
 pub mod supervisor;
 pub mod sweep;
 
-pub use hexapod_laws::{gains, laws, trajectory};
+pub use hexapod_laws::{gains, implicit_step, laws, trajectory};

@@ -37,7 +37,8 @@ pub struct Readings {
     pub latched_lead_s: f64,
     /// The port's estimate of how long after the feedback's latch the forces computed from it
     /// begin to act (s): 0 where they act at t_k (simulation, lockstep); on a bus in real time
-    /// the lag it measured (SYNC → RPDO1 out) plus the RPDO1s' transit.
+    /// this cycle's SYNC → feedback in, the compute and send as they took lately, and the
+    /// RPDO1s' transit.
     pub actuation_lag_s: f64,
     /// The first feedback of each leg this cycle (None: missing).
     pub feedback: [Option<LegSample>; LEGS],

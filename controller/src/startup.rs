@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use bridge::bus_file::{BusSetup, ForceSetup};
+use bridge::bus_file::BusSetup;
 use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, MODE_CYCLIC_SYNC_TORQUE};
 use bridge::cob::PdoKind;
 use bridge::cia402::{command, State};
@@ -211,10 +211,7 @@ pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
                 None => { let _ = writeln!(out, "    as the bus file says"); }
             }
         }
-        let unit = match want.force {
-            ForceSetup::Linear => "N",
-            ForceSetup::Rotary => "mNm",
-        };
+        let (_, unit) = want.force.rated_object();
         let ok = d.rated_object == want.rated_object;
         let _ = writeln!(out, "  rated 0x6076 = {} {unit} ({}), mode display {}, heartbeat producer {} ms (boot sets {} ms)",
             d.rated_object, if ok { "as the bus file says".to_string() } else { format!("the bus file says {}: the boot would refuse this drive", want.rated_object) }, d.mode_display, d.heartbeat_producer_ms, want.heartbeat_producer_ms);
@@ -256,10 +253,7 @@ pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, perio
         }
         let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
         if rated != drive.rated_object {
-            let (what, unit) = match drive.force {
-                ForceSetup::Linear => ("force", "N"),
-                ForceSetup::Rotary => ("torque", "mNm"),
-            };
+            let (what, unit) = drive.force.rated_object();
             return Err(StartUpError::Rated { node: node.get(), what, unit, drive: rated, configured: drive.rated_object });
         }
         // The drive's own limit at the rig's peak force, in ‰ of its rated torque.

@@ -143,6 +143,49 @@ pub fn default_eds() -> String {
 mod tests {
     use super::*;
 
+    /// CiA 301's order for re-mapping a PDO, and what breaks it: each step aborted with its
+    /// code, by expedited and segmented downloads alike.
+    #[test]
+    fn pdo_parameters_change_only_in_cia_301s_order_and_only_in_pre_operational() {
+        use bridge::sdo::{download_request, download_segment_request, download_segmented_request, parse_response, SdoResponse, SdoServer};
+        let node = NodeId::new(3).unwrap();
+        let mut od = drive_dictionary(node, &cia402_predefined_mapping(), 10_000, 10_000, 100);
+        let mut server = SdoServer::new();
+        let mut send = |od: &mut ObjectDictionary, operational: bool, request: [u8; 8]| {
+            let rules = |od: &ObjectDictionary, index: u16, subindex: u8, data: &[u8]| {
+                let mut b = [0u8; 4];
+                b[..data.len().min(4)].copy_from_slice(&data[..data.len().min(4)]);
+                check_pdo_write(od, operational, index, subindex, u32::from_le_bytes(b))
+            };
+            match parse_response(3, &server.serve_checked(od, &request, &rules).unwrap()).unwrap() {
+                SdoResponse::Aborted { code, .. } => Err(code),
+                _ => Ok(()),
+            }
+        };
+        let (comm, map) = (object::TPDO1_COMMUNICATION, object::TPDO1_MAPPING);
+        let position = 0x6064_0020u32.to_le_bytes();
+        // Operational: nothing changes.
+        assert_eq!(send(&mut od, true, download_request(comm, 1, &(0x183u32 | 0x8000_0000).to_le_bytes())), Err(0x0800_0022));
+        // Enabled PDO: its count and entries are locked; another identifier is refused.
+        assert_eq!(send(&mut od, false, download_request(map, 0, &[0])), Err(0x0800_0022));
+        assert_eq!(send(&mut od, false, download_request(comm, 1, &0x190u32.to_le_bytes())), Err(0x0609_0030));
+        // The sequence: disable, count 0, entries, count.
+        assert_eq!(send(&mut od, false, download_request(comm, 1, &(0x183u32 | 0x8000_0000).to_le_bytes())), Ok(()));
+        assert_eq!(send(&mut od, false, download_request(map, 1, &position)), Err(0x0800_0022), "entries only while the count is 0");
+        assert_eq!(send(&mut od, false, download_request(map, 0, &[0])), Ok(()));
+        // An entry written segmented goes through the same rules (and is accepted here).
+        assert_eq!(send(&mut od, false, download_segmented_request(map, 1, 4)), Ok(()));
+        assert_eq!(send(&mut od, false, download_segment_request(false, &position, true)), Ok(()));
+        assert_eq!(send(&mut od, false, download_request(map, 2, &0x606C_0020u32.to_le_bytes())), Ok(()));
+        assert_eq!(send(&mut od, false, download_request(map, 3, &0x7777_0020u32.to_le_bytes())), Ok(()));
+        assert_eq!(send(&mut od, false, download_request(map, 0, &[3])), Err(0x0604_0041), "0x7777 does not exist");
+        assert_eq!(send(&mut od, false, download_request(map, 3, &0x6041_0010u32.to_le_bytes())), Ok(()));
+        assert_eq!(send(&mut od, false, download_request(map, 0, &[3])), Err(0x0604_0042), "80 bits do not fit 8 bytes");
+        assert_eq!(send(&mut od, false, download_request(map, 0, &[2])), Ok(()));
+        assert_eq!(send(&mut od, false, download_request(comm, 1, &0x183u32.to_le_bytes())), Ok(()));
+        assert_eq!(mapping_of(&od).tpdo1, PdoMapping::default().tpdo1);
+    }
+
     #[test]
     fn the_shipped_eds_is_what_the_dictionary_says() {
         assert_eq!(SHIPPED_EDS, default_eds(), "protocol/hexapod-drive.eds drifted: regenerate with `plant-emulator eds --out protocol/hexapod-drive.eds`");

@@ -506,17 +506,14 @@ impl Emulator {
         let now = t.now_ns();
         let d = &mut self.drives[leg];
         let before = d.od.get(object::CONTROLWORD, 0);
-        let response = match bridge::sdo::parse_request(&payload) {
-            Ok(bridge::sdo::SdoRequest::Download { index, subindex, data, len }) => {
-                let mut b = [0u8; 4];
-                b[..len].copy_from_slice(&data[..len]);
-                match crate::dictionary::check_pdo_write(&d.od, d.nmt == NmtState::Operational, index, subindex, u32::from_le_bytes(b)) {
-                    Ok(()) => d.sdo.serve(&mut d.od, &payload),
-                    Err(code) => Some(bridge::sdo::abort(index, subindex, code as u32)),
-                }
-            }
-            _ => d.sdo.serve(&mut d.od, &payload),
+        let operational = d.nmt == NmtState::Operational;
+        // CiA 301's rules for PDO parameters apply to every write, expedited or segmented.
+        let pdo_rules = |od: &bridge::sdo::ObjectDictionary, index: u16, subindex: u8, data: &[u8]| {
+            let mut b = [0u8; 4];
+            b[..data.len().min(4)].copy_from_slice(&data[..data.len().min(4)]);
+            crate::dictionary::check_pdo_write(od, operational, index, subindex, u32::from_le_bytes(b))
         };
+        let response = d.sdo.serve_checked(&mut d.od, &payload, &pdo_rules);
         // Side effects of writes.
         if let Some(cw) = d.od.get(object::CONTROLWORD, 0).filter(|cw| Some(*cw) != before) {
             d.apply_controlword(cw as u16);

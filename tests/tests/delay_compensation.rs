@@ -19,6 +19,24 @@ fn rows(r: &PointResult) -> [f64; 18] {
     out
 }
 
+/// The sweep's runs keep no law; this one does, to look inside it: over the paper's scenario
+/// with two periods of delay every implicit step converged within its bound of sweeps, and no
+/// prediction failed.
+#[test]
+fn every_implicit_step_of_a_delayed_run_converged_and_every_prediction_succeeded() {
+    use controller::cycle::ControlCycle;
+    use controller::laws::Law;
+    use controller::sim::{self, SimOptions};
+    let rig = Rig::paper();
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::FtsmDc, &Gains::paper(), &rig), controller::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+    sim::run(&mut cycle, SimOptions { feedback_delay_cycles: 2.0, plant_mass_scale: 0.8, ..SimOptions::default() }, 6000).unwrap();
+    let Law::FtsmDc(law) = &cycle.law else { unreachable!() };
+    println!("{} bounded cycles, at most {} Gauss–Seidel sweeps", law.bounded_cycles, law.max_sweeps);
+    assert!(law.bounded_cycles > 0);
+    assert!(law.max_sweeps > 0 && law.max_sweeps < controller::implicit_step::MAX_SWEEPS, "{}", law.max_sweeps);
+    assert_eq!(law.prediction_failures, 0);
+}
+
 fn runs(points: &[GridPoint]) -> Vec<PointResult> {
     let results = sweep::run_grid(&Rig::paper(), &Gains::paper(), &Scenario::default(), points, None).unwrap();
     for r in &results {

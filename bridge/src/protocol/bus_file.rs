@@ -85,14 +85,24 @@ pub struct DriveSetup {
     pub eds: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ForceSetup {
     Linear,
     Rotary,
 }
 
+impl ForceSetup {
+    /// What 0x6076 holds, and in which unit.
+    pub fn rated_object(self) -> (&'static str, &'static str) {
+        match self {
+            ForceSetup::Linear => ("force", "N"),
+            ForceSetup::Rotary => ("torque", "mNm"),
+        }
+    }
+}
+
 /// Which transmission type each PDO gets (CiA 301: 1 = every SYNC, 255 = event-driven).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Transmission {
     pub rpdo1: u8,
     pub tpdo1: u8,
@@ -145,10 +155,9 @@ impl BusSetup {
     }
 
     pub fn load(path: &Path) -> Result<BusSetup, ConfigError> {
-        let setup = BusSetup::from_toml_str(&ConfigError::read(path)?, &path.display().to_string())?;
+        let mut setup = BusSetup::from_toml_str(&ConfigError::read(path)?, &path.display().to_string())?;
         // EDS paths are relative to the bus file.
         let dir = path.parent().unwrap_or(Path::new("."));
-        let mut setup = setup;
         for d in &mut setup.drives {
             if let Some(eds) = &d.eds {
                 let eds_path = if eds.is_absolute() { eds.clone() } else { dir.join(eds) };

@@ -12,7 +12,7 @@
 /// Default position factor: 0.1 µm per increment.
 pub const DEFAULT_POSITION_M_PER_INCREMENT: f64 = 1e-7;
 
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PdoScaling {
     pub position_m_per_increment: f64,
     pub velocity_m_s_per_increment: f64,

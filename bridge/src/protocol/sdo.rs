@@ -386,6 +386,13 @@ impl SdoServer {
     /// One request in, the response out (None for a client's abort, which has no answer).
     /// Never panics; a protocol violation aborts the transfer with its standard code.
     pub fn serve(&mut self, od: &mut ObjectDictionary, request: &[u8; 8]) -> Option<[u8; 8]> {
+        self.serve_checked(od, request, &|_, _, _, _| Ok(()))
+    }
+
+    /// As `serve`, with the device's own rules for a write (`check` sees the dictionary, the
+    /// object and the bytes before they are written, expedited or segmented alike; its abort
+    /// code goes to the client).
+    pub fn serve_checked(&mut self, od: &mut ObjectDictionary, request: &[u8; 8], check: &dyn Fn(&ObjectDictionary, u16, u8, &[u8]) -> Result<(), AbortCode>) -> Option<[u8; 8]> {
         let (index, subindex) = mux(request);
         let fail = |server: &mut SdoServer, index: u16, subindex: u8, code: AbortCode| {
             server.transfer = Transfer::Idle;
@@ -414,7 +421,7 @@ impl SdoServer {
             }
             SdoRequest::Download { index, subindex, data, len } => {
                 self.transfer = Transfer::Idle;
-                match od.write(index, subindex, &data[..len]) {
+                match check(od, index, subindex, &data[..len]).and_then(|()| od.write(index, subindex, &data[..len])) {
                     Ok(()) => Some(download_response(index, subindex)),
                     Err(code) => fail(self, index, subindex, code),
                 }
@@ -465,7 +472,7 @@ impl SdoServer {
                         }
                         let data = std::mem::take(data);
                         self.transfer = Transfer::Idle;
-                        if let Err(code) = od.write(index, subindex, &data) {
+                        if let Err(code) = check(od, index, subindex, &data).and_then(|()| od.write(index, subindex, &data)) {
                             return fail(self, index, subindex, code);
                         }
                     }

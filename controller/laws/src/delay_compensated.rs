@@ -48,10 +48,9 @@ pub struct FtsmDc {
     /// Cycles whose prediction failed (forward kinematics or the model): law (20) on the delayed
     /// feedback instead.
     pub prediction_failures: u64,
-    /// The last prediction the law acted on.
-    pub last_prediction: Option<Measurement>,
-    /// Gauss–Seidel sweeps of the last implicit step.
-    pub last_sweeps: usize,
+    /// Most Gauss–Seidel sweeps an implicit step took so far (bounded by
+    /// `implicit_step::MAX_SWEEPS`: the cycle's time is bounded).
+    pub max_sweeps: usize,
     /// Cycles in which the overshoot bound moved the forces.
     pub bounded_cycles: u64,
 }
@@ -68,8 +67,7 @@ impl FtsmDc {
             cycles: 0,
             pose_guess: rig.home_pose,
             prediction_failures: 0,
-            last_prediction: None,
-            last_sweeps: 0,
+            max_sweeps: 0,
             bounded_cycles: 0,
         }
     }
@@ -145,7 +143,7 @@ impl FtsmDc {
         let a = form.mass_matrix / period_s;
         let c = a * s + equivalent - form.bias;
         let step = implicit_step::solve(&[feedback; 6], &a, &c, s, IMPLICIT_TOLERANCE_M_S);
-        self.last_sweeps = step.sweeps;
+        self.max_sweeps = self.max_sweeps.max(step.sweeps);
         let implicit = equivalent - step.x.map(|x| feedback.value(x));
         // s after the blend is affine in the blend: the largest share of the explicit forces
         // that keeps every leg within its bound.
@@ -169,7 +167,6 @@ impl FtsmDc {
         if predicted.is_none() {
             self.prediction_failures += 1;
         }
-        self.last_prediction = Some(seen);
         let out = match ftsm_signals(&self.gains, &seen, r) {
             Some(signals) => {
                 let bounded = predicted.and_then(|(_, state)| self.bounded_forces(&signals, &state, period_s));
