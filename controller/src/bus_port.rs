@@ -61,6 +61,9 @@ pub struct RunOptions {
     pub command_transit_s: f64,
     /// The SYNC carries a counter from 1 to this value (CiA 301 0x1019; 0: no counter).
     pub sync_counter_overflow: u8,
+    /// RPDO1 is synchronous (transmission type 0..=240): the drives act on a command at the
+    /// next SYNC, so in real time the forces act one period after the feedback's latch.
+    pub commands_act_at_sync: bool,
 }
 
 /// The controller node's timing on a modelled bus, each fixed or drawn from a recorded run.
@@ -97,6 +100,7 @@ impl Default for RunOptions {
             modelled_controller: None,
             command_transit_s: 0.0,
             sync_counter_overflow: 0,
+            commands_act_at_sync: false,
         }
     }
 }
@@ -144,6 +148,8 @@ pub struct BusPort<'a> {
     read_to_write: Option<f64>,
     command_transit_s: f64,
     sync_counter_overflow: u8,
+    commands_act_at_sync: bool,
+    period_s: f64,
 }
 
 /// Weight of a new measurement in the smoothed read-to-write time (a time constant of 16
@@ -170,7 +176,7 @@ impl<'a> BusPort<'a> {
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
         let heartbeat_period_ns = opts.heartbeat_period.as_nanos() as u64;
         let next_heartbeat_ns = t.now_ns();
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s, sync_counter_overflow: opts.sync_counter_overflow })
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s, sync_counter_overflow: opts.sync_counter_overflow, commands_act_at_sync: opts.commands_act_at_sync, period_s })
     }
 
     /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
@@ -275,8 +281,7 @@ impl PlantPort for BusPort<'_> {
         };
         // The heartbeat, when due, and SYNC as one burst.
         // The counter runs 1..=overflow (CiA 301), from 1 at the first SYNC.
-        let counter = (self.sync_counter_overflow > 0).then(|| (self.syncs_sent % self.sync_counter_overflow as u64) as u8 + 1);
-        let sync = self.bus.encode(&Message::Sync { counter });
+        let sync = self.bus.encode(&sync_message(self.sync_counter_overflow, self.syncs_sent));
         let sent = if heartbeat_due {
             let heartbeat = self.bus.encode(&Message::Heartbeat { node: self.controller_node, state: NmtState::Operational });
             self.t.send_all(&[heartbeat, sync])
@@ -318,6 +323,8 @@ impl PlantPort for BusPort<'_> {
         // next SYNC's period as if from t_k: no lag.
         r.actuation_lag_s = match self.pacing {
             Pacing::Lockstep { .. } => 0.0,
+            // A synchronous RPDO1 acts at the next SYNC, one period after this one's latch.
+            Pacing::RealTime { .. } if self.commands_act_at_sync => self.period_s,
             Pacing::RealTime { .. } => r.now_ns.saturating_sub(sync_sent) as f64 * 1e-9 + self.read_to_write.unwrap_or(0.0) + self.command_transit_s,
         }
         .max(0.0);
@@ -371,6 +378,20 @@ pub fn supervisor_for(bus: &BusConfig, period_s: f64, opts: &RunOptions, now_ns:
     Supervisor::new(cfg, now_ns)
 }
 
+/// The SYNC after `syncs_sent` others: its counter runs 1..=overflow (CiA 301 0x1019), from 1
+/// at the first SYNC; none where `overflow` is 0.
+pub fn sync_message(overflow: u8, syncs_sent: u64) -> Message {
+    Message::Sync { counter: (overflow > 0).then(|| (syncs_sent % overflow as u64) as u8 + 1) }
+}
+
+/// What the cyclic phase leaves behind: the frames that did not decode, and the SYNCs sent (the
+/// safe stop's SYNCs continue their count).
+#[derive(Debug, Clone, Default)]
+pub struct CyclicEnd {
+    pub undecoded: DecodeCounters,
+    pub syncs_sent: u64,
+}
+
 /// The measurement the first cycle holds if a drive's first feedback is missing: the reference.
 pub fn initial_measurement(cycle: &ControlCycle) -> Measurement {
     match cycle.reference(0) {
@@ -380,7 +401,7 @@ pub fn initial_measurement(cycle: &ControlCycle) -> Measurement {
 }
 
 /// The cyclic phase on a bus: the one control loop with a bus port. `out` is allocated by the
-/// caller; the phase allocates nothing. Returns the frames that did not decode.
+/// caller; the phase allocates nothing.
 #[allow(clippy::too_many_arguments)]
 pub fn cyclic(
     t: &mut dyn Transport,
@@ -392,11 +413,11 @@ pub fn cyclic(
     stop: &AtomicBool,
     out: &mut LoopOutcome,
     telemetry: &mut dyn FnMut(&ControllerSample),
-) -> Result<DecodeCounters, RunError> {
+) -> Result<CyclicEnd, RunError> {
     let period_s = cycle.period_s;
     let mut supervisor = supervisor_for(bus, period_s, opts, t.now_ns());
     let mut port = BusPort::new(t, bus, *scaling, period_s, opts)?;
     let initial = initial_measurement(cycle);
     run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
-    Ok(port.undecoded)
+    Ok(CyclicEnd { undecoded: port.undecoded, syncs_sent: port.syncs_sent })
 }

@@ -489,6 +489,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         boot_timeout: seconds("--boot-timeout", a.boot_timeout)?,
         command_transit_s: latency_flag("--command-transit-us", a.command_transit_us).map(|_| a.command_transit_us * 1e-6)?,
         sync_counter_overflow,
+        commands_act_at_sync: bus_setup.transmission.rpdo1 <= 240,
         ..RunOptions::default()
     };
     let faults = a.faults.as_deref().map(bridge::faults::FaultSpec::parse).transpose().map_err(|e| e.to_string())?;
@@ -510,7 +511,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         eprintln!("controller: warning: {w}");
     }
     if let Err(e) = startup::start_up(transport, &bus_setup, rig.max_force_n, period, &opts) {
-        startup::shut_down(transport, &bus);
+        startup::shut_down(transport, &bus, opts.sync_counter_overflow, 0);
         return Err(format!("start-up: {e}"));
     }
     let scaling = bus_setup.scaling();
@@ -585,8 +586,10 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
             })
         })
         .collect();
-    let shutdown_errors = startup::shut_down(transport, &bus);
-    let undecoded = undecoded.map_err(|e| e.to_string())?;
+    // A cyclic phase that failed sent at most one SYNC per cycle run and one more.
+    let syncs_sent = undecoded.as_ref().map_or(outcome.cycles_run, |end| end.syncs_sent);
+    let shutdown_errors = startup::shut_down(transport, &bus, opts.sync_counter_overflow, syncs_sent);
+    let undecoded = undecoded.map_err(|e| e.to_string())?.undecoded;
     let telemetry = relay.map(|r| {
         let dropped = r.dropped;
         let (published, failed) = r.finish();

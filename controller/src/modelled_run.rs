@@ -220,20 +220,20 @@ enum PhaseError {
 fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledRig, cycle: &mut ControlCycle, opts: &RunOptions, cycles: u64, telemetry: &mut dyn FnMut(&ControllerSample)) -> Result<Phases, PhaseError> {
     let setup = bridge::bus_file::BusSetup::linear(modelled.bus.clone(), modelled.mapping.clone(), rig.rated_force_n, modelled.heartbeat_ms);
     if let Err(e) = startup::start_up(t, &setup, rig.max_force_n, cycle.period_s, opts) {
-        startup::shut_down(t, &modelled.bus);
+        startup::shut_down(t, &modelled.bus, opts.sync_counter_overflow, 0);
         return Err(PhaseError::StartUp(e));
     }
     let startup_ns = t.now_ns();
     let busy_at_start = t.busy_s();
     let mut outcome = LoopOutcome::new();
-    let undecoded = bus_port::cyclic(t, &modelled.bus, &setup.scaling(), cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
+    let end = bus_port::cyclic(t, &modelled.bus, &setup.scaling(), cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
     let cyclic_end_ns = t.now_ns();
     let busy_at_end = t.busy_s();
-    let shutdown_errors = startup::shut_down(t, &modelled.bus).into_iter().map(|e| e.to_string()).collect();
+    let shutdown_errors = startup::shut_down(t, &modelled.bus, opts.sync_counter_overflow, end.syncs_sent).into_iter().map(|e| e.to_string()).collect();
     // Let the safe stop's frames reach the drives.
     let settle = t.now_ns() + 10_000_000;
     t.sleep_until_ns(settle);
-    Ok(Phases { outcome, undecoded, startup_ns, cyclic_end_ns, busy_at_start, busy_at_end, shutdown_errors, injected: None })
+    Ok(Phases { outcome, undecoded: end.undecoded, startup_ns, cyclic_end_ns, busy_at_start, busy_at_end, shutdown_errors, injected: None })
 }
 
 /// The frames that start in cycle `k` (`first_cycle_s` + k·period, one period long), as a Gantt

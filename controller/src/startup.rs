@@ -279,6 +279,9 @@ pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, perio
     let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
     send(t, bus, heartbeat)?;
     send(t, bus, Message::Nmt { command: NmtCommand::Start, node: None })?;
+    // The state machine is walked by SDO (0x6040 written, 0x6041 read back), which acts at
+    // once whatever RPDO1's transmission type: a synchronous RPDO1 would hold each controlword
+    // until a SYNC, and none is sent before the cyclic phase.
     let deadline = deadline_after(t, Duration::from_secs(2));
     let mut controlwords = [0u16; LEGS];
     while states.iter().any(|s| *s != State::SwitchedOn) {
@@ -286,6 +289,7 @@ pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, perio
             let stuck = bus.nodes.iter().zip(&states).filter(|(_, s)| **s != State::SwitchedOn).map(|(n, s)| (n.get(), *s)).collect();
             return Err(StartUpError::NotSwitchedOn { stuck });
         }
+        send(t, bus, heartbeat)?;
         for (leg, &node) in bus.nodes.iter().enumerate() {
             let cw = match states[leg] {
                 State::SwitchedOn => continue,
@@ -295,30 +299,28 @@ pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, perio
                 s => s.command_towards_operation().unwrap_or(command::DISABLE_VOLTAGE),
             };
             controlwords[leg] = cw;
-            send(t, bus, Message::Command { node, controlword: cw, target_torque: 0 })?;
-        }
-        send(t, bus, heartbeat)?;
-        let until = deadline_after(t, Duration::from_millis(50));
-        while let Some(rx) = t.recv(time_left(t, until))? {
-            if let Ok(Message::Status { node, statusword }) = bus.decode(&rx.frame) {
-                if let (Some(leg), Some(s)) = (bus.leg_of(node), State::from_statusword(statusword)) {
-                    states[leg] = s;
-                }
-            }
+            sdo.download(t, node, object::CONTROLWORD, 0, &cw.to_le_bytes())?;
+            let sw = sdo.upload(t, node, object::STATUSWORD, 0)? as u16;
+            states[leg] = State::from_statusword(sw).ok_or(StartUpError::Statusword { node: node.get(), statusword: sw })?;
         }
     }
     Ok(states)
 }
 
 /// The safe state: quick stop, disable voltage, NMT stop. Best effort: every step is tried, and
-/// every failure is returned.
-pub fn shut_down(t: &mut dyn Transport, bus: &BusConfig) -> Vec<TransportError> {
+/// every failure is returned. A SYNC follows each command so that drives with a synchronous
+/// RPDO1 act on it (CiA 301: a synchronous RPDO takes effect at the next SYNC); its counter
+/// continues from the cyclic phase's `syncs_sent`.
+pub fn shut_down(t: &mut dyn Transport, bus: &BusConfig, sync_counter_overflow: u8, syncs_sent: u64) -> Vec<TransportError> {
     let mut errors = Vec::new();
-    for cw in [command::QUICK_STOP, command::DISABLE_VOLTAGE] {
+    for (k, cw) in [command::QUICK_STOP, command::DISABLE_VOLTAGE].into_iter().enumerate() {
         for &node in &bus.nodes {
             if let Err(e) = send(t, bus, Message::Command { node, controlword: cw, target_torque: 0 }) {
                 errors.push(e);
             }
+        }
+        if let Err(e) = send(t, bus, crate::bus_port::sync_message(sync_counter_overflow, syncs_sent + k as u64)) {
+            errors.push(e);
         }
     }
     if let Err(e) = send(t, bus, Message::Nmt { command: NmtCommand::Stop, node: None }) {

@@ -137,6 +137,11 @@ struct Drive {
     controlword: u16,
     command_n: f64,
     sent_statusword: Option<u16>,
+    /// RPDO1 synchronous (transmission type 0..=240, read at NMT start): a command received
+    /// is held and takes effect at the next SYNC (CiA 301); otherwise on arrival.
+    commands_at_sync: bool,
+    /// The last command received and not yet in effect (synchronous RPDO1 only).
+    pending_command: Option<(u16, i16)>,
     started: bool,
     /// Bus clock (ns) of the last SYNC, the last RPDO1 and the watched heartbeat.
     last_sync_ns: u64,
@@ -163,6 +168,8 @@ impl Drive {
             controlword: 0,
             command_n: 0.0,
             sent_statusword: None,
+            commands_at_sync: false,
+            pending_command: None,
             started: false,
             last_sync_ns: now_ns,
             last_command_ns: now_ns,
@@ -400,6 +407,16 @@ impl Emulator {
 
     /// `heard`: the drives (bit per drive index) on the bus the SYNC came on.
     fn on_sync(&mut self, t: &mut dyn Transport, heard: u64) -> Result<(), EmulatorError> {
+        // Synchronous RPDO1s take effect now. In real time the plant has been carried up to
+        // this instant with the forces before (catch_up inside); lockstep has no time of its
+        // own, so there the command acts over the period it was computed for, like on arrival.
+        for leg in 0..self.drives.len().min(6) {
+            if heard >> leg & 1 == 1 {
+                if let Some((cw, torque)) = self.drives[leg].pending_command.take() {
+                    self.actuate(t, leg, cw, torque)?;
+                }
+            }
+        }
         if self.cfg.lockstep {
             // Exactly one period (not a difference of times, which rounds differently).
             if self.syncs > 0 {
@@ -441,6 +458,17 @@ impl Emulator {
             return Ok(());
         }
         self.report.commands += 1;
+        if self.drives[leg].commands_at_sync {
+            // The latest one before the SYNC is the one that acts.
+            self.drives[leg].pending_command = Some((cw, torque));
+            self.drives[leg].last_command_ns = t.now_ns();
+            return Ok(());
+        }
+        self.actuate(t, leg, cw, torque)
+    }
+
+    /// A command takes effect: the controlword's transition, the force from now on.
+    fn actuate(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16) -> Result<(), EmulatorError> {
         self.catch_up(t)?;
         let now = t.now_ns();
         let d = &mut self.drives[leg];
@@ -478,6 +506,9 @@ impl Emulator {
                         self.send(t, Message::Emcy { node, code: emcy_code::PARAMETER_ERROR, register: 0x01, vendor: [0; 5] })?;
                         continue;
                     }
+                    let transmission = self.drives[i].od.get(object::RPDO1_COMMUNICATION, 2).unwrap_or(255);
+                    self.drives[i].commands_at_sync = transmission <= 240;
+                    self.drives[i].pending_command = None;
                     self.drives[i].nmt = NmtState::Operational;
                     self.drives[i].started = true;
                     self.drives[i].sent_statusword = None;

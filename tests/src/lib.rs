@@ -81,15 +81,15 @@ pub fn run_controller_with(
     // Telemetry as the controller binary publishes it (a private service per test process).
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
     let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name).map_err(|e| e.to_string())?;
-    let mut result = Ok(Default::default());
+    let mut result = Ok(bus_port::CyclicEnd::default());
     around(&mut || result = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, opts, cycles, stop, &mut outcome, &mut |s| relay.push(s)));
-    result.map_err(|e| e.to_string())?;
+    let end = result.map_err(|e| e.to_string())?;
     let dropped = relay.dropped;
     let (_, failed) = relay.finish();
     if dropped + failed > 0 {
         return Err(format!("telemetry: {dropped} samples dropped, {failed} not sent"));
     }
-    startup::shut_down(transport, &bus);
+    startup::shut_down(transport, &bus, opts.sync_counter_overflow, end.syncs_sent);
     Ok((cycle, outcome))
 }
 
@@ -111,10 +111,10 @@ pub fn run_controller_opts(
     let setup = bridge::bus_file::BusSetup::linear(bus.clone(), mapping, rig.rated_force_n, 100);
     startup::start_up(transport, &setup, rig.max_force_n, period_s, opts).map_err(|e| e.to_string())?;
     let mut outcome = LoopOutcome::new();
-    bus_port::cyclic(transport, &bus, &setup.scaling(), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
+    let end = bus_port::cyclic(transport, &bus, &setup.scaling(), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
     let ended = transport.now_ns();
     if shut_down {
-        startup::shut_down(transport, &bus);
+        startup::shut_down(transport, &bus, opts.sync_counter_overflow, end.syncs_sent);
     }
     Ok((cycle, outcome, ended))
 }

@@ -63,7 +63,9 @@ fn one_percent_of_drive_frames_dropped_the_scenario_completes_and_every_drop_is_
     // Lockstep, so the count is exact and the run cannot be cut short by scheduling; a dropped
     // TPDO1 is declared missing after 20 ms.
     let opts = RunOptions { lockstep: true, lockstep_feedback_timeout: Duration::from_millis(20), ..RunOptions::default() };
-    let (cycle, outcome, _) = run_controller_opts(t.as_mut(), LawKind::Ftsm, 1e-3, 6000, &opts, &AtomicBool::new(false), true).unwrap();
+    let (cycle, outcome, _) = run_controller_opts(t.as_mut(), LawKind::Ftsm, 1e-3, 6000, &opts, &AtomicBool::new(false), false).unwrap();
+    // NMT stop alone ends the emulator: the safe stop's SYNCs would draw more TPDO1s to drop.
+    t.send(&bridge::canopen::BusConfig::default_six().encode(&bridge::canopen::Message::Nmt { command: bridge::canopen::NmtCommand::Stop, node: None })).unwrap();
     let (report, dropped) = emulator.join().unwrap().unwrap();
     assert_eq!(outcome.stop_reason(), None);
     assert_eq!(outcome.cycles_run, 6000);

@@ -48,7 +48,7 @@ fn lockstep_equals_sim_from(bus: &str, kind: LawKind, cycles: u64, power_up_mapp
     assert_eq!(outcome.stop_reason(), None, "{emulator_said}");
     assert_eq!((outcome.cycles_run, outcome.counts.missed_feedback), (cycles, 0), "{emulator_said}");
     let report = report.unwrap();
-    assert_eq!(report.syncs, cycles, "one SYNC per cycle");
+    assert_eq!(report.syncs, cycles + 2, "one SYNC per cycle, and the safe stop's two");
     let offline = sim_trace(kind, cycles);
     assert_eq!(over_bus.trace().len(), offline.trace().len());
     for (a, b) in over_bus.trace().iter().zip(offline.trace()) {
@@ -143,15 +143,40 @@ fn the_dry_run_reports_what_the_boot_would_write_and_writes_nothing() {
 
 /// One lockstep run with its own bus setup and options: the outcome and the emulator's report.
 fn lockstep_with(bus: &str, setup: &bridge::bus_file::BusSetup, opts: &controller::bus_port::RunOptions, cycles: u64) -> (controller::control_loop::LoopOutcome, plant_emulator::emulator::EmulatorReport) {
+    let (outcome, report, _) = lockstep_traced(bus, setup, opts, cycles);
+    (outcome, report)
+}
+
+fn lockstep_traced(bus: &str, setup: &bridge::bus_file::BusSetup, opts: &controller::bus_port::RunOptions, cycles: u64) -> (controller::control_loop::LoopOutcome, plant_emulator::emulator::EmulatorReport, ControlCycle) {
     let (emulator, _) = spawn_emulator(bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let rig = Rig::paper();
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
     controller::startup::start_up(t.as_mut(), setup, rig.max_force_n, 1e-3, opts).unwrap();
     let mut outcome = controller::control_loop::LoopOutcome::new();
-    controller::bus_port::cyclic(t.as_mut(), &setup.bus, &setup.scaling(), &mut cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
-    controller::startup::shut_down(t.as_mut(), &setup.bus);
-    (outcome, emulator.join().unwrap().unwrap())
+    let end = controller::bus_port::cyclic(t.as_mut(), &setup.bus, &setup.scaling(), &mut cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
+    controller::startup::shut_down(t.as_mut(), &setup.bus, opts.sync_counter_overflow, end.syncs_sent);
+    (outcome, emulator.join().unwrap().unwrap(), cycle)
+}
+
+/// A synchronous RPDO1 (transmission type 1): the boot walks the drives' state machines by SDO,
+/// each command acts at the next SYNC, the safe stop's SYNCs make its commands act; lockstep
+/// (no time of its own) is still `controller sim` to the bit.
+#[test]
+fn a_synchronous_rpdo1_boots_runs_and_stops_like_an_asynchronous_one() {
+    let mut setup = bridge::bus_file::BusSetup::default_six();
+    setup.transmission.rpdo1 = 1;
+    let opts = controller::bus_port::RunOptions { lockstep: true, commands_act_at_sync: true, ..Default::default() };
+    let (outcome, report, over_bus) = lockstep_traced(&private_udp_bus(13), &setup, &opts, 400);
+    assert_eq!(outcome.stop_reason(), None);
+    assert_eq!(outcome.counts.missed_feedback, 0);
+    // The 400 cycles' SYNCs and the safe stop's two.
+    assert_eq!(report.syncs, 402);
+    let offline = sim_trace(LawKind::Ftsm, 400);
+    for (a, b) in over_bus.trace().iter().zip(offline.trace()) {
+        assert_eq!(a, b, "cycle {}", a.cycle);
+    }
+    assert_eq!(over_bus.trace().len(), 400);
 }
 
 /// CiA 301 0x1019: with a counter configured at boot every SYNC carries it (1..=16, again from
@@ -164,7 +189,7 @@ fn a_sync_counter_configured_at_boot_is_carried_and_checked() {
     let opts = controller::bus_port::RunOptions { lockstep: true, sync_counter_overflow: 16, ..Default::default() };
     let (outcome, report) = lockstep_with(&private_udp_bus(11), &setup, &opts, 300);
     assert_eq!(outcome.stop_reason(), None);
-    assert_eq!((report.syncs, report.sync_counter_gaps, report.sync_length_errors), (300, 0, 0));
+    assert_eq!((report.syncs, report.sync_counter_gaps, report.sync_length_errors), (302, 0, 0));
     // The drives expect a counter; the controller sends none.
     let opts = controller::bus_port::RunOptions { sync_counter_overflow: 0, ..opts };
     let (outcome, report) = lockstep_with(&private_udp_bus(12), &setup, &opts, 300);

@@ -338,7 +338,7 @@ mod tests {
             assert_eq!(d.scaling, PdoScaling::for_rig(&rig), "node {}", d.node.get());
             assert_eq!((d.rated_object, d.heartbeat_producer_ms, d.force), (10_000, 100, ForceSetup::Linear));
         }
-        assert_eq!(s.transmission, Transmission { rpdo1: 1, tpdo1: 1, tpdo2: 255 });
+        assert_eq!(s.transmission, Transmission { rpdo1: 255, tpdo1: 1, tpdo2: 255 });
         assert_eq!((s.sync_counter_overflow, s.sync_window_us, s.configure_pdos), (0, 0, true));
     }
 

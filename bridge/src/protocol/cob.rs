@@ -87,7 +87,10 @@ impl FrameKind {
 }
 
 /// A PDO's entry in the drive's dictionary: its frame, communication and mapping objects, its
-/// CiA 301 transmission type (1: every SYNC / applied at once; 255: on change), and what it carries.
+/// CiA 301 transmission type, and what it carries. TPDO: 1 = sent at every SYNC, 255 = on change.
+/// RPDO: 255 = acts on arrival, which is what the controller's timing assumes (the law's forces
+/// act from the instant they reach the drive); 0..=240 would hold each command to the next SYNC,
+/// one period more of delay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PdoKind {
     pub frame: FrameKind,
@@ -98,7 +101,7 @@ pub struct PdoKind {
 
 /// The three PDOs, in the order of the mapping file.
 pub const PDOS: [PdoKind; 3] = [
-    PdoKind { frame: RPDO1, communication: 0x1400, mapping: 0x1600, transmission_type: 1 },
+    PdoKind { frame: RPDO1, communication: 0x1400, mapping: 0x1600, transmission_type: 255 },
     PdoKind { frame: TPDO1, communication: 0x1800, mapping: 0x1A00, transmission_type: 1 },
     PdoKind { frame: TPDO2, communication: 0x1801, mapping: 0x1A01, transmission_type: 255 },
 ];
