@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
-# SocketCAN tests for real on a host kernel without CAN: boot a guest kernel that has vcan, load
-# can-dev, vcan, can, can-raw (busybox insmod resolves no dependencies, hence the order), create
-# vcan0 with the CAN FD MTU, run the statically linked test binaries with --ignored, and report
-# their exit code. Fails if any test fails or the guest gives no exit code. Installs its packages.
+# SocketCAN tests for real on a host kernel without CAN: boot a guest kernel that has vcan and
+# the SJA1000 drivers, load can-dev, vcan, can, can-raw, sja1000, kvaser_pci (busybox insmod
+# resolves no dependencies, hence the order), create vcan0 with the CAN FD MTU, bring up can0 and
+# can1 (two emulated Kvaser PCI cards on one QEMU CAN bus: real controller drivers) at 1 Mbit/s
+# with Debian's iproute2 (busybox's ip cannot set a bitrate; it is copied in with its libraries),
+# run the statically linked test binaries with --ignored, and report their exit code. Fails if
+# any test fails or the guest gives no exit code. Installs its packages.
 #
 # Guest: Debian's kernel under QEMU with software emulation (TCG). Debian's user-mode-linux 6.1
 # was the first choice (it runs as a process), but on hosts with AMX its init dies at once
@@ -16,6 +19,7 @@ need=()
 command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
 [ -n "$kernel" ] || need+=(linux-image-amd64)
 [ -x /bin/busybox ] || need+=(busybox-static)
+[ -x /bin/ip ] || need+=(iproute2)
 if [ ${#need[@]} -gt 0 ]; then
   echo "vcan-tests: installing ${need[*]}"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
@@ -23,15 +27,21 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 kver=${kernel#/boot/vmlinuz-}
 mods=/lib/modules/$kver/kernel
-for m in drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko net/can/can.ko net/can/can-raw.ko; do
+can_modules="drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko net/can/can.ko net/can/can-raw.ko drivers/net/can/sja1000/sja1000.ko drivers/net/can/sja1000/kvaser_pci.ko"
+for m in $can_modules; do
   [ -f "$mods/$m" ] || { echo "vcan-tests: $mods/$m is missing (kernel $kver)" >&2; exit 1; }
 done
 
 # Static test binaries: the guest has no libraries.
 echo "vcan-tests: building static test binaries"
-bins=$(RUSTFLAGS="-C target-feature=+crt-static" cargo test --locked --release -p bridge --test socketcan_vcan -p hil-tests --test hil_loop --test rt_no_alloc \
-  --target x86_64-unknown-linux-gnu --no-run --message-format=json 2>/dev/null \
-  | python3 -c 'import json,sys
+build=(cargo test --locked --release -p bridge --test socketcan_vcan --test socketcan_sja1000 -p hil-tests --test hil_loop --test rt_no_alloc
+  --target x86_64-unknown-linux-gnu --no-run)
+if ! json=$(RUSTFLAGS="-C target-feature=+crt-static" "${build[@]}" --message-format=json 2>/dev/null); then
+  echo "vcan-tests: FAILED: the test binaries did not build:" >&2
+  RUSTFLAGS="-C target-feature=+crt-static" "${build[@]}" 2>&1 | grep -E -A12 '^error' >&2 || true
+  exit 1
+fi
+bins=$(printf '%s\n' "$json" | python3 -c 'import json,sys
 for l in sys.stdin:
     m=json.loads(l)
     if m.get("reason")=="compiler-artifact" and m.get("executable") and m["target"]["kind"]==["test"]: print(m["executable"])')
@@ -40,9 +50,12 @@ for l in sys.stdin:
 work=$(mktemp -d /tmp/hil-guest.XXXXXX)
 trap '[ -n "${KEEP_GUEST:-}" ] || rm -rf "$work"' EXIT
 root=$work/root
-mkdir -p "$root"/{bin,proc,sys,dev,tmp,mod,t}
+mkdir -p "$root"/{bin,proc,sys,dev,tmp,mod,t,iproute2}
 cp /bin/busybox "$root/bin/busybox"
-cp "$mods/drivers/net/can/dev/can-dev.ko" "$mods/drivers/net/can/vcan.ko" "$mods/net/can/can.ko" "$mods/net/can/can-raw.ko" "$root/mod/"
+for m in $can_modules; do cp "$mods/$m" "$root/mod/"; done
+# Debian's ip and the libraries it links (the loader included).
+cp -L /bin/ip "$root/iproute2/ip"
+for lib in $(ldd /bin/ip | grep -o '/lib[^ ]*'); do mkdir -p "$root$(dirname "$lib")"; cp -L "$lib" "$root$lib"; done
 n=0
 for b in $bins; do n=$((n + 1)); cp "$b" "$root/t/test$n"; done
 cat > "$root/init" <<'INIT'
@@ -51,11 +64,17 @@ cat > "$root/init" <<'INIT'
 mount -t proc proc /proc; mount -t sysfs sys /sys; mount -t devtmpfs dev /dev
 # Shared memory for iceoryx2 (the HIL tests publish telemetry).
 mkdir -p /dev/shm && mount -t tmpfs shm /dev/shm && mount -t tmpfs tmp /tmp
-for m in can-dev vcan can can-raw; do insmod /mod/$m.ko || echo "guest: insmod $m failed"; done
-ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 && ip link set up vcan0 || echo "guest: vcan0 setup failed"
-ip link show vcan0
+for m in can-dev vcan can can-raw sja1000 kvaser_pci; do insmod /mod/$m.ko || echo "guest: insmod $m failed"; done
+IP=/iproute2/ip
+$IP link add dev vcan0 type vcan && $IP link set vcan0 mtu 72 && $IP link set up vcan0 || echo "guest: vcan0 setup failed"
+$IP link show vcan0
+for c in can0 can1; do
+  $IP link set $c type can bitrate 1000000 && $IP link set $c up || echo "guest: $c setup failed"
+done
+$IP -details link show can0 | head -n 4
 rc=0
-for t in /t/*; do echo "== guest: $t --ignored"; $t --ignored --test-threads=1 || rc=1; done
+for t in /t/*; do echo "== guest: $t --ignored"; $t --ignored --test-threads=1 --nocapture || rc=1; done
+for c in can0 can1; do echo "guest: $c"; $IP -details -statistics link show $c | grep -A1 -E "re-started|RX:|TX:" ; done
 echo "HIL-GUEST-EXIT-CODE=$rc"
 poweroff -f
 INIT
@@ -64,11 +83,12 @@ chmod +x "$root/init"
 
 echo "vcan-tests: booting $kernel under qemu (TCG)"
 start=$(date +%s.%N)
-timeout 600 qemu-system-x86_64 -accel tcg -m 1024 -smp 1 -nographic -no-reboot -nodefaults -serial stdio \
+timeout 900 qemu-system-x86_64 -accel tcg -m 1024 -smp 1 -nographic -no-reboot -nodefaults -serial stdio \
+  -object can-bus,id=canbus0 -device kvaser_pci,canbus=canbus0 -device kvaser_pci,canbus=canbus0 \
   -kernel "$kernel" -initrd "$work/initrd.gz" -append "console=ttyS0 rdinit=/init quiet panic=-1" \
   </dev/null >"$work/guest.log" 2>&1 || true
 end=$(date +%s.%N)
-tr -d '\r' < "$work/guest.log" | grep -E '^(test |test result|running|== guest|guest:|thread|.*vcan0:|  left| right)|panicked|assertion|FAILED|called `Result::unwrap' || true
+tr -d '\r' < "$work/guest.log" | grep -E '^(test |test result|running|== guest|guest:|thread|.*vcan0:|.*can[01]:|  left| right)|panicked|assertion|FAILED|called `Result::unwrap|queue full|re-started|RX:|TX:|bitrate|^ +[0-9]+ +[0-9]+ +[0-9]+' || true
 code=$(tr -d '\r' < "$work/guest.log" | sed -n 's/^HIL-GUEST-EXIT-CODE=\([0-9]*\)$/\1/p' | tail -n 1)
 if [ -z "$code" ]; then
   echo "vcan-tests: FAILED: the guest gave no exit code; the end of its log:" >&2

@@ -18,7 +18,7 @@ pub mod telemetry;
 pub mod timing;
 pub mod transport;
 
-pub use protocol::{bus_file, bus_model, bus_timeline, busload, canopen, cia402, cob, emcy, files, frame, frame_bits, scaling, sdo};
+pub use protocol::{bus_file, bus_model, bus_timeline, busload, can_error, canopen, cia402, cob, emcy, files, frame, frame_bits, scaling, sdo};
 pub use telemetry::{monitor, plot, report};
 pub use transport::{faults, python_can};
 

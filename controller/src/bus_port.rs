@@ -23,7 +23,8 @@ use crate::control_loop::{run_loop, LoopOutcome};
 use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
 use crate::port::{EmcyReading, LegSample, PeriodClock, PlantPort, PortError, PortKind, Readings, SendWhat, Wake};
-use crate::supervisor::{can_error, Supervisor, SupervisorConfig};
+use crate::supervisor::{Supervisor, SupervisorConfig};
+use bridge::can_error::ControllerState;
 
 /// Most queued frames taken before a cycle's SYNC: a flood cannot hold the cycle.
 pub const MAX_DRAINED_PER_CYCLE: usize = 256;
@@ -228,8 +229,10 @@ impl<'a> BusPort<'a> {
             Ok(_) => {}
             Err(DecodeError::ErrorFrame { id }) => {
                 r.error_frames += 1;
-                if id & can_error::BUS_OFF != 0 {
-                    r.bus_off = Some(id);
+                match ControllerState::of(frame) {
+                    Some(ControllerState::BusOff) => r.bus_off = Some(id),
+                    Some(ControllerState::Passive) if r.error_passive.is_none() => r.error_passive = Some(frame.data()[1]),
+                    _ => {}
                 }
             }
             Err(e) => self.undecoded.count(&e),
@@ -300,7 +303,7 @@ impl PlantPort for BusPort<'_> {
             Pacing::RealTime { window_ns, .. } => (self.scheduled_ns.unwrap_or(sync_sent) + window_ns).max(sync_sent + window_ns / 2),
         };
         let mut last_in = sync_sent;
-        while r.feedback.iter().any(Option::is_none) && r.emcy.is_none() && r.bus_off.is_none() {
+        while r.feedback.iter().any(Option::is_none) && r.emcy.is_none() && r.bus_off.is_none() && r.error_passive.is_none() {
             let now = self.t.now_ns();
             if now >= deadline {
                 break;
@@ -390,6 +393,8 @@ pub fn sync_message(overflow: u8, syncs_sent: u64) -> Message {
 pub struct CyclicEnd {
     pub undecoded: DecodeCounters,
     pub syncs_sent: u64,
+    /// Sends that found the transmit queue full and waited for room (`Transport::queue_full_waits`).
+    pub queue_full_waits: u64,
 }
 
 /// The measurement the first cycle holds if a drive's first feedback is missing: the reference.
@@ -416,8 +421,9 @@ pub fn cyclic(
 ) -> Result<CyclicEnd, RunError> {
     let period_s = cycle.period_s;
     let mut supervisor = supervisor_for(bus, period_s, opts, t.now_ns());
+    let waits_before = t.queue_full_waits();
     let mut port = BusPort::new(t, bus, *scaling, period_s, opts)?;
     let initial = initial_measurement(cycle);
     run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
-    Ok(CyclicEnd { undecoded: port.undecoded, syncs_sent: port.syncs_sent })
+    Ok(CyclicEnd { undecoded: port.undecoded, syncs_sent: port.syncs_sent, queue_full_waits: port.t.queue_full_waits() - waits_before })
 }

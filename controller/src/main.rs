@@ -589,7 +589,8 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
     // A cyclic phase that failed sent at most one SYNC per cycle run and one more.
     let syncs_sent = undecoded.as_ref().map_or(outcome.cycles_run, |end| end.syncs_sent);
     let shutdown_errors = startup::shut_down(transport, &bus, opts.sync_counter_overflow, syncs_sent);
-    let undecoded = undecoded.map_err(|e| e.to_string())?.undecoded;
+    let end = undecoded.map_err(|e| e.to_string())?;
+    let undecoded = end.undecoded;
     let telemetry = relay.map(|r| {
         let dropped = r.dropped;
         let (published, failed) = r.finish();
@@ -617,6 +618,7 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         "stop_reason": stop_reason,
         "stop_cause": outcome.stop_cause(),
         "bus_errors": outcome.counts.bus_errors,
+        "queue_full_waits": end.queue_full_waits,
         "emcy_received": outcome.counts.emcy_received,
         "telemetry": telemetry,
         "injected_faults": transport.fault_counters(),

@@ -50,6 +50,8 @@ pub struct Readings {
     pub emcy: Option<EmcyReading>,
     /// The class of a bus-off error frame, if one came.
     pub bus_off: Option<u32>,
+    /// The interface reported error passive (the controller status byte, data[1]).
+    pub error_passive: Option<u8>,
     /// Error frames of any class.
     pub error_frames: u64,
     /// Feedback of earlier cycles that came after its deadline.
@@ -71,6 +73,7 @@ impl Readings {
             heartbeat_ns: [None; LEGS],
             emcy: None,
             bus_off: None,
+            error_passive: None,
             error_frames: 0,
             late_feedback: 0,
             bus_rtt_ns: None,

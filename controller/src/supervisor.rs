@@ -17,11 +17,6 @@ use bridge::LEGS;
 use crate::laws::Measurement;
 use crate::port::{PortError, Readings};
 
-/// SocketCAN error classes (linux/can/error.h) the supervisor tells apart.
-pub mod can_error {
-    pub const BUS_OFF: u32 = 0x40;
-}
-
 /// Why the cyclic phase ended early, as a number (the final telemetry sample carries it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -37,6 +32,7 @@ pub enum StopCause {
     DriveNotEnabled = 9,
     Law = 10,
     Plant = 11,
+    ErrorPassive = 12,
 }
 
 /// Why the cyclic phase ended early, with what the operator needs to act on it.
@@ -54,6 +50,8 @@ pub enum Stop {
     FeedbackJump { node: u8, cycle: u64, from_m: f64, to_m: f64, elapsed_ms: f64, velocity_m_s: f64, max_speed_m_s: f64 },
     #[error("bus-off (error frame class {class:#x})")]
     BusOff { class: u32 },
+    #[error("the controller's CAN interface went error passive (controller status {status:#04x}): its error count passed 127, so the bus is damaged, unterminated or a node on it is faulty")]
+    ErrorPassive { status: u8 },
     #[error("node {node}: drive left Operation enabled (now {state:?}) at cycle {cycle}")]
     DriveNotEnabled { node: u8, state: Option<State>, cycle: u64 },
     #[error("cycle {cycle}: {source}")]
@@ -71,6 +69,7 @@ impl Stop {
             Stop::HeartbeatLost { .. } => StopCause::HeartbeatLost,
             Stop::FeedbackJump { .. } => StopCause::FeedbackJump,
             Stop::BusOff { .. } => StopCause::BusOff,
+            Stop::ErrorPassive { .. } => StopCause::ErrorPassive,
             Stop::DriveNotEnabled { .. } => StopCause::DriveNotEnabled,
             Stop::Port { source: PortError::Send { .. }, .. } => StopCause::SendFailed,
             Stop::Port { source: PortError::Receive(_), .. } => StopCause::ReceiveFailed,
@@ -155,6 +154,9 @@ impl Supervisor {
         }
         if let Some(class) = r.bus_off {
             return Err(Stop::BusOff { class });
+        }
+        if let Some(status) = r.error_passive {
+            return Err(Stop::ErrorPassive { status });
         }
         for leg in 0..LEGS {
             if let Some(t) = r.heartbeat_ns[leg] {
@@ -300,8 +302,18 @@ mod tests {
         r.error_frames = 2;
         s.supervise(0, &r, &mut held()).unwrap();
         assert_eq!(s.counts.bus_errors, 2);
-        r.bus_off = Some(can_error::BUS_OFF);
+        r.bus_off = Some(bridge::can_error::BUSOFF);
         assert_eq!(s.supervise(1, &r, &mut held()).unwrap_err().cause(), StopCause::BusOff);
+    }
+
+    #[test]
+    fn an_error_passive_interface_stops_the_run_and_says_why() {
+        let mut s = supervisor();
+        let mut r = all_well(0);
+        r.error_passive = Some(bridge::can_error::crtl::TX_PASSIVE);
+        let e = s.supervise(0, &r, &mut held()).unwrap_err();
+        assert_eq!(e.cause(), StopCause::ErrorPassive);
+        assert!(e.to_string().contains("error passive") && e.to_string().contains("0x20"), "{e}");
     }
 
     #[test]

@@ -228,20 +228,31 @@ fn corrupted_feedback_is_caught_as_implausible_and_never_applied() {
 
 #[test]
 fn a_bus_off_error_frame_ends_the_run_in_the_safe_state() {
+    // What SocketCAN delivers when the controller goes bus-off (CAN_ERR_BUSOFF = 0x40).
+    an_error_frame_ends_the_run_in_the_safe_state(63, bridge::frame::Frame::error_frame(0x40, &[0; 8]), StopCause::BusOff);
+}
+
+#[test]
+fn an_error_passive_interface_ends_the_run_in_the_safe_state() {
+    // CAN_ERR_CRTL with CAN_ERR_CRTL_TX_PASSIVE in data[1], as an SJA1000 reports it.
+    let frame = bridge::frame::Frame::error_frame(bridge::can_error::CRTL, &[0, bridge::can_error::crtl::TX_PASSIVE, 0, 0, 0, 0, 0, 0]);
+    an_error_frame_ends_the_run_in_the_safe_state(64, frame, StopCause::ErrorPassive);
+}
+
+fn an_error_frame_ends_the_run_in_the_safe_state(salt: u16, error_frame: bridge::frame::Frame, cause: StopCause) {
     let _serial = serial();
-    let bus = private_udp_bus(63);
+    let bus = private_udp_bus(salt);
     let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let mut other = BusSpec::parse(&bus).unwrap().open().unwrap();
     let injector = std::thread::spawn(move || {
         std::thread::sleep(Duration::from_millis(700));
-        // What SocketCAN delivers when the controller goes bus-off (CAN_ERR_BUSOFF = 0x40).
-        other.send(&bridge::frame::Frame::error_frame(0x40, &[0; 8])).unwrap();
+        other.send(&error_frame).unwrap();
     });
     let (_, outcome, _) = run_controller_opts(t.as_mut(), LawKind::Ftsm, 1e-3, 60_000, &lockstep_opts(), &AtomicBool::new(false), true).unwrap();
     injector.join().unwrap();
     emulator.join().unwrap().unwrap();
-    assert_eq!(outcome.stop_cause(), Some(StopCause::BusOff), "{:?}", outcome.stop_reason());
+    assert_eq!(outcome.stop_cause(), Some(cause), "{:?}", outcome.stop_reason());
     assert_eq!(outcome.counts.bus_errors, 1);
 }
 

@@ -20,13 +20,15 @@ fn sim_trace(kind: LawKind, cycles: u64) -> ControlCycle {
 }
 
 fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
-    lockstep_equals_sim_from(bus, kind, cycles, None)
+    lockstep_equals_sim_from(bus, bus, kind, cycles, None)
 }
 
-/// `power_up_mapping`: what the drives carry before the controller's boot configures them.
-fn lockstep_equals_sim_from(bus: &str, kind: LawKind, cycles: u64, power_up_mapping: Option<bridge::canopen::PdoMapping>) {
+/// The controller on `bus`, the emulator on `emulator_bus` (the same bus, or the other
+/// interface of one physical bus); `power_up_mapping`: what the drives carry before the
+/// controller's boot configures them.
+fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles: u64, power_up_mapping: Option<bridge::canopen::PdoMapping>) {
     let cfg = plant_emulator::emulator::EmulatorConfig { power_up_mapping, ..emulator_config(&[1, 2, 3, 4, 5, 6], true) };
-    let (emulator, _) = spawn_emulator(bus, cfg);
+    let (emulator, _) = spawn_emulator(emulator_bus, cfg);
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let never = AtomicBool::new(false);
     let mut opts = controller::bus_port::RunOptions { lockstep: true, ..Default::default() };
@@ -39,6 +41,7 @@ fn lockstep_equals_sim_from(bus: &str, kind: LawKind, cycles: u64, power_up_mapp
     }
     let prefix = format!("hexapod/test-{}-{}", std::process::id(), kind.name());
     let (over_bus, outcome) = run_controller_with(t.as_mut(), kind, cycles, &opts, &never, &prefix, |f| f()).unwrap();
+    println!("{bus}: {} of the controller's sends found the transmit queue full and waited", t.queue_full_waits());
     // The safe stop ends the emulator too: its side of the story goes with any failure.
     let report = emulator.join().unwrap();
     let emulator_said = match &report {
@@ -68,13 +71,23 @@ fn lockstep_run_over_udp_reproduces_controller_sim_exactly() {
 /// drives run what they were given, and the run is still `controller sim` to the bit.
 #[test]
 fn drives_with_cia402_predefined_mappings_are_configured_at_boot_and_reproduce_controller_sim() {
-    lockstep_equals_sim_from(&private_udp_bus(9), LawKind::Ftsm, 500, Some(plant_emulator::dictionary::cia402_predefined_mapping()));
+    let bus = private_udp_bus(9);
+    lockstep_equals_sim_from(&bus, &bus, LawKind::Ftsm, 500, Some(plant_emulator::dictionary::cia402_predefined_mapping()));
 }
 
 #[test]
 #[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn lockstep_run_over_vcan_reproduces_controller_sim_exactly() {
     lockstep_equals_sim("socketcan:vcan0", LawKind::Ftsm, 1500);
+}
+
+/// One real CAN controller driver each side: the controller on can0, the emulated drives on
+/// can1, two SJA1000s on one (QEMU) CAN bus at 1 Mbit/s, booted from CiA 402's predefined
+/// mappings.
+#[test]
+#[ignore = "needs can0 and can1 (emulated SJA1000s on one bus): run by scripts/vcan-tests.sh in a guest kernel"]
+fn lockstep_run_between_two_sja1000_controllers_reproduces_controller_sim_exactly() {
+    lockstep_equals_sim_from("socketcan:can0", "socketcan:can1", LawKind::Ftsm, 1500, Some(plant_emulator::dictionary::cia402_predefined_mapping()));
 }
 
 #[test]

@@ -177,7 +177,7 @@ fn frequent_bit_errors_drive_a_node_error_passive_and_the_rig_to_its_safe_state(
     let (_, out) = run("", LawKind::Asstc, 2000, Some(rig));
     assert!(out.counters.error_states.iter().any(|(_, _, s, _)| *s != bridge::bus_model::ErrorState::Active), "{:?}", out.counters.error_states);
     let cause = out.outcome.stop_cause();
-    assert!(matches!(cause, Some(StopCause::Emcy) | Some(StopCause::BusOff) | Some(StopCause::FeedbackMissing)), "{:?}", out.outcome.stop_reason());
+    assert!(matches!(cause, Some(StopCause::Emcy) | Some(StopCause::ErrorPassive) | Some(StopCause::BusOff) | Some(StopCause::FeedbackMissing)), "{:?}", out.outcome.stop_reason());
     if cause == Some(StopCause::Emcy) {
         assert!(out.outcome.stop_reason().unwrap().contains("0x8120"), "{:?}", out.outcome.stop_reason());
     }

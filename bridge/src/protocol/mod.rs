@@ -1,4 +1,4 @@
-//! The bus contract, pure (no I/O but reading its files): the bus configuration file (`bus_file`), the one frame table (`cob`), CAN frames (`frame`), CANopen messages and the PDO mapping
+//! The bus contract, pure (no I/O but reading its files): the bus configuration file (`bus_file`), the one frame table (`cob`), CAN frames (`frame`), SocketCAN's error frames (`can_error`), CANopen messages and the PDO mapping
 //! (`canopen`), the SDO codec and server (`sdo`), EMCY codes in words (`emcy`), the CiA 402 state machine (`cia402`), PDO units
 //! (`scaling`), bus timing (`busload`: worst case; `frame_bits`: exact lengths; `bus_model`: a
 //! classic or FD bus with arbitration in virtual time; `bus_timeline`: the control cycle on it), and the DBC/EDS files rendered from the same tables
@@ -8,6 +8,7 @@ pub mod bus_file;
 pub mod bus_model;
 pub mod bus_timeline;
 pub mod busload;
+pub mod can_error;
 pub mod canopen;
 pub mod cob;
 pub mod cia402;

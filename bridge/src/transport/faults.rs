@@ -230,6 +230,10 @@ impl<T: Transport> Transport for FaultyTransport<T> {
         Some(self.counters)
     }
 
+    fn queue_full_waits(&self) -> u64 {
+        self.inner.queue_full_waits()
+    }
+
     fn now_ns(&self) -> u64 {
         self.inner.now_ns()
     }

@@ -92,6 +92,12 @@ pub trait Transport {
     fn fault_counters(&self) -> Option<FaultCounters> {
         None
     }
+    /// How often a send found the transmit queue full (ENOBUFS/EAGAIN) and waited (at most
+    /// `SEND_WAIT`) for room: a real CAN controller's queue fills when the bus is slower than
+    /// the traffic, vcan's never does.
+    fn queue_full_waits(&self) -> u64 {
+        0
+    }
     /// The bus's clock (ns): CLOCK_MONOTONIC for a real bus, virtual time for a modelled one.
     /// Every deadline of a node on this bus is taken on it.
     fn now_ns(&self) -> u64 {
@@ -124,6 +130,9 @@ macro_rules! forward_transport {
             }
             fn fault_counters(&self) -> Option<FaultCounters> {
                 (**self).fault_counters()
+            }
+            fn queue_full_waits(&self) -> u64 {
+                (**self).queue_full_waits()
             }
             fn now_ns(&self) -> u64 {
                 (**self).now_ns()

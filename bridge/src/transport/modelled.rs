@@ -20,6 +20,7 @@ use std::time::{Duration, SystemTime};
 use super::{IdFilter, Received, Transport, TransportError};
 use crate::bus_model::{BitErrors, BusModelError, Delivery, ErrorState, TimedBus, TxOrder};
 use crate::bus_timeline::BusProfile;
+use crate::can_error;
 use crate::frame::Frame;
 use crate::latency_model::LatencyModel;
 
@@ -40,15 +41,6 @@ pub trait BusAgent {
     fn on_error_state(&mut self, _t: &mut dyn Transport, _node: u8, _state: ErrorState) -> Result<(), Self::Error> {
         Ok(())
     }
-}
-
-/// SocketCAN's error classes and controller status bits (linux/can/error.h), as the controller
-/// receives them from a real interface.
-pub mod can_err {
-    pub const CRTL: u32 = 0x0004;
-    pub const BUSOFF: u32 = 0x0040;
-    /// data[1] of a CRTL error: the transmit error count reached the error-passive level.
-    pub const CRTL_TX_PASSIVE: u8 = 0x20;
 }
 
 #[derive(Debug, Clone)]
@@ -337,8 +329,8 @@ impl<A: BusAgent> ModelledBus<A> {
         self.counters.error_states.push((bus, id, state, self.now_ns as f64 * 1e-9));
         if node == CONTROLLER {
             let error = match state {
-                ErrorState::Passive => Frame::error_frame(can_err::CRTL, &[0, can_err::CRTL_TX_PASSIVE, 0, 0, 0, 0, 0, 0]),
-                ErrorState::BusOff => Frame::error_frame(can_err::BUSOFF, &[0; 8]),
+                ErrorState::Passive => Frame::error_frame(can_error::CRTL, &[0, can_error::crtl::TX_PASSIVE, 0, 0, 0, 0, 0, 0]),
+                ErrorState::BusOff => Frame::error_frame(can_error::BUSOFF, &[0; 8]),
                 ErrorState::Active => return,
             };
             self.rx.push_back(Received { frame: error, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns) });
@@ -499,7 +491,7 @@ mod tests {
             assert!(r.frame.error, "no frame gets through: {:?}", r.frame);
             errors.push((r.frame.id, r.frame.data()[1]));
         }
-        assert_eq!(errors, [(can_err::CRTL, can_err::CRTL_TX_PASSIVE), (can_err::BUSOFF, 0)]);
+        assert_eq!(errors, [(can_error::CRTL, can_error::crtl::TX_PASSIVE), (can_error::BUSOFF, 0)]);
         assert_eq!(b.counters().bit_errors, [32]);
         assert!(b.agent().heard.is_empty(), "nobody received a destroyed frame");
         assert!(b.frames().iter().all(|(_, d)| d.bit_error_at.is_some()));

@@ -11,6 +11,7 @@ use socketcan::{CanAnyFrame, CanFdFrame, CanFdSocket, CanFilter, EmbeddedFrame, 
 pub struct SocketCanTransport {
     interface: String,
     socket: CanFdSocket,
+    queue_full_waits: u64,
 }
 
 impl SocketCanTransport {
@@ -21,7 +22,7 @@ impl SocketCanTransport {
         // Error frames (bus-off, controller problems) are delivered and decoded as errors.
         socket.set_error_filter_accept_all().map_err(|source| TransportError::Io { bus: bus.clone(), context: "error filter", source })?;
         socket.set_recv_timestamp(true).map_err(|source| TransportError::Io { bus: bus.clone(), context: "receive timestamps (SO_TIMESTAMP)", source })?;
-        Ok(SocketCanTransport { interface: interface.to_string(), socket })
+        Ok(SocketCanTransport { interface: interface.to_string(), socket, queue_full_waits: 0 })
     }
 }
 
@@ -78,6 +79,7 @@ impl Transport for SocketCanTransport {
             match self.socket.write_frame(&f) {
                 Ok(()) => return Ok(()),
                 Err(e) if matches!(e.raw_os_error(), Some(libc::ENOBUFS) | Some(libc::EAGAIN)) => {
+                    self.queue_full_waits += 1;
                     let waited = start.elapsed();
                     if waited >= SEND_WAIT {
                         return Err(TransportError::QueueFull { bus: self.name(), waited_us: waited.as_micros() as u64 });
@@ -110,6 +112,10 @@ impl Transport for SocketCanTransport {
                 Err(source) => return Err(TransportError::Io { bus: self.name(), context: "receive", source }),
             }
         }
+    }
+
+    fn queue_full_waits(&self) -> u64 {
+        self.queue_full_waits
     }
 
     fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {

@@ -53,6 +53,7 @@ pub struct UdpTransport {
     batch_truncated: [bool; BATCH],
     batch_count: usize,
     batch_next: usize,
+    queue_full_waits: u64,
     send_buffers: Box<[[u8; super::python_can::MAX_DATAGRAM]; BATCH]>,
     /// Datagrams that were not python-can messages (counted, dropped).
     pub malformed: u64,
@@ -151,6 +152,7 @@ impl UdpTransport {
             batch_truncated: [false; BATCH],
             batch_count: 0,
             batch_next: 0,
+            queue_full_waits: 0,
             send_buffers: Box::new([[0; super::python_can::MAX_DATAGRAM]; BATCH]),
             malformed: 0,
             own_seen: 0,
@@ -240,6 +242,7 @@ impl Transport for UdpTransport {
                 match self.send_batch(done, chunk.len(), &lens) {
                     Ok(n) => done += n,
                     Err(e) if matches!(e.raw_os_error(), Some(libc::ENOBUFS) | Some(libc::EAGAIN)) => {
+                        self.queue_full_waits += 1;
                         let waited = start.elapsed();
                         if waited >= SEND_WAIT {
                             return Err(TransportError::QueueFull { bus: self.name(), waited_us: waited.as_micros() as u64 });
@@ -251,6 +254,10 @@ impl Transport for UdpTransport {
             }
         }
         Ok(())
+    }
+
+    fn queue_full_waits(&self) -> u64 {
+        self.queue_full_waits
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
