@@ -70,7 +70,7 @@ mod tests {
         assert_eq!(ControllerState::of(&Frame::error_frame(BUSOFF | CRTL, &[0; 8])), Some(ControllerState::BusOff));
         // A protocol violation frame (class 0x08) says nothing about the state; nor does a data frame.
         assert_eq!(ControllerState::of(&Frame::error_frame(0x08, &[0; 8])), None);
-        assert_eq!(ControllerState::of(&Frame::standard(CRTL, &[0, crtl::TX_PASSIVE])), None);
+        assert_eq!(ControllerState::of(&Frame::standard(CRTL as u16, &[0, crtl::TX_PASSIVE])), None);
         // Too short to carry data[1].
         assert_eq!(ControllerState::of(&Frame::error_frame(CRTL, &[0])), None);
     }
