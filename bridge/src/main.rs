@@ -47,10 +47,16 @@ enum Command {
         frame: String,
     },
     /// Subscribe to the controller's and the emulator's telemetry: live status, record, report.
+    /// Locally (iceoryx2), or from a relay on another host (--zenoh-connect).
     Monitor {
-        /// Telemetry service prefix (hexapod/<rig name>; the paper's rig is "paper").
+        /// Telemetry service prefix (hexapod/<rig name>; the paper's rig is "paper"); with
+        /// --zenoh-connect also a pattern of several rigs, e.g. 'hexapod/*'.
         #[arg(long, default_value = "hexapod/paper")]
         telemetry: String,
+        /// Watch a relay's stream on another host instead of this host's shared memory
+        /// (e.g. tcp/rig-host:7447; repeatable).
+        #[arg(long)]
+        zenoh_connect: Vec<String>,
         /// Stop after this many seconds (default: when the run ends).
         #[arg(long)]
         duration: Option<f64>,
@@ -63,6 +69,27 @@ enum Command {
         /// Stop when samples stop for this many seconds.
         #[arg(long, default_value_t = 5.0)]
         idle_timeout: f64,
+    },
+    /// Republish this host's telemetry (controller, plant, end-of-run report) on Zenoh keys
+    /// <telemetry>/controller, /plant, /report for monitors on other hosts.
+    Relay {
+        #[arg(long, default_value = "hexapod/paper")]
+        telemetry: String,
+        /// Listen for monitors here (default tcp/0.0.0.0:7447 unless --zenoh-connect is given).
+        #[arg(long)]
+        zenoh_listen: Vec<String>,
+        /// Or connect to a monitor or a Zenoh router.
+        #[arg(long)]
+        zenoh_connect: Vec<String>,
+        /// Samples per batch at most.
+        #[arg(long, default_value_t = 50)]
+        batch: usize,
+        /// The longest a sample waits for its batch (ms).
+        #[arg(long, default_value_t = 10.0)]
+        flush_ms: f64,
+        /// Stop after this many seconds (default: until a signal).
+        #[arg(long)]
+        duration: Option<f64>,
     },
     /// Export a monitor record file as CSV (to stdout, or --out FILE).
     Csv {
@@ -292,7 +319,44 @@ fn run(cli: Cli) -> Result<(), String> {
             let mut transport = open_bus(&bus)?;
             transport.send(&f).map_err(|e| e.to_string())?;
         }
-        Command::Monitor { telemetry, duration, record, report, idle_timeout } => {
+        Command::Monitor { telemetry, zenoh_connect, duration, record, report, idle_timeout } if !zenoh_connect.is_empty() => {
+            let opts = bridge::telemetry::remote::RemoteMonitorOptions {
+                pattern: telemetry,
+                endpoints: bridge::telemetry::remote::Endpoints { listen: Vec::new(), connect: zenoh_connect },
+                duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
+                record,
+                report: report.clone(),
+                idle_timeout: bridge::cli::seconds("--idle-timeout", idle_timeout)?,
+                status: true,
+                report_wait: Duration::from_secs(2),
+            };
+            let stop = bridge::signals::stop_flag();
+            let rigs = bridge::telemetry::remote::run_remote_monitor(&opts, &stop).map_err(|e| e.to_string())?;
+            if rigs.is_empty() {
+                return Err(format!("no telemetry under {:?} arrived", opts.pattern));
+            }
+            for (rig, out) in rigs {
+                let latency = out.latency_us.map(|(p50, p99, max)| format!(", publish → here p50 {p50:.0} µs p99 {p99:.0} µs max {max:.0} µs")).unwrap_or_default();
+                println!(
+                    "{rig}: controller samples {} (lost {}, gaps {}; the relay lost {}), plant samples {} (lost {}), {} unreadable batches{latency}{}",
+                    out.controller.received,
+                    out.controller.lost,
+                    out.controller.gaps,
+                    out.relay_lost,
+                    out.plant.received,
+                    out.plant.lost,
+                    out.bad_batches,
+                    if out.saw_final { ", run finished" } else { "" }
+                );
+                if let Some(r) = &out.controller_report {
+                    println!("{rig}: the controller's report: completed {}, stop reason {}", r["summary"]["completed"], r["summary"]["stop_reason"]);
+                }
+                if let (Some(met), Some(dir)) = (out.loop_met, &report) {
+                    println!("{rig}: report: {} (1 kHz loop {})", dir.display(), if met { "met" } else { "not met" });
+                }
+            }
+        }
+        Command::Monitor { telemetry, zenoh_connect: _, duration, record, report, idle_timeout } => {
             let opts = bridge::monitor::MonitorOptions {
                 prefix: telemetry,
                 duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
@@ -315,6 +379,23 @@ fn run(cli: Cli) -> Result<(), String> {
             if let (Some(met), Some(dir)) = (out.loop_met, report) {
                 println!("report: {} (1 kHz loop {})", dir.display(), if met { "met" } else { "not met" });
             }
+        }
+        Command::Relay { telemetry, zenoh_listen, zenoh_connect, batch, flush_ms, duration } => {
+            let listen = if zenoh_listen.is_empty() && zenoh_connect.is_empty() { vec!["tcp/0.0.0.0:7447".to_string()] } else { zenoh_listen };
+            let opts = bridge::telemetry::remote::RelayOptions {
+                prefix: telemetry,
+                endpoints: bridge::telemetry::remote::Endpoints { listen, connect: zenoh_connect },
+                batch,
+                flush_after: bridge::cli::seconds("--flush-ms", flush_ms / 1e3)?,
+                duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
+            };
+            eprintln!("relay: {}/{{controller,plant,report}} on {:?}{:?}", opts.prefix, opts.endpoints.listen, opts.endpoints.connect);
+            let stop = bridge::signals::stop_flag();
+            let out = bridge::telemetry::remote::run_relay(&opts, &stop).map_err(|e| e.to_string())?;
+            println!(
+                "relay: controller samples {} in {} batches (lost before the relay {}), plant samples {} in {} batches (lost {}), reports {}",
+                out.controller.samples, out.controller.batches, out.controller.gaps.lost, out.plant.samples, out.plant.batches, out.plant.gaps.lost, out.reports
+            );
         }
         Command::Csv { file, out } => {
             let mut f = std::fs::File::open(&file).map_err(|e| format!("{}: {e}", file.display()))?;

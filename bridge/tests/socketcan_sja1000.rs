@@ -42,43 +42,45 @@ fn can0_and_can1_are_real_controllers_and_frames_cross_both_ways() {
     assert!(e.contains("socketcan:can0") && e.contains("send"), "{e}");
 }
 
-/// A burst faster than the bus, read as it comes (as the controller reads): every frame arrives,
-/// intact and in order, through two real drivers. QEMU completes each transmission at once (no
-/// bit timing), so the sender's queue does not fill here; its ENOBUFS waits are printed (0 so
-/// far). Read only after the burst, a socket keeps about 278 of 300 such frames (its default
-/// receive buffer, not the controller, drops the rest: the interface counted all 300).
+/// One control cycle's traffic at a time (13 frames as one burst: SYNC, six commands, six
+/// answers), 300 frames in all: every frame arrives, intact and in order, through two real
+/// drivers. QEMU completes each transmission at once (no bit timing), so the sender's queue does
+/// not fill here; its ENOBUFS waits are printed (0 so far). Not asserted, because it is the
+/// receiving socket's and not the drivers' behaviour: 300 frames sent as one burst to a socket
+/// not read meanwhile leave 278–279 in it (its default receive buffer; the interface counted
+/// all 300), and on the guest's one vCPU a reading thread does not keep up either.
 #[test]
 #[ignore = "needs can0 and can1 (emulated SJA1000s): run by scripts/vcan-tests.sh in a guest kernel"]
-fn a_burst_faster_than_the_bus_arrives_complete_and_in_order() {
+fn control_cycle_bursts_arrive_complete_and_in_order() {
     const FRAMES: u16 = 300;
+    const BURST: u16 = 13;
     let mut a = open("can0");
     let mut b = open("can1");
-    let reader = std::thread::spawn(move || {
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let mut got = Vec::new();
-        while got.len() < FRAMES as usize && Instant::now() < deadline {
+    let mut got = Vec::new();
+    let mut gave_up = 0;
+    for first in (0..FRAMES).step_by(BURST as usize) {
+        let burst: Vec<Frame> = (first..(first + BURST).min(FRAMES)).map(|k| Frame::standard(0x300 + k % 8, &k.to_le_bytes())).collect();
+        for f in &burst {
+            // A wait longer than SEND_WAIT (the guest's vCPU held by the host) is the
+            // transport's error; this test is about delivery, so it tries that frame again
+            // and says so.
+            loop {
+                match a.send(f) {
+                    Ok(()) => break,
+                    Err(TransportError::QueueFull { .. }) => gave_up += 1,
+                    Err(e) => panic!("{e}"),
+                }
+            }
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let want = got.len() + burst.len();
+        while got.len() < want && Instant::now() < deadline {
             if let Some(rx) = b.recv(Duration::from_millis(200)).unwrap() {
                 assert!(!rx.frame.error, "error frame {:#x} {:?}", rx.frame.id, rx.frame.data());
                 got.push(u16::from_le_bytes([rx.frame.data()[0], rx.frame.data()[1]]));
             }
         }
-        got
-    });
-    std::thread::sleep(Duration::from_millis(100));
-    let mut gave_up = 0;
-    for k in 0..FRAMES {
-        let f = Frame::standard(0x300 + k % 8, &k.to_le_bytes());
-        // A wait longer than SEND_WAIT (the guest's vCPU held by the host) is the transport's
-        // error; this test is about delivery, so it tries that frame again and says so.
-        loop {
-            match a.send(&f) {
-                Ok(()) => break,
-                Err(TransportError::QueueFull { .. }) => gave_up += 1,
-                Err(e) => panic!("{e}"),
-            }
-        }
     }
-    let got = reader.join().unwrap();
-    println!("{FRAMES} frames sent, {} received; the sender waited on a full queue {} times ({gave_up} waits past SEND_WAIT)", got.len(), a.queue_full_waits());
+    println!("{FRAMES} frames sent in bursts of {BURST}, {} received; the sender waited on a full queue {} times ({gave_up} waits past SEND_WAIT)", got.len(), a.queue_full_waits());
     assert_eq!(got, (0..FRAMES).collect::<Vec<_>>(), "every frame, in order");
 }

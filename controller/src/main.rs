@@ -528,6 +528,16 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
             }
         }
     };
+    // The report's publisher exists from the start, so subscribers (relay, monitors) are
+    // connected to it when the report comes: a publisher made and gone between two of their
+    // polls would take its sample with it.
+    let mut report_publisher = relay.as_ref().and_then(|_| match bridge::telemetry::TelemetryPublisher::<bridge::telemetry::ReportBlob>::create(&bridge::telemetry::report_service_name(&prefix)) {
+        Ok(p) => Some(p),
+        Err(e) => {
+            eprintln!("controller: warning: the end-of-run report will not be published: {e}");
+            None
+        }
+    });
     // Samples for the report, all allocated before the first cycle.
     let mut samples: Vec<bridge::telemetry::ControllerSample> = Vec::with_capacity(if a.report.is_some() { cycles as usize + 1 } else { 0 });
     let keep = a.report.is_some();
@@ -643,6 +653,13 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
             println!("report: {} (loop {})", dir.display(), if met { "met" } else { "not met" });
         }
     }
+    if let Some(publisher) = report_publisher.as_mut() {
+        // The verdict for monitors elsewhere (hil-bridge relay carries it to Zenoh).
+        let md = a.report.as_ref().and_then(|dir| std::fs::read_to_string(dir.join("report.md")).ok());
+        if let Err(e) = publish_report(publisher, &summary, md.as_deref()) {
+            eprintln!("controller: warning: the end-of-run report was not published: {e}");
+        }
+    }
     if a.json {
         println!("{summary}");
     } else {
@@ -656,6 +673,22 @@ fn run_on_bus(a: RunArgs) -> Result<(), String> {
         Some(r) => Err(format!("run ended early in the safe state: {r}{}", stop_attribution.map(|a| format!(" [{a}]")).unwrap_or_default())),
         None => Ok(()),
     }
+}
+
+/// Publishes the end-of-run report on `<prefix>/report` (iceoryx2), for the relay and monitors.
+fn publish_report(publisher: &mut bridge::telemetry::TelemetryPublisher<bridge::telemetry::ReportBlob>, summary: &serde_json::Value, report_md: Option<&str>) -> Result<(), String> {
+    use bridge::telemetry::{wire, ReportBlob};
+    let batch = wire::encode_report(summary, report_md);
+    let blob = match ReportBlob::new(&batch) {
+        Some(b) => b,
+        // Too long with report.md: the summary alone carries the verdict.
+        None => ReportBlob::new(&wire::encode_report(summary, None)).ok_or_else(|| format!("the summary is {} bytes, more than {}", batch.len(), bridge::telemetry::REPORT_CAPACITY))?,
+    };
+    publisher.publish(&blob);
+    if publisher.failed > 0 {
+        return Err("iceoryx2 could not loan or send the sample".into());
+    }
+    Ok(())
 }
 
 fn laws_of(spec: &str) -> Result<Vec<LawKind>, String> {

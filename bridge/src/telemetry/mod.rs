@@ -10,6 +10,8 @@
 pub mod monitor;
 pub mod plot;
 pub mod report;
+pub mod remote;
+pub mod wire;
 
 use std::io::{Read, Write};
 
@@ -70,6 +72,9 @@ pub struct ControllerSample {
     /// Why the run ended early (controller's `StopCause` number; 0: it did not), final sample only.
     pub stop_cause: u32,
     pub _reserved: u32,
+    /// When it was published on this host (CLOCK_REALTIME, ns since the epoch): a remote monitor
+    /// measures the end-to-end latency from it (hosts with synchronised clocks).
+    pub published_unix_ns: u64,
 }
 
 impl Default for ControllerSample {
@@ -107,6 +112,65 @@ impl Default for PlantSample {
 /// The two service names of a rig: `<prefix>/controller` and `<prefix>/plant`.
 pub fn service_names(prefix: &str) -> (String, String) {
     (format!("{prefix}/controller"), format!("{prefix}/plant"))
+}
+
+/// The end-of-run report's service: `<prefix>/report`.
+pub fn report_service_name(prefix: &str) -> String {
+    format!("{prefix}/report")
+}
+
+/// What a publisher writes into a sample as it publishes it.
+pub trait PublishStamp {
+    fn stamp_published(&mut self, _unix_ns: u64) {}
+}
+impl PublishStamp for ControllerSample {
+    fn stamp_published(&mut self, unix_ns: u64) {
+        self.published_unix_ns = unix_ns;
+    }
+}
+impl PublishStamp for PlantSample {}
+impl PublishStamp for ReportBlob {}
+
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Longest end-of-run report (the wire batch: header and JSON) carried over shared memory.
+pub const REPORT_CAPACITY: usize = 256 * 1024;
+
+/// The controller's end-of-run report as one fixed-size shared-memory sample: `len` bytes of a
+/// wire report batch (`wire::encode_report`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("HexapodReportBlob")]
+pub struct ReportBlob {
+    pub len: u64,
+    pub bytes: [u8; REPORT_CAPACITY],
+}
+
+impl ReportBlob {
+    /// None when the report does not fit.
+    pub fn new(batch: &[u8]) -> Option<Box<ReportBlob>> {
+        if batch.len() > REPORT_CAPACITY {
+            return None;
+        }
+        let mut b = Box::new(ReportBlob { len: batch.len() as u64, bytes: [0; REPORT_CAPACITY] });
+        b.bytes[..batch.len()].copy_from_slice(batch);
+        Some(b)
+    }
+    pub fn batch(&self) -> &[u8] {
+        &self.bytes[..(self.len as usize).min(REPORT_CAPACITY)]
+    }
+}
+
+/// Samples each subscriber of a service buffers: 4 s of cycles, or a few reports.
+pub trait Buffered {
+    const BUFFER: usize = SUBSCRIBER_BUFFER;
+}
+impl Buffered for ControllerSample {}
+impl Buffered for PlantSample {}
+impl Buffered for ReportBlob {
+    const BUFFER: usize = 2;
 }
 
 /// The default prefix: `hexapod/<rig name>`.
@@ -157,14 +221,14 @@ fn create_node() -> Result<(Node<ipc::Service>, usize), TelemetryError> {
     Ok((node, cleaned))
 }
 
-fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+fn service<T: std::fmt::Debug + ZeroCopySend + Buffered + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, TelemetryError> {
     let service_name: ServiceName = name.try_into().map_err(|source| TelemetryError::ServiceName { name: name.to_string(), source })?;
     node.service_builder(&service_name)
         .publish_subscribe::<T>()
-        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .subscriber_max_buffer_size(T::BUFFER)
         .history_size(0)
         .enable_safe_overflow(true)
         .max_publishers(2)
@@ -174,7 +238,7 @@ fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
 }
 
 /// Publishes one sample type; `publish` never blocks or allocates.
-pub struct TelemetryPublisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+pub struct TelemetryPublisher<T: std::fmt::Debug + ZeroCopySend + Copy + Buffered + PublishStamp + 'static> {
     _node: Node<ipc::Service>,
     publisher: Publisher<ipc::Service, T, ()>,
     pub published: u64,
@@ -184,7 +248,7 @@ pub struct TelemetryPublisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static
     pub cleaned_dead_nodes: usize,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetryPublisher<T> {
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + Buffered + PublishStamp + 'static> TelemetryPublisher<T> {
     pub fn create(name: &str) -> Result<TelemetryPublisher<T>, TelemetryError> {
         let (node, cleaned) = create_node()?;
         let publisher = service::<T>(&node, name)?
@@ -198,10 +262,20 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetryPublisher<T> {
 
     pub fn publish(&mut self, value: &T) {
         match self.publisher.loan_uninit() {
-            Ok(sample) => match sample.write_payload(*value).send() {
-                Ok(_) => self.published += 1,
-                Err(_) => self.failed += 1,
-            },
+            Ok(mut sample) => {
+                let slot = sample.payload_mut().as_mut_ptr();
+                // SAFETY: `slot` is the loaned payload, valid for one T; `value` is a T. Copied
+                // in place (no temporary: the report is 256 KiB), then stamped.
+                let sample = unsafe {
+                    std::ptr::copy_nonoverlapping(value as *const T, slot, 1);
+                    (*slot).stamp_published(unix_now_ns());
+                    sample.assume_init()
+                };
+                match sample.send() {
+                    Ok(_) => self.published += 1,
+                    Err(_) => self.failed += 1,
+                }
+            }
             Err(_) => self.failed += 1,
         }
     }
@@ -212,7 +286,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetryPublisher<T> {
 /// iceoryx2's `send` may allocate (it refreshes its connections), so the real-time loop never
 /// calls it: it pushes each sample into a preallocated lock-free queue (no lock, no allocation,
 /// never waits; a full queue drops the sample and counts it), and the relay thread publishes.
-pub struct TelemetryRelay<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> {
+pub struct TelemetryRelay<T: std::fmt::Debug + ZeroCopySend + Copy + Send + Buffered + PublishStamp + 'static> {
     queue: std::sync::Arc<crossbeam_queue::ArrayQueue<T>>,
     done: std::sync::Arc<std::sync::atomic::AtomicBool>,
     thread: Option<std::thread::JoinHandle<(u64, u64)>>,
@@ -223,7 +297,7 @@ pub struct TelemetryRelay<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'sta
 /// Samples the relay queue holds (8 s at 1 kHz).
 pub const RELAY_QUEUE: usize = 8192;
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> TelemetryRelay<T> {
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + Buffered + PublishStamp + 'static> TelemetryRelay<T> {
     /// Starts the relay thread and its publisher; fails if the publisher cannot be made.
     pub fn start(name: &str) -> Result<TelemetryRelay<T>, TelemetryError> {
         let queue = std::sync::Arc::new(crossbeam_queue::ArrayQueue::new(RELAY_QUEUE));
@@ -274,7 +348,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> TelemetryRelay<T
     }
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> Drop for TelemetryRelay<T> {
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + Buffered + PublishStamp + 'static> Drop for TelemetryRelay<T> {
     fn drop(&mut self) {
         self.done.store(true, std::sync::atomic::Ordering::Release);
         if let Some(t) = self.thread.take() {
@@ -284,18 +358,18 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + 'static> Drop for Telemet
 }
 
 /// Receives one sample type.
-pub struct TelemetrySubscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
+pub struct TelemetrySubscriber<T: std::fmt::Debug + ZeroCopySend + Copy + Buffered + PublishStamp + 'static> {
     pub node: Node<ipc::Service>,
     subscriber: Subscriber<ipc::Service, T, ()>,
     pub cleaned_dead_nodes: usize,
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetrySubscriber<T> {
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + Buffered + PublishStamp + 'static> TelemetrySubscriber<T> {
     pub fn create(name: &str) -> Result<TelemetrySubscriber<T>, TelemetryError> {
         let (node, cleaned) = create_node()?;
         let subscriber = service::<T>(&node, name)?
             .subscriber_builder()
-            .buffer_size(SUBSCRIBER_BUFFER)
+            .buffer_size(T::BUFFER)
             .create()
             .map_err(|source| TelemetryError::Subscriber { name: name.to_string(), source })?;
         Ok(TelemetrySubscriber { node, subscriber, cleaned_dead_nodes: cleaned })
@@ -304,6 +378,15 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> TelemetrySubscriber<T> 
     pub fn receive(&self) -> Result<Option<T>, TelemetryError> {
         match self.subscriber.receive() {
             Ok(Some(s)) => Ok(Some(*s)),
+            Ok(None) => Ok(None),
+            Err(e) => Err(TelemetryError::Receive(e)),
+        }
+    }
+
+    /// Hands the next sample to `f` in place (no copy of a large sample onto the stack).
+    pub fn receive_with<R>(&self, f: impl FnOnce(&T) -> R) -> Result<Option<R>, TelemetryError> {
+        match self.subscriber.receive() {
+            Ok(Some(s)) => Ok(Some(f(&s))),
             Ok(None) => Ok(None),
             Err(e) => Err(TelemetryError::Receive(e)),
         }

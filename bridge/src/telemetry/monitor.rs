@@ -2,7 +2,7 @@
 //! status line, records every controller sample, counts what was lost, writes the latency report.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -29,6 +29,14 @@ pub struct MonitorOutcome {
     pub saw_final: bool,
     pub loop_met: Option<bool>,
     pub cleaned_dead_nodes: usize,
+    /// Remote only: what the relay said it lost before sending (it fell behind the publisher),
+    /// and batches dropped as unreadable (a foreign layout version, say).
+    pub relay_lost: u64,
+    pub bad_batches: u64,
+    /// Remote only: publish on the rig's host → received here (µs): p50, p99, max.
+    pub latency_us: Option<(f64, f64, f64)>,
+    /// Remote only: the controller's own end-of-run report, as it published it.
+    pub controller_report: Option<serde_json::Value>,
 }
 
 fn progress_bar(done: f64, total: f64) -> String {
@@ -45,79 +53,169 @@ pub enum MonitorError {
     Record { path: std::path::PathBuf, source: std::io::Error },
     #[error("--report: {0}")]
     Report(#[from] crate::report::ReportError),
+    #[error(transparent)]
+    Remote(#[from] crate::telemetry::remote::RemoteError),
 }
 
+/// One rig's side of the monitor: what it received, recorded and reports, whatever the source.
+pub struct RigMonitor {
+    pub prefix: String,
+    record_path: Option<PathBuf>,
+    recorder: Option<std::io::BufWriter<std::fs::File>>,
+    report: Option<ReportBuilder>,
+    pub out: MonitorOutcome,
+    second: hdrhistogram::Histogram<u64>,
+    second_count: u64,
+    worst_error_m: f64,
+    last_status_lost: u64,
+    latency: hdrhistogram::Histogram<u64>,
+    pub last_sample: Option<Instant>,
+    pub final_at: Option<Instant>,
+}
+
+impl RigMonitor {
+    pub fn new(prefix: &str, record: Option<PathBuf>, with_report: bool) -> Result<RigMonitor, MonitorError> {
+        let recorder = match &record {
+            Some(p) => {
+                let record_error = |source| MonitorError::Record { path: p.clone(), source };
+                let mut w = std::io::BufWriter::new(std::fs::File::create(p).map_err(record_error)?);
+                telemetry::write_record_header(&mut w).map_err(record_error)?;
+                Some(w)
+            }
+            None => None,
+        };
+        Ok(RigMonitor {
+            prefix: prefix.to_string(),
+            record_path: record,
+            recorder,
+            report: with_report.then(ReportBuilder::new),
+            out: MonitorOutcome::default(),
+            second: histogram(),
+            second_count: 0,
+            worst_error_m: 0.0,
+            last_status_lost: 0,
+            latency: histogram(),
+            last_sample: None,
+            final_at: None,
+        })
+    }
+
+    /// One controller sample; `received_unix_ns`: when it arrived here, for a remote monitor's
+    /// latency (None locally). Returns true for the run's final sample.
+    pub fn controller(&mut self, s: &ControllerSample, received_unix_ns: Option<u64>) -> Result<bool, MonitorError> {
+        self.last_sample = Some(Instant::now());
+        if s.flags & flag::FINAL != 0 {
+            self.out.saw_final = true;
+            self.final_at.get_or_insert_with(Instant::now);
+            return Ok(true);
+        }
+        self.out.controller.see(s.cycle);
+        if let Some(w) = self.recorder.as_mut() {
+            telemetry::write_record(w, s).map_err(|source| MonitorError::Record { path: self.record_path.clone().unwrap_or_default(), source })?;
+        }
+        if let Some(r) = self.report.as_mut() {
+            r.add(s);
+        }
+        if let Some(now) = received_unix_ns {
+            if s.published_unix_ns > 0 {
+                record(&mut self.latency, now.saturating_sub(s.published_unix_ns));
+            }
+        }
+        record(&mut self.second, s.wakeup_ns);
+        self.second_count += 1;
+        self.worst_error_m = s.joint_error.iter().fold(self.worst_error_m, |m, e| m.max(e.abs()));
+        Ok(false)
+    }
+
+    pub fn plant(&mut self, p: &PlantSample) {
+        self.last_sample = Some(Instant::now());
+        self.out.plant.see(p.sync);
+    }
+
+    /// The status line of the last second (and a fresh second).
+    pub fn status_line(&mut self, elapsed_s: f64, duration: Option<Duration>) -> String {
+        let (p99, max) = if self.second.is_empty() { (0.0, 0.0) } else { (self.second.value_at_quantile(0.99) as f64 / 1e3, self.second.max() as f64 / 1e3) };
+        let bar = duration.map(|d| progress_bar(elapsed_s, d.as_secs_f64())).unwrap_or_else(|| format!("{elapsed_s:6.1} s"));
+        let lost = self.out.controller.lost;
+        let line = format!(
+            "{bar}  {:4} Hz  wake-up p99 {p99:7.1} µs max {max:7.1} µs  worst |e| {:.2} mm  lost {lost}{}  plant {} ",
+            self.second_count,
+            self.worst_error_m * 1e3,
+            if lost > self.last_status_lost { "!" } else { "" },
+            self.out.plant.received
+        );
+        self.last_status_lost = lost;
+        self.second.reset();
+        self.second_count = 0;
+        line
+    }
+
+    /// Flushes the record and writes the report: the outcome.
+    pub fn finish(mut self, report_dir: Option<&Path>, source: &str) -> Result<MonitorOutcome, MonitorError> {
+        if let Some(mut w) = self.recorder.take() {
+            w.flush().map_err(|source| MonitorError::Record { path: self.record_path.clone().unwrap_or_default(), source })?;
+        }
+        if !self.latency.is_empty() {
+            let us = |q: f64| self.latency.value_at_quantile(q) as f64 / 1e3;
+            self.out.latency_us = Some((us(0.5), us(0.99), self.latency.max() as f64 / 1e3));
+        }
+        if let (Some(r), Some(dir)) = (self.report.take(), report_dir) {
+            let summary = serde_json::json!({
+                "source": source,
+                "telemetry": self.prefix,
+                "controller_samples": self.out.controller.received,
+                "controller_samples_lost": self.out.controller.lost,
+                "plant_samples": self.out.plant.received,
+                "plant_samples_lost": self.out.plant.lost,
+                "run_finished": self.out.saw_final,
+            });
+            self.out.loop_met = Some(r.finish(dir, &summary)?);
+            if let Some(report) = &self.out.controller_report {
+                let write = |name: &str, text: String| {
+                    let path = dir.join(name);
+                    std::fs::write(&path, text).map_err(|source| MonitorError::Report(crate::report::ReportError::Io { path, source }))
+                };
+                write("controller_summary.json", serde_json::to_string_pretty(&report["summary"]).unwrap_or_default())?;
+                if let Some(md) = report["report_md"].as_str() {
+                    write("controller_report.md", md.to_string())?;
+                }
+            }
+        }
+        Ok(self.out)
+    }
+}
+
+/// The local monitor: the rig's iceoryx2 services on this host.
 pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, MonitorError> {
     let (controller_name, plant_name) = telemetry::service_names(&opts.prefix);
     let controller = TelemetrySubscriber::<ControllerSample>::create(&controller_name)?;
     let plant = TelemetrySubscriber::<PlantSample>::create(&plant_name)?;
-    let mut out = MonitorOutcome { cleaned_dead_nodes: controller.cleaned_dead_nodes + plant.cleaned_dead_nodes, ..MonitorOutcome::default() };
-    let mut recorder = match &opts.record {
-        Some(p) => {
-            let record_error = |source| MonitorError::Record { path: p.clone(), source };
-            let mut w = std::io::BufWriter::new(std::fs::File::create(p).map_err(record_error)?);
-            telemetry::write_record_header(&mut w).map_err(record_error)?;
-            Some(w)
-        }
-        None => None,
-    };
-    let mut report = opts.report.as_ref().map(|_| ReportBuilder::new());
+    let mut rig = RigMonitor::new(&opts.prefix, opts.record.clone(), opts.report.is_some())?;
+    rig.out.cleaned_dead_nodes = controller.cleaned_dead_nodes + plant.cleaned_dead_nodes;
     let start = Instant::now();
-    let mut last_sample = None::<Instant>;
-    let mut second = histogram();
-    let mut second_count = 0u64;
-    let mut worst_error_m: f64 = 0.0;
     let mut next_status = start + Duration::from_secs(1);
-    let mut last_status_lost = 0;
     'outer: while !stop.load(Ordering::Relaxed) {
-        let mut got = false;
         while let Some(s) = controller.receive()? {
-            got = true;
-            if s.flags & flag::FINAL != 0 {
-                out.saw_final = true;
+            if rig.controller(&s, None)? {
                 break 'outer;
             }
-            out.controller.see(s.cycle);
-            if let Some(w) = recorder.as_mut() {
-                telemetry::write_record(w, &s).map_err(|source| MonitorError::Record { path: opts.record.clone().unwrap_or_default(), source })?;
-            }
-            if let Some(r) = report.as_mut() {
-                r.add(&s);
-            }
-            record(&mut second, s.wakeup_ns);
-            second_count += 1;
-            worst_error_m = s.joint_error.iter().fold(worst_error_m, |m, e| m.max(e.abs()));
         }
         while let Some(p) = plant.receive()? {
-            got = true;
-            out.plant.see(p.sync);
+            rig.plant(&p);
         }
         let now = Instant::now();
-        if got {
-            last_sample = Some(now);
-        } else if last_sample.is_some_and(|t| now - t > opts.idle_timeout) {
+        if rig.last_sample.is_some_and(|t| now - t > opts.idle_timeout) {
             break;
         }
         if opts.duration.is_some_and(|d| now - start >= d) {
             break;
         }
         if now >= next_status {
+            let line = rig.status_line((now - start).as_secs_f64(), opts.duration);
             if opts.status {
-                let elapsed = (now - start).as_secs_f64();
-                let (p99, max) = if second.is_empty() { (0.0, 0.0) } else { (second.value_at_quantile(0.99) as f64 / 1e3, second.max() as f64 / 1e3) };
-                let bar = opts.duration.map(|d| progress_bar(elapsed, d.as_secs_f64())).unwrap_or_else(|| format!("{elapsed:6.1} s"));
-                let lost = out.controller.lost;
-                eprint!(
-                    "\r{bar}  {second_count:4} Hz  wake-up p99 {p99:7.1} µs max {max:7.1} µs  worst |e| {:.2} mm  lost {lost}{}  plant {} ",
-                    worst_error_m * 1e3,
-                    if lost > last_status_lost { "!" } else { "" },
-                    out.plant.received
-                );
+                eprint!("\r{line}");
                 let _ = std::io::stderr().flush();
-                last_status_lost = lost;
             }
-            second.reset();
-            second_count = 0;
             next_status += Duration::from_secs(1);
         }
         // The subscribers buffer 4 s of samples; polling every millisecond keeps them near empty.
@@ -127,27 +225,12 @@ pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, M
     let settle = Instant::now() + Duration::from_millis(100);
     while Instant::now() < settle {
         while let Some(p) = plant.receive()? {
-            out.plant.see(p.sync);
+            rig.plant(&p);
         }
         std::thread::sleep(Duration::from_millis(5));
     }
     if opts.status {
         eprintln!();
     }
-    if let Some(mut w) = recorder {
-        w.flush().map_err(|source| MonitorError::Record { path: opts.record.clone().unwrap_or_default(), source })?;
-    }
-    if let (Some(r), Some(dir)) = (report, &opts.report) {
-        let summary = serde_json::json!({
-            "source": "hil-bridge monitor",
-            "telemetry": opts.prefix,
-            "controller_samples": out.controller.received,
-            "controller_samples_lost": out.controller.lost,
-            "plant_samples": out.plant.received,
-            "plant_samples_lost": out.plant.lost,
-            "run_finished": out.saw_final,
-        });
-        out.loop_met = Some(r.finish(dir, &summary)?);
-    }
-    Ok(out)
+    rig.finish(opts.report.as_deref(), "hil-bridge monitor")
 }
