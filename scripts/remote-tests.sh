@@ -85,7 +85,8 @@ grep -q "lost 0, gaps 0; the relay lost 0" "$work/lockstep-remote.out" || fail "
 grep -q "controller samples 10000 " "$work/lockstep-remote.out" || fail "not 10000 samples: $(cat "$work/lockstep-remote.out")"
 cmp "$work/lockstep-local.bin" "$work/lockstep-remote.bin" || fail "the remote record differs from the local one"
 cmp "$work/lockstep-local/report.md" "$work/lockstep-remote/report.md" || fail "the remote report.md differs from the local one"
-cmp "$work/lockstep-local/latency.hlog" "$work/lockstep-remote/latency.hlog" || fail "the remote latency.hlog differs"
+# The histogram logs differ only in their StartTime header (when each monitor began).
+cmp <(grep -v StartTime "$work/lockstep-local/latency.hlog") <(grep -v StartTime "$work/lockstep-remote/latency.hlog") || fail "the remote latency histograms differ"
 python3 - "$work" <<'PY' || fail "the controller's report did not arrive intact"
 import json, sys
 w = sys.argv[1]
@@ -96,7 +97,7 @@ assert open(f"{w}/lockstep-remote/controller_report.md").read() == open(f"{w}/lo
 PY
 echo "  records and reports equal; the controller's summary and report.md arrived by Zenoh"
 kill -INT "$relay_pid"; wait "$relay_pid" || true
-echo "  relay: $(cat "$work/relay1.out")"
+echo "  $(cat "$work/relay1.out")"
 
 echo "== 2. a 6 s real-time run, the relay killed at 2 s and restarted at 3 s"
 start_relay 2

@@ -132,6 +132,17 @@ enum Command {
         /// Worker threads (all cores when absent).
         #[arg(long)]
         jobs: Option<usize>,
+        /// Print the grid's points, one per line with its index, and run nothing.
+        #[arg(long, conflicts_with_all = ["point", "merge"])]
+        list: bool,
+        /// Run only the grid point with this index (0-based, as --list numbers them): one task
+        /// of a sweep spread over machines (scripts/sweep-hq.py).
+        #[arg(long, conflicts_with = "merge")]
+        point: Option<usize>,
+        /// Merge the CSV files of such tasks (in the order given) into --csv, --plot and the
+        /// table, running nothing.
+        #[arg(long, num_args = 1..)]
+        merge: Vec<PathBuf>,
     },
 }
 
@@ -149,7 +160,8 @@ fn number_list(flag: &str, text: &str, check: &dyn Fn(f64) -> Result<(), String>
     Ok(out)
 }
 
-fn sweep(laws: &str, delays: &str, mass_scales: &str, duration: f64, rig: Option<PathBuf>, gains: Option<PathBuf>, csv: Option<PathBuf>, plot: Option<PathBuf>, jobs: Option<usize>) -> Result<(), String> {
+#[allow(clippy::too_many_arguments)]
+fn sweep(laws: &str, delays: &str, mass_scales: &str, duration: f64, rig: Option<PathBuf>, gains: Option<PathBuf>, csv: Option<PathBuf>, plot: Option<PathBuf>, jobs: Option<usize>, list: bool, point: Option<usize>) -> Result<(), String> {
     use controller::sweep;
     let kinds = if laws == "all" { LawKind::ALL.to_vec() } else { laws.split(',').map(|l| LawKind::parse(l.trim()).map_err(|e| format!("--laws: {e}"))).collect::<Result<Vec<_>, _>>()? };
     let max_delay = sim::MAX_FEEDBACK_DELAY_CYCLES as f64;
@@ -162,17 +174,40 @@ fn sweep(laws: &str, delays: &str, mass_scales: &str, duration: f64, rig: Option
     let rig = Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
     let gains = Gains::load_or_paper(gains.as_deref()).map_err(|e| e.to_string())?;
     let scenario = sweep::Scenario { duration_s: seconds("--duration", duration)?.as_secs_f64(), ..sweep::Scenario::default() };
-    let points = sweep::grid(&kinds, &delays, &scales);
+    let mut points = sweep::grid(&kinds, &delays, &scales);
+    if list {
+        for (k, p) in points.iter().enumerate() {
+            println!("{k} {} {} {}", p.law.name(), p.delay_cycles, p.plant_mass_scale);
+        }
+        return Ok(());
+    }
+    if let Some(k) = point {
+        let n = points.len();
+        points = vec![*points.get(k).ok_or_else(|| format!("--point {k}: the grid has {n} points (0..{})", n.saturating_sub(1)))?];
+    }
     let results = sweep::run_grid(&rig, &gains, &scenario, &points, jobs)?;
-    print!("{}", sweep::table(&results));
+    let rows: Vec<sweep::SweepRow> = results.iter().map(sweep::SweepRow::from).collect();
+    sweep_outputs(&rows, csv, plot)
+}
+
+fn sweep_outputs(rows: &[controller::sweep::SweepRow], csv: Option<PathBuf>, plot: Option<PathBuf>) -> Result<(), String> {
+    use controller::sweep;
+    print!("{}", sweep::table(rows));
     if let Some(p) = &csv {
-        std::fs::write(p, sweep::csv(&results)).map_err(|e| format!("--csv {}: {e}", p.display()))?;
+        std::fs::write(p, sweep::csv(rows)).map_err(|e| format!("--csv {}: {e}", p.display()))?;
     }
     if let Some(dir) = &plot {
-        sweep::write_plot(dir, &results).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+        sweep::write_plot(dir, rows).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
         println!("plot written to {}", dir.join("sweep.svg").display());
     }
     Ok(())
+}
+
+/// The merge step: the tasks' rows into one CSV, plot and table.
+fn sweep_merge(files: &[PathBuf], csv: Option<PathBuf>, plot: Option<PathBuf>) -> Result<(), String> {
+    let texts = files.iter().map(|f| std::fs::read_to_string(f).map(|t| (f.display().to_string(), t)).map_err(|e| format!("--merge {}: {e}", f.display()))).collect::<Result<Vec<_>, _>>()?;
+    let rows = controller::sweep::merge(&texts).map_err(|e| format!("--merge {e}"))?;
+    sweep_outputs(&rows, csv, plot)
 }
 
 /// `controller sim --bus-model`: the whole protocol stack on a modelled CAN bus, in virtual time.
@@ -768,7 +803,13 @@ fn run(cli: Cli) -> Result<(), String> {
                 print!("{}", controller::startup::describe_survey(&setup, &drives));
             }
         }
-        Command::Sweep { laws, delays, mass_scales, duration, rig, gains, csv, plot, jobs } => sweep(&laws, &delays, &mass_scales, duration, rig, gains, csv, plot, jobs)?,
+        Command::Sweep { laws, delays, mass_scales, duration, rig, gains, csv, plot, jobs, list, point, merge } => {
+            if merge.is_empty() {
+                sweep(&laws, &delays, &mass_scales, duration, rig, gains, csv, plot, jobs, list, point)?
+            } else {
+                sweep_merge(&merge, csv, plot)?
+            }
+        }
         Command::Sim {
             law, duration, rate, rig, gains, feedback_delay_cycles, no_quantise, plant_mass_scale, smooth_corners, plant_step, after, json, plot, trace, bus,
         } => {

@@ -90,58 +90,129 @@ fn largest(v: &[f64; 6]) -> f64 {
     v.iter().copied().fold(0.0, |m, x| if x.is_nan() || x > m { x } else { m })
 }
 
-/// The columns of a result row: mean force step (N), max joint, sync and pose-position error.
-fn summary(r: &PointResult) -> (f64, f64, f64, f64) {
-    let m = &r.metrics;
-    let pose_position = m.max_abs_pose_error[..3].iter().copied().fold(0.0, f64::max);
-    (m.mean_abs_force_step_n, largest(&m.max_abs_joint_error_m), largest(&m.max_abs_sync_error), pose_position)
-}
-
 pub const CSV_HEADER: &str = "law,delay_cycles,plant_mass_scale,mean_abs_force_step_n,max_joint_error_m,max_sync_error,max_position_error_m,max_force_n,completed,ended_at_s,stop_reason";
 
-/// One CSV row per point (a HyperQueue task writes one such row; `merge` is concatenation).
-pub fn csv_row(r: &PointResult) -> String {
-    let (step, joint, sync, position) = summary(r);
-    let reason = r.stopped.as_deref().unwrap_or("").replace('"', "'");
-    format!(
-        "{},{},{},{step:.6},{joint:.6e},{sync:.6e},{position:.6e},{:.1},{},{:.3},\"{reason}\"",
-        r.point.law.name(),
-        r.point.delay_cycles,
-        r.point.plant_mass_scale,
-        largest(&r.metrics.max_abs_force_n),
-        r.stopped.is_none(),
-        r.ended_at_s
-    )
+/// One grid point's outcome as the CSV carries it: what a task of a distributed sweep writes,
+/// and all that the merge step needs for the table and the plot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepRow {
+    pub law: LawKind,
+    pub delay_cycles: f64,
+    pub plant_mass_scale: f64,
+    pub mean_abs_force_step_n: f64,
+    pub max_joint_error_m: f64,
+    pub max_sync_error: f64,
+    pub max_position_error_m: f64,
+    pub max_force_n: f64,
+    pub completed: bool,
+    pub ended_at_s: f64,
+    pub stop_reason: String,
 }
 
-pub fn csv(results: &[PointResult]) -> String {
+impl From<&PointResult> for SweepRow {
+    fn from(r: &PointResult) -> SweepRow {
+        let m = &r.metrics;
+        SweepRow {
+            law: r.point.law,
+            delay_cycles: r.point.delay_cycles,
+            plant_mass_scale: r.point.plant_mass_scale,
+            mean_abs_force_step_n: m.mean_abs_force_step_n,
+            max_joint_error_m: largest(&m.max_abs_joint_error_m),
+            max_sync_error: largest(&m.max_abs_sync_error),
+            max_position_error_m: m.max_abs_pose_error[..3].iter().copied().fold(0.0, f64::max),
+            max_force_n: largest(&m.max_abs_force_n),
+            completed: r.stopped.is_none(),
+            ended_at_s: r.ended_at_s,
+            stop_reason: r.stopped.as_deref().unwrap_or("").replace('"', "'"),
+        }
+    }
+}
+
+impl SweepRow {
+    pub fn to_csv(&self) -> String {
+        format!(
+            "{},{},{},{:.6},{:.6e},{:.6e},{:.6e},{:.1},{},{:.3},\"{}\"",
+            self.law.name(),
+            self.delay_cycles,
+            self.plant_mass_scale,
+            self.mean_abs_force_step_n,
+            self.max_joint_error_m,
+            self.max_sync_error,
+            self.max_position_error_m,
+            self.max_force_n,
+            self.completed,
+            self.ended_at_s,
+            self.stop_reason
+        )
+    }
+
+    /// A row as `to_csv` wrote it; the error names the column.
+    pub fn parse(line: &str) -> Result<SweepRow, String> {
+        let (numbers, reason) = line.split_once(",\"").ok_or("no stop_reason column (a quoted text)")?;
+        let reason = reason.strip_suffix('"').ok_or("stop_reason: no closing quote")?;
+        let f: Vec<&str> = numbers.split(',').collect();
+        if f.len() != 10 {
+            return Err(format!("{} columns before stop_reason, expected 10", f.len()));
+        }
+        let num = |i: usize, name: &str| f[i].parse::<f64>().map_err(|e| format!("{name}: {:?}: {e}", f[i]));
+        Ok(SweepRow {
+            law: LawKind::parse(f[0]).map_err(|e| format!("law: {e}"))?,
+            delay_cycles: num(1, "delay_cycles")?,
+            plant_mass_scale: num(2, "plant_mass_scale")?,
+            mean_abs_force_step_n: num(3, "mean_abs_force_step_n")?,
+            max_joint_error_m: num(4, "max_joint_error_m")?,
+            max_sync_error: num(5, "max_sync_error")?,
+            max_position_error_m: num(6, "max_position_error_m")?,
+            max_force_n: num(7, "max_force_n")?,
+            completed: f[8].parse().map_err(|e| format!("completed: {:?}: {e}", f[8]))?,
+            ended_at_s: num(9, "ended_at_s")?,
+            stop_reason: reason.to_string(),
+        })
+    }
+}
+
+pub fn csv_row(r: &PointResult) -> String {
+    SweepRow::from(r).to_csv()
+}
+
+pub fn csv(rows: &[SweepRow]) -> String {
     let mut out = String::from(CSV_HEADER);
     out.push('\n');
-    for r in results {
-        out.push_str(&csv_row(r));
+    for r in rows {
+        out.push_str(&r.to_csv());
         out.push('\n');
     }
     out
 }
 
-/// The text table: one row per point.
-pub fn table(results: &[PointResult]) -> String {
+/// The rows of sweep CSV files (each with or without the header), in the order given: the
+/// merge step of a sweep run as one task per grid point.
+pub fn merge(texts: &[(String, String)]) -> Result<Vec<SweepRow>, String> {
+    let mut rows = Vec::new();
+    for (name, text) in texts {
+        for (n, line) in text.lines().enumerate() {
+            if line == CSV_HEADER || line.trim().is_empty() {
+                continue;
+            }
+            rows.push(SweepRow::parse(line).map_err(|e| format!("{name}:{}: {e}", n + 1))?);
+        }
+    }
+    Ok(rows)
+}
+
+pub fn table(rows: &[SweepRow]) -> String {
     let mut out = format!("{:<8} {:>6} {:>5} {:>14} {:>12} {:>10} {:>10}  {}\n", "law", "delay", "mass", "force step N", "joint mm", "sync e-3", "pos mm", "run");
-    for r in results {
-        let (step, joint, sync, position) = summary(r);
-        let run = match &r.stopped {
-            None => "completed".to_string(),
-            Some(why) => format!("stopped at {:.3} s: {why}", r.ended_at_s),
-        };
+    for r in rows {
+        let run = if r.completed { "completed".to_string() } else { format!("stopped at {:.3} s: {}", r.ended_at_s, r.stop_reason) };
         out.push_str(&format!(
             "{:<8} {:>6} {:>5} {:>14.1} {:>12.3} {:>10.3} {:>10.3}  {run}\n",
-            r.point.law.name(),
-            r.point.delay_cycles,
-            r.point.plant_mass_scale,
-            step,
-            joint * 1e3,
-            sync * 1e3,
-            position * 1e3
+            r.law.name(),
+            r.delay_cycles,
+            r.plant_mass_scale,
+            r.mean_abs_force_step_n,
+            r.max_joint_error_m * 1e3,
+            r.max_sync_error * 1e3,
+            r.max_position_error_m * 1e3
         ));
     }
     out
@@ -149,34 +220,34 @@ pub fn table(results: &[PointResult]) -> String {
 
 /// sweep.svg/.png: mean force step and max joint error against delay, one line per law, one
 /// column per plant mass scale (log scale: chatter spans two decades).
-pub fn write_plot(dir: &Path, results: &[PointResult]) -> Result<(), bridge::plot::PlotError> {
+pub fn write_plot(dir: &Path, results: &[SweepRow]) -> Result<(), bridge::plot::PlotError> {
     let mut scales: Vec<f64> = Vec::new();
     let mut laws: Vec<LawKind> = Vec::new();
     for r in results {
-        if !scales.contains(&r.point.plant_mass_scale) {
-            scales.push(r.point.plant_mass_scale);
+        if !scales.contains(&r.plant_mass_scale) {
+            scales.push(r.plant_mass_scale);
         }
-        if !laws.contains(&r.point.law) {
-            laws.push(r.point.law);
+        if !laws.contains(&r.law) {
+            laws.push(r.law);
         }
     }
-    let panel = |title: String, scale: f64, value: &dyn Fn(&PointResult) -> f64| Panel {
+    let panel = |title: String, scale: f64, value: &dyn Fn(&SweepRow) -> f64| Panel {
         title,
         lines: laws
             .iter()
             .map(|law| {
                 let mut points: Vec<(f64, f64)> = results
                     .iter()
-                    .filter(|r| r.point.law == *law && r.point.plant_mass_scale == scale && r.stopped.is_none())
-                    .map(|r| (r.point.delay_cycles, value(r)))
+                    .filter(|r| r.law == *law && r.plant_mass_scale == scale && r.completed)
+                    .map(|r| (r.delay_cycles, value(r)))
                     .collect();
                 points.sort_by(|a, b| a.0.total_cmp(&b.0));
                 Line { label: law.name(), points }
             })
             .collect(),
     };
-    let mut panels: Vec<Panel> = scales.iter().map(|&s| panel(format!("mean force step (N), plant mass x{s}"), s, &|r| summary(r).0)).collect();
-    panels.extend(scales.iter().map(|&s| panel(format!("max joint error (mm), plant mass x{s}"), s, &|r| summary(r).1 * 1e3)));
+    let mut panels: Vec<Panel> = scales.iter().map(|&s| panel(format!("mean force step (N), plant mass x{s}"), s, &|r| r.mean_abs_force_step_n)).collect();
+    panels.extend(scales.iter().map(|&s| panel(format!("max joint error (mm), plant mass x{s}"), s, &|r| r.max_joint_error_m * 1e3)));
     let fig = Figure {
         title: "Chatter and accuracy against feedback delay (runs that went unstable are left out)".into(),
         x_label: "feedback delay (periods)".into(),
@@ -187,4 +258,33 @@ pub fn write_plot(dir: &Path, results: &[PointResult]) -> Result<(), bridge::plo
         log_y: true,
     };
     write_figure(dir, "sweep", &fig)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(law: LawKind, delay: f64, stop: &str) -> SweepRow {
+        SweepRow { law, delay_cycles: delay, plant_mass_scale: 0.8, mean_abs_force_step_n: 181.25, max_joint_error_m: 2.38e-3, max_sync_error: 4.1e-3, max_position_error_m: 1.2e-3, max_force_n: 3612.5, completed: stop.is_empty(), ended_at_s: 6.0, stop_reason: stop.into() }
+    }
+
+    #[test]
+    fn rows_round_trip_through_the_csv_and_merge_in_the_order_given() {
+        let rows = vec![row(LawKind::Ftsm, 0.0, ""), row(LawKind::FtsmDc, 1.5, "node 3: EMCY, 'x'")];
+        let text = csv(&rows);
+        let halves = [("a.csv".to_string(), format!("{CSV_HEADER}\n{}\n", rows[0].to_csv())), ("b.csv".to_string(), rows[1].to_csv())];
+        let merged = merge(&halves).unwrap();
+        assert_eq!(csv(&merged), text);
+        assert_eq!(SweepRow::parse(&rows[1].to_csv()).unwrap().stop_reason, "node 3: EMCY, 'x'");
+    }
+
+    #[test]
+    fn a_bad_row_is_named_by_file_line_and_column() {
+        let e = merge(&[("rows/7.csv".into(), "ftsm,0,1,x,1e-3,1e-3,1e-3,10.0,true,6.000,\"\"".into())]).unwrap_err();
+        assert!(e.starts_with("rows/7.csv:1: mean_abs_force_step_n"), "{e}");
+        let e = merge(&[("r.csv".into(), "ftsm,0,1\n".into())]).unwrap_err();
+        assert!(e.contains("r.csv:1") && e.contains("stop_reason"), "{e}");
+        let e = merge(&[("r.csv".into(), "nope,0,1,1,1,1,1,1,true,6,\"\"".into())]).unwrap_err();
+        assert!(e.contains("law"), "{e}");
+    }
 }

@@ -158,6 +158,41 @@ fn sim_takes_a_fractional_feedback_delay_and_rejects_a_bad_one() {
     }
 }
 
+/// A sweep spread over machines: `--list` numbers the grid, `--point K` runs one point (one
+/// task), `--merge` joins the tasks' rows; the result is the one-process sweep's CSV to the byte.
+#[test]
+fn a_sweep_run_point_by_point_and_merged_equals_the_sweep_run_at_once() {
+    let dir = std::env::temp_dir().join(format!("sweep-points-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let grid = ["--laws", "ftsm,pid", "--delays", "0,1", "--mass-scales", "1", "--duration", "0.4"];
+    let whole = dir.join("whole.csv");
+    let (ok, _, err) = run(&[&["sweep"][..], &grid, &["--csv", whole.to_str().unwrap()]].concat());
+    assert!(ok, "{err}");
+    let (ok, list, err) = run(&[&["sweep"][..], &grid, &["--list"]].concat());
+    assert!(ok, "{err}");
+    assert_eq!(list.lines().collect::<Vec<_>>(), ["0 ftsm 0 1", "1 ftsm 1 1", "2 pid 0 1", "3 pid 1 1"]);
+    let mut parts = Vec::new();
+    for k in 0..4 {
+        let part = dir.join(format!("{k}.csv"));
+        let (ok, _, err) = run(&[&["sweep"][..], &grid, &["--point", &k.to_string(), "--csv", part.to_str().unwrap()]].concat());
+        assert!(ok, "{err}");
+        parts.push(part.to_str().unwrap().to_string());
+    }
+    let merged = dir.join("merged.csv");
+    let mut args = vec!["sweep", "--csv", merged.to_str().unwrap(), "--merge"];
+    args.extend(parts.iter().map(String::as_str));
+    let (ok, table, err) = run(&args);
+    assert!(ok, "{err}");
+    assert_eq!(table.lines().filter(|l| l.contains("completed")).count(), 4, "{table}");
+    assert_eq!(std::fs::read_to_string(&merged).unwrap(), std::fs::read_to_string(&whole).unwrap());
+    let (ok, _, err) = run(&[&["sweep"][..], &grid, &["--point", "4"]].concat());
+    assert!(!ok && err.contains("--point 4: the grid has 4 points"), "{err}");
+    std::fs::write(dir.join("bad.csv"), "ftsm,0,1,x\n").unwrap();
+    let (ok, _, err) = run(&["sweep", "--merge", dir.join("bad.csv").to_str().unwrap()]);
+    assert!(!ok && err.contains("bad.csv:1"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// `controller sweep`: every grid point a row of the table and the CSV (the same run as `sim`
 /// with those flags), the plot written, and bad lists rejected naming the flag.
 #[test]
