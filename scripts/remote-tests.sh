@@ -6,7 +6,8 @@
 #   1. a 10 s lockstep run: the remote monitor records every controller sample, in order, 0 lost,
 #      and its record and latency report equal the local monitor's; the controller's own report
 #      arrives by Zenoh;
-#   2. a 6 s real-time run with the relay killed at 2 s and restarted at 3 s: the run completes,
+#   2. a 10 s real-time run, relayed: 0 lost, the publish → remote monitor latency printed;
+#   3. a 6 s real-time run with the relay killed at 2 s and restarted at 3 s: the run completes,
 #      the local monitor loses nothing, the remote one reports one gap, exactly the samples the
 #      local one has and it has not.
 # Prints the figures the README quotes (samples sent/received/lost, publish → remote latency).
@@ -99,7 +100,20 @@ echo "  records and reports equal; the controller's summary and report.md arrive
 kill -INT "$relay_pid"; wait "$relay_pid" || true
 echo "  $(cat "$work/relay1.out")"
 
-echo "== 2. a 6 s real-time run, the relay killed at 2 s and restarted at 3 s"
+echo "== 2. a 10 s real-time run, relayed (the figures)"
+start_relay 4
+emu_args=(--watchdog-periods 50); ctl_args=(--duration 10 --max-missed 50)
+run_rig figures
+kill -INT "$relay_pid"; wait "$relay_pid" || true
+echo "  $(cat "$work/relay4.out")"
+python3 - "$work/figures.json" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))
+print(f"  controller: completed {d['completed']}, {d['overruns']} overruns of {d['cycles']} cycles")
+PY
+grep -q "lost 0, gaps 0; the relay lost 0" "$work/figures-remote.out" || fail "the remote monitor lost samples in the real-time run: $(cat "$work/figures-remote.out")"
+
+echo "== 3. a 6 s real-time run, the relay killed at 2 s and restarted at 3 s"
 start_relay 2
 (sleep 3.3; kill -KILL "$relay_pid"; sleep 1; start_relay 3; echo "$relay_pid" > "$work/relay3.pid"; sleep 8; kill -INT "$relay_pid") &
 pids+=($!)
@@ -114,6 +128,10 @@ n = lambda text, what: int(re.search(what, text).group(1))
 local_received, local_lost = n(local, r"controller samples (\d+)"), n(local, r"\(lost (\d+)")
 remote_received, remote_lost, remote_gaps = n(remote, r"controller samples (\d+)"), n(remote, r"\(lost (\d+)"), n(remote, r"gaps (\d+)")
 print(f"  controller: completed {run['completed']}, {run['overruns']} overruns, stop cause {run['stop_cause']}")
+bursts = run.get("overrun_bursts") or []
+window = [b for b in bursts if b["last"] >= 1800 and b["first"] <= 3500]
+count = lambda bs, cause: sum(1 for b in bs if b["cause"] == cause)
+print(f"  overrun bursts: {count(bursts, 'host')} held by the host (stall probe), {count(bursts, 'ours')} not; around the relay's kill and restart (cycles 1800-3500): {count(window, 'host')} host, {count(window, 'ours')} not")
 print(f"  local monitor: {local_received} received, {local_lost} lost; remote: {remote_received} received, {remote_lost} lost in {remote_gaps} gap(s)")
 assert run["completed"], "the controller's run did not complete"
 assert local_lost == 0, "the local monitor lost samples"

@@ -182,3 +182,31 @@ fn bad_input_is_an_error_or_a_counted_drop() {
     assert_eq!(out.bad_batches, 2);
     assert_eq!((out.controller.received, out.controller.lost), (100, 0));
 }
+
+/// Several rigs from one place: two relays (two rigs' hosts), one monitor on a pattern, each
+/// rig counted, recorded and reported on its own.
+#[test]
+fn one_monitor_watches_several_rigs() {
+    let base = prefix("multi");
+    let (a, b) = (format!("{base}/a"), format!("{base}/b"));
+    let (port_a, port_b) = (free_port(), free_port());
+    let mut rig_a = TelemetryPublisher::<ControllerSample>::create(&bridge::telemetry::service_names(&a).0).unwrap();
+    let mut rig_b = TelemetryPublisher::<ControllerSample>::create(&bridge::telemetry::service_names(&b).0).unwrap();
+    let mut reports_a = TelemetryPublisher::<ReportBlob>::create(&bridge::telemetry::report_service_name(&a)).unwrap();
+    let mut reports_b = TelemetryPublisher::<ReportBlob>::create(&bridge::telemetry::report_service_name(&b)).unwrap();
+    let (stop_a, relay_a) = start_relay(&a, port_a);
+    let (stop_b, relay_b) = start_relay(&b, port_b);
+    let monitor = start_monitor_of(&format!("{base}/*"), &[port_a, port_b], None);
+    std::thread::sleep(Duration::from_millis(800));
+    publish(&mut rig_a, 0..700, 2000.0);
+    publish(&mut rig_b, 0..400, 2000.0);
+    finish_run(&mut reports_a, &mut rig_a, 700);
+    finish_run(&mut reports_b, &mut rig_b, 400);
+    let rigs = monitor.join().unwrap();
+    stop_a.store(true, Ordering::Relaxed);
+    stop_b.store(true, Ordering::Relaxed);
+    relay_a.join().unwrap();
+    relay_b.join().unwrap();
+    let seen: Vec<(&str, u64, u64, bool)> = rigs.iter().map(|(name, o)| (name.as_str(), o.controller.received, o.controller.lost, o.controller_report.is_some())).collect();
+    assert_eq!(seen, vec![(a.as_str(), 700, 0, true), (b.as_str(), 400, 0, true)]);
+}
