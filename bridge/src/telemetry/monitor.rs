@@ -53,8 +53,6 @@ pub enum MonitorError {
     Record { path: std::path::PathBuf, source: std::io::Error },
     #[error("--report: {0}")]
     Report(#[from] crate::report::ReportError),
-    #[error(transparent)]
-    Remote(#[from] crate::telemetry::remote::RemoteError),
 }
 
 /// One rig's side of the monitor: what it received, recorded and reports, whatever the source.

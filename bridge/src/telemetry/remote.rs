@@ -201,6 +201,16 @@ pub fn run_relay(opts: &RelayOptions, stop: &AtomicBool) -> Result<RelayOutcome,
     Ok(RelayOutcome { controller: c.relayed, plant: p.relayed, reports })
 }
 
+/// Why the remote monitor stopped: the Zenoh side, or what any monitor can meet (a record or
+/// report it cannot write).
+#[derive(Debug, thiserror::Error)]
+pub enum RemoteMonitorError {
+    #[error(transparent)]
+    Remote(#[from] RemoteError),
+    #[error(transparent)]
+    Monitor(#[from] super::monitor::MonitorError),
+}
+
 #[derive(Debug, Clone)]
 pub struct RemoteMonitorOptions {
     /// A rig's prefix or a pattern of several (`hexapod/*`).
@@ -229,7 +239,7 @@ fn per_rig(path: &Option<PathBuf>, pattern: &str, rig: &str) -> Option<PathBuf> 
 
 /// The monitor on another host: one `RigMonitor` per rig heard, until every rig heard has
 /// finished (and its report came, or `report_wait` passed), the idle timeout, or the duration.
-pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Result<Vec<(String, MonitorOutcome)>, super::monitor::MonitorError> {
+pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Result<Vec<(String, MonitorOutcome)>, RemoteMonitorError> {
     key_expr(&opts.pattern)?;
     let session = open_session(&opts.endpoints, Duration::from_secs(5))?;
     let key = format!("{}/*", opts.pattern);
