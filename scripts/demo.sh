@@ -4,7 +4,7 @@
 # analogue next to the paper's and the latency percentiles, and say where plots and reports went.
 #   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--out DIR]
 # Works without root (real-time scheduling is then refused with a warning and the run goes on).
-# The demo lets a drive miss up to 50 periods (drive watchdog and controller alike) before the
+# The demo lets a drive miss up to 150 periods (drive watchdog and controller alike) before the
 # safe stop, because shared VMs hold processes for several milliseconds at times; --strict uses
 # the production defaults (3 periods), with which such a stall ends the run in the safe state.
 set -euo pipefail
@@ -13,7 +13,7 @@ law=ftsm
 bus=auto
 lockstep=()
 out=out/demo
-tolerance=50
+tolerance=150
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
