@@ -171,10 +171,6 @@ impl SweepRow {
     }
 }
 
-pub fn csv_row(r: &PointResult) -> String {
-    SweepRow::from(r).to_csv()
-}
-
 pub fn csv(rows: &[SweepRow]) -> String {
     let mut out = String::from(CSV_HEADER);
     out.push('\n');

@@ -140,7 +140,8 @@ impl<T: wire::WireSample> Stream<T> {
             return Ok(());
         }
         wire::encode_batch(&self.pending, self.relayed.gaps.lost, &mut self.buffer);
-        self.publisher.put(self.buffer.clone()).wait().map_err(|e| RemoteError::Put { key: self.key.clone(), reason: e.to_string() })?;
+        // The encoded batch goes to Zenoh whole; the next one starts a fresh buffer.
+        self.publisher.put(std::mem::take(&mut self.buffer)).wait().map_err(|e| RemoteError::Put { key: self.key.clone(), reason: e.to_string() })?;
         self.relayed.samples += self.pending.len() as u64;
         self.relayed.batches += 1;
         self.pending.clear();
