@@ -23,13 +23,13 @@ if ! command -v cyclictest >/dev/null 2>&1; then
   echo "bench: installing rt-tests (cyclictest)"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null
 fi
-cargo build --release --locked -q -p controller
+. scripts/bins.sh
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 echo "bench: cyclictest -m -p $priority -i $interval -l $cycles (histogram to 10 ms)"
 cyclictest -m -p "$priority" -i "$interval" -l "$cycles" -q -h 10000 > "$out/cyclictest.txt"
 echo "bench: controller loop-bench --cycles $cycles --interval-us $interval --priority $priority"
-./target/release/controller loop-bench --cycles "$cycles" --interval-us "$interval" --priority "$priority" --json > "$out/loop.json"
+"$bin"/controller loop-bench --cycles "$cycles" --interval-us "$interval" --priority "$priority" --json > "$out/loop.json"
 python3 - "$out" <<'PY'
 import json, subprocess, sys
 out = sys.argv[1]
@@ -51,13 +51,13 @@ echo
 echo "bench: cyclictest alone, 2 threads, ${seconds} s"
 cyclictest -m -p $((priority + 1)) -t 2 -a -i "$interval" -l "$probe_loops" -q -h 10000 > "$out/probe-alone.txt"
 bus=udp:239.74.163.96:46003
-./target/release/plant-emulator --bus $bus --watchdog-periods 100000 2> "$out/emulator.log" &
+"$bin"/plant-emulator --bus $bus --watchdog-periods 100000 2> "$out/emulator.log" &
 emu=$!
 sleep 0.5
 echo "bench: the same cyclictest beside a ${seconds} s real-time HIL run (controller run --bus $bus)"
 cyclictest -m -p $((priority + 1)) -t 2 -a -i "$interval" -l "$probe_loops" -q -h 10000 > "$out/probe-beside.txt" &
 ct=$!
-./target/release/controller run --bus $bus --law ftsm --duration "$seconds" --rate $((1000000 / interval)) --priority "$priority" \
+"$bin"/controller run --bus $bus --law ftsm --duration "$seconds" --rate $((1000000 / interval)) --priority "$priority" \
   --max-missed 100000 --no-telemetry --json > "$out/hil.json" 2> "$out/hil.log" || true
 wait $ct
 kill $emu 2>/dev/null || true

@@ -27,7 +27,7 @@ done
 case "$law" in all) laws=(ftsm ftsm-dc asstc pid) ;; ftsm|ftsm-dc|asstc|pid) laws=("$law") ;; *) echo "demo.sh: --law must be ftsm, ftsm-dc, asstc, pid or all" >&2; exit 2 ;; esac
 
 echo "== building"
-cargo build --release --locked -q -p controller -p plant-emulator
+. scripts/bins.sh
 mkdir -p "$out"
 emulator_pid=
 cleanup() { [ -n "$emulator_pid" ] && kill -INT "$emulator_pid" 2>/dev/null && wait "$emulator_pid" 2>/dev/null; true; }
@@ -37,11 +37,11 @@ summaries=()
 failed=0
 for l in "${laws[@]}"; do
   echo "== $l: plant-emulator and controller on --bus $bus ${lockstep[*]:-}"
-  ./target/release/plant-emulator --bus "$bus" "${lockstep[@]}" --watchdog-periods "$tolerance" 2> "$out/emulator-$l.log" &
+  "$bin"/plant-emulator --bus "$bus" "${lockstep[@]}" --watchdog-periods "$tolerance" 2> "$out/emulator-$l.log" &
   emulator_pid=$!
   sleep 0.3
   status=0
-  ./target/release/controller run --bus "$bus" --law "$l" "${lockstep[@]}" --max-missed "$tolerance" --json \
+  "$bin"/controller run --bus "$bus" --law "$l" "${lockstep[@]}" --max-missed "$tolerance" --json \
       --plot "$out/$l" --trace "$out/$l/trace.csv" --report "$out/$l/report" > "$out/$l.json" 2> "$out/controller-$l.log" || status=$?
   wait "$emulator_pid" 2>/dev/null || true
   emulator_pid=
@@ -55,7 +55,7 @@ for l in "${laws[@]}"; do
   grep -h -E "auto:|warning" "$out/controller-$l.log" | sort -u || true
   summaries+=("$out/$l.json")
 done
-./target/release/controller report "${summaries[@]}"
+"$bin"/controller report "${summaries[@]}"
 for l in "${laws[@]}"; do
   [ -f "$out/$l/report/report.md" ] && echo "$l latency report: $(grep -m1 '^\*\*' "$out/$l/report/report.md" | tr -d '*')"
 done

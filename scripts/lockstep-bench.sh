@@ -14,21 +14,21 @@ while [ $# -gt 0 ]; do
     *) echo "lockstep-bench.sh: unknown argument $1 (use --law LAW, --runs N)" >&2; exit 2 ;;
   esac
 done
-cargo build --release --locked -q -p controller -p plant-emulator
+. scripts/bins.sh
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 bus="udp:239.74.163.9:$((40000 + $$ % 20000))"
 now() { date +%s.%N; }
 t0=$(now)
-./target/release/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
+"$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
 sim_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
 echo "controller sim --law $law: ${sim_s} s wall for 6 s simulated ($(awk -v s="$sim_s" 'BEGIN{printf "%.1f", 6/s}')x real time)"
 for r in $(seq 1 "$runs"); do
-  ./target/release/plant-emulator --bus "$bus" --lockstep --priority 0 2> "$out/emulator.log" &
+  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 2> "$out/emulator.log" &
   emulator=$!
   sleep 0.3
   t0=$(now)
-  ./target/release/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry --json \
+  "$bin"/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry --json \
       --trace "$out/lockstep.csv" > "$out/run.json" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
   run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
   wait "$emulator" || true

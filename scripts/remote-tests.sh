@@ -13,8 +13,7 @@
 # Prints the figures the README quotes (samples sent/received/lost, publish → remote latency).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --locked -q -p controller -p plant-emulator -p bridge
-bin=target/release
+. scripts/bins.sh
 work=$(mktemp -d /tmp/hil-remote.XXXXXX)
 pids=()
 netns=0
@@ -93,7 +92,7 @@ import json, sys
 w = sys.argv[1]
 local = json.load(open(f"{w}/lockstep-controller/summary.json"))
 remote = json.load(open(f"{w}/lockstep-remote/controller_summary.json"))
-assert remote == json.load(open(f"{w}/lockstep.json")), "summary"
+assert remote == json.load(open(f"{w}/lockstep.json")) == local, "summary"
 assert open(f"{w}/lockstep-remote/controller_report.md").read() == open(f"{w}/lockstep-controller/report.md").read(), "report.md"
 PY
 echo "  records and reports equal; the controller's summary and report.md arrived by Zenoh"

@@ -19,18 +19,18 @@ while [ $# -gt 0 ]; do
     *) seconds=$1; shift ;;
   esac
 done
-cargo build --release --locked -q -p controller -p plant-emulator -p bridge
+. scripts/bins.sh
 mkdir -p "$out"
 prefix="hexapod/soak-$$"
-./target/release/hil-bridge monitor --telemetry "$prefix" --duration $((seconds + 30)) \
+"$bin"/hil-bridge monitor --telemetry "$prefix" --duration $((seconds + 30)) \
   --record "$out/monitor.bin" --report "$out/monitor-report" > "$out/monitor.txt" 2> "$out/monitor-status.txt" &
 monitor=$!
 sleep 0.5
-./target/release/plant-emulator --bus "$bus" --telemetry "$prefix" 2> "$out/emulator.log" &
+"$bin"/plant-emulator --bus "$bus" --telemetry "$prefix" 2> "$out/emulator.log" &
 emulator=$!
 sleep 0.3
 status=0
-./target/release/controller run --bus "$bus" --duration "$seconds" --telemetry "$prefix" --json --max-missed "$max_missed" \
+"$bin"/controller run --bus "$bus" --duration "$seconds" --telemetry "$prefix" --json --max-missed "$max_missed" \
   --report "$out/controller-report" > "$out/controller.json" 2> "$out/controller.log" || status=$?
 wait "$emulator" || true
 wait "$monitor" || true
@@ -39,10 +39,11 @@ python3 - "$out" "$seconds" <<'PY'
 import json, sys
 out, seconds = sys.argv[1], int(sys.argv[2])
 c = json.load(open(f"{out}/controller.json"))
-m = json.load(open(f"{out}/monitor-report/summary.json"))
+m = json.load(open(f"{out}/monitor-report/monitor.json"))
+latency = json.load(open(f"{out}/monitor-report/latency.json"))
 print(f"controller: {c['cycles']} cycles, completed {c['completed']} ({c['stop_reason']}), overruns {c['overruns']}, missed feedback {c['missed_feedback']}")
 print(f"monitor: {m['controller_samples']} controller samples, lost {m['controller_samples_lost']}; {m['plant_samples']} plant samples, lost {m['plant_samples_lost']}")
-print(m["verdict"])
+print(latency["verdict"])
 ok = c["completed"] and m["controller_samples_lost"] == 0 and m["controller_samples"] == c["cycles"] == seconds * 1000
 print("soak: every sample recorded" if ok else "soak: SAMPLES MISSING")
 sys.exit(0 if ok else 1)

@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-1}
 command -v cyclictest >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests >/dev/null; }
-cargo build --release --locked -q -p controller -p plant-emulator
+. scripts/bins.sh
 cargo build --release --locked -q -p bridge --example udp_load
 out=$(mktemp -d)
 trap 'rm -rf "$out"; kill $(jobs -p) 2>/dev/null || true' EXIT
@@ -22,7 +22,7 @@ measure() {  # name, then the load command (run in the background, killed after 
   cyclictest -m -p 90 -t 2 -a -i 1000 -l 6000 -q -h 10000 > "$out/ct.txt"
   local s1; s1=$(steal)
   if [ $# -gt 0 ]; then kill "$load" 2>/dev/null || true; wait "$load" 2>/dev/null || true; fi
-  pkill -f "target/release/plant-emulator --bus udp:239.74.163.99" 2>/dev/null || true
+  pkill -f "$bin/plant-emulator --bus udp:239.74.163.99" 2>/dev/null || true
   python3 - "$name" "$(over3ms "$out/ct.txt")" "$s0" "$s1" <<'PY'
 import sys
 name, n, a, b = sys.argv[1], sys.argv[2], sys.argv[3].split(), sys.argv[4].split()
@@ -32,11 +32,11 @@ PY
 }
 hil() {  # lockstep or real time HIL run over its own udp group
   local bus=udp:239.74.163.99:46002
-  ./target/release/plant-emulator --bus $bus --watchdog-periods 100000 "$@" 2>/dev/null &
+  "$bin"/plant-emulator --bus $bus --watchdog-periods 100000 "$@" 2>/dev/null &
   sleep 0.3
-  ./target/release/controller run --bus $bus --law ftsm --max-missed 100000 --duration 7 --no-telemetry --no-probe "$@" >/dev/null 2>&1 || true
+  "$bin"/controller run --bus $bus --law ftsm --max-missed 100000 --duration 7 --no-telemetry --no-probe "$@" >/dev/null 2>&1 || true
 }
-timers() { ./target/release/controller loop-bench --cycles 28000 --interval-us 250 --cpu 0 --priority 50 >/dev/null & ./target/release/controller loop-bench --cycles 28000 --interval-us 250 --cpu 1 --priority 50 >/dev/null; wait; }
+timers() { "$bin"/controller loop-bench --cycles 28000 --interval-us 250 --cpu 0 --priority 50 >/dev/null & "$bin"/controller loop-bench --cycles 28000 --interval-us 250 --cpu 1 --priority 50 >/dev/null; wait; }
 busy() { timeout 7 taskset -c 1 sh -c 'while :; do :; done'; }
 export -f hil timers busy
 for r in $(seq "$rounds"); do

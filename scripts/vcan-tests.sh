@@ -4,7 +4,7 @@
 # resolves no dependencies, hence the order), create vcan0 with the CAN FD MTU, bring up can0 and
 # can1 (two emulated Kvaser PCI cards on one QEMU CAN bus: real controller drivers) at 1 Mbit/s
 # with Debian's iproute2 (busybox's ip cannot set a bitrate; it is copied in with its libraries),
-# run the statically linked test binaries with --ignored, and report their exit code. Fails if
+# run the workspace's test binaries (with their libraries) with --ignored, and report their exit code. Fails if
 # any test fails or the guest gives no exit code. Installs its packages.
 #
 # Guest: Debian's kernel under QEMU with software emulation (TCG). Debian's user-mode-linux 6.1
@@ -32,20 +32,36 @@ for m in $can_modules; do
   [ -f "$mods/$m" ] || { echo "vcan-tests: $mods/$m is missing (kernel $kver)" >&2; exit 1; }
 done
 
-# Static test binaries: the guest has no libraries.
-echo "vcan-tests: building static test binaries"
-build=(cargo test --locked --release -p bridge --test socketcan_vcan --test socketcan_sja1000 -p hil-tests --test hil_loop --test rt_no_alloc
-  --target x86_64-unknown-linux-gnu --no-run)
-if ! json=$(RUSTFLAGS="-C target-feature=+crt-static" "${build[@]}" --message-format=json 2>/dev/null); then
-  echo "vcan-tests: FAILED: the test binaries did not build:" >&2
-  RUSTFLAGS="-C target-feature=+crt-static" "${build[@]}" 2>&1 | grep -E -A12 '^error' >&2 || true
-  exit 1
+# The test binaries of the one workspace test build (scripts/test.sh hands its build's JSON in
+# HIL_TEST_BUILD_JSON; run alone, this builds the same selection, which costs nothing when it is
+# up to date). They are linked dynamically: their libraries go into the guest beside them.
+guest_tests="socketcan_vcan socketcan_sja1000 hil_loop rt_no_alloc"
+json=${HIL_TEST_BUILD_JSON:-}
+if [ -z "$json" ]; then
+  echo "vcan-tests: building the workspace's test binaries"
+  json=$(mktemp /tmp/hil-test-build.XXXXXX.json)
+  if ! cargo test --workspace --locked --no-run --message-format=json-render-diagnostics > "$json"; then
+    echo "vcan-tests: FAILED: the test binaries did not build" >&2
+    exit 1
+  fi
 fi
-bins=$(printf '%s\n' "$json" | python3 -c 'import json,sys
-for l in sys.stdin:
-    m=json.loads(l)
-    if m.get("reason")=="compiler-artifact" and m.get("executable") and m["target"]["kind"]==["test"]: print(m["executable"])')
-[ -n "$bins" ] || { echo "vcan-tests: no test binary was built" >&2; exit 1; }
+bins=$(python3 - "$json" $guest_tests <<'PY'
+import json, sys
+wanted = set(sys.argv[2:])
+found = {}
+for line in open(sys.argv[1]):
+    try:
+        m = json.loads(line)
+    except ValueError:
+        continue
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["kind"] == ["test"] and m["target"]["name"] in wanted:
+        found[m["target"]["name"]] = m["executable"]
+missing = wanted - set(found)
+if missing:
+    sys.exit(f"vcan-tests: the test build has no {', '.join(sorted(missing))}")
+print("\n".join(found[n] for n in sys.argv[2:]))
+PY
+) || { echo "vcan-tests: FAILED: the guest's test binaries are not in the build" >&2; exit 1; }
 
 work=$(mktemp -d /tmp/hil-guest.XXXXXX)
 trap '[ -n "${KEEP_GUEST:-}" ] || rm -rf "$work"' EXIT
@@ -53,11 +69,11 @@ root=$work/root
 mkdir -p "$root"/{bin,proc,sys,dev,tmp,mod,t,iproute2}
 cp /bin/busybox "$root/bin/busybox"
 for m in $can_modules; do cp "$mods/$m" "$root/mod/"; done
-# Debian's ip and the libraries it links (the loader included).
+# Debian's ip, the test binaries and the libraries they link (the loader included).
 cp -L /bin/ip "$root/iproute2/ip"
-for lib in $(ldd /bin/ip | grep -o '/lib[^ ]*'); do mkdir -p "$root$(dirname "$lib")"; cp -L "$lib" "$root$lib"; done
 n=0
-for b in $bins; do n=$((n + 1)); cp "$b" "$root/t/test$n"; done
+for b in $bins; do n=$((n + 1)); cp "$b" "$root/t/$(basename "${b%-*}")"; done
+for lib in $(ldd /bin/ip $bins | grep -o '/lib[^ ]*' | sort -u); do mkdir -p "$root$(dirname "$lib")"; cp -L "$lib" "$root$lib"; done
 cat > "$root/init" <<'INIT'
 #!/bin/busybox sh
 /bin/busybox --install -s /bin

@@ -1,6 +1,180 @@
-//! Small parsers shared by the command-line tools; every error names the flag.
+//! What the three binaries share on the command line: flag groups (`BusArgs`, `DriveArgs`,
+//! `TelemetryArgs`, `FaultArgs`, `RealTimeArgs`) that each flattens into its own, and clap value
+//! parsers for bounded numbers, so a bad value exits with clap's usage (status 2) naming the flag
+//! once; plus the checks that need the flag's name after parsing (`FlagError`).
+
+use std::path::PathBuf;
 
 use nalgebra::Vector6;
+
+use crate::canopen::NodeId;
+use crate::faults::FaultSpec;
+use crate::transport::BusSpec;
+
+/// A `--bus` value, resolved: `auto` becomes the bus it chose, with why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BusChoice {
+    pub spec: BusSpec,
+    /// Why `auto` chose this bus (None when the bus was named).
+    pub auto: Option<String>,
+}
+
+/// clap value parser of `--bus`.
+pub fn bus_choice(text: &str) -> Result<BusChoice, String> {
+    if text == "auto" {
+        let (spec, why) = BusSpec::auto();
+        return Ok(BusChoice { spec, auto: Some(why) });
+    }
+    BusSpec::parse(text).map(|spec| BusChoice { spec, auto: None }).map_err(|e| e.to_string())
+}
+
+/// The bus a tool opens.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BusArgs {
+    /// socketcan:<iface>, udp, udp:<group>:<port>, udp-lan[:<group>:<port>] (peers on other
+    /// hosts), or auto (socketcan:vcan0 if it exists, else udp).
+    #[arg(long, default_value = "auto", value_parser = bus_choice)]
+    pub bus: BusChoice,
+}
+
+/// clap value parser of `--nodes`: six distinct node ids 1..=127, comma-separated.
+pub fn node_ids(text: &str) -> Result<NodeIds, String> {
+    let nodes = text
+        .split(',')
+        .map(|n| n.trim().parse::<u8>().map_err(|_| format!("{n:?} is not a node id")).and_then(|n| NodeId::new(n).map_err(|e| e.to_string())))
+        .collect::<Result<Vec<_>, _>>()?;
+    if nodes.len() != crate::LEGS {
+        return Err(format!("a 6-SPS platform has six drives, got {}", nodes.len()));
+    }
+    Ok(NodeIds(nodes))
+}
+
+/// Six node ids from `--nodes`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeIds(pub Vec<NodeId>);
+
+/// The six drives when no bus configuration file describes them: their node ids and PDO mapping.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DriveArgs {
+    /// Node ids of the six drives, comma-separated.
+    #[arg(long, default_value = "1,2,3,4,5,6", value_parser = node_ids)]
+    pub nodes: NodeIds,
+    /// PDO mapping file (TOML, like protocol/default-mapping.toml); the default mapping when absent.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+}
+
+impl DriveArgs {
+    /// The bus of six drives, checked (the mapping carrying the cyclic objects). Errors name the flag.
+    pub fn bus(&self) -> Result<(crate::canopen::BusConfig, crate::canopen::PdoMapping), FlagError> {
+        use crate::canopen::{BusConfig, PdoMapping};
+        let mapping = PdoMapping::load_or_default(self.mapping.as_deref()).map_err(|e| FlagError::new("--mapping", format!("{e}")))?;
+        let bus = BusConfig::new(self.nodes.0.clone(), &mapping).map_err(|e| FlagError::new("--nodes", format!("{e}")))?;
+        Ok((bus, mapping))
+    }
+}
+
+/// Per-cycle telemetry over iceoryx2.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TelemetryArgs {
+    /// Telemetry service prefix (default hexapod/<rig name>): the controller publishes on
+    /// PREFIX/controller, the emulator on PREFIX/plant.
+    #[arg(long, conflicts_with = "no_telemetry")]
+    pub telemetry: Option<String>,
+    /// Publish no telemetry.
+    #[arg(long)]
+    pub no_telemetry: bool,
+}
+
+impl TelemetryArgs {
+    /// The prefix to publish under, or None with --no-telemetry.
+    pub fn prefix(&self, rig_name: &str) -> Option<String> {
+        (!self.no_telemetry).then(|| self.telemetry.clone().unwrap_or_else(|| crate::telemetry::default_prefix(rig_name)))
+    }
+}
+
+/// clap value parser of `--faults`.
+pub fn fault_spec(text: &str) -> Result<FaultSpec, String> {
+    FaultSpec::parse(text).map_err(|e| e.to_string())
+}
+
+/// Fault injection into the frames this process sends.
+#[derive(clap::Args, Debug, Clone)]
+pub struct FaultArgs {
+    /// Inject faults into the frames this process sends, e.g. drop=0.01,seed=7 (see README, Faults).
+    #[arg(long, value_parser = fault_spec)]
+    pub faults: Option<FaultSpec>,
+}
+
+/// Real-time scheduling of the process's cyclic thread.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RealTimeArgs {
+    /// SCHED_FIFO priority (0: normal scheduling). Default: the controller 80, the emulator 70
+    /// (below it), the stall probes one above the controller.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(0..=99))]
+    pub priority: Option<i32>,
+    /// Pin the cyclic thread to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+impl RealTimeArgs {
+    /// The SCHED_FIFO priority to ask for (None: normal scheduling), `default` when not given.
+    pub fn fifo_priority(&self, default: i32) -> Option<i32> {
+        Some(self.priority.unwrap_or(default)).filter(|p| *p > 0)
+    }
+}
+
+fn number(text: &str) -> Result<f64, String> {
+    let v: f64 = text.trim().parse().map_err(|_| format!("{text:?} is not a number"))?;
+    if !v.is_finite() {
+        return Err(format!("{text} is not a finite number"));
+    }
+    Ok(v)
+}
+
+/// clap value parser: a finite number > 0.
+pub fn positive_number(text: &str) -> Result<f64, String> {
+    let v = number(text)?;
+    check_positive(v)?;
+    Ok(v)
+}
+
+/// clap value parser: a time in seconds, finite, > 0 and at most `MAX_SECONDS`.
+pub fn seconds_value(text: &str) -> Result<f64, String> {
+    let v = number(text)?;
+    check_seconds(v)?;
+    Ok(v)
+}
+
+/// clap value parser: a fraction of the period, strictly between 0 and 1.
+pub fn fraction_below_one(text: &str) -> Result<f64, String> {
+    let v = positive_number(text)?;
+    if v >= 1.0 {
+        return Err(format!("a fraction of the period below 1, got {v}"));
+    }
+    Ok(v)
+}
+
+/// clap value parser factory: a finite number in `[lo, hi]`, `unit` naming it in the error.
+pub fn number_in(lo: f64, hi: f64, unit: &'static str) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
+    move |text| {
+        let v = number(text)?;
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(format!("between {lo} and {hi}{unit}, got {v}"))
+        }
+    }
+}
+
+/// Control rates the loops accept (Hz).
+pub const RATE_RANGE_HZ: (f64, f64) = (1.0, 100_000.0);
+
+/// clap value parser of a control rate (Hz).
+pub fn rate_hz(text: &str) -> Result<f64, String> {
+    number_in(RATE_RANGE_HZ.0, RATE_RANGE_HZ.1, " Hz")(text)
+}
 
 /// Parses six comma-separated numbers ("X,Y,Z,α,β,γ" or "q1,...,q6"); `what` names the flag.
 pub fn parse_six(text: &str, what: &str) -> Result<Vector6<f64>, FlagError> {
@@ -19,51 +193,34 @@ pub fn parse_six(text: &str, what: &str) -> Result<Vector6<f64>, FlagError> {
     Ok(v)
 }
 
-/// `--nodes` and `--mapping`: the bus of six drives, checked (node ids 1..=127, no repeats, six
-/// of them; the mapping carrying the cyclic objects). Errors name the flag.
-pub fn bus_from_flags(nodes: &str, mapping: Option<&std::path::Path>) -> Result<(crate::canopen::BusConfig, crate::canopen::PdoMapping), FlagError> {
-    use crate::canopen::{BusConfig, NodeId, PdoMapping};
-    let nodes = nodes
-        .split(',')
-        .map(|n| n.trim().parse::<u8>().map_err(|_| FlagError::new("--nodes", format!("{n:?} is not a node id"))).and_then(|n| NodeId::new(n).map_err(|e| FlagError::new("--nodes", format!("{e}")))))
-        .collect::<Result<Vec<_>, _>>()?;
-    if nodes.len() != crate::LEGS {
-        return Err(FlagError::new("--nodes", format!("a 6-SPS platform has six drives, got {}", nodes.len())));
+fn check_positive(v: f64) -> Result<f64, String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a positive number, got {v}"))
     }
-    let mapping = PdoMapping::load_or_default(mapping).map_err(|e| FlagError::new("--mapping", format!("{e}")))?;
-    let bus = BusConfig::new(nodes, &mapping).map_err(|e| FlagError::new("--nodes", format!("{e}")))?;
-    Ok((bus, mapping))
 }
 
 /// A flag that must be a finite number > 0; the error names the flag.
 pub fn positive(flag: &str, v: f64) -> Result<f64, FlagError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(FlagError::new(flag, format!("must be a positive number, got {v}")))
-    }
+    check_positive(v).map_err(|reason| FlagError::new(flag, reason))
 }
 
 /// Longest time any flag accepts (s): a year, beyond any run, and far inside what `Duration`
 /// and `Instant` arithmetic can hold.
 pub const MAX_SECONDS: f64 = 366.0 * 86_400.0;
 
-/// A flag that is a time in seconds: finite, > 0 and at most `MAX_SECONDS`; the error names the flag.
-pub fn seconds(flag: &str, v: f64) -> Result<std::time::Duration, FlagError> {
-    let v = positive(flag, v)?;
+fn check_seconds(v: f64) -> Result<std::time::Duration, String> {
+    let v = check_positive(v)?;
     if v > MAX_SECONDS {
-        return Err(FlagError::new(flag, format!("at most {MAX_SECONDS} s (a year), got {v}")));
+        return Err(format!("at most {MAX_SECONDS} s (a year), got {v}"));
     }
     Ok(std::time::Duration::from_secs_f64(v))
 }
 
-/// A rate in Hz between `min` and `max`; the error names the flag.
-pub fn rate(flag: &str, v: f64, min: f64, max: f64) -> Result<f64, FlagError> {
-    let v = positive(flag, v)?;
-    if !(min..=max).contains(&v) {
-        return Err(FlagError::new(flag, format!("must be between {min} and {max} Hz, got {v}")));
-    }
-    Ok(v)
+/// A flag that is a time in seconds: finite, > 0 and at most `MAX_SECONDS`; the error names the flag.
+pub fn seconds(flag: &str, v: f64) -> Result<std::time::Duration, FlagError> {
+    check_seconds(v).map_err(|reason| FlagError::new(flag, reason))
 }
 
 /// A command-line value that is not acceptable: the flag and why.
@@ -98,8 +255,12 @@ mod tests {
             assert!(e.starts_with("--boot-timeout:"), "{e}");
         }
         assert_eq!(seconds("--d", 1.5).unwrap(), std::time::Duration::from_millis(1500));
-        assert!(rate("--rate", 1e-300, 1.0, 1e5).unwrap_err().to_string().contains("between"));
-        assert_eq!(rate("--rate", 250.0, 1.0, 1e5).unwrap(), 250.0);
+        for bad in ["inf", "NaN", "0", "-1", "1e300", "x"] {
+            assert!(seconds_value(bad).is_err(), "{bad}");
+        }
+        assert!(rate_hz("1e-300").unwrap_err().contains("between"));
+        assert_eq!(rate_hz("250").unwrap(), 250.0);
+        assert!(fraction_below_one("1").is_err() && fraction_below_one("0.8").is_ok());
     }
 
     proptest::proptest! {
@@ -109,8 +270,8 @@ mod tests {
         }
 
         #[test]
-        fn bus_from_flags_never_panics(text in ".*") {
-            let _ = bus_from_flags(&text, None);
+        fn node_ids_never_panic(text in ".*") {
+            let _ = node_ids(&text);
         }
     }
 

@@ -3,19 +3,7 @@
 
 use hdrhistogram::Histogram;
 
-/// SplitMix64: small, seeded, reproducible.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SplitMix64(pub u64);
-
-impl SplitMix64 {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-}
+pub use crate::protocol::split_mix::SplitMix64;
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum LatencyModel {
@@ -119,32 +107,6 @@ mod tests {
         assert_eq!(draws, (0..10_000).map(|_| b.draw()).collect::<Vec<_>>());
         let mean = draws.iter().sum::<u64>() as f64 / draws.len() as f64;
         assert!((mean - (0.9 * 10_000.0 + 0.1 * 2_000_000.0)).abs() < 0.15 * 209_000.0, "mean draw {mean} ns");
-    }
-
-    /// A report's interval log read back: the draws follow what the run recorded.
-    #[test]
-    fn draws_from_a_reports_interval_log_follow_the_recorded_run() {
-        use crate::telemetry::ControllerSample;
-        let dir = std::env::temp_dir().join(format!("hlog-model-{}", std::process::id()));
-        let mut b = crate::report::ReportBuilder::new();
-        for k in 0..3000u64 {
-            // Every tenth cycle woke 2 ms late; the others 20 µs.
-            let wakeup_ns = if k % 10 == 0 { 2_000_000 } else { 20_000 };
-            b.add(&ControllerSample { cycle: k, t_s: k as f64 * 1e-3, wakeup_ns, compute_ns: 7_000, cycle_ns: 100_000, period_ns: 1_000_000, nominal_period_ns: 1_000_000, ..ControllerSample::default() });
-        }
-        b.finish(&dir, &serde_json::json!({})).unwrap();
-        let log = std::fs::read(dir.join("latency.hlog")).unwrap();
-        let wakeup = histogram_from_hlog(&log, "wakeup").unwrap();
-        assert_eq!(wakeup.len(), 3000);
-        let mut m = LatencyModel::recorded(&wakeup, 3).unwrap();
-        let long = (0..10_000).map(|_| m.draw()).filter(|&d| d > 1_000_000).count();
-        assert!((850..=1150).contains(&long), "{long}");
-        let compute = histogram_from_hlog(&log, "compute").unwrap();
-        assert!(compute.equivalent(compute.max(), 7_000));
-        let e = histogram_from_hlog(&log, "nonsense").unwrap_err();
-        assert!(e.to_string().contains("wakeup") && e.to_string().contains("nonsense"), "{e}");
-        assert!(matches!(histogram_from_hlog(b"Tag=wakeup,0.0,1.0,1.0,@@@@\n", "wakeup"), Err(LatencyModelError::Log { .. })));
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -152,14 +152,23 @@ impl CpuTimes {
     }
 }
 
+/// Who held an overrun burst.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BurstCause {
+    /// A probe (on any CPU, above the loop's priority) was held during the burst too: the host
+    /// took the vCPU away.
+    Host,
+    /// No probe was held: the burst is ours (or the peer's).
+    Ours,
+}
+
 /// One run of consecutive overrunning cycles, and who held it.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OverrunBurst {
     pub first: u64,
     pub last: u64,
-    /// "host": the probe on another CPU was held during the burst too (the VM was taken away);
-    /// "ours": it was not.
-    pub cause: &'static str,
+    pub cause: BurstCause,
     /// The probe's longest hold during the burst (µs).
     pub probe_held_us: Option<f64>,
 }
@@ -174,9 +183,35 @@ pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64,
             let from = first_scheduled_ns + first.saturating_sub(1) * period_ns;
             let to = first_scheduled_ns + (last + 1) * period_ns;
             let held = probes.iter().filter_map(|p| p.held_during(from, to)).max();
-            OverrunBurst { first, last, cause: if held.is_some() { "host" } else { "ours" }, probe_held_us: held.map(|ns| ns as f64 / 1e3) }
+            OverrunBurst { first, last, cause: if held.is_some() { BurstCause::Host } else { BurstCause::Ours }, probe_held_us: held.map(|ns| ns as f64 / 1e3) }
         })
         .collect()
+}
+
+/// Who held the loop just before a stop at `stop_at_ns`: did a probe see the host hold a vCPU
+/// in the ten periods before? In words, for the summary and the report.
+pub fn attribute_stop(probes: &[ProbeRecord], stop_at_ns: u64, period_ns: u64) -> String {
+    let held = probes.iter().filter_map(|p| p.held_during(stop_at_ns.saturating_sub(10 * period_ns), stop_at_ns + period_ns)).max();
+    match held {
+        Some(ns) => format!("host: a stall probe was held {:.1} ms in the ten periods before the stop", ns as f64 / 1e6),
+        None => "no probe on this host was held in the ten periods before the stop (the peer's host, or ours)".to_string(),
+    }
+}
+
+/// A probe's figures, as summaries and reports carry them.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ProbeFigures {
+    pub cpu: Option<usize>,
+    pub priority: Option<i32>,
+    pub wakeup: crate::timing::Percentiles,
+    pub over_3ms: u64,
+    pub stalls_over_0_5ms: u64,
+}
+
+impl ProbeRecord {
+    pub fn figures(&self) -> ProbeFigures {
+        ProbeFigures { cpu: self.cpu, priority: self.priority, wakeup: crate::timing::percentiles_us(&self.wakeup), over_3ms: self.count_over(3_000_000), stalls_over_0_5ms: self.stalls_total }
+    }
 }
 
 #[cfg(test)]
@@ -196,9 +231,9 @@ mod tests {
         // Cycle k at 1 ms + k ms. The probe was held 10 ms from 70.5 ms.
         let probe = record(&[(70_500_000, 10_000_000)]);
         let bursts = attribute(&[(71, 80), (150, 151)], 1_000_000, 1_000_000, &[record(&[]), probe.clone()]);
-        assert_eq!(bursts[0].cause, "host");
+        assert_eq!(bursts[0].cause, BurstCause::Host);
         assert_eq!(bursts[0].probe_held_us, Some(10_000.0));
-        assert_eq!(bursts[1].cause, "ours");
+        assert_eq!(bursts[1].cause, BurstCause::Ours);
         assert_eq!(probe.count_over(3_000_000), 1);
     }
 

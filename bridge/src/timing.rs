@@ -4,7 +4,7 @@
 use hdrhistogram::Histogram;
 
 /// What the real-time set-up achieved (each step warns and goes on where not permitted).
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct RtSetup {
     pub fifo_priority: Option<i32>,
     pub memory_locked: bool,
@@ -121,6 +121,10 @@ impl Latencies {
         Latencies { wakeup: histogram(), period: histogram(), compute: histogram(), bus_rtt: histogram(), cycle: histogram() }
     }
 
+    pub fn percentiles(&self) -> LatencyPercentiles {
+        LatencyPercentiles { wakeup: percentiles_us(&self.wakeup), period: percentiles_us(&self.period), compute: percentiles_us(&self.compute), bus_rtt: percentiles_us(&self.bus_rtt), cycle: percentiles_us(&self.cycle) }
+    }
+
 }
 
 impl Default for Latencies {
@@ -134,17 +138,66 @@ pub fn record(h: &mut Histogram<u64>, ns: u64) {
     let _ = h.record(ns.clamp(1, 10_000_000_000));
 }
 
-/// p50, p99, p99.9 and max in µs.
-pub fn percentiles_us(h: &Histogram<u64>) -> serde_json::Value {
-    let us = |v: u64| (v as f64 / 1000.0 * 10.0).round() / 10.0;
-    if h.is_empty() {
-        return serde_json::json!({ "count": 0 });
+/// A histogram's percentiles in µs (0.1 µs resolution), as every summary and report spells
+/// them: `p50`, `p90`, `p99`, `p999` (99.9 %), `p9999` (99.99 %), `max`; all absent when the
+/// histogram is empty.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Percentiles {
+    pub count: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p50: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p90: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p99: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p999: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p9999: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<f64>,
+}
+
+impl Percentiles {
+    /// The columns of a percentile table, with their headings.
+    pub const COLUMNS: [&'static str; 6] = ["p50", "p90", "p99", "p99.9", "p99.99", "max"];
+
+    /// The values in `COLUMNS` order.
+    pub fn values(&self) -> [Option<f64>; 6] {
+        [self.p50, self.p90, self.p99, self.p999, self.p9999, self.max]
     }
-    serde_json::json!({
-        "count": h.len(),
-        "p50": us(h.value_at_quantile(0.50)),
-        "p99": us(h.value_at_quantile(0.99)),
-        "p999": us(h.value_at_quantile(0.999)),
-        "max": us(h.max()),
-    })
+}
+
+/// The five latency histograms' percentiles (µs), as summaries and reports carry them.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct LatencyPercentiles {
+    pub wakeup: Percentiles,
+    pub period: Percentiles,
+    pub compute: Percentiles,
+    pub bus_rtt: Percentiles,
+    pub cycle: Percentiles,
+}
+
+impl LatencyPercentiles {
+    /// The rows with their names, in the order reports list them.
+    pub fn rows(&self) -> [(&'static str, &Percentiles); 5] {
+        [("wakeup", &self.wakeup), ("period", &self.period), ("compute", &self.compute), ("bus_rtt", &self.bus_rtt), ("cycle", &self.cycle)]
+    }
+}
+
+/// A histogram of ns as percentiles in µs.
+pub fn percentiles_us(h: &Histogram<u64>) -> Percentiles {
+    let us = |v: u64| Some((v as f64 / 1000.0 * 10.0).round() / 10.0);
+    if h.is_empty() {
+        return Percentiles::default();
+    }
+    Percentiles {
+        count: h.len(),
+        p50: us(h.value_at_quantile(0.50)),
+        p90: us(h.value_at_quantile(0.90)),
+        p99: us(h.value_at_quantile(0.99)),
+        p999: us(h.value_at_quantile(0.999)),
+        p9999: us(h.value_at_quantile(0.9999)),
+        max: us(h.max()),
+    }
 }

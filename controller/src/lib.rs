@@ -12,7 +12,9 @@ pub mod plots;
 pub mod port;
 pub mod report;
 pub mod sim;
+pub mod session;
 pub mod startup;
+pub mod summary;
 pub mod supervisor;
 pub mod sweep;
 

@@ -1,7 +1,7 @@
 //! The whole HIL run on a modelled CAN bus, in virtual time, in one thread: the controller's
 //! start-up (SDO, NMT, CiA 402), its cyclic phase on the one control loop, the safe stop, and the
 //! six emulated drives with the plant behind them, all on the modelled bus's clock. Nothing here
-//! is a second implementation: the controller code is `startup` and `bus_port`, the drives are
+//! is a second implementation: the controller code is the `session` (`startup`, `bus_port`), the drives are
 //! `plant_emulator::Emulator`; only the bus and the clock are modelled.
 
 use std::sync::atomic::AtomicBool;
@@ -18,10 +18,11 @@ use bridge::Rig;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
 
-use crate::bus_port::{self, RunError, RunOptions};
+use crate::bus_port::{RunError, RunOptions};
 use crate::control_loop::LoopOutcome;
 use crate::cycle::ControlCycle;
-use crate::startup::{self, StartUpError};
+use crate::session::BusSession;
+use crate::startup::StartUpError;
 
 /// How the modelled rig is built: the bus and the nodes' timing.
 #[derive(Debug, Clone)]
@@ -219,17 +220,15 @@ enum PhaseError {
 /// the fault injection in front of it). Bus time is read through `t` alone.
 fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledRig, cycle: &mut ControlCycle, opts: &RunOptions, cycles: u64, telemetry: &mut dyn FnMut(&ControllerSample)) -> Result<Phases, PhaseError> {
     let setup = bridge::bus_file::BusSetup::linear(modelled.bus.clone(), modelled.mapping.clone(), rig.rated_force_n, modelled.heartbeat_ms);
-    if let Err(e) = startup::start_up(t, &setup, rig.max_force_n, cycle.period_s, opts) {
-        startup::shut_down(t, &modelled.bus, opts.sync_counter_overflow, 0);
-        return Err(PhaseError::StartUp(e));
-    }
-    let startup_ns = t.now_ns();
-    let busy_at_start = t.busy_s();
+    let mut session = BusSession::start(&mut *t, &setup, rig.max_force_n, cycle.period_s, opts).map_err(PhaseError::StartUp)?;
+    let startup_ns = session.transport().now_ns();
+    let busy_at_start = session.transport().busy_s();
     let mut outcome = LoopOutcome::new();
-    let end = bus_port::cyclic(t, &modelled.bus, &setup.scaling(), cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
-    let cyclic_end_ns = t.now_ns();
-    let busy_at_end = t.busy_s();
-    let shutdown_errors = startup::shut_down(t, &modelled.bus, opts.sync_counter_overflow, end.syncs_sent).into_iter().map(|e| e.to_string()).collect();
+    let end = session.cyclic(cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
+    let cyclic_end_ns = session.transport().now_ns();
+    let busy_at_end = session.transport().busy_s();
+    let (t, errors) = session.safe_stop();
+    let shutdown_errors = errors.into_iter().map(|e| e.to_string()).collect();
     // Let the safe stop's frames reach the drives.
     let settle = t.now_ns() + 10_000_000;
     t.sleep_until_ns(settle);
@@ -238,7 +237,7 @@ fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledR
 
 /// The frames that start in cycle `k` (`first_cycle_s` + k·period, one period long), as a Gantt
 /// chart: one row per sending node of each bus, the feedback deadline and the next cycle marked.
-pub fn cycle_gantt(out: &ModelledOutcome, k: u64, period_s: f64, deadline_fraction: f64) -> bridge::plot::Gantt<'static> {
+pub fn cycle_gantt(out: &ModelledOutcome, k: u64, period_s: f64, deadline_fraction: f64) -> hil_report::plot::Gantt<'static> {
     const KINDS: [&str; 5] = ["SYNC", "TPDO1 (feedback)", "RPDO1 (force)", "TPDO2 (status)", "other (heartbeat, SDO, NMT, EMCY)"];
     let t_k = out.first_cycle_s + k as f64 * period_s;
     let boxes = out
@@ -255,10 +254,10 @@ pub fn cycle_gantt(out: &ModelledOutcome, k: u64, period_s: f64, deadline_fracti
                 _ => 4,
             };
             let row = if d.node == 0 { format!("bus {bus} · controller") } else { format!("bus {bus} · node {}", id & 0x7F) };
-            bridge::plot::GanttBox { row, start_us: (d.start_s - t_k) * 1e6, end_us: (d.end_s - t_k) * 1e6, label: format!("{id:03X}"), kind }
+            hil_report::plot::GanttBox { row, start_us: (d.start_s - t_k) * 1e6, end_us: (d.end_s - t_k) * 1e6, label: format!("{id:03X}"), kind }
         })
         .collect();
-    bridge::plot::Gantt {
+    hil_report::plot::Gantt {
         title: format!("cycle {k}: every frame from its start of frame to the end of its interframe space"),
         boxes,
         kinds: &KINDS,

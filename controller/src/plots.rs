@@ -1,6 +1,6 @@
 //! The pictures a control engineer looks at after a run: errors and forces over time.
 
-use bridge::plot::{write_figure, Figure, Line, Panel};
+use hil_report::plot::{write_figure, Figure, Line, Panel};
 use nalgebra::Vector6;
 use std::path::Path;
 
@@ -34,7 +34,7 @@ fn figure<'a>(
 
 /// joint_errors, sync_errors, pose_errors, forces (.svg and .png), one panel per leg or axis,
 /// one line per law.
-pub fn write_run_plots(dir: &Path, runs: &[(LawKind, Vec<CycleRecord>)]) -> Result<(), bridge::plot::PlotError> {
+pub fn write_run_plots(dir: &Path, runs: &[(LawKind, Vec<CycleRecord>)]) -> Result<(), hil_report::plot::PlotError> {
     let leg = |i: usize| format!("leg {}", i + 1);
     let axis = |i: usize| ["X (mm)", "Y (mm)", "Z (mm)", "alpha (mrad)", "beta (mrad)", "gamma (mrad)"][i].to_string();
     let eps = |i: usize| format!("epsilon {}", i + 1);

@@ -225,7 +225,7 @@ pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
 /// or force, sets the maximum force, the heartbeat and the cycle period,
 /// starts the nodes and walks every drive to Switched on. Operation is enabled by the first
 /// cyclic RPDO, so the legs are released exactly when the first law force arrives.
-pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
+pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
     let bus = &setup.bus;
     let controller_node = NodeId::new(opts.controller_node)?;
     wait_for_nodes(t, bus, opts.boot_timeout)?;
@@ -311,7 +311,7 @@ pub fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, perio
 /// every failure is returned. A SYNC follows each command so that drives with a synchronous
 /// RPDO1 act on it (CiA 301: a synchronous RPDO takes effect at the next SYNC); its counter
 /// continues from the cyclic phase's `syncs_sent`.
-pub fn shut_down(t: &mut dyn Transport, bus: &BusConfig, sync_counter_overflow: u8, syncs_sent: u64) -> Vec<TransportError> {
+pub(crate) fn shut_down(t: &mut dyn Transport, bus: &BusConfig, sync_counter_overflow: u8, syncs_sent: u64) -> Vec<TransportError> {
     let mut errors = Vec::new();
     for (k, cw) in [command::QUICK_STOP, command::DISABLE_VOLTAGE].into_iter().enumerate() {
         for &node in &bus.nodes {

@@ -18,7 +18,7 @@ use crate::laws::Measurement;
 use crate::port::{PortError, Readings};
 
 /// Why the cyclic phase ended early, as a number (the final telemetry sample carries it).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopCause {
     Signal = 1,

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use bridge::plot::{write_figure, Figure, Line, Panel};
+use hil_report::plot::{write_figure, Figure, Line, Panel};
 use bridge::Rig;
 use rayon::prelude::*;
 
@@ -123,40 +123,37 @@ impl From<&PointResult> for SweepRow {
             max_force_n: largest(&m.max_abs_force_n),
             completed: r.stopped.is_none(),
             ended_at_s: r.ended_at_s,
-            stop_reason: r.stopped.as_deref().unwrap_or("").replace('"', "'"),
+            stop_reason: r.stopped.clone().unwrap_or_default(),
         }
     }
 }
 
 impl SweepRow {
-    pub fn to_csv(&self) -> String {
-        format!(
-            "{},{},{},{:.6},{:.6e},{:.6e},{:.6e},{:.1},{},{:.3},\"{}\"",
-            self.law.name(),
-            self.delay_cycles,
-            self.plant_mass_scale,
-            self.mean_abs_force_step_n,
-            self.max_joint_error_m,
-            self.max_sync_error,
-            self.max_position_error_m,
-            self.max_force_n,
-            self.completed,
-            self.ended_at_s,
-            self.stop_reason
-        )
+    /// The row's CSV fields, in `CSV_HEADER` order (numbers at the precision the CSV keeps).
+    fn fields(&self) -> [String; 11] {
+        [
+            self.law.name().to_string(),
+            self.delay_cycles.to_string(),
+            self.plant_mass_scale.to_string(),
+            format!("{:.6}", self.mean_abs_force_step_n),
+            format!("{:.6e}", self.max_joint_error_m),
+            format!("{:.6e}", self.max_sync_error),
+            format!("{:.6e}", self.max_position_error_m),
+            format!("{:.1}", self.max_force_n),
+            self.completed.to_string(),
+            format!("{:.3}", self.ended_at_s),
+            self.stop_reason.clone(),
+        ]
     }
 
-    /// A row as `to_csv` wrote it; the error names the column.
-    pub fn parse(line: &str) -> Result<SweepRow, String> {
-        let (numbers, reason) = line.split_once(",\"").ok_or("no stop_reason column (a quoted text)")?;
-        let reason = reason.strip_suffix('"').ok_or("stop_reason: no closing quote")?;
-        let f: Vec<&str> = numbers.split(',').collect();
-        if f.len() != 10 {
-            return Err(format!("{} columns before stop_reason, expected 10", f.len()));
+    /// A row from its CSV record; the error names the column.
+    fn from_record(r: &csv::StringRecord) -> Result<SweepRow, String> {
+        if r.len() != 11 {
+            return Err(format!("{} columns, expected 11 ({CSV_HEADER})", r.len()));
         }
-        let num = |i: usize, name: &str| f[i].parse::<f64>().map_err(|e| format!("{name}: {:?}: {e}", f[i]));
+        let num = |i: usize, name: &str| r[i].parse::<f64>().map_err(|e| format!("{name}: {:?}: {e}", &r[i]));
         Ok(SweepRow {
-            law: LawKind::parse(f[0]).map_err(|e| format!("law: {e}"))?,
+            law: LawKind::parse(&r[0]).map_err(|e| format!("law: {e}"))?,
             delay_cycles: num(1, "delay_cycles")?,
             plant_mass_scale: num(2, "plant_mass_scale")?,
             mean_abs_force_step_n: num(3, "mean_abs_force_step_n")?,
@@ -164,33 +161,39 @@ impl SweepRow {
             max_sync_error: num(5, "max_sync_error")?,
             max_position_error_m: num(6, "max_position_error_m")?,
             max_force_n: num(7, "max_force_n")?,
-            completed: f[8].parse().map_err(|e| format!("completed: {:?}: {e}", f[8]))?,
+            completed: r[8].parse().map_err(|e| format!("completed: {:?}: {e}", &r[8]))?,
             ended_at_s: num(9, "ended_at_s")?,
-            stop_reason: reason.to_string(),
+            stop_reason: r[10].to_string(),
         })
     }
 }
 
+/// The rows as CSV, header first (quoted where a field needs it: a stop reason keeps its
+/// commas and quotes).
 pub fn csv(rows: &[SweepRow]) -> String {
-    let mut out = String::from(CSV_HEADER);
-    out.push('\n');
+    let mut w = csv::Writer::from_writer(Vec::new());
+    // Writing to memory fails only on a record of the wrong length, which `fields` rules out.
+    w.write_record(CSV_HEADER.split(',')).expect("in memory");
     for r in rows {
-        out.push_str(&r.to_csv());
-        out.push('\n');
+        w.write_record(r.fields()).expect("in memory");
     }
-    out
+    String::from_utf8(w.into_inner().expect("in memory")).expect("the fields are UTF-8")
 }
 
 /// The rows of sweep CSV files (each with or without the header), in the order given: the
-/// merge step of a sweep run as one task per grid point.
+/// merge step of a sweep run as one task per grid point. Errors name file, line and column.
 pub fn merge(texts: &[(String, String)]) -> Result<Vec<SweepRow>, String> {
     let mut rows = Vec::new();
+    let header = csv::StringRecord::from(CSV_HEADER.split(',').collect::<Vec<_>>());
     for (name, text) in texts {
-        for (n, line) in text.lines().enumerate() {
-            if line == CSV_HEADER || line.trim().is_empty() {
+        let mut reader = csv::ReaderBuilder::new().has_headers(false).flexible(true).from_reader(text.as_bytes());
+        for record in reader.records() {
+            let record = record.map_err(|e| format!("{name}: {e}"))?;
+            let line = record.position().map_or(0, |p| p.line());
+            if record == header || record.iter().all(|f| f.trim().is_empty()) {
                 continue;
             }
-            rows.push(SweepRow::parse(line).map_err(|e| format!("{name}:{}: {e}", n + 1))?);
+            rows.push(SweepRow::from_record(&record).map_err(|e| format!("{name}:{line}: {e}"))?);
         }
     }
     Ok(rows)
@@ -216,7 +219,7 @@ pub fn table(rows: &[SweepRow]) -> String {
 
 /// sweep.svg/.png: mean force step and max joint error against delay, one line per law, one
 /// column per plant mass scale (log scale: chatter spans two decades).
-pub fn write_plot(dir: &Path, results: &[SweepRow]) -> Result<(), bridge::plot::PlotError> {
+pub fn write_plot(dir: &Path, results: &[SweepRow]) -> Result<(), hil_report::plot::PlotError> {
     let mut scales: Vec<f64> = Vec::new();
     let mut laws: Vec<LawKind> = Vec::new();
     for r in results {
@@ -266,21 +269,25 @@ mod tests {
 
     #[test]
     fn rows_round_trip_through_the_csv_and_merge_in_the_order_given() {
-        let rows = vec![row(LawKind::Ftsm, 0.0, ""), row(LawKind::FtsmDc, 1.5, "node 3: EMCY, 'x'")];
+        // A stop reason with a comma, quotes and a newline survives the CSV as it is.
+        let reason = "node 3: EMCY 0x8611, \"following error\"\n(register 0x81)";
+        let rows = vec![row(LawKind::Ftsm, 0.0, ""), row(LawKind::FtsmDc, 1.5, reason)];
         let text = csv(&rows);
-        let halves = [("a.csv".to_string(), format!("{CSV_HEADER}\n{}\n", rows[0].to_csv())), ("b.csv".to_string(), rows[1].to_csv())];
+        let body: Vec<&str> = text.splitn(3, '\n').collect();
+        let halves = [("a.csv".to_string(), format!("{}\n{}\n", body[0], body[1])), ("b.csv".to_string(), body[2].to_string())];
         let merged = merge(&halves).unwrap();
         assert_eq!(csv(&merged), text);
-        assert_eq!(SweepRow::parse(&rows[1].to_csv()).unwrap().stop_reason, "node 3: EMCY, 'x'");
+        assert_eq!(merged[1].stop_reason, reason);
+        assert_eq!(merged, rows);
     }
 
     #[test]
     fn a_bad_row_is_named_by_file_line_and_column() {
-        let e = merge(&[("rows/7.csv".into(), "ftsm,0,1,x,1e-3,1e-3,1e-3,10.0,true,6.000,\"\"".into())]).unwrap_err();
+        let e = merge(&[("rows/7.csv".into(), "ftsm,0,1,x,1e-3,1e-3,1e-3,10.0,true,6.000,".into())]).unwrap_err();
         assert!(e.starts_with("rows/7.csv:1: mean_abs_force_step_n"), "{e}");
         let e = merge(&[("r.csv".into(), "ftsm,0,1\n".into())]).unwrap_err();
         assert!(e.contains("r.csv:1") && e.contains("stop_reason"), "{e}");
-        let e = merge(&[("r.csv".into(), "nope,0,1,1,1,1,1,1,true,6,\"\"".into())]).unwrap_err();
+        let e = merge(&[("r.csv".into(), "nope,0,1,1,1,1,1,1,true,6,".into())]).unwrap_err();
         assert!(e.contains("law"), "{e}");
     }
 }

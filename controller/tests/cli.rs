@@ -54,8 +54,8 @@ fn bad_gains_and_flags_are_rejected_before_anything_runs() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// Each of these once panicked or aborted; each is now an error that names the argument, with
-/// exit status 1 (a panic is 101, an abort a signal).
+/// Each of these once panicked or aborted; each is now clap's usage error that names the
+/// argument, with exit status 2 (a panic is 101, an abort a signal; a failed run is 1).
 #[test]
 fn bad_numbers_on_the_command_line_are_errors_naming_the_argument() {
     let cases: &[(&[&str], &str)] = &[
@@ -69,12 +69,19 @@ fn bad_numbers_on_the_command_line_are_errors_naming_the_argument() {
         (&["run", "--bus", "udp", "--duration", "NaN"], "--duration"),
         (&["run", "--bus", "udp", "--faults", "delay=0.5:99999999999"], "--faults"),
         (&["run", "--bus", "udp", "--nodes", "1,2,3,4,5,200"], "--nodes"),
+        (&["run", "--bus", "udp", "--law", "lqr"], "--law"),
+        (&["run", "--bus", "nonsense"], "--bus"),
+        // The bus file names the nodes: --nodes beside it is refused, never ignored.
+        (&["run", "--bus", "udp", "--bus-config", "protocol/bus-default.toml", "--nodes", "1,2,3,4,5,6"], "--nodes"),
+        (&["sweep", "--delays", "0,x"], "--delays"),
+        (&["sim", "--drive-tx-order", "lifo"], "--drive-tx-order"),
     ];
     for (args, flag) in cases {
         let out = Command::new(env!("CARGO_BIN_EXE_controller")).args(*args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(flag), "{args:?}: the error must name {flag}: {err}");
+        assert!(err.starts_with("error: "), "{args:?}: clap's error: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
@@ -96,9 +103,9 @@ fn sim_on_a_modelled_bus_rejects_bad_profiles_naming_the_argument() {
         assert!(!err.contains("panicked"), "{err}");
     }
     let (ok, _, err) = run(&["sim", "--bus-log", "/tmp/x.log", "--duration", "0.1"]);
-    assert!(!ok && err.contains("--bus-log: needs --bus-model"), "{err}");
+    assert!(!ok && err.contains("required arguments were not provided") && err.contains("--bus-model"), "{err}");
     let (ok, _, err) = run(&["sim", "--bus-model", "classic:1000000", "--feedback-delay-cycles", "1"]);
-    assert!(!ok && err.contains("not with --bus-model"), "{err}");
+    assert!(!ok && err.contains("cannot be used with") && err.contains("--feedback-delay-cycles") && err.contains("--bus-model"), "{err}");
     let (ok, _, err) = run(&["sim", "--bus-model", "classic:1000000", "--drive-latency-us=-3"]);
     assert!(!ok && err.contains("--drive-latency-us"), "{err}");
 }
@@ -242,6 +249,6 @@ fn run_rejects_a_bad_bus_config_before_anything_moves() {
     let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", "protocol/none.toml"]);
     assert!(!ok && err.contains("none.toml") && err.contains("cannot read"), "{err}");
     let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--nodes", "1,2,3,4,5,7"]);
-    assert!(!ok && err.contains("drop --nodes"), "{err}");
+    assert!(!ok && err.contains("'--bus-config <BUS_CONFIG>' cannot be used with '--nodes <NODES>'"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use bridge::cli::parse_six;
 use bridge::kinematics;
 use bridge::Rig;
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use plant_emulator::PlatformDynamics;
 use serde_json::json;
 
@@ -17,39 +17,26 @@ struct Cli {
     /// Rig file (TOML); the paper's rig when absent.
     #[arg(long, global = true)]
     rig: Option<PathBuf>,
-    /// Run the six drives on this bus: socketcan:<iface>, udp, udp:<group>:<port>, auto.
-    #[arg(long)]
-    bus: Option<String>,
+    /// Run the six drives on this bus: socketcan:<iface>, udp, udp:<group>:<port>, udp-lan, auto.
+    #[arg(long, value_parser = bridge::cli::bus_choice)]
+    bus: Option<bridge::cli::BusChoice>,
     /// Simulated time advances exactly one period (0x1006) per SYNC.
     #[arg(long)]
     lockstep: bool,
     /// Initial pose X,Y,Z,α,β,γ (default: the paper trajectory's pose at t = 0).
     #[arg(long, allow_hyphen_values = true)]
     initial_pose: Option<String>,
-    /// Node ids of the six drives, comma-separated.
-    #[arg(long, default_value = "1,2,3,4,5,6")]
-    nodes: String,
+    #[command(flatten)]
+    drives: bridge::cli::DriveArgs,
     /// Heartbeat producer time (ms).
     #[arg(long, default_value_t = 100)]
     heartbeat_ms: u16,
-    /// SCHED_FIFO priority of the emulator (0: normal scheduling); below the controller's 80.
-    #[arg(long, default_value_t = 70)]
-    priority: i32,
-    /// Pin the emulator to this CPU.
-    #[arg(long)]
-    cpu: Option<usize>,
-    /// Telemetry service prefix (default hexapod/<rig name>): ground truth goes to PREFIX/plant.
-    #[arg(long)]
-    telemetry: Option<String>,
-    /// Publish no telemetry.
-    #[arg(long)]
-    no_telemetry: bool,
-    /// PDO mapping file (TOML, like protocol/default-mapping.toml); the default mapping when absent.
-    #[arg(long)]
-    mapping: Option<PathBuf>,
-    /// Inject faults into the frames this process sends, e.g. drop=0.01,seed=7 (see README).
-    #[arg(long)]
-    faults: Option<String>,
+    #[command(flatten)]
+    realtime: bridge::cli::RealTimeArgs,
+    #[command(flatten)]
+    telemetry: bridge::cli::TelemetryArgs,
+    #[command(flatten)]
+    faults: bridge::cli::FaultArgs,
     /// A drive faults after this many periods without SYNC or RPDO1 (or of over-force).
     #[arg(long, default_value_t = 3)]
     watchdog_periods: u32,
@@ -131,24 +118,26 @@ fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematic
 /// The paper trajectory's first pose (X 0.1, Y 0.1, Z 2.5, α β γ 0), where the controller's reference starts.
 const PAPER_START_POSE: [f64; 6] = [0.1, 0.1, 2.5, 0.0, 0.0, 0.0];
 
-fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
+/// The emulator's default SCHED_FIFO priority: below the controller's 80.
+const PRIORITY: i32 = 70;
+
+fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(), String> {
     use plant_emulator::emulator::{Emulator, EmulatorConfig};
-    let (bus_config, mapping) = bridge::cli::bus_from_flags(&cli.nodes, cli.mapping.as_deref())?;
+    let (bus_config, mapping) = cli.drives.bus()?;
     let initial_pose = match &cli.initial_pose {
         Some(p) => parse_six(p, "--initial-pose")?,
         None => nalgebra::Vector6::from(PAPER_START_POSE),
     };
     reachable_legs(&rig, &initial_pose).map_err(|e| format!("--initial-pose: {e}"))?;
-    let spec = bridge::transport::BusSpec::parse(bus).map_err(|e| e.to_string())?;
-    if bus == "auto" {
-        eprintln!("plant-emulator: {}", bridge::transport::BusSpec::auto().1);
+    if let Some(why) = &bus.auto {
+        eprintln!("plant-emulator: {why}");
     }
-    let mut transport = spec.open().map_err(|e| e.to_string())?;
-    if let Some(f) = &cli.faults {
-        transport = Box::new(bridge::faults::FaultyTransport::new(transport, bridge::faults::FaultSpec::parse(f).map_err(|e| e.to_string())?));
+    let mut transport = bus.spec.open().map_err(|e| e.to_string())?;
+    if let Some(f) = cli.faults.faults.clone() {
+        transport = Box::new(bridge::faults::FaultyTransport::new(transport, f));
     }
     let stop = bridge::signals::stop_flag();
-    let setup = bridge::timing::setup(if cli.priority > 0 { Some(cli.priority) } else { None }, cli.cpu);
+    let setup = bridge::timing::setup(cli.realtime.fifo_priority(PRIORITY), cli.realtime.cpu);
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }
@@ -165,9 +154,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &str) -> Result<(), String> {
         power_up_mapping: cli.cia402_predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
-    let prefix = cli.telemetry.clone().unwrap_or_else(|| bridge::telemetry::default_prefix(&cfg.rig.name));
+    let prefix = cli.telemetry.prefix(&cfg.rig.name);
     let mut emulator = Emulator::new(cfg);
-    if !cli.no_telemetry {
+    if let Some(prefix) = prefix {
         match bridge::telemetry::TelemetryPublisher::create(&bridge::telemetry::service_names(&prefix).1) {
             Ok(p) => emulator = emulator.with_telemetry(p),
             Err(e) => eprintln!("plant-emulator: warning: no telemetry: {e}"),
@@ -251,8 +240,23 @@ fn run(cli: Cli) -> Result<(), String> {
     Ok(())
 }
 
+/// The flags of running the drives belong to that alone: beside a calculation (statics, ik, fk,
+/// eds) one is refused with clap's usage error, not ignored. `--rig` (global) serves both.
+fn refuse_drive_flags_beside_a_command(matches: &clap::ArgMatches) {
+    let Some((command, _)) = matches.subcommand() else { return };
+    let mut cli = Cli::command();
+    let given = cli.get_arguments().filter(|a| !a.is_global_set()).map(|a| a.get_id().to_string()).find(|id| matches.value_source(id) == Some(clap::parser::ValueSource::CommandLine));
+    if let Some(id) = given {
+        let flag = format!("--{}", id.replace('_', "-"));
+        cli.error(clap::error::ErrorKind::ArgumentConflict, format!("{flag} runs the drives; `{command}` is a calculation and takes no {flag}")).exit();
+    }
+}
+
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let matches = Cli::command().get_matches();
+    refuse_drive_flags_beside_a_command(&matches);
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("plant-emulator: error: {e}");

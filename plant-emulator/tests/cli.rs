@@ -66,4 +66,9 @@ fn unreachable_and_malformed_inputs_fail_with_a_reason() {
     let (ok, _, err) = run(&["--rig", bad.to_str().unwrap(), "ik", "--pose", "0,0,2.5,0,0,0"]);
     assert!(!ok && err.contains("platform.mass_kg") && err.contains("bad.toml"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
+    // A flag of running the drives beside a calculation is refused (it was silently ignored).
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_plant-emulator")).args(["--bus", "udp", "statics", "--pose", "0.1,0.1,2.5,0,0,0"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--bus runs the drives") && err.contains("statics"), "{err}");
 }

@@ -12,7 +12,7 @@ use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
 use controller::bus_port::{self, RunOptions};
 use controller::control_loop::LoopOutcome;
-use controller::startup;
+use controller::session::BusSession;
 use controller::trajectory::PaperTrajectory;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
@@ -74,27 +74,27 @@ pub fn run_controller_with(
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
-    let setup = bridge::bus_file::BusSetup::linear(bus.clone(), mapping, rig.rated_force_n, 100);
-    startup::start_up(transport, &setup, rig.max_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
-    let scaling = setup.scaling();
-    let mut outcome = LoopOutcome::new();
+    let setup = bridge::bus_file::BusSetup::linear(bus, mapping, rig.rated_force_n, 100);
     // Telemetry as the controller binary publishes it (a private service per test process).
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
     let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name).map_err(|e| e.to_string())?;
+    let mut session = BusSession::start(transport, &setup, rig.max_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
+    let mut outcome = LoopOutcome::new();
     let mut result = Ok(bus_port::CyclicEnd::default());
-    around(&mut || result = bus_port::cyclic(transport, &bus, &scaling, &mut cycle, opts, cycles, stop, &mut outcome, &mut |s| relay.push(s)));
-    let end = result.map_err(|e| e.to_string())?;
+    around(&mut || result = session.cyclic(&mut cycle, opts, cycles, stop, &mut outcome, &mut |s| relay.push(s)));
+    result.map_err(|e| e.to_string())?;
+    session.safe_stop();
     let dropped = relay.dropped;
     let (_, failed) = relay.finish();
     if dropped + failed > 0 {
         return Err(format!("telemetry: {dropped} samples dropped, {failed} not sent"));
     }
-    startup::shut_down(transport, &bus, opts.sync_counter_overflow, end.syncs_sent);
     Ok((cycle, outcome))
 }
 
-/// The controller's run with explicit period, cycles and options; `shut_down` false leaves the
-/// drives as a killed controller would. Returns when the cyclic phase ended (the bus's clock, ns).
+/// The controller's run with explicit period, cycles and options; `safe_stop` false abandons the
+/// session, leaving the drives as a killed controller would. Returns when the cyclic phase ended
+/// (the bus's clock, ns).
 pub fn run_controller_opts(
     transport: &mut dyn Transport,
     kind: LawKind,
@@ -102,19 +102,21 @@ pub fn run_controller_opts(
     cycles: u64,
     opts: &RunOptions,
     stop: &AtomicBool,
-    shut_down: bool,
+    safe_stop: bool,
 ) -> Result<(ControlCycle, LoopOutcome, u64), String> {
     let rig = Rig::paper();
     let mapping = PdoMapping::default();
     let bus = BusConfig::default_six();
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), PaperTrajectory::new(None), period_s, 1.0);
-    let setup = bridge::bus_file::BusSetup::linear(bus.clone(), mapping, rig.rated_force_n, 100);
-    startup::start_up(transport, &setup, rig.max_force_n, period_s, opts).map_err(|e| e.to_string())?;
+    let setup = bridge::bus_file::BusSetup::linear(bus, mapping, rig.rated_force_n, 100);
+    let mut session = BusSession::start(transport, &setup, rig.max_force_n, period_s, opts).map_err(|e| e.to_string())?;
     let mut outcome = LoopOutcome::new();
-    let end = bus_port::cyclic(transport, &bus, &setup.scaling(), &mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
-    let ended = transport.now_ns();
-    if shut_down {
-        startup::shut_down(transport, &bus, opts.sync_counter_overflow, end.syncs_sent);
+    session.cyclic(&mut cycle, opts, cycles, stop, &mut outcome, &mut |_| {}).map_err(|e| e.to_string())?;
+    let ended = session.transport().now_ns();
+    if safe_stop {
+        session.safe_stop();
+    } else {
+        session.abandon();
     }
     Ok((cycle, outcome, ended))
 }

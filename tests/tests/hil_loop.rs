@@ -165,10 +165,10 @@ fn lockstep_traced(bus: &str, setup: &bridge::bus_file::BusSetup, opts: &control
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let rig = Rig::paper();
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
-    controller::startup::start_up(t.as_mut(), setup, rig.max_force_n, 1e-3, opts).unwrap();
+    let mut session = controller::session::BusSession::start(t.as_mut(), setup, rig.max_force_n, 1e-3, opts).unwrap();
     let mut outcome = controller::control_loop::LoopOutcome::new();
-    let end = controller::bus_port::cyclic(t.as_mut(), &setup.bus, &setup.scaling(), &mut cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
-    controller::startup::shut_down(t.as_mut(), &setup.bus, opts.sync_counter_overflow, end.syncs_sent);
+    session.cyclic(&mut cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
+    session.safe_stop();
     (outcome, emulator.join().unwrap().unwrap(), cycle)
 }
 

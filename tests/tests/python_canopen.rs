@@ -88,10 +88,10 @@ fn run_against_python_drives(salt: u16, setup: &BusSetup) -> (ControlCycle, Vec<
     let survey = startup::survey(t.as_mut(), setup, &opts).unwrap();
     let text = startup::describe_survey(setup, &survey);
     println!("{text}");
-    startup::start_up(t.as_mut(), setup, rig.max_force_n, cycle.period_s, &opts).unwrap();
+    let mut session = controller::session::BusSession::start(t.as_mut(), setup, rig.max_force_n, cycle.period_s, &opts).unwrap();
     let mut outcome = controller::control_loop::LoopOutcome::new();
-    let end = bus_port::cyclic(t.as_mut(), &setup.bus, &setup.scaling(), &mut cycle, &opts, CYCLES, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
-    startup::shut_down(t.as_mut(), &setup.bus, opts.sync_counter_overflow, end.syncs_sent);
+    session.cyclic(&mut cycle, &opts, CYCLES, &AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
+    session.safe_stop();
     let positions = drives.finish();
     assert_eq!(outcome.stop_reason(), None);
     assert_eq!((outcome.cycles_run, outcome.counts.missed_feedback), (CYCLES, 0));

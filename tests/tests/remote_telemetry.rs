@@ -9,8 +9,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use bridge::telemetry::remote::{self, Endpoints, RelayOptions, RelayOutcome, RemoteMonitorOptions};
-use bridge::telemetry::{flag, monitor::MonitorOutcome, wire, ControllerSample, ReportBlob, TelemetryPublisher};
+use hil_remote::{self, Endpoints, RelayOptions, RelayOutcome, RemoteMonitorOptions};
+use bridge::telemetry::{flag, wire, ControllerSample, ReportBlob, TelemetryPublisher};
+use hil_report::monitor::MonitorOutcome;
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
@@ -24,7 +25,7 @@ fn start_relay(prefix: &str, port: u16) -> (Arc<AtomicBool>, JoinHandle<RelayOut
     let stop = Arc::new(AtomicBool::new(false));
     let opts = RelayOptions { prefix: prefix.to_string(), endpoints: Endpoints { listen: vec![format!("tcp/127.0.0.1:{port}")], connect: vec![] }, batch: 50, flush_after: Duration::from_millis(10), duration: None };
     let s = stop.clone();
-    let h = std::thread::spawn(move || remote::run_relay(&opts, &s).unwrap());
+    let h = std::thread::spawn(move || hil_remote::run_relay(&opts, &s).unwrap());
     // The relay's listener must be up before a monitor connects.
     let deadline = Instant::now() + Duration::from_secs(10);
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
@@ -49,7 +50,7 @@ fn start_monitor_of(pattern: &str, ports: &[u16], dir: Option<std::path::PathBuf
         status: false,
         report_wait: Duration::from_secs(3),
     };
-    std::thread::spawn(move || remote::run_remote_monitor(&opts, &AtomicBool::new(false)).unwrap())
+    std::thread::spawn(move || hil_remote::run_remote_monitor(&opts, &AtomicBool::new(false)).unwrap())
 }
 
 /// Publishes cycles `range` at about `hz`, the way the controller's telemetry thread does.
@@ -144,13 +145,13 @@ fn a_restarted_relay_resumes_and_the_monitor_counts_the_gap_exactly() {
 #[test]
 fn bad_input_is_an_error_or_a_counted_drop() {
     // A malformed key expression, a malformed endpoint, an endpoint nobody listens on.
-    let e = remote::key_expr("hexapod//paper").unwrap_err().to_string();
+    let e = hil_remote::key_expr("hexapod//paper").unwrap_err().to_string();
     assert!(e.contains("hexapod//paper") && e.contains("key expression"), "{e}");
-    let e = remote::open_session(&Endpoints { listen: vec![], connect: vec!["nonsense".into()] }, Duration::from_secs(1)).unwrap_err().to_string();
+    let e = hil_remote::open_session(&Endpoints { listen: vec![], connect: vec!["nonsense".into()] }, Duration::from_secs(1)).unwrap_err().to_string();
     assert!(e.contains("nonsense"), "{e}");
     let dead = free_port();
     let started = Instant::now();
-    let e = remote::open_session(&Endpoints { listen: vec![], connect: vec![format!("tcp/127.0.0.1:{dead}")] }, Duration::from_secs(1)).unwrap_err().to_string();
+    let e = hil_remote::open_session(&Endpoints { listen: vec![], connect: vec![format!("tcp/127.0.0.1:{dead}")] }, Duration::from_secs(1)).unwrap_err().to_string();
     assert!(e.contains(&format!("127.0.0.1:{dead}")), "{e}");
     assert!(started.elapsed() < Duration::from_secs(15), "{:?}", started.elapsed());
 
@@ -160,7 +161,7 @@ fn bad_input_is_an_error_or_a_counted_drop() {
     let port = free_port();
     let (stop, relay) = start_relay(&prefix, port);
     let foreign_port = free_port();
-    let session = remote::open_session(&Endpoints { listen: vec![format!("tcp/127.0.0.1:{foreign_port}")], connect: vec![] }, Duration::from_secs(5)).unwrap();
+    let session = hil_remote::open_session(&Endpoints { listen: vec![format!("tcp/127.0.0.1:{foreign_port}")], connect: vec![] }, Duration::from_secs(5)).unwrap();
     let monitor = start_monitor_of(&prefix, &[port, foreign_port], None);
     std::thread::sleep(Duration::from_millis(800));
     let mut batch = Vec::new();

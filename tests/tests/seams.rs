@@ -1,18 +1,33 @@
-//! The house's seams, checked from `Cargo.lock` (what is actually linked, not what a file says):
-//! the control laws and the model link no transport, telemetry or plotting crate.
+//! The house's seams, checked from `Cargo.lock` and the members' manifests (what is actually
+//! linked, not what a file says): the control laws and the model link no transport, telemetry or
+//! plotting crate; the bus contract links no I/O crate at all; the emulator links neither Zenoh
+//! nor plotters (those are the report's and the relay's).
 
 use std::collections::{BTreeMap, BTreeSet};
 
-/// Each package's dependencies by name, from the workspace's lock file.
-fn lock_graph() -> BTreeMap<String, Vec<String>> {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../Cargo.lock")).expect("Cargo.lock");
-    let lock: toml::Value = toml::from_str(&text).expect("Cargo.lock is TOML");
+const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+/// Each package's normal dependencies by name. Third-party packages: from the lock file (which
+/// holds no dev-dependencies of theirs). Workspace members: from their own `[dependencies]`
+/// (the lock file lists a member's dev-dependencies too, which are not linked into it).
+fn dependency_graph() -> BTreeMap<String, Vec<String>> {
+    let read = |path: &str| -> toml::Value {
+        let text = std::fs::read_to_string(format!("{ROOT}/{path}")).unwrap_or_else(|e| panic!("{path}: {e}"));
+        toml::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"))
+    };
     let mut graph = BTreeMap::new();
-    for p in lock["package"].as_array().expect("packages") {
+    for p in read("Cargo.lock")["package"].as_array().expect("packages") {
         let name = p["name"].as_str().unwrap().to_string();
         // A dependency is "name" or "name version" when several versions are locked.
         let deps = p.get("dependencies").and_then(|d| d.as_array()).map(|d| d.iter().map(|x| x.as_str().unwrap().split(' ').next().unwrap().to_string()).collect()).unwrap_or_default();
         graph.entry(name).or_insert_with(Vec::new).extend::<Vec<String>>(deps);
+    }
+    let workspace = read("Cargo.toml");
+    for member in workspace["workspace"]["members"].as_array().expect("members") {
+        let manifest = read(&format!("{}/Cargo.toml", member.as_str().unwrap()));
+        let name = manifest["package"]["name"].as_str().unwrap().to_string();
+        let normal = manifest.get("dependencies").and_then(|d| d.as_table()).map(|d| d.keys().cloned().collect()).unwrap_or_default();
+        graph.insert(name, normal);
     }
     graph
 }
@@ -31,16 +46,33 @@ fn closure(graph: &BTreeMap<String, Vec<String>>, root: &str) -> BTreeSet<String
 const IO_CRATES: [&str; 5] = ["iceoryx2", "socketcan", "plotters", "socket2", "hdrhistogram"];
 
 #[test]
-fn the_laws_and_the_model_link_no_io_crate() {
-    let graph = lock_graph();
-    for root in ["hexapod-laws", "hexapod-model"] {
+fn the_laws_the_model_and_the_protocol_link_no_io_crate() {
+    let graph = dependency_graph();
+    for root in ["hexapod-laws", "hexapod-model", "hexapod-protocol"] {
         let linked = closure(&graph, root);
         assert!(linked.len() > 3, "{root} is in the lock file with its dependencies: {linked:?}");
-        for io in IO_CRATES {
-            assert!(!linked.contains(io), "{root} links {io}");
+        for io in IO_CRATES.iter().chain(&["zenoh"]) {
+            assert!(!linked.contains(*io), "{root} links {io}");
         }
     }
     // The check itself can fail: the bus-facing crates do link them.
     let bridge = closure(&graph, "bridge");
-    assert!(IO_CRATES.iter().all(|c| bridge.contains(*c)), "{bridge:?}");
+    assert!(["iceoryx2", "socketcan", "socket2", "hdrhistogram"].iter().all(|c| bridge.contains(*c)), "{bridge:?}");
+}
+
+#[test]
+fn the_emulator_and_the_bridge_link_neither_zenoh_nor_plotters() {
+    let graph = dependency_graph();
+    for root in ["plant-emulator", "bridge"] {
+        let linked = closure(&graph, root);
+        for heavy in ["zenoh", "plotters"] {
+            assert!(!linked.contains(heavy), "{root} links {heavy}");
+        }
+    }
+    // Those who need them do link them: the report plots, the relay speaks Zenoh, the controller
+    // writes its report but never touches Zenoh.
+    assert!(closure(&graph, "hil-report").contains("plotters"));
+    assert!(closure(&graph, "hil-remote").contains("zenoh"));
+    let controller = closure(&graph, "controller");
+    assert!(controller.contains("plotters") && !controller.contains("zenoh"), "{controller:?}");
 }

@@ -6,7 +6,7 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use bridge::monitor::{self, MonitorOptions};
+use hil_report::monitor::{self, MonitorOptions};
 use bridge::telemetry::{service_names, ControllerSample, TelemetryPublisher, TelemetrySubscriber};
 use bridge::transport::BusSpec;
 use controller::laws::LawKind;
@@ -46,9 +46,10 @@ fn the_monitor_records_every_sample_of_a_run() {
     let recorded = bridge::telemetry::read_records(&mut std::fs::File::open(&record).unwrap()).unwrap();
     assert_eq!(recorded.len() as u64, cycles);
     assert!(recorded.iter().enumerate().all(|(i, s)| s.cycle == i as u64));
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report/summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["recorded_cycles"], cycles);
-    assert_eq!(summary["samples_lost"], 0);
+    let latency: hil_report::report::LatencyReport = serde_json::from_str(&std::fs::read_to_string(dir.join("report/latency.json")).unwrap()).unwrap();
+    assert_eq!((latency.recorded_cycles, latency.samples_lost), (cycles, 0));
+    let monitor: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report/monitor.json")).unwrap()).unwrap();
+    assert_eq!((monitor["controller_samples"].as_u64(), monitor["controller_samples_lost"].as_u64()), (Some(cycles), Some(0)));
     std::fs::remove_dir_all(&dir).ok();
 }
 

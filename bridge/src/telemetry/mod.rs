@@ -7,16 +7,13 @@
 //! it lost from the gaps in the cycle index.
 
 
-pub mod monitor;
-pub mod plot;
-pub mod report;
-pub mod remote;
 pub mod wire;
 
 use std::io::{Read, Write};
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::*;
 
 /// Samples a subscriber buffers before the oldest are overwritten (4 s at 1 kHz).
@@ -40,8 +37,11 @@ pub mod flag {
 }
 
 /// One control cycle, as the controller saw it.
+///
+/// Its bytes are the record file's and the wire's layout: `Pod` refuses padding at compile time,
+/// so every byte sent is a field's.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("HexapodControllerSample")]
 pub struct ControllerSample {
     pub cycle: u64,
@@ -79,14 +79,13 @@ pub struct ControllerSample {
 
 impl Default for ControllerSample {
     fn default() -> ControllerSample {
-        // SAFETY: all fields are plain numbers, for which zero is valid.
-        unsafe { std::mem::zeroed() }
+        Zeroable::zeroed()
     }
 }
 
-/// The emulated plant's ground truth at one SYNC.
+/// The emulated plant's ground truth at one SYNC (`Pod`: no padding, as `ControllerSample`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("HexapodPlantSample")]
 pub struct PlantSample {
     /// SYNCs received so far (the controller's cycle index + 1 in a clean run).
@@ -100,12 +99,13 @@ pub struct PlantSample {
     /// Bit i: leg i's brake engaged.
     pub brakes: u32,
     pub faults_total: u32,
+    /// Zero: the 4 bytes that were padding (and went over the wire uninitialised) before.
+    pub _reserved: u32,
 }
 
 impl Default for PlantSample {
     fn default() -> PlantSample {
-        // SAFETY: plain numbers only.
-        unsafe { std::mem::zeroed() }
+        Zeroable::zeroed()
     }
 }
 
@@ -217,7 +217,8 @@ fn create_node() -> Result<(Node<ipc::Service>, usize), TelemetryError> {
         }
         CallbackProgression::Continue
     });
-    let node = NodeBuilder::new().create::<ipc::Service>().map_err(TelemetryError::Node)?;
+    // The process's signals are `signals`' alone (signal-hook): iceoryx2 installs no handler.
+    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(TelemetryError::Node)?;
     Ok((node, cleaned))
 }
 
@@ -264,8 +265,10 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + Buffered + PublishStamp + 'stati
         match self.publisher.loan_uninit() {
             Ok(mut sample) => {
                 let slot = sample.payload_mut().as_mut_ptr();
-                // SAFETY: `slot` is the loaned payload, valid for one T; `value` is a T. Copied
-                // in place (no temporary: the report is 256 KiB), then stamped.
+                // SAFETY: `slot` points to the loaned payload: aligned, sized for one T, and ours
+                // alone until sent. `value` is a `T: Copy`, so its bytes copied there are a valid
+                // T (copied in place: no 256 KiB temporary for a report); the payload is then
+                // initialised, which is what `assume_init` requires.
                 let sample = unsafe {
                     std::ptr::copy_nonoverlapping(value as *const T, slot, 1);
                     (*slot).stamp_published(unix_now_ns());
@@ -429,9 +432,7 @@ pub fn write_record_header(w: &mut impl Write) -> std::io::Result<()> {
 }
 
 pub fn write_record(w: &mut impl Write, s: &ControllerSample) -> std::io::Result<()> {
-    // SAFETY: ControllerSample is repr(C) plain old data without padding-dependent meaning.
-    let bytes = unsafe { std::slice::from_raw_parts((s as *const ControllerSample).cast::<u8>(), std::mem::size_of::<ControllerSample>()) };
-    w.write_all(bytes)
+    w.write_all(bytemuck::bytes_of(s))
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -463,12 +464,7 @@ pub fn read_records(r: &mut impl Read) -> Result<Vec<ControllerSample>, RecordEr
     let mut buf = vec![0u8; size];
     loop {
         match r.read_exact(&mut buf) {
-            Ok(()) => {
-                let mut s = ControllerSample::default();
-                // SAFETY: the buffer holds exactly one sample written by `write_record`.
-                unsafe { std::ptr::copy_nonoverlapping(buf.as_ptr(), (&mut s as *mut ControllerSample).cast::<u8>(), size) };
-                out.push(s);
-            }
+            Ok(()) => out.push(bytemuck::pod_read_unaligned(&buf)),
             Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(out),
             Err(e) => return Err(RecordError::Read(e)),
         }

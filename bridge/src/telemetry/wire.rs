@@ -73,8 +73,9 @@ pub enum WireError {
     Report(String),
 }
 
-/// A sample type that travels as its bytes.
-pub trait WireSample: Copy + Default {
+/// A sample type that travels as its bytes: `Pod` (no padding, every bit pattern valid), so
+/// reading one from the network's bytes is sound whatever they are.
+pub trait WireSample: bytemuck::Pod {
     const KIND: Kind;
 }
 impl WireSample for ControllerSample {
@@ -82,11 +83,6 @@ impl WireSample for ControllerSample {
 }
 impl WireSample for PlantSample {
     const KIND: Kind = Kind::Plant;
-}
-
-fn bytes_of<T: WireSample>(s: &T) -> &[u8] {
-    // SAFETY: the sample types are repr(C) plain numbers; their bytes are the record layout.
-    unsafe { std::slice::from_raw_parts((s as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
 }
 
 fn header(kind: Kind, count: u32, sample_size: u32, relay_lost: u64, out: &mut Vec<u8>) {
@@ -104,7 +100,7 @@ pub fn encode_batch<T: WireSample>(samples: &[T], relay_lost: u64, out: &mut Vec
     out.clear();
     header(T::KIND, samples.len() as u32, std::mem::size_of::<T>() as u32, relay_lost, out);
     for s in samples {
-        out.extend_from_slice(bytes_of(s));
+        out.extend_from_slice(bytemuck::bytes_of(s));
     }
 }
 
@@ -139,12 +135,7 @@ pub fn decode_samples<T: WireSample>(bytes: &[u8], out: &mut Vec<T>) -> Result<B
     if h.kind != T::KIND || h.sample_size as usize != size {
         return Err(WireError::SampleSize { kind: h.kind, found: h.sample_size, expected: size });
     }
-    for chunk in bytes[HEADER_BYTES..].chunks_exact(size) {
-        let mut s = T::default();
-        // SAFETY: `chunk` holds exactly one sample's bytes in the record layout.
-        unsafe { std::ptr::copy_nonoverlapping(chunk.as_ptr(), (&mut s as *mut T).cast::<u8>(), size) };
-        out.push(s);
-    }
+    out.extend(bytes[HEADER_BYTES..].chunks_exact(size).map(bytemuck::pod_read_unaligned::<T>));
     Ok(h)
 }
 
@@ -216,7 +207,35 @@ mod tests {
         assert_eq!(back["report_md"], "**loop met**");
     }
 
+    /// Every byte a plant sample puts on the wire is a field's (the 4 former padding bytes are
+    /// `_reserved`, zero); the layout's size is unchanged, so version 1 readers still read it.
+    #[test]
+    fn a_plant_sample_sends_only_its_fields() {
+        assert_eq!(std::mem::size_of::<PlantSample>(), 184);
+        let s = PlantSample { sync: u64::MAX, brakes: 0x3f, faults_total: 7, ..PlantSample::default() };
+        let mut wire = Vec::new();
+        encode_batch(&[s], 0, &mut wire);
+        assert_eq!(&wire[HEADER_BYTES + 180..], &[0u8; 4], "the reserved bytes");
+        let mut back = Vec::new();
+        decode_samples::<PlantSample>(&wire, &mut back).unwrap();
+        assert_eq!(back, [s]);
+    }
+
     proptest! {
+        /// Any payload bytes of the right length decode to samples (all bit patterns are valid
+        /// `Pod` values), which re-encode to the same bytes.
+        #[test]
+        fn any_payload_bytes_are_samples(payload in proptest::collection::vec(any::<u8>(), 184 * 3)) {
+            let mut wire = Vec::new();
+            header(Kind::Plant, 3, 184, 0, &mut wire);
+            wire.extend_from_slice(&payload);
+            let mut back = Vec::<PlantSample>::new();
+            decode_samples(&wire, &mut back).unwrap();
+            let mut again = Vec::new();
+            encode_batch(&back, 0, &mut again);
+            prop_assert_eq!(&again[HEADER_BYTES..], &payload[..]);
+        }
+
         #[test]
         fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
             let _ = decode_header(&bytes);

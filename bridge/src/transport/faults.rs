@@ -8,6 +8,7 @@
 
 use std::time::Duration;
 
+use crate::protocol::split_mix::SplitMix64;
 use crate::frame::Frame;
 use super::{FaultCounters, IdFilter, Received, Transport, TransportError};
 
@@ -85,22 +86,6 @@ impl FaultSpec {
     }
 }
 
-/// SplitMix64: small, seeded, reproducible.
-#[derive(Debug, Clone, Copy)]
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn chance(&mut self, p: f64) -> bool {
-        p > 0.0 && (self.next() >> 11) as f64 / (1u64 << 53) as f64 <= p
-    }
-}
 
 const MAX_DELAYED: usize = 64;
 
@@ -109,7 +94,7 @@ const MAX_DELAYED: usize = 64;
 pub struct FaultyTransport<T: Transport = Box<dyn Transport + Send>> {
     inner: T,
     spec: FaultSpec,
-    rng: Rng,
+    rng: SplitMix64,
     /// Frames held back, with when they are due (ns, the inner bus's clock).
     delayed: [(Option<u64>, Frame); MAX_DELAYED],
     held: Option<Frame>,
@@ -123,7 +108,7 @@ impl<T: Transport> FaultyTransport<T> {
         let placeholder = Frame::standard(0, &[]);
         FaultyTransport {
             inner,
-            rng: Rng(spec.seed),
+            rng: SplitMix64(spec.seed),
             spec,
             delayed: [(None, placeholder); MAX_DELAYED],
             held: None,
@@ -171,7 +156,7 @@ impl<T: Transport> Transport for FaultyTransport<T> {
         if targeted && self.rng.chance(self.spec.corrupt) && !f.is_empty() {
             // Flip one bit of the payload, or cut the frame short: both must be caught.
             self.counters.corrupted += 1;
-            let r = self.rng.next();
+            let r = self.rng.next_u64();
             if r & 1 == 0 {
                 let data = f.data();
                 let bit = (r >> 8) as usize % (data.len() * 8);

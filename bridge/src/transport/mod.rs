@@ -28,7 +28,7 @@ pub use modelled::{BusAgent, ModelledBus, ModelledBusOptions};
 pub use udp::{decode_python_can, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};
 
 /// What a fault-injecting wrapper injected, by kind (see `faults`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct FaultCounters {
     pub sent: u64,
     pub dropped: u64,

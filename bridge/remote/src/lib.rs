@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-use super::monitor::{MonitorOutcome, RigMonitor};
-use super::wire;
-use super::{ControllerSample, GapCounter, PlantSample, ReportBlob, TelemetrySubscriber};
+use hil_report::monitor::{MonitorOutcome, RigMonitor};
+use bridge::telemetry::wire;
+use bridge::telemetry::{ControllerSample, GapCounter, PlantSample, ReportBlob, TelemetrySubscriber};
 
 /// Where a Zenoh session listens and what it connects to (`tcp/0.0.0.0:7447`, `tcp/HOST:7447`).
 #[derive(Debug, Clone, Default)]
@@ -40,7 +40,7 @@ pub enum RemoteError {
     #[error("zenoh put on {key:?}: {reason}")]
     Put { key: String, reason: String },
     #[error(transparent)]
-    Telemetry(#[from] super::TelemetryError),
+    Telemetry(#[from] bridge::telemetry::TelemetryError),
 }
 
 /// A key expression the user gave, checked (`hexapod/paper`, `hexapod/*`).
@@ -153,10 +153,10 @@ impl<T: wire::WireSample> Stream<T> {
 /// Runs the relay until `stop`, the duration, or an error.
 pub fn run_relay(opts: &RelayOptions, stop: &AtomicBool) -> Result<RelayOutcome, RemoteError> {
     key_expr(&opts.prefix)?;
-    let (controller_name, plant_name) = super::service_names(&opts.prefix);
+    let (controller_name, plant_name) = bridge::telemetry::service_names(&opts.prefix);
     let controller = TelemetrySubscriber::<ControllerSample>::create(&controller_name)?;
     let plant = TelemetrySubscriber::<PlantSample>::create(&plant_name)?;
-    let report = TelemetrySubscriber::<ReportBlob>::create(&super::report_service_name(&opts.prefix))?;
+    let report = TelemetrySubscriber::<ReportBlob>::create(&bridge::telemetry::report_service_name(&opts.prefix))?;
     let session = open_session(&opts.endpoints, Duration::from_secs(5))?;
     let batch = opts.batch.max(1);
     let mut c = Stream::<ControllerSample>::new(&session, format!("{}/controller", opts.prefix), batch)?;
@@ -173,7 +173,7 @@ pub fn run_relay(opts: &RelayOptions, stop: &AtomicBool) -> Result<RelayOutcome,
         let mut got = false;
         while let Some(s) = controller.receive()? {
             got = true;
-            let is_final = s.flags & super::flag::FINAL != 0;
+            let is_final = s.flags & bridge::telemetry::flag::FINAL != 0;
             c.push(s, s.cycle, batch)?;
             if is_final {
                 // The verdict goes out at once, not after the flush delay.
@@ -209,7 +209,7 @@ pub enum RemoteMonitorError {
     #[error(transparent)]
     Remote(#[from] RemoteError),
     #[error(transparent)]
-    Monitor(#[from] super::monitor::MonitorError),
+    Monitor(#[from] hil_report::monitor::MonitorError),
 }
 
 #[derive(Debug, Clone)]
@@ -267,7 +267,7 @@ pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Res
             Err(_) => break,
         };
         if let Some(sample) = sample {
-            let received = super::unix_now_ns();
+            let received = bridge::telemetry::unix_now_ns();
             let key = sample.key_expr().as_str().to_string();
             let Some((rig_prefix, stream)) = key.rsplit_once('/') else { continue };
             if !rigs.contains_key(rig_prefix) {

@@ -2,7 +2,7 @@
 //! bit, size indication, abort codes), the request and response codec, and the server over an
 //! object dictionary (which dictionary a drive has is the drive's business: the emulated drive's
 //! is in the plant emulator). Block transfers are not supported: a block request is aborted
-//! cleanly (0x05040001). The client, which needs a transport, is `crate::sdo_client`.
+//! cleanly (0x05040001). The client, which needs a transport, is `bridge::sdo_client`.
 
 /// Standard SDO abort codes used here.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -9,7 +9,7 @@ use crate::scaling::PdoScaling;
 use crate::sdo::{Access, ObjectDictionary};
 
 /// The shipped copy (regenerate with `hil-bridge export dbc`).
-pub const SHIPPED_DBC: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/hexapod.dbc"));
+pub const SHIPPED_DBC: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/hexapod.dbc"));
 
 /// One DBC signal of a mapped object: (name, unit, factor, signed).
 fn signal_of(index: u16, scaling: &PdoScaling) -> (&'static str, &'static str, f64, bool) {

@@ -52,19 +52,21 @@ fn busload_warns_and_suggests_what_fits() {
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("3 (standard) or 8"));
 }
 
-/// Each of these once panicked; each is now an error that names the argument, exit status 1.
+/// Each of these once panicked; each is now an error that names the argument: a bad frame exit
+/// status 1, a bad flag value clap's usage error (status 2).
 #[test]
 fn bad_input_on_the_command_line_is_an_error_naming_the_argument() {
-    let cases: &[(&[&str], &str)] = &[
-        (&["send", "--bus", "udp:239.74.163.79:40999", "123#aé0"], "whole bytes"),
-        (&["dump", "--bus", "udp:239.74.163.79:40999", "--duration", "inf"], "--duration"),
-        (&["monitor", "--duration", "inf"], "--duration"),
-        (&["monitor", "--idle-timeout", "1e300"], "--idle-timeout"),
+    let cases: &[(&[&str], &str, i32)] = &[
+        (&["send", "--bus", "udp:239.74.163.79:40999", "123#aé0"], "whole bytes", 1),
+        (&["dump", "--bus", "udp:239.74.163.79:40999", "--duration", "inf"], "--duration", 2),
+        (&["monitor", "--duration", "inf"], "--duration", 2),
+        (&["monitor", "--idle-timeout", "1e300"], "--idle-timeout", 2),
+        (&["dump", "--bus", "udp:1.2.3.4:5"], "--bus", 2),
     ];
-    for (args, what) in cases {
+    for (args, what, status) in cases {
         let out = Command::new(exe()).args(*args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(out.status.code(), Some(*status), "{args:?}: {err}");
         assert!(err.contains(what), "{args:?}: the error must say {what}: {err}");
     }
 }

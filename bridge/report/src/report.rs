@@ -1,7 +1,12 @@
 //! Latency reports that answer "is the 1 kHz loop met?", built from per-cycle controller samples
-//! (the controller's own run, or what the monitor recorded): `summary.json`, `latency.hlog` (an
-//! HdrHistogram interval log, V2 + deflate, one tagged interval per second per histogram),
-//! `report.md` with the percentile table and a plain verdict, and plots (PNG and SVG).
+//! (the controller's own run, or what the monitor recorded): `latency.json` (the
+//! `LatencyReport`), `latency.hlog` (an HdrHistogram interval log, V2 + deflate, one tagged
+//! interval per second per histogram), `report.md` with the percentile table and a plain verdict,
+//! and plots (PNG and SVG). The report is also returned as a value, so its writer prints and
+//! publishes it without reading a file back.
+//!
+//! What the run knows beyond its samples (tracking, why it stopped, the stall probes) comes in as
+//! `RunFindings`, the report's own vocabulary: this crate reads no key of anyone's summary.
 
 use std::path::Path;
 use std::time::Duration;
@@ -9,14 +14,14 @@ use std::time::Duration;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::Histogram;
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
 
 use crate::plot::{write_figure, Figure, Line, Panel};
-use crate::telemetry::{flag, ControllerSample, GapCounter};
-use crate::timing::{histogram, record};
+use bridge::stall_probe::{BurstCause, OverrunBurst, ProbeFigures};
+use bridge::telemetry::{flag, ControllerSample, GapCounter};
+use bridge::timing::{histogram, percentiles_us, record, LatencyPercentiles, Percentiles};
 
 pub const HISTOGRAMS: [&str; 5] = ["wakeup", "period", "compute", "bus_rtt", "cycle"];
-const QUANTILES: [(&str, f64); 5] = [("p50", 0.5), ("p90", 0.9), ("p99", 0.99), ("p99.9", 0.999), ("p99.99", 0.9999)];
 /// Plot series are reduced to one point per this many seconds (max or mean within).
 const BUCKET_S: f64 = 0.01;
 /// Overrunning cycles listed by index (all are counted).
@@ -33,53 +38,104 @@ pub fn ranges_text(ranges: &[(u64, u64)], max: usize) -> String {
     parts.join(", ")
 }
 
-/// What a controller run put in its summary beyond the histograms, in words: tracking (or that
-/// there is none), why it stopped, steal, the stall probes and each overrun burst's cause.
-fn run_findings(summary: &Value) -> String {
+/// What a run knows beyond its samples, for the report to say in words.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunFindings {
+    pub tracking: Option<TrackingFinding>,
+    /// Why the run ended early in the safe state, and who held the loop just before.
+    pub stop: Option<StopFinding>,
+    /// The machine's steal time over the run (%).
+    pub steal_percent: Option<f64>,
+    pub probes: Vec<ProbeFigures>,
+    pub overrun_bursts: Vec<OverrunBurst>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackingFinding {
+    /// The Table 3 window starts here (s).
+    pub after_s: f64,
+    /// Max |joint error| per leg in the window; None when the run ended before it.
+    pub max_abs_joint_error_m: Option<[f64; 6]>,
+    pub ended_at_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct StopFinding {
+    pub reason: String,
+    pub attribution: Option<String>,
+}
+
+fn findings_md(f: &RunFindings) -> String {
     let mut md = String::new();
-    let after = summary.get("after_s").and_then(Value::as_f64).unwrap_or(1.0);
-    match summary.get("max_abs_joint_error_m").and_then(Value::as_array) {
-        Some(joints) => {
-            let mm: Vec<String> = joints.iter().filter_map(Value::as_f64).map(|e| format!("{:.2}", e * 1e3)).collect();
-            md.push_str(&format!("\nMax |joint error| for t ≥ {after} s (mm, legs 1–6): {}\n", mm.join(", ")));
+    if let Some(t) = &f.tracking {
+        match t.max_abs_joint_error_m {
+            Some(joints) => {
+                let mm: Vec<String> = joints.iter().map(|e| format!("{:.2}", e * 1e3)).collect();
+                md.push_str(&format!("\nMax |joint error| for t ≥ {} s (mm, legs 1–6): {}\n", t.after_s, mm.join(", ")));
+            }
+            None => md.push_str(&format!("\nTracking: no data for t ≥ {} s: the run ended at {:.2} s.\n", t.after_s, t.ended_at_s)),
         }
-        None if summary.get("samples_after").and_then(Value::as_u64) == Some(0) => {
-            let ended = summary.get("ended_at_s").and_then(Value::as_f64).map_or(String::new(), |t| format!(": the run ended at {t:.2} s"));
-            md.push_str(&format!("\nTracking: no data for t ≥ {after} s{ended}.\n"));
-        }
-        None => {}
     }
-    if let Some(a) = summary.get("stop_attribution").and_then(Value::as_str) {
-        md.push_str(&format!("\nThe run ended in the safe state ({}); stall attribution: {a}.\n", summary.get("stop_reason").and_then(Value::as_str).unwrap_or("?")));
+    if let Some(stop) = &f.stop {
+        let by = stop.attribution.as_ref().map_or(String::new(), |a| format!("; stall attribution: {a}"));
+        md.push_str(&format!("\nThe run ended in the safe state ({}){by}.\n", stop.reason));
     }
-    if let Some(steal) = summary.get("steal_percent").and_then(Value::as_f64) {
+    if let Some(steal) = f.steal_percent {
         md.push_str(&format!("\nSteal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).\n"));
     }
-    for p in summary.get("probes").and_then(Value::as_array).into_iter().flatten() {
+    for p in &f.probes {
+        let us = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
         md.push_str(&format!(
             "\nStall probe ({}, {}, 1 ms grid): wake-up p99 {} µs, p99.9 {} µs, max {} µs; {} wake-ups over 3 ms.\n",
-            p.get("cpu").and_then(Value::as_u64).map_or("not pinned".into(), |c| format!("CPU {c}")),
-            p.get("priority").and_then(Value::as_i64).map_or("normal scheduling".into(), |c| format!("SCHED_FIFO {c}")),
-            p.pointer("/wakeup/p99").and_then(Value::as_f64).map_or("-".into(), |v| format!("{v:.0}")),
-            p.pointer("/wakeup/p999").and_then(Value::as_f64).map_or("-".into(), |v| format!("{v:.0}")),
-            p.pointer("/wakeup/max").and_then(Value::as_f64).map_or("-".into(), |v| format!("{v:.0}")),
-            p.get("over_3ms").and_then(Value::as_u64).unwrap_or(0),
+            p.cpu.map_or("not pinned".into(), |c| format!("CPU {c}")),
+            p.priority.map_or("normal scheduling".into(), |c| format!("SCHED_FIFO {c}")),
+            us(p.wakeup.p99),
+            us(p.wakeup.p999),
+            us(p.wakeup.max),
+            p.over_3ms,
         ));
     }
-    if let Some(bursts) = summary.get("overrun_bursts").and_then(Value::as_array).filter(|b| !b.is_empty()) {
-        let host = bursts.iter().filter(|b| b["cause"] == "host").count();
+    let bursts = &f.overrun_bursts;
+    if !bursts.is_empty() {
+        let host = bursts.iter().filter(|b| b.cause == BurstCause::Host).count();
         md.push_str(&format!("\nOverrun bursts: {} — {host} while a probe above the loop's priority was held too (the host took a vCPU away), {} ours:\n\n", bursts.len(), bursts.len() - host));
         for b in bursts.iter().take(LISTED_RANGES) {
-            let (first, last) = (b["first"].as_u64().unwrap_or(0), b["last"].as_u64().unwrap_or(0));
-            let cycles = if first == last { first.to_string() } else { format!("{first}–{last}") };
-            let held = b.get("probe_held_us").and_then(Value::as_f64).map_or(String::new(), |h| format!(" (probe held {:.1} ms)", h / 1e3));
-            md.push_str(&format!("- cycles {cycles}: {}{held}\n", b["cause"].as_str().unwrap_or("?")));
+            let cycles = if b.first == b.last { b.first.to_string() } else { format!("{}–{}", b.first, b.last) };
+            let held = b.probe_held_us.map_or(String::new(), |h| format!(" (probe held {:.1} ms)", h / 1e3));
+            let cause = match b.cause {
+                BurstCause::Host => "host",
+                BurstCause::Ours => "ours",
+            };
+            md.push_str(&format!("- cycles {cycles}: {cause}{held}\n"));
         }
         if bursts.len() > LISTED_RANGES {
-            md.push_str(&format!("- … {} more in summary.json\n", bursts.len() - LISTED_RANGES));
+            md.push_str(&format!("- … {} more in the run's summary.json\n", bursts.len() - LISTED_RANGES));
         }
     }
     md
+}
+
+/// Is the loop met, and the figures behind the answer (`latency.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatencyReport {
+    /// MET or NOT MET, in a sentence.
+    pub verdict: String,
+    pub met: bool,
+    pub table_us: LatencyPercentiles,
+    /// Controller samples the report was built from.
+    pub recorded_cycles: u64,
+    /// Overrunning cycles among them (a stall's swallowed periods included).
+    pub overruns: u64,
+    /// The first overrunning cycles (at most 1000).
+    pub overrun_cycles: Vec<u64>,
+    /// Every run of consecutive overrunning cycles (first, last).
+    pub overrun_ranges: Vec<(u64, u64)>,
+    pub cycles_missing_feedback: u64,
+    /// Samples lost on the way to the report (gaps in the cycle index).
+    pub samples_lost: u64,
+    /// report.md, whole.
+    #[serde(skip)]
+    pub markdown: String,
 }
 
 fn values(s: &ControllerSample) -> [Option<u64>; 5] {
@@ -105,7 +161,7 @@ struct Bucket {
 pub enum ReportError {
     #[error("{}: {source}", .path.display())]
     Io { path: std::path::PathBuf, source: std::io::Error },
-    #[error("summary.json: {0}")]
+    #[error("latency.json: {0}")]
     Json(#[source] serde_json::Error),
     #[error(transparent)]
     Plot(#[from] crate::plot::PlotError),
@@ -228,21 +284,9 @@ impl ReportBuilder {
         b.n += 1;
     }
 
-    fn percentile_table(&self) -> Value {
-        let mut t = serde_json::Map::new();
-        for (k, name) in HISTOGRAMS.iter().enumerate() {
-            let h = &self.totals[k];
-            let mut row = serde_json::Map::new();
-            row.insert("count".into(), json!(h.len()));
-            if !h.is_empty() {
-                for (q, v) in QUANTILES {
-                    row.insert(q.into(), json!(h.value_at_quantile(v) as f64 / 1e3));
-                }
-                row.insert("max".into(), json!(h.max() as f64 / 1e3));
-            }
-            t.insert((*name).into(), Value::Object(row));
-        }
-        Value::Object(t)
+    fn percentile_table(&self) -> LatencyPercentiles {
+        let [wakeup, period, compute, bus_rtt, cycle] = self.totals.each_ref().map(percentiles_us);
+        LatencyPercentiles { wakeup, period, compute, bus_rtt, cycle }
     }
 
     /// Met: every cycle finished before the next cycle's start and every drive's feedback came
@@ -279,8 +323,9 @@ impl ReportBuilder {
         }
     }
 
-    /// Writes the report directory; returns whether the loop was met.
-    pub fn finish(mut self, dir: &Path, summary: &Value) -> Result<bool, ReportError> {
+    /// Writes the report directory (latency.json, latency.hlog, report.md, plots) and returns
+    /// the report.
+    pub fn finish(mut self, dir: &Path, findings: &RunFindings) -> Result<LatencyReport, ReportError> {
         std::fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.to_path_buf(), source })?;
         if let Some(b) = self.current.take() {
             self.buckets.push(b);
@@ -289,24 +334,7 @@ impl ReportBuilder {
         self.close_interval(end);
         let table = self.percentile_table();
         let verdict = self.verdict();
-        let met = self.met();
-        let mut full = summary.clone();
-        if let Some(o) = full.as_object_mut() {
-            o.insert("latency_table_us".into(), table.clone());
-            o.insert("loop_met".into(), json!(met));
-            o.insert("verdict".into(), json!(verdict));
-            o.insert("recorded_cycles".into(), json!(self.samples));
-            o.insert("overruns".into(), json!(self.overruns));
-            o.insert("overrun_cycles".into(), json!(self.overrun_cycles));
-            // The controller's own list (it also counts the periods a stall swallowed) wins.
-            if !o.contains_key("overrun_ranges") {
-                o.insert("overrun_ranges".into(), json!(self.overrun_ranges));
-            }
-            o.insert("cycles_missing_feedback".into(), json!(self.missing_cycles));
-            o.insert("samples_lost".into(), json!(self.gaps.lost));
-        }
         let write = |name: &str, bytes: &[u8]| std::fs::write(dir.join(name), bytes).map_err(|source| ReportError::Io { path: dir.join(name), source });
-        write("summary.json", serde_json::to_string_pretty(&full).map_err(ReportError::Json)?.as_bytes())?;
 
         let start = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0) - (self.last_t - self.first_t);
         let mut hlog = String::new();
@@ -321,21 +349,33 @@ impl ReportBuilder {
         let mut md = String::new();
         md.push_str("# Latency report\n\n");
         md.push_str(&format!("**{verdict}**\n\n"));
-        md.push_str("| µs | count | p50 | p90 | p99 | p99.9 | p99.99 | max |\n|---|---|---|---|---|---|---|---|\n");
-        for name in HISTOGRAMS {
-            let row = &table[name];
-            let f = |k: &str| row.get(k).and_then(Value::as_f64).map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into());
-            md.push_str(&format!("| {name} | {} | {} | {} | {} | {} | {} | {} |\n", row["count"], f("p50"), f("p90"), f("p99"), f("p99.9"), f("p99.99"), f("max")));
+        md.push_str(&format!("| µs | count | {} |\n|---|---|---|---|---|---|---|---|\n", Percentiles::COLUMNS.join(" | ")));
+        for (name, row) in table.rows() {
+            let cells: Vec<String> = row.values().iter().map(|v| v.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into())).collect();
+            md.push_str(&format!("| {name} | {} | {} |\n", row.count, cells.join(" | ")));
         }
         md.push_str("\nwakeup: actual wake − scheduled t_k; period: wake_k − wake_k−1; compute: the control law; bus_rtt: SYNC sent → sixth TPDO1 in; cycle: wake → last RPDO1 out. An overrun is a cycle that ends after the next cycle's start.\n");
         if !self.overrun_ranges.is_empty() {
             md.push_str(&format!("\nOverrunning cycles ({} in all, {} runs): {}\n", self.overruns, self.overrun_ranges.len(), ranges_text(&self.overrun_ranges, LISTED_RANGES)));
         }
-        md.push_str(&run_findings(summary));
-        md.push_str("\nFiles: `summary.json`, `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
+        md.push_str(&findings_md(findings));
+        md.push_str("\nFiles: `latency.json` (this report's figures), `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
         write("report.md", md.as_bytes())?;
         self.plots(dir)?;
-        Ok(met)
+        let report = LatencyReport {
+            verdict,
+            met: self.met(),
+            table_us: table,
+            recorded_cycles: self.samples,
+            overruns: self.overruns,
+            overrun_cycles: std::mem::take(&mut self.overrun_cycles),
+            overrun_ranges: std::mem::take(&mut self.overrun_ranges),
+            cycles_missing_feedback: self.missing_cycles,
+            samples_lost: self.gaps.lost,
+            markdown: md,
+        };
+        write("latency.json", serde_json::to_string_pretty(&report).map_err(ReportError::Json)?.as_bytes())?;
+        Ok(report)
     }
 
     fn plots(&self, dir: &Path) -> Result<(), ReportError> {
@@ -401,6 +441,33 @@ impl ReportBuilder {
 mod tests {
     use super::*;
 
+    /// A report's interval log read back: the draws follow what the run recorded.
+    #[test]
+    fn draws_from_a_reports_interval_log_follow_the_recorded_run() {
+        use bridge::latency_model::{histogram_from_hlog, LatencyModel, LatencyModelError};
+        use bridge::telemetry::ControllerSample;
+        let dir = std::env::temp_dir().join(format!("hlog-model-{}", std::process::id()));
+        let mut b = ReportBuilder::new();
+        for k in 0..3000u64 {
+            // Every tenth cycle woke 2 ms late; the others 20 µs.
+            let wakeup_ns = if k % 10 == 0 { 2_000_000 } else { 20_000 };
+            b.add(&ControllerSample { cycle: k, t_s: k as f64 * 1e-3, wakeup_ns, compute_ns: 7_000, cycle_ns: 100_000, period_ns: 1_000_000, nominal_period_ns: 1_000_000, ..ControllerSample::default() });
+        }
+        b.finish(&dir, &RunFindings::default()).unwrap();
+        let log = std::fs::read(dir.join("latency.hlog")).unwrap();
+        let wakeup = histogram_from_hlog(&log, "wakeup").unwrap();
+        assert_eq!(wakeup.len(), 3000);
+        let mut m = LatencyModel::recorded(&wakeup, 3).unwrap();
+        let long = (0..10_000).map(|_| m.draw()).filter(|&d| d > 1_000_000).count();
+        assert!((850..=1150).contains(&long), "{long}");
+        let compute = histogram_from_hlog(&log, "compute").unwrap();
+        assert!(compute.equivalent(compute.max(), 7_000));
+        let e = histogram_from_hlog(&log, "nonsense").unwrap_err();
+        assert!(e.to_string().contains("wakeup") && e.to_string().contains("nonsense"), "{e}");
+        assert!(matches!(histogram_from_hlog(b"Tag=wakeup,0.0,1.0,1.0,@@@@\n", "wakeup"), Err(LatencyModelError::Log { .. })));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
     fn sample(cycle: u64, wakeup_us: u64, overrun: bool) -> ControllerSample {
         ControllerSample {
             cycle,
@@ -423,8 +490,8 @@ mod tests {
         for k in 0..3000 {
             b.add(&sample(k, 10 + k % 50, k == 1234));
         }
-        let met = b.finish(&dir, &json!({"law": "ftsm"})).unwrap();
-        assert!(!met);
+        let report = b.finish(&dir, &RunFindings::default()).unwrap();
+        assert!(!report.met);
         let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
         assert!(md.contains("NOT MET") && md.contains("1 of 3000 cycles overran") && md.contains("1234"), "{md}");
         let hlog = std::fs::read_to_string(dir.join("latency.hlog")).unwrap();
@@ -437,10 +504,12 @@ mod tests {
         let parsed: Vec<_> = hdrhistogram::serialization::interval_log::IntervalLogIterator::new(body.as_bytes()).collect();
         assert_eq!(parsed.len(), 15);
         assert!(parsed.iter().all(|p| p.is_ok()));
-        let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-        assert_eq!(summary["loop_met"], false);
-        assert_eq!(summary["latency_table_us"]["wakeup"]["count"], 3000);
-        assert!((summary["latency_table_us"]["wakeup"]["max"].as_f64().unwrap() - 59.0).abs() < 0.1);
+        let back: LatencyReport = serde_json::from_str(&std::fs::read_to_string(dir.join("latency.json")).unwrap()).unwrap();
+        assert_eq!(back, LatencyReport { markdown: String::new(), ..report.clone() });
+        assert!(!back.met && back.overruns == 1 && back.overrun_ranges == [(1234, 1234)]);
+        assert_eq!(back.table_us.wakeup.count, 3000);
+        assert!((back.table_us.wakeup.max.unwrap() - 59.0).abs() < 0.1);
+        assert_eq!(report.markdown, md, "the returned markdown is report.md");
         for stem in ["latency_distribution", "wakeup_over_time", "tracking_errors", "forces"] {
             assert!(dir.join(format!("{stem}.svg")).exists() && dir.join(format!("{stem}.png")).exists(), "{stem}");
         }
@@ -454,7 +523,7 @@ mod tests {
         for k in 0..500 {
             b.add(&sample(k, 12, false));
         }
-        assert!(b.finish(&dir, &json!({})).unwrap());
+        assert!(b.finish(&dir, &RunFindings::default()).unwrap().met);
         assert!(std::fs::read_to_string(dir.join("report.md")).unwrap().contains("MET: all 500 cycles at 1000 Hz"));
         std::fs::remove_dir_all(&dir).ok();
     }

@@ -39,7 +39,7 @@ pub struct Delivery {
 /// A node's fault confinement state (ISO 11898-1): error active below a transmit error count of
 /// 128, error passive from 128, bus-off above 255 (the node then sends nothing more: SocketCAN's
 /// default, no automatic restart).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum ErrorState {
     Active,
     Passive,
@@ -118,7 +118,7 @@ pub struct TimedBus {
     /// node's suspend transmission).
     tec: Vec<u16>,
     ready_at_s: Vec<f64>,
-    bit_errors: Option<(BitErrors, crate::latency_model::SplitMix64)>,
+    bit_errors: Option<(BitErrors, crate::split_mix::SplitMix64)>,
     /// Transmissions that a bit error destroyed.
     pub errors: u64,
     /// The bus is busy until here (end of the last frame's interframe space).
@@ -153,7 +153,7 @@ impl TimedBus {
 
     /// Seeded random bit errors on every frame from now on.
     pub fn set_bit_errors(&mut self, e: BitErrors) {
-        self.bit_errors = (e.per_bit > 0.0).then_some((e, crate::latency_model::SplitMix64(e.seed)));
+        self.bit_errors = (e.per_bit > 0.0).then_some((e, crate::split_mix::SplitMix64(e.seed)));
     }
 
     /// Node `node`'s transmit error counter.
@@ -172,13 +172,12 @@ impl TimedBus {
     /// Whether the next frame's attempt meets a bit error, and at which bit (seeded).
     fn draw_bit_error(&mut self, bits: u32) -> Option<u32> {
         let (e, rng) = self.bit_errors.as_mut()?;
-        let uniform = |r: &mut crate::latency_model::SplitMix64| (r.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
         let p_frame = 1.0 - (1.0 - e.per_bit).powi(bits as i32);
-        if uniform(rng) >= p_frame {
+        if rng.next_unit() >= p_frame {
             return None;
         }
         // Detected at a bit before the end of EOF (the interframe space carries no frame).
-        Some((uniform(rng) * bits.saturating_sub(3).max(1) as f64) as u32)
+        Some((rng.next_unit() * bits.saturating_sub(3).max(1) as f64) as u32)
     }
 
     /// How node `node`'s transmit queue orders its frames (every node is FIFO unless told).

@@ -24,9 +24,8 @@ struct Cli {
 enum Command {
     /// Print (and record) bus traffic in candump's log format.
     Dump {
-        /// socketcan:<iface>, udp, udp:<group>:<port>, or auto.
-        #[arg(long, default_value = "auto")]
-        bus: String,
+        #[command(flatten)]
+        bus: bridge::cli::BusArgs,
         /// Also append every frame to this file (candump -l format).
         #[arg(long)]
         log: Option<PathBuf>,
@@ -37,13 +36,13 @@ enum Command {
         #[arg(long)]
         count: Option<u64>,
         /// Stop after this many seconds.
-        #[arg(long)]
+        #[arg(long, value_parser = bridge::cli::seconds_value)]
         duration: Option<f64>,
     },
     /// Send one frame, cansend syntax: 123#DEADBEEF, 12345678#00, 123##1AABB (FD), 123#R.
     Send {
-        #[arg(long, default_value = "auto")]
-        bus: String,
+        #[command(flatten)]
+        bus: bridge::cli::BusArgs,
         frame: String,
     },
     /// Subscribe to the controller's and the emulator's telemetry: live status, record, report.
@@ -58,7 +57,7 @@ enum Command {
         #[arg(long)]
         zenoh_connect: Vec<String>,
         /// Stop after this many seconds (default: when the run ends).
-        #[arg(long)]
+        #[arg(long, value_parser = bridge::cli::seconds_value)]
         duration: Option<f64>,
         /// Record every controller sample to this file (binary; `hil-bridge csv FILE` exports it).
         #[arg(long)]
@@ -67,7 +66,7 @@ enum Command {
         #[arg(long)]
         report: Option<PathBuf>,
         /// Stop when samples stop for this many seconds.
-        #[arg(long, default_value_t = 5.0)]
+        #[arg(long, default_value_t = 5.0, value_parser = bridge::cli::seconds_value)]
         idle_timeout: f64,
     },
     /// Republish this host's telemetry (controller, plant, end-of-run report) on Zenoh keys
@@ -85,10 +84,10 @@ enum Command {
         #[arg(long, default_value_t = 50)]
         batch: usize,
         /// The longest a sample waits for its batch (ms).
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = bridge::cli::positive_number)]
         flush_ms: f64,
         /// Stop after this many seconds (default: until a signal).
-        #[arg(long)]
+        #[arg(long, value_parser = bridge::cli::seconds_value)]
         duration: Option<f64>,
     },
     /// Export a monitor record file as CSV (to stdout, or --out FILE).
@@ -124,8 +123,8 @@ enum Command {
     /// Read or write one object of one node by SDO (expedited or segmented), e.g.
     /// `hil-bridge sdo --bus udp read --node 3 0x1008:0`, `... write --node 3 0x1017:0 250 --type u16`.
     Sdo {
-        #[arg(long, default_value = "auto")]
-        bus: String,
+        #[command(flatten)]
+        bus: bridge::cli::BusArgs,
         /// read or write
         op: String,
         /// INDEX:SUBINDEX, e.g. 0x6041:0
@@ -148,12 +147,12 @@ enum Command {
         #[arg(long)]
         bus_model: String,
         /// Control rate (Hz).
-        #[arg(long, default_value_t = 1000.0)]
+        #[arg(long, default_value_t = 1000.0, value_parser = bridge::cli::rate_hz)]
         rate: f64,
         /// Feedback deadline as a fraction of the period.
-        #[arg(long, default_value_t = 0.8)]
+        #[arg(long, default_value_t = 0.8, value_parser = bridge::cli::fraction_below_one)]
         feedback_deadline: f64,
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
         cycles: u64,
         #[arg(long)]
         json: bool,
@@ -237,22 +236,21 @@ fn describe_value(data: &[u8], kind: Option<SdoType>) -> String {
     }
 }
 
-fn open_bus(spec: &str) -> Result<Box<dyn bridge::transport::Transport + Send>, String> {
-    let parsed = BusSpec::parse(spec).map_err(|e| e.to_string())?;
-    if spec == "auto" {
-        eprintln!("{}", BusSpec::auto().1);
+fn open_bus(bus: &bridge::cli::BusArgs) -> Result<Box<dyn bridge::transport::Transport + Send>, String> {
+    if let Some(why) = &bus.bus.auto {
+        eprintln!("{why}");
     }
-    parsed.open().map_err(|e| e.to_string())
+    bus.bus.spec.open().map_err(|e| e.to_string())
 }
 
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Dump { bus, log, decode, count, duration } => {
-            let duration = duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?;
+            let duration = duration.map(Duration::from_secs_f64);
             let mut transport = open_bus(&bus)?;
-            let channel = match BusSpec::parse(&bus).map_err(|e| e.to_string())? {
-                BusSpec::SocketCan { interface } => interface,
+            let channel = match &bus.bus.spec {
+                BusSpec::SocketCan { interface } => interface.clone(),
                 BusSpec::Udp { .. } => "udp".to_string(),
             };
             let mut log = match &log {
@@ -320,18 +318,18 @@ fn run(cli: Cli) -> Result<(), String> {
             transport.send(&f).map_err(|e| e.to_string())?;
         }
         Command::Monitor { telemetry, zenoh_connect, duration, record, report, idle_timeout } if !zenoh_connect.is_empty() => {
-            let opts = bridge::telemetry::remote::RemoteMonitorOptions {
+            let opts = hil_remote::RemoteMonitorOptions {
                 pattern: telemetry,
-                endpoints: bridge::telemetry::remote::Endpoints { listen: Vec::new(), connect: zenoh_connect },
-                duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
+                endpoints: hil_remote::Endpoints { listen: Vec::new(), connect: zenoh_connect },
+                duration: duration.map(Duration::from_secs_f64),
                 record,
                 report: report.clone(),
-                idle_timeout: bridge::cli::seconds("--idle-timeout", idle_timeout)?,
+                idle_timeout: Duration::from_secs_f64(idle_timeout),
                 status: true,
                 report_wait: Duration::from_secs(2),
             };
             let stop = bridge::signals::stop_flag();
-            let rigs = bridge::telemetry::remote::run_remote_monitor(&opts, &stop).map_err(|e| e.to_string())?;
+            let rigs = hil_remote::run_remote_monitor(&opts, &stop).map_err(|e| e.to_string())?;
             if rigs.is_empty() {
                 return Err(format!("no telemetry under {:?} arrived", opts.pattern));
             }
@@ -357,16 +355,16 @@ fn run(cli: Cli) -> Result<(), String> {
             }
         }
         Command::Monitor { telemetry, zenoh_connect: _, duration, record, report, idle_timeout } => {
-            let opts = bridge::monitor::MonitorOptions {
+            let opts = hil_report::monitor::MonitorOptions {
                 prefix: telemetry,
-                duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
+                duration: duration.map(Duration::from_secs_f64),
                 record,
                 report: report.clone(),
-                idle_timeout: bridge::cli::seconds("--idle-timeout", idle_timeout)?,
+                idle_timeout: Duration::from_secs_f64(idle_timeout),
                 status: true,
             };
             let stop = bridge::signals::stop_flag();
-            let out = bridge::monitor::run(&opts, &stop).map_err(|e| e.to_string())?;
+            let out = hil_report::monitor::run(&opts, &stop).map_err(|e| e.to_string())?;
             println!(
                 "controller samples {} (lost {}, gaps {}), plant samples {} (lost {}){}",
                 out.controller.received,
@@ -382,16 +380,16 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Relay { telemetry, zenoh_listen, zenoh_connect, batch, flush_ms, duration } => {
             let listen = if zenoh_listen.is_empty() && zenoh_connect.is_empty() { vec!["tcp/0.0.0.0:7447".to_string()] } else { zenoh_listen };
-            let opts = bridge::telemetry::remote::RelayOptions {
+            let opts = hil_remote::RelayOptions {
                 prefix: telemetry,
-                endpoints: bridge::telemetry::remote::Endpoints { listen, connect: zenoh_connect },
+                endpoints: hil_remote::Endpoints { listen, connect: zenoh_connect },
                 batch,
-                flush_after: bridge::cli::seconds("--flush-ms", flush_ms / 1e3)?,
-                duration: duration.map(|d| bridge::cli::seconds("--duration", d)).transpose()?,
+                flush_after: Duration::from_secs_f64(flush_ms / 1e3),
+                duration: duration.map(Duration::from_secs_f64),
             };
             eprintln!("relay: {}/{{controller,plant,report}} on {:?}{:?}", opts.prefix, opts.endpoints.listen, opts.endpoints.connect);
             let stop = bridge::signals::stop_flag();
-            let out = bridge::telemetry::remote::run_relay(&opts, &stop).map_err(|e| e.to_string())?;
+            let out = hil_remote::run_relay(&opts, &stop).map_err(|e| e.to_string())?;
             println!(
                 "relay: controller samples {} in {} batches (lost before the relay {}), plant samples {} in {} batches (lost {}), reports {}",
                 out.controller.samples, out.controller.batches, out.controller.gaps.lost, out.plant.samples, out.plant.batches, out.plant.gaps.lost, out.reports
@@ -422,15 +420,7 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::BusTimeline { bus_model, rate, feedback_deadline, cycles, json, bus_log, bus_csv } => {
             use bridge::bus_timeline::{run_cycles, BusProfile, NodeTiming};
             let profile = BusProfile::parse(&bus_model).map_err(|e| e.to_string())?;
-            let rate = bridge::cli::rate("--rate", rate, 1.0, 100_000.0)?;
-            let fraction = positive("--feedback-deadline", feedback_deadline)?;
-            if fraction >= 1.0 {
-                return Err(format!("--feedback-deadline: must be below 1 (a fraction of the period), got {fraction}"));
-            }
-            if !(1..=100_000).contains(&cycles) {
-                return Err(format!("--cycles: between 1 and 100000, got {cycles}"));
-            }
-            let t = run_cycles(profile, &BusConfig::default_six(), NodeTiming::default(), 1.0 / rate, fraction, cycles).map_err(|e| e.to_string())?;
+            let t = run_cycles(profile, &BusConfig::default_six(), NodeTiming::default(), 1.0 / rate, feedback_deadline, cycles).map_err(|e| e.to_string())?;
             if let Some(p) = &bus_log {
                 std::fs::write(p, t.candump_log()).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
             }

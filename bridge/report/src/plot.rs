@@ -5,7 +5,7 @@ use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
 
-static DEJAVU_SANS: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/DejaVuSans.ttf"));
+static DEJAVU_SANS: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/DejaVuSans.ttf"));
 
 fn register_font() {
     static ONCE: Once = Once::new();

@@ -17,10 +17,10 @@ use hexapod_model::ConfigError;
 
 /// The emulator's drives as the controller has always expected them (`controller run` without
 /// `--bus-config`).
-pub const DEFAULT_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/bus-default.toml"));
+pub const DEFAULT_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/bus-default.toml"));
 /// The worked example of the README: six rotary drives behind 10 mm ball screws, starting from
 /// CiA 402's predefined mappings (the python-canopen drives of the tests are exactly these).
-pub const ROTARY_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/bus-rotary.toml"));
+pub const ROTARY_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/bus-rotary.toml"));
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -388,7 +388,7 @@ mod tests {
     fn an_eds_must_describe_every_object_the_boot_uses() {
         let dir = std::env::temp_dir().join(format!("bus-eds-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let shipped = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/hexapod-drive.eds"));
+        let shipped = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/hexapod-drive.eds"));
         std::fs::write(dir.join("drive.eds"), shipped).unwrap();
         std::fs::write(dir.join("thin.eds"), shipped.replace("[6072]", "[7072]")).unwrap();
         let with = |eds: &str| DEFAULT_BUS_TOML.replacen("\n[drive]", &format!("\n[drive]\neds = \"{eds}\""), 1);

@@ -173,7 +173,7 @@ impl Default for PdoMapping {
 }
 
 /// The default mapping as a file (`--mapping FILE` takes one like it).
-pub const DEFAULT_MAPPING_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/default-mapping.toml"));
+pub const DEFAULT_MAPPING_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/default-mapping.toml"));
 
 impl PdoMapping {
     /// Reads and checks a mapping file; the error names the file, the PDO and the object.

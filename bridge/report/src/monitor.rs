@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::report::ReportBuilder;
-use crate::telemetry::{self, flag, ControllerSample, GapCounter, PlantSample, TelemetrySubscriber};
-use crate::timing::{histogram, record};
+use crate::report::{ReportBuilder, RunFindings};
+use bridge::telemetry::{self, flag, ControllerSample, GapCounter, PlantSample, TelemetrySubscriber};
+use bridge::timing::{histogram, record};
 
 #[derive(Debug, Clone)]
 pub struct MonitorOptions {
@@ -158,7 +158,10 @@ impl RigMonitor {
             self.out.latency_us = Some((us(0.5), us(0.99), self.latency.max() as f64 / 1e3));
         }
         if let (Some(r), Some(dir)) = (self.report.take(), report_dir) {
-            let summary = serde_json::json!({
+            let report = r.finish(dir, &RunFindings::default())?;
+            self.out.loop_met = Some(report.met);
+            // What the monitor itself saw (the report's own figures are in latency.json).
+            let seen = serde_json::json!({
                 "source": source,
                 "telemetry": self.prefix,
                 "controller_samples": self.out.controller.received,
@@ -167,12 +170,12 @@ impl RigMonitor {
                 "plant_samples_lost": self.out.plant.lost,
                 "run_finished": self.out.saw_final,
             });
-            self.out.loop_met = Some(r.finish(dir, &summary)?);
+            let write = |name: &str, text: String| {
+                let path = dir.join(name);
+                std::fs::write(&path, text).map_err(|source| MonitorError::Report(crate::report::ReportError::Io { path, source }))
+            };
+            write("monitor.json", serde_json::to_string_pretty(&seen).unwrap_or_default())?;
             if let Some(report) = &self.out.controller_report {
-                let write = |name: &str, text: String| {
-                    let path = dir.join(name);
-                    std::fs::write(&path, text).map_err(|source| MonitorError::Report(crate::report::ReportError::Io { path, source }))
-                };
                 write("controller_summary.json", serde_json::to_string_pretty(&report["summary"]).unwrap_or_default())?;
                 if let Some(md) = report["report_md"].as_str() {
                     write("controller_report.md", md.to_string())?;

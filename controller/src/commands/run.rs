@@ -1,0 +1,279 @@
+//! `controller run`: the 1 kHz loop on a bus against six CiA 402 drives, emulated or real. Boots
+//! them (one `BusSession`), runs the law with stall probes beside the loop, stops safely, and
+//! prints the summary, the Table 3 analogue and the latency report's verdict.
+
+use std::path::PathBuf;
+
+use bridge::stall_probe::{self, CpuTimes, ProbeRecord};
+use bridge::telemetry::{self, ControllerSample, ReportBlob, TelemetryPublisher, TelemetryRelay};
+use bridge::Rig;
+use controller::bus_port::RunOptions;
+use controller::control_loop::LoopOutcome;
+use controller::cycle::{ControlCycle, CycleRecord};
+use controller::gains::Gains;
+use controller::laws::{Law, LawKind};
+use controller::session::BusSession;
+use controller::summary::{BusLoopSummary, RealBusSummary, RunSummary, TelemetryCounts};
+use controller::trajectory::PaperTrajectory;
+
+use super::{check_record_memory, Failure, Outcome};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    bus: bridge::cli::BusArgs,
+    /// ftsm, ftsm-dc, asstc or pid.
+    #[arg(long, default_value = "ftsm", value_parser = super::law)]
+    law: LawKind,
+    #[arg(long, default_value_t = 6.0, value_parser = bridge::cli::seconds_value)]
+    duration: f64,
+    /// Control rate (Hz).
+    #[arg(long, default_value_t = 1000.0, value_parser = bridge::cli::rate_hz)]
+    rate: f64,
+    /// The emulator advances one period per SYNC; feedback is awaited (up to 1 s) instead of a deadline.
+    #[arg(long)]
+    lockstep: bool,
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    #[arg(long)]
+    gains: Option<PathBuf>,
+    #[command(flatten)]
+    drives: bridge::cli::DriveArgs,
+    /// Bus configuration file (TOML, like protocol/bus-default.toml): the drives, their PDO
+    /// mappings to write at boot and their scaling; it names the nodes and the mapping, so
+    /// --nodes and --mapping are refused beside it. Default: the emulator's six drives.
+    #[arg(long, conflicts_with_all = ["nodes", "mapping"])]
+    bus_config: Option<PathBuf>,
+    #[command(flatten)]
+    realtime: bridge::cli::RealTimeArgs,
+    /// Consecutive cycles a drive's feedback may be missing before the safe stop.
+    #[arg(long, default_value_t = 3)]
+    max_missed: u32,
+    /// Feedback deadline as a fraction of the period after t_k.
+    #[arg(long, default_value_t = 0.8, value_parser = bridge::cli::fraction_below_one)]
+    feedback_deadline: f64,
+    /// Seconds to wait for the drives' boot-up or heartbeat.
+    #[arg(long, default_value_t = 5.0, value_parser = bridge::cli::seconds_value)]
+    boot_timeout: f64,
+    #[arg(long, default_value_t = 1.0)]
+    after: f64,
+    #[arg(long)]
+    json: bool,
+    /// Write plots of errors and forces to this directory.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Record every cycle (measured q, q̇, references, errors, forces) to this CSV file.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Write the latency report (summary.json, latency.json, latency.hlog, report.md, plots) to this directory.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    #[command(flatten)]
+    telemetry: bridge::cli::TelemetryArgs,
+    #[command(flatten)]
+    faults: bridge::cli::FaultArgs,
+    /// Fastest plausible leg speed (m/s): faster feedback is a fault.
+    #[arg(long, default_value_t = 2.0, value_parser = bridge::cli::positive_number)]
+    max_leg_speed: f64,
+    /// Run no stall probe beside the loop (it attributes each overrun burst to the host or to us).
+    #[arg(long)]
+    no_probe: bool,
+    /// The RPDO1s' mean time from queued to received by their drives, less the SYNC's (µs), added
+    /// to the latch-to-actuation lag the controller measures; the delay-aware law is told the
+    /// sum. 0 suits UDP and vcan; on a real CAN bus e.g. 6 RPDO1 of 4 bytes at 1 Mbit/s:
+    /// 79 µs × 3.5 − 47 µs ≈ 230 µs.
+    #[arg(long, default_value_t = 0.0, value_parser = super::latency_us)]
+    command_transit_us: f64,
+}
+
+/// The controller's default SCHED_FIFO priority (the emulator runs below it, the probes above).
+const PRIORITY: i32 = 80;
+
+pub fn main(a: Args) -> Outcome {
+    let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
+    let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
+    let period = 1.0 / a.rate;
+    // The drives: a bus configuration file, or the emulator's drives on --nodes with --mapping.
+    let bus_setup = match &a.bus_config {
+        Some(path) => bridge::bus_file::BusSetup::load(path).map_err(|e| format!("--bus-config: {e}"))?,
+        None => {
+            let (bus, mapping) = a.drives.bus()?;
+            bridge::bus_file::BusSetup::linear(bus, mapping, rig.rated_force_n, 100)
+        }
+    };
+    let cycles = (a.duration / period).round() as u64;
+    if a.plot.is_some() || a.trace.is_some() {
+        check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
+    }
+    if a.report.is_some() {
+        check_record_memory("--report", cycles, std::mem::size_of::<ControllerSample>())?;
+    }
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(a.law, &gains, &rig), PaperTrajectory::new(None), period, a.after);
+    if a.plot.is_some() || a.trace.is_some() {
+        cycle = cycle.with_trace(cycles as usize);
+    }
+    let opts = RunOptions {
+        lockstep: a.lockstep,
+        feedback_deadline_fraction: a.feedback_deadline,
+        max_missed_cycles: a.max_missed,
+        max_leg_speed_m_s: a.max_leg_speed,
+        boot_timeout: std::time::Duration::from_secs_f64(a.boot_timeout),
+        command_transit_s: a.command_transit_us * 1e-6,
+        sync_counter_overflow: bus_setup.sync_counter_overflow,
+        commands_act_at_sync: bus_setup.transmission.rpdo1 <= 240,
+        ..RunOptions::default()
+    };
+    // Everything that can be wrong with the inputs is found before anything moves.
+    cycle.check_run(cycles).map_err(|e| e.to_string())?;
+    if let Some(why) = &a.bus.bus.auto {
+        eprintln!("controller: {why}");
+    }
+    let mut transport = a.bus.bus.spec.open().map_err(|e| e.to_string())?;
+    if let Some(f) = a.faults.faults.clone() {
+        transport = Box::new(bridge::faults::FaultyTransport::new(transport, f));
+    }
+    let bus_name = transport.name();
+    let stop = bridge::signals::stop_flag();
+    let realtime = bridge::timing::setup(a.realtime.fifo_priority(PRIORITY), a.realtime.cpu);
+    for w in &realtime.warnings {
+        eprintln!("controller: warning: {w}");
+    }
+    let mut session = BusSession::start(transport.as_mut(), &bus_setup, rig.max_force_n, period, &opts).map_err(|e| format!("start-up: {e}"))?;
+
+    let prefix = a.telemetry.prefix(&rig.name);
+    let mut relay = prefix.as_ref().and_then(|p| {
+        TelemetryRelay::<ControllerSample>::start(&telemetry::service_names(p).0)
+            .map_err(|e| eprintln!("controller: warning: no telemetry: {e}"))
+            .ok()
+    });
+    // The report's publisher exists from the start, so subscribers (relay, monitors) are
+    // connected to it when the report comes: a publisher made and gone between two of their
+    // polls would take its sample with it.
+    let mut report_publisher = prefix.as_ref().filter(|_| relay.is_some()).and_then(|p| {
+        TelemetryPublisher::<ReportBlob>::create(&telemetry::report_service_name(p))
+            .map_err(|e| eprintln!("controller: warning: the end-of-run report will not be published: {e}"))
+            .ok()
+    });
+    // Samples for the report, all allocated before the first cycle.
+    let keep = a.report.is_some();
+    let mut samples: Vec<ControllerSample> = Vec::with_capacity(if keep { cycles as usize + 1 } else { 0 });
+    // Stall probes: one per CPU, one priority above the loop, sharing nothing with it.
+    let period_ns = (period * 1e9).round() as u64;
+    let probes = if a.no_probe {
+        Vec::new()
+    } else {
+        let priority = realtime.fifo_priority.map(|p| (p + 1).min(99));
+        stall_probe::start_on_every_cpu(period_ns, priority).unwrap_or_else(|e| {
+            eprintln!("controller: warning: no stall probes: {e}");
+            Vec::new()
+        })
+    };
+    let cpu_before = CpuTimes::read();
+    let cyclic_start = std::time::Instant::now();
+    let mut outcome = LoopOutcome::new();
+    let cyclic = session.cyclic(&mut cycle, &opts, cycles, &stop, &mut outcome, &mut |s| {
+        if let Some(r) = relay.as_mut() {
+            r.push(s);
+        }
+        if keep && s.flags & telemetry::flag::FINAL == 0 && samples.len() < samples.capacity() {
+            samples.push(*s);
+        }
+    });
+    let cyclic_wall_s = cyclic_start.elapsed().as_secs_f64();
+    let (transport, shutdown_errors) = session.safe_stop();
+    let end = cyclic.map_err(|e| e.to_string())?;
+    let steal_percent = cpu_before.zip(CpuTimes::read()).and_then(|(a, b)| b.steal_percent_since(&a));
+    let probes: Vec<ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
+    for w in probes.iter().flat_map(|p| &p.warnings) {
+        eprintln!("controller: warning: {w}");
+    }
+    let with_probes = outcome.first_scheduled_ns.filter(|_| !probes.is_empty());
+    let telemetry = relay.map(|r| {
+        let dropped = r.dropped;
+        let (published, failed) = r.finish();
+        TelemetryCounts { service: telemetry::service_names(prefix.as_deref().unwrap_or_default()).0, published, dropped, failed }
+    });
+    let summary = RunSummary {
+        bus_loop: Some(BusLoopSummary::of(&outcome, end.undecoded.total(), transport.fault_counters())),
+        real: Some(RealBusSummary {
+            bus: bus_name,
+            lockstep: a.lockstep,
+            cyclic_wall_s,
+            overrun_cycles: outcome.overrun_cycles.clone(),
+            overrun_ranges: outcome.overrun_ranges.clone(),
+            missed_periods: outcome.missed_periods,
+            overrun_bursts: with_probes.map(|t0| stall_probe::attribute(&outcome.overrun_ranges, t0, period_ns, &probes)),
+            probes: probes.iter().map(ProbeRecord::figures).collect(),
+            steal_percent,
+            stop_attribution: with_probes.filter(|_| outcome.stop.is_some()).map(|t0| stall_probe::attribute_stop(&probes, t0 + outcome.cycles_run * period_ns, period_ns)),
+            bus_errors: outcome.counts.bus_errors,
+            queue_full_waits: end.queue_full_waits,
+            telemetry,
+            realtime,
+            shutdown_errors: shutdown_errors.iter().map(|e| e.to_string()).collect(),
+        }),
+        ..RunSummary::new(a.law.name(), a.duration, a.rate, outcome.cycles_run, &cycle.metrics)
+    };
+    if let Some(dir) = &a.plot {
+        controller::plots::write_run_plots(dir, &[(a.law, cycle.trace().to_vec())]).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+    }
+    if let Some(p) = &a.trace {
+        controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+    }
+    let summary_json = serde_json::to_string(&summary).map_err(|e| e.to_string())?;
+    let report = match &a.report {
+        Some(dir) => {
+            let mut builder = hil_report::report::ReportBuilder::new();
+            for s in &samples {
+                builder.add(s);
+            }
+            let report = builder.finish(dir, &summary.findings()).map_err(|e| format!("--report {}: {e}", dir.display()))?;
+            std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?).map_err(|e| format!("--report {}: {e}", dir.display()))?;
+            if !a.json {
+                println!("{}", report.verdict);
+                println!("report: {} (loop {})", dir.display(), if report.met { "met" } else { "not met" });
+            }
+            Some(report)
+        }
+        None => None,
+    };
+    if let Some(publisher) = report_publisher.as_mut() {
+        // The verdict for monitors elsewhere (hil-bridge relay carries it to Zenoh).
+        if let Err(e) = publish_report(publisher, &summary, report.as_ref().map(|r| r.markdown.as_str())) {
+            eprintln!("controller: warning: the end-of-run report was not published: {e}");
+        }
+    }
+    if a.json {
+        println!("{summary_json}");
+    } else {
+        print!("{}", controller::report::table3(std::slice::from_ref(&summary)));
+        print!("{}", controller::report::latency_table(std::slice::from_ref(&summary)));
+    }
+    for e in &shutdown_errors {
+        eprintln!("controller: safe stop: {e}");
+    }
+    match summary.stop_reason() {
+        Some(r) => {
+            let by = summary.real.as_ref().and_then(|r| r.stop_attribution.as_ref()).map(|a| format!(" [{a}]")).unwrap_or_default();
+            Err(Failure::Run(format!("run ended early in the safe state: {r}{by}")))
+        }
+        None => Ok(()),
+    }
+}
+
+/// Publishes the end-of-run report on `<prefix>/report` (iceoryx2), for the relay and monitors.
+fn publish_report(publisher: &mut TelemetryPublisher<ReportBlob>, summary: &RunSummary, report_md: Option<&str>) -> Result<(), String> {
+    use bridge::telemetry::wire;
+    let summary = serde_json::to_value(summary).map_err(|e| e.to_string())?;
+    let batch = wire::encode_report(&summary, report_md);
+    let blob = match ReportBlob::new(&batch) {
+        Some(b) => b,
+        // Too long with report.md: the summary alone carries the verdict.
+        None => ReportBlob::new(&wire::encode_report(&summary, None)).ok_or_else(|| format!("the summary is {} bytes, more than {}", batch.len(), telemetry::REPORT_CAPACITY))?,
+    };
+    publisher.publish(&blob);
+    if publisher.failed > 0 {
+        return Err("iceoryx2 could not loan or send the sample".into());
+    }
+    Ok(())
+}

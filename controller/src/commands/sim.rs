@@ -1,0 +1,288 @@
+//! `controller sim`: the offline closed loop at 1 kHz against the simulated plant (the paper's
+//! section 4), or with `--bus-model` the whole protocol stack on a modelled CAN bus in virtual
+//! time.
+
+use std::path::PathBuf;
+
+use bridge::bus_model::TxOrder;
+use bridge::faults::FaultSpec;
+use bridge::latency_model::LatencyModel;
+use bridge::Rig;
+use controller::bus_port::{ControllerTiming, RunOptions};
+use controller::cycle::{ControlCycle, CycleRecord};
+use controller::gains::Gains;
+use controller::laws::Law;
+use controller::modelled_run::{self, ModelledRig};
+use controller::sim::{self, SimOptions, MAX_FEEDBACK_DELAY_CYCLES, PLANT_MASS_SCALE_RANGE};
+use controller::summary::{BusLoopSummary, ErrorStateChange, ModelledBusSummary, NodeCount, RunSummary, SimConditions};
+use controller::trajectory::PaperTrajectory;
+
+use super::{check_record_memory, latency_us, usage, Failure, Laws, Outcome};
+
+fn feedback_delay(text: &str) -> Result<f64, String> {
+    bridge::cli::number_in(0.0, MAX_FEEDBACK_DELAY_CYCLES as f64, " periods")(text)
+}
+
+fn mass_scale(text: &str) -> Result<f64, String> {
+    bridge::cli::number_in(PLANT_MASS_SCALE_RANGE.0, PLANT_MASS_SCALE_RANGE.1, "")(text)
+}
+
+/// Highest --bit-error-rate accepted (per bit): beyond it hardly a frame gets through.
+const MAX_BIT_ERROR_RATE: f64 = 0.01;
+
+fn bit_error_rate(text: &str) -> Result<f64, String> {
+    bridge::cli::number_in(0.0, MAX_BIT_ERROR_RATE, " per bit")(text)
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// ftsm, ftsm-dc, asstc, pid, or all.
+    #[arg(long, default_value = "ftsm", value_parser = super::laws_or_all)]
+    law: Laws,
+    #[arg(long, default_value_t = 6.0, value_parser = bridge::cli::seconds_value)]
+    duration: f64,
+    /// Control rate (Hz).
+    #[arg(long, default_value_t = 1000.0, value_parser = bridge::cli::rate_hz)]
+    rate: f64,
+    /// Rig file (TOML); the paper's rig when absent.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Gains file (TOML); Table 2 when absent.
+    #[arg(long)]
+    gains: Option<PathBuf>,
+    /// Feedback reaches the law this many periods late (fractions allowed: 0.3).
+    #[arg(long, default_value_t = 0.0, value_parser = feedback_delay, conflicts_with = "bus_model")]
+    feedback_delay_cycles: f64,
+    /// Do not quantise feedback and forces as the PDOs do.
+    #[arg(long, conflicts_with = "bus_model")]
+    no_quantise: bool,
+    /// Scale the plant's masses and inertias (platform and legs) by this; the laws' model keeps the rig's.
+    #[arg(long, default_value_t = 1.0, value_parser = mass_scale)]
+    plant_mass_scale: f64,
+    /// Blend the trajectory's corners over this many seconds (sharp corners when absent).
+    #[arg(long, value_parser = bridge::cli::positive_number)]
+    smooth_corners: Option<f64>,
+    /// RK4 step of the plant (s).
+    #[arg(long, default_value_t = 1e-4, value_parser = bridge::cli::positive_number)]
+    plant_step: f64,
+    /// Table 3 maxima are taken over t >= this (s).
+    #[arg(long, default_value_t = 1.0)]
+    after: f64,
+    #[arg(long)]
+    json: bool,
+    /// Write plots (SVG and PNG) of errors and forces to this directory.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Record every cycle to this CSV file (one law only).
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    #[command(flatten)]
+    bus: ModelledBusArgs,
+}
+
+/// `controller sim --bus-model`: the whole protocol stack on a modelled CAN bus, in virtual time.
+#[derive(clap::Args)]
+struct ModelledBusArgs {
+    /// classic:<bitrate>, fd:<nominal>:<data> or two-bus:classic:<bitrate> (none: no bus at all).
+    #[arg(long)]
+    bus_model: Option<String>,
+    /// Write every frame in candump's log format, stamped with its end of EOF (one law only).
+    #[arg(long, requires = "bus_model")]
+    bus_log: Option<PathBuf>,
+    /// Write one row per frame: bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs (one law only).
+    #[arg(long, requires = "bus_model")]
+    bus_csv: Option<PathBuf>,
+    /// Draw one cycle's frames as a Gantt chart (bus-cycle-K.svg and .png) in this directory.
+    #[arg(long, requires = "bus_model")]
+    bus_gantt: Option<PathBuf>,
+    /// The cycle --bus-gantt draws.
+    #[arg(long, default_value_t = 1000)]
+    gantt_cycle: u64,
+    /// Feedback deadline as a fraction of the period after t_k.
+    #[arg(long, default_value_t = 0.8, value_parser = bridge::cli::fraction_below_one)]
+    feedback_deadline: f64,
+    /// Consecutive cycles a drive's feedback may be missing before the safe stop.
+    #[arg(long, default_value_t = 3)]
+    max_missed: u32,
+    /// The controller's wake-up latency (µs): its SYNC is queued this long after t_k.
+    #[arg(long, default_value_t = 50.0, value_parser = latency_us)]
+    wakeup_us: f64,
+    /// The controller's compute time (µs): from the feedback in to the RPDO1s queued.
+    #[arg(long, default_value_t = 10.0, value_parser = latency_us)]
+    compute_us: f64,
+    /// Draw the controller's wake-up latency and compute time from a recorded run's latency.hlog
+    /// (`controller run --report DIR`), instead of --wakeup-us and --compute-us.
+    #[arg(long)]
+    timing_hlog: Option<PathBuf>,
+    /// Seed of the draws from --timing-hlog.
+    #[arg(long, default_value_t = 1)]
+    timing_seed: u64,
+    /// A drive's response latency (µs): from the end of a frame (SYNC) to its answer (TPDO1) queued.
+    #[arg(long, default_value_t = 50.0, value_parser = latency_us)]
+    drive_latency_us: f64,
+    /// Frames a node's transmit queue holds; a send to a full queue fails.
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    tx_queue: u64,
+    /// How a drive's transmit queue orders its frames: by-id (priority mailboxes) or fifo.
+    #[arg(long, value_enum, default_value_t = DriveTxOrder::ById)]
+    drive_tx_order: DriveTxOrder,
+    #[command(flatten)]
+    faults: bridge::cli::FaultArgs,
+    /// Each bit on the wire is hit with this probability (error frame, retransmission, error counters).
+    #[arg(long, default_value_t = 0.0, value_parser = bit_error_rate)]
+    bit_error_rate: f64,
+    /// Seed of the bit errors.
+    #[arg(long, default_value_t = 1)]
+    bit_error_seed: u64,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum DriveTxOrder {
+    /// Priority mailboxes: the lowest identifier first.
+    ById,
+    /// First in, first out.
+    Fifo,
+}
+
+/// What `sim --bus-model` needs besides the law: checked before anything runs.
+struct ModelledSetup {
+    spec: String,
+    rig: ModelledRig,
+    opts: RunOptions,
+}
+
+fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: nalgebra::Vector6<f64>, faults: Option<FaultSpec>) -> Result<ModelledSetup, Failure> {
+    let profile = bridge::bus_timeline::BusProfile::parse(spec).map_err(|e| Failure::Usage(e.to_string()))?;
+    let controller = match &a.timing_hlog {
+        Some(path) => {
+            let log = std::fs::read(path).map_err(|e| format!("--timing-hlog {}: {e}", path.display()))?;
+            let draw = |tag: &str, seed: u64| -> Result<LatencyModel, String> {
+                let h = bridge::latency_model::histogram_from_hlog(&log, tag).map_err(|e| format!("--timing-hlog {}: {e}", path.display()))?;
+                LatencyModel::recorded(&h, seed).map_err(|e| format!("--timing-hlog {}: {tag}: {e}", path.display()))
+            };
+            ControllerTiming { wakeup: draw("wakeup", a.timing_seed)?, compute: draw("compute", a.timing_seed.wrapping_add(1))? }
+        }
+        None => ControllerTiming { wakeup: LatencyModel::fixed_s(a.wakeup_us * 1e-6), compute: LatencyModel::fixed_s(a.compute_us * 1e-6) },
+    };
+    let rig = ModelledRig {
+        drive_response: LatencyModel::fixed_s(a.drive_latency_us * 1e-6),
+        integrator_step_s: plant_step,
+        tx_queue_frames: a.tx_queue as usize,
+        drive_tx_order: match a.drive_tx_order {
+            DriveTxOrder::ById => TxOrder::ByIdentifier,
+            DriveTxOrder::Fifo => TxOrder::Fifo,
+        },
+        keep_frames: a.bus_log.is_some() || a.bus_csv.is_some() || a.bus_gantt.is_some(),
+        faults,
+        bit_errors: (a.bit_error_rate > 0.0).then_some(bridge::bus_model::BitErrors { per_bit: a.bit_error_rate, seed: a.bit_error_seed }),
+        ..ModelledRig::defaults(profile, start_pose)
+    };
+    let opts = RunOptions { feedback_deadline_fraction: a.feedback_deadline, max_missed_cycles: a.max_missed, modelled_controller: Some(controller), ..RunOptions::default() };
+    Ok(ModelledSetup { spec: spec.to_string(), rig, opts })
+}
+
+/// One law's run on the modelled bus: the summary's bus parts, with the bus files written.
+fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle: &mut ControlCycle, cycles: u64) -> Result<(u64, BusLoopSummary, ModelledBusSummary), String> {
+    let run = modelled_run::run_modelled(rig, &setup.rig, cycle, &setup.opts, cycles, &mut |_| {}).map_err(|e| e.to_string())?;
+    let out = &run.outcome;
+    let modelled = ModelledBusSummary {
+        bus_model: setup.spec.clone(),
+        bus_load: run.cyclic_load.iter().copied().fold(0.0, f64::max),
+        bus_load_per_bus: run.cyclic_load.clone(),
+        frames_per_bus: run.counters.frames.clone(),
+        missed_feedback_by_node: setup.rig.bus.nodes.iter().zip(out.counts.missed_feedback_by_leg).map(|(n, missed)| NodeCount { node: n.get(), missed }).collect(),
+        feedback_deadline: setup.opts.feedback_deadline_fraction,
+        startup_s: run.startup_s,
+        drive_faults: run.emulator.faults,
+        drive_error: run.emulator_error.clone(),
+        drive_queue_full: run.counters.agent_queue_full,
+        shutdown_errors: run.shutdown_errors.clone(),
+        bit_errors: run.counters.bit_errors.clone(),
+        error_states: run.counters.error_states.iter().map(|&(bus, node, state, t_s)| ErrorStateChange { bus, node, state, t_s }).collect(),
+    };
+    if let Some(p) = &a.bus_log {
+        std::fs::write(p, bridge::bus_timeline::candump_log(&run.frames)).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
+    }
+    if let Some(p) = &a.bus_csv {
+        std::fs::write(p, bridge::bus_timeline::frames_csv(&run.frames)).map_err(|e| format!("--bus-csv {}: {e}", p.display()))?;
+    }
+    if let Some(dir) = &a.bus_gantt {
+        let k = a.gantt_cycle.min(out.cycles_run.saturating_sub(1));
+        let gantt = modelled_run::cycle_gantt(&run, k, cycle.period_s, setup.opts.feedback_deadline_fraction);
+        hil_report::plot::write_gantt(dir, &format!("bus-cycle-{k}"), &gantt).map_err(|e| format!("--bus-gantt {}: {e}", dir.display()))?;
+    }
+    Ok((out.cycles_run, BusLoopSummary::of(out, run.undecoded.total(), run.injected), modelled))
+}
+
+pub fn main(a: Args) -> Outcome {
+    let kinds = a.law.0;
+    let one_law_only = [("--trace", a.trace.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
+    if let Some((flag, _)) = one_law_only.iter().find(|(_, given)| *given).filter(|_| kinds.len() != 1) {
+        return Err(usage(flag, "give one law, not all"));
+    }
+    if a.bus.bus_model.is_some() && a.plant_mass_scale != 1.0 {
+        return Err(usage("--plant-mass-scale", "not with --bus-model (the emulated drives' plant is the rig's)"));
+    }
+    let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
+    let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
+    let period = 1.0 / a.rate;
+    if a.plant_step > period {
+        return Err(usage("--plant-step", format!("{} s is longer than the period {period} s", a.plant_step)));
+    }
+    let cycles = (a.duration / period).round() as u64;
+    if a.plot.is_some() || a.trace.is_some() {
+        check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
+    }
+    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale };
+    let modelled = match &a.bus.bus_model {
+        Some(spec) => Some(modelled_setup(&a.bus, spec, a.plant_step, PaperTrajectory::new(a.smooth_corners).pose(0.0).pose, a.bus.faults.faults.clone())?),
+        None => None,
+    };
+    let conditions = SimConditions { feedback_delay_cycles: a.feedback_delay_cycles, plant_mass_scale: a.plant_mass_scale, quantised: !a.no_quantise, smooth_corners_s: a.smooth_corners };
+    let mut results = Vec::new();
+    let mut traces = Vec::new();
+    for kind in kinds {
+        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(a.smooth_corners), period, a.after);
+        if a.plot.is_some() || a.trace.is_some() {
+            cycle = cycle.with_trace(cycles as usize);
+        }
+        cycle.check_run(cycles).map_err(|e| e.to_string())?;
+        let summary = match &modelled {
+            Some(setup) => {
+                let (cycles_run, bus_loop, bus) = on_modelled_bus(setup, &a.bus, &rig, &mut cycle, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
+                RunSummary { conditions: Some(conditions.clone()), bus_loop: Some(bus_loop), modelled: Some(bus), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles_run, &cycle.metrics) }
+            }
+            None => {
+                sim::run(&mut cycle, options, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
+                RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }
+            }
+        };
+        results.push(summary);
+        if let Some(p) = &a.trace {
+            controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+        }
+        if a.plot.is_some() {
+            traces.push((kind, cycle.trace().to_vec()));
+        }
+    }
+    if let Some(dir) = &a.plot {
+        controller::plots::write_run_plots(dir, &traces).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+    }
+    if a.json {
+        let text = if results.len() == 1 { serde_json::to_string(&results[0]) } else { serde_json::to_string(&results) };
+        println!("{}", text.map_err(|e| e.to_string())?);
+    } else {
+        print!("{}", controller::report::table3(&results));
+        if modelled.is_some() {
+            print!("{}", controller::report::bus_table(&results));
+        }
+        if let Some(dir) = &a.plot {
+            println!("plots written to {dir}", dir = dir.display());
+        }
+    }
+    let stopped: Vec<String> = results.iter().filter_map(|s| s.stop_reason().map(|r| format!("{}: ended early in the safe state: {r}", s.law))).collect();
+    if !stopped.is_empty() {
+        return Err(Failure::Run(stopped.join("; ")));
+    }
+    Ok(())
+}

@@ -1,0 +1,249 @@
+//! The run summary, typed: what `controller sim --json` and `controller run --json` print, what a
+//! report folder's `summary.json` holds, what `controller report` reads back, and what the
+//! controller publishes at the end of a run. Each figure has one source: the loop's outcome, the
+//! tracking metrics, the modelled bus's counters or the real-time run's probes, each filled in
+//! once by the part that measured it.
+//!
+//! The JSON is flat (the parts are flattened), with the keys the summaries always had.
+
+use serde::{Deserialize, Serialize};
+
+use bridge::stall_probe::{OverrunBurst, ProbeFigures};
+use bridge::timing::{LatencyPercentiles, RtSetup};
+use bridge::transport::FaultCounters;
+
+use crate::control_loop::LoopOutcome;
+use crate::cycle::TrackingMetrics;
+use crate::supervisor::StopCause;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub law: String,
+    pub duration_s: f64,
+    pub rate_hz: f64,
+    /// Cycles the loop ran (fewer than `duration_s · rate_hz` when it ended early).
+    pub cycles: u64,
+    /// When the last cycle ran (s of the scenario).
+    pub ended_at_s: f64,
+    #[serde(flatten)]
+    pub tracking: TrackingSummary,
+    /// Offline runs (`controller sim`): the conditions the plant was simulated under.
+    #[serde(flatten)]
+    pub conditions: Option<SimConditions>,
+    /// Runs on a bus, modelled or real: what the loop and its supervisor counted.
+    #[serde(flatten)]
+    pub bus_loop: Option<BusLoopSummary>,
+    /// Runs on the modelled bus in virtual time.
+    #[serde(flatten)]
+    pub modelled: Option<ModelledBusSummary>,
+    /// Runs on a real bus (UDP, SocketCAN), in real time or lockstep.
+    #[serde(flatten)]
+    pub real: Option<RealBusSummary>,
+}
+
+/// The Table 3 figures (t ≥ `after_s`); the maxima are null when the run ended before the window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackingSummary {
+    pub after_s: f64,
+    pub max_abs_joint_error_m: Option<[f64; 6]>,
+    pub max_abs_sync_error: Option<[f64; 6]>,
+    pub max_abs_pose_error: Option<[f64; 6]>,
+    pub max_abs_force_n: Option<[f64; 6]>,
+    /// Mean |τ_k − τ_k−1| (N per cycle): the chattering.
+    pub mean_abs_force_step_n: Option<f64>,
+    pub fk_failures: u64,
+    /// The feedback's age when the forces computed from it act, as the law was told (µs).
+    pub feedback_age_us: MeanMax,
+    pub samples_after: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MeanMax {
+    pub mean: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimConditions {
+    pub feedback_delay_cycles: f64,
+    pub plant_mass_scale: f64,
+    pub quantised: bool,
+    pub smooth_corners_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BusLoopSummary {
+    /// Cycles that ended after the next cycle's start, the periods a stall swallowed included.
+    pub overruns: u64,
+    pub missed_feedback: u64,
+    pub late_feedback: u64,
+    pub completed: bool,
+    pub stop_reason: Option<String>,
+    pub stop_cause: Option<StopCause>,
+    pub emcy_received: u64,
+    pub undecoded_frames: u64,
+    /// What `--faults` injected into the controller's frames.
+    pub injected_faults: Option<FaultCounters>,
+    pub latency_us: LatencyPercentiles,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelledBusSummary {
+    pub bus_model: String,
+    /// The busiest bus's load over the cyclic phase (fraction).
+    pub bus_load: f64,
+    pub bus_load_per_bus: Vec<f64>,
+    pub frames_per_bus: Vec<u64>,
+    pub missed_feedback_by_node: Vec<NodeCount>,
+    pub feedback_deadline: f64,
+    /// Virtual time the start-up took (s).
+    pub startup_s: f64,
+    pub drive_faults: u64,
+    pub drive_error: Option<String>,
+    pub drive_queue_full: u64,
+    pub shutdown_errors: Vec<String>,
+    pub bit_errors: Vec<u64>,
+    pub error_states: Vec<ErrorStateChange>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NodeCount {
+    pub node: u8,
+    pub missed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorStateChange {
+    pub bus: usize,
+    pub node: u8,
+    pub state: bridge::bus_model::ErrorState,
+    pub t_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RealBusSummary {
+    pub bus: String,
+    pub lockstep: bool,
+    pub cyclic_wall_s: f64,
+    /// The first overrunning cycles (at most 1000) and every run of them.
+    pub overrun_cycles: Vec<u64>,
+    pub overrun_ranges: Vec<(u64, u64)>,
+    /// Periods a stall took whole (counted in `overruns` too).
+    pub missed_periods: u64,
+    /// Each run of overruns with who held it (None without stall probes).
+    pub overrun_bursts: Option<Vec<OverrunBurst>>,
+    pub probes: Vec<ProbeFigures>,
+    pub steal_percent: Option<f64>,
+    /// Who held the loop just before an early stop.
+    pub stop_attribution: Option<String>,
+    pub bus_errors: u64,
+    pub queue_full_waits: u64,
+    pub telemetry: Option<TelemetryCounts>,
+    pub realtime: RtSetup,
+    /// Steps of the safe stop that failed.
+    pub shutdown_errors: Vec<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TelemetryCounts {
+    pub service: String,
+    pub published: u64,
+    pub dropped: u64,
+    pub failed: u64,
+}
+
+impl TrackingSummary {
+    pub fn of(m: &TrackingMetrics) -> TrackingSummary {
+        // A run that ended before the Table 3 window has no maxima: null, not zeros.
+        let measured = |v: [f64; 6]| (m.samples > 0).then_some(v);
+        TrackingSummary {
+            after_s: m.after_s,
+            max_abs_joint_error_m: measured(m.max_abs_joint_error_m),
+            max_abs_sync_error: measured(m.max_abs_sync_error),
+            max_abs_pose_error: measured(m.max_abs_pose_error),
+            max_abs_force_n: measured(m.max_abs_force_n),
+            mean_abs_force_step_n: (m.samples > 0).then_some(m.mean_abs_force_step_n),
+            fk_failures: m.fk_failures,
+            feedback_age_us: MeanMax { mean: m.mean_feedback_age_s * 1e6, max: m.max_feedback_age_s * 1e6 },
+            samples_after: m.samples,
+        }
+    }
+}
+
+impl RunSummary {
+    /// A run of `cycles` cycles of `law` at `rate_hz`, with its tracking metrics; the other
+    /// parts are added by whoever measured them.
+    pub fn new(law: &str, duration_s: f64, rate_hz: f64, cycles: u64, metrics: &TrackingMetrics) -> RunSummary {
+        RunSummary {
+            law: law.to_string(),
+            duration_s,
+            rate_hz,
+            cycles,
+            ended_at_s: cycles as f64 / rate_hz,
+            tracking: TrackingSummary::of(metrics),
+            conditions: None,
+            bus_loop: None,
+            modelled: None,
+            real: None,
+        }
+    }
+
+    pub fn stop_reason(&self) -> Option<&str> {
+        self.bus_loop.as_ref().and_then(|b| b.stop_reason.as_deref())
+    }
+
+    /// What the latency report says in words beyond the samples.
+    pub fn findings(&self) -> hil_report::report::RunFindings {
+        use hil_report::report::{RunFindings, StopFinding, TrackingFinding};
+        let real = self.real.as_ref();
+        RunFindings {
+            tracking: Some(TrackingFinding { after_s: self.tracking.after_s, max_abs_joint_error_m: self.tracking.max_abs_joint_error_m, ended_at_s: self.ended_at_s }),
+            stop: self.stop_reason().map(|r| StopFinding { reason: r.to_string(), attribution: real.and_then(|r| r.stop_attribution.clone()) }),
+            steal_percent: real.and_then(|r| r.steal_percent),
+            probes: real.map(|r| r.probes.clone()).unwrap_or_default(),
+            overrun_bursts: real.and_then(|r| r.overrun_bursts.clone()).unwrap_or_default(),
+        }
+    }
+}
+
+impl BusLoopSummary {
+    pub fn of(out: &LoopOutcome, undecoded_frames: u64, injected_faults: Option<FaultCounters>) -> BusLoopSummary {
+        BusLoopSummary {
+            overruns: out.overruns,
+            missed_feedback: out.counts.missed_feedback,
+            late_feedback: out.counts.late_feedback,
+            completed: out.stop.is_none(),
+            stop_reason: out.stop_reason(),
+            stop_cause: out.stop_cause(),
+            emcy_received: out.counts.emcy_received,
+            undecoded_frames,
+            injected_faults,
+            latency_us: out.latencies.percentiles(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The summary reads back as it was written, every part present or absent as it was.
+    #[test]
+    fn a_summary_round_trips_through_json_with_its_parts() {
+        let mut m = TrackingMetrics::new(1.0);
+        let offline = RunSummary { conditions: Some(SimConditions { feedback_delay_cycles: 0.3, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: None }), ..RunSummary::new("ftsm", 6.0, 1000.0, 628, &m) };
+        let text = serde_json::to_string(&offline).unwrap();
+        let back: RunSummary = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, offline);
+        assert!(back.bus_loop.is_none() && back.real.is_none() && back.modelled.is_none());
+        // No data before the window: null maxima, not zeros.
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert!(v["max_abs_joint_error_m"].is_null() && v["cycles"] == 628, "{v}");
+        m.samples = 5;
+        let out = LoopOutcome::new();
+        let on_bus = RunSummary { bus_loop: Some(BusLoopSummary::of(&out, 3, None)), ..RunSummary::new("pid", 6.0, 1000.0, 6000, &m) };
+        let back: RunSummary = serde_json::from_str(&serde_json::to_string(&on_bus).unwrap()).unwrap();
+        assert_eq!(back, on_bus);
+        assert_eq!(back.bus_loop.unwrap().undecoded_frames, 3);
+    }
+}
