@@ -45,6 +45,9 @@ pub struct ModelledRig {
     pub faults: Option<FaultSpec>,
     /// Seeded random bit errors on the wire (error frames, retransmissions, fault confinement).
     pub bit_errors: Option<bridge::bus_model::BitErrors>,
+    /// Every drive loses power at this virtual time (s): from then on they send and hear
+    /// nothing, as an emulator killed or a drive cabinet switched off.
+    pub drives_power_off_at_s: Option<f64>,
 }
 
 impl ModelledRig {
@@ -66,7 +69,54 @@ impl ModelledRig {
             keep_frames: false,
             faults: None,
             bit_errors: None,
+            drives_power_off_at_s: None,
         }
+    }
+}
+
+/// The six emulated drives on the modelled bus, with their power supply: until `off_at_ns`
+/// they are the emulator; after it, silent and deaf.
+struct PoweredDrives {
+    emulator: Emulator,
+    off_at_ns: u64,
+}
+
+impl PoweredDrives {
+    fn powered(&self, t: &dyn Transport) -> bool {
+        t.now_ns() < self.off_at_ns
+    }
+}
+
+impl bridge::transport::BusAgent for PoweredDrives {
+    type Error = EmulatorError;
+    fn start(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        self.emulator.start(t)
+    }
+    fn on_frame(&mut self, t: &mut dyn Transport, frame: &bridge::frame::Frame, heard_by: &[u8]) -> Result<(), EmulatorError> {
+        if !self.powered(t) {
+            return Ok(());
+        }
+        bridge::transport::BusAgent::on_frame(&mut self.emulator, t, frame, heard_by)
+    }
+    fn next_timer_ns(&self) -> u64 {
+        let next = bridge::transport::BusAgent::next_timer_ns(&self.emulator);
+        if next >= self.off_at_ns {
+            u64::MAX
+        } else {
+            next
+        }
+    }
+    fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        if !self.powered(t) {
+            return Ok(());
+        }
+        bridge::transport::BusAgent::on_timer(&mut self.emulator, t)
+    }
+    fn on_error_state(&mut self, t: &mut dyn Transport, node: u8, state: bridge::bus_model::ErrorState) -> Result<(), EmulatorError> {
+        if !self.powered(t) {
+            return Ok(());
+        }
+        bridge::transport::BusAgent::on_error_state(&mut self.emulator, t, node, state)
     }
 }
 
@@ -134,7 +184,8 @@ pub fn run_modelled(
         keep_frames: modelled.keep_frames,
         bit_errors: modelled.bit_errors,
     };
-    let mut world = ModelledBus::new(options, emulator)?;
+    let off_at_ns = modelled.drives_power_off_at_s.map_or(u64::MAX, |s| (s * 1e9).round() as u64);
+    let mut world = ModelledBus::new(options, PoweredDrives { emulator, off_at_ns })?;
     let mut opts = opts.clone();
     opts.lockstep = false;
     opts.modelled_controller.get_or_insert_with(Default::default);
@@ -159,7 +210,7 @@ pub fn run_modelled(
     };
     let cyclic_s = (p.cyclic_end_ns - p.startup_ns) as f64 * 1e-9;
     let cyclic_load = p.busy_at_end.iter().zip(&p.busy_at_start).map(|(end, start)| if cyclic_s > 0.0 { (end - start) / cyclic_s } else { 0.0 }).collect();
-    let emulator = world.agent_mut().finish();
+    let emulator = world.agent_mut().emulator.finish();
     // The loop's own record of when cycle 0 was due (the start-up's end + one period).
     let first_cycle_s = p.outcome.first_scheduled_ns.map_or(p.startup_ns as f64 * 1e-9, |ns| ns as f64 * 1e-9);
     Ok(ModelledOutcome {

@@ -26,7 +26,8 @@ fn sim_json_has_the_table_3_metrics() {
 
 #[test]
 fn sim_all_writes_plots() {
-    let dir = std::env::temp_dir().join(format!("sim-plots-{}", std::process::id()));
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let (ok, out, err) = run(&["sim", "--law", "all", "--duration", "1.2", "--plot", dir.to_str().unwrap()]);
     assert!(ok, "{err}");
     assert!(out.contains("ftsm | paper") && out.contains("pid | paper"), "{out}");
@@ -36,13 +37,12 @@ fn sim_all_writes_plots() {
         assert!(svg.contains("asstc") && svg.matches("<polyline").count() >= 18, "{stem}");
         assert!(dir.join(format!("{stem}.png")).exists());
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn bad_gains_and_flags_are_rejected_before_anything_runs() {
-    let dir = std::env::temp_dir().join(format!("gains-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let bad = dir.join("g.toml");
     std::fs::write(&bad, controller::gains::PAPER_GAINS_TOML.replace("alpha = 0.6 ", "alpha = 1.2 ")).unwrap();
     let (ok, out, err) = run(&["sim", "--gains", bad.to_str().unwrap(), "--json"]);
@@ -51,7 +51,6 @@ fn bad_gains_and_flags_are_rejected_before_anything_runs() {
     assert!(!ok && err.contains("unknown law"), "{err}");
     let (ok, _, err) = run(&["sim", "--duration=-1"]);
     assert!(!ok && err.contains("--duration"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// Each of these once panicked or aborted; each is now clap's usage error that names the
@@ -113,8 +112,8 @@ fn sim_on_a_modelled_bus_rejects_bad_profiles_naming_the_argument() {
 /// Two runs with the same arguments write byte-identical JSON, trace and bus files.
 #[test]
 fn sim_on_a_modelled_bus_is_deterministic_to_the_byte() {
-    let dir = std::env::temp_dir().join(format!("modelled-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let mut outputs = Vec::new();
     for k in 0..2 {
         let p = |name: &str| dir.join(format!("{k}-{name}")).to_str().unwrap().to_string();
@@ -136,7 +135,6 @@ fn sim_on_a_modelled_bus_is_deterministic_to_the_byte() {
     assert!(log.lines().next().unwrap().starts_with('(') && log.contains(" can1 ") && log.contains("080#"), "{}", &log[..200]);
     let csv = String::from_utf8(outputs[0].1[2].clone()).unwrap();
     assert!(csv.starts_with("bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs,bit_error_at\n"));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -145,11 +143,10 @@ fn sim_on_a_modelled_bus_rejects_bad_node_timing_and_bit_error_rates() {
     assert!(!ok && err.contains("--bit-error-rate"), "{err}");
     let (ok, _, err) = run(&["sim", "--bus-model", "fd:1000000:5000000", "--timing-hlog", "/nonexistent/latency.hlog"]);
     assert!(!ok && err.contains("--timing-hlog /nonexistent/latency.hlog"), "{err}");
-    let junk = std::env::temp_dir().join(format!("junk-{}.hlog", std::process::id()));
-    std::fs::write(&junk, "Tag=period,0.0,1.0,1.0,AAAA\n").unwrap();
-    let (ok, _, err) = run(&["sim", "--bus-model", "fd:1000000:5000000", "--timing-hlog", junk.to_str().unwrap()]);
+    let junk = tempfile::Builder::new().suffix(".hlog").tempfile().unwrap();
+    std::fs::write(junk.path(), "Tag=period,0.0,1.0,1.0,AAAA\n").unwrap();
+    let (ok, _, err) = run(&["sim", "--bus-model", "fd:1000000:5000000", "--timing-hlog", junk.path().to_str().unwrap()]);
     assert!(!ok && err.contains("--timing-hlog") && !err.contains("panicked"), "{err}");
-    std::fs::remove_file(&junk).ok();
 }
 
 #[test]
@@ -169,8 +166,8 @@ fn sim_takes_a_fractional_feedback_delay_and_rejects_a_bad_one() {
 /// task), `--merge` joins the tasks' rows; the result is the one-process sweep's CSV to the byte.
 #[test]
 fn a_sweep_run_point_by_point_and_merged_equals_the_sweep_run_at_once() {
-    let dir = std::env::temp_dir().join(format!("sweep-points-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let grid = ["--laws", "ftsm,pid", "--delays", "0,1", "--mass-scales", "1", "--duration", "0.4"];
     let whole = dir.join("whole.csv");
     let (ok, _, err) = run(&[&["sweep"][..], &grid, &["--csv", whole.to_str().unwrap()]].concat());
@@ -197,16 +194,15 @@ fn a_sweep_run_point_by_point_and_merged_equals_the_sweep_run_at_once() {
     std::fs::write(dir.join("bad.csv"), "ftsm,0,1,x\n").unwrap();
     let (ok, _, err) = run(&["sweep", "--merge", dir.join("bad.csv").to_str().unwrap()]);
     assert!(!ok && err.contains("bad.csv:1"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `controller sweep`: every grid point a row of the table and the CSV (the same run as `sim`
 /// with those flags), the plot written, and bad lists rejected naming the flag.
 #[test]
 fn sweep_runs_the_grid_and_writes_its_csv_and_plot() {
-    let dir = std::env::temp_dir().join(format!("sweep-{}", std::process::id()));
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let csv = dir.join("grid.csv");
-    std::fs::create_dir_all(&dir).unwrap();
     let (ok, out, err) = run(&["sweep", "--laws", "ftsm,ftsm-dc", "--delays", "0,1", "--mass-scales", "1,1.2", "--duration", "1.2", "--csv", csv.to_str().unwrap(), "--plot", dir.to_str().unwrap(), "--jobs", "2"]);
     assert!(ok, "{err}");
     let text = std::fs::read_to_string(&csv).unwrap();
@@ -234,14 +230,13 @@ fn sweep_runs_the_grid_and_writes_its_csv_and_plot() {
         let (ok, _, err) = run(&args);
         assert!(!ok && err.contains(flag), "{args:?}: {err}");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// A bad bus configuration file is rejected before any bus is opened, naming the file and field.
 #[test]
 fn run_rejects_a_bad_bus_config_before_anything_moves() {
-    let dir = std::env::temp_dir().join(format!("busconf-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let bad = dir.join("bus.toml");
     std::fs::write(&bad, bridge::bus_file::DEFAULT_BUS_TOML.replacen("polarity = 1", "polarity = 0", 1)).unwrap();
     let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--duration", "0.1"]);
@@ -250,5 +245,4 @@ fn run_rejects_a_bad_bus_config_before_anything_moves() {
     assert!(!ok && err.contains("none.toml") && err.contains("cannot read"), "{err}");
     let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--nodes", "1,2,3,4,5,7"]);
     assert!(!ok && err.contains("'--bus-config <BUS_CONFIG>' cannot be used with '--nodes <NODES>'"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }

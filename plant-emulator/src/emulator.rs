@@ -103,6 +103,8 @@ pub struct EmulatorReport {
     pub sync_counter_gaps: u64,
     /// SYNCs without a counter to a drive that expects one, or with one it does not expect.
     pub sync_length_errors: u64,
+    /// Each leg's holding brake when the report was made.
+    pub brakes_engaged: [bool; 6],
 }
 
 /// One drive fault, with the evidence needed to judge its timing.
@@ -721,6 +723,7 @@ impl Emulator {
     /// The report so far (the plant's time brought up to date).
     pub fn finish(&mut self) -> EmulatorReport {
         self.report.simulated_s = self.plant_time;
+        self.report.brakes_engaged = std::array::from_fn(|leg| self.plant.brake_engaged(leg));
         self.report.clone()
     }
 

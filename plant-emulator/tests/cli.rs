@@ -59,13 +59,12 @@ fn unreachable_and_malformed_inputs_fail_with_a_reason() {
     assert!(!ok && err.contains("--pose") && err.contains("expected 6"), "{err}");
     let (ok, _, err) = run(&["fk", "--q", "1.1,-0.45,1.1,-0.45,1.1,-0.45"]);
     assert!(!ok && err.contains("converge"), "{err}");
-    let dir = std::env::temp_dir().join(format!("rig-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, bridge::rig::PAPER_RIG_TOML.replace("mass_kg = 1216.9", "mass_kg = -5")).unwrap();
     let (ok, _, err) = run(&["--rig", bad.to_str().unwrap(), "ik", "--pose", "0,0,2.5,0,0,0"]);
     assert!(!ok && err.contains("platform.mass_kg") && err.contains("bad.toml"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
     // A flag of running the drives beside a calculation is refused (it was silently ignored).
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_plant-emulator")).args(["--bus", "udp", "statics", "--pose", "0.1,0.1,2.5,0,0,0"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);

@@ -31,7 +31,8 @@ const INCREMENT_M: f64 = 0.01 / 131072.0;
 
 struct Drives {
     child: Child,
-    log: std::path::PathBuf,
+    /// Removed when the drives are dropped.
+    log: tempfile::TempPath,
 }
 
 impl Drives {
@@ -39,12 +40,12 @@ impl Drives {
         let python = std::env::var("HIL_PYTHON").expect("HIL_PYTHON must name a python with python-canopen (scripts/test.sh sets it)");
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/canopen_drives.py");
         let (group, port) = bus.trim_start_matches("udp:").rsplit_once(':').expect("udp:GROUP:PORT");
-        let log = std::env::temp_dir().join(format!("canopen-drives-{}-{port}.json", std::process::id()));
+        let log = tempfile::Builder::new().prefix("canopen-drives-").suffix(".json").tempfile().expect("a temporary file").into_temp_path();
         let lengths = lengths.iter().map(|l| format!("{l:.17e}")).collect::<Vec<_>>().join(",");
         let child = Command::new(python)
             .args([script, "--channel", group, "--port", port, "--lengths", &lengths, "--mass", &MASS_KG.to_string(), "--timeout", "60"])
             .arg("--log")
-            .arg(&log)
+            .arg(log.as_os_str())
             .spawn()
             .expect("start the python-canopen drives");
         Drives { child, log }
@@ -66,7 +67,6 @@ impl Drives {
         };
         assert!(status.success(), "the python-canopen drives were not stopped by NMT ({status})");
         let text = std::fs::read_to_string(&self.log).unwrap();
-        let _ = std::fs::remove_file(&self.log);
         let log: serde_json::Value = serde_json::from_str(&text).unwrap();
         log["positions_m"].as_array().unwrap().iter().map(|row| std::array::from_fn(|i| row[i].as_f64().unwrap())).collect()
     }

@@ -82,7 +82,8 @@ fn every_sample_crosses_in_order_and_the_controllers_report_follows() {
     let mut controller = TelemetryPublisher::<ControllerSample>::create(&bridge::telemetry::service_names(&prefix).0).unwrap();
     let mut reports = TelemetryPublisher::<ReportBlob>::create(&bridge::telemetry::report_service_name(&prefix)).unwrap();
     let (stop, relay) = start_relay(&prefix, port);
-    let dir = std::env::temp_dir().join(format!("remote-report-{}", std::process::id()));
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let monitor = start_monitor(&prefix, port, Some(dir.clone()));
     // Let the monitor's subscription reach the relay before the first sample.
     std::thread::sleep(Duration::from_millis(500));
@@ -104,7 +105,6 @@ fn every_sample_crosses_in_order_and_the_controllers_report_follows() {
     assert_eq!(report["summary"], summary);
     assert_eq!(std::fs::read_to_string(dir.join("controller_report.md")).unwrap(), "**loop met**");
     assert!(out.latency_us.is_some());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

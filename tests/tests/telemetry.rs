@@ -17,8 +17,8 @@ fn the_monitor_records_every_sample_of_a_run() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("hexapod/monitor-test-{}", std::process::id());
     let bus = private_udp_bus(21);
-    let dir = std::env::temp_dir().join(format!("monitor-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let record = dir.join("run.bin");
     let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false };
     let never = std::sync::Arc::new(AtomicBool::new(false));
@@ -50,7 +50,6 @@ fn the_monitor_records_every_sample_of_a_run() {
     assert_eq!((latency.recorded_cycles, latency.samples_lost), (cycles, 0));
     let monitor: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report/monitor.json")).unwrap()).unwrap();
     assert_eq!((monitor["controller_samples"].as_u64(), monitor["controller_samples_lost"].as_u64()), (Some(cycles), Some(0)));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// Both tests create and remove iceoryx2 nodes: one at a time, so that the dead-node clean-up

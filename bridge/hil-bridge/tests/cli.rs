@@ -11,8 +11,8 @@ fn exe() -> &'static str {
 fn sent_frames_are_dumped_and_logged_in_candump_format() {
     let port = 20000 + (std::process::id() % 20000) as u16;
     let bus = format!("udp:239.74.163.78:{port}");
-    let dir = std::env::temp_dir().join(format!("dump-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().to_path_buf();
     let log = dir.join("bus.log");
     let dump = Command::new(exe())
         .args(["dump", "--bus", &bus, "--count", "2", "--duration", "10", "--decode", "--log", log.to_str().unwrap()])
@@ -37,7 +37,6 @@ fn sent_frames_are_dumped_and_logged_in_candump_format() {
     let logged = std::fs::read_to_string(&log).unwrap();
     assert_eq!(logged.lines().count(), 2);
     assert!(!logged.contains("Feedback"), "the log is plain candump format");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

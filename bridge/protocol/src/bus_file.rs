@@ -386,8 +386,8 @@ mod tests {
 
     #[test]
     fn an_eds_must_describe_every_object_the_boot_uses() {
-        let dir = std::env::temp_dir().join(format!("bus-eds-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
         let shipped = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/hexapod-drive.eds"));
         std::fs::write(dir.join("drive.eds"), shipped).unwrap();
         std::fs::write(dir.join("thin.eds"), shipped.replace("[6072]", "[7072]")).unwrap();
@@ -397,7 +397,6 @@ mod tests {
         assert!(BusSetup::load(&dir.join("ok.toml")).is_ok());
         let e = BusSetup::load(&dir.join("thin.toml")).unwrap_err().to_string();
         assert!(e.contains("node 1") && e.contains("thin.eds") && e.contains("0x6072"), "{e}");
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     proptest::proptest! {

@@ -267,7 +267,8 @@ mod tests {
 
     #[test]
     fn writes_svg_and_png_with_text() {
-        let dir = std::env::temp_dir().join(format!("hil-plot-test-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
         let fig = Figure {
             title: "test figure".into(),
             x_label: "t (s)".into(),
@@ -282,12 +283,12 @@ mod tests {
         assert!(svg.contains("test figure") && svg.contains("<polyline"));
         let png = std::fs::read(dir.join("t.png")).unwrap();
         assert_eq!(&png[1..4], b"PNG");
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
     fn a_gantt_chart_draws_a_box_per_frame_in_its_row() {
-        let dir = std::env::temp_dir().join(format!("hil-gantt-test-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
         let boxes = vec![
             GanttBox { row: "node 0".into(), start_us: 50.0, end_us: 101.0, label: "080".into(), kind: 0 },
             GanttBox { row: "node 1".into(), start_us: 160.0, end_us: 280.0, label: "181".into(), kind: 1 },
@@ -296,6 +297,5 @@ mod tests {
         let svg = std::fs::read_to_string(dir.join("g.svg")).unwrap();
         assert!(svg.contains("one cycle") && svg.contains("181") && svg.contains("deadline"));
         assert!(svg.matches("<rect").count() >= 3, "two frame boxes and the background");
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -446,7 +446,8 @@ mod tests {
     fn draws_from_a_reports_interval_log_follow_the_recorded_run() {
         use bridge::latency_model::{histogram_from_hlog, LatencyModel, LatencyModelError};
         use bridge::telemetry::ControllerSample;
-        let dir = std::env::temp_dir().join(format!("hlog-model-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
         let mut b = ReportBuilder::new();
         for k in 0..3000u64 {
             // Every tenth cycle woke 2 ms late; the others 20 µs.
@@ -465,7 +466,6 @@ mod tests {
         let e = histogram_from_hlog(&log, "nonsense").unwrap_err();
         assert!(e.to_string().contains("wakeup") && e.to_string().contains("nonsense"), "{e}");
         assert!(matches!(histogram_from_hlog(b"Tag=wakeup,0.0,1.0,1.0,@@@@\n", "wakeup"), Err(LatencyModelError::Log { .. })));
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     fn sample(cycle: u64, wakeup_us: u64, overrun: bool) -> ControllerSample {
@@ -485,7 +485,8 @@ mod tests {
 
     #[test]
     fn report_has_every_file_an_interval_per_second_and_a_verdict() {
-        let dir = std::env::temp_dir().join(format!("hil-report-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
         let mut b = ReportBuilder::new();
         for k in 0..3000 {
             b.add(&sample(k, 10 + k % 50, k == 1234));
@@ -513,18 +514,17 @@ mod tests {
         for stem in ["latency_distribution", "wakeup_over_time", "tracking_errors", "forces"] {
             assert!(dir.join(format!("{stem}.svg")).exists() && dir.join(format!("{stem}.png")).exists(), "{stem}");
         }
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
     fn a_clean_run_is_met() {
-        let dir = std::env::temp_dir().join(format!("hil-report-met-{}", std::process::id()));
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().to_path_buf();
         let mut b = ReportBuilder::new();
         for k in 0..500 {
             b.add(&sample(k, 12, false));
         }
         assert!(b.finish(&dir, &RunFindings::default()).unwrap().met);
         assert!(std::fs::read_to_string(dir.join("report.md")).unwrap().contains("MET: all 500 cycles at 1000 Hz"));
-        std::fs::remove_dir_all(&dir).ok();
     }
 }
