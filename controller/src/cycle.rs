@@ -235,21 +235,11 @@ impl ControlCycle {
 pub fn write_trace_csv(path: &std::path::Path, trace: &[CycleRecord]) -> std::io::Result<()> {
     use std::io::Write;
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let groups = ["q", "qd", "q_desired", "joint_error", "sync_error", "pose_error", "sliding", "force"];
-    write!(f, "cycle,t")?;
-    for g in groups {
-        for i in 1..=6 {
-            write!(f, ",{g}{i}")?;
-        }
-    }
-    writeln!(f)?;
+    // The same columns as a telemetry record's CSV (`hil-bridge csv`).
+    writeln!(f, "{}", bridge::telemetry::signal_header())?;
     for r in trace {
-        write!(f, "{},{}", r.cycle, r.t)?;
-        for v in [r.q, r.qd, r.q_desired, r.joint_error, r.sync_error, r.pose_error, r.sliding, r.forces] {
-            for x in v.iter() {
-                write!(f, ",{x:e}")?;
-            }
-        }
+        let groups = [r.q, r.qd, r.q_desired, r.joint_error, r.sync_error, r.sliding, r.forces, r.pose_error].map(Into::into);
+        bridge::telemetry::write_signal_row(&mut f, r.cycle, r.t, groups)?;
         writeln!(f)?;
     }
     f.flush()

@@ -246,3 +246,28 @@ fn run_rejects_a_bad_bus_config_before_anything_moves() {
     let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--nodes", "1,2,3,4,5,7"]);
     assert!(!ok && err.contains("'--bus-config <BUS_CONFIG>' cannot be used with '--nodes <NODES>'"), "{err}");
 }
+
+/// `controller report` reads back what `--json` printed (one run, or the array of `--law all`),
+/// and refuses a file that is no run summary, naming it.
+#[test]
+fn report_reads_back_the_summaries_sim_prints() {
+    let tmp = tempfile::tempdir().unwrap();
+    let one = tmp.path().join("pid.json");
+    let all = tmp.path().join("all.json");
+    let (ok, out, err) = run(&["sim", "--law", "pid", "--duration", "1.2", "--json"]);
+    assert!(ok, "{err}");
+    std::fs::write(&one, &out).unwrap();
+    let (ok, out, err) = run(&["sim", "--law", "all", "--duration", "1.1", "--json"]);
+    assert!(ok, "{err}");
+    std::fs::write(&all, &out).unwrap();
+    let (ok, table, err) = run(&["report", one.to_str().unwrap(), all.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    // Five runs side by side: pid, then ftsm, ftsm-dc, asstc, pid.
+    assert_eq!(table.lines().next().unwrap(), "Max |error| for t >= 1 s (Table 3 analogue: this run | paper)");
+    let columns: Vec<&str> = table.lines().nth(1).unwrap().split_whitespace().filter(|w| !["quantity", "|", "paper"].contains(w)).collect();
+    assert_eq!(columns, ["pid", "ftsm", "ftsm-dc", "asstc", "pid"], "{table}");
+    let bad = tmp.path().join("bad.json");
+    std::fs::write(&bad, r#"{"law": "ftsm"}"#).unwrap();
+    let (ok, _, err) = run(&["report", bad.to_str().unwrap()]);
+    assert!(!ok && err.contains("bad.json") && err.contains("not a run summary"), "{err}");
+}

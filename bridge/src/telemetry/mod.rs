@@ -471,22 +471,38 @@ pub fn read_records(r: &mut impl Read) -> Result<Vec<ControllerSample>, RecordEr
     }
 }
 
-/// CSV of samples: one row per cycle.
-pub fn write_csv(w: &mut impl Write, samples: &[ControllerSample]) -> std::io::Result<()> {
-    write!(w, "cycle,t_s")?;
-    for g in ["q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "force", "pose_error"] {
+/// The per-cycle signals as CSV columns, one set for every CSV of them (the controller's
+/// `--trace`, `hil-bridge csv` of a monitor's record): `cycle,t_s`, then six columns per group
+/// (`q1`..`q6`, …) in this order.
+pub const SIGNAL_GROUPS: [&str; 8] = ["q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "force", "pose_error"];
+
+/// The signal columns' header (no newline).
+pub fn signal_header() -> String {
+    let mut h = String::from("cycle,t_s");
+    for g in SIGNAL_GROUPS {
         for i in 1..=6 {
-            write!(w, ",{g}{i}")?;
+            h.push_str(&format!(",{g}{i}"));
         }
     }
-    writeln!(w, ",wakeup_ns,period_ns,compute_ns,bus_rtt_ns,cycle_ns,missing_legs,flags")?;
-    for s in samples {
-        write!(w, "{},{}", s.cycle, s.t_s)?;
-        for g in [s.q, s.qd, s.q_desired, s.joint_error, s.sync_error, s.sliding, s.forces, s.pose_error] {
-            for v in g {
-                write!(w, ",{v:e}")?;
-            }
+    h
+}
+
+/// One row's signal columns (no newline): the groups in `SIGNAL_GROUPS` order.
+pub fn write_signal_row(w: &mut impl Write, cycle: u64, t_s: f64, groups: [[f64; 6]; 8]) -> std::io::Result<()> {
+    write!(w, "{cycle},{t_s}")?;
+    for g in groups {
+        for v in g {
+            write!(w, ",{v:e}")?;
         }
+    }
+    Ok(())
+}
+
+/// CSV of samples: one row per cycle, the signal columns then the cycle's latencies and flags.
+pub fn write_csv(w: &mut impl Write, samples: &[ControllerSample]) -> std::io::Result<()> {
+    writeln!(w, "{},wakeup_ns,period_ns,compute_ns,bus_rtt_ns,cycle_ns,missing_legs,flags", signal_header())?;
+    for s in samples {
+        write_signal_row(w, s.cycle, s.t_s, [s.q, s.qd, s.q_desired, s.joint_error, s.sync_error, s.sliding, s.forces, s.pose_error])?;
         writeln!(w, ",{},{},{},{},{},{},{}", s.wakeup_ns, s.period_ns, s.compute_ns, s.bus_rtt_ns, s.cycle_ns, s.missing_legs, s.flags)?;
     }
     Ok(())
