@@ -4,7 +4,9 @@
 //! tracking metrics, the modelled bus's counters or the real-time run's probes, each filled in
 //! once by the part that measured it.
 //!
-//! The JSON is flat (the parts are flattened), with the keys the summaries always had.
+//! The JSON is flat (the parts are flattened), with the keys the summaries always had. No key
+//! may be in two parts: serde reads a flattened part by taking its keys, so a part that is
+//! absent would take a key its neighbour needs (the round-trip tests below catch it).
 
 use serde::{Deserialize, Serialize};
 
@@ -85,6 +87,8 @@ pub struct BusLoopSummary {
     /// What `--faults` injected into the controller's frames.
     pub injected_faults: Option<FaultCounters>,
     pub latency_us: LatencyPercentiles,
+    /// Steps of the safe stop that failed.
+    pub shutdown_errors: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -101,7 +105,6 @@ pub struct ModelledBusSummary {
     pub drive_faults: u64,
     pub drive_error: Option<String>,
     pub drive_queue_full: u64,
-    pub shutdown_errors: Vec<String>,
     pub bit_errors: Vec<u64>,
     pub error_states: Vec<ErrorStateChange>,
 }
@@ -140,8 +143,6 @@ pub struct RealBusSummary {
     pub queue_full_waits: u64,
     pub telemetry: Option<TelemetryCounts>,
     pub realtime: RtSetup,
-    /// Steps of the safe stop that failed.
-    pub shutdown_errors: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -207,7 +208,7 @@ impl RunSummary {
 }
 
 impl BusLoopSummary {
-    pub fn of(out: &LoopOutcome, undecoded_frames: u64, injected_faults: Option<FaultCounters>) -> BusLoopSummary {
+    pub fn of(out: &LoopOutcome, undecoded_frames: u64, injected_faults: Option<FaultCounters>, shutdown_errors: Vec<String>) -> BusLoopSummary {
         BusLoopSummary {
             overruns: out.overruns,
             missed_feedback: out.counts.missed_feedback,
@@ -219,6 +220,7 @@ impl BusLoopSummary {
             undecoded_frames,
             injected_faults,
             latency_us: out.latencies.percentiles(),
+            shutdown_errors,
         }
     }
 }
@@ -241,9 +243,64 @@ mod tests {
         assert!(v["max_abs_joint_error_m"].is_null() && v["cycles"] == 628, "{v}");
         m.samples = 5;
         let out = LoopOutcome::new();
-        let on_bus = RunSummary { bus_loop: Some(BusLoopSummary::of(&out, 3, None)), ..RunSummary::new("pid", 6.0, 1000.0, 6000, &m) };
+        let on_bus = RunSummary { bus_loop: Some(BusLoopSummary::of(&out, 3, None, vec![])), ..RunSummary::new("pid", 6.0, 1000.0, 6000, &m) };
         let back: RunSummary = serde_json::from_str(&serde_json::to_string(&on_bus).unwrap()).unwrap();
         assert_eq!(back, on_bus);
         assert_eq!(back.bus_loop.unwrap().undecoded_frames, 3);
+    }
+
+    fn bus_loop() -> BusLoopSummary {
+        BusLoopSummary::of(&LoopOutcome::new(), 0, Some(FaultCounters { sent: 9, dropped: 1, ..FaultCounters::default() }), vec!["node 3: send failed".into()])
+    }
+
+    /// Every part of a real-time run and of a modelled run reads back whole: no part takes a
+    /// key that belongs to another.
+    #[test]
+    fn real_and_modelled_summaries_round_trip_with_every_part() {
+        let mut m = TrackingMetrics::new(1.0);
+        m.samples = 10;
+        let real = RunSummary {
+            bus_loop: Some(bus_loop()),
+            real: Some(RealBusSummary {
+                bus: "udp".into(),
+                lockstep: false,
+                cyclic_wall_s: 6.01,
+                overrun_cycles: vec![71, 72],
+                overrun_ranges: vec![(71, 72)],
+                missed_periods: 1,
+                overrun_bursts: Some(vec![OverrunBurst { first: 71, last: 72, cause: bridge::stall_probe::BurstCause::Host, probe_held_us: Some(9800.0) }]),
+                probes: vec![ProbeFigures { cpu: Some(1), priority: Some(81), wakeup: Default::default(), over_3ms: 2, stalls_over_0_5ms: 5 }],
+                steal_percent: Some(0.5),
+                stop_attribution: None,
+                bus_errors: 0,
+                queue_full_waits: 0,
+                telemetry: Some(TelemetryCounts { service: "hexapod/paper/controller".into(), published: 6000, dropped: 0, failed: 0 }),
+                realtime: RtSetup { fifo_priority: Some(80), memory_locked: true, cpu: None, cpu_dma_latency_zero: true, warnings: vec![] },
+            }),
+            ..RunSummary::new("ftsm", 6.0, 1000.0, 6000, &m)
+        };
+        let back: RunSummary = serde_json::from_str(&serde_json::to_string(&real).unwrap()).unwrap();
+        assert_eq!(back, real);
+        let modelled = RunSummary {
+            conditions: Some(SimConditions { feedback_delay_cycles: 0.0, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: Some(0.05) }),
+            bus_loop: Some(bus_loop()),
+            modelled: Some(ModelledBusSummary {
+                bus_model: "fd:1000000:5000000".into(),
+                bus_load: 0.6,
+                bus_load_per_bus: vec![0.6],
+                frames_per_bus: vec![79526],
+                missed_feedback_by_node: vec![NodeCount { node: 1, missed: 0 }],
+                feedback_deadline: 0.8,
+                startup_s: 0.11,
+                drive_faults: 0,
+                drive_error: None,
+                drive_queue_full: 0,
+                bit_errors: vec![0],
+                error_states: vec![ErrorStateChange { bus: 0, node: 3, state: bridge::bus_model::ErrorState::Passive, t_s: 1.5 }],
+            }),
+            ..RunSummary::new("ftsm", 6.0, 1000.0, 6000, &m)
+        };
+        let back: RunSummary = serde_json::from_str(&serde_json::to_string(&modelled).unwrap()).unwrap();
+        assert_eq!(back, modelled);
     }
 }

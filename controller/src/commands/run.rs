@@ -194,7 +194,7 @@ pub fn main(a: Args) -> Outcome {
         TelemetryCounts { service: telemetry::service_names(prefix.as_deref().unwrap_or_default()).0, published, dropped, failed }
     });
     let summary = RunSummary {
-        bus_loop: Some(BusLoopSummary::of(&outcome, end.undecoded.total(), transport.fault_counters())),
+        bus_loop: Some(BusLoopSummary::of(&outcome, end.undecoded.total(), transport.fault_counters(), shutdown_errors.iter().map(|e| e.to_string()).collect())),
         real: Some(RealBusSummary {
             bus: bus_name,
             lockstep: a.lockstep,
@@ -210,7 +210,6 @@ pub fn main(a: Args) -> Outcome {
             queue_full_waits: end.queue_full_waits,
             telemetry,
             realtime,
-            shutdown_errors: shutdown_errors.iter().map(|e| e.to_string()).collect(),
         }),
         ..RunSummary::new(a.law.name(), a.duration, a.rate, outcome.cycles_run, &cycle.metrics)
     };

@@ -196,7 +196,6 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
         drive_faults: run.emulator.faults,
         drive_error: run.emulator_error.clone(),
         drive_queue_full: run.counters.agent_queue_full,
-        shutdown_errors: run.shutdown_errors.clone(),
         bit_errors: run.counters.bit_errors.clone(),
         error_states: run.counters.error_states.iter().map(|&(bus, node, state, t_s)| ErrorStateChange { bus, node, state, t_s }).collect(),
     };
@@ -211,7 +210,7 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
         let gantt = modelled_run::cycle_gantt(&run, k, cycle.period_s, setup.opts.feedback_deadline_fraction);
         hil_report::plot::write_gantt(dir, &format!("bus-cycle-{k}"), &gantt).map_err(|e| format!("--bus-gantt {}: {e}", dir.display()))?;
     }
-    Ok((out.cycles_run, BusLoopSummary::of(out, run.undecoded.total(), run.injected), modelled))
+    Ok((out.cycles_run, BusLoopSummary::of(out, run.undecoded.total(), run.injected, run.shutdown_errors.clone()), modelled))
 }
 
 pub fn main(a: Args) -> Outcome {
