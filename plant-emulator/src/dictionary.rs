@@ -40,7 +40,7 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     // The PDO parameters are writable (in pre-operational, by CiA 301's sequence: see
     // `check_pdo_write`), so a controller configures the drive at boot.
     for pdo in bridge::cob::PDOS {
-        let (comm, map, cob, transmission, objects) = (pdo.communication, pdo.mapping, pdo.frame.cob_id(node) as u32, pdo.transmission_type as u32, pdo.objects(mapping));
+        let (comm, map, cob, transmission, objects) = (pdo.communication, pdo.mapping, pdo.frame.cob_id(node) as u32, pdo.transmission_type as u32, mapping.objects_of(&pdo));
         add(comm, 0, "Communication parameter: highest sub-index", DataType::U8, Access::Const, 2, None);
         add(comm, 1, "COB-ID", DataType::U32, Access::ReadWrite, cob, None);
         // 1: synchronous, every SYNC (TPDO1) / applied at once (RPDO1); 255: on change.

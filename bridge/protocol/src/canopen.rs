@@ -55,22 +55,7 @@ pub mod object {
 /// Modes of operation value for cyclic synchronous torque.
 pub const MODE_CYCLIC_SYNC_TORQUE: i8 = 10;
 
-/// A node id, 1..=127.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct NodeId(u8);
-
-impl NodeId {
-    pub fn new(n: u8) -> Result<NodeId, InvalidNodeId> {
-        if (1..=127).contains(&n) {
-            Ok(NodeId(n))
-        } else {
-            Err(InvalidNodeId(n))
-        }
-    }
-    pub fn get(self) -> u8 {
-        self.0
-    }
-}
+pub use crate::cob::{InvalidNodeId, NodeId};
 
 /// NMT commands (CiA 301).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,6 +161,15 @@ impl Default for PdoMapping {
 pub const DEFAULT_MAPPING_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/default-mapping.toml"));
 
 impl PdoMapping {
+    /// What `pdo` carries under this mapping.
+    pub fn objects_of(&self, pdo: &crate::cob::PdoKind) -> &[MappedObject] {
+        match pdo.frame.function {
+            crate::cob::Function::Rpdo1 => &self.rpdo1,
+            crate::cob::Function::Tpdo1 => &self.tpdo1,
+            _ => &self.tpdo2,
+        }
+    }
+
     /// Reads and checks a mapping file; the error names the file, the PDO and the object.
     pub fn from_toml_str(text: &str, file: &str) -> Result<PdoMapping, ConfigError> {
         let m: PdoMapping = ConfigError::parse(text, file)?;
@@ -300,9 +294,6 @@ impl DecodeCounters {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("node id {0} is outside 1..=127")]
-pub struct InvalidNodeId(pub u8);
 
 /// What is wrong with a PDO mapping; each names the PDO and the object.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -357,7 +348,7 @@ impl BusConfig {
 
     /// Six drives with node ids 1..6 and the default mapping.
     pub fn default_six() -> BusConfig {
-        BusConfig::new((1..=6).map(|n| NodeId(n)).collect(), &PdoMapping::default()).expect("default is valid")
+        BusConfig::new((1..=6).map(|n| NodeId::new(n).expect("1..=6 are node ids")).collect(), &PdoMapping::default()).expect("default is valid")
     }
 
     /// Position of a node in the leg order, if it is on this bus.

@@ -3,7 +3,26 @@
 //! DBC and EDS files, the drive's dictionary, the bus-load count and fault injection all read
 //! their lists of frames from here.
 
-use crate::canopen::{MappedObject, NodeId, PdoMapping};
+/// A node id, 1..=127: with a frame kind's base it makes the COB-ID.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct NodeId(u8);
+
+impl NodeId {
+    pub fn new(n: u8) -> Result<NodeId, InvalidNodeId> {
+        if (1..=127).contains(&n) {
+            Ok(NodeId(n))
+        } else {
+            Err(InvalidNodeId(n))
+        }
+    }
+    pub fn get(self) -> u8 {
+        self.0
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("node id {0} is outside 1..=127")]
+pub struct InvalidNodeId(pub u8);
 
 /// The function code of a COB-ID (its top four bits, CiA 301's predefined connection set).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -105,17 +124,6 @@ pub const PDOS: [PdoKind; 3] = [
     PdoKind { frame: TPDO1, communication: 0x1800, mapping: 0x1A00, transmission_type: 1 },
     PdoKind { frame: TPDO2, communication: 0x1801, mapping: 0x1A01, transmission_type: 255 },
 ];
-
-impl PdoKind {
-    /// What this PDO carries under `mapping`.
-    pub fn objects<'m>(&self, mapping: &'m PdoMapping) -> &'m [MappedObject] {
-        match self.frame.function {
-            Function::Rpdo1 => &mapping.rpdo1,
-            Function::Tpdo1 => &mapping.tpdo1,
-            _ => &mapping.tpdo2,
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {

@@ -37,7 +37,7 @@ pub fn render_dbc(bus: &BusConfig, mapping: &PdoMapping, scaling: &PdoScaling) -
         let node = n.get() as u32;
         let drive = format!("Drive{node}");
         for pdo in crate::cob::PDOS {
-            let (name, base, objects) = (pdo.frame.name, pdo.frame.base, pdo.objects(mapping));
+            let (name, base, objects) = (pdo.frame.name, pdo.frame.base, mapping.objects_of(&pdo));
             let (sender, receiver) = match pdo.frame.sender {
                 crate::cob::Sender::Controller => ("Controller", drive.as_str()),
                 crate::cob::Sender::Drive => (drive.as_str(), "Controller"),

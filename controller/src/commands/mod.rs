@@ -58,6 +58,23 @@ pub fn laws_or_all(text: &str) -> Result<Laws, String> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Laws(pub Vec<LawKind>);
 
+/// What a run writes besides its summary, and the Table 3 window (`sim` and `run` alike).
+#[derive(clap::Args)]
+pub struct OutputArgs {
+    /// Table 3 maxima are taken over t >= this (s).
+    #[arg(long, default_value_t = 1.0)]
+    pub after: f64,
+    /// Print the run summary as JSON (one line) instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Write plots (SVG and PNG) of errors and forces to this directory.
+    #[arg(long)]
+    pub plot: Option<std::path::PathBuf>,
+    /// Record every cycle (measured q, q̇, references, errors, forces) to this CSV file (one law only).
+    #[arg(long)]
+    pub trace: Option<std::path::PathBuf>,
+}
+
 /// Bytes a per-cycle record (trace, plots, report) may take in memory.
 const MAX_RECORD_BYTES: u64 = 8 << 30;
 

@@ -55,16 +55,8 @@ pub struct Args {
     /// Seconds to wait for the drives' boot-up or heartbeat.
     #[arg(long, default_value_t = 5.0, value_parser = bridge::cli::seconds_value)]
     boot_timeout: f64,
-    #[arg(long, default_value_t = 1.0)]
-    after: f64,
-    #[arg(long)]
-    json: bool,
-    /// Write plots of errors and forces to this directory.
-    #[arg(long)]
-    plot: Option<PathBuf>,
-    /// Record every cycle (measured q, q̇, references, errors, forces) to this CSV file.
-    #[arg(long)]
-    trace: Option<PathBuf>,
+    #[command(flatten)]
+    out: super::OutputArgs,
     /// Write the latency report (summary.json, latency.json, latency.hlog, report.md, plots) to this directory.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -102,14 +94,14 @@ pub fn main(a: Args) -> Outcome {
         }
     };
     let cycles = (a.duration / period).round() as u64;
-    if a.plot.is_some() || a.trace.is_some() {
-        check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
+    if a.out.plot.is_some() || a.out.trace.is_some() {
+        check_record_memory(if a.out.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
     }
     if a.report.is_some() {
         check_record_memory("--report", cycles, std::mem::size_of::<ControllerSample>())?;
     }
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(a.law, &gains, &rig), PaperTrajectory::new(None), period, a.after);
-    if a.plot.is_some() || a.trace.is_some() {
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(a.law, &gains, &rig), PaperTrajectory::new(None), period, a.out.after);
+    if a.out.plot.is_some() || a.out.trace.is_some() {
         cycle = cycle.with_trace(cycles as usize);
     }
     let opts = RunOptions {
@@ -213,10 +205,10 @@ pub fn main(a: Args) -> Outcome {
         }),
         ..RunSummary::new(a.law.name(), a.duration, a.rate, outcome.cycles_run, &cycle.metrics)
     };
-    if let Some(dir) = &a.plot {
+    if let Some(dir) = &a.out.plot {
         controller::plots::write_run_plots(dir, &[(a.law, cycle.trace().to_vec())]).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
     }
-    if let Some(p) = &a.trace {
+    if let Some(p) = &a.out.trace {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
     }
     let summary_json = serde_json::to_string(&summary).map_err(|e| e.to_string())?;
@@ -228,7 +220,7 @@ pub fn main(a: Args) -> Outcome {
             }
             let report = builder.finish(dir, &summary.findings()).map_err(|e| format!("--report {}: {e}", dir.display()))?;
             std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?).map_err(|e| format!("--report {}: {e}", dir.display()))?;
-            if !a.json {
+            if !a.out.json {
                 println!("{}", report.verdict);
                 println!("report: {} (loop {})", dir.display(), if report.met { "met" } else { "not met" });
             }
@@ -242,7 +234,7 @@ pub fn main(a: Args) -> Outcome {
             eprintln!("controller: warning: the end-of-run report was not published: {e}");
         }
     }
-    if a.json {
+    if a.out.json {
         println!("{summary_json}");
     } else {
         print!("{}", controller::report::table3(std::slice::from_ref(&summary)));

@@ -65,17 +65,8 @@ pub struct Args {
     /// RK4 step of the plant (s).
     #[arg(long, default_value_t = 1e-4, value_parser = bridge::cli::positive_number)]
     plant_step: f64,
-    /// Table 3 maxima are taken over t >= this (s).
-    #[arg(long, default_value_t = 1.0)]
-    after: f64,
-    #[arg(long)]
-    json: bool,
-    /// Write plots (SVG and PNG) of errors and forces to this directory.
-    #[arg(long)]
-    plot: Option<PathBuf>,
-    /// Record every cycle to this CSV file (one law only).
-    #[arg(long)]
-    trace: Option<PathBuf>,
+    #[command(flatten)]
+    out: super::OutputArgs,
     #[command(flatten)]
     bus: ModelledBusArgs,
 }
@@ -215,7 +206,7 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
 
 pub fn main(a: Args) -> Outcome {
     let kinds = a.law.0;
-    let one_law_only = [("--trace", a.trace.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
+    let one_law_only = [("--trace", a.out.trace.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
     if let Some((flag, _)) = one_law_only.iter().find(|(_, given)| *given).filter(|_| kinds.len() != 1) {
         return Err(usage(flag, "give one law, not all"));
     }
@@ -229,8 +220,8 @@ pub fn main(a: Args) -> Outcome {
         return Err(usage("--plant-step", format!("{} s is longer than the period {period} s", a.plant_step)));
     }
     let cycles = (a.duration / period).round() as u64;
-    if a.plot.is_some() || a.trace.is_some() {
-        check_record_memory(if a.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
+    if a.out.plot.is_some() || a.out.trace.is_some() {
+        check_record_memory(if a.out.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
     }
     let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale };
     let modelled = match &a.bus.bus_model {
@@ -241,8 +232,8 @@ pub fn main(a: Args) -> Outcome {
     let mut results = Vec::new();
     let mut traces = Vec::new();
     for kind in kinds {
-        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(a.smooth_corners), period, a.after);
-        if a.plot.is_some() || a.trace.is_some() {
+        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(a.smooth_corners), period, a.out.after);
+        if a.out.plot.is_some() || a.out.trace.is_some() {
             cycle = cycle.with_trace(cycles as usize);
         }
         cycle.check_run(cycles).map_err(|e| e.to_string())?;
@@ -257,17 +248,17 @@ pub fn main(a: Args) -> Outcome {
             }
         };
         results.push(summary);
-        if let Some(p) = &a.trace {
+        if let Some(p) = &a.out.trace {
             controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
         }
-        if a.plot.is_some() {
+        if a.out.plot.is_some() {
             traces.push((kind, cycle.trace().to_vec()));
         }
     }
-    if let Some(dir) = &a.plot {
+    if let Some(dir) = &a.out.plot {
         controller::plots::write_run_plots(dir, &traces).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
     }
-    if a.json {
+    if a.out.json {
         let text = if results.len() == 1 { serde_json::to_string(&results[0]) } else { serde_json::to_string(&results) };
         println!("{}", text.map_err(|e| e.to_string())?);
     } else {
@@ -275,7 +266,7 @@ pub fn main(a: Args) -> Outcome {
         if modelled.is_some() {
             print!("{}", controller::report::bus_table(&results));
         }
-        if let Some(dir) = &a.plot {
+        if let Some(dir) = &a.out.plot {
             println!("plots written to {dir}", dir = dir.display());
         }
     }
