@@ -1,13 +1,17 @@
 # Sourced by the scripts that run the project's binaries: sets $bin to their folder.
 # HIL_BIN_DIR when set (scripts/test.sh points it at the binaries its one test build made, so CI
-# compiles the workspace once); else one release build of every binary of the workspace, the same
-# selection in every script, so no script's build invalidates another's.
+# compiles the workspace once); else a release build of what the script runs: the controller and
+# the emulator (no Zenoh in them: the demo's first build stays short), or with
+# `bins_need_bridge=1` set before sourcing, every binary of the workspace (hil-bridge too).
 if [ -n "${HIL_BIN_DIR:-}" ]; then
   bin=$HIL_BIN_DIR
   for b in controller plant-emulator hil-bridge; do
     [ -x "$bin/$b" ] || { echo "$(basename "$0"): HIL_BIN_DIR=$bin has no $b" >&2; exit 1; }
   done
-else
+elif [ -n "${bins_need_bridge:-}" ]; then
   cargo build --release --locked -q --workspace --bins
+  bin=target/release
+else
+  cargo build --release --locked -q -p controller -p plant-emulator
   bin=target/release
 fi

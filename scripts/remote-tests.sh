@@ -13,7 +13,7 @@
 # Prints the figures the README quotes (samples sent/received/lost, publish → remote latency).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-. scripts/bins.sh
+bins_need_bridge=1 . scripts/bins.sh
 work=$(mktemp -d /tmp/hil-remote.XXXXXX)
 pids=()
 netns=0

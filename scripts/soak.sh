@@ -19,7 +19,7 @@ while [ $# -gt 0 ]; do
     *) seconds=$1; shift ;;
   esac
 done
-. scripts/bins.sh
+bins_need_bridge=1 . scripts/bins.sh
 mkdir -p "$out"
 prefix="hexapod/soak-$$"
 "$bin"/hil-bridge monitor --telemetry "$prefix" --duration $((seconds + 30)) \
