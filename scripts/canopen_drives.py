@@ -6,7 +6,7 @@ NMT and the heartbeat; this file adds what a LocalNode leaves to its application
 runs (read from its own dictionary when NMT starts it, so it runs what the controller's boot
 wrote there), a minimal CiA 402 state machine, and a trivial plant behind each drive.
 
-Each drive is a rotary motor behind a ball screw (the README's worked example,
+Each drive is a rotary motor behind a ball screw (the worked example of docs/bus.md,
 protocol/bus-rotary.toml): 2500 mNm rated torque, 2^17 increments per revolution, 10 mm lead,
 90 % efficiency. Out of the box it carries CiA 402's predefined mappings (RPDO1 = controlword,
 TPDO1 = statusword, TPDO2 = statusword + modes of operation display). Its plant is a mass on

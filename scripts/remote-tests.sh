@@ -10,7 +10,7 @@
 #   3. a 6 s real-time run with the relay killed at 2 s and restarted at 3 s: the run completes,
 #      the local monitor loses nothing, the remote one reports one gap, exactly the samples the
 #      local one has and it has not.
-# Prints the figures the README quotes (samples sent/received/lost, publish → remote latency).
+# Prints the figures docs/telemetry.md quotes (samples sent/received/lost, publish → remote latency).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bins_need_bridge=1 . scripts/bins.sh

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The project's test command (README "Run the tests"; .ci/run calls exactly this). Everything is
+# The project's test command (README, "The two commands"; .ci/run calls exactly this). Everything is
 # compiled once: one `cargo test --workspace` build whose binaries every later phase uses (a `-p`
 # selection would unify features differently and compile the workspace again).
 #  1. cargo build of every test binary, then cargo test --workspace (the SocketCAN and python

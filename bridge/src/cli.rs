@@ -101,7 +101,7 @@ pub fn fault_spec(text: &str) -> Result<FaultSpec, String> {
 /// Fault injection into the frames this process sends.
 #[derive(clap::Args, Debug, Clone)]
 pub struct FaultArgs {
-    /// Inject faults into the frames this process sends, e.g. drop=0.01,seed=7 (see README, Faults).
+    /// Inject faults into the frames this process sends, e.g. drop=0.01,seed=7 (see docs/faults.md).
     #[arg(long, value_parser = fault_spec)]
     pub faults: Option<FaultSpec>,
 }
@@ -201,27 +201,19 @@ fn check_positive(v: f64) -> Result<f64, String> {
     }
 }
 
-/// A flag that must be a finite number > 0; the error names the flag.
-pub fn positive(flag: &str, v: f64) -> Result<f64, FlagError> {
-    check_positive(v).map_err(|reason| FlagError::new(flag, reason))
-}
 
 /// Longest time any flag accepts (s): a year, beyond any run, and far inside what `Duration`
 /// and `Instant` arithmetic can hold.
 pub const MAX_SECONDS: f64 = 366.0 * 86_400.0;
 
-fn check_seconds(v: f64) -> Result<std::time::Duration, String> {
+fn check_seconds(v: f64) -> Result<f64, String> {
     let v = check_positive(v)?;
     if v > MAX_SECONDS {
         return Err(format!("at most {MAX_SECONDS} s (a year), got {v}"));
     }
-    Ok(std::time::Duration::from_secs_f64(v))
+    Ok(v)
 }
 
-/// A flag that is a time in seconds: finite, > 0 and at most `MAX_SECONDS`; the error names the flag.
-pub fn seconds(flag: &str, v: f64) -> Result<std::time::Duration, FlagError> {
-    check_seconds(v).map_err(|reason| FlagError::new(flag, reason))
-}
 
 /// A command-line value that is not acceptable: the flag and why.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -249,12 +241,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn times_and_rates_are_bounded_and_name_the_flag() {
-        for bad in [f64::INFINITY, f64::NAN, 0.0, -1.0, 1e300] {
-            let e = seconds("--boot-timeout", bad).unwrap_err().to_string();
-            assert!(e.starts_with("--boot-timeout:"), "{e}");
-        }
-        assert_eq!(seconds("--d", 1.5).unwrap(), std::time::Duration::from_millis(1500));
+    fn times_and_rates_are_bounded() {
+        assert_eq!(seconds_value("1.5"), Ok(1.5));
+        assert!(seconds_value("1e300").unwrap_err().contains("a year"));
         for bad in ["inf", "NaN", "0", "-1", "1e300", "x"] {
             assert!(seconds_value(bad).is_err(), "{bad}");
         }

@@ -1,5 +1,5 @@
 //! Faults: injected on the bus, or a process gone. Each test injects the fault and measures the
-//! reaction in periods; the README's table comes from these measurements.
+//! reaction in periods; the table in docs/faults.md comes from these measurements.
 //!
 //! The stop cause and the reaction bound are asserted on every attempt. An attempt is repeated
 //! only on evidence of the host's scheduling measured apart from the outcome (the controller's

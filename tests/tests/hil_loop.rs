@@ -35,7 +35,7 @@ fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles
     if bus.starts_with("socketcan:") {
         // In the guest kernel under software emulation the controller has three times seen no
         // drive heartbeat for ~350 ms while the same emulator kept answering every SYNC (held at
-        // most 3.3 ms): not diagnosed yet (see the README). This test is about equality, so its
+        // most 3.3 ms): not diagnosed yet (see docs/tests.md). This test is about equality, so its
         // heartbeat timeout there is generous; the heartbeat rule has its own tests.
         opts.drive_heartbeat_timeout = Duration::from_secs(10);
     }

@@ -10,7 +10,6 @@ use bridge::busload;
 use bridge::canopen::{BusConfig, DecodeCounters, PdoMapping};
 use bridge::frame::Frame;
 use bridge::transport::BusSpec;
-use bridge::cli::positive;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -107,16 +106,16 @@ enum Command {
     },
     /// Bit times and load of one control cycle of the PDO mapping.
     Busload {
-        #[arg(long, default_value_t = 1_000_000.0)]
+        #[arg(long, default_value_t = 1_000_000.0, value_parser = bridge::cli::positive_number)]
         bitrate: f64,
         /// CAN FD data-phase bit rate (PDOs as FD frames with bit rate switch).
-        #[arg(long)]
+        #[arg(long, value_parser = bridge::cli::positive_number)]
         data_bitrate: Option<f64>,
         /// Control rate (Hz).
-        #[arg(long, default_value_t = 1000.0)]
+        #[arg(long, default_value_t = 1000.0, value_parser = bridge::cli::rate_hz)]
         rate: f64,
-        #[arg(long, default_value_t = 6)]
-        drives: usize,
+        #[arg(long, default_value_t = 6, value_parser = clap::value_parser!(u64).range(1..=127))]
+        drives: u64,
         #[arg(long)]
         json: bool,
     },
@@ -131,13 +130,13 @@ enum Command {
         object: String,
         /// The value to write (numbers decimal or 0x-hex).
         value: Option<String>,
-        #[arg(long)]
-        node: u8,
+        #[arg(long, value_parser = node_id)]
+        node: bridge::canopen::NodeId,
         /// How to write the value, or show the read one (read: numbers up to 4 bytes, text beyond).
         #[arg(long, value_enum)]
         r#type: Option<SdoType>,
         /// How long to wait for each answer (ms).
-        #[arg(long, default_value_t = 500)]
+        #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..=60_000))]
         timeout_ms: u64,
     },
     /// The control cycle on a modelled bus (exact frame lengths, arbitration), cycle after cycle:
@@ -163,6 +162,12 @@ enum Command {
         #[arg(long)]
         bus_csv: Option<PathBuf>,
     },
+}
+
+/// clap value parser of `--node`.
+fn node_id(text: &str) -> Result<bridge::canopen::NodeId, String> {
+    let n: u8 = text.parse().map_err(|_| format!("{text:?} is not a node id"))?;
+    bridge::canopen::NodeId::new(n).map_err(|e| e.to_string())
 }
 
 /// The type an SDO value is read or written as.
@@ -286,7 +291,7 @@ fn run(cli: Cli) -> Result<(), String> {
             }
         }
         Command::Sdo { bus, op, object, value, node, r#type, timeout_ms } => {
-            let node_id = bridge::canopen::NodeId::new(node).map_err(|e| format!("--node: {e}"))?;
+            let node_id = node;
             let (index, subindex) = parse_object(&object)?;
             let write = match (op.as_str(), &value) {
                 ("read", None) => None,
@@ -295,20 +300,17 @@ fn run(cli: Cli) -> Result<(), String> {
                 ("write", None) => return Err("write: give the value to write".into()),
                 (other, _) => return Err(format!("{other:?}: expected read or write")),
             };
-            if timeout_ms == 0 || timeout_ms > 60_000 {
-                return Err(format!("--timeout-ms: between 1 and 60000, got {timeout_ms}"));
-            }
             let config = BusConfig::new(vec![node_id], &PdoMapping::default()).map_err(|e| e.to_string())?;
             let mut transport = open_bus(&bus)?;
             let mut client = bridge::sdo_client::SdoClient::new(&config, Duration::from_millis(timeout_ms));
             match write {
                 None => {
                     let data = client.upload_bytes(transport.as_mut(), node_id, index, subindex).map_err(|e| e.to_string())?;
-                    println!("node {node} {index:#06x}:{subindex} = {}", describe_value(&data, r#type));
+                    println!("node {} {index:#06x}:{subindex} = {}", node.get(), describe_value(&data, r#type));
                 }
                 Some(data) => {
                     client.download(transport.as_mut(), node_id, index, subindex, &data).map_err(|e| e.to_string())?;
-                    println!("node {node} {index:#06x}:{subindex} written ({} bytes)", data.len());
+                    println!("node {} {index:#06x}:{subindex} written ({} bytes)", node.get(), data.len());
                 }
             }
         }
@@ -453,14 +455,7 @@ fn run(cli: Cli) -> Result<(), String> {
             }
         }
         Command::Busload { bitrate, data_bitrate, rate, drives, json } => {
-            let bitrate = positive("--bitrate", bitrate)?;
-            let rate = positive("--rate", rate)?;
-            if let Some(d) = data_bitrate {
-                positive("--data-bitrate", d)?;
-            }
-            if drives == 0 {
-                return Err("--drives: at least one".into());
-            }
+            let drives = drives as usize;
             let layout = PdoMapping::default().layout().map_err(|e| e.to_string())?;
             let load = busload::cycle_load(&layout, drives, bitrate, data_bitrate, rate);
             if json {

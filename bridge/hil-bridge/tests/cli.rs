@@ -133,16 +133,18 @@ fn sdo_reads_and_writes_one_object_expedited_or_segmented() {
     let (code, _, err) = sdo(&["write", "--node", "3", "0x1008:0", "bench 3", "--type", "string"]);
     assert_eq!(code, Some(1));
     assert!(err.contains("0x1008") && err.contains("0x06010002") && err.contains("read-only"), "{err}");
-    for (args, expect) in [
-        (vec!["read", "--node", "3", "0x6041"], "INDEX:SUBINDEX"),
-        (vec!["write", "--node", "3", "0x1017:0", "70000", "--type", "u16"], "outside"),
-        (vec!["write", "--node", "3", "0x1017:0", "7"], "--type"),
-        (vec!["read", "--node", "0", "0x1000:0"], "--node"),
-        (vec!["erase", "--node", "3", "0x1000:0"], "read or write"),
-        (vec!["read", "--node", "9", "0x1000:0", "--timeout-ms", "100"], "no answer within 100 ms"),
+    // A flag's bad value is clap's usage error (status 2); the rest fail the command (status 1).
+    for (args, expect, status) in [
+        (vec!["read", "--node", "3", "0x6041"], "INDEX:SUBINDEX", 1),
+        (vec!["write", "--node", "3", "0x1017:0", "70000", "--type", "u16"], "outside", 1),
+        (vec!["write", "--node", "3", "0x1017:0", "7"], "--type", 1),
+        (vec!["read", "--node", "0", "0x1000:0"], "--node", 2),
+        (vec!["read", "--node", "3", "0x1000:0", "--timeout-ms", "0"], "--timeout-ms", 2),
+        (vec!["erase", "--node", "3", "0x1000:0"], "read or write", 1),
+        (vec!["read", "--node", "9", "0x1000:0", "--timeout-ms", "100"], "no answer within 100 ms", 1),
     ] {
         let (code, _, err) = sdo(&args);
-        assert_eq!(code, Some(1), "{args:?}");
+        assert_eq!(code, Some(status), "{args:?}: {err}");
         assert!(err.contains(expect), "{args:?}: {err}");
     }
     server.join().unwrap();

@@ -18,7 +18,7 @@ use hexapod_model::ConfigError;
 /// The emulator's drives as the controller has always expected them (`controller run` without
 /// `--bus-config`).
 pub const DEFAULT_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/bus-default.toml"));
-/// The worked example of the README: six rotary drives behind 10 mm ball screws, starting from
+/// The worked example of docs/bus.md: six rotary drives behind 10 mm ball screws, starting from
 /// CiA 402's predefined mappings (the python-canopen drives of the tests are exactly these).
 pub const ROTARY_BUS_TOML: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/bus-rotary.toml"));
 

@@ -81,7 +81,7 @@ impl BusProfile {
     }
 }
 
-/// The nodes' own timing (s), each a parameter; defaults documented in the README.
+/// The nodes' own timing (s), each a parameter; defaults documented in docs/bus.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct NodeTiming {
     /// The controller's wake-up latency: SYNC is queued this long after t_k.

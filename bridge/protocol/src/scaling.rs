@@ -103,7 +103,7 @@ mod tests {
         assert_eq!(s.encode_position(1e6), i32::MAX);
     }
 
-    /// The worked example of the README: 2^17 increments per revolution, a 10 mm lead, 2500 mNm
+    /// The worked example of docs/bus.md: 2^17 increments per revolution, a 10 mm lead, 2500 mNm
     /// rated, 90 % efficient — from first principles, F·lead = 2π·η·T (work per revolution).
     #[test]
     fn a_rotary_drive_behind_a_screw_scales_by_its_lead_and_efficiency() {
