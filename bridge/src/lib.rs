@@ -26,7 +26,7 @@ pub use hexapod_protocol as protocol;
 pub use protocol::{bus_file, bus_model, bus_timeline, busload, can_error, canopen, cia402, cob, emcy, files, frame, frame_bits, scaling, sdo, split_mix};
 pub use transport::{faults, python_can};
 
-pub use hexapod_model::{dynamics, kinematics, rig, Rig, RigError, LEGS};
+pub use hexapod_model::{dynamics, kinematics, rig, ConfigError, Rig, RigError, LEGS};
 
 #[doc(hidden)]
 pub use protocol::fuzz_cases;

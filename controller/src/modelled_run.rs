@@ -48,6 +48,11 @@ pub struct ModelledRig {
     /// Every drive loses power at this virtual time (s): from then on they send and hear
     /// nothing, as an emulator killed or a drive cabinet switched off.
     pub drives_power_off_at_s: Option<f64>,
+    /// The drives' vendor behaviours (default: ideal drives).
+    pub quirks: plant_emulator::quirks::DriveProfile,
+    /// The bus file the controller boots with (None: the emulator's linear drives on `bus`
+    /// with `mapping`, as `controller sim --bus-model` has them).
+    pub setup: Option<bridge::bus_file::BusSetup>,
 }
 
 impl ModelledRig {
@@ -70,6 +75,8 @@ impl ModelledRig {
             faults: None,
             bit_errors: None,
             drives_power_off_at_s: None,
+            quirks: Default::default(),
+            setup: None,
         }
     }
 }
@@ -174,6 +181,7 @@ pub fn run_modelled(
         exit_on_nmt_stop: false,
         watchdog_periods: modelled.watchdog_periods,
         power_up_mapping: None,
+        quirks: modelled.quirks.clone(),
     });
     let options = ModelledBusOptions {
         profile: modelled.profile,
@@ -270,7 +278,7 @@ enum PhaseError {
 /// Start-up, cyclic phase, safe stop, exactly as on a real bus, on `t` (the modelled bus, or
 /// the fault injection in front of it). Bus time is read through `t` alone.
 fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledRig, cycle: &mut ControlCycle, opts: &RunOptions, cycles: u64, telemetry: &mut dyn FnMut(&ControllerSample)) -> Result<Phases, PhaseError> {
-    let setup = bridge::bus_file::BusSetup::linear(modelled.bus.clone(), modelled.mapping.clone(), rig.rated_force_n, modelled.heartbeat_ms);
+    let setup = modelled.setup.clone().unwrap_or_else(|| bridge::bus_file::BusSetup::linear(modelled.bus.clone(), modelled.mapping.clone(), rig.rated_force_n, modelled.heartbeat_ms));
     let mut session = BusSession::start(&mut *t, &setup, rig.max_force_n, cycle.period_s, opts).map_err(PhaseError::StartUp)?;
     let startup_ns = session.transport().now_ns();
     let busy_at_start = session.transport().busy_s();

@@ -4,6 +4,8 @@
 use bridge::canopen::{object, NodeId, PdoMapping};
 use bridge::sdo::{AbortCode, Access, DataType, Entry, ObjectDictionary};
 
+use crate::quirks::Quirks;
+
 /// Identity object 0x1018 of the emulated drive.
 pub const VENDOR_ID: u32 = 0x0000_0E55;
 pub const PRODUCT_CODE: u32 = 0x0000_6402;
@@ -15,8 +17,9 @@ pub const DEVICE_TYPE_CIA402_SERVO: u32 = 0x0002_0192;
 
 /// The dictionary of one emulated drive: identity, heartbeat, PDO parameters and mappings from
 /// `mapping`, the CiA 402 objects. `rated_force_n` goes into 0x6076 (N: linear actuator),
-/// `max_force_per_mille` into 0x6072.
-pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, max_force_per_mille: u16, heartbeat_ms: u16) -> ObjectDictionary {
+/// `max_force_per_mille` into 0x6072. `quirks` are the vendor behaviours the dictionary shows
+/// (no heartbeat producer, another revision, fixed TPDO mappings, a halt bit left set).
+pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, max_force_per_mille: u16, heartbeat_ms: u16, quirks: &Quirks) -> ObjectDictionary {
     use object::*;
     let n = node.get() as u32;
     let mut e = Vec::new();
@@ -28,14 +31,19 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     add(HEARTBEAT_CONSUMER_TIME, 0, "Consumer heartbeat time: number of entries", DataType::U8, Access::Const, 1, None);
     add(HEARTBEAT_CONSUMER_TIME, 1, "Consumer heartbeat time 1", DataType::U32, Access::ReadWrite, 0, None);
     add(COMMUNICATION_CYCLE_PERIOD, 0, "Communication cycle period", DataType::U32, Access::ReadWrite, 1000, Some((100, 1_000_000)));
-    add(HEARTBEAT_PRODUCER_TIME, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, heartbeat_ms as u32, None);
+    if !quirks.guarding_only {
+        add(HEARTBEAT_PRODUCER_TIME, 0, "Producer heartbeat time", DataType::U16, Access::ReadWrite, heartbeat_ms as u32, None);
+    }
+    // Node guarding (CiA 301): the master's guard time and the life time factor; 0 = not guarded.
+    add(GUARD_TIME, 0, "Guard time", DataType::U16, Access::ReadWrite, 0, None);
+    add(LIFE_TIME_FACTOR, 0, "Life time factor", DataType::U8, Access::ReadWrite, 0, None);
     add(SYNC_WINDOW, 0, "Synchronous window length", DataType::U32, Access::ReadWrite, 0, None);
     // 0: no counter; 1 is not allowed (CiA 301), 2..=240 the counter's overflow value.
     add(SYNC_COUNTER_OVERFLOW, 0, "Synchronous counter overflow value", DataType::U8, Access::ReadWrite, 0, Some((0, 240)));
     add(IDENTITY, 0, "Identity object: number of entries", DataType::U8, Access::Const, 4, None);
     add(IDENTITY, 1, "Vendor-ID", DataType::U32, Access::ReadOnly, VENDOR_ID, None);
     add(IDENTITY, 2, "Product code", DataType::U32, Access::ReadOnly, PRODUCT_CODE, None);
-    add(IDENTITY, 3, "Revision number", DataType::U32, Access::ReadOnly, REVISION, None);
+    add(IDENTITY, 3, "Revision number", DataType::U32, Access::ReadOnly, quirks.identity_revision.unwrap_or(REVISION), None);
     add(IDENTITY, 4, "Serial number", DataType::U32, Access::ReadOnly, n, None);
     // The PDO parameters are writable (in pre-operational, by CiA 301's sequence: see
     // `check_pdo_write`), so a controller configures the drive at boot.
@@ -45,15 +53,22 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
         add(comm, 1, "COB-ID", DataType::U32, Access::ReadWrite, cob, None);
         // 1: synchronous, every SYNC (TPDO1) / applied at once (RPDO1); 255: on change.
         add(comm, 2, "Transmission type", DataType::U8, Access::ReadWrite, transmission, None);
-        add(map, 0, "Number of mapped objects", DataType::U8, Access::ReadWrite, objects.len() as u32, Some((0, MAX_MAPPED as u32)));
+        // A drive with fixed TPDO mappings has them read only.
+        let map_access = if quirks.fixed_tpdo_mapping && pdo.mapping != RPDO1_MAPPING { Access::ReadOnly } else { Access::ReadWrite };
+        add(map, 0, "Number of mapped objects", DataType::U8, map_access, objects.len() as u32, Some((0, MAX_MAPPED as u32)));
         for k in 0..MAX_MAPPED {
-            add(map, k as u8 + 1, "Mapped object", DataType::U32, Access::ReadWrite, objects.get(k).map_or(0, |o| o.entry()), None);
+            add(map, k as u8 + 1, "Mapped object", DataType::U32, map_access, objects.get(k).map_or(0, |o| o.entry()), None);
         }
     }
-    add(CONTROLWORD, 0, "Controlword", DataType::U16, Access::ReadWrite, 0, None);
+    // The halt bit a previous master left, on a drive that keeps it.
+    let controlword = if quirks.halt_blocks_mode_change { HALT_BIT as u32 } else { 0 };
+    add(CONTROLWORD, 0, "Controlword", DataType::U16, Access::ReadWrite, controlword, None);
     add(STATUSWORD, 0, "Statusword", DataType::U16, Access::ReadOnly, 0, None);
     add(MODES_OF_OPERATION, 0, "Modes of operation", DataType::I8, Access::ReadWrite, 0, Some((10, 10)));
     add(MODES_OF_OPERATION_DISPLAY, 0, "Modes of operation display", DataType::I8, Access::ReadOnly, 0, None);
+    add(QUICK_STOP_OPTION_CODE, 0, "Quick stop option code", DataType::I16, Access::ReadWrite, quirks.quick_stop_option_code() as u32, Some((0, 8)));
+    // Bit 9: cyclic synchronous torque, the one mode this drive runs.
+    add(SUPPORTED_DRIVE_MODES, 0, "Supported drive modes", DataType::U32, Access::ReadOnly, 1 << 9, None);
     add(POSITION_ACTUAL_VALUE, 0, "Position actual value", DataType::I32, Access::ReadOnly, 0, None);
     add(VELOCITY_ACTUAL_VALUE, 0, "Velocity actual value", DataType::I32, Access::ReadOnly, 0, None);
     add(TARGET_TORQUE, 0, "Target torque", DataType::I16, Access::ReadWrite, 0, None);
@@ -65,6 +80,9 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     e.push(Entry::string(SOFTWARE_VERSION, 0, "Manufacturer software version", Access::Const, env!("CARGO_PKG_VERSION")));
     ObjectDictionary::new(e)
 }
+
+/// Controlword bit 8: halt.
+pub const HALT_BIT: u16 = 1 << 8;
 
 /// Objects a PDO of the emulated drive can map (CiA 301 allows up to 64).
 pub const MAX_MAPPED: usize = 8;
@@ -93,6 +111,12 @@ pub fn mapping_of(od: &ObjectDictionary) -> PdoMapping {
 /// is disabled, the entries only while that number is 0; every mapped object must exist and
 /// fit the PDO's 8 bytes.
 pub fn check_pdo_write(od: &ObjectDictionary, operational: bool, index: u16, subindex: u8, value: u32) -> Result<(), AbortCode> {
+    check_pdo_write_as(od, operational, index, subindex, value, &Quirks::default())
+}
+
+/// As `check_pdo_write`, by a drive with `quirks` (count-zero-first aborts an entry written
+/// while the count is not 0 with 0x06010000, as such drives do, where CiA 301 has 0x08000022).
+pub fn check_pdo_write_as(od: &ObjectDictionary, operational: bool, index: u16, subindex: u8, value: u32, quirks: &Quirks) -> Result<(), AbortCode> {
     let Some(pdo) = bridge::cob::PDOS.iter().find(|p| p.communication == index || p.mapping == index) else { return Ok(()) };
     if operational {
         return Err(AbortCode::DeviceState);
@@ -124,7 +148,7 @@ pub fn check_pdo_write(od: &ObjectDictionary, operational: bool, index: u16, sub
         return Ok(());
     }
     if od.get(index, 0).unwrap_or(0) != 0 {
-        return Err(AbortCode::DeviceState);
+        return Err(if quirks.count_zero_first { AbortCode::UnsupportedAccess } else { AbortCode::DeviceState });
     }
     Ok(())
 }
@@ -136,7 +160,7 @@ pub const SHIPPED_EDS: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "
 pub fn default_eds() -> String {
     let node = NodeId::new(1).expect("1 is a node id");
     let mapping = PdoMapping::default();
-    bridge::files::render_eds(&drive_dictionary(node, &mapping, 10_000, 10_000, 100), 1, &mapping)
+    bridge::files::render_eds(&drive_dictionary(node, &mapping, 10_000, 10_000, 100, &Quirks::default()), 1, &mapping)
 }
 
 #[cfg(test)]
@@ -149,7 +173,7 @@ mod tests {
     fn pdo_parameters_change_only_in_cia_301s_order_and_only_in_pre_operational() {
         use bridge::sdo::{download_request, download_segment_request, download_segmented_request, parse_response, SdoResponse, SdoServer};
         let node = NodeId::new(3).unwrap();
-        let mut od = drive_dictionary(node, &cia402_predefined_mapping(), 10_000, 10_000, 100);
+        let mut od = drive_dictionary(node, &cia402_predefined_mapping(), 10_000, 10_000, 100, &Quirks::default());
         let mut server = SdoServer::new();
         let mut send = |od: &mut ObjectDictionary, operational: bool, request: [u8; 8]| {
             let rules = |od: &ObjectDictionary, index: u16, subindex: u8, data: &[u8]| {

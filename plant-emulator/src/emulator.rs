@@ -24,6 +24,7 @@ use nalgebra::Vector6;
 
 use crate::dynamics::PlantState;
 use crate::plant::Plant;
+use crate::quirks::{DriveProfile, Quirks};
 
 /// Every drive heard the frame (one bus).
 pub const ALL_DRIVES: u64 = u64::MAX;
@@ -47,6 +48,8 @@ pub mod emcy_code {
     pub const CAN_ERROR_PASSIVE: u16 = 0x8120;
     /// Device software, parameter error: told to start with a mapping it cannot run.
     pub const PARAMETER_ERROR: u16 = 0x6320;
+    /// DC link under-voltage: a drive whose power stage came up after its logic (fault-at-boot).
+    pub const DC_LINK_UNDER_VOLTAGE: u16 = 0x3220;
     /// Protocol: a SYNC's length does not match 0x1019 (a counter expected or not).
     pub const SYNC_LENGTH: u16 = 0x8240;
 }
@@ -78,6 +81,8 @@ pub struct EmulatorConfig {
     /// CiA 402's predefined ones for a drive out of the box). A controller may rewrite them in
     /// pre-operational; a drive uses what its dictionary holds when it is started.
     pub power_up_mapping: Option<PdoMapping>,
+    /// The drives' vendor behaviours, per node (default: every drive the ideal one).
+    pub quirks: DriveProfile,
 }
 
 /// What an emulator run did.
@@ -150,13 +155,30 @@ struct Drive {
     last_command_ns: u64,
     over_force_periods: u32,
     last_consumer_heartbeat_ns: Option<u64>,
+    /// What this drive does differently from the ideal one.
+    quirks: Quirks,
+    /// A fault reset under way (fault-reset-delay): the drive leaves Fault then.
+    fault_reset_done_ns: Option<u64>,
+    /// A quick stop that ends in Switch on disabled (0x605A 0–4): its ramp ends then.
+    quick_stop_done_ns: Option<u64>,
+    /// What 0x6061 shows, and when a mode written is shown (slow-mode-switch).
+    mode_display: i8,
+    mode_shown_ns: Option<u64>,
+    /// A mode of operation has been written since boot (mode-before-enable).
+    mode_written: bool,
+    /// SDO answers not yet sent, each with its instant (slow-sdo).
+    sdo_replies: std::collections::VecDeque<(u64, [u8; 8])>,
 }
+
+/// How long a quick stop's ramp takes before a drive with 0x605A 0–4 falls to Switch on disabled.
+pub const QUICK_STOP_RAMP: Duration = Duration::from_millis(20);
 
 impl Drive {
     fn new(node: NodeId, cfg: &EmulatorConfig, now_ns: u64) -> Drive {
         let rig = &cfg.rig;
+        let quirks = cfg.quirks.quirks_of(node.get());
         let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
-        let od = crate::dictionary::drive_dictionary(node, cfg.power_up_mapping.as_ref().unwrap_or(&cfg.mapping), rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms);
+        let od = crate::dictionary::drive_dictionary(node, cfg.power_up_mapping.as_ref().unwrap_or(&cfg.mapping), rig.rated_force_n.round() as u32, max_per_mille, cfg.heartbeat_ms, &quirks);
         let pdos = BusConfig::new(vec![node], &crate::dictionary::mapping_of(&od)).ok();
         let mut d = Drive {
             node,
@@ -177,9 +199,48 @@ impl Drive {
             last_command_ns: now_ns,
             over_force_periods: 0,
             last_consumer_heartbeat_ns: None,
+            quirks,
+            fault_reset_done_ns: None,
+            quick_stop_done_ns: None,
+            mode_display: 0,
+            mode_shown_ns: None,
+            mode_written: false,
+            sdo_replies: std::collections::VecDeque::new(),
         };
+        d.controlword = d.od.get(object::CONTROLWORD, 0).unwrap_or(0) as u16;
+        if quirks.fault_at_boot {
+            d.state = State::Fault;
+            d.od.set(object::ERROR_REGISTER, 0, 0x01);
+        }
         d.sync_objects();
         d
+    }
+
+    /// The earliest instant this drive's own timed behaviour is due (u64::MAX: none).
+    fn next_due_ns(&self) -> u64 {
+        [self.fault_reset_done_ns, self.quick_stop_done_ns, self.mode_shown_ns, self.sdo_replies.front().map(|r| r.0)].into_iter().flatten().min().unwrap_or(u64::MAX)
+    }
+
+    /// The drive's timed transitions that are due at `now_ns` (SDO answers apart: they are sent).
+    fn advance_timers(&mut self, now_ns: u64) {
+        if self.fault_reset_done_ns.is_some_and(|at| now_ns >= at) {
+            self.fault_reset_done_ns = None;
+            if self.state == State::Fault {
+                self.state = State::SwitchOnDisabled;
+                self.od.set(object::ERROR_REGISTER, 0, 0);
+            }
+        }
+        if self.quick_stop_done_ns.is_some_and(|at| now_ns >= at) {
+            self.quick_stop_done_ns = None;
+            if self.state == State::QuickStopActive {
+                self.state = State::SwitchOnDisabled;
+            }
+        }
+        if self.mode_shown_ns.is_some_and(|at| now_ns >= at) {
+            self.mode_shown_ns = None;
+            self.mode_display = self.od.get(object::MODES_OF_OPERATION, 0).unwrap_or(0) as u8 as i8;
+        }
+        self.sync_objects();
     }
 
     fn statusword(&self) -> u16 {
@@ -190,8 +251,20 @@ impl Drive {
     fn sync_objects(&mut self) {
         let sw = self.statusword();
         self.od.set(object::STATUSWORD, 0, sw as u32);
-        let mode = self.od.get(object::MODES_OF_OPERATION, 0).unwrap_or(0);
-        self.od.set(object::MODES_OF_OPERATION_DISPLAY, 0, mode);
+        self.od.set(object::MODES_OF_OPERATION_DISPLAY, 0, self.mode_display as u8 as u32);
+    }
+
+    /// A mode was written to 0x6060: shown at once, or −1 until the switch is done.
+    fn on_mode_written(&mut self, now_ns: u64) {
+        self.mode_written = true;
+        let ms = self.quirks.slow_mode_switch_ms;
+        if ms == 0 {
+            self.mode_display = self.od.get(object::MODES_OF_OPERATION, 0).unwrap_or(0) as u8 as i8;
+        } else {
+            self.mode_display = -1;
+            self.mode_shown_ns = Some(now_ns + ms as u64 * 1_000_000);
+        }
+        self.sync_objects();
     }
 
     /// The heartbeat consumer entry 0x1016:1: (producer node, time in ms), if configured.
@@ -205,15 +278,39 @@ impl Drive {
         }
     }
 
+    /// The drive runs cyclic synchronous torque (its display says so: a mode being switched is not yet run).
     fn cyclic_torque_mode(&self) -> bool {
-        self.od.get(object::MODES_OF_OPERATION, 0) == Some(bridge::canopen::MODE_CYCLIC_SYNC_TORQUE as u32)
+        self.mode_display == bridge::canopen::MODE_CYCLIC_SYNC_TORQUE
     }
 
-    fn apply_controlword(&mut self, cw: u16) {
+    fn apply_controlword(&mut self, cw: u16, now_ns: u64) {
+        let reset_edge = cw & 0x80 != 0 && self.controlword & 0x80 == 0;
         let mut next = self.state.on_controlword(cw, self.controlword);
         // Operation needs the cyclic synchronous torque mode.
         if next == State::OperationEnabled && !self.cyclic_torque_mode() {
             next = self.state;
+        }
+        // mode-before-enable: Switch on disabled is left only once a mode was written.
+        if self.quirks.mode_before_enable && !self.mode_written && self.state == State::SwitchOnDisabled {
+            next = self.state;
+        }
+        // fault-reset-delay: the reset is under way; further edges do not restart it.
+        if self.state == State::Fault && next != State::Fault {
+            self.od.set(object::ERROR_REGISTER, 0, 0);
+        }
+        if self.state == State::Fault && reset_edge && self.quirks.fault_reset_delay_ms > 0 {
+            next = State::Fault;
+            self.fault_reset_done_ns.get_or_insert(now_ns + self.quirks.fault_reset_delay_ms as u64 * 1_000_000);
+            self.od.set(object::ERROR_REGISTER, 0, 0x01);
+        }
+        // Quick stop option 0: disable the drive function at once; 1–4: after the ramp.
+        let quick_stop_option = self.od.get(object::QUICK_STOP_OPTION_CODE, 0).unwrap_or(crate::quirks::IDEAL_QUICK_STOP_OPTION as u32);
+        if next == State::QuickStopActive && self.state != State::QuickStopActive && quick_stop_option <= 4 {
+            if quick_stop_option == 0 {
+                next = State::SwitchOnDisabled;
+            } else {
+                self.quick_stop_done_ns = Some(now_ns + QUICK_STOP_RAMP.as_nanos() as u64);
+            }
         }
         self.state = next;
         self.controlword = cw;
@@ -239,6 +336,8 @@ pub struct Emulator {
     last_judged_ns: u64,
     /// How long past its requested wake-up the drive loop woke in its current turn.
     held: Duration,
+    /// Drives not yet booted (late-boot): silent and deaf until then (bus clock, ns).
+    boot_due_ns: Vec<Option<u64>>,
 }
 
 impl Emulator {
@@ -248,8 +347,9 @@ impl Emulator {
             // Brakes hold the legs until a drive enables operation.
             let _ = plant.set_brake(leg, true);
         }
-        let drives = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg, 0)).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO }
+        let drives: Vec<Drive> = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg, 0)).collect();
+        let boot_due_ns = vec![None; drives.len()];
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -290,7 +390,24 @@ impl Emulator {
     fn boot(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), EmulatorError> {
         self.drives[leg] = Drive::new(self.drives[leg].node, &self.cfg, t.now_ns());
         let _ = self.plant.set_brake(leg, true);
-        self.send(t, Message::Heartbeat { node: self.drives[leg].node, state: NmtState::BootUp })
+        let d = &self.drives[leg];
+        if !d.quirks.no_boot_up {
+            self.send(t, Message::Heartbeat { node: d.node, state: NmtState::BootUp })?;
+        }
+        if d.quirks.fault_at_boot {
+            self.send(t, Message::Emcy { node: d.node, code: emcy_code::DC_LINK_UNDER_VOLTAGE, register: 0x01, vendor: [0; 5] })?;
+        }
+        Ok(())
+    }
+
+    /// Whether drive `leg` is on the bus yet (a late-booting drive is not, until it boots).
+    fn present(&self, leg: usize) -> bool {
+        self.boot_due_ns.get(leg).is_none_or(|due| due.is_none())
+    }
+
+    /// The drives on the bus now, a bit per drive index.
+    fn present_mask(&self) -> u64 {
+        (0..self.drives.len()).filter(|&i| self.present(i)).fold(0u64, |m, i| m | 1 << i.min(63))
     }
 
     /// Forces the legs carry now: commands of drives in Operation enabled; braked legs zero.
@@ -363,6 +480,8 @@ impl Emulator {
     fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected_ns: u64) -> Result<(), EmulatorError> {
         // Fault reaction: brake now, then Fault.
         self.drives[leg].state = self.drives[leg].state.fault();
+        self.drives[leg].fault_reset_done_ns = None;
+        self.drives[leg].quick_stop_done_ns = None;
         let _ = self.plant.set_brake(leg, true);
         self.drives[leg].state = State::Fault;
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
@@ -474,7 +593,7 @@ impl Emulator {
         self.catch_up(t)?;
         let now = t.now_ns();
         let d = &mut self.drives[leg];
-        d.apply_controlword(cw);
+        d.apply_controlword(cw, now);
         d.last_command_ns = now;
         d.command_n = self.plant.scaling.decode_force(torque);
         // The limit is the drive's own (0x6072, ‰ of the rated force 0x6076), as a controller set it.
@@ -509,7 +628,10 @@ impl Emulator {
                         continue;
                     }
                     let transmission = self.drives[i].od.get(object::RPDO1_COMMUNICATION, 2).unwrap_or(255);
-                    self.drives[i].commands_at_sync = transmission <= 240;
+                    // rpdo-on-receipt: synchronous or not, the command acts when it comes.
+                    self.drives[i].commands_at_sync = transmission <= 240 && !self.drives[i].quirks.rpdo_on_receipt;
+                    // A SYNC alarm counts from entering operational.
+                    self.drives[i].last_sync_ns = t.now_ns();
                     self.drives[i].pending_command = None;
                     self.drives[i].nmt = NmtState::Operational;
                     self.drives[i].started = true;
@@ -540,16 +662,29 @@ impl Emulator {
         let d = &mut self.drives[leg];
         let before = d.od.get(object::CONTROLWORD, 0);
         let operational = d.nmt == NmtState::Operational;
-        // CiA 301's rules for PDO parameters apply to every write, expedited or segmented.
-        let pdo_rules = |od: &bridge::sdo::ObjectDictionary, index: u16, subindex: u8, data: &[u8]| {
+        let quirks = d.quirks;
+        let mode_before = d.od.get(object::MODES_OF_OPERATION, 0);
+        let download_of = |wanted: u16| bridge::sdo::parse_request(&payload).ok().is_some_and(|r| matches!(r, bridge::sdo::SdoRequest::Download { index, subindex: 0, .. } if index == wanted));
+        let (written_mode, written_controlword) = (download_of(object::MODES_OF_OPERATION), download_of(object::CONTROLWORD));
+        // CiA 301's rules for PDO parameters apply to every write, expedited or segmented; then
+        // the drive's own (a mode change refused while halted).
+        let rules = |od: &bridge::sdo::ObjectDictionary, index: u16, subindex: u8, data: &[u8]| {
             let mut b = [0u8; 4];
             b[..data.len().min(4)].copy_from_slice(&data[..data.len().min(4)]);
-            crate::dictionary::check_pdo_write(od, operational, index, subindex, u32::from_le_bytes(b))
+            if quirks.halt_blocks_mode_change && index == object::MODES_OF_OPERATION && od.get(object::CONTROLWORD, 0).unwrap_or(0) as u16 & crate::dictionary::HALT_BIT != 0 {
+                return Err(bridge::sdo::AbortCode::DeviceState);
+            }
+            crate::dictionary::check_pdo_write_as(od, operational, index, subindex, u32::from_le_bytes(b), &quirks)
         };
-        let response = d.sdo.serve_checked(&mut d.od, &payload, &pdo_rules);
-        // Side effects of writes.
-        if let Some(cw) = d.od.get(object::CONTROLWORD, 0).filter(|cw| Some(*cw) != before) {
-            d.apply_controlword(cw as u16);
+        let response = d.sdo.serve_checked(&mut d.od, &payload, &rules);
+        let mode_accepted = written_mode && response.is_some_and(|r| r[0] == 0x60);
+        if mode_accepted || d.od.get(object::MODES_OF_OPERATION, 0) != mode_before {
+            d.on_mode_written(now);
+        }
+        // Side effects of writes: a controlword written is a command, even the same one again.
+        let accepted = response.is_some_and(|r| r[0] == 0x60);
+        if let Some(cw) = d.od.get(object::CONTROLWORD, 0).filter(|cw| Some(*cw) != before || (written_controlword && accepted)) {
+            d.apply_controlword(cw as u16, now);
         }
         d.sync_objects();
         if d.consumer().is_some() && d.last_consumer_heartbeat_ns.is_none() {
@@ -560,6 +695,12 @@ impl Emulator {
         }
         let node = d.node;
         match response {
+            // slow-sdo: the answer waits its turn.
+            Some(payload) if quirks.slow_sdo_ms > 0 => {
+                let due = d.sdo_replies.back().map_or(now, |r| r.0.max(now)) + quirks.slow_sdo_ms as u64 * 1_000_000;
+                d.sdo_replies.push_back((due, payload));
+                Ok(())
+            }
             Some(payload) => self.send(t, Message::SdoResponse { node, payload }),
             // A client's abort has no answer.
             None => Ok(()),
@@ -576,6 +717,19 @@ impl Emulator {
         let limit = (self.period_s * self.cfg.watchdog_periods as f64 * 1e9) as u64;
         for leg in 0..self.drives.len().min(6) {
             let d = &self.drives[leg];
+            // sync-alarm: an operational drive watches the SYNC in every state but Fault.
+            if let Some(periods) = d.quirks.sync_alarm_periods {
+                let alarm_ns = (self.period_s * periods as f64 * 1e9) as u64;
+                if d.nmt == NmtState::Operational && !matches!(d.state, State::Fault | State::FaultReactionActive) && !d.state.applies_force() && now.saturating_sub(d.last_sync_ns) > alarm_ns {
+                    self.catch_up_to(now)?;
+                    self.fault(t, leg, emcy_code::SYNC_TIMEOUT, now)?;
+                    continue;
+                }
+            }
+            let limit = match d.quirks.sync_alarm_periods {
+                Some(periods) => limit.min((self.period_s * periods as f64 * 1e9) as u64),
+                None => limit,
+            };
             if d.nmt != NmtState::Operational || !d.state.applies_force() {
                 continue;
             }
@@ -607,8 +761,8 @@ impl Emulator {
     }
 
     fn send_heartbeats(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
-        for d in &self.drives {
-            if d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0).unwrap_or(0) > 0 {
+        for (i, d) in self.drives.iter().enumerate() {
+            if self.present(i) && d.od.get(object::HEARTBEAT_PRODUCER_TIME, 0).unwrap_or(0) > 0 {
                 self.send(t, Message::Heartbeat { node: d.node, state: d.nmt })?;
             }
         }
@@ -630,6 +784,8 @@ impl Emulator {
     /// As `on_frame`, for a frame only the drives in `heard` (bit per drive index) received: a
     /// rig of several buses, where a SYNC or a broadcast reaches the drives of its own bus.
     pub fn on_frame_heard_by(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame, heard: u64) -> Result<bool, EmulatorError> {
+        // A drive not yet booted hears nothing.
+        let heard = heard & self.present_mask();
         // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
         let sender = (f.id & 0x7F) as u8;
         let ours = NodeId::new(sender).ok().and_then(|n| self.cfg.bus.leg_of(n)).is_some();
@@ -653,7 +809,7 @@ impl Emulator {
                 self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(took_us);
             }
             Ok(Message::Command { node, controlword, target_torque }) => {
-                if let Some(leg) = self.cfg.bus.leg_of(node) {
+                if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
                     let start = bridge::timing::now_ns();
                     self.on_command(t, leg, controlword, target_torque)?;
                     let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
@@ -661,7 +817,7 @@ impl Emulator {
                 }
             }
             Ok(Message::SdoRequest { node, payload }) => {
-                if let Some(leg) = self.cfg.bus.leg_of(node) {
+                if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
                     self.on_sdo(t, leg, payload)?;
                 }
             }
@@ -680,7 +836,7 @@ impl Emulator {
 
     /// How often the watchdogs are judged: every quarter period while a drive is enabled.
     fn judge_every_ns(&self) -> u64 {
-        if self.drives.iter().any(|d| d.state.applies_force()) {
+        if self.drives.iter().any(|d| d.state.applies_force() || (d.quirks.sync_alarm_periods.is_some() && d.nmt == NmtState::Operational)) {
             (self.period_s / 4.0 * 1e9) as u64
         } else {
             20_000_000
@@ -689,10 +845,14 @@ impl Emulator {
 
     /// Boots every drive and sends the first heartbeats; plant time zero is now.
     pub fn start(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        let now = t.now_ns();
         for leg in 0..self.drives.len() {
-            self.boot(t, leg)?;
+            match self.drives[leg].quirks.late_boot_ms {
+                0 => self.boot(t, leg)?,
+                ms => self.boot_due_ns[leg] = Some(now + ms as u64 * 1_000_000),
+            }
         }
-        self.origin_ns = t.now_ns();
+        self.origin_ns = now;
         self.last_judged_ns = self.origin_ns;
         self.send_heartbeats(t)
     }
@@ -700,11 +860,38 @@ impl Emulator {
     /// When the drives next want to act without a frame (bus clock, ns): a watchdog judgement or
     /// a heartbeat.
     pub fn next_timer_ns(&self) -> u64 {
-        (self.last_judged_ns + self.judge_every_ns()).min(self.next_heartbeat_ns)
+        let drives = self.drives.iter().map(Drive::next_due_ns).chain(self.boot_due_ns.iter().flatten().copied()).min().unwrap_or(u64::MAX);
+        (self.last_judged_ns + self.judge_every_ns()).min(self.next_heartbeat_ns).min(drives)
+    }
+
+    /// The drives' own timed behaviour that is due: late boots, fault resets and quick stops
+    /// that complete, modes shown, SDO answers sent.
+    fn on_drive_timers(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        let now = t.now_ns();
+        for leg in 0..self.drives.len() {
+            if self.boot_due_ns[leg].is_some_and(|due| now >= due) {
+                self.boot_due_ns[leg] = None;
+                self.boot(t, leg)?;
+            }
+            if self.drives[leg].next_due_ns() > now {
+                continue;
+            }
+            self.drives[leg].advance_timers(now);
+            while let Some(&(due, payload)) = self.drives[leg].sdo_replies.front() {
+                if due > now {
+                    break;
+                }
+                self.drives[leg].sdo_replies.pop_front();
+                let node = self.drives[leg].node;
+                self.send(t, Message::SdoResponse { node, payload })?;
+            }
+        }
+        self.send_status_changes(t)
     }
 
     /// The drives' timed work that is due: watchdogs, heartbeats.
     pub fn on_timer(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+        self.on_drive_timers(t)?;
         let now = t.now_ns();
         let due = self.last_judged_ns + self.judge_every_ns();
         if now >= due {

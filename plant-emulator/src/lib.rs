@@ -7,5 +7,9 @@ pub mod dictionary;
 pub use bridge::dynamics;
 pub mod emulator;
 pub mod plant;
+pub mod quirks;
 
 pub use dynamics::{PlantState, PlatformDynamics, Rk4Integrator};
+
+#[cfg(test)]
+mod quirk_tests;

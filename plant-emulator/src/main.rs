@@ -47,6 +47,13 @@ struct Cli {
     /// statusword), as drives come out of the box: the controller's boot must configure them.
     #[arg(long)]
     cia402_predefined: bool,
+    /// Vendor behaviours of every drive, NAME[,NAME...] (e.g. fault-at-boot,slow-sdo:25; the
+    /// list is in docs/drives.md); none: the ideal drive.
+    #[arg(long, value_parser = plant_emulator::quirks::quirk_list)]
+    quirks: Option<Vec<plant_emulator::quirks::Quirk>>,
+    /// A drive profile file: behaviours of every drive and per node (examples in protocol/drives/).
+    #[arg(long)]
+    drive_profile: Option<PathBuf>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -115,6 +122,19 @@ fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematic
     Ok((legs, cond))
 }
 
+/// Per node, the behaviours it has (for the start-up line).
+fn describe_profile(p: &plant_emulator::quirks::DriveProfile, bus: &bridge::canopen::BusConfig) -> String {
+    let mut out = Vec::new();
+    for n in &bus.nodes {
+        let mut list: Vec<String> = p.all.iter().map(|q| q.to_string()).collect();
+        list.extend(p.nodes.get(&n.get()).into_iter().flatten().map(|q| q.to_string()));
+        if !list.is_empty() {
+            out.push(format!("node {}: {}", n.get(), list.join(",")));
+        }
+    }
+    out.join("; ")
+}
+
 /// The paper trajectory's first pose (X 0.1, Y 0.1, Z 2.5, α β γ 0), where the controller's reference starts.
 const PAPER_START_POSE: [f64; 6] = [0.1, 0.1, 2.5, 0.0, 0.0, 0.0];
 
@@ -136,6 +156,16 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     if let Some(f) = cli.faults.faults.clone() {
         transport = Box::new(bridge::faults::FaultyTransport::new(transport, f));
     }
+    let mut quirks = match &cli.drive_profile {
+        Some(path) => plant_emulator::quirks::DriveProfile::load(path).map_err(|e| e.to_string())?,
+        None => Default::default(),
+    };
+    if let Some(list) = &cli.quirks {
+        quirks = quirks.merged(plant_emulator::quirks::DriveProfile::every_drive(list.clone()));
+    }
+    if !quirks.is_ideal() {
+        eprintln!("plant-emulator: drive behaviours: {}", describe_profile(&quirks, &bus_config));
+    }
     let stop = bridge::signals::stop_flag();
     let setup = bridge::timing::setup(cli.realtime.fifo_priority(PRIORITY), cli.realtime.cpu);
     for w in &setup.warnings {
@@ -152,6 +182,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         exit_on_nmt_stop: !cli.stay,
         watchdog_periods: cli.watchdog_periods,
         power_up_mapping: cli.cia402_predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
+        quirks,
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.prefix(&cfg.rig.name);

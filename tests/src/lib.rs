@@ -40,6 +40,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         exit_on_nmt_stop: true,
         watchdog_periods: 3,
         power_up_mapping: None,
+        quirks: Default::default(),
     }
 }
 

@@ -50,6 +50,13 @@ pub mod object {
     pub const TARGET_TORQUE: u16 = 0x6071;
     pub const MAX_TORQUE: u16 = 0x6072;
     pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
+    /// CiA 402 quick stop option code: what a quick stop ends in (0–4 Switch on disabled, 5–8 Quick stop active).
+    pub const QUICK_STOP_OPTION_CODE: u16 = 0x605A;
+    /// CiA 402 supported drive modes (bit 9: cyclic synchronous torque).
+    pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
+    /// Node guarding (CiA 301): the master's guard time (ms) and the life time factor.
+    pub const GUARD_TIME: u16 = 0x100C;
+    pub const LIFE_TIME_FACTOR: u16 = 0x100D;
 }
 
 /// Modes of operation value for cyclic synchronous torque.

@@ -1,0 +1,345 @@
+//! One test per vendor behaviour: what the drive does with it, against what the ideal drive does.
+//! The drives run on a test bus with a clock the test sets, so every delay is exact.
+
+use std::time::Duration;
+
+use bridge::canopen::{object, Message, NmtCommand, NodeId};
+use bridge::cia402::{command, State};
+use bridge::frame::Frame;
+use bridge::sdo::{download_request, parse_response, upload_request, SdoResponse};
+use bridge::transport::{IdFilter, Received, Transport, TransportError};
+
+use crate::emulator::{emcy_code, Emulator, EmulatorConfig};
+use crate::quirks::{DriveProfile, Quirk};
+
+/// A bus whose clock the test sets; it keeps what the drives send.
+struct TestBus {
+    now_ns: u64,
+    sent: Vec<(u64, Frame)>,
+}
+
+impl Transport for TestBus {
+    fn name(&self) -> String {
+        "test".into()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        self.sent.push((self.now_ns, *frame));
+        Ok(())
+    }
+    fn recv(&mut self, _: Duration) -> Result<Option<Received>, TransportError> {
+        Ok(None)
+    }
+    fn set_filters(&mut self, _: &[IdFilter]) -> Result<(), TransportError> {
+        Ok(())
+    }
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        self.now_ns = self.now_ns.max(t_ns);
+    }
+}
+
+const NODE: u8 = 1;
+
+/// Six drives in real time (not lockstep: the watchdogs run), each with `quirks`, started.
+struct Rig {
+    emu: Emulator,
+    bus: TestBus,
+}
+
+impl Rig {
+    fn new(quirks: &[Quirk]) -> Rig {
+        let cfg = EmulatorConfig {
+            rig: bridge::Rig::paper(),
+            bus: bridge::canopen::BusConfig::default_six(),
+            mapping: Default::default(),
+            lockstep: false,
+            initial_pose: nalgebra::Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0),
+            heartbeat_ms: 100,
+            integrator_step_s: crate::dynamics::DEFAULT_STEP_S,
+            exit_on_nmt_stop: false,
+            watchdog_periods: 3,
+            power_up_mapping: None,
+            quirks: DriveProfile::every_drive(quirks.to_vec()),
+        };
+        let mut rig = Rig { emu: Emulator::new(cfg), bus: TestBus { now_ns: 1_000_000_000, sent: Vec::new() } };
+        rig.emu.start(&mut rig.bus).unwrap();
+        rig
+    }
+
+    fn node() -> NodeId {
+        NodeId::new(NODE).unwrap()
+    }
+
+    fn frame(&mut self, m: Message) {
+        let f = self.emu_bus().encode(&m);
+        self.emu.on_frame(&mut self.bus, &f).unwrap();
+    }
+
+    fn emu_bus(&self) -> bridge::canopen::BusConfig {
+        bridge::canopen::BusConfig::default_six()
+    }
+
+    /// Moves the clock on by `ms`, running the drives' timers on the way (every millisecond).
+    fn wait_ms(&mut self, ms: u64) {
+        let end = self.bus.now_ns + ms * 1_000_000;
+        while self.bus.now_ns < end {
+            self.bus.now_ns = (self.bus.now_ns + 1_000_000).min(end).min(self.emu.next_timer_ns().max(self.bus.now_ns + 1));
+            self.emu.on_timer(&mut self.bus).unwrap();
+        }
+    }
+
+    /// The drive's answer to one SDO request, if it answered by now.
+    fn sdo(&mut self, request: [u8; 8]) -> Option<SdoResponse> {
+        let before = self.bus.sent.len();
+        self.frame(Message::SdoRequest { node: Rig::node(), payload: request });
+        self.answer_since(before)
+    }
+
+    fn answer_since(&self, from: usize) -> Option<SdoResponse> {
+        self.bus.sent[from..].iter().rev().find(|(_, f)| f.id == 0x580 + NODE as u32).map(|(_, f)| {
+            let mut p = [0u8; 8];
+            p.copy_from_slice(f.data());
+            parse_response(NODE, &p).unwrap()
+        })
+    }
+
+    fn write(&mut self, index: u16, subindex: u8, data: &[u8]) -> Result<(), u32> {
+        match self.sdo(download_request(index, subindex, data)).expect("the drive answers") {
+            SdoResponse::Aborted { code, .. } => Err(code),
+            _ => Ok(()),
+        }
+    }
+
+    fn read(&mut self, index: u16, subindex: u8) -> Result<u32, u32> {
+        match self.sdo(upload_request(index, subindex)).expect("the drive answers") {
+            SdoResponse::Aborted { code, .. } => Err(code),
+            SdoResponse::Uploaded { data, len, .. } => {
+                let mut b = [0u8; 4];
+                b[..len].copy_from_slice(&data[..len]);
+                Ok(u32::from_le_bytes(b))
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn state(&mut self) -> State {
+        let sw = self.read(object::STATUSWORD, 0).unwrap() as u16;
+        State::from_statusword(sw).unwrap()
+    }
+
+    fn controlword(&mut self, cw: u16) {
+        self.write(object::CONTROLWORD, 0, &cw.to_le_bytes()).unwrap();
+    }
+
+    /// Mode 10 written, then Shutdown, Switch on, Enable operation.
+    fn enable(&mut self) {
+        self.write(object::MODES_OF_OPERATION, 0, &[10]).unwrap();
+        for cw in [command::SHUTDOWN, command::SWITCH_ON, command::ENABLE_OPERATION] {
+            self.controlword(cw);
+        }
+        assert_eq!(self.state(), State::OperationEnabled);
+    }
+
+    fn emcy_codes(&self) -> Vec<u16> {
+        self.bus.sent.iter().filter(|(_, f)| f.id == 0x080 + NODE as u32).map(|(_, f)| u16::from_le_bytes([f.data()[0], f.data()[1]])).collect()
+    }
+}
+
+#[test]
+fn fault_at_boot_powers_up_in_fault_with_an_emcy_and_a_reset_edge_clears_it() {
+    let mut ideal = Rig::new(&[]);
+    assert_eq!(ideal.state(), State::SwitchOnDisabled);
+    let mut rig = Rig::new(&[Quirk::FaultAtBoot]);
+    assert_eq!(rig.state(), State::Fault);
+    assert_eq!(rig.emcy_codes(), [emcy_code::DC_LINK_UNDER_VOLTAGE]);
+    assert_eq!(rig.read(object::ERROR_REGISTER, 0), Ok(1));
+    rig.controlword(command::ENABLE_OPERATION);
+    assert_eq!(rig.state(), State::Fault, "no reset without bit 7");
+    rig.controlword(command::FAULT_RESET);
+    assert_eq!(rig.state(), State::SwitchOnDisabled);
+    assert_eq!(rig.read(object::ERROR_REGISTER, 0), Ok(0));
+}
+
+#[test]
+fn fault_reset_delay_leaves_fault_only_after_its_time_and_a_second_edge_does_not_restart_it() {
+    let mut rig = Rig::new(&[Quirk::FaultAtBoot, Quirk::FaultResetDelay(300)]);
+    rig.controlword(command::FAULT_RESET);
+    assert_eq!(rig.state(), State::Fault);
+    rig.wait_ms(150);
+    rig.controlword(command::DISABLE_VOLTAGE);
+    rig.controlword(command::FAULT_RESET);
+    rig.wait_ms(149);
+    assert_eq!(rig.state(), State::Fault);
+    rig.wait_ms(1);
+    assert_eq!(rig.state(), State::SwitchOnDisabled, "300 ms after the first edge");
+}
+
+#[test]
+fn quick_stop_option_decides_where_a_quick_stop_ends() {
+    for (option, right_after, after_ramp) in [(None, State::QuickStopActive, State::QuickStopActive), (Some(6), State::QuickStopActive, State::QuickStopActive), (Some(2), State::QuickStopActive, State::SwitchOnDisabled), (Some(0), State::SwitchOnDisabled, State::SwitchOnDisabled)] {
+        let quirks: Vec<Quirk> = option.map(Quirk::QuickStopOption).into_iter().collect();
+        let mut rig = Rig::new(&quirks);
+        assert_eq!(rig.read(object::QUICK_STOP_OPTION_CODE, 0), Ok(option.unwrap_or(6) as u32));
+        rig.enable();
+        rig.controlword(command::QUICK_STOP);
+        assert_eq!(rig.state(), right_after, "0x605A = {option:?}");
+        rig.wait_ms(100);
+        assert_eq!(rig.state(), after_ramp, "0x605A = {option:?}, after the ramp");
+    }
+}
+
+#[test]
+fn slow_mode_switch_shows_minus_one_until_done_and_refuses_operation_meanwhile() {
+    let mut rig = Rig::new(&[Quirk::SlowModeSwitch(3000)]);
+    rig.write(object::MODES_OF_OPERATION, 0, &[10]).unwrap();
+    assert_eq!(rig.read(object::MODES_OF_OPERATION_DISPLAY, 0), Ok(0xFF), "-1 while switching");
+    for cw in [command::SHUTDOWN, command::SWITCH_ON, command::ENABLE_OPERATION] {
+        rig.controlword(cw);
+    }
+    assert_eq!(rig.state(), State::SwitchedOn, "no operation in a mode not yet run");
+    rig.wait_ms(2999);
+    assert_eq!(rig.read(object::MODES_OF_OPERATION_DISPLAY, 0), Ok(0xFF));
+    rig.wait_ms(1);
+    assert_eq!(rig.read(object::MODES_OF_OPERATION_DISPLAY, 0), Ok(10));
+    rig.controlword(command::SWITCH_ON);
+    rig.controlword(command::ENABLE_OPERATION);
+    assert_eq!(rig.state(), State::OperationEnabled);
+    let mut ideal = Rig::new(&[]);
+    ideal.write(object::MODES_OF_OPERATION, 0, &[10]).unwrap();
+    assert_eq!(ideal.read(object::MODES_OF_OPERATION_DISPLAY, 0), Ok(10));
+}
+
+#[test]
+fn halt_blocks_mode_change_until_the_halt_bit_is_cleared() {
+    let mut rig = Rig::new(&[Quirk::HaltBlocksModeChange]);
+    assert_eq!(rig.read(object::CONTROLWORD, 0), Ok(0x0100));
+    assert_eq!(rig.write(object::MODES_OF_OPERATION, 0, &[10]), Err(0x0800_0022));
+    rig.controlword(0);
+    assert_eq!(rig.write(object::MODES_OF_OPERATION, 0, &[10]), Ok(()));
+    assert_eq!(rig.read(object::MODES_OF_OPERATION_DISPLAY, 0), Ok(10));
+    let mut ideal = Rig::new(&[]);
+    assert_eq!(ideal.read(object::CONTROLWORD, 0), Ok(0));
+}
+
+#[test]
+fn mode_before_enable_keeps_switch_on_disabled_until_a_mode_is_written() {
+    let mut rig = Rig::new(&[Quirk::ModeBeforeEnable]);
+    rig.controlword(command::SHUTDOWN);
+    assert_eq!(rig.state(), State::SwitchOnDisabled);
+    rig.write(object::MODES_OF_OPERATION, 0, &[10]).unwrap();
+    rig.controlword(command::SHUTDOWN);
+    assert_eq!(rig.state(), State::ReadyToSwitchOn);
+    let mut ideal = Rig::new(&[]);
+    ideal.controlword(command::SHUTDOWN);
+    assert_eq!(ideal.state(), State::ReadyToSwitchOn);
+}
+
+#[test]
+fn count_zero_first_aborts_an_entry_written_over_a_nonzero_count_with_its_own_code() {
+    for (quirks, code) in [(vec![], 0x0800_0022), (vec![Quirk::CountZeroFirst], 0x0601_0000)] {
+        let mut rig = Rig::new(&quirks);
+        rig.write(object::TPDO1_COMMUNICATION, 1, &(0x181u32 | 0x8000_0000).to_le_bytes()).unwrap();
+        assert_eq!(rig.write(object::TPDO1_MAPPING, 1, &0x6064_0020u32.to_le_bytes()), Err(code), "{quirks:?}");
+        rig.write(object::TPDO1_MAPPING, 0, &[0]).unwrap();
+        assert_eq!(rig.write(object::TPDO1_MAPPING, 1, &0x6064_0020u32.to_le_bytes()), Ok(()));
+    }
+}
+
+#[test]
+fn fixed_tpdo_mapping_refuses_every_tpdo_mapping_write_but_not_the_rpdo_s() {
+    let mut rig = Rig::new(&[Quirk::FixedTpdoMapping]);
+    for comm in [object::TPDO1_COMMUNICATION, object::TPDO2_COMMUNICATION, object::RPDO1_COMMUNICATION] {
+        let cob = rig.read(comm, 1).unwrap();
+        rig.write(comm, 1, &(cob | 0x8000_0000).to_le_bytes()).unwrap();
+    }
+    assert_eq!(rig.write(object::TPDO1_MAPPING, 0, &[0]), Err(0x0601_0002));
+    assert_eq!(rig.write(object::TPDO2_MAPPING, 0, &[0]), Err(0x0601_0002));
+    assert_eq!(rig.write(object::RPDO1_MAPPING, 0, &[0]), Ok(()));
+    assert_eq!(rig.read(object::TPDO1_MAPPING, 1), Ok(0x6064_0020), "readable as ever");
+}
+
+#[test]
+fn slow_sdo_answers_each_request_its_time_late_in_order() {
+    let mut rig = Rig::new(&[Quirk::SlowSdo(25)]);
+    let before = rig.bus.sent.len();
+    assert!(rig.sdo(upload_request(object::DEVICE_TYPE, 0)).is_none(), "no answer at once");
+    rig.wait_ms(10);
+    assert!(rig.sdo(upload_request(object::IDENTITY, 1)).is_none());
+    rig.wait_ms(14);
+    assert!(rig.answer_since(before).is_none(), "none before 25 ms");
+    rig.wait_ms(1);
+    let answers: Vec<(u64, Frame)> = rig.bus.sent[before..].iter().filter(|(_, f)| f.id == 0x581).copied().collect();
+    assert_eq!(answers.len(), 1);
+    rig.wait_ms(25);
+    let answers: Vec<(u64, Frame)> = rig.bus.sent[before..].iter().filter(|(_, f)| f.id == 0x581).copied().collect();
+    assert_eq!(answers.len(), 2);
+    assert_eq!(answers[1].0 - answers[0].0, 25_000_000, "the second waits for the first, then its own 25 ms");
+    assert_eq!(u16::from_le_bytes([answers[0].1.data()[1], answers[0].1.data()[2]]), object::DEVICE_TYPE);
+}
+
+#[test]
+fn identity_revision_is_what_0x1018_3_holds() {
+    assert_eq!(Rig::new(&[Quirk::IdentityRevision(0x0002_0000)]).read(object::IDENTITY, 3), Ok(0x0002_0000));
+    assert_eq!(Rig::new(&[]).read(object::IDENTITY, 3), Ok(crate::dictionary::REVISION));
+}
+
+#[test]
+fn late_boot_is_silent_and_deaf_until_it_boots() {
+    let mut rig = Rig::new(&[Quirk::LateBoot(1500)]);
+    assert!(rig.bus.sent.iter().all(|(_, f)| f.id & 0x780 != 0x700), "no boot-up, no heartbeat yet");
+    assert!(rig.sdo(upload_request(object::DEVICE_TYPE, 0)).is_none(), "deaf before its boot");
+    rig.wait_ms(1499);
+    assert!(rig.bus.sent.is_empty());
+    rig.wait_ms(1);
+    let boot_ups: Vec<u32> = rig.bus.sent.iter().filter(|(_, f)| f.id & 0x780 == 0x700 && f.data() == [0]).map(|(_, f)| f.id).collect();
+    assert_eq!(boot_ups.len(), 6, "{boot_ups:x?}");
+    assert_eq!(rig.read(object::DEVICE_TYPE, 0), Ok(crate::dictionary::DEVICE_TYPE_CIA402_SERVO));
+    rig.wait_ms(200);
+    assert!(rig.bus.sent.iter().any(|(_, f)| f.id == 0x701 && f.data() == [0x7F]), "heartbeats after the boot");
+}
+
+#[test]
+fn no_boot_up_sends_heartbeats_but_no_boot_up_message() {
+    let rig = Rig::new(&[Quirk::NoBootUp]);
+    let own: Vec<&[u8]> = rig.bus.sent.iter().filter(|(_, f)| f.id == 0x701).map(|(_, f)| f.data()).collect();
+    assert_eq!(own, [&[0x7F][..]], "one pre-operational heartbeat, no boot-up (0x00)");
+}
+
+#[test]
+fn guarding_only_has_no_heartbeat_producer() {
+    let mut rig = Rig::new(&[Quirk::GuardingOnly]);
+    assert_eq!(rig.read(object::HEARTBEAT_PRODUCER_TIME, 0), Err(0x0602_0000));
+    rig.wait_ms(500);
+    let own: Vec<&[u8]> = rig.bus.sent.iter().filter(|(_, f)| f.id == 0x701 && !f.remote).map(|(_, f)| f.data()).collect();
+    assert_eq!(own, [&[0x00][..]], "its boot-up and nothing after");
+    assert_eq!(rig.read(object::GUARD_TIME, 0), Ok(0));
+}
+
+#[test]
+fn sync_alarm_faults_an_operational_drive_in_any_state_after_its_periods() {
+    for (quirks, faults) in [(vec![], false), (vec![Quirk::SyncAlarm(2)], true)] {
+        let mut rig = Rig::new(&quirks);
+        rig.frame(Message::Nmt { command: NmtCommand::Start, node: None });
+        rig.frame(Message::Sync { counter: None });
+        rig.wait_ms(2);
+        assert_eq!(rig.state(), State::SwitchOnDisabled);
+        rig.wait_ms(3);
+        assert_eq!(rig.state() == State::Fault, faults, "{quirks:?}");
+        assert_eq!(rig.emcy_codes().contains(&emcy_code::SYNC_TIMEOUT), faults);
+    }
+}
+
+#[test]
+fn rpdo_on_receipt_applies_a_synchronous_command_before_the_sync() {
+    for (quirks, at_once) in [(vec![], false), (vec![Quirk::RpdoOnReceipt], true)] {
+        let mut rig = Rig::new(&quirks);
+        rig.write(object::RPDO1_COMMUNICATION, 2, &[1]).unwrap();
+        rig.frame(Message::Nmt { command: NmtCommand::Start, node: None });
+        rig.frame(Message::Command { node: Rig::node(), controlword: command::SHUTDOWN, target_torque: 123 });
+        assert_eq!(rig.state() == State::ReadyToSwitchOn, at_once, "{quirks:?}: before the SYNC");
+        rig.frame(Message::Sync { counter: None });
+        assert_eq!(rig.state(), State::ReadyToSwitchOn, "{quirks:?}: after it");
+    }
+}

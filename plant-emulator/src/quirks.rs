@@ -1,0 +1,352 @@
+//! Vendor behaviours of CiA 402 drives as they are in the field, named and combinable: each is a
+//! small, documented deviation of the emulated drive from the ideal one (which is what a drive
+//! without any does). A controller is tested against them (`tests/tests/drive_behaviours.rs`);
+//! `plant-emulator --quirks NAME[,NAME...]` gives them to every drive, a drive profile file
+//! (`--drive-profile FILE`, examples in `protocol/drives/`) per node.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use bridge::ConfigError;
+use serde::Deserialize;
+
+/// One behaviour, with its parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quirk {
+    /// The drive powers up in Fault (EMCY 0x3220, DC link under-voltage) and must be reset.
+    FaultAtBoot,
+    /// A fault reset (rising edge of controlword bit 7) takes this long (ms) to leave Fault.
+    FaultResetDelay(u32),
+    /// Quick stop option code 0x605A (CiA 402: 0 disable drive function, 1–4 stop then Switch
+    /// on disabled by itself, 5–8 stop and stay in Quick stop active).
+    QuickStopOption(u8),
+    /// Modes of operation display 0x6061 reads −1 for this long (ms) after a mode is written.
+    SlowModeSwitch(u32),
+    /// A mode change (0x6060) is refused (abort 0x08000022) while controlword bit 8 (halt) is
+    /// set; the drive powers up with the halt bit set, as a previous master left it.
+    HaltBlocksModeChange,
+    /// The drive leaves Switch on disabled only once a mode of operation has been written.
+    ModeBeforeEnable,
+    /// Writing a PDO mapping entry while the mapping's count is not 0 aborts 0x06010000.
+    CountZeroFirst,
+    /// The TPDO mappings are fixed: every write to 0x1A00/0x1A01 aborts 0x06010002 (read only).
+    FixedTpdoMapping,
+    /// Every SDO answer comes this long (ms) after its request.
+    SlowSdo(u32),
+    /// Identity 0x1018:3 (revision number) holds this value.
+    IdentityRevision(u32),
+    /// The drive boots (and says so) this long (ms) after power-up; until then it is silent.
+    LateBoot(u32),
+    /// No boot-up message: the drive was already running (its heartbeats still come).
+    NoBootUp,
+    /// No heartbeat producer (0x1017 absent): the drive supports node guarding only.
+    GuardingOnly,
+    /// Once operational, the drive faults (EMCY 0x8100) after this many periods without SYNC,
+    /// in any CiA 402 state.
+    SyncAlarm(u32),
+    /// A synchronous RPDO1 (transmission type 0..=240) acts on receipt anyway, not at the SYNC.
+    RpdoOnReceipt,
+}
+
+/// A behaviour's name, its parameter's unit (None: no parameter) and what it does.
+pub const QUIRKS: [(&str, Option<&str>, &str); 15] = [
+    ("fault-at-boot", None, "powers up in Fault (EMCY 0x3220): a fault reset is needed"),
+    ("fault-reset-delay", Some("MS"), "a fault reset takes MS ms to leave Fault"),
+    ("quick-stop-option", Some("N"), "0x605A = N (0-4: quick stop ends in Switch on disabled by itself; 5-8: stays in Quick stop active)"),
+    ("slow-mode-switch", Some("MS"), "0x6061 reads -1 for MS ms after a mode is written"),
+    ("halt-blocks-mode-change", None, "0x6060 refused while controlword bit 8 (halt) is set; powers up with it set"),
+    ("mode-before-enable", None, "leaves Switch on disabled only once 0x6060 has been written"),
+    ("count-zero-first", None, "a mapping entry written while the count is not 0 aborts 0x06010000"),
+    ("fixed-tpdo-mapping", None, "TPDO mappings 0x1A00/0x1A01 are read only (abort 0x06010002)"),
+    ("slow-sdo", Some("MS"), "every SDO answer comes MS ms late"),
+    ("identity-revision", Some("N"), "0x1018:3 revision number = N"),
+    ("late-boot", Some("MS"), "boots MS ms after power-up, silent until then"),
+    ("no-boot-up", None, "sends no boot-up message (already running); heartbeats still come"),
+    ("guarding-only", None, "no heartbeat (0x1017 absent): node guarding only"),
+    ("sync-alarm", Some("N"), "once operational, faults after N periods without SYNC"),
+    ("rpdo-on-receipt", None, "a synchronous RPDO1 acts on receipt, not at the SYNC"),
+];
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum QuirkError {
+    #[error("unknown drive behaviour {0:?} (known: {known})", known = QUIRKS.iter().map(|(n, p, _)| match p { Some(p) => format!("{n}:{p}"), None => n.to_string() }).collect::<Vec<_>>().join(", "))]
+    Unknown(String),
+    #[error("drive behaviour {name:?} needs a value: {name}:{unit}")]
+    MissingValue { name: String, unit: &'static str },
+    #[error("drive behaviour {name:?} takes no value, got {value:?}")]
+    UnexpectedValue { name: String, value: String },
+    #[error("drive behaviour {name:?}: {value:?} is not {expected}")]
+    BadValue { name: String, value: String, expected: &'static str },
+}
+
+impl std::str::FromStr for Quirk {
+    type Err = QuirkError;
+    fn from_str(text: &str) -> Result<Quirk, QuirkError> {
+        let text = text.trim();
+        let (name, value) = match text.split_once(':') {
+            Some((n, v)) => (n.trim(), Some(v.trim())),
+            None => (text, None),
+        };
+        let Some((_, unit, _)) = QUIRKS.iter().find(|(n, _, _)| *n == name) else { return Err(QuirkError::Unknown(name.to_string())) };
+        let number = |expected: &'static str, max: u32| -> Result<u32, QuirkError> {
+            let Some(v) = value else { return Err(QuirkError::MissingValue { name: name.to_string(), unit: unit.unwrap_or("") }) };
+            let parsed = match v.strip_prefix("0x").or_else(|| v.strip_prefix("0X")) {
+                Some(hex) => u32::from_str_radix(hex, 16).ok(),
+                None => v.parse::<u32>().ok(),
+            };
+            parsed.filter(|n| *n <= max).ok_or_else(|| QuirkError::BadValue { name: name.to_string(), value: v.to_string(), expected })
+        };
+        if unit.is_none() {
+            if let Some(v) = value {
+                return Err(QuirkError::UnexpectedValue { name: name.to_string(), value: v.to_string() });
+            }
+        }
+        const MS: &str = "a time in ms (0..=600000)";
+        Ok(match name {
+            "fault-at-boot" => Quirk::FaultAtBoot,
+            "fault-reset-delay" => Quirk::FaultResetDelay(number(MS, 600_000)?),
+            "quick-stop-option" => Quirk::QuickStopOption(number("a CiA 402 quick stop option code 0..=8", 8)? as u8),
+            "slow-mode-switch" => Quirk::SlowModeSwitch(number(MS, 600_000)?),
+            "halt-blocks-mode-change" => Quirk::HaltBlocksModeChange,
+            "mode-before-enable" => Quirk::ModeBeforeEnable,
+            "count-zero-first" => Quirk::CountZeroFirst,
+            "fixed-tpdo-mapping" => Quirk::FixedTpdoMapping,
+            "slow-sdo" => Quirk::SlowSdo(number(MS, 600_000)?),
+            "identity-revision" => Quirk::IdentityRevision(number("a revision number (u32)", u32::MAX)?),
+            "late-boot" => Quirk::LateBoot(number(MS, 600_000)?),
+            "no-boot-up" => Quirk::NoBootUp,
+            "guarding-only" => Quirk::GuardingOnly,
+            "sync-alarm" => Quirk::SyncAlarm(number("a number of periods (1..=1000)", 1000).and_then(|n| if n == 0 { Err(QuirkError::BadValue { name: name.to_string(), value: "0".into(), expected: "a number of periods (1..=1000)" }) } else { Ok(n) })?),
+            "rpdo-on-receipt" => Quirk::RpdoOnReceipt,
+            _ => unreachable!("every name of QUIRKS is matched"),
+        })
+    }
+}
+
+impl std::fmt::Display for Quirk {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Quirk::FaultAtBoot => write!(f, "fault-at-boot"),
+            Quirk::FaultResetDelay(ms) => write!(f, "fault-reset-delay:{ms}"),
+            Quirk::QuickStopOption(n) => write!(f, "quick-stop-option:{n}"),
+            Quirk::SlowModeSwitch(ms) => write!(f, "slow-mode-switch:{ms}"),
+            Quirk::HaltBlocksModeChange => write!(f, "halt-blocks-mode-change"),
+            Quirk::ModeBeforeEnable => write!(f, "mode-before-enable"),
+            Quirk::CountZeroFirst => write!(f, "count-zero-first"),
+            Quirk::FixedTpdoMapping => write!(f, "fixed-tpdo-mapping"),
+            Quirk::SlowSdo(ms) => write!(f, "slow-sdo:{ms}"),
+            Quirk::IdentityRevision(n) => write!(f, "identity-revision:{n}"),
+            Quirk::LateBoot(ms) => write!(f, "late-boot:{ms}"),
+            Quirk::NoBootUp => write!(f, "no-boot-up"),
+            Quirk::GuardingOnly => write!(f, "guarding-only"),
+            Quirk::SyncAlarm(n) => write!(f, "sync-alarm:{n}"),
+            Quirk::RpdoOnReceipt => write!(f, "rpdo-on-receipt"),
+        }
+    }
+}
+
+/// What one drive does differently from the ideal drive (`Default`: nothing).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Quirks {
+    pub fault_at_boot: bool,
+    pub fault_reset_delay_ms: u32,
+    /// None: the ideal drive's 0x605A = 6 (quick stop ramp, stay in Quick stop active).
+    pub quick_stop_option: Option<u8>,
+    pub slow_mode_switch_ms: u32,
+    pub halt_blocks_mode_change: bool,
+    pub mode_before_enable: bool,
+    pub count_zero_first: bool,
+    pub fixed_tpdo_mapping: bool,
+    pub slow_sdo_ms: u32,
+    pub identity_revision: Option<u32>,
+    pub late_boot_ms: u32,
+    pub no_boot_up: bool,
+    pub guarding_only: bool,
+    pub sync_alarm_periods: Option<u32>,
+    pub rpdo_on_receipt: bool,
+}
+
+/// The ideal drive's quick stop option: quick stop ramp, then stay in Quick stop active.
+pub const IDEAL_QUICK_STOP_OPTION: u8 = 6;
+
+impl Quirks {
+    /// These behaviours together (a later one of the same name wins).
+    pub fn of(list: &[Quirk]) -> Quirks {
+        let mut q = Quirks::default();
+        for quirk in list {
+            q.add(*quirk);
+        }
+        q
+    }
+
+    pub fn add(&mut self, quirk: Quirk) {
+        match quirk {
+            Quirk::FaultAtBoot => self.fault_at_boot = true,
+            Quirk::FaultResetDelay(ms) => self.fault_reset_delay_ms = ms,
+            Quirk::QuickStopOption(n) => self.quick_stop_option = Some(n),
+            Quirk::SlowModeSwitch(ms) => self.slow_mode_switch_ms = ms,
+            Quirk::HaltBlocksModeChange => self.halt_blocks_mode_change = true,
+            Quirk::ModeBeforeEnable => self.mode_before_enable = true,
+            Quirk::CountZeroFirst => self.count_zero_first = true,
+            Quirk::FixedTpdoMapping => self.fixed_tpdo_mapping = true,
+            Quirk::SlowSdo(ms) => self.slow_sdo_ms = ms,
+            Quirk::IdentityRevision(n) => self.identity_revision = Some(n),
+            Quirk::LateBoot(ms) => self.late_boot_ms = ms,
+            Quirk::NoBootUp => self.no_boot_up = true,
+            Quirk::GuardingOnly => self.guarding_only = true,
+            Quirk::SyncAlarm(n) => self.sync_alarm_periods = Some(n),
+            Quirk::RpdoOnReceipt => self.rpdo_on_receipt = true,
+        }
+    }
+
+    /// 0x605A as the drive holds it.
+    pub fn quick_stop_option_code(&self) -> u8 {
+        self.quick_stop_option.unwrap_or(IDEAL_QUICK_STOP_OPTION)
+    }
+
+    /// Whether a quick stop ends in Switch on disabled by itself (0x605A 0–4).
+    pub fn quick_stop_ends_disabled(&self) -> bool {
+        self.quick_stop_option_code() <= 4
+    }
+}
+
+/// `a,b:3,c`: behaviours separated by commas.
+pub fn parse_list(text: &str) -> Result<Vec<Quirk>, QuirkError> {
+    text.split(',').filter(|s| !s.trim().is_empty()).map(str::parse).collect()
+}
+
+/// clap's value parser for `--quirks`.
+pub fn quirk_list(text: &str) -> Result<Vec<Quirk>, String> {
+    parse_list(text).map_err(|e| e.to_string())
+}
+
+/// A drive profile file: the behaviours of every drive, and of single nodes.
+///
+/// ```toml
+/// quirks = ["fault-at-boot", "fault-reset-delay:200"]   # every drive
+/// [node.3]
+/// quirks = ["slow-sdo:25"]                              # node 3 as well
+/// ```
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DriveProfile {
+    pub all: Vec<Quirk>,
+    pub nodes: HashMap<u8, Vec<Quirk>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProfileFile {
+    #[serde(default)]
+    quirks: Vec<String>,
+    #[serde(default)]
+    node: HashMap<String, NodeFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NodeFile {
+    quirks: Vec<String>,
+}
+
+impl DriveProfile {
+    /// The same behaviours for every drive.
+    pub fn every_drive(all: Vec<Quirk>) -> DriveProfile {
+        DriveProfile { all, nodes: HashMap::new() }
+    }
+
+    pub fn load(path: &Path) -> Result<DriveProfile, ConfigError> {
+        DriveProfile::from_toml_str(&ConfigError::read(path)?, &path.display().to_string())
+    }
+
+    pub fn from_toml_str(text: &str, file: &str) -> Result<DriveProfile, ConfigError> {
+        let f: ProfileFile = ConfigError::parse(text, file)?;
+        let invalid = |field: String, reason: String| ConfigError::Invalid { file: file.to_string(), field, reason };
+        let list = |field: &str, items: &[String]| -> Result<Vec<Quirk>, ConfigError> {
+            items.iter().enumerate().map(|(k, s)| s.parse::<Quirk>().map_err(|e| invalid(format!("{field}[{k}]"), e.to_string()))).collect()
+        };
+        let all = list("quirks", &f.quirks)?;
+        let mut nodes = HashMap::new();
+        for (key, n) in &f.node {
+            let id = key.parse::<u8>().ok().filter(|n| (1..=127).contains(n)).ok_or_else(|| invalid(format!("node.{key}"), format!("{key:?} is not a node id 1..=127")))?;
+            nodes.insert(id, list(&format!("node.{key}.quirks"), &n.quirks)?);
+        }
+        Ok(DriveProfile { all, nodes })
+    }
+
+    /// Everything `other` says, after what this one says.
+    pub fn merged(mut self, other: DriveProfile) -> DriveProfile {
+        self.all.extend(other.all);
+        for (node, list) in other.nodes {
+            self.nodes.entry(node).or_default().extend(list);
+        }
+        self
+    }
+
+    /// What node `node` does: every drive's behaviours, then its own.
+    pub fn quirks_of(&self, node: u8) -> Quirks {
+        let mut q = Quirks::of(&self.all);
+        for quirk in self.nodes.get(&node).into_iter().flatten() {
+            q.add(*quirk);
+        }
+        q
+    }
+
+    pub fn is_ideal(&self) -> bool {
+        self.all.is_empty() && self.nodes.values().all(Vec::is_empty)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_named_behaviour_parses_and_prints_back() {
+        for (name, unit, _) in QUIRKS {
+            let text = match unit {
+                Some("N") if name == "quick-stop-option" => format!("{name}:3"),
+                Some(_) => format!("{name}:25"),
+                None => name.to_string(),
+            };
+            let q: Quirk = text.parse().unwrap_or_else(|e| panic!("{text}: {e}"));
+            assert_eq!(q.to_string(), text);
+        }
+    }
+
+    #[test]
+    fn bad_behaviours_are_named() {
+        assert_eq!("fault-at-bot".parse::<Quirk>(), Err(QuirkError::Unknown("fault-at-bot".into())));
+        assert!(matches!("slow-sdo".parse::<Quirk>(), Err(QuirkError::MissingValue { .. })));
+        assert!(matches!("no-boot-up:3".parse::<Quirk>(), Err(QuirkError::UnexpectedValue { .. })));
+        assert!(matches!("quick-stop-option:9".parse::<Quirk>(), Err(QuirkError::BadValue { .. })));
+        assert!(matches!("sync-alarm:0".parse::<Quirk>(), Err(QuirkError::BadValue { .. })));
+        let e = parse_list("late-boot:20,slow-sdo:x").unwrap_err().to_string();
+        assert!(e.contains("slow-sdo") && e.contains("\"x\""), "{e}");
+    }
+
+    #[test]
+    fn a_profile_gives_every_drive_its_behaviours_and_a_node_its_own() {
+        let p = DriveProfile::from_toml_str("quirks = [\"fault-at-boot\"]\n[node.3]\nquirks = [\"slow-sdo:25\", \"quick-stop-option:2\"]\n", "t.toml").unwrap();
+        assert_eq!(p.quirks_of(1), Quirks { fault_at_boot: true, ..Quirks::default() });
+        assert_eq!(p.quirks_of(3), Quirks { fault_at_boot: true, slow_sdo_ms: 25, quick_stop_option: Some(2), ..Quirks::default() });
+        assert!(p.quirks_of(3).quick_stop_ends_disabled() && !p.quirks_of(1).quick_stop_ends_disabled());
+        let e = DriveProfile::from_toml_str("[node.3]\nquirks = [\"slow-sdo\"]\n", "t.toml").unwrap_err().to_string();
+        assert!(e.contains("t.toml") && e.contains("node.3.quirks[0]"), "{e}");
+        let e = DriveProfile::from_toml_str("[node.200]\nquirks = []\n", "t.toml").unwrap_err().to_string();
+        assert!(e.contains("node.200"), "{e}");
+    }
+
+    /// One shipped, documented example per behaviour in `protocol/drives/`, each loading.
+    #[test]
+    fn protocol_drives_holds_one_example_per_behaviour() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../protocol/drives");
+        for (name, _, _) in QUIRKS {
+            let file = dir.join(format!("{name}.toml"));
+            let p = DriveProfile::load(&file).unwrap_or_else(|e| panic!("{e}"));
+            let text = std::fs::read_to_string(&file).unwrap();
+            assert!(text.lines().take_while(|l| l.starts_with('#')).count() >= 2, "{}: say what the behaviour is in a comment", file.display());
+            let every: Vec<Quirk> = p.all.iter().chain(p.nodes.values().flatten()).copied().collect();
+            assert!(every.iter().any(|q| q.to_string().split(':').next() == Some(name)), "{} does not use {name}", file.display());
+        }
+    }
+}
