@@ -15,14 +15,24 @@ use crate::bus_port::RunOptions;
 /// Why the drives could not be started; each names the node and the object.
 #[derive(Debug, thiserror::Error)]
 pub enum StartUpError {
-    #[error("no boot-up or heartbeat from node(s) {} within {:.1} s", list(.silent), .timeout.as_secs_f64())]
+    #[error("no boot-up or heartbeat from node(s) {} within {:.1} s: check power and wiring; a drive that boots late needs a longer bus.boot_timeout_ms in the bus file", list(.silent), .timeout.as_secs_f64())]
     Silent { silent: Vec<u8>, timeout: Duration },
     #[error(transparent)]
     Sdo(#[from] SdoError),
     #[error(transparent)]
     Transport(#[from] TransportError),
-    #[error("node {node}: modes of operation display is {mode}, not 10 (cyclic synchronous torque)")]
-    Mode { node: u8, mode: i8 },
+    #[error("node {node}: modes of operation display 0x6061 is {mode}, not 10 (cyclic synchronous torque), {waited_ms} ms after 10 was written to 0x6060{}", if *.mode == -1 { format!(": the drive is still switching modes; raise mode_switch_timeout_ms for node {node} in the bus file") } else { String::from(": the drive does not run that mode (see 0x6502, its supported modes)") })]
+    Mode { node: u8, mode: i8, waited_ms: u64 },
+    #[error("node {node}: identity 0x1018:{sub} ({what}) is {found:#x}, the bus file expects {expected:#x}: if this is the drive you mean, set {what} = {found:#x} for node {node} in the bus file")]
+    Identity { node: u8, sub: u8, what: &'static str, found: u32, expected: u32 },
+    #[error("node {node}: {pdo} mapping {index:#06x} is fixed (read only, abort 0x06010002) as {found:?}; the bus file asks for {wanted:?}: set pdo.{} to the drive's mapping", .pdo.to_lowercase())]
+    FixedMapping { node: u8, pdo: &'static str, index: u16, found: Vec<MappedObject>, wanted: Vec<MappedObject> },
+    #[error("{source}: if node {node} answers late, raise sdo_timeout_ms for it in the bus file ([node.{node}] or [drive]; now {timeout_ms} ms)")]
+    SdoTimeout { source: SdoError, node: u8, timeout_ms: u64 },
+    #[error("node {node}: no heartbeat producer (0x1017 absent, abort 0x06020000): the drive supports node guarding only; give it supervision = \"guarding\" in the bus file")]
+    NoHeartbeat { node: u8 },
+    #[error("node {node}: still in Fault after {attempts} fault reset(s) (rising edges of 0x6040 bit 7), each awaited {timeout_ms} ms; error code 0x603F {}: clear the drive's fault, or raise fault_reset_attempts / fault_reset_timeout_ms for node {node} in the bus file", match .error_code { Some(c) => format!("{c:#06x} ({})", bridge::emcy::describe_code(*c)), None => String::from("unknown") })]
+    FaultPersists { node: u8, attempts: u32, timeout_ms: u64, error_code: Option<u16> },
     #[error("node {node}: rated {what} 0x6076 is {drive} {unit}, the bus configuration says {configured} {unit}")]
     Rated { node: u8, what: &'static str, unit: &'static str, drive: u32, configured: u32 },
     #[error("node {node}: {pdo} transmission type {index:#06x}:2 is {found}, the bus configuration says {expected}")]
@@ -31,8 +41,8 @@ pub enum StartUpError {
     Mapping { node: u8, pdo: &'static str, index: u16, found: Vec<MappedObject>, expected: Vec<MappedObject> },
     #[error("node {node}: statusword {statusword:#06x} is no CiA 402 state")]
     Statusword { node: u8, statusword: u16 },
-    #[error("drives did not reach Switched on within 2 s: {}", .stuck.iter().map(|(n, s)| format!("node {n} in {s:?}")).collect::<Vec<_>>().join(", "))]
-    NotSwitchedOn { stuck: Vec<(u8, State)> },
+    #[error("drives did not reach Switched on within {:.1} s: {}", .waited.as_secs_f64(), .stuck.iter().map(|(n, s)| format!("node {n} in {s:?}")).collect::<Vec<_>>().join(", "))]
+    NotSwitchedOn { stuck: Vec<(u8, State)>, waited: Duration },
     #[error("the controller's node id: {0}")]
     ControllerNode(#[from] bridge::canopen::InvalidNodeId),
     #[error("node {node}: device type 0x1000 is {device_type:#010x}, not a CiA 402 drive (profile {} in its low word)", .device_type & 0xFFFF)]
@@ -104,35 +114,65 @@ pub fn wait_for_nodes(t: &mut dyn Transport, bus: &BusConfig, timeout: Duration)
     Ok(())
 }
 
-fn check_mapping(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, index: u16, expected: &[MappedObject], pdo: &'static str) -> Result<(), StartUpError> {
-    let n = sdo.upload(t, node, index, 0)?;
-    let mut found = Vec::new();
-    for sub in 1..=n.min(8) as u8 {
-        found.push(MappedObject::from_entry(sdo.upload(t, node, index, sub)?));
-    }
-    if found != expected {
-        return Err(StartUpError::Mapping { node: node.get(), pdo, index, found, expected: expected.to_vec() });
-    }
-    Ok(())
+/// A PDO as a drive holds it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PdoHeld {
+    pub cob_id: u32,
+    pub transmission: u32,
+    pub mapped: Vec<MappedObject>,
 }
 
-/// Writes one PDO's mapping and transmission type by CiA 301's sequence: disable the PDO (bit 31
-/// of its COB-ID), clear the number of mapped objects, write the entries, set the number, set
-/// the transmission type, enable the PDO on its predefined identifier. Then reads it all back.
+impl PdoHeld {
+    /// Enabled on its predefined identifier, with this transmission type and these objects.
+    fn is(&self, pdo: &PdoKind, node: NodeId, objects: &[MappedObject], transmission: u8) -> bool {
+        self.cob_id & 0x8000_0000 == 0 && self.cob_id & 0x7FF == pdo.frame.cob_id(node) as u32 && self.transmission == transmission as u32 && self.mapped == objects
+    }
+}
+
+/// Reads a PDO's COB-ID, transmission type and mapped objects.
+pub fn read_pdo(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, pdo: &PdoKind) -> Result<PdoHeld, StartUpError> {
+    let cob_id = sdo.upload(t, node, pdo.communication, 1)?;
+    let transmission = sdo.upload(t, node, pdo.communication, 2)?;
+    let n = sdo.upload(t, node, pdo.mapping, 0)?;
+    let mut mapped = Vec::new();
+    for sub in 1..=n.min(64) as u8 {
+        mapped.push(MappedObject::from_entry(sdo.upload(t, node, pdo.mapping, sub)?));
+    }
+    Ok(PdoHeld { cob_id, transmission, mapped })
+}
+
+/// Gives one PDO its mapping and transmission type, writing only what differs, by CiA 301's
+/// sequence: disable the PDO (bit 31 of its COB-ID), clear the number of mapped objects, write
+/// the entries, set the number, set the transmission type, enable the PDO on its predefined
+/// identifier. Then reads it all back. A drive whose mapping is fixed (read only) and already
+/// right is left alone; one whose fixed mapping differs is refused with its mapping named.
 pub fn configure_pdo(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, pdo: &PdoKind, objects: &[MappedObject], transmission: u8, name: &'static str) -> Result<(), StartUpError> {
+    let held = read_pdo(sdo, t, node, pdo)?;
+    if held.is(pdo, node, objects, transmission) {
+        return Ok(());
+    }
     let cob = pdo.frame.cob_id(node) as u32;
     sdo.download(t, node, pdo.communication, 1, &(cob | 0x8000_0000).to_le_bytes())?;
-    sdo.download(t, node, pdo.mapping, 0, &[0])?;
-    for (k, o) in objects.iter().enumerate() {
-        sdo.download(t, node, pdo.mapping, k as u8 + 1, &o.entry().to_le_bytes())?;
+    if held.mapped != objects {
+        match sdo.download(t, node, pdo.mapping, 0, &[0]) {
+            Err(SdoError::Aborted { code, .. }) if code == bridge::sdo::AbortCode::ReadOnly as u32 => {
+                return Err(StartUpError::FixedMapping { node: node.get(), pdo: name, index: pdo.mapping, found: held.mapped, wanted: objects.to_vec() });
+            }
+            r => r?,
+        }
+        for (k, o) in objects.iter().enumerate() {
+            sdo.download(t, node, pdo.mapping, k as u8 + 1, &o.entry().to_le_bytes())?;
+        }
+        sdo.download(t, node, pdo.mapping, 0, &[objects.len() as u8])?;
     }
-    sdo.download(t, node, pdo.mapping, 0, &[objects.len() as u8])?;
     sdo.download(t, node, pdo.communication, 2, &[transmission])?;
     sdo.download(t, node, pdo.communication, 1, &cob.to_le_bytes())?;
-    check_mapping(sdo, t, node, pdo.mapping, objects, name)?;
-    let found = sdo.upload(t, node, pdo.communication, 2)?;
-    if found != transmission as u32 {
-        return Err(StartUpError::Transmission { node: node.get(), pdo: name, index: pdo.communication, found, expected: transmission });
+    let now = read_pdo(sdo, t, node, pdo)?;
+    if now.mapped != objects {
+        return Err(StartUpError::Mapping { node: node.get(), pdo: name, index: pdo.mapping, found: now.mapped, expected: objects.to_vec() });
+    }
+    if now.transmission != transmission as u32 {
+        return Err(StartUpError::Transmission { node: node.get(), pdo: name, index: pdo.communication, found: now.transmission, expected: transmission });
     }
     Ok(())
 }
@@ -220,15 +260,19 @@ pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
     out
 }
 
-/// Identifies every drive (a CiA 402 drive, its identity and name), configures its PDOs (or,
-/// with `configure = false` in the bus file, checks them), checks mode 10 and the rated torque
-/// or force, sets the maximum force, the heartbeat and the cycle period,
-/// starts the nodes and walks every drive to Switched on. Operation is enabled by the first
-/// cyclic RPDO, so the legs are released exactly when the first law force arrives.
+/// Identifies every drive (a CiA 402 drive, its identity and name, checked against the bus file),
+/// configures its PDOs (or, with `configure = false` in the bus file, checks them), clears its
+/// controlword (a halt bit a previous master left blocks a mode change on some drives), writes
+/// mode 10 and waits for 0x6061 to show it, checks the rated torque or force, sets the maximum
+/// force, the heartbeat and the cycle period, and walks every drive to Switched on (fault resets
+/// included), all in pre-operational; then starts the nodes, just before the first SYNC (some
+/// drives raise a SYNC alarm when operational without one). Operation is enabled by the first
+/// cyclic RPDO, so the legs are released exactly when the first law force arrives. Every wait
+/// has a deadline from the bus file; every refusal names the node, the object and the remedy.
 pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
     let bus = &setup.bus;
     let controller_node = NodeId::new(opts.controller_node)?;
-    wait_for_nodes(t, bus, opts.boot_timeout)?;
+    wait_for_nodes(t, bus, setup.boot_timeout.unwrap_or(opts.boot_timeout))?;
     // PDO parameters are written in pre-operational: a drive a previous controller left
     // operational is brought back there first (its PDOs stop until NMT start).
     send(t, bus, Message::Nmt { command: NmtCommand::EnterPreOperational, node: None })?;
@@ -236,75 +280,172 @@ pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64
     let mut states = [State::NotReadyToSwitchOn; LEGS];
     for (leg, &node) in bus.nodes.iter().enumerate() {
         let drive = &setup.drives[leg];
-        identify(&mut sdo, t, node)?;
-        let pdos = bridge::cob::PDOS;
-        let tx = setup.transmission;
-        for (pdo, objects, transmission, name) in [(&pdos[0], &setup.mapping.rpdo1, tx.rpdo1, "RPDO1"), (&pdos[1], &setup.mapping.tpdo1, tx.tpdo1, "TPDO1"), (&pdos[2], &setup.mapping.tpdo2, tx.tpdo2, "TPDO2")] {
-            if setup.configure_pdos {
-                configure_pdo(&mut sdo, t, node, pdo, objects, transmission, name)?;
-            } else {
-                check_mapping(&mut sdo, t, node, pdo.mapping, objects, name)?;
-            }
-        }
-        sdo.download(t, node, object::MODES_OF_OPERATION, 0, &[MODE_CYCLIC_SYNC_TORQUE as u8])?;
-        let mode = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
-        if mode != MODE_CYCLIC_SYNC_TORQUE {
-            return Err(StartUpError::Mode { node: node.get(), mode });
-        }
-        let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
-        if rated != drive.rated_object {
-            let (what, unit) = drive.force.rated_object();
-            return Err(StartUpError::Rated { node: node.get(), what, unit, drive: rated, configured: drive.rated_object });
-        }
-        // The drive's own limit at the rig's peak force, in ‰ of its rated torque.
-        let max_per_mille = (max_force_n / drive.scaling.rated_force_n * 1000.0).round().clamp(1.0, u16::MAX as f64) as u16;
-        sdo.download(t, node, object::MAX_TORQUE, 0, &max_per_mille.to_le_bytes())?;
-        sdo.download(t, node, object::HEARTBEAT_PRODUCER_TIME, 0, &drive.heartbeat_producer_ms.to_le_bytes())?;
-        // The SYNC options only where the bus file asks for them (a drive without a counter
-        // need not have the objects).
-        if setup.sync_counter_overflow > 0 {
-            sdo.download(t, node, object::SYNC_COUNTER_OVERFLOW, 0, &[setup.sync_counter_overflow])?;
-        }
-        if setup.sync_window_us > 0 {
-            sdo.download(t, node, object::SYNC_WINDOW, 0, &setup.sync_window_us.to_le_bytes())?;
-        }
-        let period_us = (period_s * 1e6).round() as u32;
-        sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes())?;
-        // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).
-        let consumer = (controller_node.get() as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis().min(0xFFFF) as u32);
-        sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes())?;
-        let sw = sdo.upload(t, node, object::STATUSWORD, 0)? as u16;
-        states[leg] = State::from_statusword(sw).ok_or(StartUpError::Statusword { node: node.get(), statusword: sw })?;
+        sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
+        let timeout_ms = sdo.timeout.as_millis() as u64;
+        states[leg] = configure_drive(&mut sdo, t, setup, leg, max_force_n, period_s, controller_node, opts).map_err(|e| match e {
+            StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
+            e => e,
+        })?;
     }
     let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
+    walk_to_switched_on(t, setup, &mut sdo, opts, heartbeat, &mut states)?;
     send(t, bus, heartbeat)?;
     send(t, bus, Message::Nmt { command: NmtCommand::Start, node: None })?;
-    // The state machine is walked by SDO (0x6040 written, 0x6041 read back), which acts at
-    // once whatever RPDO1's transmission type: a synchronous RPDO1 would hold each controlword
-    // until a SYNC, and none is sent before the cyclic phase.
-    let deadline = deadline_after(t, Duration::from_secs(2));
-    let mut controlwords = [0u16; LEGS];
-    while states.iter().any(|s| *s != State::SwitchedOn) {
+    Ok(states)
+}
+
+/// One drive, in pre-operational: identity, PDOs, mode, limits, heartbeat, period. Its state after.
+#[allow(clippy::too_many_arguments)]
+fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup, leg: usize, max_force_n: f64, period_s: f64, controller_node: NodeId, opts: &RunOptions) -> Result<State, StartUpError> {
+    let drive = &setup.drives[leg];
+    let node = drive.node;
+    let identity = identify(sdo, t, node)?;
+    let expected = drive.identity;
+    for (sub, what, found, wanted) in [(1, "vendor_id", identity.vendor_id, expected.vendor_id), (2, "product_code", identity.product_code, expected.product_code), (3, "revision", identity.revision, expected.revision)] {
+        if let Some(wanted) = wanted.filter(|w| *w != found) {
+            return Err(StartUpError::Identity { node: node.get(), sub, what, found, expected: wanted });
+        }
+    }
+    let pdos = bridge::cob::PDOS;
+    let tx = setup.transmission;
+    for (pdo, objects, transmission, name) in [(&pdos[0], &setup.mapping.rpdo1, tx.rpdo1, "RPDO1"), (&pdos[1], &setup.mapping.tpdo1, tx.tpdo1, "TPDO1"), (&pdos[2], &setup.mapping.tpdo2, tx.tpdo2, "TPDO2")] {
+        if setup.configure_pdos {
+            configure_pdo(sdo, t, node, pdo, objects, transmission, name)?;
+        } else {
+            let held = read_pdo(sdo, t, node, pdo)?;
+            if held.mapped != *objects {
+                return Err(StartUpError::Mapping { node: node.get(), pdo: name, index: pdo.mapping, found: held.mapped, expected: objects.to_vec() });
+            }
+        }
+    }
+    // Disable voltage: from any state but Fault the drive is in Switch on disabled, and a halt
+    // bit (8) a previous master left is cleared before the mode is written.
+    sdo.download(t, node, object::CONTROLWORD, 0, &command::DISABLE_VOLTAGE.to_le_bytes())?;
+    sdo.download(t, node, object::MODES_OF_OPERATION, 0, &[MODE_CYCLIC_SYNC_TORQUE as u8])?;
+    wait_for_mode(sdo, t, node, drive.mode_switch_timeout)?;
+    let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
+    if rated != drive.rated_object {
+        let (what, unit) = drive.force.rated_object();
+        return Err(StartUpError::Rated { node: node.get(), what, unit, drive: rated, configured: drive.rated_object });
+    }
+    // The drive's own limit at the rig's peak force, in ‰ of its rated torque.
+    let max_per_mille = (max_force_n / drive.scaling.rated_force_n * 1000.0).round().clamp(1.0, u16::MAX as f64) as u16;
+    sdo.download(t, node, object::MAX_TORQUE, 0, &max_per_mille.to_le_bytes())?;
+    match sdo.download(t, node, object::HEARTBEAT_PRODUCER_TIME, 0, &drive.heartbeat_producer_ms.to_le_bytes()) {
+        Err(SdoError::Aborted { code, .. }) if code == bridge::sdo::AbortCode::NoObject as u32 => return Err(StartUpError::NoHeartbeat { node: node.get() }),
+        r => r?,
+    }
+    // The SYNC options only where the bus file asks for them (a drive without a counter
+    // need not have the objects).
+    if setup.sync_counter_overflow > 0 {
+        sdo.download(t, node, object::SYNC_COUNTER_OVERFLOW, 0, &[setup.sync_counter_overflow])?;
+    }
+    if setup.sync_window_us > 0 {
+        sdo.download(t, node, object::SYNC_WINDOW, 0, &setup.sync_window_us.to_le_bytes())?;
+    }
+    let period_us = (period_s * 1e6).round() as u32;
+    sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes())?;
+    // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).
+    let consumer = (controller_node.get() as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis().min(0xFFFF) as u32);
+    sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes())?;
+    read_state(sdo, t, node)
+}
+
+fn read_state(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId) -> Result<State, StartUpError> {
+    let sw = sdo.upload(t, node, object::STATUSWORD, 0)? as u16;
+    State::from_statusword(sw).ok_or(StartUpError::Statusword { node: node.get(), statusword: sw })
+}
+
+/// How often a wait on a drive (its mode display, a fault reset) asks again.
+const POLL: Duration = Duration::from_millis(10);
+
+/// Lets `wait` pass on the bus clock, reading (and dropping) what arrives meanwhile: the start-up
+/// has no cyclic traffic to lose.
+fn pause(t: &mut dyn Transport, wait: Duration) -> Result<(), TransportError> {
+    let deadline = deadline_after(t, wait);
+    while !time_left(t, deadline).is_zero() {
+        t.recv(time_left(t, deadline))?;
+    }
+    Ok(())
+}
+
+/// Waits for 0x6061 to show cyclic synchronous torque (a drive may show −1 or its old mode for
+/// seconds after 0x6060 is written), asking every `POLL`, up to `timeout`.
+fn wait_for_mode(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, timeout: Duration) -> Result<(), StartUpError> {
+    let start = t.now_ns();
+    let deadline = deadline_after(t, timeout);
+    loop {
+        let mode = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
+        if mode == MODE_CYCLIC_SYNC_TORQUE {
+            return Ok(());
+        }
         if time_left(t, deadline).is_zero() {
-            let stuck = bus.nodes.iter().zip(&states).filter(|(_, s)| **s != State::SwitchedOn).map(|(n, s)| (n.get(), *s)).collect();
-            return Err(StartUpError::NotSwitchedOn { stuck });
+            return Err(StartUpError::Mode { node: node.get(), mode, waited_ms: (t.now_ns() - start) / 1_000_000 });
+        }
+        let left = time_left(t, deadline);
+        pause(t, POLL.min(left))?;
+    }
+}
+
+/// Walks every drive to Switched on by SDO (0x6040 written, 0x6041 read back), which acts at
+/// once whatever RPDO1's transmission type. A drive in Fault gets a fault reset (a rising edge
+/// of bit 7) and `fault_reset_timeout` to leave Fault, `fault_reset_attempts` times; it is
+/// refused with its error code 0x603F after that.
+fn walk_to_switched_on(t: &mut dyn Transport, setup: &BusSetup, sdo: &mut SdoClient, opts: &RunOptions, heartbeat: Message, states: &mut [State; LEGS]) -> Result<(), StartUpError> {
+    let bus = &setup.bus;
+    let resets_take = setup.drives.iter().map(|d| d.fault_reset_timeout * d.fault_reset_attempts).max().unwrap_or_default();
+    let waited = resets_take + Duration::from_secs(2);
+    let deadline = deadline_after(t, waited);
+    let mut resets = [0u32; LEGS];
+    let mut reset_until: [Option<u64>; LEGS] = [None; LEGS];
+    loop {
+        if states.iter().all(|s| *s == State::SwitchedOn) {
+            return Ok(());
+        }
+        if time_left(t, deadline).is_zero() {
+            let stuck = bus.nodes.iter().zip(states.iter()).filter(|(_, s)| **s != State::SwitchedOn).map(|(n, s)| (n.get(), *s)).collect();
+            return Err(StartUpError::NotSwitchedOn { stuck, waited });
         }
         send(t, bus, heartbeat)?;
+        let mut waiting = false;
         for (leg, &node) in bus.nodes.iter().enumerate() {
+            let drive = &setup.drives[leg];
+            sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
             let cw = match states[leg] {
                 State::SwitchedOn => continue,
                 State::OperationEnabled => command::DISABLE_OPERATION,
-                // A fault reset needs a rising edge of bit 7.
-                State::Fault if controlwords[leg] & 0x80 != 0 => command::DISABLE_VOLTAGE,
+                State::Fault => {
+                    if reset_until[leg].is_some_and(|until| t.now_ns() < until) {
+                        waiting = true;
+                        states[leg] = read_state(sdo, t, node)?;
+                        continue;
+                    }
+                    if resets[leg] == drive.fault_reset_attempts {
+                        let error_code = sdo.upload(t, node, object::ERROR_CODE, 0).ok().map(|c| c as u16);
+                        return Err(StartUpError::FaultPersists { node: node.get(), attempts: resets[leg], timeout_ms: drive.fault_reset_timeout.as_millis() as u64, error_code });
+                    }
+                    // A rising edge of bit 7: low first, whatever the drive last had.
+                    sdo.download(t, node, object::CONTROLWORD, 0, &command::DISABLE_VOLTAGE.to_le_bytes())?;
+                    resets[leg] += 1;
+                    reset_until[leg] = Some(deadline_after(t, drive.fault_reset_timeout));
+                    waiting = true;
+                    command::FAULT_RESET
+                }
+                // The drive moves by itself (power-up, fault reaction): wait for it.
+                State::NotReadyToSwitchOn | State::FaultReactionActive => {
+                    waiting = true;
+                    states[leg] = read_state(sdo, t, node)?;
+                    continue;
+                }
                 s => s.command_towards_operation().unwrap_or(command::DISABLE_VOLTAGE),
             };
-            controlwords[leg] = cw;
             sdo.download(t, node, object::CONTROLWORD, 0, &cw.to_le_bytes())?;
-            let sw = sdo.upload(t, node, object::STATUSWORD, 0)? as u16;
-            states[leg] = State::from_statusword(sw).ok_or(StartUpError::Statusword { node: node.get(), statusword: sw })?;
+            states[leg] = read_state(sdo, t, node)?;
+        }
+        if waiting {
+            pause(t, POLL)?;
         }
     }
-    Ok(states)
 }
 
 /// The safe state: quick stop, disable voltage, NMT stop. Best effort: every step is tried, and

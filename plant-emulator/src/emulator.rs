@@ -228,6 +228,7 @@ impl Drive {
             if self.state == State::Fault {
                 self.state = State::SwitchOnDisabled;
                 self.od.set(object::ERROR_REGISTER, 0, 0);
+                self.od.set(object::ERROR_CODE, 0, 0);
             }
         }
         if self.quick_stop_done_ns.is_some_and(|at| now_ns >= at) {
@@ -297,6 +298,7 @@ impl Drive {
         // fault-reset-delay: the reset is under way; further edges do not restart it.
         if self.state == State::Fault && next != State::Fault {
             self.od.set(object::ERROR_REGISTER, 0, 0);
+            self.od.set(object::ERROR_CODE, 0, 0);
         }
         if self.state == State::Fault && reset_edge && self.quirks.fault_reset_delay_ms > 0 {
             next = State::Fault;
@@ -485,6 +487,7 @@ impl Emulator {
         let _ = self.plant.set_brake(leg, true);
         self.drives[leg].state = State::Fault;
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
+        self.drives[leg].od.set(object::ERROR_CODE, 0, code as u32);
         self.drives[leg].sync_objects();
         self.report.faults += 1;
         self.report.fault_log.push(FaultRecord { leg, at_ns: detected_ns, code, since_last_sync: Duration::from_nanos(detected_ns.saturating_sub(self.drives[leg].last_sync_ns)), held_for: self.held });

@@ -51,7 +51,8 @@ fn watchdog_wait(out: &ModelledOutcome, f: &FaultRecord) -> f64 {
         emcy_code::RPDO_TIMEOUT => {
             // The default six drives: leg k is node k + 1.
             let node = f.leg as u8 + 1;
-            let last_command_s = sent(out, 0x200, node).iter().map(|d| d.end_s).filter(|&t| t * 1e9 <= f.at_ns as f64).fold(f64::NEG_INFINITY, f64::max);
+            // From when the drive took the frame (its end of EOF), as its watchdog counts.
+            let last_command_s = sent(out, 0x200, node).iter().map(|d| d.received_s).filter(|&t| t * 1e9 <= f.at_ns as f64).fold(f64::NEG_INFINITY, f64::max);
             (f.at_ns as f64 * 1e-9 - last_command_s) / PERIOD
         }
         other => panic!("not a watchdog fault: {other:#06x} ({f:?})"),
@@ -168,3 +169,4 @@ fn a_drive_heartbeat_slower_than_the_consumer_timeout_ends_the_run_within_a_peri
     let late = stop_s - (watch_from_s + opts.drive_heartbeat_timeout.as_secs_f64());
     assert!(late >= 0.0 && late <= 2.0 * PERIOD, "stopped {:.3} ms after the timeout ran out", late * 1e3);
 }
+

@@ -8,6 +8,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use serde::Deserialize;
 
@@ -38,6 +39,9 @@ struct BusFile {
 struct SyncFile {
     sync_counter_overflow: u8,
     sync_window_us: u32,
+    /// How long the boot waits for every node's boot-up or first heartbeat (default: the
+    /// controller's --boot-timeout).
+    boot_timeout_ms: Option<u32>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -62,6 +66,13 @@ struct DriveFile {
     increments_per_m_s: Option<f64>,
     force: Option<ForceFile>,
     eds: Option<PathBuf>,
+    sdo_timeout_ms: Option<u32>,
+    mode_switch_timeout_ms: Option<u32>,
+    fault_reset_attempts: Option<u32>,
+    fault_reset_timeout_ms: Option<u32>,
+    vendor_id: Option<u32>,
+    product_code: Option<u32>,
+    revision: Option<u32>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -83,6 +94,49 @@ pub struct DriveSetup {
     pub rated_object: u32,
     pub force: ForceSetup,
     pub eds: Option<PathBuf>,
+    /// How long an SDO answer may take (None: the controller's --sdo-timeout).
+    pub sdo_timeout: Option<Duration>,
+    /// How long 0x6061 may take to show the mode written to 0x6060.
+    pub mode_switch_timeout: Duration,
+    /// A drive found in Fault at boot gets this many fault resets, each awaited this long.
+    pub fault_reset_attempts: u32,
+    pub fault_reset_timeout: Duration,
+    /// What 0x1018 must hold (each checked where given).
+    pub identity: ExpectedIdentity,
+}
+
+/// The identity a bus file expects of a drive (0x1018:1–3); None: not checked.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ExpectedIdentity {
+    pub vendor_id: Option<u32>,
+    pub product_code: Option<u32>,
+    pub revision: Option<u32>,
+}
+
+/// Defaults of the optional per-drive fields: some drives take 3–6 s to switch modes (reported
+/// against ros2_canopen), and a fault reset is tried three times, a second each.
+pub const DEFAULT_MODE_SWITCH_TIMEOUT: Duration = Duration::from_millis(6000);
+pub const DEFAULT_FAULT_RESET_ATTEMPTS: u32 = 3;
+pub const DEFAULT_FAULT_RESET_TIMEOUT: Duration = Duration::from_millis(1000);
+
+impl DriveSetup {
+    /// A linear drive like the emulator's: 0.1 µm increments, rated `rated_force_n`, the
+    /// default timeouts, no identity checked.
+    pub fn linear(node: NodeId, rated_force_n: f64, heartbeat_producer_ms: u16) -> DriveSetup {
+        DriveSetup {
+            node,
+            heartbeat_producer_ms,
+            scaling: PdoScaling::new(crate::scaling::DEFAULT_POSITION_M_PER_INCREMENT, rated_force_n),
+            rated_object: rated_force_n.round() as u32,
+            force: ForceSetup::Linear,
+            eds: None,
+            sdo_timeout: None,
+            mode_switch_timeout: DEFAULT_MODE_SWITCH_TIMEOUT,
+            fault_reset_attempts: DEFAULT_FAULT_RESET_ATTEMPTS,
+            fault_reset_timeout: DEFAULT_FAULT_RESET_TIMEOUT,
+            identity: ExpectedIdentity::default(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -121,6 +175,8 @@ pub struct BusSetup {
     pub sync_counter_overflow: u8,
     /// 0x1007 (µs, 0 = none).
     pub sync_window_us: u32,
+    /// How long the boot waits for the nodes (None: the controller's --boot-timeout).
+    pub boot_timeout: Option<Duration>,
     pub drives: Vec<DriveSetup>,
 }
 
@@ -203,7 +259,8 @@ impl BusSetup {
             let over = f.node.get(&node.get().to_string()).cloned().unwrap_or_default();
             drives.push(drive(file, node, &f.drive, &over)?);
         }
-        Ok(BusSetup { bus, mapping, configure_pdos: f.pdo.configure, transmission, sync_counter_overflow: overflow, sync_window_us: f.bus.sync_window_us, drives })
+        let boot_timeout = f.bus.boot_timeout_ms.map(|ms| milliseconds(file, "bus.boot_timeout_ms", ms, 1, 600_000)).transpose()?;
+        Ok(BusSetup { bus, mapping, configure_pdos: f.pdo.configure, transmission, sync_counter_overflow: overflow, sync_window_us: f.bus.sync_window_us, boot_timeout, drives })
     }
 
     /// Linear drives like the emulator's on `bus` with `mapping`: 0.1 µm increments, rated
@@ -211,19 +268,8 @@ impl BusSetup {
     /// and `--mapping` describe without a bus file).
     pub fn linear(bus: BusConfig, mapping: PdoMapping, rated_force_n: f64, heartbeat_producer_ms: u16) -> BusSetup {
         let [rpdo1, tpdo1, tpdo2] = crate::cob::PDOS.map(|p| p.transmission_type);
-        let drives = bus
-            .nodes
-            .iter()
-            .map(|&node| DriveSetup {
-                node,
-                heartbeat_producer_ms,
-                scaling: PdoScaling::new(crate::scaling::DEFAULT_POSITION_M_PER_INCREMENT, rated_force_n),
-                rated_object: rated_force_n.round() as u32,
-                force: ForceSetup::Linear,
-                eds: None,
-            })
-            .collect();
-        BusSetup { bus, mapping, configure_pdos: true, transmission: Transmission { rpdo1, tpdo1, tpdo2 }, sync_counter_overflow: 0, sync_window_us: 0, drives }
+        let drives = bus.nodes.iter().map(|&node| DriveSetup::linear(node, rated_force_n, heartbeat_producer_ms)).collect();
+        BusSetup { bus, mapping, configure_pdos: true, transmission: Transmission { rpdo1, tpdo1, tpdo2 }, sync_counter_overflow: 0, sync_window_us: 0, boot_timeout: None, drives }
     }
 
     /// The drives' scaling in leg order.
@@ -280,7 +326,37 @@ fn drive(file: &str, node: NodeId, base: &DriveFile, over: &DriveFile) -> Result
         return Err(invalid(file, field("force"), format!("a rated force of {rated_force_n} N is not a drive's")));
     }
     let scaling = PdoScaling { position_m_per_increment: 1.0 / increments_per_m, velocity_m_s_per_increment: 1.0 / increments_per_m_s, rated_force_n, polarity: polarity as f64 };
-    Ok(DriveSetup { node, heartbeat_producer_ms: heartbeat, scaling, rated_object, force: kind, eds: over.eds.clone().or_else(|| base.eds.clone()) })
+    let ms = |name: &str, v: Option<u32>, min: u32, max: u32| v.map(|v| milliseconds(file, &field(name), v, min, max)).transpose();
+    let sdo_timeout = ms("sdo_timeout_ms", over.sdo_timeout_ms.or(base.sdo_timeout_ms), 1, 60_000)?;
+    let mode_switch_timeout = ms("mode_switch_timeout_ms", over.mode_switch_timeout_ms.or(base.mode_switch_timeout_ms), 0, 600_000)?.unwrap_or(DEFAULT_MODE_SWITCH_TIMEOUT);
+    let fault_reset_timeout = ms("fault_reset_timeout_ms", over.fault_reset_timeout_ms.or(base.fault_reset_timeout_ms), 1, 60_000)?.unwrap_or(DEFAULT_FAULT_RESET_TIMEOUT);
+    let fault_reset_attempts = over.fault_reset_attempts.or(base.fault_reset_attempts).unwrap_or(DEFAULT_FAULT_RESET_ATTEMPTS);
+    if fault_reset_attempts > 10 {
+        return Err(invalid(file, field("fault_reset_attempts"), format!("0 (refuse a drive in Fault) to 10, got {fault_reset_attempts}")));
+    }
+    let identity = ExpectedIdentity { vendor_id: over.vendor_id.or(base.vendor_id), product_code: over.product_code.or(base.product_code), revision: over.revision.or(base.revision) };
+    Ok(DriveSetup {
+        node,
+        heartbeat_producer_ms: heartbeat,
+        scaling,
+        rated_object,
+        force: kind,
+        eds: over.eds.clone().or_else(|| base.eds.clone()),
+        sdo_timeout,
+        mode_switch_timeout,
+        fault_reset_attempts,
+        fault_reset_timeout,
+        identity,
+    })
+}
+
+/// A time in ms within `min..=max`.
+fn milliseconds(file: &str, field: &str, v: u32, min: u32, max: u32) -> Result<Duration, ConfigError> {
+    if (min..=max).contains(&v) {
+        Ok(Duration::from_millis(v as u64))
+    } else {
+        Err(invalid(file, field, format!("{min}..={max} ms, got {v}")))
+    }
 }
 
 fn over_has(over: &DriveFile, name: &str) -> bool {
@@ -290,6 +366,10 @@ fn over_has(over: &DriveFile, name: &str) -> bool {
         "increments_per_m" => over.increments_per_m.is_some(),
         "increments_per_m_s" => over.increments_per_m_s.is_some(),
         "force" => over.force.is_some(),
+        "sdo_timeout_ms" => over.sdo_timeout_ms.is_some(),
+        "mode_switch_timeout_ms" => over.mode_switch_timeout_ms.is_some(),
+        "fault_reset_attempts" => over.fault_reset_attempts.is_some(),
+        "fault_reset_timeout_ms" => over.fault_reset_timeout_ms.is_some(),
         _ => false,
     }
 }
@@ -355,7 +435,10 @@ mod tests {
 
     #[test]
     fn every_bad_field_is_named_with_its_node() {
-        let cases: [(&str, &str, &str); 9] = [
+        let cases: [(&str, &str, &str); 12] = [
+            ("sync_window_us = 0 ", "sync_window_us = 0\nboot_timeout_ms = 0", "bus.boot_timeout_ms"),
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsdo_timeout_ms = 0", "drive.sdo_timeout_ms (node 1)"),
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nfault_reset_attempts = 11", "fault_reset_attempts"),
             ("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [1, 2, 3, 4, 5]", "six drives"),
             ("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [1, 2, 3, 4, 5, 5]", "nodes[5]"),
             ("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [1, 2, 3, 4, 5, 0]", "nodes[5]"),

@@ -52,6 +52,8 @@ pub mod object {
     pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
     /// CiA 402 quick stop option code: what a quick stop ends in (0–4 Switch on disabled, 5–8 Quick stop active).
     pub const QUICK_STOP_OPTION_CODE: u16 = 0x605A;
+    /// CiA 402 error code: the last fault's EMCY code.
+    pub const ERROR_CODE: u16 = 0x603F;
     /// CiA 402 supported drive modes (bit 9: cyclic synchronous torque).
     pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
     /// Node guarding (CiA 301): the master's guard time (ms) and the life time factor.
