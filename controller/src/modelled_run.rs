@@ -53,6 +53,8 @@ pub struct ModelledRig {
     /// The bus file the controller boots with (None: the emulator's linear drives on `bus`
     /// with `mapping`, as `controller sim --bus-model` has them).
     pub setup: Option<bridge::bus_file::BusSetup>,
+    /// The mappings the drives power up with (None: `mapping`, ready for the controller).
+    pub power_up_mapping: Option<PdoMapping>,
 }
 
 impl ModelledRig {
@@ -77,6 +79,7 @@ impl ModelledRig {
             drives_power_off_at_s: None,
             quirks: Default::default(),
             setup: None,
+            power_up_mapping: None,
         }
     }
 }
@@ -153,7 +156,7 @@ pub enum ModelledRunError {
     #[error("modelled bus: {0}")]
     Bus(#[from] ModelledBusError),
     #[error("start-up: {source}{}", .drives.as_ref().map(|e| format!(" (the drives: {e})")).unwrap_or_default())]
-    StartUp { source: StartUpError, drives: Option<String> },
+    StartUp { source: StartUpError, drives: Option<String>, emulator: Box<EmulatorReport> },
     #[error(transparent)]
     Run(#[from] RunError),
     #[error("PDO mapping: {0}")]
@@ -180,7 +183,7 @@ pub fn run_modelled(
         integrator_step_s: modelled.integrator_step_s,
         exit_on_nmt_stop: false,
         watchdog_periods: modelled.watchdog_periods,
-        power_up_mapping: None,
+        power_up_mapping: modelled.power_up_mapping.clone(),
         quirks: modelled.quirks.clone(),
     });
     let options = ModelledBusOptions {
@@ -213,7 +216,7 @@ pub fn run_modelled(
     let drives = world.agent_error().map(|e: &EmulatorError| e.to_string());
     let p = match phases {
         Ok(p) => p,
-        Err(PhaseError::StartUp(source)) => return Err(ModelledRunError::StartUp { source, drives }),
+        Err(PhaseError::StartUp(source)) => return Err(ModelledRunError::StartUp { source, drives, emulator: Box::new(world.agent_mut().emulator.finish()) }),
         Err(PhaseError::Run(e)) => return Err(e.into()),
     };
     let cyclic_s = (p.cyclic_end_ns - p.startup_ns) as f64 * 1e-9;

@@ -278,15 +278,21 @@ pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64
     send(t, bus, Message::Nmt { command: NmtCommand::EnterPreOperational, node: None })?;
     let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
     let mut states = [State::NotReadyToSwitchOn; LEGS];
+    let mut mode_written_ns = [0u64; LEGS];
+    let late = |node: NodeId, timeout_ms: u64| {
+        move |e| match e {
+            StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
+            e => e,
+        }
+    };
     for (leg, &node) in bus.nodes.iter().enumerate() {
         let drive = &setup.drives[leg];
         sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
         let timeout_ms = sdo.timeout.as_millis() as u64;
-        states[leg] = configure_drive(&mut sdo, t, setup, leg, max_force_n, period_s, controller_node, opts).map_err(|e| match e {
-            StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
-            e => e,
-        })?;
+        (states[leg], mode_written_ns[leg]) = configure_drive(&mut sdo, t, setup, leg, max_force_n, period_s, controller_node, opts).map_err(late(node, timeout_ms))?;
     }
+    // The drives switch modes meanwhile (seconds, on some): all awaited together.
+    wait_for_modes(&mut sdo, t, setup, opts, &mode_written_ns).map_err(|(node, timeout_ms, e)| late(node, timeout_ms)(e))?;
     let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
     walk_to_switched_on(t, setup, &mut sdo, opts, heartbeat, &mut states)?;
     send(t, bus, heartbeat)?;
@@ -294,9 +300,10 @@ pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64
     Ok(states)
 }
 
-/// One drive, in pre-operational: identity, PDOs, mode, limits, heartbeat, period. Its state after.
+/// One drive, in pre-operational: identity, PDOs, mode written, limits, heartbeat, period. Its
+/// state after, and when the mode was written (bus clock, ns).
 #[allow(clippy::too_many_arguments)]
-fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup, leg: usize, max_force_n: f64, period_s: f64, controller_node: NodeId, opts: &RunOptions) -> Result<State, StartUpError> {
+fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup, leg: usize, max_force_n: f64, period_s: f64, controller_node: NodeId, opts: &RunOptions) -> Result<(State, u64), StartUpError> {
     let drive = &setup.drives[leg];
     let node = drive.node;
     let identity = identify(sdo, t, node)?;
@@ -322,7 +329,7 @@ fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup,
     // bit (8) a previous master left is cleared before the mode is written.
     sdo.download(t, node, object::CONTROLWORD, 0, &command::DISABLE_VOLTAGE.to_le_bytes())?;
     sdo.download(t, node, object::MODES_OF_OPERATION, 0, &[MODE_CYCLIC_SYNC_TORQUE as u8])?;
-    wait_for_mode(sdo, t, node, drive.mode_switch_timeout)?;
+    let mode_written_ns = t.now_ns();
     let rated = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
     if rated != drive.rated_object {
         let (what, unit) = drive.force.rated_object();
@@ -348,7 +355,7 @@ fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup,
     // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).
     let consumer = (controller_node.get() as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis().min(0xFFFF) as u32);
     sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes())?;
-    read_state(sdo, t, node)
+    Ok((read_state(sdo, t, node)?, mode_written_ns))
 }
 
 fn read_state(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId) -> Result<State, StartUpError> {
@@ -369,22 +376,31 @@ fn pause(t: &mut dyn Transport, wait: Duration) -> Result<(), TransportError> {
     Ok(())
 }
 
-/// Waits for 0x6061 to show cyclic synchronous torque (a drive may show −1 or its old mode for
-/// seconds after 0x6060 is written), asking every `POLL`, up to `timeout`.
-fn wait_for_mode(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, timeout: Duration) -> Result<(), StartUpError> {
-    let start = t.now_ns();
-    let deadline = deadline_after(t, timeout);
-    loop {
-        let mode = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
-        if mode == MODE_CYCLIC_SYNC_TORQUE {
-            return Ok(());
+/// Waits for every drive's 0x6061 to show cyclic synchronous torque (a drive may show −1 or its
+/// old mode for seconds after 0x6060 is written), asking every `POLL`, each drive up to its
+/// mode_switch_timeout from when its mode was written. An error names the node and its SDO timeout.
+fn wait_for_modes(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup, opts: &RunOptions, written_ns: &[u64; LEGS]) -> Result<(), (NodeId, u64, StartUpError)> {
+    let mut shown = [false; LEGS];
+    while shown.iter().any(|s| !s) {
+        for (leg, drive) in setup.drives.iter().enumerate() {
+            if shown[leg] {
+                continue;
+            }
+            sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
+            let timeout_ms = sdo.timeout.as_millis() as u64;
+            let fail = |e: StartUpError| (drive.node, timeout_ms, e);
+            let mode = sdo.upload(t, drive.node, object::MODES_OF_OPERATION_DISPLAY, 0).map_err(|e| fail(e.into()))? as u8 as i8;
+            shown[leg] = mode == MODE_CYCLIC_SYNC_TORQUE;
+            let waited_ns = t.now_ns().saturating_sub(written_ns[leg]);
+            if !shown[leg] && waited_ns >= drive.mode_switch_timeout.as_nanos() as u64 {
+                return Err(fail(StartUpError::Mode { node: drive.node.get(), mode, waited_ms: waited_ns / 1_000_000 }));
+            }
         }
-        if time_left(t, deadline).is_zero() {
-            return Err(StartUpError::Mode { node: node.get(), mode, waited_ms: (t.now_ns() - start) / 1_000_000 });
+        if shown.iter().any(|s| !s) {
+            pause(t, POLL).map_err(|e| (setup.drives[0].node, 0, e.into()))?;
         }
-        let left = time_left(t, deadline);
-        pause(t, POLL.min(left))?;
     }
+    Ok(())
 }
 
 /// Walks every drive to Switched on by SDO (0x6040 written, 0x6041 read back), which acts at

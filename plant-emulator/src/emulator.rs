@@ -110,6 +110,10 @@ pub struct EmulatorReport {
     pub sync_length_errors: u64,
     /// Each leg's holding brake when the report was made.
     pub brakes_engaged: [bool; 6],
+    /// Each drive's CiA 402 and NMT state when the report was made, in leg order.
+    pub final_states: Vec<(State, NmtState)>,
+    /// Drives that were ever in Operation enabled (a leg released), in leg order.
+    pub ever_enabled: Vec<bool>,
 }
 
 /// One drive fault, with the evidence needed to judge its timing.
@@ -296,14 +300,13 @@ impl Drive {
             next = self.state;
         }
         // fault-reset-delay: the reset is under way; further edges do not restart it.
-        if self.state == State::Fault && next != State::Fault {
-            self.od.set(object::ERROR_REGISTER, 0, 0);
-            self.od.set(object::ERROR_CODE, 0, 0);
-        }
         if self.state == State::Fault && reset_edge && self.quirks.fault_reset_delay_ms > 0 {
             next = State::Fault;
             self.fault_reset_done_ns.get_or_insert(now_ns + self.quirks.fault_reset_delay_ms as u64 * 1_000_000);
-            self.od.set(object::ERROR_REGISTER, 0, 0x01);
+        }
+        if self.state == State::Fault && next != State::Fault {
+            self.od.set(object::ERROR_REGISTER, 0, 0);
+            self.od.set(object::ERROR_CODE, 0, 0);
         }
         // Quick stop option 0: disable the drive function at once; 1–4: after the ramp.
         let quick_stop_option = self.od.get(object::QUICK_STOP_OPTION_CODE, 0).unwrap_or(crate::quirks::IDEAL_QUICK_STOP_OPTION as u32);
@@ -598,6 +601,10 @@ impl Emulator {
         let d = &mut self.drives[leg];
         d.apply_controlword(cw, now);
         d.last_command_ns = now;
+        if d.state.applies_force() {
+            self.report.ever_enabled.resize(self.cfg.bus.nodes.len(), false);
+            self.report.ever_enabled[leg] = true;
+        }
         d.command_n = self.plant.scaling.decode_force(torque);
         // The limit is the drive's own (0x6072, ‰ of the rated force 0x6076), as a controller set it.
         let rated_n = d.od.get(object::MOTOR_RATED_TORQUE, 0).map_or(self.cfg.rig.rated_force_n, |v| v as f64);
@@ -914,6 +921,7 @@ impl Emulator {
     pub fn finish(&mut self) -> EmulatorReport {
         self.report.simulated_s = self.plant_time;
         self.report.brakes_engaged = std::array::from_fn(|leg| self.plant.brake_engaged(leg));
+        self.report.final_states = self.drives.iter().map(|d| (d.state, d.nmt)).collect();
         self.report.clone()
     }
 

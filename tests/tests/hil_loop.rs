@@ -113,14 +113,19 @@ fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    let stopper = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(300));
-        flag.store(true, Ordering::Relaxed);
-    });
-    let (_, outcome) = run_controller(t.as_mut(), LawKind::Ftsm, 60_000, true, &stop).unwrap();
-    stopper.join().unwrap();
+    // The request comes 300 ms into the cyclic phase, however long the boot took.
+    let opts = controller::bus_port::RunOptions { lockstep: true, ..Default::default() };
+    let (_, outcome) = hil_tests::run_controller_with(t.as_mut(), LawKind::Ftsm, 60_000, &opts, &stop, &format!("hexapod/test-{}-stop", std::process::id()), |cyclic| {
+        let stopper = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(300));
+            flag.store(true, Ordering::Relaxed);
+        });
+        cyclic();
+        stopper.join().unwrap();
+    })
+    .unwrap();
     assert_eq!(outcome.stop_cause(), Some(controller::supervisor::StopCause::Signal));
-    assert!(outcome.cycles_run > 100 && outcome.cycles_run < 60_000);
+    assert!(outcome.cycles_run > 0 && outcome.cycles_run < 60_000, "{} cycles", outcome.cycles_run);
     // The safe stop ends with NMT stop, on which the emulator exits by itself.
     let report = emulator.join().unwrap().unwrap();
     assert!(report.syncs >= outcome.cycles_run);

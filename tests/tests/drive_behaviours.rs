@@ -1,0 +1,186 @@
+//! Drives as they are in the field: every vendor behaviour of the emulated drives
+//! (`plant_emulator::quirks`) against the controller's boot, 200 cycles of the paper's law and
+//! the safe stop, on the modelled bus in virtual time (deterministic: no attempt is repeated and
+//! no host stall decides an outcome). Each case either runs and ends in the safe state, or is
+//! refused before anything moves with an error naming the drive, the object and the remedy —
+//! and then, where a bus-file field is the remedy, runs with that field set.
+//!
+//! The drives power up with CiA 402's predefined mappings, as they come out of the box, so the
+//! boot remaps every PDO (where the remapping rules differ between vendors).
+
+use bridge::bus_file::BusSetup;
+use bridge::bus_timeline::BusProfile;
+use bridge::canopen::{BusConfig, NmtState, PdoMapping};
+use bridge::cia402::State;
+use bridge::Rig;
+use controller::bus_port::RunOptions;
+use controller::cycle::ControlCycle;
+use controller::gains::Gains;
+use controller::laws::{Law, LawKind};
+use controller::modelled_run::{run_modelled, ModelledOutcome, ModelledRig, ModelledRunError};
+use hil_tests::paper_start_pose;
+use plant_emulator::emulator::EmulatorReport;
+use plant_emulator::quirks::{parse_list, DriveProfile, QUIRKS};
+
+const CYCLES: u64 = 200;
+
+/// What a case must end in.
+enum Expect {
+    /// 200 cycles, then every drive in the safe state.
+    Runs,
+    /// Refused at boot, the error holding each of these; no leg ever released.
+    Refused(&'static [&'static str]),
+}
+
+struct Case {
+    quirks: &'static str,
+    /// TOML lines added to the default bus file's `[drive]` (or `[bus]` when they start with `bus.`).
+    bus_file: &'static [&'static str],
+    expect: Expect,
+}
+
+const fn runs(quirks: &'static str, bus_file: &'static [&'static str]) -> Case {
+    Case { quirks, bus_file, expect: Expect::Runs }
+}
+
+const fn refused(quirks: &'static str, bus_file: &'static [&'static str], says: &'static [&'static str]) -> Case {
+    Case { quirks, bus_file, expect: Expect::Refused(says) }
+}
+
+/// Every behaviour at least once; where the default bus file cannot cope, the refusal and then
+/// the run with the field it names.
+const CASES: &[Case] = &[
+    runs("", &[]),
+    runs("fault-at-boot", &[]),
+    runs("fault-at-boot,fault-reset-delay:300", &[]),
+    refused("fault-at-boot,fault-reset-delay:5000", &[], &["node 1", "still in Fault after 3 fault reset", "0x603F 0x3220 (DC link under-voltage)", "fault_reset_timeout_ms"]),
+    runs("fault-at-boot,fault-reset-delay:5000", &["fault_reset_timeout_ms = 6000"]),
+    runs("quick-stop-option:0", &[]),
+    runs("quick-stop-option:2", &[]),
+    runs("quick-stop-option:5", &[]),
+    runs("slow-mode-switch:3000", &[]),
+    refused("slow-mode-switch:8000", &[], &["node 1", "0x6061 is -1", "mode_switch_timeout_ms"]),
+    runs("slow-mode-switch:8000", &["mode_switch_timeout_ms = 10000"]),
+    runs("halt-blocks-mode-change", &[]),
+    runs("mode-before-enable", &[]),
+    runs("count-zero-first", &[]),
+    refused("fixed-tpdo-mapping", &[], &["node 1", "TPDO1 mapping 0x1a00 is fixed", "set pdo.tpdo1 to the drive's mapping"]),
+    runs("slow-sdo:25", &[]),
+    refused("slow-sdo:400", &[], &["node 1", "no answer within 300 ms", "raise sdo_timeout_ms"]),
+    runs("slow-sdo:400", &["sdo_timeout_ms = 600"]),
+    refused("identity-revision:0x20000", &["revision = 0x10000"], &["node 1", "0x1018:3 (revision) is 0x20000", "set revision = 0x20000"]),
+    runs("identity-revision:0x20000", &["revision = 0x20000"]),
+    runs("late-boot:1500", &[]),
+    refused("late-boot:8000", &[], &["node(s) 1, 2, 3, 4, 5, 6", "bus.boot_timeout_ms"]),
+    runs("late-boot:8000", &["bus.boot_timeout_ms = 10000"]),
+    runs("no-boot-up", &[]),
+    refused("guarding-only", &[], &["node 1", "0x1017 absent", "supervision = \"guarding\""]),
+    runs("sync-alarm:2", &[]),
+    runs("rpdo-on-receipt", &[]),
+    runs("rpdo-on-receipt", &["bus.rpdo1_transmission = 1"]),
+    // Several at once, as a real drive has them.
+    runs("fault-at-boot,fault-reset-delay:200,quick-stop-option:2,slow-mode-switch:1500,halt-blocks-mode-change,mode-before-enable,count-zero-first,slow-sdo:20,no-boot-up,sync-alarm:2", &[]),
+];
+
+/// The default bus file with the case's fields.
+fn bus_file(lines: &[&str]) -> BusSetup {
+    let mut text = bridge::bus_file::DEFAULT_BUS_TOML.to_string();
+    for line in lines {
+        text = match line.strip_prefix("bus.") {
+            Some("rpdo1_transmission = 1") => text.replacen("rpdo1_transmission = 255", "rpdo1_transmission = 1", 1),
+            Some(l) => text.replacen("\n[bus]\n", &format!("\n[bus]\n{l}\n"), 1),
+            None => text.replacen("\n[drive]", &format!("\n[drive]\n{line}"), 1),
+        };
+    }
+    BusSetup::from_toml_str(&text, "case.toml").unwrap_or_else(|e| panic!("{lines:?}: {e}"))
+}
+
+fn run(case: &Case) -> Result<ModelledOutcome, ModelledRunError> {
+    let setup = bus_file(case.bus_file);
+    let rig = ModelledRig {
+        quirks: DriveProfile::every_drive(parse_list(case.quirks).unwrap()),
+        power_up_mapping: Some(plant_emulator::dictionary::cia402_predefined_mapping()),
+        bus: BusConfig::default_six(),
+        mapping: PdoMapping::default(),
+        setup: Some(setup.clone()),
+        ..ModelledRig::defaults(BusProfile::parse("fd:1000000:5000000").unwrap(), paper_start_pose())
+    };
+    let opts = RunOptions { commands_act_at_sync: setup.transmission.rpdo1 <= 240, ..RunOptions::default() };
+    let mut cycle = ControlCycle::new(Rig::paper(), Law::new(LawKind::Ftsm, &Gains::paper(), &Rig::paper()), controller::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+    run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, CYCLES, &mut |_| {})
+}
+
+/// Every drive braked, none in a state that applies force, every node stopped by NMT.
+fn in_safe_state(e: &EmulatorReport) -> Result<(), String> {
+    if !e.brakes_engaged.iter().all(|b| *b) {
+        return Err(format!("brakes {:?}", e.brakes_engaged));
+    }
+    for (leg, (state, nmt)) in e.final_states.iter().enumerate() {
+        if state.applies_force() || *nmt != NmtState::Stopped {
+            return Err(format!("leg {}: {state:?}, NMT {nmt:?}", leg + 1));
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn every_drive_behaviour_boots_runs_and_stops_safely_or_is_refused_naming_drive_object_and_remedy() {
+    let mut failures = Vec::new();
+    let mut table = Vec::new();
+    for case in CASES {
+        let label = format!("{:?} {:?}", case.quirks, case.bus_file);
+        let wall = std::time::Instant::now();
+        let result = run(case);
+        let wall_s = wall.elapsed().as_secs_f64();
+        let verdict = match (&case.expect, result) {
+            (Expect::Runs, Ok(out)) => {
+                let ran = out.outcome.cycles_run;
+                match (ran == CYCLES && out.outcome.stop_cause().is_none(), in_safe_state(&out.emulator)) {
+                    (true, Ok(())) => Ok(format!("ran {ran} cycles, boot {:.2} s, safe stop", out.startup_s)),
+                    (false, _) => Err(format!("ran {ran} cycles, stopped: {:?}", out.outcome.stop_reason())),
+                    (true, Err(e)) => Err(format!("not in the safe state after the stop: {e}")),
+                }
+            }
+            (Expect::Runs, Err(e)) => Err(format!("refused: {e}")),
+            (Expect::Refused(says), Err(ModelledRunError::StartUp { source, emulator, .. })) => {
+                let text = source.to_string();
+                let missing: Vec<&&str> = says.iter().filter(|s| !text.contains(**s)).collect();
+                if !missing.is_empty() {
+                    Err(format!("refusal lacks {missing:?}: {text}"))
+                } else if emulator.ever_enabled.iter().any(|e| *e) || emulator.commands > 0 {
+                    Err(format!("refused after a leg moved ({} commands): {text}", emulator.commands))
+                } else if let Err(e) = in_safe_state_or_never_started(&emulator) {
+                    Err(format!("refused, but {e}"))
+                } else {
+                    Ok(format!("refused: {text}"))
+                }
+            }
+            (Expect::Refused(_), Err(e)) => Err(format!("failed otherwise: {e}")),
+            (Expect::Refused(_), Ok(out)) => Err(format!("ran {} cycles: the boot should have refused", out.outcome.cycles_run)),
+        };
+        match verdict {
+            Ok(v) => table.push(format!("{label}: {v} ({wall_s:.2} s here)")),
+            Err(e) => failures.push(format!("{label}: {e}")),
+        }
+    }
+    println!("{}", table.join("\n"));
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// A refused boot leaves every leg braked and no drive able to apply force.
+fn in_safe_state_or_never_started(e: &EmulatorReport) -> Result<(), String> {
+    if !e.brakes_engaged.iter().all(|b| *b) {
+        return Err(format!("brakes {:?}", e.brakes_engaged));
+    }
+    match e.final_states.iter().position(|(s, _)| *s == State::OperationEnabled) {
+        Some(leg) => Err(format!("leg {} in Operation enabled", leg + 1)),
+        None => Ok(()),
+    }
+}
+
+#[test]
+fn the_matrix_covers_every_named_behaviour() {
+    for (name, _, _) in QUIRKS {
+        assert!(CASES.iter().any(|c| c.quirks.split(',').any(|q| q.split(':').next() == Some(name))), "no case for {name}");
+    }
+}
