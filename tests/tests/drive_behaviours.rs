@@ -184,3 +184,56 @@ fn the_matrix_covers_every_named_behaviour() {
         assert!(CASES.iter().any(|c| c.quirks.split(',').any(|q| q.split(':').next() == Some(name))), "no case for {name}");
     }
 }
+
+/// A sample over UDP (lockstep: a host stall cannot decide it, and the drives' own watchdogs are
+/// off), each node a different vendor: the boot, 200 cycles and the safe stop through all of
+/// them, drives out of the box; then a drive of another revision is refused before anything moves.
+#[test]
+fn over_udp_six_different_drives_boot_run_and_stop_and_a_wrong_revision_is_refused() {
+    let profile = DriveProfile::from_toml_str(
+        r#"
+        quirks = ["no-boot-up"]
+        [node.1]
+        quirks = ["fault-at-boot", "fault-reset-delay:100"]
+        [node.2]
+        quirks = ["quick-stop-option:2", "count-zero-first"]
+        [node.3]
+        quirks = ["slow-mode-switch:300"]
+        [node.4]
+        quirks = ["halt-blocks-mode-change", "mode-before-enable"]
+        [node.5]
+        quirks = ["slow-sdo:15"]
+        [node.6]
+        quirks = ["quick-stop-option:0", "rpdo-on-receipt"]
+        "#,
+        "sample.toml",
+    )
+    .unwrap();
+    let bus = hil_tests::private_udp_bus(40);
+    let cfg = plant_emulator::emulator::EmulatorConfig { quirks: profile.clone(), power_up_mapping: Some(plant_emulator::dictionary::cia402_predefined_mapping()), ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], true) };
+    let (emulator, _) = hil_tests::spawn_emulator(&bus, cfg);
+    let mut t = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let opts = RunOptions { lockstep: true, ..RunOptions::default() };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (_, outcome, _) = hil_tests::run_controller_opts(t.as_mut(), LawKind::Ftsm, 1e-3, CYCLES, &opts, &stop, true).unwrap();
+    assert_eq!((outcome.cycles_run, outcome.stop_cause()), (CYCLES, None), "{:?}", outcome.stop_reason());
+    // The safe stop ends with NMT stop, on which the emulator exits by itself.
+    let report = emulator.join().unwrap().unwrap();
+    in_safe_state(&report).unwrap();
+    println!("over udp: six different drives booted, ran {CYCLES} cycles and stopped safely");
+
+    let bus = hil_tests::private_udp_bus(41);
+    let cfg = plant_emulator::emulator::EmulatorConfig { quirks: DriveProfile::from_toml_str("[node.4]\nquirks = [\"identity-revision:0x20000\"]\n", "r.toml").unwrap(), ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], true) };
+    let (emulator, stop_emulator) = hil_tests::spawn_emulator(&bus, cfg);
+    let mut t = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let setup = bus_file(&["revision = 0x10000"]);
+    let e = match controller::session::BusSession::start(t.as_mut(), &setup, Rig::paper().max_force_n, 1e-3, &opts) {
+        Ok(_) => panic!("a drive of another revision was started"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("node 4") && e.contains("0x1018:3") && e.contains("set revision = 0x20000"), "{e}");
+    stop_emulator.store(true, std::sync::atomic::Ordering::Relaxed);
+    let report = emulator.join().unwrap().unwrap();
+    assert_eq!(report.commands, 0, "nothing moved");
+    in_safe_state_or_never_started(&report).unwrap();
+}
