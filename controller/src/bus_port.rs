@@ -22,7 +22,7 @@ use nalgebra::Vector6;
 use crate::control_loop::{run_loop, LoopOutcome};
 use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
-use crate::port::{EmcyReading, LegSample, PeriodClock, PlantPort, PortError, PortKind, Readings, SendWhat, Wake};
+use crate::port::{EmcyReading, GuardingFailure, GuardingFault, LegSample, PeriodClock, PlantPort, PortError, PortKind, Readings, SendWhat, Wake};
 use crate::supervisor::{Supervisor, SupervisorConfig};
 use bridge::can_error::ControllerState;
 
@@ -151,6 +151,19 @@ pub struct BusPort<'a> {
     sync_counter_overflow: u8,
     commands_act_at_sync: bool,
     period_s: f64,
+    /// Node guarding of the guarded legs (None: the leg's heartbeat is watched).
+    guards: [Option<GuardWatch>; LEGS],
+}
+
+/// The controller's side of node guarding for one drive: a request every half guard time, each
+/// answered before the next is due, the toggle alternating (the first answer of the phase sets
+/// it: the boot's probes may have left the drive's toggle at either value).
+#[derive(Debug, Clone, Copy)]
+struct GuardWatch {
+    every_ns: u64,
+    next_ns: u64,
+    asked_ns: Option<u64>,
+    toggle: Option<bool>,
 }
 
 /// Weight of a new measurement in the smoothed read-to-write time (a time constant of 16
@@ -162,7 +175,7 @@ const LAG_SMOOTHING: f64 = 1.0 / 16.0;
 const SYNC_HISTORY: usize = 64;
 
 impl<'a> BusPort<'a> {
-    pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: [PdoScaling; LEGS], period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
+    pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: [PdoScaling; LEGS], guard_times: &[Option<Duration>; LEGS], period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
         if bus.nodes.len() != LEGS {
             return Err(RunError::NotSixDrives(bus.nodes.len()));
         }
@@ -177,7 +190,8 @@ impl<'a> BusPort<'a> {
         let heartbeat_every = ((opts.heartbeat_period.as_secs_f64() / period_s).round() as u64).max(1);
         let heartbeat_period_ns = opts.heartbeat_period.as_nanos() as u64;
         let next_heartbeat_ns = t.now_ns();
-        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s, sync_counter_overflow: opts.sync_counter_overflow, commands_act_at_sync: opts.commands_act_at_sync, period_s })
+        let guards = guard_times.map(|g| g.map(|g| GuardWatch { every_ns: g.as_nanos() as u64 / 2, next_ns: next_heartbeat_ns, asked_ns: None, toggle: None }));
+        Ok(BusPort { t, bus, scaling, pacing, controller_node, heartbeat_every, next_heartbeat_ns, heartbeat_period_ns, scheduled_ns: None, sync_times: [0; SYNC_HISTORY], syncs_sent: 0, answered: [0; LEGS], undecoded: DecodeCounters::default(), sync_sent_ns: 0, read_end_ns: 0, read_to_write: None, command_transit_s: opts.command_transit_s, sync_counter_overflow: opts.sync_counter_overflow, commands_act_at_sync: opts.commands_act_at_sync, period_s, guards })
     }
 
     /// The earliest a leg's next answer can have been latched. A drive answers the SYNCs in
@@ -192,6 +206,50 @@ impl<'a> BusPort<'a> {
         } else {
             self.sync_times[(index % SYNC_HISTORY as u64) as usize].min(sync_sent)
         }
+    }
+
+    /// A guarded drive answered: the awaited answer, with the toggle alternating, from an
+    /// operational node; anything else is a guarding failure.
+    fn guard_answer(&mut self, leg: usize, state: NmtState, toggle: bool, r: &mut Readings) {
+        let node = self.bus.nodes[leg].get();
+        let Some(g) = self.guards[leg].as_mut() else { return };
+        if g.asked_ns.is_none() {
+            // Not asked (a heartbeat the drive still sends): no answer to judge.
+            return;
+        }
+        let fault = if g.toggle.is_some_and(|expected| expected != toggle) {
+            Some(GuardingFault::WrongToggle)
+        } else if state != NmtState::Operational {
+            Some(GuardingFault::NotOperational { state: state as u8 | (toggle as u8) << 7 })
+        } else {
+            None
+        };
+        g.asked_ns = None;
+        g.toggle = Some(!toggle);
+        if let Some(fault) = fault {
+            r.guarding.get_or_insert(GuardingFailure { node, fault });
+        }
+    }
+
+    /// Node guarding's due work: a request to each guarded drive whose turn it is; one still
+    /// unanswered when the next is due is a failure. A drive whose guarding holds counts as heard.
+    fn guard(&mut self, r: &mut Readings) -> Result<(), PortError> {
+        let now = self.t.now_ns();
+        for leg in 0..LEGS {
+            let Some(g) = self.guards[leg].as_mut() else { continue };
+            if now >= g.next_ns {
+                if let Some(asked) = g.asked_ns {
+                    r.guarding.get_or_insert(GuardingFailure { node: self.bus.nodes[leg].get(), fault: GuardingFault::NoAnswer { waited_ms: (now - asked) / 1_000_000 } });
+                    continue;
+                }
+                g.asked_ns = Some(now);
+                g.next_ns = now + g.every_ns;
+                let request = self.bus.encode(&Message::GuardRequest { node: self.bus.nodes[leg] });
+                self.t.send(&request).map_err(|source| PortError::Send { what: SendWhat::GuardRequest, source })?;
+            }
+            r.heartbeat_ns[leg] = Some(now);
+        }
+        Ok(())
     }
 
     /// Sorts one frame into the readings; feedback counts as this cycle's when `sync_sent` is set.
@@ -221,9 +279,15 @@ impl<'a> BusPort<'a> {
                     r.emcy = Some(EmcyReading { node: node.get(), code, register });
                 }
             }
-            Ok(Message::Heartbeat { node, .. }) => {
-                if let Some(leg) = self.bus.leg_of(node) {
-                    r.heartbeat_ns[leg] = Some(self.t.now_ns());
+            Ok(Message::Heartbeat { node, state }) => match self.bus.leg_of(node) {
+                // A guard answer with the toggle 0 is the same frame as a heartbeat.
+                Some(leg) if self.guards[leg].is_some() => self.guard_answer(leg, state, false, r),
+                Some(leg) => r.heartbeat_ns[leg] = Some(self.t.now_ns()),
+                None => {}
+            },
+            Ok(Message::GuardResponse { node, state, toggle }) => {
+                if let Some(leg) = self.bus.leg_of(node).filter(|&leg| self.guards[leg].is_some()) {
+                    self.guard_answer(leg, state, toggle, r);
                 }
             }
             Ok(_) => {}
@@ -271,6 +335,7 @@ impl PlantPort for BusPort<'_> {
                 None => break,
             }
         }
+        self.guard(r)?;
         let heartbeat_due = match self.pacing {
             Pacing::Lockstep { .. } => cycle % self.heartbeat_every == 0,
             Pacing::RealTime { .. } => {
@@ -412,6 +477,7 @@ pub fn cyclic(
     t: &mut dyn Transport,
     bus: &BusConfig,
     scaling: &[PdoScaling; LEGS],
+    guard_times: &[Option<Duration>; LEGS],
     cycle: &mut ControlCycle,
     opts: &RunOptions,
     cycles: u64,
@@ -422,7 +488,7 @@ pub fn cyclic(
     let period_s = cycle.period_s;
     let mut supervisor = supervisor_for(bus, period_s, opts, t.now_ns());
     let waits_before = t.queue_full_waits();
-    let mut port = BusPort::new(t, bus, *scaling, period_s, opts)?;
+    let mut port = BusPort::new(t, bus, *scaling, guard_times, period_s, opts)?;
     let initial = initial_measurement(cycle);
     run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
     Ok(CyclicEnd { undecoded: port.undecoded, syncs_sent: port.syncs_sent, queue_full_waits: port.t.queue_full_waits() - waits_before })

@@ -55,6 +55,9 @@ pub struct ModelledRig {
     pub setup: Option<bridge::bus_file::BusSetup>,
     /// The mappings the drives power up with (None: `mapping`, ready for the controller).
     pub power_up_mapping: Option<PdoMapping>,
+    /// How long the world runs on after the controller's safe stop (s): its frames reach the
+    /// drives, and the drives' own timers (life guarding) may act.
+    pub after_stop_s: f64,
 }
 
 impl ModelledRig {
@@ -80,6 +83,7 @@ impl ModelledRig {
             quirks: Default::default(),
             setup: None,
             power_up_mapping: None,
+            after_stop_s: 0.01,
         }
     }
 }
@@ -292,7 +296,7 @@ fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledR
     let (t, errors) = session.safe_stop();
     let shutdown_errors = errors.into_iter().map(|e| e.to_string()).collect();
     // Let the safe stop's frames reach the drives.
-    let settle = t.now_ns() + 10_000_000;
+    let settle = t.now_ns() + (modelled.after_stop_s * 1e9) as u64;
     t.sleep_until_ns(settle);
     Ok(Phases { outcome, undecoded: end.undecoded, startup_ns, cyclic_end_ns, busy_at_start, busy_at_end, shutdown_errors, injected: None })
 }

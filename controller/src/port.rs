@@ -60,6 +60,35 @@ pub struct Readings {
     pub bus_rtt_ns: Option<u64>,
     /// The port's clock when reading ended (ns).
     pub now_ns: u64,
+    /// A guarded drive's node guarding failed this cycle (no answer, a wrong toggle or state).
+    pub guarding: Option<GuardingFailure>,
+}
+
+/// How a guarded drive's node guarding failed (CiA 301).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GuardingFailure {
+    pub node: u8,
+    pub fault: GuardingFault,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GuardingFault {
+    /// The request went unanswered until the next was due (half the guard time).
+    NoAnswer { waited_ms: u64 },
+    /// The answer's toggle bit did not alternate.
+    WrongToggle,
+    /// The answer said another NMT state than operational (its state byte).
+    NotOperational { state: u8 },
+}
+
+impl std::fmt::Display for GuardingFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GuardingFault::NoAnswer { waited_ms } => write!(f, "no answer to a guard request for {waited_ms} ms"),
+            GuardingFault::WrongToggle => write!(f, "the guard answer's toggle bit did not alternate"),
+            GuardingFault::NotOperational { state } => write!(f, "the guard answer says NMT state {state:#04x}, not operational"),
+        }
+    }
 }
 
 impl Readings {
@@ -78,6 +107,7 @@ impl Readings {
             late_feedback: 0,
             bus_rtt_ns: None,
             now_ns,
+            guarding: None,
         }
     }
 
@@ -125,12 +155,15 @@ pub enum SendWhat {
     Heartbeat,
     /// The cycle's six RPDO1 (one burst).
     Rpdo1,
+    /// A node guarding request.
+    GuardRequest,
 }
 
 impl std::fmt::Display for SendWhat {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             SendWhat::Sync => write!(f, "SYNC"),
+            SendWhat::GuardRequest => write!(f, "node guarding request"),
             SendWhat::Heartbeat => write!(f, "heartbeat"),
             SendWhat::Rpdo1 => write!(f, "the six RPDO1"),
         }

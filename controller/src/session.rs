@@ -37,6 +37,8 @@ pub struct BusSession<T: Transport> {
     /// SYNCs sent by the cyclic phases so far: the safe stop's SYNC counter continues from them.
     syncs_sent: u64,
     states: [State; LEGS],
+    /// The guarded drives' guard times (None: the drive's heartbeat is watched).
+    guard_times: [Option<std::time::Duration>; LEGS],
 }
 
 impl<T: Transport> BusSession<T> {
@@ -44,7 +46,15 @@ impl<T: Transport> BusSession<T> {
     /// state before the error is returned.
     pub fn start(mut t: T, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<BusSession<T>, StartUpError> {
         match startup::start_up(&mut t, setup, max_force_n, period_s, opts) {
-            Ok(states) => Ok(BusSession { t: Some(t), bus: setup.bus.clone(), scaling: setup.scaling(), sync_counter_overflow: setup.sync_counter_overflow, syncs_sent: 0, states }),
+            Ok(states) => Ok(BusSession {
+                t: Some(t),
+                bus: setup.bus.clone(),
+                scaling: setup.scaling(),
+                sync_counter_overflow: setup.sync_counter_overflow,
+                syncs_sent: 0,
+                states,
+                guard_times: std::array::from_fn(|leg| setup.drives[leg].supervision.guard_time()),
+            }),
             Err(e) => {
                 // The boot stopped half way: whatever was started is stopped (errors of this
                 // best-effort stop would only hide the boot's own).
@@ -67,7 +77,7 @@ impl<T: Transport> BusSession<T> {
     /// supervisor or `stop` ends it. `out` is allocated by the caller; the phase allocates nothing.
     pub fn cyclic(&mut self, cycle: &mut ControlCycle, opts: &RunOptions, cycles: u64, stop: &AtomicBool, out: &mut LoopOutcome, telemetry: &mut dyn FnMut(&ControllerSample)) -> Result<CyclicEnd, RunError> {
         let t = self.t.as_mut().expect("a session is only stopped by consuming it");
-        let result = bus_port::cyclic(t, &self.bus, &self.scaling, cycle, opts, cycles, stop, out, telemetry);
+        let result = bus_port::cyclic(t, &self.bus, &self.scaling, &self.guard_times, cycle, opts, cycles, stop, out, telemetry);
         // A phase that failed sent at most one SYNC per cycle it ran.
         self.syncs_sent += result.as_ref().map_or(out.cycles_run, |end| end.syncs_sent);
         result

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use bridge::bus_file::BusSetup;
+use bridge::bus_file::{BusSetup, Supervision};
 use bridge::canopen::{object, BusConfig, MappedObject, Message, NmtCommand, NmtState, NodeId, MODE_CYCLIC_SYNC_TORQUE};
 use bridge::cob::PdoKind;
 use bridge::cia402::{command, State};
@@ -95,16 +95,35 @@ fn send(t: &mut dyn Transport, bus: &BusConfig, m: Message) -> Result<(), Transp
 
 /// Waits for a boot-up or heartbeat of every node; the error names the silent ones.
 pub fn wait_for_nodes(t: &mut dyn Transport, bus: &BusConfig, timeout: Duration) -> Result<(), StartUpError> {
+    wait_for_nodes_guarding(t, bus, &vec![false; bus.nodes.len()], timeout)
+}
+
+/// How often the boot asks a guarded node that has not been heard yet.
+const GUARD_PROBE: Duration = Duration::from_millis(100);
+
+/// As `wait_for_nodes`; the nodes marked `guarded` (no heartbeat, perhaps no boot-up: they were
+/// already running) are also asked by node guarding every `GUARD_PROBE`, and an answer counts.
+pub fn wait_for_nodes_guarding(t: &mut dyn Transport, bus: &BusConfig, guarded: &[bool], timeout: Duration) -> Result<(), StartUpError> {
     let deadline = deadline_after(t, timeout);
     let mut seen = vec![false; bus.nodes.len()];
+    let mut next_probe = t.now_ns();
     while seen.iter().any(|s| !s) {
         let left = time_left(t, deadline);
         if left.is_zero() {
             let silent = bus.nodes.iter().zip(&seen).filter(|(_, s)| !**s).map(|(n, _)| n.get()).collect();
             return Err(StartUpError::Silent { silent, timeout });
         }
-        if let Some(rx) = t.recv(left)? {
-            if let Ok(Message::Heartbeat { node, .. }) = bus.decode(&rx.frame) {
+        if t.now_ns() >= next_probe {
+            for (leg, &node) in bus.nodes.iter().enumerate() {
+                if guarded.get(leg) == Some(&true) && !seen[leg] {
+                    send(t, bus, Message::GuardRequest { node })?;
+                }
+            }
+            next_probe = t.now_ns() + GUARD_PROBE.as_nanos() as u64;
+        }
+        let wait = left.min(Duration::from_nanos(next_probe.saturating_sub(t.now_ns())));
+        if let Some(rx) = t.recv(wait)? {
+            if let Ok(Message::Heartbeat { node, .. } | Message::GuardResponse { node, .. }) = bus.decode(&rx.frame) {
                 if let Some(leg) = bus.leg_of(node) {
                     seen[leg] = true;
                 }
@@ -272,7 +291,8 @@ pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
 pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<[State; LEGS], StartUpError> {
     let bus = &setup.bus;
     let controller_node = NodeId::new(opts.controller_node)?;
-    wait_for_nodes(t, bus, setup.boot_timeout.unwrap_or(opts.boot_timeout))?;
+    let guarded: Vec<bool> = setup.drives.iter().map(|d| d.supervision.guard_time().is_some()).collect();
+    wait_for_nodes_guarding(t, bus, &guarded, setup.boot_timeout.unwrap_or(opts.boot_timeout))?;
     // PDO parameters are written in pre-operational: a drive a previous controller left
     // operational is brought back there first (its PDOs stop until NMT start).
     send(t, bus, Message::Nmt { command: NmtCommand::EnterPreOperational, node: None })?;
@@ -295,6 +315,16 @@ pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64
     wait_for_modes(&mut sdo, t, setup, opts, &mode_written_ns).map_err(|(node, timeout_ms, e)| late(node, timeout_ms)(e))?;
     let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
     walk_to_switched_on(t, setup, &mut sdo, opts, heartbeat, &mut states)?;
+    // Node guarding last: a drive's life time runs from the first request once set, and the
+    // cyclic phase's requests begin a period after this.
+    for drive in &setup.drives {
+        if let Supervision::Guarding { guard_time, life_time_factor } = drive.supervision {
+            sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
+            let ms = guard_time.as_millis() as u16;
+            sdo.download(t, drive.node, object::GUARD_TIME, 0, &ms.to_le_bytes())?;
+            sdo.download(t, drive.node, object::LIFE_TIME_FACTOR, 0, &[life_time_factor])?;
+        }
+    }
     send(t, bus, heartbeat)?;
     send(t, bus, Message::Nmt { command: NmtCommand::Start, node: None })?;
     Ok(states)
@@ -338,7 +368,11 @@ fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup,
     // The drive's own limit at the rig's peak force, in ‰ of its rated torque.
     let max_per_mille = (max_force_n / drive.scaling.rated_force_n * 1000.0).round().clamp(1.0, u16::MAX as f64) as u16;
     sdo.download(t, node, object::MAX_TORQUE, 0, &max_per_mille.to_le_bytes())?;
-    match sdo.download(t, node, object::HEARTBEAT_PRODUCER_TIME, 0, &drive.heartbeat_producer_ms.to_le_bytes()) {
+    let guarded = drive.supervision.guard_time().is_some();
+    // A guarded drive's heartbeat is switched off where it has one (CiA 301: one or the other).
+    let heartbeat_ms = if guarded { 0 } else { drive.heartbeat_producer_ms };
+    match sdo.download(t, node, object::HEARTBEAT_PRODUCER_TIME, 0, &heartbeat_ms.to_le_bytes()) {
+        Err(SdoError::Aborted { code, .. }) if code == bridge::sdo::AbortCode::NoObject as u32 && guarded => {}
         Err(SdoError::Aborted { code, .. }) if code == bridge::sdo::AbortCode::NoObject as u32 => return Err(StartUpError::NoHeartbeat { node: node.get() }),
         r => r?,
     }
@@ -352,9 +386,12 @@ fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup,
     }
     let period_us = (period_s * 1e6).round() as u32;
     sdo.download(t, node, object::COMMUNICATION_CYCLE_PERIOD, 0, &period_us.to_le_bytes())?;
-    // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in ms).
-    let consumer = (controller_node.get() as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis().min(0xFFFF) as u32);
-    sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes())?;
+    // The drive watches the controller's heartbeat (0x1016:1 = producer node << 16 | time in
+    // ms); a guarded drive watches the controller by life guarding instead.
+    if !guarded {
+        let consumer = (controller_node.get() as u32) << 16 | (opts.controller_heartbeat_timeout.as_millis().min(0xFFFF) as u32);
+        sdo.download(t, node, object::HEARTBEAT_CONSUMER_TIME, 1, &consumer.to_le_bytes())?;
+    }
     Ok((read_state(sdo, t, node)?, mode_written_ns))
 }
 

@@ -5,7 +5,8 @@
 //! Rules, each ending the run in the safe state with a typed [`Stop`]:
 //! - an EMCY from any drive;
 //! - an error frame of class bus-off (other error frames are counted);
-//! - a drive's heartbeat silent for longer than its timeout;
+//! - a drive's heartbeat silent for longer than its timeout; a guarded drive's node guarding
+//!   failing (no answer, a wrong toggle or state: the port judges each answer);
 //! - implausible feedback: a position step faster than the rig can move in the time since that
 //!   leg's last accepted sample, or a velocity above the same limit (never applied to the law);
 //! - a drive's feedback missing for more than `max_missed_cycles` consecutive cycles (held meanwhile);
@@ -33,6 +34,7 @@ pub enum StopCause {
     Law = 10,
     Plant = 11,
     ErrorPassive = 12,
+    GuardingLost = 13,
 }
 
 /// Why the cyclic phase ended early, with what the operator needs to act on it.
@@ -46,6 +48,8 @@ pub enum Stop {
     Emcy { node: u8, code: u16, register: u8 },
     #[error("node {node}: heartbeat lost (none for {silent_ms} ms) at cycle {cycle}")]
     HeartbeatLost { node: u8, silent_ms: u64, cycle: u64 },
+    #[error("node {node}: node guarding lost at cycle {cycle}: {fault}")]
+    GuardingLost { node: u8, fault: crate::port::GuardingFault, cycle: u64 },
     #[error("node {node}: implausible feedback at cycle {cycle}: position {from_m:.4} → {to_m:.4} m in {elapsed_ms:.1} ms, velocity {velocity_m_s:.3} m/s (the rig moves at most {max_speed_m_s} m/s)")]
     FeedbackJump { node: u8, cycle: u64, from_m: f64, to_m: f64, elapsed_ms: f64, velocity_m_s: f64, max_speed_m_s: f64 },
     #[error("bus-off (error frame class {class:#x})")]
@@ -67,6 +71,7 @@ impl Stop {
             Stop::FeedbackMissing { .. } => StopCause::FeedbackMissing,
             Stop::Emcy { .. } => StopCause::Emcy,
             Stop::HeartbeatLost { .. } => StopCause::HeartbeatLost,
+            Stop::GuardingLost { .. } => StopCause::GuardingLost,
             Stop::FeedbackJump { .. } => StopCause::FeedbackJump,
             Stop::BusOff { .. } => StopCause::BusOff,
             Stop::ErrorPassive { .. } => StopCause::ErrorPassive,
@@ -157,6 +162,9 @@ impl Supervisor {
         }
         if let Some(status) = r.error_passive {
             return Err(Stop::ErrorPassive { status });
+        }
+        if let Some(g) = r.guarding {
+            return Err(Stop::GuardingLost { node: g.node, fault: g.fault, cycle });
         }
         for leg in 0..LEGS {
             if let Some(t) = r.heartbeat_ns[leg] {
@@ -293,6 +301,17 @@ mod tests {
         assert_eq!(e.cause(), StopCause::Emcy);
         assert!(e.to_string().contains("node 4") && e.to_string().contains("0x8100"), "{e}");
         assert_eq!(s.counts.emcy_received, 1);
+    }
+
+    #[test]
+    fn a_failed_node_guarding_stops_the_run_naming_the_node_and_what_failed() {
+        let mut s = supervisor();
+        s.supervise(0, &all_well(0), &mut held()).unwrap();
+        let mut r = all_well(1);
+        r.guarding = Some(crate::port::GuardingFailure { node: 5, fault: crate::port::GuardingFault::WrongToggle });
+        let e = s.supervise(1, &r, &mut held()).unwrap_err();
+        assert_eq!(e.cause(), StopCause::GuardingLost);
+        assert!(e.to_string().contains("node 5") && e.to_string().contains("toggle"), "{e}");
     }
 
     #[test]

@@ -172,6 +172,11 @@ struct Drive {
     mode_written: bool,
     /// SDO answers not yet sent, each with its instant (slow-sdo).
     sdo_replies: std::collections::VecDeque<(u64, [u8; 8])>,
+    /// Node guarding: the toggle of the next answer, the last guard request (life guarding
+    /// runs from the first one while 0x100C × 0x100D > 0), and whether its loss was reported.
+    guard_toggle: bool,
+    last_guard_ns: Option<u64>,
+    life_guard_lost: bool,
 }
 
 /// How long a quick stop's ramp takes before a drive with 0x605A 0–4 falls to Switch on disabled.
@@ -210,6 +215,9 @@ impl Drive {
             mode_shown_ns: None,
             mode_written: false,
             sdo_replies: std::collections::VecDeque::new(),
+            guard_toggle: false,
+            last_guard_ns: None,
+            life_guard_lost: false,
         };
         d.controlword = d.od.get(object::CONTROLWORD, 0).unwrap_or(0) as u16;
         if quirks.fault_at_boot {
@@ -218,6 +226,12 @@ impl Drive {
         }
         d.sync_objects();
         d
+    }
+
+    /// The node life time (CiA 301: guard time 0x100C × life time factor 0x100D), once guarded.
+    fn life_time_ns(&self) -> Option<u64> {
+        let ms = self.od.get(object::GUARD_TIME, 0).unwrap_or(0) as u64 * self.od.get(object::LIFE_TIME_FACTOR, 0).unwrap_or(0) as u64;
+        (ms > 0 && self.last_guard_ns.is_some()).then_some(ms * 1_000_000)
     }
 
     /// The earliest instant this drive's own timed behaviour is due (u64::MAX: none).
@@ -726,6 +740,22 @@ impl Emulator {
         let now = t.now_ns();
         let limit = (self.period_s * self.cfg.watchdog_periods as f64 * 1e9) as u64;
         for leg in 0..self.drives.len().min(6) {
+            // Life guarding (CiA 301): no guard request within the node life time. A drive that
+            // applies force faults (brake); any drive says so by EMCY 0x8130, once.
+            let d = &self.drives[leg];
+            if let (Some(life), Some(last)) = (d.life_time_ns(), d.last_guard_ns) {
+                if now.saturating_sub(last) > life && !d.life_guard_lost {
+                    self.drives[leg].life_guard_lost = true;
+                    if self.drives[leg].state.applies_force() {
+                        self.catch_up_to(now)?;
+                        self.fault(t, leg, emcy_code::HEARTBEAT_LOST, now)?;
+                    } else {
+                        let node = self.drives[leg].node;
+                        self.send(t, Message::Emcy { node, code: emcy_code::HEARTBEAT_LOST, register: 0x11, vendor: [0; 5] })?;
+                    }
+                    continue;
+                }
+            }
             let d = &self.drives[leg];
             // sync-alarm: an operational drive watches the SYNC in every state but Fault.
             if let Some(periods) = d.quirks.sync_alarm_periods {
@@ -826,6 +856,17 @@ impl Emulator {
                     self.report.max_command_handling_us = self.report.max_command_handling_us.max(took_us);
                 }
             }
+            Ok(Message::GuardRequest { node }) => {
+                if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
+                    let now = t.now_ns();
+                    let d = &mut self.drives[leg];
+                    let answer = Message::GuardResponse { node, state: d.nmt, toggle: d.guard_toggle };
+                    d.guard_toggle = !d.guard_toggle;
+                    d.last_guard_ns = Some(now);
+                    d.life_guard_lost = false;
+                    self.send(t, answer)?;
+                }
+            }
             Ok(Message::SdoRequest { node, payload }) => {
                 if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
                     self.on_sdo(t, leg, payload)?;
@@ -846,7 +887,7 @@ impl Emulator {
 
     /// How often the watchdogs are judged: every quarter period while a drive is enabled.
     fn judge_every_ns(&self) -> u64 {
-        if self.drives.iter().any(|d| d.state.applies_force() || (d.quirks.sync_alarm_periods.is_some() && d.nmt == NmtState::Operational)) {
+        if self.drives.iter().any(|d| d.state.applies_force() || (d.quirks.sync_alarm_periods.is_some() && d.nmt == NmtState::Operational) || d.life_time_ns().is_some()) {
             (self.period_s / 4.0 * 1e9) as u64
         } else {
             20_000_000

@@ -343,3 +343,37 @@ fn rpdo_on_receipt_applies_a_synchronous_command_before_the_sync() {
         assert_eq!(rig.state(), State::ReadyToSwitchOn, "{quirks:?}: after it");
     }
 }
+
+#[test]
+fn node_guarding_answers_with_alternating_toggle_and_life_guarding_brakes_an_enabled_drive() {
+    let mut rig = Rig::new(&[Quirk::GuardingOnly]);
+    rig.write(object::GUARD_TIME, 0, &100u16.to_le_bytes()).unwrap();
+    rig.write(object::LIFE_TIME_FACTOR, 0, &[3]).unwrap();
+    let answers = |rig: &Rig| -> Vec<u8> { rig.bus.sent.iter().filter(|(_, f)| f.id == 0x701 && !f.remote).map(|(_, f)| f.data()[0]).collect() };
+    for _ in 0..3 {
+        rig.frame(Message::GuardRequest { node: Rig::node() });
+        rig.wait_ms(100);
+    }
+    // The boot-up, then pre-operational (0x7F) with the toggle 0, 1, 0.
+    assert_eq!(answers(&rig), [0x00, 0x7F, 0xFF, 0x7F]);
+    rig.enable();
+    rig.frame(Message::Nmt { command: NmtCommand::Start, node: None });
+    rig.frame(Message::GuardRequest { node: Rig::node() });
+    rig.frame(Message::Command { node: Rig::node(), controlword: command::ENABLE_OPERATION, target_torque: 0 });
+    assert_eq!(rig.state(), State::OperationEnabled);
+    // No request for longer than 300 ms: the drive's life guarding trips, though SYNCs and commands keep coming.
+    for _ in 0..299 {
+        rig.frame(Message::Sync { counter: None });
+        rig.frame(Message::Command { node: Rig::node(), controlword: command::ENABLE_OPERATION, target_torque: 0 });
+        rig.wait_ms(1);
+    }
+    assert_eq!(rig.state(), State::OperationEnabled, "within its life time");
+    for _ in 0..3 {
+        rig.frame(Message::Sync { counter: None });
+        rig.frame(Message::Command { node: Rig::node(), controlword: command::ENABLE_OPERATION, target_torque: 0 });
+        rig.wait_ms(1);
+    }
+    assert_eq!(rig.state(), State::Fault);
+    assert!(rig.emcy_codes().contains(&emcy_code::HEARTBEAT_LOST));
+    assert!(rig.emu.plant.brake_engaged(0));
+}

@@ -75,6 +75,9 @@ const CASES: &[Case] = &[
     runs("late-boot:8000", &["bus.boot_timeout_ms = 10000"]),
     runs("no-boot-up", &[]),
     refused("guarding-only", &[], &["node 1", "0x1017 absent", "supervision = \"guarding\""]),
+    runs("guarding-only", &["supervision = \"guarding\""]),
+    runs("guarding-only,no-boot-up", &["supervision = \"guarding\"", "guard_time_ms = 50", "life_time_factor = 4"]),
+    runs("", &["supervision = \"guarding\""]),
     runs("sync-alarm:2", &[]),
     runs("rpdo-on-receipt", &[]),
     runs("rpdo-on-receipt", &["bus.rpdo1_transmission = 1"]),
@@ -236,4 +239,84 @@ fn over_udp_six_different_drives_boot_run_and_stop_and_a_wrong_revision_is_refus
     let report = emulator.join().unwrap().unwrap();
     assert_eq!(report.commands, 0, "nothing moved");
     in_safe_state_or_never_started(&report).unwrap();
+}
+
+/// A guarding-only rig (no heartbeats anywhere): guard time 100 ms, life time factor 3.
+fn guarded_rig(cycles_law: LawKind) -> (ModelledRig, RunOptions, ControlCycle) {
+    let setup = bus_file(&["supervision = \"guarding\"", "guard_time_ms = 100", "life_time_factor = 3"]);
+    let rig = ModelledRig {
+        quirks: DriveProfile::every_drive(parse_list("guarding-only").unwrap()),
+        setup: Some(setup),
+        keep_frames: true,
+        ..ModelledRig::defaults(BusProfile::parse("fd:1000000:5000000").unwrap(), paper_start_pose())
+    };
+    let cycle = ControlCycle::new(Rig::paper(), Law::new(cycles_law, &Gains::paper(), &Rig::paper()), controller::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+    (rig, RunOptions::default(), cycle)
+}
+
+/// The guard requests the controller sent to `node` (remote frames on 0x700 + node), and the
+/// drive's answers, as (time of EOF in s).
+fn guarding_frames(out: &ModelledOutcome, node: u32) -> (Vec<f64>, Vec<f64>) {
+    let of = |remote: bool| out.frames.iter().map(|(_, d)| d).filter(|d| d.frame.id == 0x700 + node && d.frame.remote == remote && d.bit_error_at.is_none() && !(remote == false && d.frame.data() == [0])).map(|d| d.received_s).collect();
+    (of(true), of(false))
+}
+
+#[test]
+fn a_guarding_only_rig_runs_the_papers_scenario_guarded_every_half_guard_time() {
+    let (rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
+    let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, 6000, &mut |_| {}).unwrap();
+    assert_eq!((out.outcome.cycles_run, out.outcome.stop_cause()), (6000, None), "{:?}", out.outcome.stop_reason());
+    in_safe_state(&out.emulator).unwrap();
+    for node in 1..=6 {
+        let (asked, answered) = guarding_frames(&out, node);
+        let cyclic: Vec<f64> = asked.iter().copied().filter(|&t| t >= out.first_cycle_s).collect();
+        // 6 s at one request per 50 ms, each answered.
+        assert!((119..=121).contains(&cyclic.len()), "node {node}: {} requests", cyclic.len());
+        assert!(answered.len() >= asked.len() - 1, "node {node}: {} answers to {} requests", answered.len(), asked.len());
+        assert!(cyclic.windows(2).all(|w| (w[1] - w[0] - 0.05).abs() < 0.0015), "node {node}: requests every 50 ms");
+    }
+    assert!(out.frames.iter().all(|(_, d)| !(d.frame.id & 0x780 == 0x700 && (d.frame.id & 0x7F) as u8 == 0 + 0) || d.node == 0), "no heartbeat from the drives");
+    println!("guarding-only: 6000 cycles, every drive guarded every 50 ms, safe stop");
+}
+
+/// The controller killed: with the drives' SYNC and RPDO watchdogs set out of the way (1000
+/// periods), life guarding alone brakes every drive, within its life time (300 ms) of the last
+/// request it answered, to the judgement's quarter period.
+#[test]
+fn a_killed_controller_leaves_every_guarded_drive_braked_by_life_guarding_within_its_life_time() {
+    let (mut rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
+    rig.watchdog_periods = 1000;
+    rig.after_stop_s = 0.5;
+    rig.faults = Some(bridge::faults::FaultSpec::parse("burst=3000+1000000000").unwrap());
+    let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, 1500, &mut |_| {}).unwrap();
+    let log = &out.emulator.fault_log;
+    assert_eq!(log.len(), 6, "{log:?}");
+    for f in log {
+        assert_eq!(f.code, plant_emulator::emulator::emcy_code::HEARTBEAT_LOST, "{f:?}");
+        let (asked, _) = guarding_frames(&out, f.leg as u32 + 1);
+        let last = asked.iter().copied().filter(|&t| t * 1e9 <= f.at_ns as f64).fold(f64::NEG_INFINITY, f64::max);
+        let after_s = f.at_ns as f64 * 1e-9 - last;
+        assert!(after_s > 0.3 && after_s <= 0.3 + 0.001, "leg {}: braked {:.2} ms after its last request", f.leg + 1, after_s * 1e3);
+    }
+    assert!(out.emulator.brakes_engaged.iter().all(|b| *b));
+}
+
+/// A drive that stops answering node guarding (its answers or the requests lost) stops the
+/// controller within its guard time of the last answer; a drive without power, within it too.
+#[test]
+fn a_guarded_drive_lost_stops_the_controller_within_its_guard_time() {
+    let (mut rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
+    rig.faults = Some(bridge::faults::FaultSpec::parse("burst=20+1000000000,only=heartbeat").unwrap());
+    let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, 3000, &mut |_| {}).unwrap();
+    assert_eq!(out.outcome.stop_cause(), Some(controller::supervisor::StopCause::GuardingLost), "{:?}", out.outcome.stop_reason());
+    let stop_s = out.first_cycle_s + out.outcome.cycles_run as f64 * 1e-3;
+    let last_answer = (1..=6).flat_map(|n| guarding_frames(&out, n).1).filter(|&t| t < stop_s).fold(f64::NEG_INFINITY, f64::max);
+    assert!(stop_s - last_answer <= 0.1 + 0.002, "stopped {:.1} ms after the last answer", (stop_s - last_answer) * 1e3);
+    println!("guard requests lost: {}", out.outcome.stop_reason().unwrap());
+
+    let (mut rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
+    rig.drives_power_off_at_s = Some(1.0);
+    let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, 3000, &mut |_| {}).unwrap();
+    let stop_s = out.first_cycle_s + out.outcome.cycles_run as f64 * 1e-3;
+    assert!(out.outcome.stop_cause().is_some() && stop_s - 1.0 <= 0.1, "{:?} at {stop_s:.3} s", out.outcome.stop_reason());
 }

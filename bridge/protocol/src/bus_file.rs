@@ -73,6 +73,16 @@ struct DriveFile {
     vendor_id: Option<u32>,
     product_code: Option<u32>,
     revision: Option<u32>,
+    supervision: Option<SupervisionFile>,
+    guard_time_ms: Option<u16>,
+    life_time_factor: Option<u8>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum SupervisionFile {
+    Heartbeat,
+    Guarding,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -103,7 +113,33 @@ pub struct DriveSetup {
     pub fault_reset_timeout: Duration,
     /// What 0x1018 must hold (each checked where given).
     pub identity: ExpectedIdentity,
+    /// How the controller knows the drive is alive.
+    pub supervision: Supervision,
 }
+
+/// How the controller watches a drive (CiA 301).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Supervision {
+    /// The drive's heartbeat (0x1017), against the controller's heartbeat timeout.
+    Heartbeat,
+    /// Node guarding: the controller asks (a remote frame on 0x700 + id) every half guard time
+    /// and stops when an answer is missing or wrong; the drive stops when no request came
+    /// within guard time × life time factor (0x100C × 0x100D).
+    Guarding { guard_time: Duration, life_time_factor: u8 },
+}
+
+impl Supervision {
+    pub fn guard_time(&self) -> Option<Duration> {
+        match self {
+            Supervision::Heartbeat => None,
+            Supervision::Guarding { guard_time, .. } => Some(*guard_time),
+        }
+    }
+}
+
+/// Node guarding defaults: the master asks every 100 ms, the node gives up after three missed.
+pub const DEFAULT_GUARD_TIME_MS: u16 = 100;
+pub const DEFAULT_LIFE_TIME_FACTOR: u8 = 3;
 
 /// The identity a bus file expects of a drive (0x1018:1–3); None: not checked.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -135,6 +171,7 @@ impl DriveSetup {
             fault_reset_attempts: DEFAULT_FAULT_RESET_ATTEMPTS,
             fault_reset_timeout: DEFAULT_FAULT_RESET_TIMEOUT,
             identity: ExpectedIdentity::default(),
+            supervision: Supervision::Heartbeat,
         }
     }
 }
@@ -335,6 +372,27 @@ fn drive(file: &str, node: NodeId, base: &DriveFile, over: &DriveFile) -> Result
         return Err(invalid(file, field("fault_reset_attempts"), format!("0 (refuse a drive in Fault) to 10, got {fault_reset_attempts}")));
     }
     let identity = ExpectedIdentity { vendor_id: over.vendor_id.or(base.vendor_id), product_code: over.product_code.or(base.product_code), revision: over.revision.or(base.revision) };
+    let guard_time_ms = over.guard_time_ms.or(base.guard_time_ms);
+    let life_time_factor = over.life_time_factor.or(base.life_time_factor);
+    let supervision = match over.supervision.or(base.supervision).unwrap_or(SupervisionFile::Heartbeat) {
+        SupervisionFile::Heartbeat => {
+            if guard_time_ms.is_some() || life_time_factor.is_some() {
+                return Err(invalid(file, field("supervision"), "guard_time_ms and life_time_factor need supervision = \"guarding\""));
+            }
+            Supervision::Heartbeat
+        }
+        SupervisionFile::Guarding => {
+            let guard = guard_time_ms.unwrap_or(DEFAULT_GUARD_TIME_MS);
+            if !(10..=10_000).contains(&guard) {
+                return Err(invalid(file, field("guard_time_ms"), format!("10..=10000 ms, got {guard}")));
+            }
+            let factor = life_time_factor.unwrap_or(DEFAULT_LIFE_TIME_FACTOR);
+            if factor < 2 {
+                return Err(invalid(file, field("life_time_factor"), format!("at least 2 (the controller asks every half guard time), got {factor}")));
+            }
+            Supervision::Guarding { guard_time: Duration::from_millis(guard as u64), life_time_factor: factor }
+        }
+    };
     Ok(DriveSetup {
         node,
         heartbeat_producer_ms: heartbeat,
@@ -347,6 +405,7 @@ fn drive(file: &str, node: NodeId, base: &DriveFile, over: &DriveFile) -> Result
         fault_reset_attempts,
         fault_reset_timeout,
         identity,
+        supervision,
     })
 }
 
@@ -370,6 +429,9 @@ fn over_has(over: &DriveFile, name: &str) -> bool {
         "mode_switch_timeout_ms" => over.mode_switch_timeout_ms.is_some(),
         "fault_reset_attempts" => over.fault_reset_attempts.is_some(),
         "fault_reset_timeout_ms" => over.fault_reset_timeout_ms.is_some(),
+        "supervision" => over.supervision.is_some(),
+        "guard_time_ms" => over.guard_time_ms.is_some(),
+        "life_time_factor" => over.life_time_factor.is_some(),
         _ => false,
     }
 }
@@ -435,7 +497,10 @@ mod tests {
 
     #[test]
     fn every_bad_field_is_named_with_its_node() {
-        let cases: [(&str, &str, &str); 12] = [
+        let cases: [(&str, &str, &str); 15] = [
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nguard_time_ms = 100", "supervision"),
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsupervision = \"guarding\"\nguard_time_ms = 5", "guard_time_ms"),
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsupervision = \"polling\"", "supervision"),
             ("sync_window_us = 0 ", "sync_window_us = 0\nboot_timeout_ms = 0", "bus.boot_timeout_ms"),
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsdo_timeout_ms = 0", "drive.sdo_timeout_ms (node 1)"),
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nfault_reset_attempts = 11", "fault_reset_attempts"),

@@ -244,6 +244,12 @@ pub enum Message {
     /// Server → client SDO response (8 bytes).
     SdoResponse { node: NodeId, payload: [u8; 8] },
     Heartbeat { node: NodeId, state: NmtState },
+    /// Node guarding (CiA 301): the master's remote frame on 0x700 + node id (DLC 1).
+    GuardRequest { node: NodeId },
+    /// A guarded node's answer: its NMT state and the toggle bit (bit 7), which alternates from
+    /// 0 with every answer. With the toggle 0 it is the same frame as a heartbeat (decoded as one:
+    /// the master knows which of its nodes it guards); with 1 it decodes as this.
+    GuardResponse { node: NodeId, state: NmtState, toggle: bool },
 }
 
 /// Why a frame did not decode. Every kind is counted (`DecodeCounters`).
@@ -375,7 +381,12 @@ impl BusConfig {
             return Err(DecodeError::ExtendedId { id });
         }
         if f.remote {
-            return Err(DecodeError::Remote { id });
+            // The one remote frame CANopen still uses: a node guarding request.
+            let n = (id & 0x7F) as u8;
+            return match NodeId::new(n) {
+                Ok(node) if id & 0x780 == HEARTBEAT_BASE as u32 && f.len() == 1 && self.nodes.contains(&node) => Ok(Message::GuardRequest { node }),
+                _ => Err(DecodeError::Remote { id }),
+            };
         }
         if f.fd {
             return Err(DecodeError::Fd { id });
@@ -448,7 +459,11 @@ impl BusConfig {
             _ => {
                 need(what, 1)?;
                 let state = NmtState::from_byte(d[0]).ok_or(DecodeError::BadHeartbeatState { id, state: d[0] })?;
-                Ok(Message::Heartbeat { node, state })
+                if d[0] & 0x80 != 0 {
+                    Ok(Message::GuardResponse { node, state, toggle: true })
+                } else {
+                    Ok(Message::Heartbeat { node, state })
+                }
             }
         }
     }
@@ -484,6 +499,8 @@ impl BusConfig {
             Message::SdoRequest { node, payload } => Frame::standard(SDO_RX_BASE + node.get() as u16, &payload),
             Message::SdoResponse { node, payload } => Frame::standard(SDO_TX_BASE + node.get() as u16, &payload),
             Message::Heartbeat { node, state } => Frame::standard(HEARTBEAT_BASE + node.get() as u16, &[state as u8]),
+            Message::GuardRequest { node } => Frame::remote_request((HEARTBEAT_BASE + node.get() as u16) as u32, false, 1).expect("a standard id with DLC 1 is a valid remote frame"),
+            Message::GuardResponse { node, state, toggle } => Frame::standard(HEARTBEAT_BASE + node.get() as u16, &[state as u8 | (toggle as u8) << 7]),
         }
     }
 
@@ -526,6 +543,8 @@ mod tests {
             (Message::SdoRequest { node: n3, payload: [0x40, 0x41, 0x60, 0, 0, 0, 0, 0] }, 0x603),
             (Message::SdoResponse { node: n3, payload: [0x4B, 0x41, 0x60, 0, 0x37, 0x12, 0, 0] }, 0x583),
             (Message::Heartbeat { node: n3, state: NmtState::Operational }, 0x703),
+            (Message::GuardRequest { node: n3 }, 0x703),
+            (Message::GuardResponse { node: n3, state: NmtState::PreOperational, toggle: true }, 0x703),
         ];
         for (m, id) in cases {
             let f = b.encode(&m);
@@ -589,7 +608,7 @@ mod tests {
                     // Every rejection's reason is true of the frame.
                     Err(e) => match e {
                         DecodeError::ExtendedId { id } => prop_assert!(f.extended && id == f.id),
-                        DecodeError::Remote { .. } => prop_assert!(f.remote && !f.extended),
+                        DecodeError::Remote { .. } => prop_assert!(f.remote && !f.extended && !(f.id & 0x780 == 0x700 && f.len() == 1 && (1..=6).contains(&(f.id & 0x7F)))),
                         DecodeError::Fd { .. } => prop_assert!(f.fd && !f.extended && !f.remote),
                         DecodeError::ErrorFrame { .. } => prop_assert!(f.error),
                         DecodeError::UnknownId { id } => prop_assert_eq!(id, f.id),

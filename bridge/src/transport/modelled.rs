@@ -186,9 +186,11 @@ impl<A: BusAgent> ModelledBus<A> {
         c
     }
 
-    /// The frame as it goes on the wire: FD with bit rate switching on an FD bus, but SYNC.
+    /// The frame as it goes on the wire: FD with bit rate switching on an FD bus, but SYNC and
+    /// remote frames (a node guarding request: CAN FD has no remote frames, an FD controller
+    /// sends them in the classic format).
     fn on_wire(&self, f: &Frame) -> Frame {
-        if self.fd && !f.fd && !f.extended && f.id != crate::cob::SYNC.base as u32 {
+        if self.fd && !f.fd && !f.extended && !f.remote && f.id != crate::cob::SYNC.base as u32 {
             if let Ok(mut g) = Frame::build(f.id, false, true, f.data()) {
                 g.bitrate_switch = true;
                 return g;
