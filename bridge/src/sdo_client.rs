@@ -38,6 +38,8 @@ pub struct SdoClient<'a> {
     pub retries: u32,
     pub ignored: u64,
     pub retried: u64,
+    /// The longest a server took to answer one request so far (request sent → answer read).
+    pub slowest_answer: Duration,
 }
 
 /// Transfers tried again after a timeout, by default (python-canopen's client also retries once).
@@ -54,7 +56,7 @@ struct Target {
 
 impl<'a> SdoClient<'a> {
     pub fn new(bus: &'a BusConfig, timeout: Duration) -> SdoClient<'a> {
-        SdoClient { bus, timeout, retries: DEFAULT_RETRIES, ignored: 0, retried: 0 }
+        SdoClient { bus, timeout, retries: DEFAULT_RETRIES, ignored: 0, retried: 0, slowest_answer: Duration::ZERO }
     }
 
     /// Sends one request and waits for the node's answer to it: an initiate answer names the
@@ -63,6 +65,7 @@ impl<'a> SdoClient<'a> {
         // Initiate requests (download 1, upload 2) are answered naming the object.
         let initiate = matches!(request[0] >> 5, 1 | 2);
         t.send(&self.bus.encode(&Message::SdoRequest { node: to.node, payload: request }))?;
+        let sent_ns = t.now_ns();
         let deadline = deadline_after(t, self.timeout);
         loop {
             let left = time_left(t, deadline);
@@ -88,6 +91,7 @@ impl<'a> SdoClient<'a> {
                 self.ignored += 1;
                 continue;
             }
+            self.slowest_answer = self.slowest_answer.max(Duration::from_nanos(t.now_ns().saturating_sub(sent_ns)));
             if let SdoResponse::Aborted { code, .. } = response {
                 return Err(SdoError::Aborted { node: to.node.get(), what: to.what, index: to.index, subindex: to.subindex, code });
             }

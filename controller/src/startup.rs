@@ -200,12 +200,24 @@ pub fn configure_pdo(sdo: &mut SdoClient, t: &mut dyn Transport, node: NodeId, p
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DriveSurvey {
     pub identity: DriveIdentity,
+    /// Where 0x1018:1–3 differ from what the bus file expects: (field, drive's, file's).
+    pub identity_differs: Vec<(&'static str, u32, u32)>,
     /// RPDO1, TPDO1, TPDO2: the COB-ID, the transmission type and the mapped objects as the drive
     /// has them (index, subindex, bits).
     pub pdos: Vec<PdoSurvey>,
     pub rated_object: u32,
     pub mode_display: i8,
-    pub heartbeat_producer_ms: u32,
+    /// 0x6502 (None: the drive has no such object).
+    pub supported_modes: Option<u32>,
+    /// 0x605A (None: absent).
+    pub quick_stop_option: Option<i16>,
+    /// 0x1017 (None: absent: the drive can be watched by node guarding only).
+    pub heartbeat_producer_ms: Option<u32>,
+    /// 0x100C and 0x100D (None: absent).
+    pub guard_time_ms: Option<u32>,
+    pub life_time_factor: Option<u32>,
+    /// The longest the drive took to answer one of the survey's SDO requests (ms).
+    pub slowest_sdo_answer_ms: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -218,40 +230,73 @@ pub struct PdoSurvey {
     pub boot_writes: Option<Vec<(u16, u8, u8)>>,
 }
 
-/// Finds the nodes, identifies each and reads its PDO parameters, rated torque or force, mode
-/// and heartbeat, and says what the boot would change. Reads only: no SDO download, no NMT.
+/// An upload of an object a drive need not have: None when it has not.
+fn optional(r: Result<u32, SdoError>) -> Result<Option<u32>, StartUpError> {
+    match r {
+        Ok(v) => Ok(Some(v)),
+        Err(SdoError::Aborted { code, .. }) if code == bridge::sdo::AbortCode::NoObject as u32 || code == bridge::sdo::AbortCode::NoSubindex as u32 => Ok(None),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Finds the nodes (guarded ones by node guarding), identifies each and reads its PDO
+/// parameters, rated torque or force, mode, supported modes, quick stop option, heartbeat or
+/// guarding objects, and how long it takes to answer; says what the boot would change or refuse.
+/// Reads only: no SDO download, no NMT.
 pub fn survey(t: &mut dyn Transport, setup: &BusSetup, opts: &RunOptions) -> Result<Vec<DriveSurvey>, StartUpError> {
     let bus = &setup.bus;
-    wait_for_nodes(t, bus, opts.boot_timeout)?;
+    let guarded: Vec<bool> = setup.drives.iter().map(|d| d.supervision.guard_time().is_some()).collect();
+    wait_for_nodes_guarding(t, bus, &guarded, setup.boot_timeout.unwrap_or(opts.boot_timeout))?;
     let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
     let mut out = Vec::new();
-    for &node in &bus.nodes {
-        let identity = identify(&mut sdo, t, node)?;
-        let mut pdos = Vec::new();
-        let tx = setup.transmission;
-        for (pdo, wanted, transmission, name) in [(&bridge::cob::PDOS[0], &setup.mapping.rpdo1, tx.rpdo1, "RPDO1"), (&bridge::cob::PDOS[1], &setup.mapping.tpdo1, tx.tpdo1, "TPDO1"), (&bridge::cob::PDOS[2], &setup.mapping.tpdo2, tx.tpdo2, "TPDO2")] {
-            let cob_id = sdo.upload(t, node, pdo.communication, 1)?;
-            let found_tx = sdo.upload(t, node, pdo.communication, 2)?;
-            let n = sdo.upload(t, node, pdo.mapping, 0)?;
-            let mut mapped = Vec::new();
-            for sub in 1..=n.min(64) as u8 {
-                let o = MappedObject::from_entry(sdo.upload(t, node, pdo.mapping, sub)?);
-                mapped.push((o.index, o.subindex, o.bits));
-            }
-            let want: Vec<(u16, u8, u8)> = wanted.iter().map(|o| (o.index, o.subindex, o.bits)).collect();
-            let enabled_here = cob_id & 0x8000_0000 == 0 && cob_id & 0x7FF == pdo.frame.cob_id(node) as u32;
-            let same = want == mapped && found_tx == transmission as u32 && enabled_here;
-            pdos.push(PdoSurvey { name, cob_id, transmission: found_tx, mapped, boot_writes: (!same).then_some(want) });
-        }
-        let rated_object = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
-        let mode_display = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
-        let heartbeat_producer_ms = sdo.upload(t, node, object::HEARTBEAT_PRODUCER_TIME, 0)?;
-        out.push(DriveSurvey { identity, pdos, rated_object, mode_display, heartbeat_producer_ms });
+    for (leg, &node) in bus.nodes.iter().enumerate() {
+        let drive = &setup.drives[leg];
+        sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
+        sdo.slowest_answer = Duration::ZERO;
+        let timeout_ms = sdo.timeout.as_millis() as u64;
+        let survey = survey_drive(&mut sdo, t, setup, leg).map_err(|e| match e {
+            StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
+            e => e,
+        })?;
+        out.push(survey);
     }
     Ok(out)
 }
 
-/// A survey in words: per node what it is, what it holds, what the boot would do.
+fn survey_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup, leg: usize) -> Result<DriveSurvey, StartUpError> {
+    let drive = &setup.drives[leg];
+    let node = drive.node;
+    let identity = identify(sdo, t, node)?;
+    let expected = drive.identity;
+    let identity_differs = [("vendor_id", identity.vendor_id, expected.vendor_id), ("product_code", identity.product_code, expected.product_code), ("revision", identity.revision, expected.revision)]
+        .into_iter()
+        .filter_map(|(what, found, wanted)| wanted.filter(|w| *w != found).map(|w| (what, found, w)))
+        .collect();
+    let mut pdos = Vec::new();
+    let tx = setup.transmission;
+    for (pdo, wanted, transmission, name) in [(&bridge::cob::PDOS[0], &setup.mapping.rpdo1, tx.rpdo1, "RPDO1"), (&bridge::cob::PDOS[1], &setup.mapping.tpdo1, tx.tpdo1, "TPDO1"), (&bridge::cob::PDOS[2], &setup.mapping.tpdo2, tx.tpdo2, "TPDO2")] {
+        let held = read_pdo(sdo, t, node, pdo)?;
+        let same = held.is(pdo, node, wanted, transmission);
+        let triple = |list: &[MappedObject]| list.iter().map(|o| (o.index, o.subindex, o.bits)).collect::<Vec<_>>();
+        pdos.push(PdoSurvey { name, cob_id: held.cob_id, transmission: held.transmission, mapped: triple(&held.mapped), boot_writes: (!same).then(|| triple(wanted)) });
+    }
+    let rated_object = sdo.upload(t, node, object::MOTOR_RATED_TORQUE, 0)?;
+    let mode_display = sdo.upload(t, node, object::MODES_OF_OPERATION_DISPLAY, 0)? as u8 as i8;
+    let supported_modes = optional(sdo.upload(t, node, object::SUPPORTED_DRIVE_MODES, 0))?;
+    let quick_stop_option = optional(sdo.upload(t, node, object::QUICK_STOP_OPTION_CODE, 0))?.map(|v| v as u16 as i16);
+    let heartbeat_producer_ms = optional(sdo.upload(t, node, object::HEARTBEAT_PRODUCER_TIME, 0))?;
+    let guard_time_ms = optional(sdo.upload(t, node, object::GUARD_TIME, 0))?;
+    let life_time_factor = optional(sdo.upload(t, node, object::LIFE_TIME_FACTOR, 0))?;
+    let slowest_sdo_answer_ms = sdo.slowest_answer.as_secs_f64() * 1e3;
+    Ok(DriveSurvey { identity, identity_differs, pdos, rated_object, mode_display, supported_modes, quick_stop_option, heartbeat_producer_ms, guard_time_ms, life_time_factor, slowest_sdo_answer_ms })
+}
+
+/// CiA 402 0x6502 bit 9: cyclic synchronous torque.
+const SUPPORTS_CYCLIC_SYNC_TORQUE: u32 = 1 << 9;
+
+/// A survey in words: per node what it is, what it holds, what the boot would do, and the
+/// vendor behaviours a dry run can see (the quick stop option, the supported modes, heartbeat or
+/// node guarding only, a slow SDO server, an identity the bus file does not expect).
 pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
     use std::fmt::Write;
     let objects = |list: &[(u16, u8, u8)]| list.iter().map(|(i, s, b)| format!("{i:#06x}:{s}/{b}")).collect::<Vec<_>>().join(" ");
@@ -259,21 +304,56 @@ pub fn describe_survey(setup: &BusSetup, drives: &[DriveSurvey]) -> String {
     for (leg, d) in drives.iter().enumerate() {
         let id = &d.identity;
         let want = &setup.drives[leg];
+        let n = id.node;
         let _ = writeln!(out, "node {} (leg {}): {} — device type {:#010x}, vendor {:#010x}, product {:#010x}, revision {:#010x}, serial {}",
-            id.node, leg + 1, id.name.as_deref().unwrap_or("(no name, 0x1008 absent)"), id.device_type, id.vendor_id, id.product_code, id.revision, id.serial);
+            n, leg + 1, id.name.as_deref().unwrap_or("(no name, 0x1008 absent)"), id.device_type, id.vendor_id, id.product_code, id.revision, id.serial);
+        for (what, found, wanted) in &d.identity_differs {
+            let _ = writeln!(out, "  identity: {what} is {found:#x}, the bus file expects {wanted:#x}: the boot would refuse this drive (set {what} = {found:#x} if it is the one you mean)");
+        }
         for p in &d.pdos {
             let state = if p.cob_id & 0x8000_0000 != 0 { "disabled" } else { "enabled" };
             let _ = writeln!(out, "  {}: COB-ID {:#x} ({state}), transmission {}, mapped [{}]", p.name, p.cob_id & 0x7FF, p.transmission, objects(&p.mapped));
             match &p.boot_writes {
-                Some(w) if setup.configure_pdos => { let _ = writeln!(out, "    boot would write [{}], transmission {}", objects(w), match p.name { "RPDO1" => setup.transmission.rpdo1, "TPDO1" => setup.transmission.tpdo1, _ => setup.transmission.tpdo2 }); }
+                Some(w) if setup.configure_pdos => { let _ = writeln!(out, "    boot would write [{}], transmission {} (a fixed mapping shows only then: the boot names it)", objects(w), match p.name { "RPDO1" => setup.transmission.rpdo1, "TPDO1" => setup.transmission.tpdo1, _ => setup.transmission.tpdo2 }); }
                 Some(_) => { let _ = writeln!(out, "    differs from the bus file, which says not to configure: the boot would refuse this drive"); }
                 None => { let _ = writeln!(out, "    as the bus file says"); }
             }
         }
         let (_, unit) = want.force.rated_object();
         let ok = d.rated_object == want.rated_object;
-        let _ = writeln!(out, "  rated 0x6076 = {} {unit} ({}), mode display {}, heartbeat producer {} ms (boot sets {} ms)",
-            d.rated_object, if ok { "as the bus file says".to_string() } else { format!("the bus file says {}: the boot would refuse this drive", want.rated_object) }, d.mode_display, d.heartbeat_producer_ms, want.heartbeat_producer_ms);
+        let _ = writeln!(out, "  rated 0x6076 = {} {unit} ({}), mode display {}",
+            d.rated_object, if ok { "as the bus file says".to_string() } else { format!("the bus file says {}: the boot would refuse this drive", want.rated_object) }, d.mode_display);
+        let modes = match d.supported_modes {
+            Some(m) if m & SUPPORTS_CYCLIC_SYNC_TORQUE != 0 => format!("{m:#010x}: cyclic synchronous torque supported"),
+            Some(m) => format!("{m:#010x}: NO cyclic synchronous torque (bit 9): the boot would refuse this drive"),
+            None => "absent (the boot will see whether mode 10 is shown)".to_string(),
+        };
+        let _ = writeln!(out, "  supported modes 0x6502 {modes}");
+        let quick_stop = match d.quick_stop_option {
+            Some(q @ 0..=4) => format!("{q}: a quick stop ends in Switch on disabled by itself"),
+            Some(q @ 5..=8) => format!("{q}: a quick stop stays in Quick stop active until disabled"),
+            Some(q) => format!("{q}: a vendor's code"),
+            None => "absent".to_string(),
+        };
+        let _ = writeln!(out, "  quick stop option 0x605A {quick_stop} (the safe stop disables voltage after it either way)");
+        let supervision = match (d.heartbeat_producer_ms, want.supervision) {
+            (Some(ms), Supervision::Heartbeat) => format!("heartbeat producer {ms} ms now (boot sets {} ms)", want.heartbeat_producer_ms),
+            (None, Supervision::Heartbeat) => "no heartbeat producer (0x1017 absent): node guarding only; the bus file says heartbeat: the boot would refuse this drive (set supervision = \"guarding\")".to_string(),
+            (_, Supervision::Guarding { guard_time, life_time_factor }) => format!(
+                "node guarding as the bus file says (guard time 0x100C {} now, life time factor 0x100D {} now; the boot sets {} ms × {})",
+                d.guard_time_ms.map_or("absent".into(), |v| format!("{v} ms")),
+                d.life_time_factor.map_or("absent".into(), |v| v.to_string()),
+                guard_time.as_millis(),
+                life_time_factor
+            ),
+        };
+        let _ = writeln!(out, "  supervision: {supervision}");
+        let sdo_timeout_ms = want.sdo_timeout.map(|t| t.as_millis() as f64);
+        let _ = writeln!(out, "  slowest SDO answer {:.1} ms{}", d.slowest_sdo_answer_ms, match sdo_timeout_ms {
+            Some(t) if d.slowest_sdo_answer_ms > t / 2.0 => format!(" — more than half its sdo_timeout_ms ({t:.0} ms): raise it"),
+            Some(t) => format!(" (sdo_timeout_ms {t:.0})"),
+            None => String::new(),
+        });
     }
     out.push_str("nothing was written and no node was started\n");
     out

@@ -320,3 +320,34 @@ fn a_guarded_drive_lost_stops_the_controller_within_its_guard_time() {
     let stop_s = out.first_cycle_s + out.outcome.cycles_run as f64 * 1e-3;
     assert!(out.outcome.stop_cause().is_some() && stop_s - 1.0 <= 0.1, "{:?} at {stop_s:.3} s", out.outcome.stop_reason());
 }
+
+/// `controller check` sees what a dry run can: the quick stop option, a drive with node guarding
+/// only, a slow SDO server, an identity the bus file does not expect — and writes nothing.
+#[test]
+fn the_dry_run_reports_the_behaviours_it_can_see_without_moving_anything() {
+    let profile = DriveProfile::from_toml_str(
+        "[node.2]\nquirks = [\"quick-stop-option:2\"]\n[node.3]\nquirks = [\"guarding-only\"]\n[node.5]\nquirks = [\"slow-sdo:40\"]\n[node.6]\nquirks = [\"identity-revision:0x20000\"]\n",
+        "check.toml",
+    )
+    .unwrap();
+    let bus = hil_tests::private_udp_bus(42);
+    let cfg = plant_emulator::emulator::EmulatorConfig { quirks: profile, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
+    let (emulator, stop) = hil_tests::spawn_emulator(&bus, cfg);
+    let mut t = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let setup = bus_file(&["revision = 0x10000", "sdo_timeout_ms = 60"]);
+    let drives = controller::startup::survey(t.as_mut(), &setup, &RunOptions::default()).unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let report = emulator.join().unwrap().unwrap();
+    assert_eq!((report.syncs, report.commands), (0, 0), "the dry run started nothing");
+    let text = controller::startup::describe_survey(&setup, &drives);
+    let lines = format!("\n{text}");
+    let node = |n: usize| lines.split("\nnode ").find(|s| s.starts_with(&format!("{n} (leg"))).unwrap_or_else(|| panic!("node {n} missing:\n{text}")).to_string();
+    assert!(node(1).contains("0x605A 6: a quick stop stays in Quick stop active"), "{text}");
+    assert!(node(2).contains("0x605A 2: a quick stop ends in Switch on disabled by itself"), "{text}");
+    assert!(node(3).contains("0x1017 absent") && node(3).contains("set supervision = \"guarding\""), "{text}");
+    assert!(node(5).contains("more than half its sdo_timeout_ms") && drives[4].slowest_sdo_answer_ms >= 40.0, "{text}");
+    assert!(drives[0].slowest_sdo_answer_ms < 40.0);
+    assert!(node(6).contains("revision is 0x20000, the bus file expects 0x10000"), "{text}");
+    assert!(node(1).contains("cyclic synchronous torque supported"), "{text}");
+    println!("{text}");
+}

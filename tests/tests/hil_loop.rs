@@ -146,7 +146,9 @@ fn the_dry_run_reports_what_the_boot_would_write_and_writes_nothing() {
     let second = controller::startup::survey(t.as_mut(), &setup, &opts).unwrap();
     stop.store(true, Ordering::Relaxed);
     let report = emulator.join().unwrap().unwrap();
-    assert_eq!(first, second, "the dry run changed something");
+    // What the drives hold is the same the second time (how fast they answered is a measurement).
+    let held = |s: &[controller::startup::DriveSurvey]| s.iter().map(|d| controller::startup::DriveSurvey { slowest_sdo_answer_ms: 0.0, ..d.clone() }).collect::<Vec<_>>();
+    assert_eq!(held(&first), held(&second), "the dry run changed something");
     assert_eq!(first.len(), 6);
     for d in &first {
         assert_eq!(d.identity.name.as_deref(), Some(plant_emulator::dictionary::DEVICE_NAME_TEXT));
