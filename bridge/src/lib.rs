@@ -15,6 +15,7 @@
 
 pub mod cli;
 pub mod latency_model;
+pub mod lss_master;
 pub mod sdo_client;
 pub mod signals;
 pub mod stall_probe;
@@ -23,7 +24,7 @@ pub mod timing;
 pub mod transport;
 
 pub use hexapod_protocol as protocol;
-pub use protocol::{bus_file, bus_model, bus_timeline, busload, can_error, canopen, cia402, cob, emcy, files, frame, frame_bits, scaling, sdo, split_mix};
+pub use protocol::{bus_file, bus_model, bus_timeline, busload, can_error, canopen, cia402, cob, emcy, files, frame, frame_bits, lss, scaling, sdo, split_mix};
 pub use transport::{faults, python_can};
 
 pub use hexapod_model::{dynamics, kinematics, rig, ConfigError, Rig, RigError, LEGS};

@@ -5,6 +5,7 @@
 //! `sweep` runs the offline loop over a grid of laws, delays and plant model errors.
 
 pub mod bus_port;
+pub mod commission;
 pub mod control_loop;
 pub mod cycle;
 pub mod modelled_run;

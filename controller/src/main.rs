@@ -27,6 +27,9 @@ enum Command {
     /// A dry run for the first contact with a rig: find the nodes, identify each, print its
     /// mappings and what the boot would write. Reads only: no SDO download, no NMT command.
     Check(commands::check::Args),
+    /// Give drives out of the box their node ids by LSS (CiA 305), by the serial numbers the bus
+    /// file names per node; a second run changes nothing.
+    Commission(commands::commission::Args),
     /// Offline closed loop at 1 kHz against the simulated plant (the paper's section 4).
     Sim(Box<commands::sim::Args>),
     /// The offline loop over a grid: laws × feedback delays × plant mass scales, on all cores.
@@ -40,6 +43,7 @@ fn main() -> ExitCode {
         Command::Report(a) => ("report", commands::report::main(a)),
         Command::Run(a) => ("run", commands::run::main(*a)),
         Command::Check(a) => ("check", commands::check::main(a)),
+        Command::Commission(a) => ("commission", commands::commission::main(a)),
         Command::Sim(a) => ("sim", commands::sim::main(*a)),
         Command::Sweep(a) => ("sweep", commands::sweep::main(a)),
     };

@@ -58,6 +58,10 @@ pub struct ModelledRig {
     /// How long the world runs on after the controller's safe stop (s): its frames reach the
     /// drives, and the drives' own timers (life guarding) may act.
     pub after_stop_s: f64,
+    /// The drives' serial numbers in leg order (empty: their node ids), and whether they power
+    /// up without a node id (LSS), waiting to be commissioned.
+    pub serials: Vec<u32>,
+    pub unconfigured: bool,
 }
 
 impl ModelledRig {
@@ -84,6 +88,8 @@ impl ModelledRig {
             setup: None,
             power_up_mapping: None,
             after_stop_s: 0.01,
+            serials: Vec::new(),
+            unconfigured: false,
         }
     }
 }
@@ -189,6 +195,8 @@ pub fn run_modelled(
         watchdog_periods: modelled.watchdog_periods,
         power_up_mapping: modelled.power_up_mapping.clone(),
         quirks: modelled.quirks.clone(),
+        serials: modelled.serials.clone(),
+        unconfigured: modelled.unconfigured,
     });
     let options = ModelledBusOptions {
         profile: modelled.profile,

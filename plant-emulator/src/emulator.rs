@@ -83,6 +83,26 @@ pub struct EmulatorConfig {
     pub power_up_mapping: Option<PdoMapping>,
     /// The drives' vendor behaviours, per node (default: every drive the ideal one).
     pub quirks: DriveProfile,
+    /// Each drive's serial number 0x1018:4, in leg order (empty: its node id).
+    pub serials: Vec<u32>,
+    /// The drives power up without a node id (LSS: 0xFF) and answer only LSS until a master
+    /// gives them one (CiA 305); `bus.nodes` are then only placeholders.
+    pub unconfigured: bool,
+}
+
+/// A drive's LSS slave (CiA 305): its node ids and state, kept across its resets.
+#[derive(Debug, Clone, Copy)]
+struct LssSlave {
+    /// The node id it runs with (0xFF: none) and the one it takes at its next reset.
+    active: u8,
+    pending: u8,
+    configuration: bool,
+    /// Switch state selective: how many parts of its address the master named in a row.
+    selective_matched: u8,
+    fastscan: bridge::lss::FastscanSlave,
+    /// A bit rate configured (its table index), and whether the configuration was stored.
+    bit_timing: Option<u8>,
+    stored: bool,
 }
 
 /// What an emulator run did.
@@ -110,6 +130,11 @@ pub struct EmulatorReport {
     pub sync_length_errors: u64,
     /// Each leg's holding brake when the report was made.
     pub brakes_engaged: [bool; 6],
+    /// LSS requests answered (by any drive), and LSS frames that were no request.
+    pub lss_answers: u64,
+    pub lss_ignored: u64,
+    /// Each drive's node id when the report was made (0xFF: none), in leg order.
+    pub node_ids: Vec<u8>,
     /// Each drive's CiA 402 and NMT state when the report was made, in leg order.
     pub final_states: Vec<(State, NmtState)>,
     /// Drives that were ever in Operation enabled (a leg released), in leg order.
@@ -183,7 +208,7 @@ struct Drive {
 pub const QUICK_STOP_RAMP: Duration = Duration::from_millis(20);
 
 impl Drive {
-    fn new(node: NodeId, cfg: &EmulatorConfig, now_ns: u64) -> Drive {
+    fn new(node: NodeId, leg: usize, cfg: &EmulatorConfig, now_ns: u64) -> Drive {
         let rig = &cfg.rig;
         let quirks = cfg.quirks.quirks_of(node.get());
         let max_per_mille = (rig.max_force_n / rig.rated_force_n * 1000.0).round() as u16;
@@ -220,6 +245,9 @@ impl Drive {
             life_guard_lost: false,
         };
         d.controlword = d.od.get(object::CONTROLWORD, 0).unwrap_or(0) as u16;
+        if let Some(&serial) = cfg.serials.get(leg) {
+            d.od.set(object::IDENTITY, 4, serial);
+        }
         if quirks.fault_at_boot {
             d.state = State::Fault;
             d.od.set(object::ERROR_REGISTER, 0, 0x01);
@@ -357,6 +385,11 @@ pub struct Emulator {
     held: Duration,
     /// Drives not yet booted (late-boot): silent and deaf until then (bus clock, ns).
     boot_due_ns: Vec<Option<u64>>,
+    /// Each drive's LSS slave.
+    lss: Vec<LssSlave>,
+    /// The node ids the drives had when the emulator was made: a modelled bus names its drives
+    /// by them (a drive renumbered by LSS is still the same drive on the same bus).
+    first_nodes: Vec<u8>,
 }
 
 impl Emulator {
@@ -366,9 +399,12 @@ impl Emulator {
             // Brakes hold the legs until a drive enables operation.
             let _ = plant.set_brake(leg, true);
         }
-        let drives: Vec<Drive> = cfg.bus.nodes.iter().map(|n| Drive::new(*n, &cfg, 0)).collect();
+        let drives: Vec<Drive> = cfg.bus.nodes.iter().enumerate().map(|(leg, n)| Drive::new(*n, leg, &cfg, 0)).collect();
         let boot_due_ns = vec![None; drives.len()];
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns }
+        let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
+        let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
+        let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -407,7 +443,7 @@ impl Emulator {
     }
 
     fn boot(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), EmulatorError> {
-        self.drives[leg] = Drive::new(self.drives[leg].node, &self.cfg, t.now_ns());
+        self.drives[leg] = Drive::new(self.drives[leg].node, leg, &self.cfg, t.now_ns());
         let _ = self.plant.set_brake(leg, true);
         let d = &self.drives[leg];
         if !d.quirks.no_boot_up {
@@ -419,9 +455,120 @@ impl Emulator {
         Ok(())
     }
 
-    /// Whether drive `leg` is on the bus yet (a late-booting drive is not, until it boots).
+    /// Whether drive `leg` is on the bus yet (a late-booting drive is not, until it boots; one
+    /// without a node id answers only LSS).
     fn present(&self, leg: usize) -> bool {
-        self.boot_due_ns.get(leg).is_none_or(|due| due.is_none())
+        self.boot_due_ns.get(leg).is_none_or(|due| due.is_none()) && self.lss.get(leg).is_none_or(|l| l.active != bridge::lss::UNCONFIGURED)
+    }
+
+    /// A drive's LSS address (0x1018:1..=4).
+    fn lss_address(&self, leg: usize) -> bridge::lss::Address {
+        let od = &self.drives[leg].od;
+        std::array::from_fn(|k| od.get(object::IDENTITY, k as u8 + 1).unwrap_or(0))
+    }
+
+    /// LSS (CiA 305), as CANopenNode's slave has it: the global switch in any state; selective
+    /// switch and fastscan in the waiting state (fastscan only by a drive with neither an active
+    /// nor a pending node id); configure, inquire and store in the configuration state.
+    fn on_lss(&mut self, t: &mut dyn Transport, payload: [u8; 8], heard: u64) -> Result<(), EmulatorError> {
+        use bridge::lss::{Request, Response, UNCONFIGURED};
+        let Ok(request) = bridge::lss::Request::decode(&payload) else {
+            self.report.lss_ignored += 1;
+            return Ok(());
+        };
+        let mut fastscan_answered = false;
+        for leg in 0..self.drives.len() {
+            if heard >> leg.min(63) & 1 == 0 || self.boot_due_ns[leg].is_some() {
+                continue;
+            }
+            let address = self.lss_address(leg);
+            let l = &mut self.lss[leg];
+            let answer = match request {
+                Request::SwitchGlobal { configuration } => {
+                    l.configuration = configuration;
+                    l.selective_matched = 0;
+                    if !configuration && l.active == UNCONFIGURED && l.pending != UNCONFIGURED {
+                        // A drive given its first node id takes it at once (it resets its communication).
+                        self.activate_node_id(t, leg)?;
+                    }
+                    None
+                }
+                Request::SwitchSelective { part, value } if !l.configuration => {
+                    l.selective_matched = if address[part as usize] == value && l.selective_matched == part as u8 { part as u8 + 1 } else { 0 };
+                    if l.selective_matched == 4 {
+                        l.configuration = true;
+                        l.selective_matched = 0;
+                        Some(Response::SelectiveAnswer)
+                    } else {
+                        None
+                    }
+                }
+                Request::Fastscan { id, bit_checked, sub, next } if !l.configuration && l.active == UNCONFIGURED && l.pending == UNCONFIGURED => {
+                    let step = l.fastscan.step(&address, id, bit_checked, sub, next);
+                    if step.selected {
+                        l.configuration = true;
+                    }
+                    // Identical frames from several drives are one frame on a real bus.
+                    (step.answer && !fastscan_answered).then(|| {
+                        fastscan_answered = true;
+                        Response::IdentifySlave
+                    })
+                }
+                _ if !l.configuration => None,
+                Request::ConfigureNodeId { node } => {
+                    let ok = (1..=127).contains(&node) || node == UNCONFIGURED;
+                    if ok {
+                        l.pending = node;
+                    }
+                    Some(Response::NodeIdConfigured { error: (!ok) as u8, spec: 0 })
+                }
+                Request::ConfigureBitTiming { table, index } => {
+                    let ok = table == 0 && bridge::lss::BIT_TIMING_TABLE.get(index as usize).is_some_and(|r| r.is_some());
+                    if ok {
+                        l.bit_timing = Some(index);
+                    }
+                    Some(Response::BitTimingConfigured { error: (!ok) as u8, spec: 0 })
+                }
+                // The emulated bus has no bit rate to switch: the drive keeps what it was told.
+                Request::ActivateBitTiming { .. } => None,
+                Request::StoreConfiguration => {
+                    l.stored = true;
+                    Some(Response::Stored { error: 0, spec: 0 })
+                }
+                Request::Inquire { part } => Some(Response::Identity { part, value: address[part as usize] }),
+                Request::InquireNodeId => Some(Response::NodeId { node: l.active }),
+                Request::IdentifyNonConfigured => (l.active == UNCONFIGURED).then_some(Response::NonConfigured),
+                Request::SwitchSelective { .. } | Request::Fastscan { .. } => None,
+            };
+            if let Some(r) = answer {
+                self.report.lss_answers += 1;
+                self.send(t, Message::LssResponse { payload: r.encode() })?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Drive `leg` takes its pending node id: it renumbers on the bus and boots with it.
+    fn activate_node_id(&mut self, t: &mut dyn Transport, leg: usize) -> Result<(), EmulatorError> {
+        let id = self.lss[leg].pending;
+        let Ok(node) = NodeId::new(id) else {
+            self.lss[leg].active = bridge::lss::UNCONFIGURED;
+            return Ok(());
+        };
+        // Another drive not yet configured may hold that id as a placeholder: it gets a free one.
+        let mut nodes = self.cfg.bus.nodes.clone();
+        if let Some(other) = nodes.iter().position(|n| *n == node).filter(|&o| o != leg) {
+            let free = (1..=127u8).rev().filter_map(|n| NodeId::new(n).ok()).find(|n| !nodes.contains(n)).expect("fewer than 127 drives");
+            nodes[other] = free;
+            self.drives[other].node = free;
+        }
+        nodes[leg] = node;
+        let Ok(bus) = BusConfig::new(nodes, &self.cfg.mapping) else { return Ok(()) };
+        self.cfg.bus = bus;
+        self.drives[leg].node = node;
+        self.lss[leg].active = id;
+        self.lss[leg].configuration = false;
+        self.boot(t, leg)
     }
 
     /// The drives on the bus now, a bit per drive index.
@@ -638,6 +785,14 @@ impl Emulator {
     }
 
     fn on_nmt(&mut self, t: &mut dyn Transport, command: NmtCommand, node: Option<NodeId>, heard: u64) -> Result<(), EmulatorError> {
+        // A reset of all nodes: a drive with a new node id pending takes it (CiA 305).
+        if node.is_none() && matches!(command, NmtCommand::ResetNode | NmtCommand::ResetCommunication) {
+            for leg in 0..self.lss.len() {
+                if self.lss[leg].pending != self.lss[leg].active && self.boot_due_ns[leg].is_none() {
+                    self.activate_node_id(t, leg)?;
+                }
+            }
+        }
         for i in 0..self.drives.len() {
             if node.is_some_and(|n| n != self.drives[i].node) || heard >> i.min(63) & 1 == 0 {
                 continue;
@@ -824,7 +979,8 @@ impl Emulator {
     /// As `on_frame`, for a frame only the drives in `heard` (bit per drive index) received: a
     /// rig of several buses, where a SYNC or a broadcast reaches the drives of its own bus.
     pub fn on_frame_heard_by(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame, heard: u64) -> Result<bool, EmulatorError> {
-        // A drive not yet booted hears nothing.
+        // A drive not yet booted hears nothing; one without a node id, only LSS.
+        let heard_all = heard;
         let heard = heard & self.present_mask();
         // A heartbeat of a node that is not one of our drives: the controller's, perhaps.
         let sender = (f.id & 0x7F) as u8;
@@ -867,6 +1023,7 @@ impl Emulator {
                     self.send(t, answer)?;
                 }
             }
+            Ok(Message::LssRequest { payload }) => self.on_lss(t, payload, heard_all)?,
             Ok(Message::SdoRequest { node, payload }) => {
                 if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
                     self.on_sdo(t, leg, payload)?;
@@ -899,6 +1056,8 @@ impl Emulator {
         let now = t.now_ns();
         for leg in 0..self.drives.len() {
             match self.drives[leg].quirks.late_boot_ms {
+                // Without a node id a drive says nothing: it waits for an LSS master.
+                0 if self.cfg.unconfigured => {}
                 0 => self.boot(t, leg)?,
                 ms => self.boot_due_ns[leg] = Some(now + ms as u64 * 1_000_000),
             }
@@ -922,7 +1081,9 @@ impl Emulator {
         for leg in 0..self.drives.len() {
             if self.boot_due_ns[leg].is_some_and(|due| now >= due) {
                 self.boot_due_ns[leg] = None;
-                self.boot(t, leg)?;
+                if self.lss[leg].active != bridge::lss::UNCONFIGURED {
+                    self.boot(t, leg)?;
+                }
             }
             if self.drives[leg].next_due_ns() > now {
                 continue;
@@ -963,6 +1124,7 @@ impl Emulator {
         self.report.simulated_s = self.plant_time;
         self.report.brakes_engaged = std::array::from_fn(|leg| self.plant.brake_engaged(leg));
         self.report.final_states = self.drives.iter().map(|d| (d.state, d.nmt)).collect();
+        self.report.node_ids = self.lss.iter().map(|l| l.active).collect();
         self.report.clone()
     }
 
@@ -1016,7 +1178,7 @@ impl bridge::transport::BusAgent for Emulator {
         Emulator::start(self, t)
     }
     fn on_frame(&mut self, t: &mut dyn Transport, frame: &bridge::frame::Frame, heard_by: &[u8]) -> Result<(), EmulatorError> {
-        let heard = self.drives.iter().enumerate().filter(|(_, d)| heard_by.contains(&d.node.get())).fold(0u64, |m, (i, _)| m | 1 << i.min(63));
+        let heard = self.first_nodes.iter().enumerate().filter(|(_, n)| heard_by.contains(n)).fold(0u64, |m, (i, _)| m | 1 << i.min(63));
         // Every drive stopped by NMT: they stay on the bus, silent but for their heartbeats.
         Emulator::on_frame_heard_by(self, t, frame, heard).map(|_| ())
     }

@@ -54,6 +54,14 @@ struct Cli {
     /// A drive profile file: behaviours of every drive and per node (examples in protocol/drives/).
     #[arg(long)]
     drive_profile: Option<PathBuf>,
+    /// The drives power up without a node id and answer only LSS (CiA 305) until a master
+    /// (`controller commission`) gives them one; serials 0x1001.. unless --serials.
+    #[arg(long)]
+    unconfigured: bool,
+    /// Each drive's serial number 0x1018:4, in leg order (default: its node id, or 0x1001..
+    /// with --unconfigured), e.g. 0x1001,0x1002,...
+    #[arg(long, value_parser = serial_list)]
+    serials: Option<Vec<u32>>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -122,6 +130,23 @@ fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematic
     Ok((legs, cond))
 }
 
+/// The first serial number of `--unconfigured` drives (the next ones count up).
+const DEFAULT_FIRST_SERIAL: u32 = 0x1001;
+
+/// `0x1001,0x1002,...` or decimal.
+fn serial_list(text: &str) -> Result<Vec<u32>, String> {
+    text.split(',')
+        .map(|s| {
+            let s = s.trim();
+            match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+                Some(hex) => u32::from_str_radix(hex, 16),
+                None => s.parse(),
+            }
+            .map_err(|_| format!("{s:?} is not a serial number (decimal or 0x hex)"))
+        })
+        .collect()
+}
+
 /// Per node, the behaviours it has (for the start-up line).
 fn describe_profile(p: &plant_emulator::quirks::DriveProfile, bus: &bridge::canopen::BusConfig) -> String {
     let mut out = Vec::new();
@@ -171,6 +196,10 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }
+    let serials = cli.serials.clone().unwrap_or_else(|| if cli.unconfigured { (0..bus_config.nodes.len() as u32).map(|k| DEFAULT_FIRST_SERIAL + k).collect() } else { Vec::new() });
+    if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
+        return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
+    }
     let cfg = EmulatorConfig {
         rig,
         bus: bus_config,
@@ -183,6 +212,8 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         watchdog_periods: cli.watchdog_periods,
         power_up_mapping: cli.cia402_predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
         quirks,
+        serials,
+        unconfigured: cli.unconfigured,
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.prefix(&cfg.rig.name);

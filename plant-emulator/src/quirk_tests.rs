@@ -62,6 +62,8 @@ impl Rig {
             watchdog_periods: 3,
             power_up_mapping: None,
             quirks: DriveProfile::every_drive(quirks.to_vec()),
+            serials: Vec::new(),
+            unconfigured: false,
         };
         let mut rig = Rig { emu: Emulator::new(cfg), bus: TestBus { now_ns: 1_000_000_000, sent: Vec::new() } };
         rig.emu.start(&mut rig.bus).unwrap();

@@ -41,6 +41,8 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         watchdog_periods: 3,
         power_up_mapping: None,
         quirks: Default::default(),
+        serials: Vec::new(),
+        unconfigured: false,
     }
 }
 

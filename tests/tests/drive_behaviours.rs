@@ -351,3 +351,55 @@ fn the_dry_run_reports_the_behaviours_it_can_see_without_moving_anything() {
     assert!(node(1).contains("cyclic synchronous torque supported"), "{text}");
     println!("{text}");
 }
+
+/// Six drives out of the box without node ids on the modelled bus, and the bus file that names
+/// each leg's drive by its serial (nodes 11..16: not the drives' placeholders).
+fn unconfigured_rig() -> (bridge::transport::ModelledBus<plant_emulator::emulator::Emulator>, BusSetup) {
+    let mut text = bridge::bus_file::DEFAULT_BUS_TOML.replacen("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [11, 12, 13, 14, 15, 16]", 1);
+    for leg in 0..6 {
+        text.push_str(&format!("\n[node.{}]\nserial = {:#x}\n", 11 + leg, 0x1001 + leg));
+    }
+    let setup = BusSetup::from_toml_str(&text, "commission.toml").unwrap();
+    let cfg = plant_emulator::emulator::EmulatorConfig { unconfigured: true, serials: (0..6).map(|k| 0x1001 + k).collect(), lockstep: false, exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
+    let options = bridge::transport::ModelledBusOptions {
+        profile: BusProfile::parse("classic:1000000").unwrap(),
+        drive_nodes: vec![1, 2, 3, 4, 5, 6],
+        drive_response: bridge::latency_model::LatencyModel::fixed_s(50e-6),
+        tx_queue_frames: 32,
+        drive_tx_order: bridge::bus_model::TxOrder::ByIdentifier,
+        keep_frames: false,
+        bit_errors: None,
+    };
+    (bridge::transport::ModelledBus::new(options, plant_emulator::emulator::Emulator::new(cfg)).unwrap(), setup)
+}
+
+#[test]
+fn six_drives_out_of_the_box_are_commissioned_by_lss_then_found_at_their_node_ids_and_a_second_run_changes_nothing() {
+    use controller::commission::{commission, CommissionOptions};
+    let (mut world, setup) = unconfigured_rig();
+    let opts = CommissionOptions { store: true, bitrate: Some(1_000_000), ..CommissionOptions::default() };
+    // Nothing answers at the bus file's node ids yet.
+    assert!(controller::startup::survey(&mut world, &setup, &RunOptions { boot_timeout: std::time::Duration::from_millis(300), ..RunOptions::default() }).is_err());
+    let done = commission(&mut world, &setup, &opts).unwrap();
+    println!("{}", controller::commission::describe(&done));
+    assert_eq!(done.iter().map(|c| (c.leg, c.node, c.serial, c.assigned)).collect::<Vec<_>>(), (0..6).map(|k| (k, 11 + k as u8, 0x1001 + k as u32, true)).collect::<Vec<_>>());
+    let drives = controller::startup::survey(&mut world, &setup, &RunOptions::default()).unwrap();
+    assert_eq!(drives.iter().map(|d| (d.identity.node, d.identity.serial)).collect::<Vec<_>>(), (0..6).map(|k| (11 + k as u8, 0x1001 + k as u32)).collect::<Vec<_>>());
+    let again = commission(&mut world, &setup, &opts).unwrap();
+    assert!(again.iter().all(|c| !c.assigned) && again.len() == 6, "{again:?}");
+    assert_eq!(world.agent_mut().finish().node_ids, vec![11, 12, 13, 14, 15, 16]);
+}
+
+#[test]
+fn commissioning_names_a_drive_the_bus_file_lacks_and_a_node_without_a_serial() {
+    use controller::commission::{commission, CommissionOptions};
+    let (mut world, setup) = unconfigured_rig();
+    let mut wrong = setup.clone();
+    wrong.drives[2].serial = Some(0x2000);
+    let e = commission(&mut world, &wrong, &CommissionOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("serial 0x1003") && e.contains("not in the bus file"), "{e}");
+    let mut none = setup.clone();
+    none.drives[4].serial = None;
+    let e = commission(&mut world, &none, &CommissionOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("node 15 has no serial"), "{e}");
+}

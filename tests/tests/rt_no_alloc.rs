@@ -77,7 +77,7 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
         assert_eq!(outcome.stop_reason(), None, "{what}: the run must complete for the count to cover it");
         assert_eq!(outcome.cycles_run, 2000);
         // Every period either ran a cycle or was missed whole in a host stall (not caught up).
-        assert_eq!(outcome.latencies.cycle.len() as u64 + outcome.missed_periods, 2000);
+        assert_eq!(outcome.latencies.cycle.len() as u64 + outcome.missed_periods, 2000, "{what}: {} periods measured, {} missed", outcome.latencies.cycle.len(), outcome.missed_periods);
         assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 0, "{what}: allocations in the cyclic phase");
         emulator.join().unwrap().unwrap();
     }

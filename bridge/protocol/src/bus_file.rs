@@ -76,6 +76,8 @@ struct DriveFile {
     supervision: Option<SupervisionFile>,
     guard_time_ms: Option<u16>,
     life_time_factor: Option<u8>,
+    /// 0x1018:4, by which `controller commission` finds the drive (per node only).
+    serial: Option<u32>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -115,6 +117,8 @@ pub struct DriveSetup {
     pub identity: ExpectedIdentity,
     /// How the controller knows the drive is alive.
     pub supervision: Supervision,
+    /// Its serial number 0x1018:4, by which LSS commissioning gives it this node id.
+    pub serial: Option<u32>,
 }
 
 /// How the controller watches a drive (CiA 301).
@@ -172,6 +176,7 @@ impl DriveSetup {
             fault_reset_timeout: DEFAULT_FAULT_RESET_TIMEOUT,
             identity: ExpectedIdentity::default(),
             supervision: Supervision::Heartbeat,
+            serial: None,
         }
     }
 }
@@ -291,10 +296,17 @@ impl BusSetup {
                 return Err(invalid(file, format!("node.{key}"), format!("{key:?} is not one of the nodes {:?}", f.nodes)));
             }
         }
-        let mut drives = Vec::new();
+        if f.drive.serial.is_some() {
+            return Err(invalid(file, "drive.serial", "a serial number names one drive: give it in its [node.N]"));
+        }
+        let mut drives: Vec<DriveSetup> = Vec::new();
         for &node in &nodes {
             let over = f.node.get(&node.get().to_string()).cloned().unwrap_or_default();
-            drives.push(drive(file, node, &f.drive, &over)?);
+            let d = drive(file, node, &f.drive, &over)?;
+            if let Some(other) = drives.iter().find(|o| o.serial.is_some() && o.serial == d.serial) {
+                return Err(invalid(file, format!("node.{}.serial", node.get()), format!("{:#x} is node {}'s already", d.serial.unwrap_or(0), other.node.get())));
+            }
+            drives.push(d);
         }
         let boot_timeout = f.bus.boot_timeout_ms.map(|ms| milliseconds(file, "bus.boot_timeout_ms", ms, 1, 600_000)).transpose()?;
         Ok(BusSetup { bus, mapping, configure_pdos: f.pdo.configure, transmission, sync_counter_overflow: overflow, sync_window_us: f.bus.sync_window_us, boot_timeout, drives })
@@ -406,6 +418,7 @@ fn drive(file: &str, node: NodeId, base: &DriveFile, over: &DriveFile) -> Result
         fault_reset_timeout,
         identity,
         supervision,
+        serial: over.serial,
     })
 }
 
@@ -497,6 +510,10 @@ mod tests {
 
     #[test]
     fn every_bad_field_is_named_with_its_node() {
+        let e = BusSetup::from_toml_str(&format!("{DEFAULT_BUS_TOML}\n[node.2]\nserial = 0x1001\n[node.5]\nserial = 0x1001\n"), "b.toml").unwrap_err().to_string();
+        assert!(e.contains("node.5.serial") && e.contains("node 2"), "{e}");
+        let e = BusSetup::from_toml_str(&DEFAULT_BUS_TOML.replacen("\n[drive]", "\n[drive]\nserial = 7", 1), "b.toml").unwrap_err().to_string();
+        assert!(e.contains("drive.serial"), "{e}");
         let cases: [(&str, &str, &str); 15] = [
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nguard_time_ms = 100", "supervision"),
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsupervision = \"guarding\"\nguard_time_ms = 5", "guard_time_ms"),

@@ -250,6 +250,10 @@ pub enum Message {
     /// 0 with every answer. With the toggle 0 it is the same frame as a heartbeat (decoded as one:
     /// the master knows which of its nodes it guards); with 1 it decodes as this.
     GuardResponse { node: NodeId, state: NmtState, toggle: bool },
+    /// LSS (CiA 305), master → slaves on 0x7E5 and slaves → master on 0x7E4 (`crate::lss`
+    /// reads the payload).
+    LssRequest { payload: [u8; 8] },
+    LssResponse { payload: [u8; 8] },
 }
 
 /// Why a frame did not decode. Every kind is counted (`DecodeCounters`).
@@ -405,6 +409,12 @@ impl BusConfig {
             let node = if d[1] == 0 { None } else { Some(NodeId::new(d[1]).map_err(|_| DecodeError::UnknownNode { id, node: d[1], what: "NMT" })?) };
             return Ok(Message::Nmt { command, node });
         }
+        if id == crate::lss::MASTER_TO_SLAVE as u32 || id == crate::lss::SLAVE_TO_MASTER as u32 {
+            need("LSS", 8)?;
+            let mut payload = [0u8; 8];
+            payload.copy_from_slice(d);
+            return Ok(if id == crate::lss::MASTER_TO_SLAVE as u32 { Message::LssRequest { payload } } else { Message::LssResponse { payload } });
+        }
         if id == SYNC_ID as u32 {
             return match d.len() {
                 0 => Ok(Message::Sync { counter: None }),
@@ -500,6 +510,8 @@ impl BusConfig {
             Message::SdoResponse { node, payload } => Frame::standard(SDO_TX_BASE + node.get() as u16, &payload),
             Message::Heartbeat { node, state } => Frame::standard(HEARTBEAT_BASE + node.get() as u16, &[state as u8]),
             Message::GuardRequest { node } => Frame::remote_request((HEARTBEAT_BASE + node.get() as u16) as u32, false, 1).expect("a standard id with DLC 1 is a valid remote frame"),
+            Message::LssRequest { payload } => Frame::standard(crate::lss::MASTER_TO_SLAVE, &payload),
+            Message::LssResponse { payload } => Frame::standard(crate::lss::SLAVE_TO_MASTER, &payload),
             Message::GuardResponse { node, state, toggle } => Frame::standard(HEARTBEAT_BASE + node.get() as u16, &[state as u8 | (toggle as u8) << 7]),
         }
     }
@@ -544,6 +556,8 @@ mod tests {
             (Message::SdoResponse { node: n3, payload: [0x4B, 0x41, 0x60, 0, 0x37, 0x12, 0, 0] }, 0x583),
             (Message::Heartbeat { node: n3, state: NmtState::Operational }, 0x703),
             (Message::GuardRequest { node: n3 }, 0x703),
+            (Message::LssRequest { payload: [0x51, 0, 0, 0, 0, 0x80, 0, 0] }, 0x7E5),
+            (Message::LssResponse { payload: [0x4F, 0, 0, 0, 0, 0, 0, 0] }, 0x7E4),
             (Message::GuardResponse { node: n3, state: NmtState::PreOperational, toggle: true }, 0x703),
         ];
         for (m, id) in cases {

@@ -2,7 +2,7 @@
 //! configuration file (`bus_file`), the one frame table (`cob`), CAN frames (`frame`), SocketCAN's
 //! error frames (`can_error`), CANopen messages and the PDO mapping (`canopen`), the SDO codec and
 //! server (`sdo`), EMCY codes in words (`emcy`), the CiA 402 state machine (`cia402`), PDO units
-//! (`scaling`), bus timing (`busload`: worst case; `frame_bits`: exact lengths; `bus_model`: a
+//! (`scaling`), LSS commissioning (`lss`, CiA 305), bus timing (`busload`: worst case; `frame_bits`: exact lengths; `bus_model`: a
 //! classic or FD bus with arbitration in virtual time; `bus_timeline`: the control cycle on it),
 //! the DBC/EDS files rendered from the same tables (`files`), and the house's one seeded
 //! generator (`split_mix`).
@@ -19,6 +19,7 @@ pub mod emcy;
 pub mod files;
 pub mod frame;
 pub mod frame_bits;
+pub mod lss;
 pub mod scaling;
 pub mod sdo;
 pub mod split_mix;

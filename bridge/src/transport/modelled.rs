@@ -224,7 +224,10 @@ impl<A: BusAgent> ModelledBus<A> {
         let at = self.now_ns + latency_ns;
         for i in 0..self.outbox.len() {
             let f = self.outbox[i];
-            let Some((bus, node)) = (if f.extended { None } else { self.route[(f.id & 0x7F) as usize] }) else {
+            // A frame that names no drive of the rig (an LSS answer on 0x7E4, a drive LSS gave a
+            // new node id) is sent by the first drive's controller on the first bus.
+            let sender = if f.extended { None } else { self.route[(f.id & 0x7F) as usize].or_else(|| self.route.iter().flatten().find(|(bus, _)| *bus == 0).copied()) };
+            let Some((bus, node)) = sender else {
                 self.counters.agent_unroutable += 1;
                 continue;
             };

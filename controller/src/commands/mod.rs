@@ -2,6 +2,7 @@
 //! value exits 2 with clap's usage), assembles its run from the library, and prints.
 
 pub mod check;
+pub mod commission;
 pub mod loop_bench;
 pub mod report;
 pub mod run;
