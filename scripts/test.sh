@@ -5,8 +5,9 @@
 #  1. cargo build of every test binary, then cargo test --workspace (the SocketCAN and python
 #     tests are #[ignore] there: they need a CAN kernel or a python peer, and are run explicitly
 #     below, never silently skipped)
-#  2. frames both ways with a real python-can peer, and the controller against python-canopen
-#     LocalNode drives (a venv made here from PyPI)
+#  2. frames both ways with a real python-can peer, the controller against python-canopen
+#     LocalNode drives, python-canopen's LSS master commissioning our drives (a venv made here
+#     from PyPI); commissioning a rig by LSS with the binaries (scripts/commission-demo.sh)
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
 #     the parameter sweep as HyperQueue tasks against the sweep run at once
 #  4. SocketCAN on vcan0 and two emulated SJA1000s for real, in a guest kernel (scripts/vcan-tests.sh)
@@ -57,6 +58,9 @@ fi
 
 phase "python-can peer, and python-canopen LocalNode drives (an independent CANopen stack), on the UDP multicast bus"
 HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test python_can --test python_canopen -- --ignored --nocapture 2>&1
+
+phase "commissioning a rig by LSS with the binaries: commission, again (nothing to do), check, a lockstep run"
+scripts/commission-demo.sh
 
 phase "telemetry between hosts over Zenoh (two network namespaces)"
 scripts/remote-tests.sh

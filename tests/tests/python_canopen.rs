@@ -162,3 +162,39 @@ fn python_canopen_drives_with_a_synchronous_rpdo1_act_one_sync_later() {
     let (cycle, positions, _) = run_against_python_drives(41, &setup);
     check_positions_and_physics(&setup, &cycle, &positions, 1);
 }
+
+/// python-canopen's LSS master commissions six of our emulated drives that power up without node
+/// ids (an LSS implementation we did not write against our LSS slaves): its fast_scan finds each
+/// by identity, configure_node_id and store_configuration give it the node id its serial maps
+/// to; afterwards the dry run finds all six at those ids, each with its serial.
+#[test]
+#[ignore = "needs python-canopen: run by scripts/test.sh"]
+fn python_canopens_lss_master_commissions_six_unconfigured_emulated_drives() {
+    let python = std::env::var("HIL_PYTHON").expect("HIL_PYTHON must name a python with python-canopen (scripts/test.sh sets it)");
+    let bus = private_udp_bus(60);
+    let serials: Vec<u32> = (0..6).map(|k| 0x1001 + k).collect();
+    let cfg = plant_emulator::emulator::EmulatorConfig { unconfigured: true, serials: serials.clone(), exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
+    let (emulator, stop) = hil_tests::spawn_emulator(&bus, cfg);
+    let (group, port) = bus.trim_start_matches("udp:").rsplit_once(':').unwrap();
+    // Nodes 21..26 in leg order.
+    let assign = serials.iter().enumerate().map(|(k, s)| format!("{s:#x}={}", 21 + k)).collect::<Vec<_>>().join(",");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/canopen_lss_master.py");
+    let out = Command::new(&python).args([script, "--channel", group, "--port", port, "--assign", &assign]).output().expect("run the python LSS master");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "python-canopen's LSS master: {stdout}");
+    assert_eq!(stdout.lines().count(), 6, "six drives found: {stdout}");
+    let mut text = bridge::bus_file::DEFAULT_BUS_TOML.replacen("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [21, 22, 23, 24, 25, 26]", 1);
+    for (k, s) in serials.iter().enumerate() {
+        text.push_str(&format!("\n[node.{}]\nserial = {s:#x}\n", 21 + k));
+    }
+    let setup = BusSetup::from_toml_str(&text, "lss.toml").unwrap();
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let drives = startup::survey(t.as_mut(), &setup, &RunOptions::default()).expect("the dry run finds every drive at its new node id");
+    assert_eq!(drives.iter().map(|d| (d.identity.node, d.identity.serial)).collect::<Vec<_>>(), (0..6).map(|k| (21 + k as u8, serials[k])).collect::<Vec<_>>());
+    // And ours finds nothing left to do.
+    let again = controller::commission::commission(t.as_mut(), &setup, &controller::commission::CommissionOptions::default()).unwrap();
+    assert!(again.iter().all(|c| !c.assigned), "{again:?}");
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(emulator.join().unwrap().unwrap().node_ids, vec![21, 22, 23, 24, 25, 26]);
+}
