@@ -403,3 +403,49 @@ fn commissioning_names_a_drive_the_bus_file_lacks_and_a_node_without_a_serial() 
     let e = commission(&mut world, &none, &CommissionOptions::default()).unwrap_err().to_string();
     assert!(e.contains("node 15 has no serial"), "{e}");
 }
+
+/// One run of the paper's scenario over UDP against guarding-only drives, the controller
+/// guarding them (guard time 100 ms); returns the outcome and the drives' report.
+fn guarded_over_udp(salt: u16, lockstep: bool, cycles: u64) -> (controller::control_loop::LoopOutcome, EmulatorReport) {
+    let bus = hil_tests::private_udp_bus(salt);
+    let mut cfg = plant_emulator::emulator::EmulatorConfig { quirks: DriveProfile::every_drive(parse_list("guarding-only").unwrap()), ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], lockstep) };
+    // Real time on this VM: the drives' SYNC and RPDO watchdogs ride out its stalls (the subject
+    // is guarding); the controller's feedback limit likewise.
+    cfg.watchdog_periods = 30;
+    let (emulator, _) = hil_tests::spawn_emulator(&bus, cfg);
+    let mut t = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let setup = bus_file(&["supervision = \"guarding\"", "guard_time_ms = 100", "life_time_factor = 3"]);
+    let opts = RunOptions { lockstep, max_missed_cycles: 30, ..RunOptions::default() };
+    let rig = Rig::paper();
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::Ftsm, &Gains::paper(), &rig), controller::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+    let mut session = controller::session::BusSession::start(t.as_mut(), &setup, rig.max_force_n, 1e-3, &opts).unwrap();
+    let mut outcome = controller::control_loop::LoopOutcome::new();
+    session.cyclic(&mut cycle, &opts, cycles, &std::sync::atomic::AtomicBool::new(false), &mut outcome, &mut |_| {}).unwrap();
+    session.safe_stop();
+    (outcome, emulator.join().unwrap().unwrap())
+}
+
+#[test]
+fn over_udp_a_guarding_only_rig_runs_the_papers_scenario_in_lockstep() {
+    let (outcome, report) = guarded_over_udp(43, true, 6000);
+    assert_eq!((outcome.cycles_run, outcome.stop_cause()), (6000, None), "{:?}", outcome.stop_reason());
+    in_safe_state(&report).unwrap();
+}
+
+/// Real time over UDP (2 s): completes with every drive guarded. A run stopped while the host
+/// stalled (the drives' loop held over 40 ms, or the controller's overruns) is repeated once,
+/// and says so; a stop without such evidence fails.
+#[test]
+fn over_udp_a_guarding_only_rig_runs_in_real_time() {
+    for attempt in 1..=2 {
+        let (outcome, report) = guarded_over_udp(44 + attempt as u16, false, 2000);
+        if outcome.cycles_run == 2000 && outcome.stop_cause().is_none() {
+            in_safe_state(&report).unwrap();
+            return;
+        }
+        let stall = report.max_held > std::time::Duration::from_millis(40) || outcome.overruns > 0;
+        let evidence = format!("stopped at cycle {} ({:?}); drives held up to {:?}, controller overruns {}", outcome.cycles_run, outcome.stop_reason(), report.max_held, outcome.overruns);
+        assert!(stall && attempt == 1, "{evidence}");
+        hil_tests::log_retry("over_udp_a_guarding_only_rig_runs_in_real_time", attempt, &evidence);
+    }
+}
