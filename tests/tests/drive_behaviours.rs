@@ -432,14 +432,14 @@ fn over_udp_a_guarding_only_rig_runs_the_papers_scenario_in_lockstep() {
     in_safe_state(&report).unwrap();
 }
 
-/// Real time over UDP (2 s): completes with every drive guarded. A run stopped while the host
+/// Real time over UDP, the paper's 6 s: completes with every drive guarded. A run stopped while the host
 /// stalled (the drives' loop held over 40 ms, or the controller's overruns) is repeated once,
 /// and says so; a stop without such evidence fails.
 #[test]
 fn over_udp_a_guarding_only_rig_runs_in_real_time() {
     for attempt in 1..=2 {
-        let (outcome, report) = guarded_over_udp(44 + attempt as u16, false, 2000);
-        if outcome.cycles_run == 2000 && outcome.stop_cause().is_none() {
+        let (outcome, report) = guarded_over_udp(44 + attempt as u16, false, 6000);
+        if outcome.cycles_run == 6000 && outcome.stop_cause().is_none() {
             in_safe_state(&report).unwrap();
             return;
         }
@@ -448,4 +448,28 @@ fn over_udp_a_guarding_only_rig_runs_in_real_time() {
         assert!(stall && attempt == 1, "{evidence}");
         hil_tests::log_retry("over_udp_a_guarding_only_rig_runs_in_real_time", attempt, &evidence);
     }
+}
+
+/// Two drives answering at one node id (two rigs' drives on one bus, all configured): the
+/// commissioning's check at the node ids names the node and both serials.
+#[test]
+fn commissioning_names_two_drives_answering_at_one_node_id() {
+    let bus = hil_tests::private_udp_bus(47);
+    let serials = |first: u32| (0..6).map(|k| first + k).collect::<Vec<u32>>();
+    let spawn = |first: u32| hil_tests::spawn_emulator(&bus, plant_emulator::emulator::EmulatorConfig { serials: serials(first), exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) });
+    let (a, stop_a) = spawn(0x1001);
+    let (b, stop_b) = spawn(0x2001);
+    let mut text = bridge::bus_file::DEFAULT_BUS_TOML.to_string();
+    for (k, s) in serials(0x1001).iter().enumerate() {
+        text.push_str(&format!("\n[node.{}]\nserial = {s:#x}\n", k + 1));
+    }
+    let setup = BusSetup::from_toml_str(&text, "two.toml").unwrap();
+    let mut t = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let e = controller::commission::commission(t.as_mut(), &setup, &controller::commission::CommissionOptions { timeout: std::time::Duration::from_millis(100), ..Default::default() }).unwrap_err().to_string();
+    for stop in [stop_a, stop_b] {
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    a.join().unwrap().unwrap();
+    b.join().unwrap().unwrap();
+    assert!(e.contains("two drives answer at node 1") && e.contains("0x1001") && e.contains("0x2001"), "{e}");
 }
