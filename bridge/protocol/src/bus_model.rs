@@ -456,7 +456,7 @@ mod tests {
     }
 
     /// An FD frame with BRS: its nominal bits at the nominal rate, its data phase at the data
-    /// rate (the empty frame of `frame_bits`: 31 + 34 bits at 1 and 5 Mbit/s = 37.8 µs).
+    /// rate (the empty frame of `frame_bits`: 31 + 33 bits at 1 and 5 Mbit/s = 37.6 µs).
     #[test]
     fn an_fd_frame_takes_each_phase_at_its_rate() {
         let mut bus = TimedBus::fd(1e6, 5e6, 1).unwrap();
@@ -464,8 +464,8 @@ mod tests {
         f.bitrate_switch = true;
         bus.queue(0, f, 0.0).unwrap();
         let d = run(&mut bus, 1.0);
-        assert_eq!(d[0].bits, 65);
-        assert!((d[0].end_s - (31e-6 + 34.0 / 5e6)).abs() < 1e-12, "{}", d[0].end_s);
+        assert_eq!(d[0].bits, 64);
+        assert!((d[0].end_s - (31e-6 + 33.0 / 5e6)).abs() < 1e-12, "{}", d[0].end_s);
         assert!((d[0].end_s - d[0].received_s - 3e-6).abs() < 1e-12);
     }
 

@@ -5,7 +5,8 @@
 //! interframe space). The worst-case formula of `busload` is an upper bound of this.
 //!
 //! CAN FD frames (ISO 11898-1:2015) are timed by phase: dynamic stuffing from SOF to the end of
-//! the data field (counted on the actual bits), then the stuff count and the CRC with their fixed
+//! the data field (counted on the actual bits; none after its last bit, where the fixed stuff
+//! bit before the stuff count stands), then the stuff count and the CRC with their fixed
 //! stuff bits (one before the stuff count and one after every fourth bit of stuff count and CRC,
 //! whatever their values, so the CRC's value does not change the length); with bit rate switching
 //! ESI … CRC delimiter go at the data rate, the rest at the nominal rate.
@@ -60,14 +61,17 @@ fn crc15(bits: &[bool]) -> u16 {
     crc
 }
 
-/// Stuff bits a transmitter inserts into `bits`.
+/// Stuff bits a transmitter inserts into `bits` (classic: a stuff condition on the CRC
+/// sequence's last bit inserts one too).
 fn stuff_bits(bits: &[bool]) -> u32 {
-    let (before, after) = stuff_bits_split(bits, bits.len());
+    let (before, after) = stuff_bits_split(bits, bits.len(), true);
     before + after
 }
 
-/// Stuff bits inserted after the bits before index `split`, and after the rest.
-fn stuff_bits_split(bits: &[bool], split: usize) -> (u32, u32) {
+/// Stuff bits inserted after the bits before index `split`, and after the rest; `at_end`: whether
+/// a stuff condition on the last bit inserts one (CAN FD: no, the stuff count's fixed stuff bit
+/// takes its place, ISO 11898-1:2015 §10.5).
+fn stuff_bits_split(bits: &[bool], split: usize, at_end: bool) -> (u32, u32) {
     let (mut before, mut after) = (0, 0);
     let mut last = None;
     let mut run = 0;
@@ -79,6 +83,9 @@ fn stuff_bits_split(bits: &[bool], split: usize) -> (u32, u32) {
             run = 1;
         }
         if run == 5 {
+            if i + 1 == bits.len() && !at_end {
+                break;
+            }
             // The complement goes on the wire and starts a run of its own.
             if i < split {
                 before += 1;
@@ -135,9 +142,10 @@ pub fn fd_exact_bits(f: &Frame) -> Option<FdExactBits> {
     for &byte in f.data() {
         b.push(byte as u32, 8);
     }
-    // A stuff condition on the data field's last bit inserts a dynamic stuff bit before the
-    // stuff count's fixed one (our reading of ISO 11898-1:2015 §10.5; at most one bit either way).
-    let (stuff_nominal, stuff_data) = stuff_bits_split(b.as_slice(), arbitration);
+    // Dynamic stuffing ends with the data field: a stuff condition on its last bit inserts no
+    // dynamic stuff bit (ISO 11898-1:2015 §10.5: the fixed stuff bit before the stuff count,
+    // the complement of that bit anyway, takes its place, and the stuff count does not count it).
+    let (stuff_nominal, stuff_data) = stuff_bits_split(b.as_slice(), arbitration, false);
     let crc = if f.len() > 16 { 21 } else { 17 };
     let stuff_count = 4;
     let fixed_stuff = 1 + (stuff_count + crc) / 4;
@@ -247,9 +255,10 @@ mod tests {
     /// CAN FD, id 0, no data, with BRS: SOF and the 11 id bits, RRS and IDE are 14 dominant bits
     /// (stuff bits after the 5th and 10th; the 11th–14th zeros follow the second stuff bit: a run
     /// of four), then FDF 1, res 0, BRS 1 — 17 arbitration bits and 2 stuff bits at the nominal
-    /// rate. Then ESI 0 and DLC 0000: after BRS's 1 that is five zeros, one stuff bit at the data
-    /// rate. Data phase: ESI + DLC 5, 1 stuff, stuff count 4, CRC-17, fixed stuff bits
-    /// 1 + (4 + 17)/4 = 6, CRC delimiter 1: 34. Nominal: 17 + 2 + ACK 2 + EOF 7 + IFS 3 = 31.
+    /// rate. Then ESI 0 and DLC 0000: after BRS's 1 that is five zeros, ending with the (empty)
+    /// data field: no dynamic stuff bit there, the fixed one before the stuff count stands in its
+    /// place. Data phase: ESI + DLC 5, stuff count 4, CRC-17, fixed stuff bits
+    /// 1 + (4 + 17)/4 = 6, CRC delimiter 1: 33. Nominal: 17 + 2 + ACK 2 + EOF 7 + IFS 3 = 31.
     #[test]
     fn an_empty_fd_frame_by_hand() {
         let f = Frame::build(0x000, false, true, &[]).map(|mut f| {
@@ -257,7 +266,40 @@ mod tests {
             f
         });
         let e = fd_exact_bits(&f.unwrap()).unwrap();
-        assert_eq!((e.nominal, e.data, e.dynamic_stuff), (31, 34, 3));
+        assert_eq!((e.nominal, e.data, e.dynamic_stuff), (31, 33, 2));
+    }
+
+    /// CAN FD with BRS, id 0x555 (alternating), one data byte. SOF 0, id 10101010101, RRS 0,
+    /// IDE 0, FDF 1, res 0, BRS 1: 17 arbitration bits, no run of five. ESI 0, DLC 0001: four
+    /// zeros and a one. Data 0xA0 = 1010 0000: its last five bits are equal and end the data
+    /// field: no dynamic stuff bit (ISO 11898-1:2015 §10.5). Data phase: 1 + 4 + 8 = 13, stuff
+    /// count 4, CRC-17, 6 fixed stuff bits, CRC delimiter: 41. Nominal: 17 + 12 = 29. With 0xC1
+    /// = 1100 0001 the five zeros end one bit before the end: a dynamic stuff bit, 42.
+    #[test]
+    fn five_equal_bits_ending_an_fd_data_field_insert_no_dynamic_stuff_bit_by_hand() {
+        let fd = |data: &[u8]| {
+            let mut f = Frame::build(0x555, false, true, data).unwrap();
+            f.bitrate_switch = true;
+            let e = fd_exact_bits(&f).unwrap();
+            (e.nominal, e.data, e.dynamic_stuff)
+        };
+        assert_eq!(fd(&[0xA0]), (29, 41, 0));
+        assert_eq!(fd(&[0x50]), (29, 41, 0), "four zeros at the end: nothing to stuff");
+        assert_eq!(fd(&[0xC1]), (29, 42, 1), "five zeros before the last bit: stuffed");
+        // Without bit rate switching all at the nominal rate, and BRS 0 makes res, BRS, ESI and
+        // the DLC's three zeros a run of six: one stuff bit after its fifth, 29 + 41 + 1.
+        let mut f = Frame::build(0x555, false, true, &[0xA0]).unwrap();
+        f.bitrate_switch = false;
+        assert_eq!(fd_exact_bits(&f).map(|e| (e.nominal, e.data, e.dynamic_stuff)), Some((71, 0, 1)));
+    }
+
+    /// Classic frames stuff to the CRC sequence's end: a stuff condition on its last bit inserts
+    /// a bit (the 34 dominant bits of an empty frame with id 0 end in one: bits 30..34 are the
+    /// sixth run of five, stuffed).
+    #[test]
+    fn a_classic_frame_is_stuffed_to_its_last_crc_bit() {
+        let e = classic_exact_bits(&Frame::standard(0x000, &[])).unwrap();
+        assert_eq!(e.stuff, 6);
     }
 
     /// FD lengths lie between the unstuffed and the worst-case counts of `busload`, phase by
