@@ -230,6 +230,14 @@ pub struct PdoSurvey {
     pub boot_writes: Option<Vec<(u16, u8, u8)>>,
 }
 
+/// An SDO timeout, with its remedy: the node's `sdo_timeout_ms` (other errors as they are).
+fn late_answer(e: StartUpError, node: NodeId, timeout_ms: u64) -> StartUpError {
+    match e {
+        StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
+        e => e,
+    }
+}
+
 /// An upload of an object a drive need not have: None when it has not.
 fn optional(r: Result<u32, SdoError>) -> Result<Option<u32>, StartUpError> {
     match r {
@@ -254,10 +262,7 @@ pub fn survey(t: &mut dyn Transport, setup: &BusSetup, opts: &RunOptions) -> Res
         sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
         sdo.slowest_answer = Duration::ZERO;
         let timeout_ms = sdo.timeout.as_millis() as u64;
-        let survey = survey_drive(&mut sdo, t, setup, leg).map_err(|e| match e {
-            StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
-            e => e,
-        })?;
+        let survey = survey_drive(&mut sdo, t, setup, leg).map_err(|e| late_answer(e, node, timeout_ms))?;
         out.push(survey);
     }
     Ok(out)
@@ -379,20 +384,14 @@ pub(crate) fn start_up(t: &mut dyn Transport, setup: &BusSetup, max_force_n: f64
     let mut sdo = SdoClient::new(bus, opts.sdo_timeout);
     let mut states = [State::NotReadyToSwitchOn; LEGS];
     let mut mode_written_ns = [0u64; LEGS];
-    let late = |node: NodeId, timeout_ms: u64| {
-        move |e| match e {
-            StartUpError::Sdo(source @ SdoError::Timeout { .. }) => StartUpError::SdoTimeout { source, node: node.get(), timeout_ms },
-            e => e,
-        }
-    };
     for (leg, &node) in bus.nodes.iter().enumerate() {
         let drive = &setup.drives[leg];
         sdo.timeout = drive.sdo_timeout.unwrap_or(opts.sdo_timeout);
         let timeout_ms = sdo.timeout.as_millis() as u64;
-        (states[leg], mode_written_ns[leg]) = configure_drive(&mut sdo, t, setup, leg, max_force_n, period_s, controller_node, opts).map_err(late(node, timeout_ms))?;
+        (states[leg], mode_written_ns[leg]) = configure_drive(&mut sdo, t, setup, leg, max_force_n, period_s, controller_node, opts).map_err(|e| late_answer(e, node, timeout_ms))?;
     }
     // The drives switch modes meanwhile (seconds, on some): all awaited together.
-    wait_for_modes(&mut sdo, t, setup, opts, &mode_written_ns).map_err(|(node, timeout_ms, e)| late(node, timeout_ms)(e))?;
+    wait_for_modes(&mut sdo, t, setup, opts, &mode_written_ns).map_err(|(node, timeout_ms, e)| late_answer(e, node, timeout_ms))?;
     let heartbeat = Message::Heartbeat { node: controller_node, state: NmtState::Operational };
     walk_to_switched_on(t, setup, &mut sdo, opts, heartbeat, &mut states)?;
     // Node guarding last: a drive's life time runs from the first request once set, and the

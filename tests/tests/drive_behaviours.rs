@@ -272,10 +272,11 @@ fn a_guarding_only_rig_runs_the_papers_scenario_guarded_every_half_guard_time() 
         let cyclic: Vec<f64> = asked.iter().copied().filter(|&t| t >= out.first_cycle_s).collect();
         // 6 s at one request per 50 ms, each answered.
         assert!((119..=121).contains(&cyclic.len()), "node {node}: {} requests", cyclic.len());
-        assert!(answered.len() >= asked.len() - 1, "node {node}: {} answers to {} requests", answered.len(), asked.len());
+        // Every request answered (the last may be cut by the stop), and nothing else sent on
+        // 0x700 + id but the boot-up: no heartbeat.
+        assert!(answered.len() >= asked.len() - 1 && answered.len() <= asked.len(), "node {node}: {} frames on 0x700+id to {} requests", answered.len(), asked.len());
         assert!(cyclic.windows(2).all(|w| (w[1] - w[0] - 0.05).abs() < 0.0015), "node {node}: requests every 50 ms");
     }
-    assert!(out.frames.iter().all(|(_, d)| !(d.frame.id & 0x780 == 0x700 && (d.frame.id & 0x7F) as u8 == 0 + 0) || d.node == 0), "no heartbeat from the drives");
     println!("guarding-only: 6000 cycles, every drive guarded every 50 ms, safe stop");
 }
 
