@@ -4,22 +4,32 @@
 # analogue next to the paper's and the latency percentiles, and say where plots and reports went.
 #   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--out DIR]
 # Works without root (real-time scheduling is then refused with a warning and the run goes on).
-# The demo lets a drive miss up to 150 periods (drive watchdog and controller alike) before the
-# safe stop, because shared VMs hold processes for several milliseconds at times; --strict uses
-# the production defaults (3 periods), with which such a stall ends the run in the safe state.
+#
+# It answers in every hour of a shared host. Both programs check the host before the run (the
+# stall probes alone for a second) and say whether it is fit. A drive whose command is 10 periods
+# old reacts at that instant (it faults and brakes its leg), and the controller stops after 10
+# missed periods, so a host stall ends in the safe state rather than with a stale force on the
+# plant. When a real-time run ends early and the stall probes attribute the stop to the host,
+# the demo says so with the evidence, runs the same law in lockstep over the same bus (the
+# controller's timing, not the host's clock) and prints Table 3 from that run, marked
+# "(lockstep)". Exit status: 0 when the product behaved as designed (a host-attributed safe stop
+# included), 1 when a stop was ours or a step failed.
+# --strict: the production tolerances (3 periods), no lockstep fallback, and exit 1 whenever a
+# real-time run ended early.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 law=ftsm
 bus=auto
 lockstep=()
 out=out/demo
-tolerance=150
+tolerance=10
+strict=
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
     --bus) bus=$2; shift 2 ;;
     --lockstep) lockstep=(--lockstep); shift ;;
-    --strict) tolerance=3; shift ;;
+    --strict) tolerance=3; strict=1; shift ;;
     --out) out=$2; shift 2 ;;
     *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --strict, --out DIR)" >&2; exit 2 ;;
   esac
@@ -33,31 +43,69 @@ emulator_pid=
 cleanup() { [ -n "$emulator_pid" ] && kill -INT "$emulator_pid" 2>/dev/null && wait "$emulator_pid" 2>/dev/null; true; }
 trap cleanup EXIT INT TERM
 
+# One run of law $1 with the emulator; $2: a name for its files; the rest: extra options of both.
+# Sets $status (the controller's exit status).
+run_law() {
+  local l=$1 name=$2
+  shift 2
+  "$bin"/plant-emulator --bus "$bus" "$@" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" 2> "$out/emulator-$name.log" &
+  emulator_pid=$!
+  sleep 0.3
+  status=0
+  "$bin"/controller run --bus "$bus" --law "$l" "$@" --max-missed "$tolerance" --json \
+      --plot "$out/$name" --trace "$out/$name/trace.csv" --report "$out/$name/report" > "$out/$name.json" 2> "$out/controller-$name.log" || status=$?
+  wait "$emulator_pid" 2>/dev/null || true
+  emulator_pid=
+  if [ ! -s "$out/$name.json" ]; then
+    echo "controller run ($name) failed:"; cat "$out/controller-$name.log"; exit 1
+  fi
+}
+
+# A summary's string field (the JSON is one line, keys unique).
+field() { grep -o "\"$2\":\"[^\"]*\"" "$1" | head -1 | sed "s/^\"$2\":\"//; s/\"\$//"; }
+
 summaries=()
 failed=0
 for l in "${laws[@]}"; do
   echo "== $l: plant-emulator and controller on --bus $bus ${lockstep[*]:-}"
-  "$bin"/plant-emulator --bus "$bus" "${lockstep[@]}" --watchdog-periods "$tolerance" 2> "$out/emulator-$l.log" &
-  emulator_pid=$!
-  sleep 0.3
-  status=0
-  "$bin"/controller run --bus "$bus" --law "$l" "${lockstep[@]}" --max-missed "$tolerance" --json \
-      --plot "$out/$l" --trace "$out/$l/trace.csv" --report "$out/$l/report" > "$out/$l.json" 2> "$out/controller-$l.log" || status=$?
-  wait "$emulator_pid" 2>/dev/null || true
-  emulator_pid=
-  if [ ! -s "$out/$l.json" ]; then
-    echo "controller run ($l) failed:"; cat "$out/controller-$l.log"; exit 1
-  fi
-  if [ "$status" != 0 ]; then
-    failed=1
-    echo "controller run ($l) ended early: $(grep -o 'safe state: .*' "$out/controller-$l.log" || true)"
-  fi
+  run_law "$l" "$l" "${lockstep[@]}"
+  grep -h "host check" "$out/controller-$l.log" | sed 's/^/   /' || true
   grep -h -E "auto:|warning" "$out/controller-$l.log" | sort -u || true
-  summaries+=("$out/$l.json")
+  if [ "$status" = 0 ]; then
+    echo "   $l: the run completed"
+    summaries+=("$out/$l.json")
+    continue
+  fi
+  reason=$(field "$out/$l.json" stop_reason)
+  by=$(field "$out/$l.json" stop_attribution)
+  echo "   $l: the run ended early in the safe state: $reason"
+  echo "   who held the loop: ${by:-no stall probes ran}"
+  if [ -n "$strict" ] || [ ${#lockstep[@]} -gt 0 ]; then
+    failed=1
+    summaries+=("$out/$l.json")
+    continue
+  fi
+  case "$by" in
+    host:*)
+      echo "   the host stalled, not the product: $l again in lockstep over $bus for Table 3"
+      run_law "$l" "$l-lockstep" --lockstep
+      if [ "$status" != 0 ]; then
+        echo "   $l in lockstep ended early too: $(field "$out/$l-lockstep.json" stop_reason)"
+        failed=1
+      fi
+      summaries+=("$out/$l-lockstep.json")
+      ;;
+    *)
+      echo "   the stop is not attributed to the host: it is ours (or the peer's)"
+      failed=1
+      summaries+=("$out/$l.json")
+      ;;
+  esac
 done
 "$bin"/controller report "${summaries[@]}"
-for l in "${laws[@]}"; do
-  [ -f "$out/$l/report/report.md" ] && echo "$l latency report: $(grep -m1 '^\*\*' "$out/$l/report/report.md" | tr -d '*')"
+for s in "${summaries[@]}"; do
+  name=$(basename "$s" .json)
+  [ -f "$out/$name/report/report.md" ] && echo "$name latency report: $(grep -m1 '^\*\*' "$out/$name/report/report.md" | tr -d '*')"
 done
-echo "plots: $out/<law>/*.svg|png, latency reports: $out/<law>/report/, per-cycle traces: $out/<law>/trace.csv, summaries: $out/<law>.json"
+echo "plots: $out/<law>/*.svg|png, latency reports: $out/<law>/report/, per-cycle traces: $out/<law>/trace.csv, summaries: $out/<law>.json (a lockstep fallback: <law>-lockstep)"
 exit $failed

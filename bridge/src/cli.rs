@@ -147,6 +147,18 @@ pub fn seconds_value(text: &str) -> Result<f64, String> {
     Ok(v)
 }
 
+/// clap value parser: seconds, 0 (off) up to a minute (a check before a run, not a run).
+pub fn seconds_or_zero(text: &str) -> Result<f64, String> {
+    let v = number(text)?;
+    if v == 0.0 {
+        return Ok(0.0);
+    }
+    if !(v > 0.0 && v <= 60.0) {
+        return Err(format!("0 (off) to 60 s, got {v}"));
+    }
+    Ok(v)
+}
+
 /// clap value parser: a fraction of the period, strictly between 0 and 1.
 pub fn fraction_below_one(text: &str) -> Result<f64, String> {
     let v = positive_number(text)?;

@@ -214,6 +214,78 @@ impl ProbeRecord {
     }
 }
 
+/// The host's fitness for a real-time run, measured before it: the probes alone for a moment.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Preflight {
+    /// How long the probes ran (s), on how many CPUs, at which SCHED_FIFO priority.
+    pub seconds: f64,
+    pub cpus: usize,
+    pub priority: Option<i32>,
+    pub period_us: f64,
+    /// Wake-up latency over every CPU's probe (µs).
+    pub wakeup_p99_us: f64,
+    pub wakeup_max_us: f64,
+    /// Wake-ups later than half the period: a loop there has lost half its cycle.
+    pub late_fraction: f64,
+    pub fit: bool,
+}
+
+/// A host is fit for a period when its probes' p99 wake-up is within a quarter of the period
+/// and at most one wake-up in a thousand comes later than half of it.
+pub const FIT_P99_OF_PERIOD: f64 = 0.25;
+pub const FIT_LATE_FRACTION: f64 = 1e-3;
+
+impl Preflight {
+    /// Judges probe records taken over `seconds` against `period_ns`.
+    pub fn judge(records: &[ProbeRecord], seconds: f64, period_ns: u64) -> Preflight {
+        let mut all = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
+        for r in records {
+            let _ = all.add(&r.wakeup);
+        }
+        let late = all.count_between(period_ns / 2 + 1, u64::MAX);
+        let p99 = if all.is_empty() { 0 } else { all.value_at_quantile(0.99) };
+        let late_fraction = if all.is_empty() { 1.0 } else { late as f64 / all.len() as f64 };
+        Preflight {
+            seconds,
+            cpus: records.len(),
+            priority: records.iter().find_map(|r| r.priority),
+            period_us: period_ns as f64 / 1e3,
+            wakeup_p99_us: p99 as f64 / 1e3,
+            wakeup_max_us: all.max() as f64 / 1e3,
+            late_fraction,
+            fit: !all.is_empty() && (p99 as f64) <= FIT_P99_OF_PERIOD * period_ns as f64 && late_fraction <= FIT_LATE_FRACTION,
+        }
+    }
+
+    /// One line for the console.
+    pub fn verdict(&self) -> String {
+        format!(
+            "host check ({:.1} s, {} CPU{}, {}): wake-up p99 {:.0} µs, max {:.0} µs, {:.2} % later than {:.0} µs: {}",
+            self.seconds,
+            self.cpus,
+            if self.cpus == 1 { "" } else { "s" },
+            self.priority.map_or("normal scheduling".to_string(), |p| format!("SCHED_FIFO {p}")),
+            self.wakeup_p99_us,
+            self.wakeup_max_us,
+            self.late_fraction * 100.0,
+            self.period_us / 2.0,
+            if self.fit {
+                format!("fit for a {:.0} µs period", self.period_us)
+            } else {
+                format!("NOT fit for a {:.0} µs period (fit: p99 within {:.0} µs, at most {} % later): expect overruns and stops the probes attribute to the host", self.period_us, self.period_us * FIT_P99_OF_PERIOD, FIT_LATE_FRACTION * 100.0)
+            }
+        )
+    }
+}
+
+/// Runs one probe per CPU alone for `seconds` and judges the host for `period_ns`.
+pub fn preflight(seconds: f64, period_ns: u64, priority: Option<i32>) -> std::io::Result<Preflight> {
+    let probes = start_on_every_cpu(period_ns, priority)?;
+    std::thread::sleep(std::time::Duration::from_secs_f64(seconds));
+    let records: Vec<ProbeRecord> = probes.into_iter().filter_map(StallProbe::finish).collect();
+    Ok(Preflight::judge(&records, seconds, period_ns))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -245,6 +317,34 @@ mod tests {
         assert_eq!(b.steal_percent_since(&a), Some(5.0));
         assert!(CpuTimes::parse("intr 1 2").is_none());
         assert!(CpuTimes::read().is_some(), "this machine has /proc/stat");
+    }
+
+    /// The verdict follows the figures: a quiet host is fit, one whose p99 or late share is too
+    /// high is not, each with its figures.
+    #[test]
+    fn a_host_is_fit_when_its_wake_ups_leave_the_period_to_the_loop() {
+        let quiet = |late_ns: u64, n: usize, slow: &[u64]| {
+            let mut wakeup = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
+            for _ in 0..n {
+                wakeup.record(late_ns).unwrap();
+            }
+            for &s in slow {
+                wakeup.record(s).unwrap();
+            }
+            ProbeRecord { wakeup, stalls: vec![], stalls_total: 0, cpu: Some(0), priority: Some(81), warnings: vec![] }
+        };
+        let fit = Preflight::judge(&[quiet(40_000, 999, &[3_000_000]), quiet(50_000, 1000, &[])], 1.0, 1_000_000);
+        assert!(fit.fit, "{}", fit.verdict());
+        assert!((fit.late_fraction - 0.0005).abs() < 1e-9 && fit.wakeup_max_us > 2990.0 && fit.cpus == 2, "{fit:?}");
+        assert!(fit.verdict().contains("fit for a 1000 µs period"), "{}", fit.verdict());
+        // The 2026-12-18 hour: p99 1.8 ms.
+        let slow = Preflight::judge(&[quiet(40_000, 900, &[1_800_000; 100])], 1.0, 1_000_000);
+        assert!(!slow.fit && slow.wakeup_p99_us > 1700.0, "{slow:?}");
+        assert!(slow.verdict().contains("NOT fit"), "{}", slow.verdict());
+        // p99 fine, but 0.5 % of wake-ups past half the period.
+        let bursty = Preflight::judge(&[quiet(40_000, 995, &[700_000; 5])], 1.0, 1_000_000);
+        assert!(!bursty.fit && bursty.wakeup_p99_us < 100.0, "{bursty:?}");
+        assert!(!Preflight::judge(&[], 1.0, 1_000_000).fit, "no probe, no verdict of fitness");
     }
 
     #[test]

@@ -85,6 +85,38 @@ pub fn now_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// CLOCK_REALTIME in nanoseconds since the epoch.
+pub fn wall_now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: valid pointer to a timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// A kernel receive stamp (CLOCK_REALTIME, as SO_TIMESTAMPNS and SocketCAN give it) on
+/// CLOCK_MONOTONIC, by the two clocks' offset read now: exact unless the wall clock is stepped
+/// between the stamp and this call (microseconds apart). A stamp from the future is now.
+pub fn wall_ns_to_monotonic_ns(wall_ns: u64) -> u64 {
+    // The wall clock read between two monotonic reads; of three tries the tightest pair, so a
+    // preemption between the reads does not enter the offset.
+    let mut best = (u64::MAX, 0u64, 0u64);
+    for _ in 0..3 {
+        let (before, wall, after) = (now_ns(), wall_now_ns(), now_ns());
+        if after - before < best.0 {
+            best = (after - before, before + (after - before) / 2, wall);
+        }
+        if best.0 < 1_000 {
+            break;
+        }
+    }
+    let (_, mono, wall) = best;
+    mono.saturating_sub(wall.saturating_sub(wall_ns))
+}
+
+pub fn wall_to_monotonic_ns(t: std::time::SystemTime) -> u64 {
+    wall_ns_to_monotonic_ns(t.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64))
+}
+
 /// Sleeps until the absolute CLOCK_MONOTONIC time `t_ns` (clock_nanosleep, TIMER_ABSTIME).
 pub fn sleep_until_ns(t_ns: u64) {
     let ts = libc::timespec { tv_sec: (t_ns / 1_000_000_000) as libc::time_t, tv_nsec: (t_ns % 1_000_000_000) as libc::c_long };

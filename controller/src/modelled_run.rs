@@ -197,6 +197,7 @@ pub fn run_modelled(
         quirks: modelled.quirks.clone(),
         serials: modelled.serials.clone(),
         unconfigured: modelled.unconfigured,
+        latch_at: Default::default(),
     });
     let options = ModelledBusOptions {
         profile: modelled.profile,

@@ -39,8 +39,11 @@ pub fn table3(summaries: &[RunSummary]) -> String {
     let after = summaries.first().map_or(1.0, |s| s.tracking.after_s);
     out.push_str(&format!("Max |error| for t >= {after} s (Table 3 analogue: this run | paper)\n"));
     out.push_str(&format!("{:<14}", "quantity"));
-    for s in summaries {
-        out.push_str(&format!("{:>22}", format!("{} | paper", s.law)));
+    // A lockstep run over a real bus is marked: its timing is the controller's, not the clock's.
+    let headers: Vec<String> = summaries.iter().map(|s| format!("{}{} | paper", s.law, if s.real.as_ref().is_some_and(|r| r.lockstep) { " (lockstep)" } else { "" })).collect();
+    let widths: Vec<usize> = headers.iter().map(|h| (h.chars().count() + 2).max(22)).collect();
+    for (h, w) in headers.iter().zip(&widths) {
+        out.push_str(&format!("{h:>w$}"));
     }
     out.push('\n');
     // A run that ended before `after_s` has no maxima: it says so instead of printing zeros.
@@ -49,10 +52,10 @@ pub fn table3(summaries: &[RunSummary]) -> String {
     }
     for (row, name) in ROW_NAMES.iter().enumerate() {
         out.push_str(&format!("{name:<14}"));
-        for s in summaries {
+        for (s, w) in summaries.iter().zip(&widths) {
             let paper = paper_rows(&s.law).map(|p| format!("{:.4}", p[row])).unwrap_or_else(|| "-".into());
             let ours = rows_of(s).map_or_else(|| "no data".to_string(), |o| format!("{:.4}", o[row]));
-            out.push_str(&format!("{:>22}", format!("{ours} | {paper}")));
+            out.push_str(&format!("{:>w$}", format!("{ours} | {paper}")));
         }
         out.push('\n');
     }

@@ -434,6 +434,21 @@ fn configure_drive(sdo: &mut SdoClient, t: &mut dyn Transport, setup: &BusSetup,
             }
         }
     }
+    // What the drive does with a stale command (CiA 402 0x6007, 0x605E; the RPDO1 event timer).
+    let stale = drive.stale_command;
+    if let Some(ms) = stale.command_timeout_ms {
+        sdo.download(t, node, object::RPDO1_COMMUNICATION, object::PDO_EVENT_TIMER, &ms.to_le_bytes())?;
+    }
+    if let Some(option) = stale.abort_connection {
+        use bridge::bus_file::AbortConnection::*;
+        let code: i16 = match option { None => 0, Fault => 1, DisableVoltage => 2, QuickStop => 3 };
+        sdo.download(t, node, object::ABORT_CONNECTION_OPTION_CODE, 0, &code.to_le_bytes())?;
+    }
+    if let Some(reaction) = stale.fault_reaction {
+        use bridge::bus_file::FaultReaction::*;
+        let code: i16 = match reaction { Disable => 0, SlowDown => 1, QuickStop => 2 };
+        sdo.download(t, node, object::FAULT_REACTION_OPTION_CODE, 0, &code.to_le_bytes())?;
+    }
     // Disable voltage: from any state but Fault the drive is in Switch on disabled, and a halt
     // bit (8) a previous master left is cleared before the mode is written.
     sdo.download(t, node, object::CONTROLWORD, 0, &command::DISABLE_VOLTAGE.to_le_bytes())?;

@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use bridge::stall_probe::{OverrunBurst, ProbeFigures};
+use bridge::stall_probe::{OverrunBurst, Preflight, ProbeFigures};
 use bridge::timing::{LatencyPercentiles, RtSetup};
 use bridge::transport::FaultCounters;
 
@@ -143,6 +143,8 @@ pub struct RealBusSummary {
     pub queue_full_waits: u64,
     pub telemetry: Option<TelemetryCounts>,
     pub realtime: RtSetup,
+    /// The host check before the run (None: lockstep, or `--preflight-s 0`).
+    pub preflight: Option<Preflight>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -276,6 +278,7 @@ mod tests {
                 queue_full_waits: 0,
                 telemetry: Some(TelemetryCounts { service: "hexapod/paper/controller".into(), published: 6000, dropped: 0, failed: 0 }),
                 realtime: RtSetup { fifo_priority: Some(80), memory_locked: true, cpu: None, cpu_dma_latency_zero: true, warnings: vec![] },
+                preflight: Some(Preflight { seconds: 1.0, cpus: 2, priority: Some(81), period_us: 1000.0, wakeup_p99_us: 42.0, wakeup_max_us: 256.0, late_fraction: 0.0, fit: true }),
             }),
             ..RunSummary::new("ftsm", 6.0, 1000.0, 6000, &m)
         };

@@ -49,10 +49,15 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     // `check_pdo_write`), so a controller configures the drive at boot.
     for pdo in bridge::cob::PDOS {
         let (comm, map, cob, transmission, objects) = (pdo.communication, pdo.mapping, pdo.frame.cob_id(node) as u32, pdo.transmission_type as u32, mapping.objects_of(&pdo));
-        add(comm, 0, "Communication parameter: highest sub-index", DataType::U8, Access::Const, 2, None);
+        let rpdo = comm == RPDO1_COMMUNICATION;
+        add(comm, 0, "Communication parameter: highest sub-index", DataType::U8, Access::Const, if rpdo { PDO_EVENT_TIMER as u32 } else { 2 }, None);
         add(comm, 1, "COB-ID", DataType::U32, Access::ReadWrite, cob, None);
         // 1: synchronous, every SYNC (TPDO1) / applied at once (RPDO1); 255: on change.
         add(comm, 2, "Transmission type", DataType::U8, Access::ReadWrite, transmission, None);
+        if rpdo {
+            // The command's deadline: older than this, it is stale (0: the drive's own watchdog).
+            add(comm, PDO_EVENT_TIMER, "Event timer", DataType::U16, Access::ReadWrite, 0, None);
+        }
         // A drive with fixed TPDO mappings has them read only.
         let map_access = if quirks.fixed_tpdo_mapping && pdo.mapping != RPDO1_MAPPING { Access::ReadOnly } else { Access::ReadWrite };
         add(map, 0, "Number of mapped objects", DataType::U8, map_access, objects.len() as u32, Some((0, MAX_MAPPED as u32)));
@@ -68,6 +73,9 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     add(MODES_OF_OPERATION, 0, "Modes of operation", DataType::I8, Access::ReadWrite, 0, Some((10, 10)));
     add(MODES_OF_OPERATION_DISPLAY, 0, "Modes of operation display", DataType::I8, Access::ReadOnly, 0, None);
     add(QUICK_STOP_OPTION_CODE, 0, "Quick stop option code", DataType::I16, Access::ReadWrite, quirks.quick_stop_option_code() as u32, Some((0, 8)));
+    // A lost connection faults the drive; a fault engages the brake at once.
+    add(ABORT_CONNECTION_OPTION_CODE, 0, "Abort connection option code", DataType::I16, Access::ReadWrite, 1, Some((0, 3)));
+    add(FAULT_REACTION_OPTION_CODE, 0, "Fault reaction option code", DataType::I16, Access::ReadWrite, 0, Some((0, 2)));
     // Bit 9: cyclic synchronous torque, the one mode this drive runs.
     add(SUPPORTED_DRIVE_MODES, 0, "Supported drive modes", DataType::U32, Access::ReadOnly, 1 << 9, None);
     add(POSITION_ACTUAL_VALUE, 0, "Position actual value", DataType::I32, Access::ReadOnly, 0, None);

@@ -88,6 +88,55 @@ pub struct EmulatorConfig {
     /// The drives power up without a node id (LSS: 0xFF) and answer only LSS until a master
     /// gives them one (CiA 305); `bus.nodes` are then only placeholders.
     pub unconfigured: bool,
+    /// Where on the plant's timeline a drive latches its SYNC and applies a command.
+    pub latch_at: LatchAt,
+}
+
+/// Where on the plant's timeline a drive latches its feedback at a SYNC and applies an RPDO1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LatchAt {
+    /// At the frame's receive stamp (the kernel's, or the modelled bus's end of EOF), as a drive
+    /// that latches in hardware: the emulator's own scheduling stays out of the plant's timeline.
+    #[default]
+    Stamp,
+    /// When the emulator's thread handles the frame: its scheduling jitter enters the plant's
+    /// timeline (how the drives worked before; kept to measure the difference).
+    Handling,
+}
+
+impl std::str::FromStr for LatchAt {
+    type Err = String;
+    fn from_str(s: &str) -> Result<LatchAt, String> {
+        match s {
+            "stamp" => Ok(LatchAt::Stamp),
+            "handling" => Ok(LatchAt::Handling),
+            _ => Err(format!("{s:?}: stamp or handling")),
+        }
+    }
+}
+
+/// How late the drives handled the frames that shape the plant's timeline: receive stamp to the
+/// handling thread's clock (µs). Kept beside the report, which clones.
+struct StampLags {
+    sync: hdrhistogram::Histogram<u64>,
+    rpdo: hdrhistogram::Histogram<u64>,
+}
+
+impl StampLags {
+    fn new() -> StampLags {
+        let h = || hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
+        StampLags { sync: h(), rpdo: h() }
+    }
+}
+
+/// The drives' stamp-to-handling figures (µs), and how often the plant had already been carried
+/// past a frame's instant (a fault's catch-up), so that it acted later than its stamp.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct StampLagReport {
+    pub sync: bridge::timing::Percentiles,
+    pub rpdo: bridge::timing::Percentiles,
+    pub behind_plant: u64,
+    pub max_behind_plant_us: f64,
 }
 
 /// A drive's LSS slave (CiA 305): its node ids and state, kept across its resets.
@@ -139,6 +188,10 @@ pub struct EmulatorReport {
     pub final_states: Vec<(State, NmtState)>,
     /// Drives that were ever in Operation enabled (a leg released), in leg order.
     pub ever_enabled: Vec<bool>,
+    /// Receive stamp to handling, SYNC and RPDO1 (real time; zero in lockstep and on the modelled bus).
+    pub stamp_lag: StampLagReport,
+    /// Connection losses a drive reacted to by its abort connection option (0x6007).
+    pub connection_aborts: u64,
 }
 
 /// One drive fault, with the evidence needed to judge its timing.
@@ -190,6 +243,8 @@ struct Drive {
     fault_reset_done_ns: Option<u64>,
     /// A quick stop that ends in Switch on disabled (0x605A 0–4): its ramp ends then.
     quick_stop_done_ns: Option<u64>,
+    /// A fault reaction with a ramp (0x605E 1, 2): the drive shows Fault then.
+    fault_reaction_done_ns: Option<u64>,
     /// What 0x6061 shows, and when a mode written is shown (slow-mode-switch).
     mode_display: i8,
     mode_shown_ns: Option<u64>,
@@ -236,6 +291,7 @@ impl Drive {
             quirks,
             fault_reset_done_ns: None,
             quick_stop_done_ns: None,
+            fault_reaction_done_ns: None,
             mode_display: 0,
             mode_shown_ns: None,
             mode_written: false,
@@ -264,7 +320,7 @@ impl Drive {
 
     /// The earliest instant this drive's own timed behaviour is due (u64::MAX: none).
     fn next_due_ns(&self) -> u64 {
-        [self.fault_reset_done_ns, self.quick_stop_done_ns, self.mode_shown_ns, self.sdo_replies.front().map(|r| r.0)].into_iter().flatten().min().unwrap_or(u64::MAX)
+        [self.fault_reset_done_ns, self.quick_stop_done_ns, self.fault_reaction_done_ns, self.mode_shown_ns, self.sdo_replies.front().map(|r| r.0)].into_iter().flatten().min().unwrap_or(u64::MAX)
     }
 
     /// The drive's timed transitions that are due at `now_ns` (SDO answers apart: they are sent).
@@ -275,6 +331,12 @@ impl Drive {
                 self.state = State::SwitchOnDisabled;
                 self.od.set(object::ERROR_REGISTER, 0, 0);
                 self.od.set(object::ERROR_CODE, 0, 0);
+            }
+        }
+        if self.fault_reaction_done_ns.is_some_and(|at| now_ns >= at) {
+            self.fault_reaction_done_ns = None;
+            if self.state == State::FaultReactionActive {
+                self.state = State::Fault;
             }
         }
         if self.quick_stop_done_ns.is_some_and(|at| now_ns >= at) {
@@ -288,6 +350,24 @@ impl Drive {
             self.mode_display = self.od.get(object::MODES_OF_OPERATION, 0).unwrap_or(0) as u8 as i8;
         }
         self.sync_objects();
+    }
+
+    /// CiA 402 0x6007: what the drive does when its connection is lost (0: nothing).
+    fn abort_connection_option(&self) -> i16 {
+        self.od.get(object::ABORT_CONNECTION_OPTION_CODE, 0).unwrap_or(1) as u16 as i16
+    }
+
+    /// Quick stop as the quick stop option code 0x605A says: 0 Switch on disabled at once,
+    /// 1–4 after the ramp, 5–8 stay in Quick stop active.
+    fn quick_stop(&mut self, now_ns: u64) {
+        match self.od.get(object::QUICK_STOP_OPTION_CODE, 0).unwrap_or(crate::quirks::IDEAL_QUICK_STOP_OPTION as u32) {
+            0 => self.state = State::SwitchOnDisabled,
+            1..=4 => {
+                self.state = State::QuickStopActive;
+                self.quick_stop_done_ns = Some(now_ns + QUICK_STOP_RAMP.as_nanos() as u64);
+            }
+            _ => self.state = State::QuickStopActive,
+        }
     }
 
     fn statusword(&self) -> u16 {
@@ -390,6 +470,7 @@ pub struct Emulator {
     /// The node ids the drives had when the emulator was made: a modelled bus names its drives
     /// by them (a drive renumbered by LSS is still the same drive on the same bus).
     first_nodes: Vec<u8>,
+    stamp_lags: StampLags,
 }
 
 impl Emulator {
@@ -404,7 +485,7 @@ impl Emulator {
         let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
         let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
         let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new() }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -597,18 +678,86 @@ impl Emulator {
         Ok(())
     }
 
-    /// Real time: bring the plant to the bus clock's present.
-    fn catch_up(&mut self, t: &dyn Transport) -> Result<(), EmulatorError> {
-        self.catch_up_to(t.now_ns())
+    /// Real time: bring the plant to the bus clock's `to_ns`. A drive whose SYNC or command goes
+    /// stale on the way reacts at that instant (its abort connection option, 0x6007), as a drive
+    /// with its own clock would, however late this thread got here: a host stall that held the
+    /// emulator cannot keep a stale force on the plant.
+    fn catch_up_to(&mut self, t: &mut dyn Transport, to_ns: u64) -> Result<(), EmulatorError> {
+        if self.cfg.lockstep {
+            return Ok(());
+        }
+        self.react_to_connection_losses(t, to_ns)?;
+        self.advance_plant_to(to_ns)
     }
 
-    /// Real time: bring the plant to the bus clock's `to_ns`.
-    fn catch_up_to(&mut self, to_ns: u64) -> Result<(), EmulatorError> {
-        if !self.cfg.lockstep {
-            let t = to_ns.saturating_sub(self.origin_ns) as f64 * 1e-9;
-            self.advance_plant_by(t - self.plant_time)?;
+    /// Every connection loss before `before_ns`, each at its instant (the plant carried there).
+    fn react_to_connection_losses(&mut self, t: &mut dyn Transport, before_ns: u64) -> Result<(), EmulatorError> {
+        while let Some((at_ns, leg, code)) = self.first_connection_loss(before_ns) {
+            self.advance_plant_to(at_ns)?;
+            self.connection_lost(t, leg, code, at_ns)?;
         }
         Ok(())
+    }
+
+    fn advance_plant_to(&mut self, to_ns: u64) -> Result<(), EmulatorError> {
+        let t = to_ns.saturating_sub(self.origin_ns) as f64 * 1e-9;
+        if t < self.plant_time {
+            // Carried past this instant already (a catch-up to a later one): it acts now.
+            self.report.stamp_lag.behind_plant += 1;
+            self.report.stamp_lag.max_behind_plant_us = self.report.stamp_lag.max_behind_plant_us.max((self.plant_time - t) * 1e6);
+        }
+        self.advance_plant_by(t - self.plant_time)
+    }
+
+    /// A drive's stale-command and stale-SYNC limits (ns): the RPDO1 event timer 0x1400:05 when
+    /// set, otherwise `watchdog_periods` periods; the SYNC's `watchdog_periods` (or sync-alarm's).
+    fn stale_limits_ns(&self, d: &Drive) -> (u64, u64) {
+        let periods = (self.period_s * self.cfg.watchdog_periods as f64 * 1e9) as u64;
+        let sync = match d.quirks.sync_alarm_periods {
+            Some(p) => periods.min((self.period_s * p as f64 * 1e9) as u64),
+            None => periods,
+        };
+        let command = match d.od.get(object::RPDO1_COMMUNICATION, 5).unwrap_or(0) {
+            0 => periods,
+            ms => ms as u64 * 1_000_000,
+        };
+        (command, sync)
+    }
+
+    /// The earliest instant before `to_ns` at which an enabled drive's SYNC or command goes
+    /// stale, if its abort connection option says to act on it.
+    fn first_connection_loss(&self, to_ns: u64) -> Option<(u64, usize, u16)> {
+        let mut first: Option<(u64, usize, u16)> = None;
+        for (leg, d) in self.drives.iter().enumerate().take(6) {
+            if d.nmt != NmtState::Operational || !d.state.applies_force() || d.abort_connection_option() == 0 {
+                continue;
+            }
+            let (command_ns, sync_ns) = self.stale_limits_ns(d);
+            for (at, code) in [(d.last_sync_ns + sync_ns, emcy_code::SYNC_TIMEOUT), (d.last_command_ns + command_ns, emcy_code::RPDO_TIMEOUT)] {
+                if at < to_ns && first.is_none_or(|(f, _, _)| at < f) {
+                    first = Some((at, leg, code));
+                }
+            }
+        }
+        first
+    }
+
+    /// A drive lost its SYNC or its commands at `at_ns` (the plant is there): it does what its
+    /// abort connection option code 0x6007 says (1 fault, 2 disable voltage, 3 quick stop) and
+    /// says why by EMCY. The leg comes to rest by its holding brake in each case.
+    fn connection_lost(&mut self, t: &mut dyn Transport, leg: usize, code: u16, at_ns: u64) -> Result<(), EmulatorError> {
+        self.report.connection_aborts += 1;
+        match self.drives[leg].abort_connection_option() {
+            1 => return self.fault(t, leg, code, at_ns),
+            2 => self.drives[leg].state = State::SwitchOnDisabled,
+            _ => self.drives[leg].quick_stop(at_ns),
+        }
+        self.drives[leg].sync_objects();
+        self.plant.set_brake(leg, true)?;
+        self.report.fault_log.push(FaultRecord { leg, at_ns, code, since_last_sync: Duration::from_nanos(at_ns.saturating_sub(self.drives[leg].last_sync_ns)), held_for: self.held });
+        let node = self.drives[leg].node;
+        self.send(t, Message::Emcy { node, code, register: 0x11, vendor: [0; 5] })?;
+        self.send_status_changes(t)
     }
 
     /// TPDO2 on change (and, from `send_heartbeats`, on its 100 ms event timer, so a lost
@@ -628,15 +777,14 @@ impl Emulator {
         Ok(())
     }
 
-    /// Stroke limits: a leg outside them faults its drive (brake, EMCY).
-    fn check_limits(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
+    /// Stroke limits at `at_ns` (where the plant is): a leg outside them faults its drive (brake, EMCY).
+    fn check_limits(&mut self, t: &mut dyn Transport, at_ns: u64) -> Result<(), EmulatorError> {
         let q = self.plant.legs()?.q;
         let (lo, hi) = (self.cfg.rig.stroke_min_m, self.cfg.rig.stroke_max_m);
         for i in 0..self.drives.len().min(6) {
             let out = q[i] < lo || q[i] > hi;
             if out && !matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
-                let now = t.now_ns();
-                self.fault(t, i, emcy_code::STROKE_LIMIT, now)?;
+                self.fault(t, i, emcy_code::STROKE_LIMIT, at_ns)?;
             }
         }
         Ok(())
@@ -644,12 +792,19 @@ impl Emulator {
 
     /// `detected_ns`: when the fault was found (the plant has been brought to that instant).
     fn fault(&mut self, t: &mut dyn Transport, leg: usize, code: u16, detected_ns: u64) -> Result<(), EmulatorError> {
-        // Fault reaction: brake now, then Fault.
+        // Fault reaction (0x605E): the brake engages now (the emulated leg has no deceleration
+        // ramp of its own); with a ramp option the drive shows Fault reaction active for the ramp.
+        let ramp = matches!(self.drives[leg].od.get(object::FAULT_REACTION_OPTION_CODE, 0), Some(1 | 2));
+        let was_faulted = self.drives[leg].state == State::Fault;
         self.drives[leg].state = self.drives[leg].state.fault();
         self.drives[leg].fault_reset_done_ns = None;
         self.drives[leg].quick_stop_done_ns = None;
         let _ = self.plant.set_brake(leg, true);
-        self.drives[leg].state = State::Fault;
+        if ramp && !was_faulted {
+            self.drives[leg].fault_reaction_done_ns = Some(detected_ns + QUICK_STOP_RAMP.as_nanos() as u64);
+        } else {
+            self.drives[leg].state = State::Fault;
+        }
         self.drives[leg].od.set(object::ERROR_REGISTER, 0, 0x01);
         self.drives[leg].od.set(object::ERROR_CODE, 0, code as u32);
         self.drives[leg].sync_objects();
@@ -693,15 +848,16 @@ impl Emulator {
         Ok(())
     }
 
-    /// `heard`: the drives (bit per drive index) on the bus the SYNC came on.
-    fn on_sync(&mut self, t: &mut dyn Transport, heard: u64) -> Result<(), EmulatorError> {
+    /// `heard`: the drives (bit per drive index) on the bus the SYNC came on; `at_ns`: the
+    /// instant it reached them, where the plant is latched.
+    fn on_sync(&mut self, t: &mut dyn Transport, heard: u64, at_ns: u64) -> Result<(), EmulatorError> {
         // Synchronous RPDO1s take effect now. In real time the plant has been carried up to
-        // this instant with the forces before (catch_up inside); lockstep has no time of its
+        // this instant with the forces before (catch_up_to inside); lockstep has no time of its
         // own, so there the command acts over the period it was computed for, like on arrival.
         for leg in 0..self.drives.len().min(6) {
             if heard >> leg & 1 == 1 {
                 if let Some((cw, torque)) = self.drives[leg].pending_command.take() {
-                    self.actuate(t, leg, cw, torque)?;
+                    self.actuate(t, leg, cw, torque, at_ns)?;
                 }
             }
         }
@@ -711,17 +867,16 @@ impl Emulator {
                 self.advance_plant_by(self.period_s)?;
             }
         } else {
-            self.catch_up(t)?;
+            self.catch_up_to(t, at_ns)?;
         }
         self.syncs += 1;
         self.report.syncs += 1;
-        let now = t.now_ns();
         for (i, d) in self.drives.iter_mut().enumerate() {
             if heard >> i.min(63) & 1 == 1 {
-                d.last_sync_ns = now;
+                d.last_sync_ns = at_ns;
             }
         }
-        self.check_limits(t)?;
+        self.check_limits(t, at_ns)?;
         let m = self.plant.measure()?;
         let s = self.plant.scaling;
         // The TPDO1 of every operational drive as one burst (one sendmmsg on the UDP bus).
@@ -741,24 +896,26 @@ impl Emulator {
         self.send_status_changes(t)
     }
 
-    fn on_command(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16) -> Result<(), EmulatorError> {
+    /// An RPDO1 that reached the drive at `at_ns`.
+    fn on_command(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16, at_ns: u64) -> Result<(), EmulatorError> {
         if self.drives[leg].nmt != NmtState::Operational {
             return Ok(());
         }
         self.report.commands += 1;
         if self.drives[leg].commands_at_sync {
-            // The latest one before the SYNC is the one that acts.
+            // The latest one before the SYNC is the one that acts. Its staleness is judged to here.
+            self.catch_up_to(t, at_ns)?;
             self.drives[leg].pending_command = Some((cw, torque));
-            self.drives[leg].last_command_ns = t.now_ns();
+            self.drives[leg].last_command_ns = at_ns;
             return Ok(());
         }
-        self.actuate(t, leg, cw, torque)
+        self.actuate(t, leg, cw, torque, at_ns)
     }
 
-    /// A command takes effect: the controlword's transition, the force from now on.
-    fn actuate(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16) -> Result<(), EmulatorError> {
-        self.catch_up(t)?;
-        let now = t.now_ns();
+    /// A command takes effect at `at_ns`: the controlword's transition, the force from then on.
+    fn actuate(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16, at_ns: u64) -> Result<(), EmulatorError> {
+        self.catch_up_to(t, at_ns)?;
+        let now = at_ns;
         let d = &mut self.drives[leg];
         d.apply_controlword(cw, now);
         d.last_command_ns = now;
@@ -809,8 +966,9 @@ impl Emulator {
                     let transmission = self.drives[i].od.get(object::RPDO1_COMMUNICATION, 2).unwrap_or(255);
                     // rpdo-on-receipt: synchronous or not, the command acts when it comes.
                     self.drives[i].commands_at_sync = transmission <= 240 && !self.drives[i].quirks.rpdo_on_receipt;
-                    // A SYNC alarm counts from entering operational.
+                    // A SYNC alarm and a stale command count from entering operational.
                     self.drives[i].last_sync_ns = t.now_ns();
+                    self.drives[i].last_command_ns = t.now_ns();
                     self.drives[i].pending_command = None;
                     self.drives[i].nmt = NmtState::Operational;
                     self.drives[i].started = true;
@@ -893,7 +1051,6 @@ impl Emulator {
             return Ok(());
         }
         let now = t.now_ns();
-        let limit = (self.period_s * self.cfg.watchdog_periods as f64 * 1e9) as u64;
         for leg in 0..self.drives.len().min(6) {
             // Life guarding (CiA 301): no guard request within the node life time. A drive that
             // applies force faults (brake); any drive says so by EMCY 0x8130, once.
@@ -902,7 +1059,7 @@ impl Emulator {
                 if now.saturating_sub(last) > life && !d.life_guard_lost {
                     self.drives[leg].life_guard_lost = true;
                     if self.drives[leg].state.applies_force() {
-                        self.catch_up_to(now)?;
+                        self.catch_up_to(t, now)?;
                         self.fault(t, leg, emcy_code::HEARTBEAT_LOST, now)?;
                     } else {
                         let node = self.drives[leg].node;
@@ -916,32 +1073,26 @@ impl Emulator {
             if let Some(periods) = d.quirks.sync_alarm_periods {
                 let alarm_ns = (self.period_s * periods as f64 * 1e9) as u64;
                 if d.nmt == NmtState::Operational && !matches!(d.state, State::Fault | State::FaultReactionActive) && !d.state.applies_force() && now.saturating_sub(d.last_sync_ns) > alarm_ns {
-                    self.catch_up_to(now)?;
+                    self.catch_up_to(t, now)?;
                     self.fault(t, leg, emcy_code::SYNC_TIMEOUT, now)?;
                     continue;
                 }
             }
-            let limit = match d.quirks.sync_alarm_periods {
-                Some(periods) => limit.min((self.period_s * periods as f64 * 1e9) as u64),
-                None => limit,
-            };
             if d.nmt != NmtState::Operational || !d.state.applies_force() {
                 continue;
             }
-            let code = if now.saturating_sub(d.last_sync_ns) > limit {
-                Some(emcy_code::SYNC_TIMEOUT)
-            } else if now.saturating_sub(d.last_command_ns) > limit {
-                Some(emcy_code::RPDO_TIMEOUT)
-            } else if let Some((_, ms)) = d.consumer() {
+            if let Some((_, ms)) = d.consumer() {
                 let since = d.last_consumer_heartbeat_ns.map_or(0, |h| now.saturating_sub(h));
-                (since > ms * 1_000_000).then_some(emcy_code::HEARTBEAT_LOST)
-            } else {
-                None
-            };
-            if let Some(code) = code {
-                self.catch_up_to(now)?;
-                self.fault(t, leg, code, now)?;
+                if since > ms * 1_000_000 {
+                    self.catch_up_to(t, now)?;
+                    self.fault(t, leg, emcy_code::HEARTBEAT_LOST, now)?;
+                }
             }
+        }
+        // A stale SYNC or command: each drive reacts at the instant it went stale. The plant is
+        // not carried to now: a frame stamped since the last empty read still acts at its stamp.
+        if !self.cfg.lockstep {
+            self.react_to_connection_losses(t, now)?;
         }
         self.send_status_changes(t)
     }
@@ -973,12 +1124,26 @@ impl Emulator {
 
     /// Handles one received frame; true when the run is over (every started drive NMT-stopped).
     pub fn on_frame(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame) -> Result<bool, EmulatorError> {
-        self.on_frame_heard_by(t, f, ALL_DRIVES)
+        let now = t.now_ns();
+        self.on_frame_heard_by(t, f, ALL_DRIVES, now)
     }
 
-    /// As `on_frame`, for a frame only the drives in `heard` (bit per drive index) received: a
-    /// rig of several buses, where a SYNC or a broadcast reaches the drives of its own bus.
-    pub fn on_frame_heard_by(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame, heard: u64) -> Result<bool, EmulatorError> {
+    /// As `on_frame`, for a received frame: it acts at its receive stamp (`LatchAt::Stamp`).
+    pub fn on_received(&mut self, t: &mut dyn Transport, rx: &bridge::transport::Received) -> Result<bool, EmulatorError> {
+        self.on_frame_heard_by(t, &rx.frame, ALL_DRIVES, rx.stamp_ns)
+    }
+
+    /// As `on_frame`, for a frame only the drives in `heard` (bit per drive index) received (a
+    /// rig of several buses, where a SYNC or a broadcast reaches the drives of its own bus),
+    /// stamped `stamp_ns` on the bus's clock as it reached them.
+    pub fn on_frame_heard_by(&mut self, t: &mut dyn Transport, f: &bridge::frame::Frame, heard: u64, stamp_ns: u64) -> Result<bool, EmulatorError> {
+        let handled_ns = t.now_ns();
+        let stamp_ns = stamp_ns.min(handled_ns);
+        let at_ns = match self.cfg.latch_at {
+            LatchAt::Stamp => stamp_ns,
+            LatchAt::Handling => handled_ns,
+        };
+        let lag_ns = (handled_ns - stamp_ns).max(1);
         // A drive not yet booted hears nothing; one without a node id, only LSS.
         let heard_all = heard;
         let heard = heard & self.present_mask();
@@ -999,15 +1164,21 @@ impl Emulator {
         match decoded {
             Ok(Message::Sync { counter }) => {
                 let start = bridge::timing::now_ns();
+                if !self.cfg.lockstep {
+                    let _ = self.stamp_lags.sync.record(lag_ns);
+                }
                 self.check_sync_counter(t, counter, heard)?;
-                self.on_sync(t, heard)?;
+                self.on_sync(t, heard, at_ns)?;
                 let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
                 self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(took_us);
             }
             Ok(Message::Command { node, controlword, target_torque }) => {
                 if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
+                    if !self.cfg.lockstep {
+                        let _ = self.stamp_lags.rpdo.record(lag_ns);
+                    }
                     let start = bridge::timing::now_ns();
-                    self.on_command(t, leg, controlword, target_torque)?;
+                    self.on_command(t, leg, controlword, target_torque, at_ns)?;
                     let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
                     self.report.max_command_handling_us = self.report.max_command_handling_us.max(took_us);
                 }
@@ -1125,6 +1296,8 @@ impl Emulator {
         self.report.brakes_engaged = std::array::from_fn(|leg| self.plant.brake_engaged(leg));
         self.report.final_states = self.drives.iter().map(|d| (d.state, d.nmt)).collect();
         self.report.node_ids = self.lss.iter().map(|l| l.active).collect();
+        self.report.stamp_lag.sync = bridge::timing::percentiles_us(&self.stamp_lags.sync);
+        self.report.stamp_lag.rpdo = bridge::timing::percentiles_us(&self.stamp_lags.rpdo);
         self.report.clone()
     }
 
@@ -1146,7 +1319,7 @@ impl Emulator {
             }
             let quiet = match received {
                 Some(rx) => {
-                    if self.on_frame(t, &rx.frame)? {
+                    if self.on_received(t, &rx)? {
                         break;
                     }
                     false
@@ -1157,7 +1330,7 @@ impl Emulator {
                 // Due work while frames keep coming: read what is queued first.
                 for _ in 0..MAX_CATCH_UP_FRAMES {
                     let Some(rx) = t.recv(Duration::ZERO)? else { break };
-                    if self.on_frame(t, &rx.frame)? {
+                    if self.on_received(t, &rx)? {
                         break 'run;
                     }
                 }
@@ -1180,7 +1353,9 @@ impl bridge::transport::BusAgent for Emulator {
     fn on_frame(&mut self, t: &mut dyn Transport, frame: &bridge::frame::Frame, heard_by: &[u8]) -> Result<(), EmulatorError> {
         let heard = self.first_nodes.iter().enumerate().filter(|(_, n)| heard_by.contains(n)).fold(0u64, |m, (i, _)| m | 1 << i.min(63));
         // Every drive stopped by NMT: they stay on the bus, silent but for their heartbeats.
-        Emulator::on_frame_heard_by(self, t, frame, heard).map(|_| ())
+        // Virtual time: the frame's end of EOF is now, exactly.
+        let now = t.now_ns();
+        Emulator::on_frame_heard_by(self, t, frame, heard, now).map(|_| ())
     }
     fn next_timer_ns(&self) -> u64 {
         Emulator::next_timer_ns(self)

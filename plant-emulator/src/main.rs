@@ -37,7 +37,9 @@ struct Cli {
     telemetry: bridge::cli::TelemetryArgs,
     #[command(flatten)]
     faults: bridge::cli::FaultArgs,
-    /// A drive faults after this many periods without SYNC or RPDO1 (or of over-force).
+    /// A drive reacts (its abort connection option 0x6007: fault by default) after this many
+    /// periods without SYNC or RPDO1, at the instant the limit passed; or faults after this many
+    /// periods of over-force. A controller's RPDO1 event timer 0x1400:05 replaces the RPDO1 limit.
     #[arg(long, default_value_t = 3)]
     watchdog_periods: u32,
     /// Keep running after an NMT stop of all drives (default: exit cleanly).
@@ -62,6 +64,19 @@ struct Cli {
     /// with --unconfigured), e.g. 0x1001,0x1002,...
     #[arg(long, value_parser = serial_list)]
     serials: Option<Vec<u32>>,
+    /// Where a drive latches its feedback at a SYNC and applies a command on the plant's
+    /// timeline: `stamp` (the frame's kernel receive stamp, like a drive latching in hardware)
+    /// or `handling` (when this process's thread gets to the frame: its scheduling then enters
+    /// the plant's timeline).
+    #[arg(long, default_value = "stamp")]
+    latch_at: plant_emulator::emulator::LatchAt,
+    /// Seconds of the host check before the drives start in real time: stall probes alone
+    /// measure the wake-up latency and say whether the host is fit for a 1 ms period (0: none).
+    #[arg(long, default_value_t = 1.0, value_parser = bridge::cli::seconds_or_zero)]
+    preflight_s: f64,
+    /// Write the drives' own run figures (stamp-to-handling spread, connection aborts) as JSON here.
+    #[arg(long)]
+    report_json: Option<PathBuf>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -196,6 +211,20 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }
+    let preflight = if cli.lockstep || cli.preflight_s == 0.0 {
+        None
+    } else {
+        match bridge::stall_probe::preflight(cli.preflight_s, 1_000_000, setup.fifo_priority.map(|p| (p + 1).min(99))) {
+            Ok(p) => {
+                eprintln!("plant-emulator: {}", p.verdict());
+                Some(p)
+            }
+            Err(e) => {
+                eprintln!("plant-emulator: warning: no host check: {e}");
+                None
+            }
+        }
+    };
     let serials = cli.serials.clone().unwrap_or_else(|| if cli.unconfigured { (0..bus_config.nodes.len() as u32).map(|k| DEFAULT_FIRST_SERIAL + k).collect() } else { Vec::new() });
     if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
         return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
@@ -214,6 +243,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         quirks,
         serials,
         unconfigured: cli.unconfigured,
+        latch_at: cli.latch_at,
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.prefix(&cfg.rig.name);
@@ -232,6 +262,20 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated; longest SYNC handling {:.0} µs, RPDO handling {:.0} µs",
         report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s, report.max_sync_handling_us, report.max_command_handling_us
     );
+    if !cli.lockstep {
+        let l = &report.stamp_lag;
+        let p = |p: &bridge::timing::Percentiles| format!("p50 {:.1} / p99 {:.1} / max {:.1} µs", p.p50.unwrap_or(0.0), p.p99.unwrap_or(0.0), p.max.unwrap_or(0.0));
+        eprintln!(
+            "plant-emulator: receive stamp to handling: SYNC {} ({} frames), RPDO1 {} ({}); latched and actuated at the {}; {} frames acted later than their stamp (at most {:.0} µs)",
+            p(&l.sync), l.sync.count, p(&l.rpdo), l.rpdo.count,
+            match cli.latch_at { plant_emulator::emulator::LatchAt::Stamp => "receive stamps", plant_emulator::emulator::LatchAt::Handling => "handling instants" },
+            l.behind_plant, l.max_behind_plant_us
+        );
+        if let Some(path) = &cli.report_json {
+            let text = serde_json::to_string_pretty(&json!({ "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "connection_aborts": report.connection_aborts, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
+            std::fs::write(path, text).map_err(|e| format!("--report-json {}: {e}", path.display()))?;
+        }
+    }
     Ok(())
 }
 

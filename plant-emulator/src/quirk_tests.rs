@@ -64,6 +64,7 @@ impl Rig {
             quirks: DriveProfile::every_drive(quirks.to_vec()),
             serials: Vec::new(),
             unconfigured: false,
+            latch_at: Default::default(),
         };
         let mut rig = Rig { emu: Emulator::new(cfg), bus: TestBus { now_ns: 1_000_000_000, sent: Vec::new() } };
         rig.emu.start(&mut rig.bus).unwrap();
@@ -378,4 +379,157 @@ fn node_guarding_answers_with_alternating_toggle_and_life_guarding_brakes_an_ena
     assert_eq!(rig.state(), State::Fault);
     assert!(rig.emcy_codes().contains(&emcy_code::HEARTBEAT_LOST));
     assert!(rig.emu.plant.brake_engaged(0));
+}
+
+// Hardware-like timing (every drive, not a vendor behaviour): a drive latches at a SYNC's receive
+// stamp and applies a command from its RPDO1's, however late its thread handles the frame; a
+// stale SYNC or command is reacted to at the instant it went stale.
+
+impl Rig {
+    fn with_latch(latch_at: crate::emulator::LatchAt) -> Rig {
+        let mut rig = Rig::new(&[]);
+        let cfg = EmulatorConfig { latch_at, ..rig.emu_config() };
+        rig.emu = Emulator::new(cfg);
+        rig.emu.start(&mut rig.bus).unwrap();
+        rig
+    }
+
+    fn emu_config(&self) -> EmulatorConfig {
+        EmulatorConfig {
+            rig: bridge::Rig::paper(),
+            bus: bridge::canopen::BusConfig::default_six(),
+            mapping: Default::default(),
+            lockstep: false,
+            initial_pose: nalgebra::Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0),
+            heartbeat_ms: 100,
+            integrator_step_s: crate::dynamics::DEFAULT_STEP_S,
+            exit_on_nmt_stop: false,
+            watchdog_periods: 3,
+            power_up_mapping: None,
+            quirks: DriveProfile::default(),
+            serials: Vec::new(),
+            unconfigured: false,
+            latch_at: Default::default(),
+        }
+    }
+
+    /// A frame that reached the drives at `stamp_ns` and is handled `late_ns` after it.
+    fn frame_late(&mut self, m: Message, stamp_ns: u64, late_ns: u64) {
+        let f = self.emu_bus().encode(&m);
+        self.bus.now_ns = self.bus.now_ns.max(stamp_ns + late_ns);
+        self.emu.on_frame_heard_by(&mut self.bus, &f, u64::MAX, stamp_ns).unwrap();
+    }
+
+    /// Every drive in cyclic synchronous torque, operational and enabled with zero force.
+    fn enable_all(&mut self) {
+        for n in 1..=6u8 {
+            let node = NodeId::new(n).unwrap();
+            self.frame(Message::SdoRequest { node, payload: download_request(object::MODES_OF_OPERATION, 0, &[10]) });
+        }
+        self.frame(Message::Nmt { command: NmtCommand::Start, node: None });
+        for cw in [command::SHUTDOWN, command::SWITCH_ON, command::ENABLE_OPERATION] {
+            for n in 1..=6u8 {
+                self.frame(Message::Command { node: NodeId::new(n).unwrap(), controlword: cw, target_torque: 0 });
+            }
+        }
+    }
+
+    /// One cycle at `t_ns`: a SYNC, then every drive's command, each handled `late_ns` after it came.
+    fn cycle_at(&mut self, t_ns: u64, late_ns: u64, torque: i16) {
+        self.frame_late(Message::Sync { counter: None }, t_ns, late_ns);
+        for n in 1..=6u8 {
+            self.frame_late(Message::Command { node: NodeId::new(n).unwrap(), controlword: command::ENABLE_OPERATION, target_torque: torque }, t_ns + 200_000, late_ns);
+        }
+    }
+
+    /// The TPDO1s the drives sent, in order.
+    fn feedback(&self) -> Vec<Frame> {
+        self.bus.sent.iter().filter(|(_, f)| (0x181..=0x186).contains(&f.id)).map(|(_, f)| *f).collect()
+    }
+}
+
+/// The emulator's own lateness stays out of the plant's timeline: SYNCs and commands handled
+/// 0.7 ms after they came give the same feedback, bit for bit, as when handled on arrival;
+/// latching at the handling instant instead changes it (the platform falls meanwhile).
+#[test]
+fn a_drive_latches_at_the_syncs_stamp_and_acts_from_the_commands_however_late_it_handles_them() {
+    use crate::emulator::LatchAt;
+    let run = |latch_at, late_ns| {
+        let mut rig = Rig::with_latch(latch_at);
+        rig.enable_all();
+        let t0 = rig.bus.now_ns;
+        for k in 1..=20u64 {
+            rig.cycle_at(t0 + k * 1_000_000, late_ns, -2000);
+        }
+        (rig.feedback(), rig.emu.finish().stamp_lag)
+    };
+    let (on_time, _) = run(LatchAt::Stamp, 0);
+    let (late, lag) = run(LatchAt::Stamp, 700_000);
+    let (late_at_handling, _) = run(LatchAt::Handling, 700_000);
+    assert_eq!(on_time.len(), 120);
+    assert_eq!(late, on_time, "latched at the stamps");
+    assert_ne!(late_at_handling, on_time, "latched when handled");
+    assert_eq!(lag.sync.count, 20);
+    assert!((lag.sync.p50.unwrap() - 700.0).abs() < 1.0, "stamp to handling {:?} µs", lag.sync.p50);
+    assert_eq!(lag.behind_plant, 0);
+}
+
+/// A host stall holds the drives' thread for 60 ms after the controller's last command: the
+/// drives react at the instant their command went stale (3 periods), as they do when their
+/// timers run every millisecond, and the platform is braked where it was then.
+#[test]
+fn a_stale_command_is_reacted_to_at_the_instant_it_went_stale_however_late_the_drive_looks() {
+    let run = |stalled: bool| {
+        let mut rig = Rig::with_latch(Default::default());
+        rig.enable_all();
+        let t0 = rig.bus.now_ns;
+        for k in 1..=5u64 {
+            rig.cycle_at(t0 + k * 1_000_000, 0, -3000);
+        }
+        if stalled {
+            rig.bus.now_ns = t0 + 65_000_000;
+            rig.frame(Message::Sync { counter: None });
+        } else {
+            rig.wait_ms(60);
+        }
+        let report = rig.emu.finish();
+        (report.fault_log.iter().map(|f| (f.leg, f.at_ns - t0, f.code)).collect::<Vec<_>>(), rig.emu.plant.legs().unwrap().q, report.brakes_engaged)
+    };
+    let (faults, q, brakes) = run(false);
+    let (stalled_faults, stalled_q, stalled_brakes) = run(true);
+    // The last SYNC came at 5 ms (its commands at 5.2 ms): stale 3 periods later.
+    assert_eq!(faults.len(), 6, "{faults:?}");
+    assert!(faults.iter().all(|&(_, at, code)| at == 8_000_000 && code == emcy_code::SYNC_TIMEOUT), "{faults:?}");
+    assert_eq!(stalled_faults, faults);
+    assert_eq!(brakes, [true; 6]);
+    assert_eq!(stalled_brakes, brakes);
+    assert!((stalled_q - q).abs().max() < 1e-12, "legs {stalled_q} after the stall, {q} without");
+}
+
+/// The abort connection option code 0x6007 says what a drive does on a stale command (0
+/// nothing: the force stays), and the RPDO1 event timer 0x1400:05 sets when it is stale.
+#[test]
+fn the_abort_connection_option_and_the_rpdo_event_timer_decide_the_reaction_and_its_instant() {
+    for (option, event_timer_ms, after_ms, state) in [
+        (1i16, 0u16, 10u64, State::Fault),
+        (2, 0, 10, State::SwitchOnDisabled),
+        (3, 0, 10, State::QuickStopActive),
+        (0, 0, 10, State::OperationEnabled),
+        (1, 20, 10, State::OperationEnabled),
+        (1, 20, 30, State::Fault),
+    ] {
+        let mut rig = Rig::with_latch(Default::default());
+        rig.write(object::ABORT_CONNECTION_OPTION_CODE, 0, &option.to_le_bytes()).unwrap();
+        rig.write(object::RPDO1_COMMUNICATION, object::PDO_EVENT_TIMER, &event_timer_ms.to_le_bytes()).unwrap();
+        rig.enable_all();
+        let t0 = rig.bus.now_ns;
+        // SYNCs keep coming; commands stop after the first cycle.
+        rig.cycle_at(t0 + 1_000_000, 0, 0);
+        for k in 2..=after_ms {
+            rig.frame_late(Message::Sync { counter: None }, t0 + k * 1_000_000, 0);
+        }
+        // Quick stop with 0x605A = 6 stays in Quick stop active.
+        assert_eq!(rig.state(), state, "0x6007 = {option}, event timer {event_timer_ms} ms, {after_ms} ms without a command");
+        assert_eq!(rig.emu.plant.brake_engaged(0), state != State::OperationEnabled);
+    }
 }

@@ -43,6 +43,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         quirks: Default::default(),
         serials: Vec::new(),
         unconfigured: false,
+        latch_at: Default::default(),
     }
 }
 

@@ -59,8 +59,9 @@ fn watchdog_wait(out: &ModelledOutcome, f: &FaultRecord) -> f64 {
     }
 }
 
-/// The drives that faulted: each on one of `codes`, its watchdog having waited more than N
-/// periods and at most N + 1 (the judgement comes with the period); the longest wait.
+/// The drives that faulted: each on one of `codes`, its watchdog having waited exactly N periods
+/// (a drive reacts at the instant its SYNC or command went stale, not at its next judgement);
+/// the longest wait.
 fn watchdogs_tripped_in_bounds(out: &ModelledOutcome, codes: &[u16]) -> f64 {
     let log = &out.emulator.fault_log;
     assert!(!log.is_empty(), "no drive faulted");
@@ -68,7 +69,7 @@ fn watchdogs_tripped_in_bounds(out: &ModelledOutcome, codes: &[u16]) -> f64 {
     for f in log {
         assert!(codes.contains(&f.code), "{f:?}");
         let wait = watchdog_wait(out, f);
-        assert!(wait > N as f64 && wait <= (N + 1) as f64, "leg {}: tripped after {wait:.3} periods ({f:?})", f.leg);
+        assert!((wait - N as f64).abs() < 1e-6, "leg {}: tripped after {wait:.6} periods ({f:?})", f.leg);
         worst = worst.max(wait);
     }
     worst
@@ -82,10 +83,10 @@ fn every_drive_faulted(out: &ModelledOutcome) {
 }
 
 /// SYNCs lost for ~100 periods: each drive's SYNC watchdog trips after N periods without one
-/// (at most N + 1 after its last SYNC, the judgement coming with the period), says so by EMCY
+/// (exactly N after its last SYNC: it reacts at that instant), says so by EMCY
 /// 0x8100, and the controller stops in the safe state on it.
 #[test]
-fn lost_syncs_trip_every_drives_sync_watchdog_within_n_plus_one_periods() {
+fn lost_syncs_trip_every_drives_sync_watchdog_after_exactly_n_periods() {
     // About 8 controller frames a cycle: the SYNCs among frames 800..1600 are dropped.
     let out = run(&ModelledRig { faults: faults("burst=800+800,only=sync"), ..rig() }, &RunOptions::default(), 1000);
     every_drive_faulted(&out);
@@ -96,10 +97,10 @@ fn lost_syncs_trip_every_drives_sync_watchdog_within_n_plus_one_periods() {
 }
 
 /// RPDO1s lost while SYNCs go on: a drive's RPDO watchdog trips (EMCY 0x8250) after N periods
-/// without a command and within N + 1; the controller stops in the safe state on the first such
+/// without a command, at that instant; the controller stops in the safe state on the first such
 /// EMCY (its safe stop's commands then reach the drives whose watchdogs had not tripped yet).
 #[test]
-fn lost_commands_trip_the_drives_rpdo_watchdogs_within_n_plus_one_periods() {
+fn lost_commands_trip_the_drives_rpdo_watchdogs_after_exactly_n_periods() {
     let out = run(&ModelledRig { faults: faults("burst=1500+1000,only=rpdo"), ..rig() }, &RunOptions::default(), 1000);
     let worst = watchdogs_tripped_in_bounds(&out, &[emcy_code::RPDO_TIMEOUT]);
     println!("RPDO1s lost: {} drives faulted, at most {worst:.3} periods after their last command (N = {N})", out.emulator.fault_log.len());
@@ -108,9 +109,9 @@ fn lost_commands_trip_the_drives_rpdo_watchdogs_within_n_plus_one_periods() {
 }
 
 /// A controller that falls silent mid-run (killed: no quick stop, no NMT stop, nothing): every
-/// drive faults on its own within N + 1 periods of the last SYNC it heard and brakes.
+/// drive faults on its own N periods after the last SYNC it heard and brakes.
 #[test]
-fn a_silent_controller_leaves_every_drive_faulted_and_braked_within_n_plus_one_periods() {
+fn a_silent_controller_leaves_every_drive_faulted_and_braked_after_n_periods() {
     // From the 2000th frame on the controller sends nothing.
     let out = run(&ModelledRig { faults: faults("burst=2000+1000000000"), ..rig() }, &RunOptions::default(), 1000);
     every_drive_faulted(&out);

@@ -78,6 +78,46 @@ struct DriveFile {
     life_time_factor: Option<u8>,
     /// 0x1018:4, by which `controller commission` finds the drive (per node only).
     serial: Option<u32>,
+    /// The RPDO1 event timer 0x1400:05: a command older than this is stale (ms).
+    command_timeout_ms: Option<u16>,
+    /// 0x6007: what the drive does on a stale command or SYNC, a lost heartbeat or guarding.
+    abort_connection: Option<AbortConnection>,
+    /// 0x605E: how the drive stops on a fault.
+    fault_reaction: Option<FaultReaction>,
+}
+
+/// CiA 402 abort connection option code 0x6007.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AbortConnection {
+    /// 0: nothing (the last command stays in force).
+    None,
+    /// 1: fault (then the fault reaction 0x605E).
+    Fault,
+    /// 2: disable voltage.
+    DisableVoltage,
+    /// 3: quick stop (as 0x605A says).
+    QuickStop,
+}
+
+/// CiA 402 fault reaction option code 0x605E.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultReaction {
+    /// 0: disable the drive function (the holding brake engages).
+    Disable,
+    /// 1: slow down ramp.
+    SlowDown,
+    /// 2: quick stop ramp.
+    QuickStop,
+}
+
+/// What a drive does with a stale command, as the boot writes it (None: the drive's own value).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StaleCommand {
+    pub command_timeout_ms: Option<u16>,
+    pub abort_connection: Option<AbortConnection>,
+    pub fault_reaction: Option<FaultReaction>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -119,6 +159,7 @@ pub struct DriveSetup {
     pub supervision: Supervision,
     /// Its serial number 0x1018:4, by which LSS commissioning gives it this node id.
     pub serial: Option<u32>,
+    pub stale_command: StaleCommand,
 }
 
 /// How the controller watches a drive (CiA 301).
@@ -177,6 +218,7 @@ impl DriveSetup {
             identity: ExpectedIdentity::default(),
             supervision: Supervision::Heartbeat,
             serial: None,
+            stale_command: StaleCommand::default(),
         }
     }
 }
@@ -419,6 +461,14 @@ fn drive(file: &str, node: NodeId, base: &DriveFile, over: &DriveFile) -> Result
         identity,
         supervision,
         serial: over.serial,
+        stale_command: StaleCommand {
+            command_timeout_ms: match over.command_timeout_ms.or(base.command_timeout_ms) {
+                Some(0) => return Err(invalid(file, field("command_timeout_ms"), "1..=65535 ms (leave it out to keep the drive's own)")),
+                v => v,
+            },
+            abort_connection: over.abort_connection.or(base.abort_connection),
+            fault_reaction: over.fault_reaction.or(base.fault_reaction),
+        },
     })
 }
 
@@ -445,6 +495,9 @@ fn over_has(over: &DriveFile, name: &str) -> bool {
         "supervision" => over.supervision.is_some(),
         "guard_time_ms" => over.guard_time_ms.is_some(),
         "life_time_factor" => over.life_time_factor.is_some(),
+        "command_timeout_ms" => over.command_timeout_ms.is_some(),
+        "abort_connection" => over.abort_connection.is_some(),
+        "fault_reaction" => over.fault_reaction.is_some(),
         _ => false,
     }
 }
@@ -508,13 +561,25 @@ mod tests {
         }
     }
 
+    /// A stale command's limit and the drive's reactions, for every drive and per node.
+    #[test]
+    fn the_stale_command_settings_are_read_for_every_drive_and_per_node() {
+        let text = DEFAULT_BUS_TOML.replacen("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\ncommand_timeout_ms = 10\nabort_connection = \"quick-stop\"", 1);
+        let s = BusSetup::from_toml_str(&format!("{text}\n[node.3]\nabort_connection = \"fault\"\nfault_reaction = \"slow-down\"\n"), "b.toml").unwrap();
+        assert_eq!(s.drives[0].stale_command, StaleCommand { command_timeout_ms: Some(10), abort_connection: Some(AbortConnection::QuickStop), fault_reaction: None });
+        assert_eq!(s.drives[2].stale_command, StaleCommand { command_timeout_ms: Some(10), abort_connection: Some(AbortConnection::Fault), fault_reaction: Some(FaultReaction::SlowDown) });
+        assert_eq!(BusSetup::default_six().drives[0].stale_command, StaleCommand::default(), "the drive's own values unless the file says");
+    }
+
     #[test]
     fn every_bad_field_is_named_with_its_node() {
         let e = BusSetup::from_toml_str(&format!("{DEFAULT_BUS_TOML}\n[node.2]\nserial = 0x1001\n[node.5]\nserial = 0x1001\n"), "b.toml").unwrap_err().to_string();
         assert!(e.contains("node.5.serial") && e.contains("node 2"), "{e}");
         let e = BusSetup::from_toml_str(&DEFAULT_BUS_TOML.replacen("\n[drive]", "\n[drive]\nserial = 7", 1), "b.toml").unwrap_err().to_string();
         assert!(e.contains("drive.serial"), "{e}");
-        let cases: [(&str, &str, &str); 15] = [
+        let cases: [(&str, &str, &str); 17] = [
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\ncommand_timeout_ms = 0", "command_timeout_ms"),
+            ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nabort_connection = \"explode\"", "abort_connection"),
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nguard_time_ms = 100", "supervision"),
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsupervision = \"guarding\"\nguard_time_ms = 5", "guard_time_ms"),
             ("heartbeat_producer_ms = 100", "heartbeat_producer_ms = 100\nsupervision = \"polling\"", "supervision"),

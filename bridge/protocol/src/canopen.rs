@@ -52,6 +52,15 @@ pub mod object {
     pub const MOTOR_RATED_TORQUE: u16 = 0x6076;
     /// CiA 402 quick stop option code: what a quick stop ends in (0–4 Switch on disabled, 5–8 Quick stop active).
     pub const QUICK_STOP_OPTION_CODE: u16 = 0x605A;
+    /// CiA 402 abort connection option code: what the drive does when its connection is lost
+    /// (SYNC or RPDO timeout, heartbeat, guarding): 0 nothing, 1 fault, 2 disable voltage, 3 quick stop.
+    pub const ABORT_CONNECTION_OPTION_CODE: u16 = 0x6007;
+    /// CiA 402 fault reaction option code: how the drive stops on a fault (0 disable the drive
+    /// function, 1 slow down ramp, 2 quick stop ramp).
+    pub const FAULT_REACTION_OPTION_CODE: u16 = 0x605E;
+    /// RPDO communication parameter sub-index 5: the event timer, on a receive PDO the deadline
+    /// monitoring time (ms, 0: none), after which its data is stale.
+    pub const PDO_EVENT_TIMER: u8 = 5;
     /// CiA 402 error code: the last fault's EMCY code.
     pub const ERROR_CODE: u16 = 0x603F;
     /// CiA 402 supported drive modes (bit 9: cyclic synchronous torque).

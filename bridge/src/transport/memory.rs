@@ -1,6 +1,6 @@
 //! An in-process bus for tests: every frame one endpoint sends reaches all the others.
 
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 use super::{IdFilter, Received, Transport, TransportError};
 use crate::frame::Frame;
@@ -44,7 +44,7 @@ impl Transport for MemoryTransport {
         loop {
             match self.rx.recv_deadline(deadline) {
                 Ok(frame) if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) => {
-                    return Ok(Some(Received { frame, timestamp: SystemTime::now() }))
+                    return Ok(Some(Received::now(frame)))
                 }
                 Ok(_) => continue,
                 Err(_) => return Ok(None),

@@ -51,11 +51,35 @@ pub enum TransportError {
     TxQueueFull { bus: String, frames: usize },
 }
 
-/// A received frame with its receive time (wall clock; SocketCAN's kernel stamp where available).
+/// A received frame with its receive time, twice: on the wall clock (for logs) and on the bus's
+/// clock (`Transport::now_ns`: CLOCK_MONOTONIC, or virtual time), for a node that acts at the
+/// instant the frame reached it rather than when its thread got to it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Received {
     pub frame: Frame,
     pub timestamp: SystemTime,
+    pub stamp_ns: u64,
+    pub stamp: StampSource,
+}
+
+/// Who took a frame's receive time stamp.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StampSource {
+    /// The kernel, as the frame reached the socket (SO_TIMESTAMPNS, SocketCAN's stamp): what the
+    /// receiving thread's scheduling does not move.
+    Kernel,
+    /// The modelled bus: the end of the frame's EOF in virtual time, exact.
+    Model,
+    /// The receiving thread, when it read the frame (no kernel stamp came).
+    Receiver,
+}
+
+impl Received {
+    /// A frame stamped by its receiver now (no kernel stamp).
+    pub fn now(frame: Frame) -> Received {
+        Received { frame, timestamp: SystemTime::now(), stamp_ns: crate::timing::now_ns(), stamp: StampSource::Receiver }
+    }
 }
 
 /// An acceptance filter: a frame passes if `frame.id & mask == id & mask` (and extended matches).

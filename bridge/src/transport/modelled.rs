@@ -316,7 +316,7 @@ impl<A: BusAgent> ModelledBus<A> {
             self.call_agent(|a, t| a.on_frame(t, &frame, &heard_by), latency);
             self.nodes_on_bus[bus] = heard_by;
         } else if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) {
-            self.rx.push_back(Received { frame, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns) });
+            self.rx.push_back(Received { frame, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns), stamp_ns: self.now_ns, stamp: super::StampSource::Model });
         }
     }
 }
@@ -338,7 +338,7 @@ impl<A: BusAgent> ModelledBus<A> {
                 ErrorState::BusOff => Frame::error_frame(can_error::BUSOFF, &[0; 8]),
                 ErrorState::Active => return,
             };
-            self.rx.push_back(Received { frame: error, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns) });
+            self.rx.push_back(Received { frame: error, timestamp: SystemTime::UNIX_EPOCH + Duration::from_nanos(self.now_ns), stamp_ns: self.now_ns, stamp: super::StampSource::Model });
         } else {
             self.call_agent(|a, t| a.on_error_state(t, id, state), 0);
         }

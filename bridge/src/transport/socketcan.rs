@@ -98,7 +98,7 @@ impl Transport for SocketCanTransport {
             match self.socket.read_frame_with_timestamp() {
                 Ok((f, timestamp)) => {
                     if let Some(frame) = from_socketcan(&f) {
-                        return Ok(Some(Received { frame, timestamp }));
+                        return Ok(Some(Received { frame, timestamp, stamp_ns: crate::timing::wall_to_monotonic_ns(timestamp), stamp: super::StampSource::Kernel }));
                     }
                     if std::time::Instant::now() > deadline + SKIP_GRACE {
                         return Ok(None);

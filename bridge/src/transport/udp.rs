@@ -51,6 +51,8 @@ pub struct UdpTransport {
     batch_len: [usize; BATCH],
     batch_port: [u16; BATCH],
     batch_truncated: [bool; BATCH],
+    /// Each datagram's kernel receive stamp (SO_TIMESTAMPNS, wall clock ns; 0: none came).
+    batch_stamp_wall_ns: [u64; BATCH],
     batch_count: usize,
     batch_next: usize,
     queue_full_waits: u64,
@@ -69,6 +71,11 @@ pub const BATCH: usize = 16;
 /// Room for one received datagram (ours are at most `python_can::MAX_DATAGRAM`; a longer one from
 /// another implementation is truncated and counted as malformed).
 const DATAGRAM_BUFFER: usize = 1024;
+
+/// Room for one datagram's control messages (its SO_TIMESTAMPNS stamp), aligned for cmsghdr.
+const CONTROL_BUFFER: usize = 64;
+#[repr(C, align(8))]
+struct ControlBuffer([u8; CONTROL_BUFFER]);
 
 /// A classic BPF program for the receive socket: drop datagrams whose UDP source port is
 /// `own_port` (the node's own frames, which multicast loopback delivers back to it), accept the
@@ -137,6 +144,14 @@ impl UdpTransport {
         if attached != 0 {
             return Err(io("SO_ATTACH_FILTER")(std::io::Error::last_os_error()));
         }
+        // The kernel stamps each datagram as it reaches the socket: a drive latches at that instant,
+        // whenever its thread reads the frame.
+        let on: libc::c_int = 1;
+        // SAFETY: a valid socket and a valid int option.
+        let stamped = unsafe { libc::setsockopt(rx.as_raw_fd(), libc::SOL_SOCKET, libc::SO_TIMESTAMPNS, &on as *const _ as *const libc::c_void, std::mem::size_of::<libc::c_int>() as u32) };
+        if stamped != 0 {
+            return Err(io("SO_TIMESTAMPNS")(std::io::Error::last_os_error()));
+        }
         let group_addr = SocketAddr::new(group, port);
         Ok(UdpTransport {
             group: group_addr,
@@ -150,6 +165,7 @@ impl UdpTransport {
             batch_len: [0; BATCH],
             batch_port: [0; BATCH],
             batch_truncated: [false; BATCH],
+            batch_stamp_wall_ns: [0; BATCH],
             batch_count: 0,
             batch_next: 0,
             queue_full_waits: 0,
@@ -168,7 +184,10 @@ impl UdpTransport {
             let mut addrs: [libc::sockaddr_storage; BATCH] = std::mem::zeroed();
             let mut iov: [libc::iovec; BATCH] = std::mem::zeroed();
             let mut msgs: [libc::mmsghdr; BATCH] = std::mem::zeroed();
+            let mut control: [ControlBuffer; BATCH] = std::mem::zeroed();
             for i in 0..BATCH {
+                msgs[i].msg_hdr.msg_control = control[i].0.as_mut_ptr() as *mut libc::c_void;
+                msgs[i].msg_hdr.msg_controllen = CONTROL_BUFFER;
                 iov[i] = libc::iovec { iov_base: self.batch[i].as_mut_ptr() as *mut libc::c_void, iov_len: DATAGRAM_BUFFER };
                 msgs[i].msg_hdr.msg_name = &mut addrs[i] as *mut _ as *mut libc::c_void;
                 msgs[i].msg_hdr.msg_namelen = std::mem::size_of::<libc::sockaddr_storage>() as u32;
@@ -187,6 +206,16 @@ impl UdpTransport {
                 // Both sockaddr_in and sockaddr_in6 keep the port right after the family.
                 let sa = &addrs[i] as *const libc::sockaddr_storage as *const libc::sockaddr_in;
                 self.batch_port[i] = u16::from_be((*sa).sin_port);
+                self.batch_stamp_wall_ns[i] = 0;
+                let hdr = &msgs[i].msg_hdr;
+                let mut c = libc::CMSG_FIRSTHDR(hdr);
+                while !c.is_null() {
+                    if (*c).cmsg_level == libc::SOL_SOCKET && (*c).cmsg_type == libc::SO_TIMESTAMPNS {
+                        let ts: libc::timespec = std::ptr::read_unaligned(libc::CMSG_DATA(c) as *const libc::timespec);
+                        self.batch_stamp_wall_ns[i] = ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64;
+                    }
+                    c = libc::CMSG_NXTHDR(hdr, c);
+                }
             }
             self.batch_count = n;
             self.batch_next = 0;
@@ -285,8 +314,14 @@ impl Transport for UdpTransport {
                 } else {
                     match super::python_can::decode(&self.batch[i][..self.batch_len[i]]) {
                         Ok((frame, _sent)) if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) => {
-                            // The receive time is ours (the sender's clock is another host's, in general).
-                            return Ok(Some(Received { frame, timestamp: SystemTime::now() }));
+                            // The receive time is this host's kernel's (the sender's clock is another
+                            // host's, in general).
+                            let wall = self.batch_stamp_wall_ns[i];
+                            return Ok(Some(if wall > 0 {
+                                Received { frame, timestamp: UNIX_EPOCH + Duration::from_nanos(wall), stamp_ns: crate::timing::wall_ns_to_monotonic_ns(wall), stamp: super::StampSource::Kernel }
+                            } else {
+                                Received::now(frame)
+                            }));
                         }
                         Ok(_) => {}
                         Err(_) => self.malformed += 1,
@@ -422,5 +457,37 @@ mod tests {
         assert_eq!(got, long, "more than a batch, in order");
         assert!(a.recv(Duration::from_millis(5)).unwrap().is_none());
         assert_eq!(a.own_seen, 0, "the sender's own 46 datagrams were dropped in its kernel");
+    }
+
+    /// A datagram carries the kernel's receive stamp on the bus's clock: the instant it reached
+    /// the socket, not the later instant a thread read it.
+    #[test]
+    fn a_frame_is_stamped_by_the_kernel_when_it_arrives_not_when_it_is_read() {
+        let port = 40000 + ((std::process::id() + 19) % 20000) as u16;
+        let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 79));
+        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        // Linux turns receive stamping on for the whole stack a moment after the first socket asks
+        // (a deferred static key; until then the stamp is taken when the datagram is read), and
+        // off when the last one closes: other tests' sockets come and go beside this one. Wait
+        // until it is on, judged by frames apart from the one asserted on.
+        let warm = (0..100).find(|_| {
+            a.send(&Frame::new(0x80, &[]).unwrap()).unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+            let got = b.recv(Duration::from_secs(1)).unwrap().expect("the SYNC arrives");
+            crate::timing::now_ns() - got.stamp_ns >= 5_000_000
+        });
+        assert!(warm.is_some(), "the kernel never stamped a datagram on arrival in 100 tries");
+        println!("kernel stamping on after {} warm-up frames", warm.unwrap() + 1);
+        let before = crate::timing::now_ns();
+        a.send(&Frame::new(0x80, &[]).unwrap()).unwrap();
+        let sent = crate::timing::now_ns();
+        std::thread::sleep(Duration::from_millis(30));
+        let got = b.recv(Duration::from_secs(1)).unwrap().expect("the SYNC arrives");
+        let read = crate::timing::now_ns();
+        assert_eq!(got.stamp, super::super::StampSource::Kernel);
+        // Loopback delivers within the send call; the clocks' offset is read at a microsecond apart.
+        assert!(got.stamp_ns + 100_000 >= before && got.stamp_ns <= sent + 100_000, "stamp {} ns, sent {}..{} ns", got.stamp_ns, before, sent);
+        assert!(read - got.stamp_ns >= 30_000_000, "stamped {} µs before it was read", (read - got.stamp_ns) / 1000);
     }
 }

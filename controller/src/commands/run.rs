@@ -76,6 +76,11 @@ pub struct Args {
     /// 79 µs × 3.5 − 47 µs ≈ 230 µs.
     #[arg(long, default_value_t = 0.0, value_parser = super::latency_us)]
     command_transit_us: f64,
+    /// Seconds of the host check before a real-time run: the stall probes alone measure the
+    /// wake-up latency and say whether the host is fit for the period (0: no check; lockstep
+    /// runs have none).
+    #[arg(long, default_value_t = 1.0, value_parser = bridge::cli::seconds_or_zero)]
+    preflight_s: f64,
 }
 
 /// The controller's default SCHED_FIFO priority (the emulator runs below it, the probes above).
@@ -130,6 +135,22 @@ pub fn main(a: Args) -> Outcome {
     for w in &realtime.warnings {
         eprintln!("controller: warning: {w}");
     }
+    // The host's hour matters as much as ours: say before the run whether it is fit.
+    let period_ns = (period * 1e9).round() as u64;
+    let preflight = if a.lockstep || a.preflight_s == 0.0 {
+        None
+    } else {
+        match stall_probe::preflight(a.preflight_s, period_ns, realtime.fifo_priority.map(|p| (p + 1).min(99))) {
+            Ok(p) => {
+                eprintln!("controller: {}", p.verdict());
+                Some(p)
+            }
+            Err(e) => {
+                eprintln!("controller: warning: no host check: {e}");
+                None
+            }
+        }
+    };
     let mut session = BusSession::start(transport.as_mut(), &bus_setup, rig.max_force_n, period, &opts).map_err(|e| format!("start-up: {e}"))?;
 
     let prefix = a.telemetry.prefix(&rig.name);
@@ -150,7 +171,6 @@ pub fn main(a: Args) -> Outcome {
     let keep = a.report.is_some();
     let mut samples: Vec<ControllerSample> = Vec::with_capacity(if keep { cycles as usize + 1 } else { 0 });
     // Stall probes: one per CPU, one priority above the loop, sharing nothing with it.
-    let period_ns = (period * 1e9).round() as u64;
     let probes = if a.no_probe {
         Vec::new()
     } else {
@@ -202,6 +222,7 @@ pub fn main(a: Args) -> Outcome {
             queue_full_waits: end.queue_full_waits,
             telemetry,
             realtime,
+            preflight,
         }),
         ..RunSummary::new(a.law.name(), a.duration, a.rate, outcome.cycles_run, &cycle.metrics)
     };
