@@ -6,8 +6,8 @@
 # Works without root (real-time scheduling is then refused with a warning and the run goes on).
 #
 # It answers in every hour of a shared host. Both programs check the host before the run (the
-# stall probes alone for a second) and say whether it is fit. A drive whose command is 10 periods
-# old reacts at that instant (it faults and brakes its leg), and the controller stops after 10
+# stall probes alone for a second) and say whether it is fit. A drive whose command is 5 periods
+# old reacts at that instant (it faults and brakes its leg), and the controller stops after 5
 # missed periods, so a host stall ends in the safe state rather than with a stale force on the
 # plant. When a real-time run ends early and the stall probes attribute the stop to the host,
 # the demo says so with the evidence, runs the same law in lockstep over the same bus (the
@@ -22,7 +22,7 @@ law=ftsm
 bus=auto
 lockstep=()
 out=out/demo
-tolerance=10
+tolerance=5
 strict=
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -97,6 +97,8 @@ for l in "${laws[@]}"; do
       ;;
     *)
       echo "   the stop is not attributed to the host: it is ours (or the peer's)"
+      # The drives' side of it: how late the emulator got to the frames the kernel stamped.
+      grep -h -o "receive stamp to handling: .*" "$out/emulator-$l.log" | sed 's/^/   emulator: /' || true
       failed=1
       summaries+=("$out/$l.json")
       ;;

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # How fast lockstep runs: the 6 s scenario over the UDP bus in lockstep (controller and emulator
 # as two processes, as a user runs them) against `controller sim`, wall time of each, the ratio
-# to real time, and whether the two traces are bit-identical.
+# to real time, whether the two traces are bit-identical, and the ratio lockstep/sim measured
+# in this run (the goal: at most 2; speed is judged as a ratio because the host's hour changes it).
 #   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,5 +35,5 @@ for r in $(seq 1 "$runs"); do
   wait "$emulator" || true
   same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
   cyclic_s=$(python3 -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["cyclic_wall_s"])' "$out/run.json")
-  echo "run $r: controller run --lockstep over udp: ${run_s} s wall for the whole command, ${cyclic_s} s for the 6000 cycles ($(awk -v s="$cyclic_s" 'BEGIN{printf "%.2f", 6/s}')x real time), trace $same"
+  echo "run $r: controller run --lockstep over udp: ${run_s} s wall for the whole command, ${cyclic_s} s for the 6000 cycles ($(awk -v s="$cyclic_s" 'BEGIN{printf "%.2f", 6/s}')x real time), trace $same; lockstep/sim $(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}') (cycles), $(awk -v a="$run_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}') (whole command)"
 done

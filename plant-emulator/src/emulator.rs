@@ -686,7 +686,11 @@ impl Emulator {
         if self.cfg.lockstep {
             return Ok(());
         }
-        self.react_to_connection_losses(t, to_ns)?;
+        // Latching at handling instants, a drive judges staleness only when nothing is queued
+        // (`check_watchdogs`), as it did before: its own lateness would otherwise trip it.
+        if self.cfg.latch_at == LatchAt::Stamp {
+            self.react_to_connection_losses(t, to_ns)?;
+        }
         self.advance_plant_to(to_ns)
     }
 
