@@ -7,7 +7,8 @@
 #     below, never silently skipped)
 #  2. frames both ways with a real python-can peer, the controller against python-canopen
 #     LocalNode drives, python-canopen's LSS master commissioning our drives (a venv made here
-#     from PyPI); commissioning a rig by LSS with the binaries (scripts/commission-demo.sh)
+#     from PyPI); commissioning a rig by LSS with the binaries (scripts/commission-demo.sh); a
+#     real-time run's host check and the drives' stamp lag (scripts/preflight-check.sh)
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
 #     the parameter sweep as HyperQueue tasks against the sweep run at once
 #  4. SocketCAN on vcan0 and two emulated SJA1000s for real, in a guest kernel (scripts/vcan-tests.sh)
@@ -61,6 +62,9 @@ HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test pyth
 
 phase "commissioning a rig by LSS with the binaries: commission, again (nothing to do), check, a lockstep run"
 scripts/commission-demo.sh
+
+phase "a real-time run with the binaries: the host check before it, in its summary, and the drives' stamp lag"
+scripts/preflight-check.sh
 
 phase "telemetry between hosts over Zenoh (two network namespaces)"
 scripts/remote-tests.sh
