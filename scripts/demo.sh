@@ -98,7 +98,7 @@ for l in "${laws[@]}"; do
     *)
       echo "   the stop is not attributed to the host: it is ours (or the peer's)"
       # The drives' side of it: how late the emulator got to the frames the kernel stamped.
-      grep -h -o "receive stamp to handling: .*" "$out/emulator-$l.log" | sed 's/^/   emulator: /' || true
+      grep -h -o -E "receive stamp to handling: .*|stall probes beside the drives: .*" "$out/emulator-$l.log" | sed "s/^/   emulator: /" || true
       failed=1
       summaries+=("$out/$l.json")
       ;;

@@ -254,7 +254,27 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             Err(e) => eprintln!("plant-emulator: warning: no telemetry: {e}"),
         }
     }
-    let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string())?;
+    // Stall probes beside the drives too (one priority above them): a hold of the drives' side
+    // that the controller's probes, above the controller, cannot see shows here.
+    let probes = if cli.lockstep {
+        Vec::new()
+    } else {
+        bridge::stall_probe::start_on_every_cpu(1_000_000, setup.fifo_priority.map(|p| (p + 1).min(99))).unwrap_or_else(|e| {
+            eprintln!("plant-emulator: warning: no stall probes: {e}");
+            Vec::new()
+        })
+    };
+    let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string());
+    let probes: Vec<bridge::stall_probe::ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
+    let report = report?;
+    if !probes.is_empty() {
+        let longest = probes.iter().flat_map(|p| &p.stalls).max_by_key(|s| s.late_ns);
+        eprintln!(
+            "plant-emulator: stall probes beside the drives: {} holds over 0.5 ms{}",
+            probes.iter().map(|p| p.stalls_total).sum::<u64>(),
+            longest.map_or(String::new(), |s| format!(", longest {:.1} ms", s.late_ns as f64 / 1e6))
+        );
+    }
     if let Some(c) = transport.fault_counters() {
         eprintln!("plant-emulator: injected faults: {c:?}");
     }
@@ -272,7 +292,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             l.behind_plant, l.max_behind_plant_us
         );
         if let Some(path) = &cli.report_json {
-            let text = serde_json::to_string_pretty(&json!({ "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "connection_aborts": report.connection_aborts, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
+            let text = serde_json::to_string_pretty(&json!({ "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "probes": probes.iter().map(bridge::stall_probe::ProbeRecord::figures).collect::<Vec<_>>(), "probe_stalls": probes.iter().flat_map(|p| p.stalls.iter().take(1000).map(move |st| json!({ "cpu": p.cpu, "at_ns": st.at_ns, "late_ns": st.late_ns }))).collect::<Vec<_>>(), "connection_aborts": report.connection_aborts, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
             std::fs::write(path, text).map_err(|e| format!("--report-json {}: {e}", path.display()))?;
         }
     }
