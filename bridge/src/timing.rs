@@ -30,6 +30,15 @@ fn request_zero_dma_latency() -> std::io::Result<()> {
 
 pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
     let mut r = RtSetup::default();
+    if let Some(p) = priority {
+        let param = libc::sched_param { sched_priority: p };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            r.fifo_priority = Some(p);
+        } else {
+            r.warnings.push(format!("SCHED_FIFO priority {p} not permitted ({}); running with normal scheduling", std::io::Error::last_os_error()));
+        }
+    }
     // SAFETY: plain syscall.
     if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
         r.memory_locked = true;
@@ -55,17 +64,6 @@ pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
         Err(e) => r.warnings.push(format!("/dev/cpu_dma_latency: {e}; idle states may add wake-up latency")),
     }
     prefault_stack();
-    // The priority last: locking and faulting in the process's memory takes milliseconds, which at
-    // SCHED_FIFO would hold everything below it on that CPU (measured: the drives' emulator, 10–19 ms).
-    if let Some(p) = priority {
-        let param = libc::sched_param { sched_priority: p };
-        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
-            r.fifo_priority = Some(p);
-        } else {
-            r.warnings.push(format!("SCHED_FIFO priority {p} not permitted ({}); running with normal scheduling", std::io::Error::last_os_error()));
-        }
-    }
     r
 }
 
@@ -77,14 +75,6 @@ fn prefault_stack() {
         buf[i] = 1;
     }
     std::hint::black_box(&buf);
-}
-
-/// Puts the calling thread back on normal scheduling (SCHED_OTHER), for helper threads of a
-/// real-time process that must not run at the loop's priority.
-pub fn drop_to_normal_scheduling() {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: plain syscall on the calling thread with a valid parameter struct.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
 }
 
 /// CLOCK_MONOTONIC in nanoseconds.

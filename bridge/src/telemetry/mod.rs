@@ -310,10 +310,6 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + Buffered + PublishStamp +
         let thread = std::thread::Builder::new()
             .name("telemetry".into())
             .spawn(move || {
-                // Not real-time work: a thread inherits its creator's SCHED_FIFO, and at the
-                // loop's priority this one's page faults and publishing would hold the CPU from
-                // everything below it (the drives' emulator, measured: 15–19 ms holds a run).
-                crate::timing::drop_to_normal_scheduling();
                 // iceoryx2 ports are single-threaded: the publisher lives on this thread.
                 let mut publisher = match TelemetryPublisher::<T>::create(&name) {
                     Ok(p) => {
