@@ -430,14 +430,9 @@ impl Drive {
             self.od.set(object::ERROR_REGISTER, 0, 0);
             self.od.set(object::ERROR_CODE, 0, 0);
         }
-        // Quick stop option 0: disable the drive function at once; 1–4: after the ramp.
-        let quick_stop_option = self.od.get(object::QUICK_STOP_OPTION_CODE, 0).unwrap_or(crate::quirks::IDEAL_QUICK_STOP_OPTION as u32);
-        if next == State::QuickStopActive && self.state != State::QuickStopActive && quick_stop_option <= 4 {
-            if quick_stop_option == 0 {
-                next = State::SwitchOnDisabled;
-            } else {
-                self.quick_stop_done_ns = Some(now_ns + QUICK_STOP_RAMP.as_nanos() as u64);
-            }
+        if next == State::QuickStopActive && self.state != State::QuickStopActive {
+            self.quick_stop(now_ns);
+            next = self.state;
         }
         self.state = next;
         self.controlword = cw;
@@ -721,7 +716,7 @@ impl Emulator {
             Some(p) => periods.min((self.period_s * p as f64 * 1e9) as u64),
             None => periods,
         };
-        let command = match d.od.get(object::RPDO1_COMMUNICATION, 5).unwrap_or(0) {
+        let command = match d.od.get(object::RPDO1_COMMUNICATION, object::PDO_EVENT_TIMER).unwrap_or(0) {
             0 => periods,
             ms => ms as u64 * 1_000_000,
         };

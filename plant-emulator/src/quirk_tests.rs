@@ -48,24 +48,32 @@ struct Rig {
     bus: TestBus,
 }
 
+/// The six drives' configuration in these tests, every drive with `quirks`.
+fn config(quirks: &[Quirk]) -> EmulatorConfig {
+    EmulatorConfig {
+        rig: bridge::Rig::paper(),
+        bus: bridge::canopen::BusConfig::default_six(),
+        mapping: Default::default(),
+        lockstep: false,
+        initial_pose: nalgebra::Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0),
+        heartbeat_ms: 100,
+        integrator_step_s: crate::dynamics::DEFAULT_STEP_S,
+        exit_on_nmt_stop: false,
+        watchdog_periods: 3,
+        power_up_mapping: None,
+        quirks: DriveProfile::every_drive(quirks.to_vec()),
+        serials: Vec::new(),
+        unconfigured: false,
+        latch_at: Default::default(),
+    }
+}
+
 impl Rig {
     fn new(quirks: &[Quirk]) -> Rig {
-        let cfg = EmulatorConfig {
-            rig: bridge::Rig::paper(),
-            bus: bridge::canopen::BusConfig::default_six(),
-            mapping: Default::default(),
-            lockstep: false,
-            initial_pose: nalgebra::Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0),
-            heartbeat_ms: 100,
-            integrator_step_s: crate::dynamics::DEFAULT_STEP_S,
-            exit_on_nmt_stop: false,
-            watchdog_periods: 3,
-            power_up_mapping: None,
-            quirks: DriveProfile::every_drive(quirks.to_vec()),
-            serials: Vec::new(),
-            unconfigured: false,
-            latch_at: Default::default(),
-        };
+        Rig::with_config(config(quirks))
+    }
+
+    fn with_config(cfg: EmulatorConfig) -> Rig {
         let mut rig = Rig { emu: Emulator::new(cfg), bus: TestBus { now_ns: 1_000_000_000, sent: Vec::new() } };
         rig.emu.start(&mut rig.bus).unwrap();
         rig
@@ -387,30 +395,7 @@ fn node_guarding_answers_with_alternating_toggle_and_life_guarding_brakes_an_ena
 
 impl Rig {
     fn with_latch(latch_at: crate::emulator::LatchAt) -> Rig {
-        let mut rig = Rig::new(&[]);
-        let cfg = EmulatorConfig { latch_at, ..rig.emu_config() };
-        rig.emu = Emulator::new(cfg);
-        rig.emu.start(&mut rig.bus).unwrap();
-        rig
-    }
-
-    fn emu_config(&self) -> EmulatorConfig {
-        EmulatorConfig {
-            rig: bridge::Rig::paper(),
-            bus: bridge::canopen::BusConfig::default_six(),
-            mapping: Default::default(),
-            lockstep: false,
-            initial_pose: nalgebra::Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0),
-            heartbeat_ms: 100,
-            integrator_step_s: crate::dynamics::DEFAULT_STEP_S,
-            exit_on_nmt_stop: false,
-            watchdog_periods: 3,
-            power_up_mapping: None,
-            quirks: DriveProfile::default(),
-            serials: Vec::new(),
-            unconfigured: false,
-            latch_at: Default::default(),
-        }
+        Rig::with_config(EmulatorConfig { latch_at, ..config(&[]) })
     }
 
     /// A frame that reached the drives at `stamp_ns` and is handled `late_ns` after it.
@@ -531,5 +516,25 @@ fn the_abort_connection_option_and_the_rpdo_event_timer_decide_the_reaction_and_
         // Quick stop with 0x605A = 6 stays in Quick stop active.
         assert_eq!(rig.state(), state, "0x6007 = {option}, event timer {event_timer_ms} ms, {after_ms} ms without a command");
         assert_eq!(rig.emu.plant.brake_engaged(0), state != State::OperationEnabled);
+    }
+}
+
+/// The fault reaction option 0x605E: 0 shows Fault at once, 1 and 2 (the ramps) show Fault
+/// reaction active for the ramp, then Fault; the brake holds the leg from the fault on.
+#[test]
+fn the_fault_reaction_option_decides_how_a_stale_command_fault_is_shown() {
+    for (reaction, right_after, ramp_ms) in [(0i16, State::Fault, 0u64), (2, State::FaultReactionActive, 20)] {
+        let mut rig = Rig::with_latch(Default::default());
+        rig.write(object::FAULT_REACTION_OPTION_CODE, 0, &reaction.to_le_bytes()).unwrap();
+        rig.enable_all();
+        let t0 = rig.bus.now_ns;
+        rig.cycle_at(t0 + 1_000_000, 0, 0);
+        // No SYNC or command after 1.2 ms: stale at 4 ms.
+        rig.bus.now_ns = t0 + 4_500_000;
+        rig.emu.on_timer(&mut rig.bus).unwrap();
+        assert_eq!(rig.state(), right_after, "0x605E = {reaction}");
+        assert!(rig.emu.plant.brake_engaged(0));
+        rig.wait_ms(ramp_ms + 1);
+        assert_eq!(rig.state(), State::Fault, "0x605E = {reaction}, after the ramp");
     }
 }
