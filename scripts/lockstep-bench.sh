@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # How fast lockstep runs: the 6 s scenario over the UDP bus in lockstep (controller and emulator
-# as two processes, as a user runs them) against `controller sim`, wall time of each, the ratio
-# to real time, whether the two traces are bit-identical, and the ratio lockstep/sim measured
-# in this run (the goal: at most 2; speed is judged as a ratio because the host's hour changes it).
+# as two processes, as a user runs them) against `controller sim`, each run a pair of the two back
+# to back: wall time of each, whether the traces are bit-identical, the ratio lockstep/sim of the
+# pair (the goal: at most 2; speed is judged as a ratio because the host's hour changes it) and
+# where a lockstep cycle goes.
 #   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,20 +21,31 @@ out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 bus="udp:239.74.163.9:$((40000 + $$ % 20000))"
 now() { date +%s.%N; }
-t0=$(now)
-"$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
-sim_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
-echo "controller sim --law $law: ${sim_s} s wall for 6 s simulated ($(awk -v s="$sim_s" 'BEGIN{printf "%.1f", 6/s}')x real time)"
+ratios=()
 for r in $(seq 1 "$runs"); do
+  # Paired: the sim and the lockstep run back to back, so that both see the same hour.
+  t0=$(now)
+  "$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
+  sim_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 2> "$out/emulator.log" &
   emulator=$!
   sleep 0.3
   t0=$(now)
   "$bin"/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry --json \
       --trace "$out/lockstep.csv" > "$out/run.json" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
-  run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.2f", a-b}')
+  run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   wait "$emulator" || true
   same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
-  cyclic_s=$(python3 -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["cyclic_wall_s"])' "$out/run.json")
-  echo "run $r: controller run --lockstep over udp: ${run_s} s wall for the whole command, ${cyclic_s} s for the 6000 cycles ($(awk -v s="$cyclic_s" 'BEGIN{printf "%.2f", 6/s}')x real time), trace $same; lockstep/sim $(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}') (cycles), $(awk -v a="$run_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}') (whole command)"
+  # Where a lockstep cycle goes: the law, the bus round trip (SYNC out to the sixth TPDO1 in:
+  # the emulator's plant step, which the sim does too, and two hops over the bus), the rest.
+  read -r cyclic_s split < <(python3 -c '
+import json, sys
+s = json.load(open(sys.argv[1])); l = s["latency_us"]; n = s["cycles"]
+mean_us = s["cyclic_wall_s"] / n * 1e6
+print("%.3f" % s["cyclic_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
+  ratio=$(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
+  ratios+=("$ratio")
+  echo "run $r: sim ${sim_s} s, lockstep over udp ${cyclic_s} s for the 6000 cycles (${run_s} s the whole command), trace $same; lockstep/sim $ratio; $split"
 done
+worst=$(printf '%s\n' "${ratios[@]}" | sort -g | tail -1)
+echo "lockstep/sim, paired runs: ${ratios[*]} (worst $worst; goal at most 2)"

@@ -46,6 +46,10 @@ cargo test --workspace --locked 2>&1
 if [ -s "$HIL_RETRY_LOG" ]; then
   echo "== repeated test attempts (host-stall evidence)"
   cat "$HIL_RETRY_LOG"
+  unjudged=$(grep -c '^NOT JUDGED' "$HIL_RETRY_LOG" || true)
+  if [ "$unjudged" -gt 0 ]; then
+    echo "== $unjudged real-time test(s) NOT JUDGED: the host disturbed every attempt (their behaviour is judged on the modelled bus in virtual time):$(grep '^NOT JUDGED' "$HIL_RETRY_LOG" | cut -d: -f2 | tr '\n' ' ')"
+  fi
 else
   echo "== no test attempt was repeated"
 fi

@@ -192,6 +192,10 @@ pub struct EmulatorReport {
     pub stamp_lag: StampLagReport,
     /// Connection losses a drive reacted to by its abort connection option (0x6007).
     pub connection_aborts: u64,
+    /// The longest a drive in Operation enabled went from one command to the next (their
+    /// receive stamps, µs; real time): its last force acted on the plant that long, whoever was
+    /// held — the controller, the bus or the emulator's thread.
+    pub max_command_gap_us: f64,
 }
 
 /// One drive fault, with the evidence needed to judge its timing.
@@ -901,6 +905,10 @@ impl Emulator {
             return Ok(());
         }
         self.report.commands += 1;
+        if !self.cfg.lockstep && self.drives[leg].state.applies_force() {
+            let gap_us = at_ns.saturating_sub(self.drives[leg].last_command_ns) as f64 * 1e-3;
+            self.report.max_command_gap_us = self.report.max_command_gap_us.max(gap_us);
+        }
         if self.drives[leg].commands_at_sync {
             // The latest one before the SYNC is the one that acts. Its staleness is judged to here.
             self.catch_up_to(t, at_ns)?;
@@ -975,8 +983,11 @@ impl Emulator {
                 }
                 NmtCommand::Stop => {
                     self.drives[i].nmt = NmtState::Stopped;
-                    // A stopped node takes no commands: its drive disables and brakes.
-                    self.drives[i].state = State::SwitchOnDisabled;
+                    // A stopped node takes no commands: its drive disables and brakes. A fault
+                    // stays (only a fault reset leaves Fault; a fault reaction runs on to it).
+                    if !matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
+                        self.drives[i].state = State::SwitchOnDisabled;
+                    }
                     self.drives[i].sync_objects();
                     if i < 6 {
                         let _ = self.plant.set_brake(i, true);

@@ -292,7 +292,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             l.behind_plant, l.max_behind_plant_us
         );
         if let Some(path) = &cli.report_json {
-            let text = serde_json::to_string_pretty(&json!({ "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "probes": probes.iter().map(bridge::stall_probe::ProbeRecord::figures).collect::<Vec<_>>(), "probe_stalls": probes.iter().flat_map(|p| p.stalls.iter().take(1000).map(move |st| json!({ "cpu": p.cpu, "at_ns": st.at_ns, "late_ns": st.late_ns }))).collect::<Vec<_>>(), "connection_aborts": report.connection_aborts, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
+            let text = serde_json::to_string_pretty(&json!({ "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "probes": probes.iter().map(bridge::stall_probe::ProbeRecord::figures).collect::<Vec<_>>(), "probe_stalls": probes.iter().flat_map(|p| p.stalls.iter().take(1000).map(move |st| json!({ "cpu": p.cpu, "at_ns": st.at_ns, "late_ns": st.late_ns }))).collect::<Vec<_>>(), "connection_aborts": report.connection_aborts, "max_command_gap_us": report.max_command_gap_us, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
             std::fs::write(path, text).map_err(|e| format!("--report-json {}: {e}", path.display()))?;
         }
     }

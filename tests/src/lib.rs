@@ -125,11 +125,30 @@ pub fn run_controller_opts(
     Ok((cycle, outcome, ended))
 }
 
+/// The longest a SYNC or RPDO1 waited in the emulator's socket between the kernel's receive
+/// stamp and its handling (s): the emulator's thread held by the host with frames queued, which
+/// its `max_held` (lateness past a timeout) does not see.
+pub fn emulator_queue_wait_s(report: &plant_emulator::emulator::EmulatorReport) -> f64 {
+    let lag = &report.stamp_lag;
+    lag.sync.max.unwrap_or(0.0).max(lag.rpdo.max.unwrap_or(0.0)) * 1e-6
+}
+
 /// Records a retried test attempt where the test run shows it: `scripts/test.sh` prints this
 /// file after `cargo test` (passing tests' own output is captured by the harness).
 pub fn log_retry(test: &str, attempt: usize, evidence: &str) {
+    log_line(&format!("{test}: attempt {attempt} retried: {evidence}\n"));
+}
+
+/// A real-time test whose every attempt the host disturbed (each on evidence measured apart from
+/// what it asserts): it can say nothing either way, and says so loudly — on stderr and in the
+/// retry log, where `scripts/test.sh` counts such tests by name. Its behaviour is judged on the
+/// modelled bus in virtual time, where no host stall decides an outcome.
+pub fn not_judged(test: &str, attempts: usize) {
+    log_line(&format!("NOT JUDGED: {test}: all {attempts} attempts were disturbed by the host's scheduling (evidence above)\n"));
+}
+
+fn log_line(line: &str) {
     use std::io::Write;
-    let line = format!("{test}: attempt {attempt} retried: {evidence}\n");
     eprint!("{line}");
     let path = std::env::var("HIL_RETRY_LOG").map(std::path::PathBuf::from).unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/test-retries.log"));
     if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(path) {

@@ -16,6 +16,8 @@ use controller::modelled_run::{run_modelled, ModelledOutcome, ModelledRig};
 use controller::supervisor::StopCause;
 use controller::trajectory::PaperTrajectory;
 use hil_tests::paper_start_pose;
+use bridge::bus_file::{BusSetup, DEFAULT_BUS_TOML};
+use bridge::cia402::State;
 use plant_emulator::emulator::{emcy_code, FaultRecord};
 
 const PERIOD: f64 = 1e-3;
@@ -171,3 +173,43 @@ fn a_drive_heartbeat_slower_than_the_consumer_timeout_ends_the_run_within_a_peri
     assert!(late >= 0.0 && late <= 2.0 * PERIOD, "stopped {:.3} ms after the timeout ran out", late * 1e3);
 }
 
+
+/// The states node `node` reported by TPDO2 (statusword) from `from_ns` on, in order.
+fn reported_states(out: &ModelledOutcome, node: u8, from_ns: u64) -> Vec<State> {
+    let mut states: Vec<State> = Vec::new();
+    for d in sent(out, 0x280, node).into_iter().filter(|d| d.received_s * 1e9 >= from_ns as f64 - 1.0) {
+        let data = d.frame.data();
+        let s = State::from_statusword(u16::from_le_bytes([data[0], data[1]])).unwrap_or_else(|| panic!("node {node}: statusword {data:?}"));
+        if states.last() != Some(&s) {
+            states.push(s);
+        }
+    }
+    states
+}
+
+/// The bus file's stale-command settings reach the drives through the boot (SDO writes of
+/// 0x1400:05, 0x6007, 0x605E) and decide what they do: commands lost while SYNCs go on, each
+/// drive reacts exactly its event timer (7 ms, not the N-period default) after its last
+/// command; the drives set to `abort_connection = "quick-stop"` report Quick stop active, node 3
+/// (`"fault"`, `fault_reaction = "slow-down"`) Fault reaction active (its 20 ms ramp), and ends
+/// in Fault.
+#[test]
+fn the_boot_writes_the_bus_files_stale_command_settings_and_the_drives_react_by_them() {
+    let text = DEFAULT_BUS_TOML.replacen("\n[drive]", "\n[drive]\ncommand_timeout_ms = 7\nabort_connection = \"quick-stop\"", 1);
+    let setup = BusSetup::from_toml_str(&format!("{text}\n[node.3]\nabort_connection = \"fault\"\nfault_reaction = \"slow-down\"\n"), "stale.toml").unwrap();
+    // 50 ms after the stop: node 3's 20 ms fault reaction ends meanwhile.
+    let out = run(&ModelledRig { setup: Some(setup), faults: faults("burst=1500+2000,only=rpdo"), after_stop_s: 0.05, ..rig() }, &RunOptions::default(), 1000);
+    let log = &out.emulator.fault_log;
+    assert!(log.iter().any(|f| f.leg == 2) && log.iter().any(|f| f.leg != 2), "node 3 and another reacted: {log:?}");
+    for f in log {
+        assert_eq!(f.code, emcy_code::RPDO_TIMEOUT, "{f:?}");
+        let wait = watchdog_wait(&out, f);
+        assert!((wait - 7.0).abs() < 1e-6, "leg {}: reacted {wait:.6} periods after its last command, not the 7 ms event timer", f.leg + 1);
+        let node = f.leg as u8 + 1;
+        let states = reported_states(&out, node, f.at_ns);
+        let expected = if node == 3 { State::FaultReactionActive } else { State::QuickStopActive };
+        assert_eq!(states.first(), Some(&expected), "node {node}: reported {states:?} after its reaction");
+    }
+    assert_eq!(out.emulator.final_states[2].0, State::Fault, "node 3 ends in Fault: {:?}", reported_states(&out, 3, 0));
+    println!("stale-command settings from the bus file: {} drives reacted 7 ms after their last command ({} quick stops)", log.len(), log.iter().filter(|f| f.leg != 2).count());
+}

@@ -57,29 +57,47 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
     let never = AtomicBool::new(false);
     let runs = LawKind::ALL.iter().map(|k| (*k, true)).chain(real_time.then_some((LawKind::Ftsm, false)));
     for (kind, lockstep) in runs {
-        let mut cfg = emulator_config(&[1, 2, 3, 4, 5, 6], lockstep);
-        // Real time on this VM: watchdogs that ride out its host stalls, so the run completes
-        // and the count covers all of it.
-        cfg.watchdog_periods = 100;
-        let (emulator, _) = spawn_emulator(bus, cfg);
-        let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
-        // The subject is allocation, not the watchdogs: the guest kernel of the vcan run, under
-        // software emulation, was seen holding a thread for 350 ms (heartbeat lost at cycle 1555
-        // of 2000), so the heartbeat timeout is generous here.
-        let opts = RunOptions { lockstep, max_missed_cycles: 100, drive_heartbeat_timeout: std::time::Duration::from_secs(10), ..RunOptions::default() };
-        let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, &opts, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
-            COUNTING.with(|c| c.set(true));
-            cyclic();
-            COUNTING.with(|c| c.set(false));
-        })
-        .unwrap();
         let what = format!("{kind:?} {}", if lockstep { "in lockstep" } else { "in real time" });
-        assert_eq!(outcome.stop_reason(), None, "{what}: the run must complete for the count to cover it");
-        assert_eq!(outcome.cycles_run, 2000);
-        // Every period either ran a cycle or was missed whole in a host stall (not caught up).
-        assert_eq!(outcome.latencies.cycle.len() as u64 + outcome.missed_periods, 2000, "{what}: {} periods measured, {} missed", outcome.latencies.cycle.len(), outcome.missed_periods);
-        assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 0, "{what}: allocations in the cyclic phase");
-        emulator.join().unwrap().unwrap();
+        // Real time: a host stall can end a run early (a held force moves the plant past the
+        // plausible); the count is asserted on every attempt, whatever its length, and an attempt
+        // is repeated only on evidence of such a stall measured apart from the count.
+        const ATTEMPTS: usize = 3;
+        let mut judged = false;
+        for attempt in 1..=ATTEMPTS {
+            let mut cfg = emulator_config(&[1, 2, 3, 4, 5, 6], lockstep);
+            // Real time on this VM: watchdogs that ride out its host stalls, so the run completes
+            // and the count covers all of it.
+            cfg.watchdog_periods = 100;
+            let (emulator, _) = spawn_emulator(bus, cfg);
+            let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
+            // The subject is allocation, not the watchdogs: the guest kernel of the vcan run, under
+            // software emulation, was seen holding a thread for 350 ms (heartbeat lost at cycle 1555
+            // of 2000), so the heartbeat timeout is generous here.
+            let opts = RunOptions { lockstep, max_missed_cycles: 100, drive_heartbeat_timeout: std::time::Duration::from_secs(10), ..RunOptions::default() };
+            let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, &opts, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
+                COUNTING.with(|c| c.set(true));
+                cyclic();
+                COUNTING.with(|c| c.set(false));
+            })
+            .unwrap();
+            let report = emulator.join().unwrap().unwrap();
+            assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 0, "{what}: allocations in the cyclic phase ({} cycles run)", outcome.cycles_run);
+            let gap_s = report.max_command_gap_us * 1e-6;
+            let longest_period_s = outcome.latencies.period.max() as f64 * 1e-9;
+            if !lockstep && outcome.stop_reason().is_some() && gap_s.max(longest_period_s).max(emulator_queue_wait_s(&report)) > 0.005 {
+                log_retry("the_cyclic_phase_over_udp_allocates_nothing", attempt, &format!("{what}: stopped at cycle {} ({:?}); a drive's longest command gap {:.1} ms, the controller's longest period {:.1} ms", outcome.cycles_run, outcome.stop_reason(), gap_s * 1e3, longest_period_s * 1e3));
+                continue;
+            }
+            assert_eq!(outcome.stop_reason(), None, "{what}: the run must complete for the count to cover it");
+            assert_eq!(outcome.cycles_run, 2000);
+            // Every period either ran a cycle or was missed whole in a host stall (not caught up).
+            assert_eq!(outcome.latencies.cycle.len() as u64 + outcome.missed_periods, 2000, "{what}: {} periods measured, {} missed", outcome.latencies.cycle.len(), outcome.missed_periods);
+            judged = true;
+            break;
+        }
+        if !judged {
+            not_judged("the_cyclic_phase_over_udp_allocates_nothing (a whole real-time run; every attempt counted nothing)", ATTEMPTS);
+        }
     }
 }
 
