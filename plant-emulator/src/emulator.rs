@@ -7,9 +7,11 @@
 //! statusword goes out in TPDO2 whenever it changes.
 //!
 //! Time: in real time the plant follows CLOCK_MONOTONIC and a force acts from the instant its
-//! RPDO arrives (the plant is integrated piecewise between arrivals). In lockstep the plant
-//! advances exactly one communication cycle period (0x1006) per SYNC, with the forces received
-//! during the previous cycle acting over it, whatever the wall clock does.
+//! RPDO arrives, or its SYNC for a synchronous RPDO, taken at the kernel's receive stamps (the
+//! plant is integrated piecewise between them). In lockstep the plant advances exactly one
+//! communication cycle period (0x1006) per SYNC, with the forces received during the previous
+//! cycle acting over it, whatever the wall clock does; it is carried over that period as soon as
+//! the sixth command is in, so that the step overlaps the rest of the controller's cycle.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -455,6 +457,9 @@ pub struct Emulator {
     /// The bus clock's reading (ns) at plant time zero.
     origin_ns: u64,
     syncs: u64,
+    /// Lockstep: the six commands for the next SYNC acted and the plant was carried over their
+    /// period as soon as the sixth came (`step_ahead_in_lockstep`); the SYNC only latches.
+    stepped_ahead: bool,
     pub report: EmulatorReport,
     next_heartbeat_ns: u64,
     telemetry: Option<TelemetryPublisher<PlantSample>>,
@@ -484,7 +489,7 @@ impl Emulator {
         let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
         let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
         let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new() }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new() }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -865,8 +870,9 @@ impl Emulator {
             }
         }
         if self.cfg.lockstep {
-            // Exactly one period (not a difference of times, which rounds differently).
-            if self.syncs > 0 {
+            // Exactly one period (not a difference of times, which rounds differently), unless
+            // the six commands carried the plant over it already.
+            if self.syncs > 0 && !std::mem::take(&mut self.stepped_ahead) {
                 self.advance_plant_by(self.period_s)?;
             }
         } else {
@@ -914,9 +920,28 @@ impl Emulator {
             self.catch_up_to(t, at_ns)?;
             self.drives[leg].pending_command = Some((cw, torque));
             self.drives[leg].last_command_ns = at_ns;
-            return Ok(());
+            return self.step_ahead_in_lockstep(t, at_ns);
         }
         self.actuate(t, leg, cw, torque, at_ns)
+    }
+
+    /// Lockstep: once all six drives in Operation enabled hold the command for the next SYNC,
+    /// the period they act over is known, so the plant is carried over it now, while the
+    /// controller finishes its cycle, rather than after the SYNC: the same forces over the same
+    /// period (the same trace, to the bit), with the plant's step off the SYNC's round trip.
+    fn step_ahead_in_lockstep(&mut self, t: &mut dyn Transport, at_ns: u64) -> Result<(), EmulatorError> {
+        let ready = |d: &Drive| d.state == State::OperationEnabled && d.pending_command.is_some_and(|(cw, _)| cw & 0x0F == 0x0F && cw & 0x0100 == 0);
+        if !self.cfg.lockstep || self.stepped_ahead || self.syncs == 0 || self.drives.len() < 6 || !self.drives[..6].iter().all(ready) {
+            return Ok(());
+        }
+        for leg in 0..6 {
+            if let Some((cw, torque)) = self.drives[leg].pending_command.take() {
+                self.actuate(t, leg, cw, torque, at_ns)?;
+            }
+        }
+        self.advance_plant_by(self.period_s)?;
+        self.stepped_ahead = true;
+        Ok(())
     }
 
     /// A command takes effect at `at_ns`: the controlword's transition, the force from then on.
