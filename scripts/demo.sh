@@ -97,8 +97,24 @@ for l in "${laws[@]}"; do
       ;;
     *)
       echo "   the stop is not attributed to the host: it is ours (or the peer's)"
-      # The drives' side of it: how late the emulator got to the frames the kernel stamped.
+      # The drives' side of it: how late the emulator got to the frames the kernel stamped, and
+      # its own stall probes (below the controller's priority) around the stop, on the same clock.
       grep -h -o -E "receive stamp to handling: .*|stall probes beside the drives: .*" "$out/emulator-$l.log" | sed "s/^/   emulator: /" || true
+      python3 - "$out/$l.json" "$out/emulator-$l.json" <<'PY' || true
+import json, sys
+run, emu = (json.load(open(p)) for p in sys.argv[1:3])
+stop = run.get("stop_at_ns")
+if stop is None:
+    sys.exit()
+period = 1e9 / run["rate_hz"]
+near = [s for s in emu.get("probe_stalls", []) if s["at_ns"] <= stop + period and s["at_ns"] + s["late_ns"] >= stop - 10 * period]
+if near:
+    held = ", ".join("%.1f ms on CPU %s, %.1f ms before the stop" % (s["late_ns"] / 1e6, s["cpu"], (stop - s["at_ns"]) / 1e6) for s in near)
+    print("   emulator: its stall probes were held in the ten periods before the stop (%s) while the controller's, above them, were not: the emulator's process was held on this host, not by the hypervisor (it would have held the controller's probes too)" % held)
+else:
+    print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
+print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))
+PY
       failed=1
       summaries+=("$out/$l.json")
       ;;

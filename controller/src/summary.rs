@@ -139,6 +139,10 @@ pub struct RealBusSummary {
     pub steal_percent: Option<f64>,
     /// Who held the loop just before an early stop.
     pub stop_attribution: Option<String>,
+    /// When the stopping cycle was due, on CLOCK_MONOTONIC (ns; real time only): to line the
+    /// stop up with another process's records on this host (the emulator's stall probes).
+    #[serde(default)]
+    pub stop_at_ns: Option<u64>,
     pub bus_errors: u64,
     pub queue_full_waits: u64,
     pub telemetry: Option<TelemetryCounts>,
@@ -274,6 +278,7 @@ mod tests {
                 probes: vec![ProbeFigures { cpu: Some(1), priority: Some(81), wakeup: Default::default(), over_3ms: 2, stalls_over_0_5ms: 5 }],
                 steal_percent: Some(0.5),
                 stop_attribution: None,
+                stop_at_ns: None,
                 bus_errors: 0,
                 queue_full_waits: 0,
                 telemetry: Some(TelemetryCounts { service: "hexapod/paper/controller".into(), published: 6000, dropped: 0, failed: 0 }),

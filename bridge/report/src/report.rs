@@ -122,7 +122,7 @@ fn paced_by_default() -> bool {
 /// Is the loop met, and the figures behind the answer (`latency.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatencyReport {
-    /// MET, NOT MET or (unpaced: lockstep, simulation) NOT JUDGED, in a sentence.
+    /// MET, NOT MET or (lockstep) NOT JUDGED, in a sentence.
     pub verdict: String,
     pub met: bool,
     /// A clock set the cycles' starts (a real-time run): only then is `met` a judgement.
@@ -190,8 +190,9 @@ pub struct ReportBuilder {
     buckets: Vec<Bucket>,
     current: Option<Bucket>,
     nominal_period_ns: u64,
-    /// Some cycle's start was set by the clock (a period measured): a real-time run. Lockstep
-    /// and simulated cycles start when the previous one ends, and their report says so.
+    /// Some cycle's start was set by a clock (not lockstep): a real-time run, or one on the
+    /// modelled bus's virtual clock. Lockstep cycles start when the previous one ends, and
+    /// their report says so.
     paced: bool,
     first_t: f64,
     last_t: f64,
@@ -262,7 +263,7 @@ impl ReportBuilder {
         self.last_t = s.t_s;
         self.gaps.see(s.cycle);
         self.nominal_period_ns = s.nominal_period_ns;
-        self.paced |= s.period_ns > 0;
+        self.paced |= s.flags & flag::LOCKSTEP == 0;
         if self.interval_start_s.is_some_and(|start| s.t_s - start >= 1.0 - 1e-9) {
             self.close_interval(s.t_s);
         }
@@ -303,7 +304,7 @@ impl ReportBuilder {
 
     /// Met: every cycle finished before the next cycle's start and every drive's feedback came
     /// in before its deadline, with no sample lost on the way to this report. Never for an
-    /// unpaced run (lockstep, simulation): no clock set its deadlines.
+    /// unpaced (lockstep) run: no clock set its deadlines.
     pub fn met(&self) -> bool {
         self.samples > 0 && self.paced && self.overruns == 0 && self.missing_cycles == 0 && self.gaps.lost == 0
     }
@@ -316,7 +317,7 @@ impl ReportBuilder {
         }
         if !self.paced {
             return format!(
-                "NOT JUDGED: the {} cycles were unpaced (lockstep or simulation: each began when the one before ended, no clock set a deadline), so this run says nothing about the {rate:.0} Hz loop; worst cycle {worst:.1} µs",
+                "NOT JUDGED: the {} cycles were unpaced (lockstep: each began when the one before ended, no clock set a deadline), so this run says nothing about the {rate:.0} Hz loop; worst cycle {worst:.1} µs",
                 self.samples
             );
         }
@@ -548,15 +549,15 @@ mod tests {
         assert!(std::fs::read_to_string(dir.join("report.md")).unwrap().contains("MET: all 500 cycles at 1000 Hz"));
     }
 
-    /// Lockstep cycles (no period measured: each began when the one before ended) are not
-    /// judged against the period, however long or short they were.
+    /// Lockstep cycles (each began when the one before ended) are not judged against the
+    /// period, however long or short they were.
     #[test]
     fn an_unpaced_run_is_not_judged_against_the_period() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().to_path_buf();
         let mut b = ReportBuilder::new();
         for k in 0..500 {
-            b.add(&ControllerSample { period_ns: 0, wakeup_ns: 0, cycle_ns: if k == 7 { 8_000_000 } else { 300_000 }, ..sample(k, 0, false) });
+            b.add(&ControllerSample { flags: flag::LOCKSTEP, wakeup_ns: 0, cycle_ns: if k == 7 { 8_000_000 } else { 300_000 }, ..sample(k, 0, false) });
         }
         let report = b.finish(&dir, &RunFindings::default()).unwrap();
         assert!(!report.met && !report.paced);

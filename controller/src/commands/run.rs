@@ -218,6 +218,7 @@ pub fn main(a: Args) -> Outcome {
             probes: probes.iter().map(ProbeRecord::figures).collect(),
             steal_percent,
             stop_attribution: with_probes.filter(|_| outcome.stop.is_some()).map(|t0| stall_probe::attribute_stop(&probes, t0 + outcome.cycles_run * period_ns, period_ns)),
+            stop_at_ns: outcome.first_scheduled_ns.filter(|_| outcome.stop.is_some()).map(|t0| t0 + outcome.cycles_run * period_ns),
             bus_errors: outcome.counts.bus_errors,
             queue_full_waits: end.queue_full_waits,
             telemetry,
