@@ -34,6 +34,10 @@ pub const ALL_DRIVES: u64 = u64::MAX;
 /// Most queued frames a drive reads before it judges its watchdogs.
 pub const MAX_CATCH_UP_FRAMES: usize = 256;
 
+/// How far the plant may fall behind the bus clock while nothing comes (real time): five
+/// periods at 1 kHz, more than the cyclic phase ever leaves between two frames.
+pub(crate) const IDLE_CATCH_UP: Duration = Duration::from_millis(5);
+
 /// EMCY error codes (CiA 301 / CiA 402).
 pub mod emcy_code {
     /// Reference limit: a leg left its stroke limits.
@@ -696,6 +700,19 @@ impl Emulator {
             self.react_to_connection_losses(t, to_ns)?;
         }
         self.advance_plant_to(to_ns)
+    }
+
+    /// Real time, nothing queued at `idle_at_ns`: a plant more than `IDLE_CATCH_UP` behind is
+    /// carried there now. Otherwise a quiet spell — the boot's seconds of SDO traffic — would be
+    /// integrated whole by the first SYNC or command after it, holding the drives' thread for
+    /// tens of ms just as the cyclic phase begins (seen: 15 ms, and the first cycles' feedback
+    /// missed). In the cyclic phase every SYNC and command carries the plant, so this never acts.
+    pub(crate) fn keep_plant_current(&mut self, t: &mut dyn Transport, idle_at_ns: u64) -> Result<(), EmulatorError> {
+        let plant_ns = self.origin_ns + (self.plant_time * 1e9) as u64;
+        if self.cfg.lockstep || idle_at_ns.saturating_sub(plant_ns) <= IDLE_CATCH_UP.as_nanos() as u64 {
+            return Ok(());
+        }
+        self.catch_up_to(t, idle_at_ns)
     }
 
     /// Every connection loss before `before_ns`, each at its instant (the plant carried there).
@@ -1372,6 +1389,10 @@ impl Emulator {
             }
             if quiet || t.now_ns() >= self.next_timer_ns() {
                 self.on_timer(t)?;
+            }
+            if quiet {
+                let idle_at_ns = t.now_ns();
+                self.keep_plant_current(t, idle_at_ns)?;
             }
         }
         Ok(self.finish())

@@ -538,3 +538,23 @@ fn the_fault_reaction_option_decides_how_a_stale_command_fault_is_shown() {
         assert_eq!(rig.state(), State::Fault, "0x605E = {reaction}, after the ramp");
     }
 }
+
+/// A quiet spell (the boot's SDO traffic: seconds without a SYNC) is integrated as it passes,
+/// whenever the drives' loop finds nothing queued, not by the first frame after it: that frame
+/// would otherwise hold the drives' thread integrating seconds of plant at once.
+#[test]
+fn a_quiet_spell_is_integrated_as_it_passes_not_by_the_first_frame_after_it() {
+    let mut rig = Rig::new(&[]);
+    let start_ns = rig.bus.now_ns;
+    let end = start_ns + 2_000_000_000;
+    while rig.bus.now_ns < end {
+        // The run loop's quiet path: a receive timed out at the next timer, nothing queued.
+        rig.bus.now_ns = rig.emu.next_timer_ns().max(rig.bus.now_ns + 1).min(end);
+        rig.emu.on_timer(&mut rig.bus).unwrap();
+        let now = rig.bus.now_ns;
+        rig.emu.keep_plant_current(&mut rig.bus, now).unwrap();
+        let behind_s = (now - start_ns) as f64 * 1e-9 - rig.emu.finish().simulated_s;
+        assert!(behind_s <= crate::emulator::IDLE_CATCH_UP.as_secs_f64() + 1e-9, "the plant {:.1} ms behind the clock", behind_s * 1e3);
+    }
+    assert!(rig.emu.finish().simulated_s > 1.99, "carried through the spell: {} s", rig.emu.finish().simulated_s);
+}
