@@ -189,11 +189,14 @@ pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64,
 }
 
 /// Who held the loop just before a stop at `stop_at_ns`: did a probe see the host hold a vCPU
-/// in the ten periods before? In words, for the summary and the report.
+/// in the ten periods before, for a period or longer? A shorter hold cannot by itself cost a
+/// cycle, let alone the several missed ones a stop takes. In words, for the summary and the
+/// report ("host: …" when the host is the cause).
 pub fn attribute_stop(probes: &[ProbeRecord], stop_at_ns: u64, period_ns: u64) -> String {
     let held = probes.iter().filter_map(|p| p.held_during(stop_at_ns.saturating_sub(10 * period_ns), stop_at_ns + period_ns)).max();
     match held {
-        Some(ns) => format!("host: a stall probe was held {:.1} ms in the ten periods before the stop", ns as f64 / 1e6),
+        Some(ns) if ns >= period_ns => format!("host: a stall probe was held {:.1} ms in the ten periods before the stop", ns as f64 / 1e6),
+        Some(ns) => format!("a stall probe was held only {:.1} ms in the ten periods before the stop, less than a period: too short to explain it (the peer's host, or ours)", ns as f64 / 1e6),
         None => "no probe on this host was held in the ten periods before the stop (the peer's host, or ours)".to_string(),
     }
 }
@@ -296,6 +299,18 @@ mod tests {
             wakeup.record(late).unwrap();
         }
         ProbeRecord { wakeup, stalls: stalls.iter().map(|&(at_ns, late_ns)| ProbeStall { at_ns, late_ns }).collect(), stalls_total: stalls.len() as u64, cpu: None, priority: None, warnings: vec![] }
+    }
+
+    /// A stop is the host's only when a probe was held a period or longer just before it.
+    #[test]
+    fn a_stop_is_attributed_to_the_host_only_by_a_hold_of_a_period_or_more() {
+        let stop = 100_000_000;
+        let period = 1_000_000;
+        assert!(attribute_stop(&[record(&[(stop - 4 * period, 4_500_000)])], stop, period).starts_with("host: a stall probe was held 4.5 ms"));
+        let short = attribute_stop(&[record(&[(stop - 2 * period, 500_000)])], stop, period);
+        assert!(short.starts_with("a stall probe was held only 0.5 ms") && !short.starts_with("host"), "{short}");
+        // Long before the stop: not its cause.
+        assert!(attribute_stop(&[record(&[(stop - 50 * period, 20_000_000)])], stop, period).starts_with("no probe"));
     }
 
     #[test]
