@@ -114,6 +114,8 @@ if near:
 else:
     print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
 print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))
+if run.get("steal_percent") is not None:
+    print("   host: steal time over the run %.1f %% (the hypervisor running others on our vCPUs: slower, not stalled)" % run["steal_percent"])
 PY
       failed=1
       summaries+=("$out/$l.json")
