@@ -36,6 +36,9 @@ pub const MAX_CATCH_UP_FRAMES: usize = 256;
 
 /// How far the plant may fall behind the bus clock while nothing comes (real time): five
 /// periods at 1 kHz, more than the cyclic phase ever leaves between two frames.
+/// Lockstep: how long a wait for the controller's frames polls before it blocks.
+const LOCKSTEP_SPIN: Duration = Duration::from_micros(300);
+
 pub(crate) const IDLE_CATCH_UP: Duration = Duration::from_millis(5);
 
 /// EMCY error codes (CiA 301 / CiA 402).
@@ -1363,7 +1366,10 @@ impl Emulator {
         'run: while !stop.load(Ordering::Relaxed) {
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
             let wake_by_ns = self.next_timer_ns().max(t.now_ns());
-            let received = t.recv(bridge::transport::time_left(t, wake_by_ns))?;
+            let left = bridge::transport::time_left(t, wake_by_ns);
+            // Lockstep: the controller's next frames come within its law's time; polling for
+            // them keeps the vCPU from halting between frames.
+            let received = if self.cfg.lockstep { bridge::transport::recv_spinning(t, LOCKSTEP_SPIN, left)? } else { t.recv(left)? };
             // Lateness only counts on a timeout: a frame ends the wait early by design.
             self.held = if received.is_none() { Duration::from_nanos(t.now_ns().saturating_sub(wake_by_ns)) } else { Duration::ZERO };
             if enabled {

@@ -174,6 +174,24 @@ pub fn deadline_after(t: &dyn Transport, timeout: Duration) -> u64 {
     t.now_ns().saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64)
 }
 
+/// A receive that first polls for up to `spin` (nothing given up to the OS) and then blocks for
+/// what is left of `timeout`. For lockstep, where the peer answers within a plant step: a vCPU
+/// that halts in a blocking wait costs a wake-up through the hypervisor on every frame.
+pub fn recv_spinning(t: &mut dyn Transport, spin: Duration, timeout: Duration) -> Result<Option<Received>, TransportError> {
+    let start = std::time::Instant::now();
+    let spin = spin.min(timeout);
+    loop {
+        if let Some(rx) = t.recv(Duration::ZERO)? {
+            return Ok(Some(rx));
+        }
+        let spent = start.elapsed();
+        if spent >= spin {
+            return t.recv(timeout.saturating_sub(spent));
+        }
+        std::hint::spin_loop();
+    }
+}
+
 /// What is left of the time until `deadline_ns` on the bus's clock (zero once it has passed).
 pub fn time_left(t: &dyn Transport, deadline_ns: u64) -> Duration {
     Duration::from_nanos(deadline_ns.saturating_sub(t.now_ns()))
