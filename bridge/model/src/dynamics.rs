@@ -13,6 +13,7 @@
 use crate::kinematics::{self, skew, KinematicsError, LegGeometry};
 use crate::{Rig, LEGS};
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use std::ops::AddAssign;
 
 type Jac3 = SMatrix<f64, 3, 6>;
 
@@ -28,7 +29,8 @@ struct BodyJacobians {
     upper: [Jac3; LEGS],
     /// Leg angular velocity (both parts share it).
     leg_omega: [Jac3; LEGS],
-    /// Stroke rates: q̇ = J_P·Ṗ.
+    /// Stroke rates: q̇ = J_P·Ṗ (read by the body-by-body check of the closed form).
+    #[cfg_attr(not(test), allow(dead_code))]
     stroke: Matrix6<f64>,
 }
 
@@ -66,9 +68,8 @@ struct BiasAccelerations {
     leg_alpha: [Vector3<f64>; LEGS],
 }
 
-fn bias_accelerations(rig: &Rig, j: &BodyJacobians, pose: &Vector6<f64>, rates: &Vector6<f64>) -> BiasAccelerations {
-    let g = &j.geometry;
-    let omega = j.platform_omega * rates;
+fn bias_accelerations(rig: &Rig, g: &LegGeometry, e: &Matrix3<f64>, pose: &Vector6<f64>, rates: &Vector6<f64>) -> BiasAccelerations {
+    let omega = e * Vector3::new(rates[3], rates[4], rates[5]);
     let platform_alpha = kinematics::angular_velocity_matrix_rate_times_rates(pose, rates);
     let v_centre = Vector3::new(rates[0], rates[1], rates[2]);
     let mut out = BiasAccelerations {
@@ -168,19 +169,88 @@ impl PlatformDynamics {
         Vector3::new(0.0, 0.0, -self.rig.gravity_m_s2)
     }
 
+    /// M_x, h_x and G_x in closed form per leg (what `task_space_terms_by_bodies` sums body by
+    /// body). With J = [I | R] the platform joint's velocity map (R = −[r]×·E), P = I − u·uᵀ and
+    /// s = uᵀ·J the stroke row, a leg's parts move with J_lower = a·P·J (a = c_l/l), J_upper =
+    /// (I − b·P)·J (b = c_u/l) and J_ω = [u]×·J/l; as P² = P and [u]×ᵀ[u]× = P, the leg adds
+    /// (m_u + k)·JᵀJ − k·sᵀs to M_x, k = m_l·a² + m_u·(b² − 2b) + I_t/l², and Jᵀ·w to h_x, with w
+    /// a 3-vector. No 3×6 body Jacobian is formed: the plant's step is mostly this function.
     pub fn task_space_terms(&self, state: &PlantState) -> Result<TaskSpaceTerms, DynamicsError> {
         let rig = &self.rig;
         let (pose, rates) = (&state.pose, &state.rates);
+        let g = kinematics::inverse_kinematics(rig, pose)?;
+        let e = kinematics::angular_velocity_matrix(pose[3], pose[4], pose[5]);
+        let b = bias_accelerations(rig, &g, &e, pose, rates);
+        let inertia = self.platform_inertia_world(&g.rotation);
+        let omega = e * Vector3::new(rates[3], rates[4], rates[5]);
+        let gravity_acc = self.gravity_vector();
+        let leg_inertia = rig.lower.transverse_inertia_kg_m2 + rig.upper.transverse_inertia_kg_m2;
+        let (ml, mu, mp) = (rig.lower.mass_kg, rig.upper.mass_kg, rig.platform_mass_kg);
+        let (cl, cu) = (rig.lower.com_from_joint_m, rig.upper.com_from_joint_m);
+
+        // The platform: translation [I | 0], rotation [0 | E].
+        let mut mass = Matrix6::zeros();
+        for k in 0..3 {
+            mass[(k, k)] = mp;
+        }
+        let rotational = e.transpose() * inertia * e;
+        mass.fixed_view_mut::<3, 3>(3, 3).copy_from(&rotational);
+        let mut velocity_terms = Vector6::zeros();
+        velocity_terms.fixed_rows_mut::<3>(3).copy_from(&(e.transpose() * (inertia * b.platform_alpha + omega.cross(&(inertia * omega)))));
+        let mut gravity = Vector6::zeros();
+        gravity.fixed_rows_mut::<3>(0).copy_from(&(-mp * gravity_acc));
+        let mut jacobian = Matrix6::zeros();
+        // Sums over the legs of JᵀJ's blocks (weighted), and of the rows s.
+        let (mut sum_r, mut sum_rtr, mut sum_translation) = (Matrix3::zeros(), Matrix3::zeros(), 0.0);
+        for i in 0..LEGS {
+            let (u, l) = (g.axes[i], g.lengths[i]);
+            let r = -skew(&g.arms[i]) * e;
+            let (a, bu) = (cl / l, cu / l);
+            let k = ml * a * a + mu * (bu * bu - 2.0 * bu) + leg_inertia / (l * l);
+            let weight = mu + k;
+            sum_translation += weight;
+            sum_r += weight * r;
+            sum_rtr += weight * r.transpose() * r;
+            // s = uᵀ·J = [uᵀ | uᵀ·R]
+            let mut row = Vector6::zeros();
+            row.fixed_rows_mut::<3>(0).copy_from(&u);
+            row.fixed_rows_mut::<3>(3).copy_from(&(r.transpose() * u));
+            mass -= k * row * row.transpose();
+            jacobian.row_mut(i).copy_from(&row.transpose());
+            // h_x: ml·a·P·b_l + mu·(I − b·P)·b_u + (I_t/l)·(α_leg-bias × u); G_x likewise with g.
+            let project = |x: &Vector3<f64>| x - u * u.dot(x);
+            let w = ml * a * project(&b.lower[i]) + mu * (b.upper[i] - bu * project(&b.upper[i])) + (leg_inertia / l) * b.leg_alpha[i].cross(&u);
+            let wg = -(ml * a * project(&gravity_acc) + mu * (gravity_acc - bu * project(&gravity_acc)));
+            velocity_terms.fixed_rows_mut::<3>(0).add_assign(&w);
+            velocity_terms.fixed_rows_mut::<3>(3).add_assign(&(r.transpose() * w));
+            gravity.fixed_rows_mut::<3>(0).add_assign(&wg);
+            gravity.fixed_rows_mut::<3>(3).add_assign(&(r.transpose() * wg));
+        }
+        // Σ weight·JᵀJ = [[Σw·I, Σw·R], [Σw·Rᵀ, Σw·RᵀR]]
+        for k in 0..3 {
+            mass[(k, k)] += sum_translation;
+        }
+        mass.fixed_view_mut::<3, 3>(0, 3).add_assign(&sum_r);
+        mass.fixed_view_mut::<3, 3>(3, 0).add_assign(&sum_r.transpose());
+        mass.fixed_view_mut::<3, 3>(3, 3).add_assign(&sum_rtr);
+        Ok(TaskSpaceTerms { mass_matrix: mass, bias: velocity_terms + gravity, gravity, jacobian, strokes: g.strokes })
+    }
+
+    /// The same terms summed body by body from their velocity maps (the definition): the check
+    /// on `task_space_terms`' closed form.
+    #[cfg(test)]
+    fn task_space_terms_by_bodies(&self, state: &PlantState) -> Result<TaskSpaceTerms, DynamicsError> {
+        let rig = &self.rig;
+        let (pose, rates) = (&state.pose, &state.rates);
         let j = body_jacobians(rig, pose)?;
-        let b = bias_accelerations(rig, &j, pose, rates);
+        let e = kinematics::angular_velocity_matrix(pose[3], pose[4], pose[5]);
+        let b = bias_accelerations(rig, &j.geometry, &e, pose, rates);
         let inertia = self.platform_inertia_world(&j.geometry.rotation);
         let omega = j.platform_omega * rates;
         let gravity_acc = self.gravity_vector();
         let leg_inertia = rig.lower.transverse_inertia_kg_m2 + rig.upper.transverse_inertia_kg_m2;
         let (ml, mu, mp) = (rig.lower.mass_kg, rig.upper.mass_kg, rig.platform_mass_kg);
-
         let mut mass = Matrix6::zeros();
-        // Platform translation: its velocity map is [I | 0].
         for k in 0..3 {
             mass[(k, k)] = mp;
         }
@@ -192,18 +262,10 @@ impl PlatformDynamics {
             let (jl, ju, jw) = (&j.lower[i], &j.upper[i], &j.leg_omega[i]);
             mass += ml * jl.transpose() * jl + mu * ju.transpose() * ju + leg_inertia * jw.transpose() * jw;
             // ω_leg ⊥ u, so the leg's inertia acts as its transverse inertia and ω × Iω = 0.
-            velocity_terms += ml * jl.transpose() * b.lower[i]
-                + mu * ju.transpose() * b.upper[i]
-                + leg_inertia * jw.transpose() * b.leg_alpha[i];
+            velocity_terms += ml * jl.transpose() * b.lower[i] + mu * ju.transpose() * b.upper[i] + leg_inertia * jw.transpose() * b.leg_alpha[i];
             gravity -= jl.transpose() * (ml * gravity_acc) + ju.transpose() * (mu * gravity_acc);
         }
-        Ok(TaskSpaceTerms {
-            mass_matrix: mass,
-            bias: velocity_terms + gravity,
-            gravity,
-            jacobian: j.stroke,
-            strokes: j.geometry.strokes,
-        })
+        Ok(TaskSpaceTerms { mass_matrix: mass, bias: velocity_terms + gravity, gravity, jacobian: j.stroke, strokes: j.geometry.strokes })
     }
 
     /// P̈ for prismatic forces τ.
@@ -541,6 +603,19 @@ mod tests {
             let from_bodies = m.kinetic_energy_of_bodies(&s).unwrap();
             let from_matrix = m.kinetic_energy(&s).unwrap();
             prop_assert!((from_bodies - from_matrix).abs() < 1e-9 * from_bodies.max(1.0));
+        }
+
+        /// The closed form per leg equals the sum over the thirteen bodies' velocity maps.
+        #[test]
+        fn the_closed_form_terms_equal_the_sum_over_the_bodies(pose in pose_strategy(), rates in rates_strategy()) {
+            let m = model();
+            let s = PlantState { pose, rates };
+            let (closed, bodies) = (m.task_space_terms(&s).unwrap(), m.task_space_terms_by_bodies(&s).unwrap());
+            prop_assert!((closed.mass_matrix - bodies.mass_matrix).amax() < 1e-10 * bodies.mass_matrix.amax());
+            prop_assert!((closed.bias - bodies.bias).amax() < 1e-10 * bodies.bias.amax().max(1.0), "{} vs {}", closed.bias, bodies.bias);
+            prop_assert!((closed.gravity - bodies.gravity).amax() < 1e-10 * bodies.gravity.amax());
+            prop_assert!((closed.jacobian - bodies.jacobian).amax() < 1e-12);
+            prop_assert_eq!(closed.strokes, bodies.strokes);
         }
 
         #[test]
