@@ -110,7 +110,8 @@ pub struct FaultArgs {
 #[derive(clap::Args, Debug, Clone)]
 pub struct RealTimeArgs {
     /// SCHED_FIFO priority (0: normal scheduling). Default: the controller 80, the emulator 70
-    /// (below it), the stall probes one above the controller.
+    /// (below it), the stall probes one above the controller; in lockstep normal scheduling (no
+    /// deadline to meet: real-time priority would only starve the monitors).
     #[arg(long, value_parser = clap::value_parser!(i32).range(0..=99))]
     pub priority: Option<i32>,
     /// Pin the cyclic thread to this CPU.

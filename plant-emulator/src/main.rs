@@ -207,7 +207,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         eprintln!("plant-emulator: drive behaviours: {}", describe_profile(&quirks, &bus_config));
     }
     let stop = bridge::signals::stop_flag();
-    let setup = bridge::timing::setup(cli.realtime.fifo_priority(PRIORITY), cli.realtime.cpu);
+    let setup = bridge::timing::setup(cli.realtime.fifo_priority(if cli.lockstep { 0 } else { PRIORITY }), cli.realtime.cpu);
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }

@@ -131,7 +131,7 @@ pub fn main(a: Args) -> Outcome {
     }
     let bus_name = transport.name();
     let stop = bridge::signals::stop_flag();
-    let realtime = bridge::timing::setup(a.realtime.fifo_priority(PRIORITY), a.realtime.cpu);
+    let realtime = bridge::timing::setup(a.realtime.fifo_priority(if a.lockstep { 0 } else { PRIORITY }), a.realtime.cpu);
     for w in &realtime.warnings {
         eprintln!("controller: warning: {w}");
     }
