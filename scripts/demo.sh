@@ -110,7 +110,7 @@ period = 1e9 / run["rate_hz"]
 near = [s for s in emu.get("probe_stalls", []) if s["at_ns"] <= stop + period and s["at_ns"] + s["late_ns"] >= stop - 10 * period]
 if near:
     held = ", ".join("%.1f ms on CPU %s, %.1f ms before the stop" % (s["late_ns"] / 1e6, s["cpu"], (stop - s["at_ns"]) / 1e6) for s in near)
-    print("   emulator: its stall probes were held in the ten periods before the stop (%s) while the controller's, above them, were not: the emulator's process was held on this host, not by the hypervisor (it would have held the controller's probes too)" % held)
+    print("   emulator: its stall probes were held in the ten periods before the stop (%s) while the controller's, above them, were held less than a period: the emulator's side was held on this host, not by the hypervisor (it would have held the controller's probes too)" % held)
 else:
     print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
 print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))

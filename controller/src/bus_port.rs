@@ -174,9 +174,6 @@ const LAG_SMOOTHING: f64 = 1.0 / 16.0;
 /// against the oldest).
 const SYNC_HISTORY: usize = 64;
 
-/// Lockstep: how long a wait for feedback polls before it blocks (about a plant step).
-const LOCKSTEP_SPIN: Duration = Duration::from_micros(300);
-
 impl<'a> BusPort<'a> {
     pub fn new(t: &'a mut dyn Transport, bus: &'a BusConfig, scaling: [PdoScaling; LEGS], guard_times: &[Option<Duration>; LEGS], period_s: f64, opts: &RunOptions) -> Result<BusPort<'a>, RunError> {
         if bus.nodes.len() != LEGS {
@@ -378,7 +375,7 @@ impl PlantPort for BusPort<'_> {
             }
             let left = Duration::from_nanos(deadline - now);
             let received = match self.pacing {
-                Pacing::Lockstep { .. } => bridge::transport::recv_spinning(&mut *self.t, LOCKSTEP_SPIN, left),
+                Pacing::Lockstep { .. } => bridge::transport::recv_spinning(&mut *self.t, bridge::transport::LOCKSTEP_SPIN, left),
                 Pacing::RealTime { .. } => self.t.recv(left),
             };
             match received.map_err(PortError::Receive)? {

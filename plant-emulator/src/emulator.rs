@@ -36,9 +36,6 @@ pub const MAX_CATCH_UP_FRAMES: usize = 256;
 
 /// How far the plant may fall behind the bus clock while nothing comes (real time): five
 /// periods at 1 kHz, more than the cyclic phase ever leaves between two frames.
-/// Lockstep: how long a wait for the controller's frames polls before it blocks.
-const LOCKSTEP_SPIN: Duration = Duration::from_micros(300);
-
 pub(crate) const IDLE_CATCH_UP: Duration = Duration::from_millis(5);
 
 /// EMCY error codes (CiA 301 / CiA 402).
@@ -949,8 +946,11 @@ impl Emulator {
     /// the period they act over is known, so the plant is carried over it now, while the
     /// controller finishes its cycle, rather than after the SYNC: the same forces over the same
     /// period (the same trace, to the bit), with the plant's step off the SYNC's round trip.
+    /// Only cyclic commands (Enable operation, no halt) step ahead; a further command before the
+    /// same SYNC (the safe stop's) then acts from that SYNC on.
     fn step_ahead_in_lockstep(&mut self, t: &mut dyn Transport, at_ns: u64) -> Result<(), EmulatorError> {
-        let ready = |d: &Drive| d.state == State::OperationEnabled && d.pending_command.is_some_and(|(cw, _)| cw & 0x0F == 0x0F && cw & 0x0100 == 0);
+        const HALT: u16 = 0x0100;
+        let ready = |d: &Drive| d.state == State::OperationEnabled && d.pending_command.is_some_and(|(cw, _)| cw & 0x8F == cia402::command::ENABLE_OPERATION && cw & HALT == 0);
         if !self.cfg.lockstep || self.stepped_ahead || self.syncs == 0 || self.drives.len() < 6 || !self.drives[..6].iter().all(ready) {
             return Ok(());
         }
@@ -1369,7 +1369,7 @@ impl Emulator {
             let left = bridge::transport::time_left(t, wake_by_ns);
             // Lockstep: the controller's next frames come within its law's time; polling for
             // them keeps the vCPU from halting between frames.
-            let received = if self.cfg.lockstep { bridge::transport::recv_spinning(t, LOCKSTEP_SPIN, left)? } else { t.recv(left)? };
+            let received = if self.cfg.lockstep { bridge::transport::recv_spinning(t, bridge::transport::LOCKSTEP_SPIN, left)? } else { t.recv(left)? };
             // Lateness only counts on a timeout: a frame ends the wait early by design.
             self.held = if received.is_none() { Duration::from_nanos(t.now_ns().saturating_sub(wake_by_ns)) } else { Duration::ZERO };
             if enabled {

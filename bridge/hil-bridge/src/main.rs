@@ -351,8 +351,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 if let Some(r) = &out.controller_report {
                     println!("{rig}: the controller's report: completed {}, stop reason {}", r["summary"]["completed"], r["summary"]["stop_reason"]);
                 }
-                if let (Some(met), Some(dir)) = (out.loop_met, &report) {
-                    println!("{rig}: report: {} (1 kHz loop {})", dir.display(), if met { "met" } else { "not met" });
+                if let (Some(verdict), Some(dir)) = (out.loop_verdict, &report) {
+                    println!("{rig}: report: {} (1 kHz loop {})", dir.display(), verdict.words());
                 }
             }
         }
@@ -376,8 +376,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 out.plant.lost,
                 if out.saw_final { ", run finished" } else { "" }
             );
-            if let (Some(met), Some(dir)) = (out.loop_met, report) {
-                println!("report: {} (1 kHz loop {})", dir.display(), if met { "met" } else { "not met" });
+            if let (Some(verdict), Some(dir)) = (out.loop_verdict, report) {
+                println!("report: {} (1 kHz loop {})", dir.display(), verdict.words());
             }
         }
         Command::Relay { telemetry, zenoh_listen, zenoh_connect, batch, flush_ms, duration } => {

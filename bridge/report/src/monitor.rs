@@ -22,12 +22,40 @@ pub struct MonitorOptions {
     pub status: bool,
 }
 
+/// What a report says of the 1 kHz loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopVerdict {
+    Met,
+    NotMet,
+    /// A lockstep run: no deadlines to meet.
+    NotJudged,
+}
+
+impl LoopVerdict {
+    pub fn of(report: &crate::report::LatencyReport) -> LoopVerdict {
+        match (report.paced, report.met) {
+            (false, _) => LoopVerdict::NotJudged,
+            (true, true) => LoopVerdict::Met,
+            (true, false) => LoopVerdict::NotMet,
+        }
+    }
+
+    pub fn words(self) -> &'static str {
+        match self {
+            LoopVerdict::Met => "met",
+            LoopVerdict::NotMet => "not met",
+            LoopVerdict::NotJudged => "not judged: lockstep",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct MonitorOutcome {
     pub controller: GapCounter,
     pub plant: GapCounter,
     pub saw_final: bool,
-    pub loop_met: Option<bool>,
+    /// The report's judgement of the loop (None: no report written).
+    pub loop_verdict: Option<LoopVerdict>,
     pub cleaned_dead_nodes: usize,
     /// Remote only: what the relay said it lost before sending (it fell behind the publisher),
     /// and batches dropped as unreadable (a foreign layout version, say).
@@ -159,7 +187,7 @@ impl RigMonitor {
         }
         if let (Some(r), Some(dir)) = (self.report.take(), report_dir) {
             let report = r.finish(dir, &RunFindings::default())?;
-            self.out.loop_met = Some(report.met);
+            self.out.loop_verdict = Some(LoopVerdict::of(&report));
             // What the monitor itself saw (the report's own figures are in latency.json).
             let seen = serde_json::json!({
                 "source": source,

@@ -174,6 +174,10 @@ pub fn deadline_after(t: &dyn Transport, timeout: Duration) -> u64 {
     t.now_ns().saturating_add(timeout.as_nanos().min(u64::MAX as u128) as u64)
 }
 
+/// How long a lockstep wait for the other program's frames polls before it blocks: about a
+/// plant step, the longest either side waits for the other in a cycle.
+pub const LOCKSTEP_SPIN: Duration = Duration::from_micros(300);
+
 /// A receive that first polls for up to `spin` (nothing given up to the OS) and then blocks for
 /// what is left of `timeout`. For lockstep, where the peer answers within a plant step: a vCPU
 /// that halts in a blocking wait costs a wake-up through the hypervisor on every frame.

@@ -244,7 +244,7 @@ pub fn main(a: Args) -> Outcome {
             std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?).map_err(|e| format!("--report {}: {e}", dir.display()))?;
             if !a.out.json {
                 println!("{}", report.verdict);
-                println!("report: {} (loop {})", dir.display(), match (report.paced, report.met) { (false, _) => "not judged: unpaced", (true, true) => "met", (true, false) => "not met" });
+                println!("report: {} (loop {})", dir.display(), hil_report::monitor::LoopVerdict::of(&report).words());
             }
             Some(report)
         }
