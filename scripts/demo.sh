@@ -2,7 +2,7 @@
 # The product's main job (README, first command): build, pick the bus, start the six emulated
 # drives, run the 1 kHz controller on the paper's scenario over the bus, print the Table 3
 # analogue next to the paper's and the latency percentiles, and say where plots and reports went.
-#   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--out DIR]
+#   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--no-keep-awake] [--out DIR]
 # Works without root (real-time scheduling is then refused with a warning and the run goes on).
 #
 # It answers in every hour of a shared host. Both programs check the host before the run (the
@@ -16,6 +16,8 @@
 # included), 1 when a stop was ours or a step failed.
 # --strict: the production tolerances (3 periods), no lockstep fallback, and exit 1 whenever a
 # real-time run ended early.
+# Both programs keep the CPUs from halting during a real-time run (--keep-awake: in a VM a
+# halted vCPU waits for the host to wake it); --no-keep-awake lets them halt, for comparison.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 law=ftsm
@@ -24,14 +26,16 @@ lockstep=()
 out=out/demo
 tolerance=5
 strict=
+keep_awake=(--keep-awake)
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
     --bus) bus=$2; shift 2 ;;
     --lockstep) lockstep=(--lockstep); shift ;;
     --strict) tolerance=3; strict=1; shift ;;
+    --no-keep-awake) keep_awake=(); shift ;;
     --out) out=$2; shift 2 ;;
-    *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --strict, --out DIR)" >&2; exit 2 ;;
+    *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --strict, --no-keep-awake, --out DIR)" >&2; exit 2 ;;
   esac
 done
 case "$law" in all) laws=(ftsm ftsm-dc asstc pid) ;; ftsm|ftsm-dc|asstc|pid) laws=("$law") ;; *) echo "demo.sh: --law must be ftsm, ftsm-dc, asstc, pid or all" >&2; exit 2 ;; esac
@@ -43,16 +47,26 @@ emulator_pid=
 cleanup() { [ -n "$emulator_pid" ] && kill -INT "$emulator_pid" 2>/dev/null && wait "$emulator_pid" 2>/dev/null; true; }
 trap cleanup EXIT INT TERM
 
+# The drives and the controller each on a CPU of their own (as on a rig: the drives are other
+# hardware), so neither program's cycle waits behind the other's; the stall probes of both still
+# watch every CPU. On one CPU, no pinning.
+emulator_cpu=() controller_cpu=()
+online=$(python3 -c 'import os; print(" ".join(map(str, sorted(os.sched_getaffinity(0)))))')
+read -r -a cpus <<< "$online"
+if [ ${#cpus[@]} -ge 2 ]; then
+  emulator_cpu=(--cpu "${cpus[0]}") controller_cpu=(--cpu "${cpus[1]}")
+fi
+
 # One run of law $1 with the emulator; $2: a name for its files; the rest: extra options of both.
 # Sets $status (the controller's exit status).
 run_law() {
   local l=$1 name=$2
   shift 2
-  "$bin"/plant-emulator --bus "$bus" "$@" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" 2> "$out/emulator-$name.log" &
+  "$bin"/plant-emulator --bus "$bus" "$@" "${emulator_cpu[@]}" "${keep_awake[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" 2> "$out/emulator-$name.log" &
   emulator_pid=$!
   sleep 0.3
   status=0
-  "$bin"/controller run --bus "$bus" --law "$l" "$@" --max-missed "$tolerance" --json \
+  "$bin"/controller run --bus "$bus" --law "$l" "$@" "${controller_cpu[@]}" "${keep_awake[@]}" --max-missed "$tolerance" --json \
       --plot "$out/$name" --trace "$out/$name/trace.csv" --report "$out/$name/report" > "$out/$name.json" 2> "$out/controller-$name.log" || status=$?
   wait "$emulator_pid" 2>/dev/null || true
   emulator_pid=
@@ -80,6 +94,13 @@ for l in "${laws[@]}"; do
   by=$(field "$out/$l.json" stop_attribution)
   echo "   $l: the run ended early in the safe state: $reason"
   echo "   who held the loop: ${by:-no stall probes ran}"
+  # The drives' side: their stall probe on the CPU they were pinned to (nothing of the
+  # controller runs there) witnesses the host by the same rule.
+  if [[ "$by" != host:* ]] && [ -s "$out/emulator-$l.json" ]; then
+    drives_by=$("$bin"/controller attribute "$out/$l.json" --drives "$out/emulator-$l.json" || true)
+    echo "   $drives_by"
+    case "$drives_by" in "drives' side (CPU "*"): host:"*) by="host: on the drives' side, ${drives_by#*: host: }" ;; esac
+  fi
   if [ -n "$strict" ] || [ ${#lockstep[@]} -gt 0 ]; then
     failed=1
     summaries+=("$out/$l.json")
@@ -99,7 +120,7 @@ for l in "${laws[@]}"; do
       echo "   the stop is not attributed to the host: it is ours (or the peer's)"
       # The drives' side of it: how late the emulator got to the frames the kernel stamped, and
       # its own stall probes (below the controller's priority) around the stop, on the same clock.
-      grep -h -o -E "receive stamp to handling: .*|stall probes beside the drives: .*" "$out/emulator-$l.log" | sed "s/^/   emulator: /" || true
+      grep -h -o -E "receive stamp to handling: .*|stall probes beside the drives: .*|the longest SYNC handling: .*|the drives' thread used .*" "$out/emulator-$l.log" | sed "s/^/   emulator: /" || true
       python3 - "$out/$l.json" "$out/emulator-$l.json" <<'PY' || true
 import json, sys
 run, emu = (json.load(open(p)) for p in sys.argv[1:3])
@@ -114,6 +135,9 @@ if near:
 else:
     print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
 print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))
+c = run.get("slowest_cycle")
+if c:
+    print("   controller: the slowest cycle, %d: %.0f µs (woke %.0f µs late; %.0f µs to the SYNC's send, %.0f µs waiting for feedback, %.0f µs in the law, %.0f µs sending the commands)" % (c["cycle"], c["total_us"], c["wake_late_us"], c["before_sync_us"], c["feedback_wait_us"], c["compute_us"], c["write_us"]))
 if run.get("steal_percent") is not None:
     print("   host: steal time over the run %.1f %% (the hypervisor running others on our vCPUs: slower, not stalled)" % run["steal_percent"])
 PY

@@ -18,6 +18,14 @@ use hdrhistogram::Histogram;
 pub const PROBE_STALL_NS: u64 = 500_000;
 /// Most stalls the probe lists (it counts all).
 const MAX_LISTED_STALLS: usize = 100_000;
+/// The fixed work a probe does at each wake-up, about this long on a CPU running at full speed.
+const WORK_NS: u64 = 5_000;
+/// A wake-up's work that took this many times its fastest is a slowed CPU: the host time-sliced
+/// the vCPU (or interrupts took it) finer than a hold the wake-up would show. Nothing of ours
+/// runs above a probe, so nothing of ours can slow its work.
+pub const SLOW_FACTOR: u64 = 4;
+/// …and at least this much longer than its fastest (a single interrupt of a few µs is not it).
+const SLOW_MIN_EXTRA_NS: u64 = 20_000;
 
 /// One wake-up of the probe that came late: scheduled at `at_ns`, woke `late_ns` after it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -26,18 +34,47 @@ pub struct ProbeStall {
     pub late_ns: u64,
 }
 
+/// One wake-up whose fixed work ran slow: at `at_ns` it took `took_ns`, `SLOW_FACTOR` or more
+/// times the fastest the probe ever did it in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct SlowWork {
+    pub at_ns: u64,
+    pub took_ns: u64,
+    pub fastest_ns: u64,
+}
+
 /// What the probe saw.
 #[derive(Debug, Clone)]
 pub struct ProbeRecord {
     pub wakeup: Histogram<u64>,
     pub stalls: Vec<ProbeStall>,
     pub stalls_total: u64,
+    /// Wake-ups whose work ran slow (the first `MAX_LISTED_STALLS`; all are counted).
+    pub slow: Vec<SlowWork>,
+    pub slow_total: u64,
+    /// The fastest the probe did its work (ns).
+    pub work_fastest_ns: u64,
     pub cpu: Option<usize>,
     pub priority: Option<i32>,
     pub warnings: Vec<String>,
 }
 
 impl ProbeRecord {
+    /// A record with nothing seen yet (to judge stalls and slow wake-ups read from elsewhere).
+    pub fn empty(cpu: Option<usize>) -> ProbeRecord {
+        ProbeRecord {
+            wakeup: Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds"),
+            stalls: Vec::new(),
+            stalls_total: 0,
+            slow: Vec::new(),
+            slow_total: 0,
+            work_fastest_ns: 0,
+            cpu,
+            priority: None,
+            warnings: Vec::new(),
+        }
+    }
+
     /// Wake-ups later than `ns` (the cyclictest figure: "cycles over 3 ms").
     pub fn count_over(&self, ns: u64) -> u64 {
         self.wakeup.count_between(ns.saturating_add(1), u64::MAX)
@@ -47,6 +84,42 @@ impl ProbeRecord {
     pub fn held_during(&self, from_ns: u64, to_ns: u64) -> Option<u64> {
         self.stalls.iter().filter(|s| s.at_ns <= to_ns && s.at_ns + s.late_ns >= from_ns).map(|s| s.late_ns).max()
     }
+
+    /// All the probe's holds in `[from_ns, to_ns]` together (ns): holds under a period each, one
+    /// after the other, take the CPU as surely as one long one.
+    pub fn held_in_total(&self, from_ns: u64, to_ns: u64) -> u64 {
+        self.stalls.iter().filter(|s| s.at_ns <= to_ns && s.at_ns + s.late_ns >= from_ns).map(|s| s.late_ns).sum()
+    }
+
+    /// The wake-ups in `[from_ns, to_ns]` whose work ran slow.
+    pub fn slow_during(&self, from_ns: u64, to_ns: u64) -> impl Iterator<Item = &SlowWork> {
+        self.slow.iter().filter(move |w| w.at_ns >= from_ns && w.at_ns <= to_ns)
+    }
+}
+
+/// The probe's fixed work: integer mixing the optimiser cannot fold away.
+#[inline(never)]
+fn work(rounds: u32) -> u64 {
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    for i in 0..rounds {
+        x = (x ^ i as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9).rotate_left(17);
+    }
+    std::hint::black_box(x)
+}
+
+/// Rounds of `work` that take about `WORK_NS` here: the fastest of a few timed tries.
+fn calibrate_work() -> u32 {
+    let rounds = 1_000;
+    let fastest = (0..20)
+        .map(|_| {
+            let t0 = crate::timing::now_ns();
+            work(rounds);
+            crate::timing::now_ns() - t0
+        })
+        .min()
+        .unwrap_or(1)
+        .max(1);
+    ((WORK_NS * rounds as u64) / fastest).clamp(100, 1_000_000) as u32
 }
 
 pub struct StallProbe {
@@ -99,6 +172,10 @@ fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &Ato
     let mut wakeup = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
     let mut stalls = Vec::with_capacity(MAX_LISTED_STALLS);
     let mut stalls_total = 0;
+    let mut slow = Vec::with_capacity(MAX_LISTED_STALLS);
+    let mut slow_total = 0;
+    let rounds = calibrate_work();
+    let mut fastest = u64::MAX;
     let mut next = crate::timing::now_ns() + interval_ns;
     while !stop.load(Ordering::Relaxed) {
         crate::timing::sleep_until_ns(next);
@@ -111,16 +188,55 @@ fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &Ato
                 stalls.push(ProbeStall { at_ns: next, late_ns: late });
             }
         }
+        // The same work every wake-up: how fast the CPU ran just now.
+        work(rounds);
+        let took = crate::timing::now_ns() - now;
+        fastest = fastest.min(took.max(1));
+        if took >= SLOW_FACTOR * fastest && took >= fastest + SLOW_MIN_EXTRA_NS {
+            slow_total += 1;
+            if slow.len() < MAX_LISTED_STALLS {
+                slow.push(SlowWork { at_ns: now, took_ns: took, fastest_ns: fastest });
+            }
+        }
         // Stay on the grid: after a stall, the next grid point after now.
+        let now = crate::timing::now_ns();
         next += interval_ns * ((now - next) / interval_ns + 1);
     }
-    ProbeRecord { wakeup, stalls, stalls_total, cpu: got_cpu, priority: got_priority, warnings }
+    ProbeRecord { wakeup, stalls, stalls_total, slow, slow_total, work_fastest_ns: if fastest == u64::MAX { 0 } else { fastest }, cpu: got_cpu, priority: got_priority, warnings }
 }
 
-/// One probe pinned to each CPU the process may use.
+/// One probe pinned to each online CPU. Not the calling thread's affinity: a loop pinned to one
+/// CPU (`--cpu`) would leave its probes watching that CPU only, and a hold of the other CPU (where
+/// the peer runs) would pass for ours.
 pub fn start_on_every_cpu(interval_ns: u64, priority: Option<i32>) -> std::io::Result<Vec<StallProbe>> {
-    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-    (0..n).map(|cpu| StallProbe::start(interval_ns, priority, Some(cpu))).collect()
+    online_cpus().into_iter().map(|cpu| StallProbe::start(interval_ns, priority, Some(cpu))).collect()
+}
+
+/// The online CPUs, from /sys/devices/system/cpu/online; where that cannot be read, CPUs
+/// 0..available_parallelism.
+pub fn online_cpus() -> Vec<usize> {
+    std::fs::read_to_string("/sys/devices/system/cpu/online")
+        .ok()
+        .and_then(|s| parse_cpu_list(&s))
+        .unwrap_or_else(|| (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect())
+}
+
+/// A kernel CPU list ("0-3,5,7-8"); None if it is malformed or empty.
+pub fn parse_cpu_list(list: &str) -> Option<Vec<usize>> {
+    let mut cpus = Vec::new();
+    for part in list.trim().split(',') {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b): (usize, usize) = (a.trim().parse().ok()?, b.trim().parse().ok()?);
+                if b < a {
+                    return None;
+                }
+                cpus.extend(a..=b);
+            }
+            None => cpus.push(part.trim().parse().ok()?),
+        }
+    }
+    (!cpus.is_empty()).then_some(cpus)
 }
 
 /// The machine's CPU time from /proc/stat (ticks of USER_HZ): all of it, and what the
@@ -156,10 +272,10 @@ impl CpuTimes {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BurstCause {
-    /// A probe (on any CPU, above the loop's priority) was held during the burst too: the host
-    /// took the vCPU away.
+    /// A probe (on any CPU, above the loop's priority) was held during the burst too, or its
+    /// work ran slow: the host took the vCPU away or slowed it.
     Host,
-    /// No probe was held: the burst is ours (or the peer's).
+    /// No probe was held or slowed: the burst is ours (or the peer's).
     Ours,
 }
 
@@ -174,8 +290,8 @@ pub struct OverrunBurst {
 }
 
 /// Attributes each overrun range (`first..=last` cycle indices, cycle k scheduled at
-/// `first_scheduled_ns + k·period_ns`) to the host or to us by the probes' stalls in the window
-/// from one period before the range to its end.
+/// `first_scheduled_ns + k·period_ns`) to the host or to us by the probes' stalls (or their
+/// work running slow) in the window from one period before the range to its end.
 pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64, probes: &[ProbeRecord]) -> Vec<OverrunBurst> {
     ranges
         .iter()
@@ -183,21 +299,48 @@ pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64,
             let from = first_scheduled_ns + first.saturating_sub(1) * period_ns;
             let to = first_scheduled_ns + (last + 1) * period_ns;
             let held = probes.iter().filter_map(|p| p.held_during(from, to)).max();
-            OverrunBurst { first, last, cause: if held.is_some() { BurstCause::Host } else { BurstCause::Ours }, probe_held_us: held.map(|ns| ns as f64 / 1e3) }
+            let slowed = probes.iter().any(|p| p.slow_during(from, to).next().is_some());
+            OverrunBurst { first, last, cause: if held.is_some() || slowed { BurstCause::Host } else { BurstCause::Ours }, probe_held_us: held.map(|ns| ns as f64 / 1e3) }
         })
         .collect()
 }
 
-/// Who held the loop just before a stop at `stop_at_ns`: did a probe see the host hold a vCPU
-/// in the ten periods before, for a period or longer? A shorter hold cannot by itself cost a
-/// cycle, let alone the several missed ones a stop takes. In words, for the summary and the
-/// report ("host: …" when the host is the cause).
+/// Slow wake-ups of one probe in the window before a stop that make it the host's.
+pub const SLOW_WAKEUPS_FOR_HOST: usize = 3;
+
+/// Who held the loop just before a stop at `stop_at_ns`, by what the probes saw in the ten
+/// periods before it (a stop takes several missed cycles; less than a period of holding
+/// cannot explain one):
+/// - the host held a CPU for a period or more: one probe's holds, one or several, add up to it;
+/// - or the host slowed a CPU: `SLOW_WAKEUPS_FOR_HOST` or more of one probe's wake-ups did their
+///   fixed work `SLOW_FACTOR` times slower than its fastest (a vCPU time-sliced finely shows no
+///   hold, yet runs everything, the loop included, at a fraction of its speed).
+///
+/// In words, for the summary and the report ("host: …" when the host is the cause).
 pub fn attribute_stop(probes: &[ProbeRecord], stop_at_ns: u64, period_ns: u64) -> String {
-    let held = probes.iter().filter_map(|p| p.held_during(stop_at_ns.saturating_sub(10 * period_ns), stop_at_ns + period_ns)).max();
-    match held {
-        Some(ns) if ns >= period_ns => format!("host: a stall probe was held {:.1} ms in the ten periods before the stop", ns as f64 / 1e6),
-        Some(ns) => format!("a stall probe was held only {:.1} ms in the ten periods before the stop, less than a period: too short to explain it (the peer's host, or ours)", ns as f64 / 1e6),
-        None => "no probe on this host was held in the ten periods before the stop (the peer's host, or ours)".to_string(),
+    let (from, to) = (stop_at_ns.saturating_sub(10 * period_ns), stop_at_ns + period_ns);
+    let held = probes.iter().map(|p| (p.held_in_total(from, to), p.cpu)).max_by_key(|&(ns, _)| ns).filter(|&(ns, _)| ns > 0);
+    let slowed = probes.iter().map(|p| (p.slow_during(from, to).collect::<Vec<_>>(), p.cpu)).max_by_key(|(w, _)| w.len()).filter(|(w, _)| !w.is_empty());
+    let on = |cpu: Option<usize>| cpu.map_or(String::new(), |c| format!(" on CPU {c}"));
+    if let Some((ns, cpu)) = held.filter(|&(ns, _)| ns >= period_ns) {
+        return format!("host: a stall probe{} was held {:.1} ms in all in the ten periods before the stop", on(cpu), ns as f64 / 1e6);
+    }
+    if let Some((w, cpu)) = slowed.as_ref().filter(|(w, _)| w.len() >= SLOW_WAKEUPS_FOR_HOST) {
+        let worst = w.iter().map(|w| w.took_ns as f64 / w.fastest_ns as f64).fold(0.0, f64::max);
+        let which = cpu.map_or("a CPU".to_string(), |c| format!("CPU {c}"));
+        return format!("host: {which} ran slow in the ten periods before the stop: {} of a stall probe's wake-ups did their fixed work {}–{:.0} times slower than its fastest", w.len(), SLOW_FACTOR, worst);
+    }
+    let mut seen = Vec::new();
+    if let Some((ns, _)) = held {
+        seen.push(format!("a stall probe was held only {:.1} ms in all", ns as f64 / 1e6));
+    }
+    if let Some((w, _)) = &slowed {
+        seen.push(format!("{} wake-up{} ran slow", w.len(), if w.len() == 1 { "" } else { "s" }));
+    }
+    if seen.is_empty() {
+        "no probe on this host was held or slowed in the ten periods before the stop (the peer's host, or ours)".to_string()
+    } else {
+        format!("in the ten periods before the stop {}: too little to explain it (the peer's host, or ours)", seen.join(" and "))
     }
 }
 
@@ -209,11 +352,25 @@ pub struct ProbeFigures {
     pub wakeup: crate::timing::Percentiles,
     pub over_3ms: u64,
     pub stalls_over_0_5ms: u64,
+    /// Wake-ups whose fixed work ran `SLOW_FACTOR` times slower than the fastest.
+    #[serde(default)]
+    pub slow_wakeups: u64,
+    /// The fastest the probe did its work (µs).
+    #[serde(default)]
+    pub work_fastest_us: f64,
 }
 
 impl ProbeRecord {
     pub fn figures(&self) -> ProbeFigures {
-        ProbeFigures { cpu: self.cpu, priority: self.priority, wakeup: crate::timing::percentiles_us(&self.wakeup), over_3ms: self.count_over(3_000_000), stalls_over_0_5ms: self.stalls_total }
+        ProbeFigures {
+            cpu: self.cpu,
+            priority: self.priority,
+            wakeup: crate::timing::percentiles_us(&self.wakeup),
+            over_3ms: self.count_over(3_000_000),
+            stalls_over_0_5ms: self.stalls_total,
+            slow_wakeups: self.slow_total,
+            work_fastest_us: self.work_fastest_ns as f64 / 1e3,
+        }
     }
 }
 
@@ -293,24 +450,90 @@ pub fn preflight(seconds: f64, period_ns: u64, priority: Option<i32>) -> std::io
 mod tests {
     use super::*;
 
+    #[test]
+    fn a_kernel_cpu_list_is_read_with_its_ranges_and_gaps() {
+        assert_eq!(parse_cpu_list("0-1\n"), Some(vec![0, 1]));
+        assert_eq!(parse_cpu_list("0,2-4,7"), Some(vec![0, 2, 3, 4, 7]));
+        assert_eq!(parse_cpu_list("3"), Some(vec![3]));
+        assert_eq!(parse_cpu_list(""), None);
+        assert_eq!(parse_cpu_list("4-2"), None);
+        assert_eq!(parse_cpu_list("0-x"), None);
+    }
+
+    #[test]
+    fn probes_watch_every_online_cpu_even_from_a_thread_pinned_to_one() {
+        let online = online_cpus();
+        let pinned = std::thread::spawn(move || {
+            // SAFETY: a zeroed cpu_set_t is valid; CPU 0 is inside it.
+            unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(online[0], &mut set);
+                assert_eq!(libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set), 0);
+            }
+            let probes = start_on_every_cpu(1_000_000, None).unwrap();
+            probes.into_iter().filter_map(StallProbe::finish).map(|r| r.cpu).collect::<Vec<_>>()
+        });
+        let watched = pinned.join().unwrap();
+        assert_eq!(watched, online_cpus().into_iter().map(Some).collect::<Vec<_>>());
+    }
+
     fn record(stalls: &[(u64, u64)]) -> ProbeRecord {
         let mut wakeup = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
         for &(_, late) in stalls {
             wakeup.record(late).unwrap();
         }
-        ProbeRecord { wakeup, stalls: stalls.iter().map(|&(at_ns, late_ns)| ProbeStall { at_ns, late_ns }).collect(), stalls_total: stalls.len() as u64, cpu: None, priority: None, warnings: vec![] }
+        ProbeRecord { wakeup, stalls: stalls.iter().map(|&(at_ns, late_ns)| ProbeStall { at_ns, late_ns }).collect(), stalls_total: stalls.len() as u64, slow: vec![], slow_total: 0, work_fastest_ns: 5_000, cpu: Some(0), priority: None, warnings: vec![] }
     }
 
-    /// A stop is the host's only when a probe was held a period or longer just before it.
+    /// A stop is the host's when a probe's holds just before it add up to a period or more.
     #[test]
-    fn a_stop_is_attributed_to_the_host_only_by_a_hold_of_a_period_or_more() {
+    fn a_stop_is_attributed_to_the_host_only_by_holds_of_a_period_or_more_in_all() {
         let stop = 100_000_000;
         let period = 1_000_000;
-        assert!(attribute_stop(&[record(&[(stop - 4 * period, 4_500_000)])], stop, period).starts_with("host: a stall probe was held 4.5 ms"));
+        let one_long = attribute_stop(&[record(&[(stop - 4 * period, 4_500_000)])], stop, period);
+        assert!(one_long.starts_with("host: a stall probe on CPU 0 was held 4.5 ms in all"), "{one_long}");
         let short = attribute_stop(&[record(&[(stop - 2 * period, 500_000)])], stop, period);
-        assert!(short.starts_with("a stall probe was held only 0.5 ms") && !short.starts_with("host"), "{short}");
+        assert!(short.contains("held only 0.5 ms in all") && !short.starts_with("host"), "{short}");
+        // Holds under a period each, one every period: 0.6 ms of each millisecond taken.
+        let repeated: Vec<(u64, u64)> = (1..=5).map(|k| (stop - k * period, 600_000)).collect();
+        let many_short = attribute_stop(&[record(&repeated)], stop, period);
+        assert!(many_short.starts_with("host: a stall probe on CPU 0 was held 3.0 ms in all"), "{many_short}");
+        // The same holds spread over two probes: neither CPU was taken for a period.
+        let split = attribute_stop(&[record(&repeated[..1]), record(&repeated[1..2])], stop, period);
+        assert!(!split.starts_with("host"), "{split}");
         // Long before the stop: not its cause.
         assert!(attribute_stop(&[record(&[(stop - 50 * period, 20_000_000)])], stop, period).starts_with("no probe"));
+    }
+
+    #[test]
+    fn a_stop_is_the_hosts_when_a_probes_work_ran_slow_at_several_wake_ups_before_it() {
+        let stop = 100_000_000;
+        let period = 1_000_000;
+        let slowed = |ticks: &[u64]| {
+            let mut r = record(&[]);
+            r.slow = ticks.iter().map(|&k| SlowWork { at_ns: stop - k * period, took_ns: 60_000, fastest_ns: 5_000 }).collect();
+            r.slow_total = r.slow.len() as u64;
+            r
+        };
+        let host = attribute_stop(&[slowed(&[1, 2, 3])], stop, period);
+        assert!(host.starts_with("host: CPU 0 ran slow") && host.contains("3 of a stall probe's wake-ups") && host.contains("4–12 times"), "{host}");
+        let two = attribute_stop(&[slowed(&[1, 2])], stop, period);
+        assert!(!two.starts_with("host") && two.contains("2 wake-ups ran slow"), "{two}");
+        assert!(!attribute_stop(&[slowed(&[20, 30, 40])], stop, period).starts_with("host"), "long before the stop");
+    }
+
+    /// The probe's work takes about `WORK_NS` at full speed and the probe records its fastest.
+    #[test]
+    fn the_probes_work_is_calibrated_and_timed() {
+        let rounds = calibrate_work();
+        let t0 = crate::timing::now_ns();
+        work(rounds);
+        let took = crate::timing::now_ns() - t0;
+        assert!(took > 0 && rounds >= 100, "{rounds} rounds took {took} ns");
+        let p = StallProbe::start(1_000_000, None, None).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let r = p.finish().unwrap();
+        assert!(r.work_fastest_ns > 0 && r.work_fastest_ns < 1_000_000, "fastest {} ns", r.work_fastest_ns);
     }
 
     #[test]
@@ -346,7 +569,7 @@ mod tests {
             for &s in slow {
                 wakeup.record(s).unwrap();
             }
-            ProbeRecord { wakeup, stalls: vec![], stalls_total: 0, cpu: Some(0), priority: Some(81), warnings: vec![] }
+            ProbeRecord { wakeup, stalls: vec![], stalls_total: 0, slow: vec![], slow_total: 0, work_fastest_ns: 5_000, cpu: Some(0), priority: Some(81), warnings: vec![] }
         };
         let fit = Preflight::judge(&[quiet(40_000, 999, &[3_000_000]), quiet(50_000, 1000, &[])], 1.0, 1_000_000);
         assert!(fit.fit, "{}", fit.verdict());

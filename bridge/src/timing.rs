@@ -11,6 +11,9 @@ pub struct RtSetup {
     pub cpu: Option<usize>,
     /// /dev/cpu_dma_latency held at 0 µs (no deep C-states), as cyclictest does.
     pub cpu_dma_latency_zero: bool,
+    /// The CPUs kept from halting while the run lasted (`KeepAwake`; empty: none).
+    #[serde(default)]
+    pub kept_awake: Vec<usize>,
     pub warnings: Vec<String>,
 }
 
@@ -67,6 +70,89 @@ pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
     r
 }
 
+/// For a helper thread spawned by a real-time loop's thread (which `setup` made SCHED_FIFO and
+/// maybe pinned): it inherited both, so at the loop's priority on the loop's CPU it would hold
+/// the loop off whenever it runs (FIFO does not preempt an equal priority; seen: the telemetry
+/// relay beside a pinned controller, drives timing out on late commands). It takes normal
+/// scheduling on every online CPU instead. Returns what could not be done.
+pub fn leave_realtime() -> Vec<String> {
+    let mut warnings = Vec::new();
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } != 0 {
+        warnings.push(format!("normal scheduling refused ({})", std::io::Error::last_os_error()));
+    }
+    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it for c < CPU_SETSIZE.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for c in crate::stall_probe::online_cpus().into_iter().filter(|&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            warnings.push(format!("every CPU refused ({})", std::io::Error::last_os_error()));
+        }
+    }
+    warnings
+}
+
+/// Keeps every online CPU from halting while it lives: one SCHED_IDLE thread per CPU that spins
+/// whenever nothing else wants the CPU. A virtual CPU that halts in idle is the host's to wake:
+/// a real-time thread's timer or frame then waits until the host runs that vCPU again (measured
+/// on this machine kind, cyclictest 1 ms, FIFO 90: p99 141–220 µs idle, 46–68 µs with these
+/// threads, in alternating 5 s rounds). It is the guest's own halt polling (`idle=poll`,
+/// cpuidle-haltpoll) where the kernel offers none. SCHED_IDLE yields to any other thread at once;
+/// the spin has no PAUSE, which a hypervisor may take for a lock spin and deschedule.
+pub struct KeepAwake {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    pub cpus: Vec<usize>,
+}
+
+impl KeepAwake {
+    pub fn start() -> std::io::Result<KeepAwake> {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let cpus = crate::stall_probe::online_cpus();
+        let mut threads = Vec::with_capacity(cpus.len());
+        for &cpu in &cpus {
+            let flag = stop.clone();
+            threads.push(std::thread::Builder::new().name("keep-awake".into()).spawn(move || {
+                let param = libc::sched_param { sched_priority: 0 };
+                // SAFETY: plain syscalls on this thread; a zeroed cpu_set_t is valid and CPU_SET
+                // stays inside it for cpu < CPU_SETSIZE.
+                unsafe {
+                    libc::sched_setscheduler(0, libc::SCHED_IDLE, &param);
+                    if cpu < libc::CPU_SETSIZE as usize {
+                        let mut set: libc::cpu_set_t = std::mem::zeroed();
+                        libc::CPU_SET(cpu, &mut set);
+                        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+                    }
+                }
+                while !flag.load(Ordering::Relaxed) {}
+            })?);
+        }
+        Ok(KeepAwake { stop, threads, cpus })
+    }
+
+    /// Lets the CPUs halt again.
+    pub fn stop(mut self) {
+        self.halt_threads();
+    }
+
+    fn halt_threads(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for KeepAwake {
+    fn drop(&mut self) {
+        self.halt_threads();
+    }
+}
+
 /// Touches stack pages the loop may use, so the first cycles do not fault them in.
 #[inline(never)]
 fn prefault_stack() {
@@ -82,6 +168,15 @@ pub fn now_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: valid pointer to a timespec.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// The calling thread's CPU time (CLOCK_THREAD_CPUTIME_ID) in nanoseconds: what its work
+/// cost, apart from the time it slept or was held.
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: valid pointer to a timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 

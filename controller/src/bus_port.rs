@@ -359,6 +359,7 @@ impl PlantPort for BusPort<'_> {
         sent.map_err(|source| PortError::Send { what: SendWhat::Sync, source })?;
         let sync_sent = self.t.now_ns();
         self.sync_sent_ns = sync_sent;
+        r.sync_sent_ns = Some(sync_sent);
         self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
         self.syncs_sent += 1;
         let deadline = match &self.pacing {

@@ -25,6 +25,26 @@ pub const MAX_LISTED_OVERRUNS: usize = 1000;
 pub const MAX_OVERRUN_RANGES: usize = 100_000;
 
 /// What a run of the loop did. Allocated by the caller before the first cycle.
+/// Where one cycle's time went (ns, the port's clock): to tell, of a slow cycle, the part the
+/// OS took (a late wake-up, a send or receive held in the kernel) from the law's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct CycleParts {
+    pub cycle: u64,
+    /// Woke this long after its scheduled start.
+    pub wake_late_ns: u64,
+    /// Woke → SYNC out: frames queued since the last cycle read, guarding, the SYNC's send.
+    pub before_sync_ns: u64,
+    /// SYNC out → the reading ended (the feedback's wait, up to its deadline).
+    pub feedback_wait_ns: u64,
+    /// The reading's end → the law's start (the supervisor).
+    pub supervise_ns: u64,
+    pub compute_ns: u64,
+    /// The law's end → the last RPDO1 out (the commands' send).
+    pub write_ns: u64,
+    /// Woke → the last RPDO1 out.
+    pub total_ns: u64,
+}
+
 pub struct LoopOutcome {
     /// Cycles that completed (the index of the cycle that stopped the run, if one did).
     pub cycles_run: u64,
@@ -45,6 +65,8 @@ pub struct LoopOutcome {
     /// Periods a stall took whole since that cycle: cycle indices advanced by them, but no cycle
     /// ran (the supervisor counts cycles that ran).
     pub missed_since_complete: u64,
+    /// The longest cycle (woke → last RPDO1 out) and where its time went.
+    pub slowest_cycle: Option<CycleParts>,
 }
 
 impl LoopOutcome {
@@ -61,6 +83,7 @@ impl LoopOutcome {
             counts: SupervisorCounts::default(),
             last_complete_cycle: None,
             missed_since_complete: 0,
+            slowest_cycle: None,
         }
     }
 
@@ -195,6 +218,19 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         // record
         let end = port.now_ns();
         rt::record(&mut out.latencies.cycle, end.saturating_sub(wake.woke_ns));
+        if out.slowest_cycle.is_none_or(|c| end.saturating_sub(wake.woke_ns) > c.total_ns) {
+            let sync_sent = readings.sync_sent_ns.unwrap_or(wake.woke_ns);
+            out.slowest_cycle = Some(CycleParts {
+                cycle: k,
+                wake_late_ns: wake.scheduled_ns.map_or(0, |s| wake.woke_ns.saturating_sub(s)),
+                before_sync_ns: sync_sent.saturating_sub(wake.woke_ns),
+                feedback_wait_ns: readings.now_ns.saturating_sub(sync_sent),
+                supervise_ns: compute_start.saturating_sub(readings.now_ns),
+                compute_ns: compute_end - compute_start,
+                write_ns: end.saturating_sub(compute_end),
+                total_ns: end.saturating_sub(wake.woke_ns),
+            });
+        }
         let overrun = wake.scheduled_ns.is_some_and(|s| end > s + period_ns);
         if overrun {
             out.overrun(k);

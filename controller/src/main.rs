@@ -18,6 +18,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Who held a real-time run that ended early, by the drives' stall probes too (their
+    /// `--report-json`): one line, "drives' side: host: …" when they make it the host's.
+    Attribute(commands::attribute::Args),
     /// The controller's timing loop alone (absolute sleeps + the law), no bus: what the OS gives it.
     LoopBench(commands::loop_bench::Args),
     /// Print the Table 3 analogue and latency percentiles of `run --json` or `sim --json` summaries.
@@ -39,6 +42,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let (name, result) = match cli.command {
+        Command::Attribute(a) => ("attribute", commands::attribute::main(a)),
         Command::LoopBench(a) => ("loop-bench", commands::loop_bench::main(a)),
         Command::Report(a) => ("report", commands::report::main(a)),
         Command::Run(a) => ("run", commands::run::main(*a)),

@@ -60,6 +60,8 @@ pub struct Readings {
     pub bus_rtt_ns: Option<u64>,
     /// The port's clock when reading ended (ns).
     pub now_ns: u64,
+    /// When this cycle's SYNC went out (the port's clock, ns; None where no SYNC is sent).
+    pub sync_sent_ns: Option<u64>,
     /// A guarded drive's node guarding failed this cycle (no answer, a wrong toggle or state).
     pub guarding: Option<GuardingFailure>,
 }
@@ -107,6 +109,7 @@ impl Readings {
             late_feedback: 0,
             bus_rtt_ns: None,
             now_ns,
+            sync_sent_ns: None,
             guarding: None,
         }
     }

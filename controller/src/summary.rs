@@ -143,12 +143,52 @@ pub struct RealBusSummary {
     /// stop up with another process's records on this host (the emulator's stall probes).
     #[serde(default)]
     pub stop_at_ns: Option<u64>,
+    /// The run's longest cycle and where its time went (µs).
+    #[serde(default)]
+    pub slowest_cycle: Option<SlowestCycle>,
     pub bus_errors: u64,
     pub queue_full_waits: u64,
     pub telemetry: Option<TelemetryCounts>,
     pub realtime: RtSetup,
     /// The host check before the run (None: lockstep, or `--preflight-s 0`).
     pub preflight: Option<Preflight>,
+}
+
+/// `CycleParts` in µs, as the summary carries it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SlowestCycle {
+    pub cycle: u64,
+    pub wake_late_us: f64,
+    pub before_sync_us: f64,
+    pub feedback_wait_us: f64,
+    pub supervise_us: f64,
+    pub compute_us: f64,
+    pub write_us: f64,
+    pub total_us: f64,
+}
+
+impl SlowestCycle {
+    pub fn of(c: &crate::control_loop::CycleParts) -> SlowestCycle {
+        let us = |ns: u64| ns as f64 * 1e-3;
+        SlowestCycle {
+            cycle: c.cycle,
+            wake_late_us: us(c.wake_late_ns),
+            before_sync_us: us(c.before_sync_ns),
+            feedback_wait_us: us(c.feedback_wait_ns),
+            supervise_us: us(c.supervise_ns),
+            compute_us: us(c.compute_ns),
+            write_us: us(c.write_ns),
+            total_us: us(c.total_ns),
+        }
+    }
+
+    /// In words, for the console and the report.
+    pub fn words(&self) -> String {
+        format!(
+            "the slowest cycle, {}: {:.0} µs from its wake-up (woke {:.0} µs late) to its last command out: {:.0} µs to the SYNC's send, {:.0} µs waiting for feedback, {:.0} µs supervising, {:.0} µs in the law, {:.0} µs sending the commands",
+            self.cycle, self.total_us, self.wake_late_us, self.before_sync_us, self.feedback_wait_us, self.supervise_us, self.compute_us, self.write_us
+        )
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -209,6 +249,7 @@ impl RunSummary {
             steal_percent: real.and_then(|r| r.steal_percent),
             probes: real.map(|r| r.probes.clone()).unwrap_or_default(),
             overrun_bursts: real.and_then(|r| r.overrun_bursts.clone()).unwrap_or_default(),
+            slowest_cycle: real.and_then(|r| r.slowest_cycle.as_ref()).map(SlowestCycle::words),
         }
     }
 }
@@ -275,14 +316,15 @@ mod tests {
                 overrun_ranges: vec![(71, 72)],
                 missed_periods: 1,
                 overrun_bursts: Some(vec![OverrunBurst { first: 71, last: 72, cause: bridge::stall_probe::BurstCause::Host, probe_held_us: Some(9800.0) }]),
-                probes: vec![ProbeFigures { cpu: Some(1), priority: Some(81), wakeup: Default::default(), over_3ms: 2, stalls_over_0_5ms: 5 }],
+                probes: vec![ProbeFigures { cpu: Some(1), priority: Some(81), wakeup: Default::default(), over_3ms: 2, stalls_over_0_5ms: 5, slow_wakeups: 0, work_fastest_us: 5.0 }],
                 steal_percent: Some(0.5),
                 stop_attribution: None,
                 stop_at_ns: None,
+                slowest_cycle: Some(SlowestCycle { cycle: 71, wake_late_us: 30.0, before_sync_us: 50.0, feedback_wait_us: 120.0, supervise_us: 1.0, compute_us: 25.0, write_us: 2500.0, total_us: 2726.0 }),
                 bus_errors: 0,
                 queue_full_waits: 0,
                 telemetry: Some(TelemetryCounts { service: "hexapod/paper/controller".into(), published: 6000, dropped: 0, failed: 0 }),
-                realtime: RtSetup { fifo_priority: Some(80), memory_locked: true, cpu: None, cpu_dma_latency_zero: true, warnings: vec![] },
+                realtime: RtSetup { fifo_priority: Some(80), memory_locked: true, cpu: None, cpu_dma_latency_zero: true, kept_awake: vec![0, 1], warnings: vec![] },
                 preflight: Some(Preflight { seconds: 1.0, cpus: 2, priority: Some(81), period_us: 1000.0, wakeup_p99_us: 42.0, wakeup_max_us: 256.0, late_fraction: 0.0, fit: true }),
             }),
             ..RunSummary::new("ftsm", 6.0, 1000.0, 6000, &m)

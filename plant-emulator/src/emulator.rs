@@ -34,9 +34,10 @@ pub const ALL_DRIVES: u64 = u64::MAX;
 /// Most queued frames a drive reads before it judges its watchdogs.
 pub const MAX_CATCH_UP_FRAMES: usize = 256;
 
-/// How far the plant may fall behind the bus clock while nothing comes (real time): five
-/// periods at 1 kHz, more than the cyclic phase ever leaves between two frames.
-pub(crate) const IDLE_CATCH_UP: Duration = Duration::from_millis(5);
+/// Real time, drives enabled: how long before the next SYNC is due the drives' loop wakes to
+/// carry the plant up to then, so the SYNC finds it at most this far behind (latch and TPDO1
+/// follow the SYNC at once, like a drive latching in hardware, not after a period of plant).
+pub(crate) const PLANT_LEAD: Duration = Duration::from_micros(150);
 
 /// EMCY error codes (CiA 301 / CiA 402).
 pub mod emcy_code {
@@ -171,6 +172,16 @@ pub struct EmulatorReport {
     pub simulated_s: f64,
     /// Longest time from a SYNC's arrival to the last TPDO1 sent (µs).
     pub max_sync_handling_us: f64,
+    /// The plant's time carried during that longest SYNC handling (µs).
+    pub max_sync_handling_plant_us: f64,
+    /// The drives' thread's CPU time in that longest SYNC handling (µs): less than its wall
+    /// time when the thread was held or blocked in it.
+    pub max_sync_handling_cpu_us: f64,
+    /// Where that longest SYNC handling went (µs): actuation and the plant's catch-up, the
+    /// latch (limits, measure), the TPDO1 burst, the ground truth's publication, status frames.
+    pub max_sync_handling_phases_us: [f64; 5],
+    /// The plant's time carried during the longest command handling (µs).
+    pub max_command_handling_plant_us: f64,
     /// Longest time spent handling one RPDO1 (µs).
     pub max_command_handling_us: f64,
     /// Every fault, in order.
@@ -456,6 +467,8 @@ pub struct Emulator {
     drives: Vec<Drive>,
     pub plant: Plant,
     period_s: f64,
+    /// Instants inside the latest SYNC handling (for the longest one's breakdown).
+    sync_phase_ns: [u64; 4],
     /// Simulated time of the plant (s).
     plant_time: f64,
     /// The bus clock's reading (ns) at plant time zero.
@@ -493,7 +506,7 @@ impl Emulator {
         let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
         let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
         let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new() }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new() }
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -702,17 +715,39 @@ impl Emulator {
         self.advance_plant_to(to_ns)
     }
 
-    /// Real time, nothing queued at `idle_at_ns`: a plant more than `IDLE_CATCH_UP` behind is
-    /// carried there now. Otherwise a quiet spell — the boot's seconds of SDO traffic — would be
-    /// integrated whole by the first SYNC or command after it, holding the drives' thread for
-    /// tens of ms just as the cyclic phase begins (seen: 15 ms, and the first cycles' feedback
-    /// missed). In the cyclic phase every SYNC and command carries the plant, so this never acts.
+    /// Real time, nothing queued at `idle_at_ns`: the plant is carried towards it in whole
+    /// integrator steps while the drives' thread has nothing else to do. The next frame then
+    /// finds the plant less than a step behind: a SYNC's latch and TPDO1s follow the SYNC at
+    /// once (not after a period's integration on its round trip), and the first frame after a
+    /// quiet spell (the boot's seconds of SDO traffic) does not integrate the spell whole
+    /// (seen: 15 ms holding the drives' thread, the first cycles' feedback missed).
     pub(crate) fn keep_plant_current(&mut self, t: &mut dyn Transport, idle_at_ns: u64) -> Result<(), EmulatorError> {
-        let plant_ns = self.origin_ns + (self.plant_time * 1e9) as u64;
-        if self.cfg.lockstep || idle_at_ns.saturating_sub(plant_ns) <= IDLE_CATCH_UP.as_nanos() as u64 {
+        if self.cfg.lockstep {
             return Ok(());
         }
-        self.catch_up_to(t, idle_at_ns)
+        let step_ns = (self.cfg.integrator_step_s * 1e9).max(1.0) as u64;
+        let plant_ns = self.plant_ns();
+        let steps = idle_at_ns.saturating_sub(plant_ns) / step_ns;
+        if steps == 0 {
+            return Ok(());
+        }
+        self.catch_up_to(t, plant_ns + steps * step_ns)
+    }
+
+    /// The bus clock's instant the plant has been carried to.
+    fn plant_ns(&self) -> u64 {
+        self.origin_ns + (self.plant_time * 1e9).round() as u64
+    }
+
+    /// Real time with a drive enabled: when the drives' loop wakes to carry the plant up to
+    /// `PLANT_LEAD` before the next SYNC is due (None: no such wake-up).
+    pub(crate) fn plant_lead_due_ns(&self) -> Option<u64> {
+        if self.cfg.lockstep || self.syncs == 0 || !self.drives.iter().any(|d| d.state.applies_force()) {
+            return None;
+        }
+        let last_sync_ns = self.drives.iter().map(|d| d.last_sync_ns).max()?;
+        let due = (last_sync_ns + (self.period_s * 1e9) as u64).checked_sub(PLANT_LEAD.as_nanos() as u64)?;
+        (self.plant_ns() + (self.cfg.integrator_step_s * 1e9) as u64 <= due).then_some(due)
     }
 
     /// Every connection loss before `before_ns`, each at its instant (the plant carried there).
@@ -895,6 +930,7 @@ impl Emulator {
         } else {
             self.catch_up_to(t, at_ns)?;
         }
+        self.sync_phase_ns[0] = bridge::timing::now_ns();
         self.syncs += 1;
         self.report.syncs += 1;
         for (i, d) in self.drives.iter_mut().enumerate() {
@@ -917,8 +953,11 @@ impl Emulator {
                 }
             }
         }
+        self.sync_phase_ns[1] = bridge::timing::now_ns();
         t.send_all(&burst[..n])?;
+        self.sync_phase_ns[2] = bridge::timing::now_ns();
         self.publish_ground_truth();
+        self.sync_phase_ns[3] = bridge::timing::now_ns();
         self.send_status_changes(t)
     }
 
@@ -1218,24 +1257,34 @@ impl Emulator {
         };
         match decoded {
             Ok(Message::Sync { counter }) => {
-                let start = bridge::timing::now_ns();
+                let (start, cpu_start, plant_before) = (bridge::timing::now_ns(), bridge::timing::thread_cpu_ns(), self.plant_time);
                 if !self.cfg.lockstep {
                     let _ = self.stamp_lags.sync.record(lag_ns);
                 }
                 self.check_sync_counter(t, counter, heard)?;
                 self.on_sync(t, heard, at_ns)?;
                 let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
-                self.report.max_sync_handling_us = self.report.max_sync_handling_us.max(took_us);
+                if took_us > self.report.max_sync_handling_us {
+                    self.report.max_sync_handling_us = took_us;
+                    self.report.max_sync_handling_plant_us = (self.plant_time - plant_before) * 1e6;
+                    self.report.max_sync_handling_cpu_us = bridge::timing::thread_cpu_ns().saturating_sub(cpu_start) as f64 * 1e-3;
+                    let end = bridge::timing::now_ns();
+                    let p = self.sync_phase_ns;
+                    self.report.max_sync_handling_phases_us = [p[0].saturating_sub(start), p[1].saturating_sub(p[0]), p[2].saturating_sub(p[1]), p[3].saturating_sub(p[2]), end.saturating_sub(p[3])].map(|ns| ns as f64 * 1e-3);
+                }
             }
             Ok(Message::Command { node, controlword, target_torque }) => {
                 if let Some(leg) = self.cfg.bus.leg_of(node).filter(|&leg| heard >> leg.min(63) & 1 == 1) {
                     if !self.cfg.lockstep {
                         let _ = self.stamp_lags.rpdo.record(lag_ns);
                     }
-                    let start = bridge::timing::now_ns();
+                    let (start, plant_before) = (bridge::timing::now_ns(), self.plant_time);
                     self.on_command(t, leg, controlword, target_torque, at_ns)?;
                     let took_us = bridge::timing::now_ns().saturating_sub(start) as f64 * 1e-3;
-                    self.report.max_command_handling_us = self.report.max_command_handling_us.max(took_us);
+                    if took_us > self.report.max_command_handling_us {
+                        self.report.max_command_handling_us = took_us;
+                        self.report.max_command_handling_plant_us = (self.plant_time - plant_before) * 1e6;
+                    }
                 }
             }
             Ok(Message::GuardRequest { node }) => {
@@ -1365,7 +1414,9 @@ impl Emulator {
         self.start(t)?;
         'run: while !stop.load(Ordering::Relaxed) {
             let enabled = self.drives.iter().any(|d| d.state.applies_force());
-            let wake_by_ns = self.next_timer_ns().max(t.now_ns());
+            // The plant's lead before the next SYNC is a wake-up of this loop only, not a
+            // drive's timer (the modelled bus has no thread to keep busy).
+            let wake_by_ns = self.next_timer_ns().min(self.plant_lead_due_ns().unwrap_or(u64::MAX)).max(t.now_ns());
             let left = bridge::transport::time_left(t, wake_by_ns);
             // Lockstep: the controller's next frames come within its law's time; polling for
             // them keeps the vCPU from halting between frames.
@@ -1397,8 +1448,9 @@ impl Emulator {
                 self.on_timer(t)?;
             }
             if quiet {
-                let idle_at_ns = t.now_ns();
-                self.keep_plant_current(t, idle_at_ns)?;
+                // Not `now`: a frame stamped between the receive's timeout and now must find
+                // the plant before its stamp.
+                self.keep_plant_current(t, wake_by_ns)?;
             }
         }
         Ok(self.finish())

@@ -207,10 +207,15 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         eprintln!("plant-emulator: drive behaviours: {}", describe_profile(&quirks, &bus_config));
     }
     let stop = bridge::signals::stop_flag();
-    let setup = bridge::timing::setup(cli.realtime.fifo_priority(if cli.lockstep { 0 } else { PRIORITY }), cli.realtime.cpu);
+    let mut setup = bridge::timing::setup(cli.realtime.fifo_priority(if cli.lockstep { 0 } else { PRIORITY }), cli.realtime.cpu);
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }
+    let keep_awake = (cli.realtime.keep_awake && !cli.lockstep).then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
+        eprintln!("plant-emulator: warning: --keep-awake: {e}");
+        None
+    });
+    setup.kept_awake = keep_awake.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
     let preflight = if cli.lockstep || cli.preflight_s == 0.0 {
         None
     } else {
@@ -264,7 +269,12 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             Vec::new()
         })
     };
+    let (wall_before, cpu_before) = (bridge::timing::now_ns(), bridge::timing::thread_cpu_ns());
     let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string());
+    // How much of a CPU the drives need: in an hour the host runs code slower, headroom goes.
+    let drives_cpu_percent = 100.0 * (bridge::timing::thread_cpu_ns() - cpu_before) as f64 / (bridge::timing::now_ns() - wall_before).max(1) as f64;
+    drop(keep_awake);
+    eprintln!("plant-emulator: the drives' thread used {drives_cpu_percent:.0} % of a CPU");
     let probes: Vec<bridge::stall_probe::ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
     let report = report?;
     if !probes.is_empty() {
@@ -279,10 +289,12 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         eprintln!("plant-emulator: injected faults: {c:?}");
     }
     eprintln!(
-        "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated; longest SYNC handling {:.0} µs, RPDO handling {:.0} µs",
-        report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s, report.max_sync_handling_us, report.max_command_handling_us
+        "plant-emulator: stopped after {} SYNCs, {} commands, {} SDO requests, {} faults, {} undecoded frames, {:.3} s simulated; longest SYNC handling {:.0} µs (on the CPU {:.0} µs, the plant carried {:.0} µs), RPDO handling {:.0} µs ({:.0} µs)",
+        report.syncs, report.commands, report.sdo_requests, report.faults, report.undecoded.total(), report.simulated_s, report.max_sync_handling_us, report.max_sync_handling_cpu_us, report.max_sync_handling_plant_us, report.max_command_handling_us, report.max_command_handling_plant_us
     );
     if !cli.lockstep {
+        let p = report.max_sync_handling_phases_us;
+        eprintln!("plant-emulator: the longest SYNC handling: actuation and plant {:.0} µs, latch {:.0} µs, TPDO1 burst {:.0} µs, ground truth {:.0} µs, status {:.0} µs", p[0], p[1], p[2], p[3], p[4]);
         let l = &report.stamp_lag;
         let p = |p: &bridge::timing::Percentiles| format!("p50 {:.1} / p99 {:.1} / max {:.1} µs", p.p50.unwrap_or(0.0), p.p99.unwrap_or(0.0), p.max.unwrap_or(0.0));
         eprintln!(
@@ -292,7 +304,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             l.behind_plant, l.max_behind_plant_us
         );
         if let Some(path) = &cli.report_json {
-            let text = serde_json::to_string_pretty(&json!({ "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "probes": probes.iter().map(bridge::stall_probe::ProbeRecord::figures).collect::<Vec<_>>(), "probe_stalls": probes.iter().flat_map(|p| p.stalls.iter().take(1000).map(move |st| json!({ "cpu": p.cpu, "at_ns": st.at_ns, "late_ns": st.late_ns }))).collect::<Vec<_>>(), "connection_aborts": report.connection_aborts, "max_command_gap_us": report.max_command_gap_us, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
+            let text = serde_json::to_string_pretty(&json!({ "realtime": setup, "drives_cpu_percent": drives_cpu_percent, "latch_at": format!("{:?}", cli.latch_at).to_lowercase(), "preflight": preflight, "stamp_lag_us": l, "probes": probes.iter().map(bridge::stall_probe::ProbeRecord::figures).collect::<Vec<_>>(), "probe_stalls": probes.iter().flat_map(|p| p.stalls.iter().rev().take(1000).map(move |st| json!({ "cpu": p.cpu, "at_ns": st.at_ns, "late_ns": st.late_ns }))).collect::<Vec<_>>(), "probe_slow": probes.iter().flat_map(|p| p.slow.iter().rev().take(1000).map(move |w| json!({ "cpu": p.cpu, "at_ns": w.at_ns, "took_ns": w.took_ns, "fastest_ns": w.fastest_ns }))).collect::<Vec<_>>(), "connection_aborts": report.connection_aborts, "max_command_gap_us": report.max_command_gap_us, "faults": report.faults, "syncs": report.syncs })).map_err(|e| e.to_string())?;
             std::fs::write(path, text).map_err(|e| format!("--report-json {}: {e}", path.display()))?;
         }
     }

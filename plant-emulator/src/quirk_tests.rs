@@ -459,6 +459,44 @@ fn a_drive_latches_at_the_syncs_stamp_and_acts_from_the_commands_however_late_it
     assert_eq!(lag.behind_plant, 0);
 }
 
+/// Between a cycle's commands and the next SYNC the drives' loop carries the plant on while it
+/// waits (the run loop's quiet path, woken `PLANT_LEAD` before the SYNC is due), so every SYNC
+/// finds the plant at most the lead and a step behind, and the SYNC's latch and TPDO1 need no
+/// period's integration first. The platform moves as it does when the SYNC integrates it all.
+#[test]
+fn while_the_drives_wait_for_the_sync_the_plant_is_carried_to_just_before_it() {
+    use crate::emulator::{LatchAt, PLANT_LEAD};
+    let step_ns = (crate::dynamics::DEFAULT_STEP_S * 1e9) as u64;
+    let run = |idle_carry: bool| {
+        let mut rig = Rig::with_latch(LatchAt::Stamp);
+        rig.enable_all();
+        let t0 = rig.bus.now_ns;
+        let mut worst_behind_ns = 0;
+        for k in 1..=20u64 {
+            let sync_ns = t0 + k * 1_000_000;
+            if idle_carry {
+                // The run loop's quiet path: woken at the next timer or the plant's lead.
+                while let Some(wake) = [rig.emu.next_timer_ns(), rig.emu.plant_lead_due_ns().unwrap_or(u64::MAX)].into_iter().min().filter(|&w| w < sync_ns) {
+                    rig.bus.now_ns = wake.max(rig.bus.now_ns);
+                    rig.emu.on_timer(&mut rig.bus).unwrap();
+                    rig.emu.keep_plant_current(&mut rig.bus, wake).unwrap();
+                }
+            }
+            if k > 1 {
+                let plant_ns = 1_000_000_000 + (rig.emu.finish().simulated_s * 1e9).round() as u64;
+                worst_behind_ns = worst_behind_ns.max(sync_ns.saturating_sub(plant_ns));
+            }
+            rig.cycle_at(sync_ns, 0, -2000);
+        }
+        (rig.emu.plant.legs().unwrap().q, worst_behind_ns)
+    };
+    let (q_carried, behind_carried) = run(true);
+    let (q_at_sync, behind_at_sync) = run(false);
+    assert!(behind_carried <= PLANT_LEAD.as_nanos() as u64 + step_ns, "a SYNC found the plant {behind_carried} ns behind");
+    assert!(behind_at_sync >= 700_000, "without the loop's wake-ups the SYNC integrates the period's rest: {behind_at_sync} ns");
+    assert!((q_carried - q_at_sync).abs().max() < 1e-9, "legs {q_carried} carried, {q_at_sync} integrated at the SYNCs");
+}
+
 /// A host stall holds the drives' thread for 60 ms after the controller's last command: the
 /// drives react at the instant their command went stale (3 periods), as they do when their
 /// timers run every millisecond, and the platform is braked where it was then.
@@ -554,7 +592,7 @@ fn a_quiet_spell_is_integrated_as_it_passes_not_by_the_first_frame_after_it() {
         let now = rig.bus.now_ns;
         rig.emu.keep_plant_current(&mut rig.bus, now).unwrap();
         let behind_s = (now - start_ns) as f64 * 1e-9 - rig.emu.finish().simulated_s;
-        assert!(behind_s <= crate::emulator::IDLE_CATCH_UP.as_secs_f64() + 1e-9, "the plant {:.1} ms behind the clock", behind_s * 1e3);
+        assert!(behind_s <= crate::dynamics::DEFAULT_STEP_S + 1e-9, "the plant {:.3} ms behind the clock", behind_s * 1e3);
     }
     assert!(rig.emu.finish().simulated_s > 1.99, "carried through the spell: {} s", rig.emu.finish().simulated_s);
 }

@@ -48,6 +48,8 @@ pub struct RunFindings {
     pub steal_percent: Option<f64>,
     pub probes: Vec<ProbeFigures>,
     pub overrun_bursts: Vec<OverrunBurst>,
+    /// Where the run's longest cycle went, in words.
+    pub slowest_cycle: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -79,6 +81,13 @@ fn findings_md(f: &RunFindings) -> String {
     if let Some(stop) = &f.stop {
         let by = stop.attribution.as_ref().map_or(String::new(), |a| format!("; stall attribution: {a}"));
         md.push_str(&format!("\nThe run ended in the safe state ({}){by}.\n", stop.reason));
+    }
+    if let Some(slowest) = &f.slowest_cycle {
+        let mut words = slowest.clone();
+        if let Some(first) = words.get_mut(..1) {
+            first.make_ascii_uppercase();
+        }
+        md.push_str(&format!("\n{words}.\n"));
     }
     if let Some(steal) = f.steal_percent {
         md.push_str(&format!("\nSteal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).\n"));

@@ -310,6 +310,10 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + Send + Buffered + PublishStamp +
         let thread = std::thread::Builder::new()
             .name("telemetry".into())
             .spawn(move || {
+                // Not at the loop's priority, nor on its CPU (this thread inherited both).
+                for w in crate::timing::leave_realtime() {
+                    eprintln!("telemetry relay: warning: {w}");
+                }
                 // iceoryx2 ports are single-threaded: the publisher lives on this thread.
                 let mut publisher = match TelemetryPublisher::<T>::create(&name) {
                     Ok(p) => {
@@ -511,6 +515,48 @@ pub fn write_csv(w: &mut impl Write, samples: &[ControllerSample]) -> std::io::R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The thread's scheduling policy (field 41 of /proc/…/stat) and its CPU list.
+    fn thread_scheduling(tid: &str) -> (u32, String) {
+        let stat = std::fs::read_to_string(format!("/proc/self/task/{tid}/stat")).unwrap();
+        // Fields after the command name (which is in parentheses): state is field 3.
+        let after = &stat[stat.rfind(')').unwrap() + 2..];
+        let policy = after.split_whitespace().nth(41 - 3).unwrap().parse().unwrap();
+        let status = std::fs::read_to_string(format!("/proc/self/task/{tid}/status")).unwrap();
+        let cpus = status.lines().find_map(|l| l.strip_prefix("Cpus_allowed_list:")).unwrap().trim().to_string();
+        (policy, cpus)
+    }
+
+    /// Started from a SCHED_FIFO thread pinned to one CPU (the loop's), the relay thread runs at
+    /// normal scheduling on every online CPU.
+    #[test]
+    fn the_relay_thread_leaves_the_loops_priority_and_cpu() {
+        let online = crate::stall_probe::online_cpus();
+        let name = format!("hexapod/relay-test-{}/controller", std::process::id());
+        let handle = std::thread::spawn(move || {
+            // As `timing::setup` leaves the loop's thread (without its mlockall of the process).
+            let param = libc::sched_param { sched_priority: 10 };
+            // SAFETY: plain syscalls on this thread; a zeroed cpu_set_t is valid.
+            let fifo = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
+            if !fifo {
+                eprintln!("SCHED_FIFO refused here ({}): the relay's policy is tested from normal scheduling, its CPUs as pinned", std::io::Error::last_os_error());
+            }
+            unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(online[0], &mut set);
+                assert_eq!(libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set), 0);
+            }
+            let relay = TelemetryRelay::<ControllerSample>::start(&name).unwrap();
+            let relay_tid = std::fs::read_dir("/proc/self/task").unwrap().flatten().map(|e| e.file_name().into_string().unwrap()).find(|tid| std::fs::read_to_string(format!("/proc/self/task/{tid}/comm")).is_ok_and(|c| c.trim() == "telemetry")).expect("the relay thread");
+            let seen = thread_scheduling(&relay_tid);
+            relay.finish();
+            (seen, fifo)
+        });
+        let ((policy, cpus), was_fifo) = handle.join().unwrap();
+        assert_eq!(policy, libc::SCHED_OTHER as u32, "the relay's policy (the loop's thread was FIFO: {was_fifo})");
+        let listed = crate::stall_probe::parse_cpu_list(&cpus).unwrap();
+        assert_eq!(listed, crate::stall_probe::online_cpus(), "the relay's CPUs: {cpus}");
+    }
 
     #[test]
     fn gaps_are_counted_from_the_cycle_index() {

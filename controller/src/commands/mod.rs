@@ -1,6 +1,7 @@
 //! One module per subcommand. Each declares its flags (clap parses and bounds them, so a bad
 //! value exits 2 with clap's usage), assembles its run from the library, and prints.
 
+pub mod attribute;
 pub mod check;
 pub mod commission;
 pub mod loop_bench;

@@ -131,10 +131,16 @@ pub fn main(a: Args) -> Outcome {
     }
     let bus_name = transport.name();
     let stop = bridge::signals::stop_flag();
-    let realtime = bridge::timing::setup(a.realtime.fifo_priority(if a.lockstep { 0 } else { PRIORITY }), a.realtime.cpu);
+    let mut realtime = bridge::timing::setup(a.realtime.fifo_priority(if a.lockstep { 0 } else { PRIORITY }), a.realtime.cpu);
     for w in &realtime.warnings {
         eprintln!("controller: warning: {w}");
     }
+    // From before the host check, so it measures the host as the run will find it.
+    let keep_awake = (a.realtime.keep_awake && !a.lockstep).then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
+        eprintln!("controller: warning: --keep-awake: {e}");
+        None
+    });
+    realtime.kept_awake = keep_awake.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
     // The host's hour matters as much as ours: say before the run whether it is fit.
     let period_ns = (period * 1e9).round() as u64;
     let preflight = if a.lockstep || a.preflight_s == 0.0 {
@@ -192,6 +198,9 @@ pub fn main(a: Args) -> Outcome {
         }
     });
     let cyclic_wall_s = cyclic_start.elapsed().as_secs_f64();
+    if let Some(k) = keep_awake {
+        k.stop();
+    }
     let (transport, shutdown_errors) = session.safe_stop();
     let end = cyclic.map_err(|e| e.to_string())?;
     let steal_percent = cpu_before.zip(CpuTimes::read()).and_then(|(a, b)| b.steal_percent_since(&a));
@@ -219,6 +228,7 @@ pub fn main(a: Args) -> Outcome {
             steal_percent,
             stop_attribution: with_probes.filter(|_| outcome.stop.is_some()).map(|t0| stall_probe::attribute_stop(&probes, t0 + outcome.cycles_run * period_ns, period_ns)),
             stop_at_ns: outcome.first_scheduled_ns.filter(|_| outcome.stop.is_some()).map(|t0| t0 + outcome.cycles_run * period_ns),
+            slowest_cycle: outcome.slowest_cycle.as_ref().map(controller::summary::SlowestCycle::of),
             bus_errors: outcome.counts.bus_errors,
             queue_full_waits: end.queue_full_waits,
             telemetry,
