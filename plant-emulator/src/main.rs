@@ -211,7 +211,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }
-    let keep_awake = (cli.realtime.keep_awake && !cli.lockstep).then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
+    let keep_awake = cli.realtime.keep_awake.then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
         eprintln!("plant-emulator: warning: --keep-awake: {e}");
         None
     });

@@ -136,7 +136,7 @@ pub fn main(a: Args) -> Outcome {
         eprintln!("controller: warning: {w}");
     }
     // From before the host check, so it measures the host as the run will find it.
-    let keep_awake = (a.realtime.keep_awake && !a.lockstep).then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
+    let keep_awake = a.realtime.keep_awake.then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
         eprintln!("controller: warning: --keep-awake: {e}");
         None
     });
