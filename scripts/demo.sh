@@ -16,8 +16,8 @@
 # included), 1 when a stop was ours or a step failed.
 # --strict: the production tolerances (3 periods), no lockstep fallback, and exit 1 whenever a
 # real-time run ended early.
-# Both programs keep the CPUs from halting during a real-time run (--keep-awake: in a VM a
-# halted vCPU waits for the host to wake it); --no-keep-awake lets them halt, for comparison.
+# Both programs keep the CPUs from halting while they run (--keep-awake: in a VM a halted vCPU
+# waits for the host to wake it); --no-keep-awake lets them halt, for comparison.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 law=ftsm
@@ -51,8 +51,15 @@ trap cleanup EXIT INT TERM
 # hardware), so neither program's cycle waits behind the other's; the stall probes of both still
 # watch every CPU. On one CPU, no pinning.
 emulator_cpu=() controller_cpu=()
-online=$(python3 -c 'import os; print(" ".join(map(str, sorted(os.sched_getaffinity(0)))))')
-read -r -a cpus <<< "$online"
+cpus=()
+IFS=, read -r -a parts <<< "$(awk '/^Cpus_allowed_list:/ {print $2}' /proc/self/status 2>/dev/null || true)"
+for p in "${parts[@]}"; do
+  if [[ $p =~ ^([0-9]+)-([0-9]+)$ ]]; then
+    for ((c = BASH_REMATCH[1]; c <= BASH_REMATCH[2]; c++)); do cpus+=("$c"); done
+  elif [[ $p =~ ^[0-9]+$ ]]; then
+    cpus+=("$p")
+  fi
+done
 if [ ${#cpus[@]} -ge 2 ]; then
   emulator_cpu=(--cpu "${cpus[0]}") controller_cpu=(--cpu "${cpus[1]}")
 fi
@@ -130,8 +137,9 @@ if stop is None:
 period = 1e9 / run["rate_hz"]
 near = [s for s in emu.get("probe_stalls", []) if s["at_ns"] <= stop + period and s["at_ns"] + s["late_ns"] >= stop - 10 * period]
 if near:
+    # On the controller's CPU its loop runs above these probes: there a hold may be the loop's.
     held = ", ".join("%.1f ms on CPU %s, %.1f ms before the stop" % (s["late_ns"] / 1e6, s["cpu"], (stop - s["at_ns"]) / 1e6) for s in near)
-    print("   emulator: its stall probes were held in the ten periods before the stop (%s) while the controller's, above them, were held less than a period: the emulator's side was held on this host, not by the hypervisor (it would have held the controller's probes too)" % held)
+    print("   emulator: its stall probes (below the controller's loop) were held in the ten periods before the stop: %s" % held)
 else:
     print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
 print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))

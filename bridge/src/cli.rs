@@ -117,8 +117,8 @@ pub struct RealTimeArgs {
     /// Pin the cyclic thread to this CPU.
     #[arg(long)]
     pub cpu: Option<usize>,
-    /// Keep every CPU from halting while the real-time run lasts (an idle-priority spinner per
-    /// CPU): in a VM a halted vCPU waits for the host to wake it (docs/hil-loop.md).
+    /// Keep every CPU from halting while the run lasts (an idle-priority spinner per CPU): in a
+    /// VM a halted vCPU waits for the host to wake it (docs/hil-loop.md).
     #[arg(long)]
     pub keep_awake: bool,
 }

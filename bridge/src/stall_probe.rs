@@ -43,6 +43,13 @@ pub struct SlowWork {
     pub fastest_ns: u64,
 }
 
+impl SlowWork {
+    /// How much longer than its fastest the work took (ns): the CPU time the probe lost.
+    pub fn lost_ns(&self) -> u64 {
+        self.took_ns.saturating_sub(self.fastest_ns)
+    }
+}
+
 /// What the probe saw.
 #[derive(Debug, Clone)]
 pub struct ProbeRecord {
@@ -85,10 +92,16 @@ impl ProbeRecord {
         self.stalls.iter().filter(|s| s.at_ns <= to_ns && s.at_ns + s.late_ns >= from_ns).map(|s| s.late_ns).max()
     }
 
-    /// All the probe's holds in `[from_ns, to_ns]` together (ns): holds under a period each, one
-    /// after the other, take the CPU as surely as one long one.
+    /// All the probe's holds in `[from_ns, to_ns]` together, each clipped to the window (ns):
+    /// holds under a period each, one after the other, take the CPU as surely as one long one.
     pub fn held_in_total(&self, from_ns: u64, to_ns: u64) -> u64 {
-        self.stalls.iter().filter(|s| s.at_ns <= to_ns && s.at_ns + s.late_ns >= from_ns).map(|s| s.late_ns).sum()
+        self.stalls.iter().map(|s| (s.at_ns + s.late_ns).min(to_ns).saturating_sub(s.at_ns.max(from_ns))).sum()
+    }
+
+    /// Whether the probe can witness the host: only at a real-time priority does nothing of ours
+    /// run above it (without one, the loop itself can hold it or slow its work).
+    pub fn is_witness(&self) -> bool {
+        self.priority.is_some()
     }
 
     /// The wake-ups in `[from_ns, to_ns]` whose work ran slow.
@@ -105,6 +118,11 @@ fn work(rounds: u32) -> u64 {
         x = (x ^ i as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9).rotate_left(17);
     }
     std::hint::black_box(x)
+}
+
+/// Whether work that took `took_ns` against its fastest `fastest_ns` ran on a slowed CPU.
+fn is_slow(took_ns: u64, fastest_ns: u64) -> bool {
+    took_ns >= SLOW_FACTOR.saturating_mul(fastest_ns) && took_ns >= fastest_ns.saturating_add(SLOW_MIN_EXTRA_NS)
 }
 
 /// Rounds of `work` that take about `WORK_NS` here: the fastest of a few timed tries.
@@ -192,7 +210,7 @@ fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &Ato
         work(rounds);
         let took = crate::timing::now_ns() - now;
         fastest = fastest.min(took.max(1));
-        if took >= SLOW_FACTOR * fastest && took >= fastest + SLOW_MIN_EXTRA_NS {
+        if is_slow(took, fastest) {
             slow_total += 1;
             if slow.len() < MAX_LISTED_STALLS {
                 slow.push(SlowWork { at_ns: now, took_ns: took, fastest_ns: fastest });
@@ -287,6 +305,10 @@ pub struct OverrunBurst {
     pub cause: BurstCause,
     /// The probe's longest hold during the burst (µs).
     pub probe_held_us: Option<f64>,
+    /// The CPU time a probe's slow wake-ups lost during the burst (µs), when it made the burst
+    /// the host's.
+    #[serde(default)]
+    pub probe_slowed_us: Option<f64>,
 }
 
 /// Attributes each overrun range (`first..=last` cycle indices, cycle k scheduled at
@@ -298,9 +320,12 @@ pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64,
         .map(|&(first, last)| {
             let from = first_scheduled_ns + first.saturating_sub(1) * period_ns;
             let to = first_scheduled_ns + (last + 1) * period_ns;
-            let held = probes.iter().filter_map(|p| p.held_during(from, to)).max();
-            let slowed = probes.iter().any(|p| p.slow_during(from, to).next().is_some());
-            OverrunBurst { first, last, cause: if held.is_some() || slowed { BurstCause::Host } else { BurstCause::Ours }, probe_held_us: held.map(|ns| ns as f64 / 1e3) }
+            let witnesses = || probes.iter().filter(|p| p.is_witness());
+            let held = witnesses().filter_map(|p| p.held_during(from, to)).max();
+            // Slow work that cost one probe a tenth of a period or more in the burst's window.
+            let slowed = witnesses().map(|p| p.slow_during(from, to).map(SlowWork::lost_ns).sum::<u64>()).max().filter(|&ns| ns >= period_ns / 10);
+            let cause = if held.is_some() || slowed.is_some() { BurstCause::Host } else { BurstCause::Ours };
+            OverrunBurst { first, last, cause, probe_held_us: held.map(|ns| ns as f64 / 1e3), probe_slowed_us: slowed.map(|ns| ns as f64 / 1e3) }
         })
         .collect()
 }
@@ -318,15 +343,19 @@ pub const SLOW_WAKEUPS_FOR_HOST: usize = 3;
 ///
 /// In words, for the summary and the report ("host: …" when the host is the cause).
 pub fn attribute_stop(probes: &[ProbeRecord], stop_at_ns: u64, period_ns: u64) -> String {
-    let (from, to) = (stop_at_ns.saturating_sub(10 * period_ns), stop_at_ns + period_ns);
-    let held = probes.iter().map(|p| (p.held_in_total(from, to), p.cpu)).max_by_key(|&(ns, _)| ns).filter(|&(ns, _)| ns > 0);
-    let slowed = probes.iter().map(|p| (p.slow_during(from, to).collect::<Vec<_>>(), p.cpu)).max_by_key(|(w, _)| w.len()).filter(|(w, _)| !w.is_empty());
+    let (from, to) = (stop_at_ns.saturating_sub(period_ns.saturating_mul(10)), stop_at_ns.saturating_add(period_ns));
+    if !probes.is_empty() && !probes.iter().any(ProbeRecord::is_witness) {
+        return "not judged: the stall probes ran without real-time priority, below nothing of ours (the loop could hold them)".to_string();
+    }
+    let witnesses = || probes.iter().filter(|p| p.is_witness());
+    let held = witnesses().map(|p| (p.held_in_total(from, to), p.cpu)).max_by_key(|&(ns, _)| ns).filter(|&(ns, _)| ns > 0);
+    let slowed = witnesses().map(|p| (p.slow_during(from, to).collect::<Vec<_>>(), p.cpu)).max_by_key(|(w, _)| w.len()).filter(|(w, _)| !w.is_empty());
     let on = |cpu: Option<usize>| cpu.map_or(String::new(), |c| format!(" on CPU {c}"));
     if let Some((ns, cpu)) = held.filter(|&(ns, _)| ns >= period_ns) {
         return format!("host: a stall probe{} was held {:.1} ms in all in the ten periods before the stop", on(cpu), ns as f64 / 1e6);
     }
     if let Some((w, cpu)) = slowed.as_ref().filter(|(w, _)| w.len() >= SLOW_WAKEUPS_FOR_HOST) {
-        let worst = w.iter().map(|w| w.took_ns as f64 / w.fastest_ns as f64).fold(0.0, f64::max);
+        let worst = w.iter().map(|w| w.took_ns as f64 / w.fastest_ns.max(1) as f64).fold(0.0, f64::max);
         let which = cpu.map_or("a CPU".to_string(), |c| format!("CPU {c}"));
         return format!("host: {which} ran slow in the ten periods before the stop: {} of a stall probe's wake-ups did their fixed work {}–{:.0} times slower than its fastest", w.len(), SLOW_FACTOR, worst);
     }
@@ -482,7 +511,7 @@ mod tests {
         for &(_, late) in stalls {
             wakeup.record(late).unwrap();
         }
-        ProbeRecord { wakeup, stalls: stalls.iter().map(|&(at_ns, late_ns)| ProbeStall { at_ns, late_ns }).collect(), stalls_total: stalls.len() as u64, slow: vec![], slow_total: 0, work_fastest_ns: 5_000, cpu: Some(0), priority: None, warnings: vec![] }
+        ProbeRecord { wakeup, stalls: stalls.iter().map(|&(at_ns, late_ns)| ProbeStall { at_ns, late_ns }).collect(), stalls_total: stalls.len() as u64, slow: vec![], slow_total: 0, work_fastest_ns: 5_000, cpu: Some(0), priority: Some(81), warnings: vec![] }
     }
 
     /// A stop is the host's when a probe's holds just before it add up to a period or more.
@@ -501,8 +530,15 @@ mod tests {
         // The same holds spread over two probes: neither CPU was taken for a period.
         let split = attribute_stop(&[record(&repeated[..1]), record(&repeated[1..2])], stop, period);
         assert!(!split.starts_with("host"), "{split}");
-        // Long before the stop: not its cause.
+        // Long before the stop: not its cause; a hold that ends just inside the window counts
+        // only for its part inside it.
         assert!(attribute_stop(&[record(&[(stop - 50 * period, 20_000_000)])], stop, period).starts_with("no probe"));
+        let edge = attribute_stop(&[record(&[(stop - 10 * period - 1_100_000, 1_200_000)])], stop, period);
+        assert!(edge.contains("held only 0.1 ms in all"), "{edge}");
+        // A probe without real-time priority witnesses nothing: the loop may have held it.
+        let mut normal = record(&[(stop - 4 * period, 4_500_000)]);
+        normal.priority = None;
+        assert!(attribute_stop(&[normal], stop, period).starts_with("not judged"));
     }
 
     #[test]
@@ -522,7 +558,17 @@ mod tests {
         assert!(!attribute_stop(&[slowed(&[20, 30, 40])], stop, period).starts_with("host"), "long before the stop");
     }
 
-    /// The probe's work takes about `WORK_NS` at full speed and the probe records its fastest.
+    /// Slow is both: four times the fastest, and 20 µs more (a few µs of interrupt is not it).
+    #[test]
+    fn work_is_slow_when_it_took_four_times_its_fastest_and_twenty_microseconds_more() {
+        assert!(is_slow(25_000, 5_000));
+        assert!(!is_slow(19_000, 5_000), "under four times");
+        assert!(!is_slow(21_000, 5_000), "four times, but only 16 µs more");
+        assert!(is_slow(400_000, 100_000));
+        assert!(!is_slow(u64::MAX / 2, u64::MAX / 3), "no overflow");
+    }
+
+    /// The probe records the fastest it did its work in.
     #[test]
     fn the_probes_work_is_calibrated_and_timed() {
         let rounds = calibrate_work();

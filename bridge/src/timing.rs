@@ -109,29 +109,42 @@ pub struct KeepAwake {
 }
 
 impl KeepAwake {
+    /// Starts the spinners; `cpus` lists those that run (a spinner that cannot take SCHED_IDLE
+    /// or its CPU does not spin: spawned from the loop's thread, it would otherwise spin at the
+    /// loop's priority).
     pub fn start() -> std::io::Result<KeepAwake> {
         use std::sync::atomic::{AtomicBool, Ordering};
         let stop = std::sync::Arc::new(AtomicBool::new(false));
-        let cpus = crate::stall_probe::online_cpus();
-        let mut threads = Vec::with_capacity(cpus.len());
-        for &cpu in &cpus {
+        let mut keep = KeepAwake { stop: stop.clone(), threads: Vec::new(), cpus: Vec::new() };
+        let mut started = Vec::new();
+        for cpu in crate::stall_probe::online_cpus() {
             let flag = stop.clone();
-            threads.push(std::thread::Builder::new().name("keep-awake".into()).spawn(move || {
+            let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+            // On error `keep` drops: the spinners already started stop and are joined.
+            let handle = std::thread::Builder::new().name("keep-awake".into()).stack_size(64 * 1024).spawn(move || {
                 let param = libc::sched_param { sched_priority: 0 };
                 // SAFETY: plain syscalls on this thread; a zeroed cpu_set_t is valid and CPU_SET
                 // stays inside it for cpu < CPU_SETSIZE.
-                unsafe {
-                    libc::sched_setscheduler(0, libc::SCHED_IDLE, &param);
-                    if cpu < libc::CPU_SETSIZE as usize {
-                        let mut set: libc::cpu_set_t = std::mem::zeroed();
+                let ready = unsafe {
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    cpu < libc::CPU_SETSIZE as usize && {
                         libc::CPU_SET(cpu, &mut set);
-                        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
-                    }
+                        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+                    } && libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) == 0
+                        && libc::sched_getscheduler(0) == libc::SCHED_IDLE
+                };
+                let _ = ready_tx.send(ready);
+                if ready {
+                    while !flag.load(Ordering::Relaxed) {}
                 }
-                while !flag.load(Ordering::Relaxed) {}
-            })?);
+            })?;
+            keep.threads.push(handle);
+            if ready_rx.recv().unwrap_or(false) {
+                started.push(cpu);
+            }
         }
-        Ok(KeepAwake { stop, threads, cpus })
+        keep.cpus = started;
+        Ok(keep)
     }
 
     /// Lets the CPUs halt again.

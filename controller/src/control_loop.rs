@@ -24,7 +24,6 @@ pub const MAX_LISTED_OVERRUNS: usize = 1000;
 /// Most runs of consecutive overrunning cycles kept (a run of 6000 cycles has at most 3000).
 pub const MAX_OVERRUN_RANGES: usize = 100_000;
 
-/// What a run of the loop did. Allocated by the caller before the first cycle.
 /// Where one cycle's time went (ns, the port's clock): to tell, of a slow cycle, the part the
 /// OS took (a late wake-up, a send or receive held in the kernel) from the law's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -45,6 +44,7 @@ pub struct CycleParts {
     pub total_ns: u64,
 }
 
+/// What a run of the loop did. Allocated by the caller before the first cycle.
 pub struct LoopOutcome {
     /// Cycles that completed (the index of the cycle that stopped the run, if one did).
     pub cycles_run: u64,

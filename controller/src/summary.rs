@@ -315,7 +315,7 @@ mod tests {
                 overrun_cycles: vec![71, 72],
                 overrun_ranges: vec![(71, 72)],
                 missed_periods: 1,
-                overrun_bursts: Some(vec![OverrunBurst { first: 71, last: 72, cause: bridge::stall_probe::BurstCause::Host, probe_held_us: Some(9800.0) }]),
+                overrun_bursts: Some(vec![OverrunBurst { first: 71, last: 72, cause: bridge::stall_probe::BurstCause::Host, probe_held_us: Some(9800.0), probe_slowed_us: None }]),
                 probes: vec![ProbeFigures { cpu: Some(1), priority: Some(81), wakeup: Default::default(), over_3ms: 2, stalls_over_0_5ms: 5, slow_wakeups: 0, work_fastest_us: 5.0 }],
                 steal_percent: Some(0.5),
                 stop_attribution: None,

@@ -725,13 +725,18 @@ impl Emulator {
         if self.cfg.lockstep {
             return Ok(());
         }
-        let step_ns = (self.cfg.integrator_step_s * 1e9).max(1.0) as u64;
+        let step_ns = self.step_ns();
         let plant_ns = self.plant_ns();
         let steps = idle_at_ns.saturating_sub(plant_ns) / step_ns;
         if steps == 0 {
             return Ok(());
         }
         self.catch_up_to(t, plant_ns + steps * step_ns)
+    }
+
+    /// The integrator's step on the bus clock (ns, at least 1).
+    fn step_ns(&self) -> u64 {
+        (self.cfg.integrator_step_s * 1e9).max(1.0) as u64
     }
 
     /// The bus clock's instant the plant has been carried to.
@@ -747,7 +752,7 @@ impl Emulator {
         }
         let last_sync_ns = self.drives.iter().map(|d| d.last_sync_ns).max()?;
         let due = (last_sync_ns + (self.period_s * 1e9) as u64).checked_sub(PLANT_LEAD.as_nanos() as u64)?;
-        (self.plant_ns() + (self.cfg.integrator_step_s * 1e9) as u64 <= due).then_some(due)
+        (self.plant_ns() + self.step_ns() <= due).then_some(due)
     }
 
     /// Every connection loss before `before_ns`, each at its instant (the plant carried there).

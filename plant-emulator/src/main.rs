@@ -216,6 +216,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         None
     });
     setup.kept_awake = keep_awake.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
+    if keep_awake.is_some() && setup.kept_awake.len() < bridge::stall_probe::online_cpus().len() {
+        eprintln!("plant-emulator: warning: --keep-awake: spinning on CPUs {:?} only (SCHED_IDLE or the CPU refused on the others)", setup.kept_awake);
+    }
     let preflight = if cli.lockstep || cli.preflight_s == 0.0 {
         None
     } else {
@@ -277,6 +280,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     eprintln!("plant-emulator: the drives' thread used {drives_cpu_percent:.0} % of a CPU");
     let probes: Vec<bridge::stall_probe::ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
     let report = report?;
+    for w in probes.iter().flat_map(|p| &p.warnings) {
+        eprintln!("plant-emulator: warning: {w}");
+    }
     if !probes.is_empty() {
         let longest = probes.iter().flat_map(|p| &p.stalls).max_by_key(|s| s.late_ns);
         eprintln!(

@@ -476,7 +476,10 @@ fn while_the_drives_wait_for_the_sync_the_plant_is_carried_to_just_before_it() {
             let sync_ns = t0 + k * 1_000_000;
             if idle_carry {
                 // The run loop's quiet path: woken at the next timer or the plant's lead.
+                let mut wakes = 0;
                 while let Some(wake) = [rig.emu.next_timer_ns(), rig.emu.plant_lead_due_ns().unwrap_or(u64::MAX)].into_iter().min().filter(|&w| w < sync_ns) {
+                    wakes += 1;
+                    assert!(wakes < 100, "the loop's wake-ups do not move on (at {wake} ns)");
                     rig.bus.now_ns = wake.max(rig.bus.now_ns);
                     rig.emu.on_timer(&mut rig.bus).unwrap();
                     rig.emu.keep_plant_current(&mut rig.bus, wake).unwrap();

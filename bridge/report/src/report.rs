@@ -107,10 +107,14 @@ fn findings_md(f: &RunFindings) -> String {
     let bursts = &f.overrun_bursts;
     if !bursts.is_empty() {
         let host = bursts.iter().filter(|b| b.cause == BurstCause::Host).count();
-        md.push_str(&format!("\nOverrun bursts: {} — {host} while a probe above the loop's priority was held too (the host took a vCPU away), {} ours:\n\n", bursts.len(), bursts.len() - host));
+        md.push_str(&format!("\nOverrun bursts: {} — {host} while a probe above the loop's priority was held or slowed too (the host took a vCPU away or slowed it), {} ours:\n\n", bursts.len(), bursts.len() - host));
         for b in bursts.iter().take(LISTED_RANGES) {
             let cycles = if b.first == b.last { b.first.to_string() } else { format!("{}–{}", b.first, b.last) };
-            let held = b.probe_held_us.map_or(String::new(), |h| format!(" (probe held {:.1} ms)", h / 1e3));
+            let held = match (b.probe_held_us, b.probe_slowed_us) {
+                (Some(h), _) => format!(" (probe held {:.1} ms)", h / 1e3),
+                (None, Some(s)) => format!(" (a probe's work lost {s:.0} µs to a slow CPU)"),
+                (None, None) => String::new(),
+            };
             let cause = match b.cause {
                 BurstCause::Host => "host",
                 BurstCause::Ours => "ours",

@@ -28,6 +28,14 @@ struct DrivesReport {
     probe_stalls: Vec<Located<ProbeStallJson>>,
     #[serde(default)]
     probe_slow: Vec<Located<SlowWorkJson>>,
+    /// The probes that ran (their CPUs).
+    #[serde(default)]
+    probes: Vec<ProbeCpu>,
+}
+
+#[derive(serde::Deserialize)]
+struct ProbeCpu {
+    cpu: Option<usize>,
 }
 
 #[derive(serde::Deserialize)]
@@ -66,6 +74,19 @@ fn drives_side(run: &RunSummary, drives: &DrivesReport) -> String {
     let Some(cpu) = drives.realtime.as_ref().and_then(|r| r.cpu) else {
         return "drives' side: not pinned to a CPU, so their probes shared CPUs with the controller's loop (above them) and witness nothing".to_string();
     };
+    if drives.realtime.as_ref().is_some_and(|r| r.fifo_priority.is_none()) {
+        return "drives' side: no real-time priority, so their probes witness nothing".to_string();
+    }
+    let controller_cpu = run.real.as_ref().and_then(|r| r.realtime.cpu);
+    if controller_cpu.is_none_or(|c| c == cpu) {
+        return format!("drives' side: the controller's loop was not pinned to another CPU than the drives' ({cpu}), so it could hold their probe there: it witnesses nothing");
+    }
+    if !drives.probes.iter().any(|p| p.cpu == Some(cpu)) {
+        return format!("drives' side: no stall probe ran on the drives' CPU {cpu}");
+    }
+    if run.rate_hz <= 0.0 {
+        return "drives' side: the run's rate is not positive".to_string();
+    }
     let period_ns = (1e9 / run.rate_hz).round() as u64;
     format!("drives' side (CPU {cpu}): {}", attribute_stop(&[witness(drives, cpu)], stop_at_ns, period_ns))
 }
@@ -73,6 +94,8 @@ fn drives_side(run: &RunSummary, drives: &DrivesReport) -> String {
 /// The drives' probe on their own CPU, as a record: the only one that witnesses the host.
 fn witness(drives: &DrivesReport, cpu: usize) -> ProbeRecord {
     let mut record = ProbeRecord::empty(Some(cpu));
+    // Its priority: the drives' probe runs one above them (a witness, as `drives_side` checked).
+    record.priority = drives.realtime.as_ref().and_then(|r| r.fifo_priority).map(|p| (p + 1).min(99));
     record.stalls = drives.probe_stalls.iter().filter(|s| s.cpu == Some(cpu)).map(|s| ProbeStall { at_ns: s.item.at_ns, late_ns: s.item.late_ns }).collect();
     record.slow = drives.probe_slow.iter().filter(|s| s.cpu == Some(cpu)).map(|s| SlowWork { at_ns: s.item.at_ns, took_ns: s.item.took_ns, fastest_ns: s.item.fastest_ns }).collect();
     record

@@ -141,6 +141,9 @@ pub fn main(a: Args) -> Outcome {
         None
     });
     realtime.kept_awake = keep_awake.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
+    if keep_awake.is_some() && realtime.kept_awake.len() < bridge::stall_probe::online_cpus().len() {
+        eprintln!("controller: warning: --keep-awake: spinning on CPUs {:?} only (SCHED_IDLE or the CPU refused on the others)", realtime.kept_awake);
+    }
     // The host's hour matters as much as ours: say before the run whether it is fit.
     let period_ns = (period * 1e9).round() as u64;
     let preflight = if a.lockstep || a.preflight_s == 0.0 {
