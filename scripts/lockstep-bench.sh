@@ -36,13 +36,14 @@ for r in $(seq 1 "$runs"); do
   run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   wait "$emulator" || true
   same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
-  # Where a lockstep cycle goes: the law, the bus round trip (SYNC out to the sixth TPDO1 in:
-  # the emulator's plant step, which the sim does too, and two hops over the bus), the rest.
+  # Where a lockstep cycle goes: the law, the bus round trip (SYNC out to the sixth TPDO1 in: what
+  # is left of the emulator's plant step, which it starts as the sixth RPDO1 comes and the sim
+  # does too, and the TPDO1s' way over the bus), the rest (the RPDO1s' way).
   read -r cyclic_s split < <(python3 -c '
 import json, sys
 s = json.load(open(sys.argv[1])); l = s["latency_us"]; n = s["cycles"]
 mean_us = s["cyclic_wall_s"] / n * 1e6
-print("%.3f" % s["cyclic_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
+print("%.3f" % s["cyclic_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the rest of the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
   ratio=$(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
   ratios+=("$ratio")
   echo "run $r: sim ${sim_s} s, lockstep over udp ${cyclic_s} s for the 6000 cycles (${run_s} s the whole command), trace $same; lockstep/sim $ratio; $split"

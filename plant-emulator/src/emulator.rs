@@ -166,6 +166,9 @@ struct LssSlave {
 pub struct EmulatorReport {
     pub syncs: u64,
     pub commands: u64,
+    /// Lockstep: periods the plant was carried over as soon as their sixth command came, not
+    /// at the SYNC (`step_ahead_in_lockstep`).
+    pub periods_stepped_ahead: u64,
     pub sdo_requests: u64,
     pub undecoded: DecodeCounters,
     pub faults: u64,
@@ -252,6 +255,9 @@ struct Drive {
     commands_at_sync: bool,
     /// The last command received and not yet in effect (synchronous RPDO1 only).
     pending_command: Option<(u16, i16)>,
+    /// Lockstep: the latest command since the last SYNC was a cyclic one (Enable operation, no
+    /// halt), in effect or pending; what lets the plant step ahead (`step_ahead_in_lockstep`).
+    cyclic_command_since_sync: bool,
     started: bool,
     /// Bus clock (ns) of the last SYNC, the last RPDO1 and the watched heartbeat.
     last_sync_ns: u64,
@@ -304,6 +310,7 @@ impl Drive {
             sent_statusword: None,
             commands_at_sync: false,
             pending_command: None,
+            cyclic_command_since_sync: false,
             started: false,
             last_sync_ns: now_ns,
             last_command_ns: now_ns,
@@ -941,6 +948,7 @@ impl Emulator {
         for (i, d) in self.drives.iter_mut().enumerate() {
             if heard >> i.min(63) & 1 == 1 {
                 d.last_sync_ns = at_ns;
+                d.cyclic_command_since_sync = false;
             }
         }
         self.check_limits(t, at_ns)?;
@@ -976,25 +984,28 @@ impl Emulator {
             let gap_us = at_ns.saturating_sub(self.drives[leg].last_command_ns) as f64 * 1e-3;
             self.report.max_command_gap_us = self.report.max_command_gap_us.max(gap_us);
         }
+        const HALT: u16 = 0x0100;
+        self.drives[leg].cyclic_command_since_sync = cw & 0x8F == cia402::command::ENABLE_OPERATION && cw & HALT == 0;
         if self.drives[leg].commands_at_sync {
             // The latest one before the SYNC is the one that acts. Its staleness is judged to here.
             self.catch_up_to(t, at_ns)?;
             self.drives[leg].pending_command = Some((cw, torque));
             self.drives[leg].last_command_ns = at_ns;
-            return self.step_ahead_in_lockstep(t, at_ns);
+        } else {
+            self.actuate(t, leg, cw, torque, at_ns)?;
         }
-        self.actuate(t, leg, cw, torque, at_ns)
+        self.step_ahead_in_lockstep(t, at_ns)
     }
 
-    /// Lockstep: once all six drives in Operation enabled hold the command for the next SYNC,
-    /// the period they act over is known, so the plant is carried over it now, while the
+    /// Lockstep: once all six drives in Operation enabled have their command for the period to
+    /// the next SYNC (in effect on arrival, or held for the SYNC when RPDO1 is synchronous), the
+    /// forces over that period are known, so the plant is carried over it now, while the
     /// controller finishes its cycle, rather than after the SYNC: the same forces over the same
     /// period (the same trace, to the bit), with the plant's step off the SYNC's round trip.
     /// Only cyclic commands (Enable operation, no halt) step ahead; a further command before the
     /// same SYNC (the safe stop's) then acts from that SYNC on.
     fn step_ahead_in_lockstep(&mut self, t: &mut dyn Transport, at_ns: u64) -> Result<(), EmulatorError> {
-        const HALT: u16 = 0x0100;
-        let ready = |d: &Drive| d.state == State::OperationEnabled && d.pending_command.is_some_and(|(cw, _)| cw & 0x8F == cia402::command::ENABLE_OPERATION && cw & HALT == 0);
+        let ready = |d: &Drive| d.state == State::OperationEnabled && d.cyclic_command_since_sync && (!d.commands_at_sync || d.pending_command.is_some());
         if !self.cfg.lockstep || self.stepped_ahead || self.syncs == 0 || self.drives.len() < 6 || !self.drives[..6].iter().all(ready) {
             return Ok(());
         }
@@ -1005,6 +1016,7 @@ impl Emulator {
         }
         self.advance_plant_by(self.period_s)?;
         self.stepped_ahead = true;
+        self.report.periods_stepped_ahead += 1;
         Ok(())
     }
 
@@ -1066,6 +1078,7 @@ impl Emulator {
                     self.drives[i].last_sync_ns = t.now_ns();
                     self.drives[i].last_command_ns = t.now_ns();
                     self.drives[i].pending_command = None;
+                    self.drives[i].cyclic_command_since_sync = false;
                     self.drives[i].nmt = NmtState::Operational;
                     self.drives[i].started = true;
                     self.drives[i].sent_statusword = None;

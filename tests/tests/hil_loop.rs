@@ -52,6 +52,9 @@ fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles
     assert_eq!((outcome.cycles_run, outcome.counts.missed_feedback), (cycles, 0), "{emulator_said}");
     let report = report.unwrap();
     assert_eq!(report.syncs, cycles + 2, "one SYNC per cycle, and the safe stop's two");
+    // Every cycle's six commands carried the plant before the next SYNC (off the SYNC's round
+    // trip), and the trace below is still the sim's.
+    assert_eq!(report.periods_stepped_ahead, cycles, "periods the plant was carried as the sixth command came");
     let offline = sim_trace(kind, cycles);
     assert_eq!(over_bus.trace().len(), offline.trace().len());
     for (a, b) in over_bus.trace().iter().zip(offline.trace()) {

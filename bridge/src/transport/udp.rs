@@ -64,6 +64,10 @@ pub struct UdpTransport {
     pub own_seen: u64,
     /// Receive and send system calls made (the frugality a cycle costs).
     pub syscalls: u64,
+    /// Bursts of equal-length datagrams go as UDP GSO messages (`send_batch`); off once the
+    /// kernel refused one, with its reason.
+    segmentation: bool,
+    pub segmentation_refused: Option<String>,
 }
 
 /// Datagrams one recvmmsg or sendmmsg moves at most.
@@ -173,6 +177,8 @@ impl UdpTransport {
             malformed: 0,
             own_seen: 0,
             syscalls: 0,
+            segmentation: true,
+            segmentation_refused: None,
         })
     }
 
@@ -223,28 +229,73 @@ impl UdpTransport {
         }
     }
 
-    /// One sendmmsg of the encoded send buffers `from..to`: how many went.
+    /// One sendmmsg of the encoded send buffers `from..to`: how many datagrams went. With
+    /// segmentation on, each run of equal-length datagrams (the last of a run may be shorter)
+    /// goes as one UDP GSO message that the kernel cuts into the same datagrams: the route,
+    /// the multicast loopback and the receive path are then paid once per run, not per frame
+    /// (a burst of six TPDO1s or RPDO1s is one run). Receivers, python-can's among them, see the
+    /// datagrams one by one as before.
     fn send_batch(&mut self, from: usize, to: usize, lens: &[usize; BATCH]) -> std::io::Result<usize> {
-        let n = to - from;
-        // SAFETY: as in receive_batch; the destination address lives in self for the call.
+        // SAFETY: as in receive_batch; every message's iovecs and control buffer live until the
+        // call returns.
         unsafe {
             let mut iov: [libc::iovec; BATCH] = std::mem::zeroed();
             let mut msgs: [libc::mmsghdr; BATCH] = std::mem::zeroed();
-            for i in 0..n {
-                iov[i] = libc::iovec { iov_base: self.send_buffers[from + i].as_mut_ptr() as *mut libc::c_void, iov_len: lens[from + i] };
-                msgs[i].msg_hdr.msg_name = self.group_addr.as_ptr() as *mut libc::c_void;
-                msgs[i].msg_hdr.msg_namelen = self.group_addr.len();
-                msgs[i].msg_hdr.msg_iov = &mut iov[i];
-                msgs[i].msg_hdr.msg_iovlen = 1;
+            let mut control: [ControlBuffer; BATCH] = std::mem::zeroed();
+            // Datagrams in each message, to count what a partial sendmmsg sent.
+            let mut per_message = [0usize; BATCH];
+            let mut messages = 0;
+            let mut i = from;
+            while i < to {
+                iov[i - from] = libc::iovec { iov_base: self.send_buffers[i].as_mut_ptr() as *mut libc::c_void, iov_len: lens[i] };
+                let run = if self.segmentation { gso_run(&lens[i..to]) } else { 1 };
+                for j in 1..run {
+                    iov[i - from + j] = libc::iovec { iov_base: self.send_buffers[i + j].as_mut_ptr() as *mut libc::c_void, iov_len: lens[i + j] };
+                }
+                let hdr = &mut msgs[messages].msg_hdr;
+                hdr.msg_name = self.group_addr.as_ptr() as *mut libc::c_void;
+                hdr.msg_namelen = self.group_addr.len();
+                hdr.msg_iov = &mut iov[i - from];
+                hdr.msg_iovlen = run;
+                if run > 1 {
+                    hdr.msg_control = control[messages].0.as_mut_ptr() as *mut libc::c_void;
+                    hdr.msg_controllen = libc::CMSG_SPACE(std::mem::size_of::<u16>() as u32) as usize;
+                    let c = libc::CMSG_FIRSTHDR(hdr);
+                    (*c).cmsg_level = libc::SOL_UDP;
+                    (*c).cmsg_type = UDP_SEGMENT;
+                    (*c).cmsg_len = libc::CMSG_LEN(std::mem::size_of::<u16>() as u32) as usize;
+                    std::ptr::write_unaligned(libc::CMSG_DATA(c) as *mut u16, lens[i] as u16);
+                }
+                per_message[messages] = run;
+                messages += 1;
+                i += run;
             }
             self.syscalls += 1;
-            let sent = libc::sendmmsg(self.tx.as_raw_fd(), msgs.as_mut_ptr(), n as u32, 0);
+            let sent = libc::sendmmsg(self.tx.as_raw_fd(), msgs.as_mut_ptr(), messages as u32, 0);
             if sent < 0 {
                 return Err(std::io::Error::last_os_error());
             }
-            Ok(sent as usize)
+            Ok(per_message[..sent as usize].iter().sum())
         }
     }
+}
+
+/// linux/udp.h: the segment size of a UDP GSO send (a cmsg at SOL_UDP).
+const UDP_SEGMENT: libc::c_int = 103;
+
+/// How many of `lens` (from the first) one UDP GSO message carries: the datagrams of the first's
+/// length that follow it, and one shorter one after them (the kernel cuts every segment at the
+/// first's length; only the last may be shorter).
+fn gso_run(lens: &[usize]) -> usize {
+    let Some(&size) = lens.first() else { return 0 };
+    let mut run = 1;
+    while run < lens.len() && lens[run] == size {
+        run += 1;
+    }
+    if run < lens.len() && lens[run] < size && lens[run] > 0 {
+        run += 1;
+    }
+    run
 }
 
 impl Transport for UdpTransport {
@@ -270,6 +321,13 @@ impl Transport for UdpTransport {
             while done < chunk.len() {
                 match self.send_batch(done, chunk.len(), &lens) {
                     Ok(n) => done += n,
+                    // A kernel or route that cannot segment (no UDP GSO, no checksum offload on
+                    // the route's device: EIO, EINVAL, ENOPROTOOPT) refuses before anything goes:
+                    // from then on this transport sends one datagram per frame.
+                    Err(e) if self.segmentation && matches!(e.raw_os_error(), Some(libc::EIO) | Some(libc::EINVAL) | Some(libc::ENOPROTOOPT) | Some(libc::EOPNOTSUPP)) => {
+                        self.segmentation = false;
+                        self.segmentation_refused = Some(e.to_string());
+                    }
                     Err(e) if matches!(e.raw_os_error(), Some(libc::ENOBUFS) | Some(libc::EAGAIN)) => {
                         self.queue_full_waits += 1;
                         let waited = start.elapsed();
@@ -457,6 +515,48 @@ mod tests {
         assert_eq!(got, long, "more than a batch, in order");
         assert!(a.recv(Duration::from_millis(5)).unwrap().is_none());
         assert_eq!(a.own_seen, 0, "the sender's own 46 datagrams were dropped in its kernel");
+    }
+
+    #[test]
+    fn a_gso_run_is_equal_lengths_and_at_most_one_shorter_last() {
+        assert_eq!(gso_run(&[]), 0);
+        assert_eq!(gso_run(&[30]), 1);
+        assert_eq!(gso_run(&[30, 30, 30, 30, 30, 30]), 6);
+        assert_eq!(gso_run(&[30, 30, 25, 30]), 3, "a shorter one ends the run");
+        assert_eq!(gso_run(&[25, 30, 30]), 1, "a longer one cannot follow");
+        assert_eq!(gso_run(&[30, 25, 25]), 2);
+        assert_eq!(gso_run(&[30, 0, 30]), 1, "an empty datagram is never a segment");
+    }
+
+    /// A burst of mixed lengths (heartbeat, SYNC, six RPDO1, an extended and a remote frame)
+    /// goes in one system call as UDP GSO runs and arrives as the same datagrams, in order; a
+    /// sender whose socket cannot segment (SO_NO_CHECK: the kernel refuses GSO with EINVAL)
+    /// falls back to a datagram per frame and loses nothing.
+    #[test]
+    fn a_segmented_burst_arrives_as_the_same_datagrams_in_order_and_a_refusal_falls_back() {
+        let port = 40000 + ((std::process::id() + 23) % 20000) as u16;
+        let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 80));
+        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let mut burst = vec![Frame::parse_candump("701#05").unwrap(), Frame::parse_candump("080#").unwrap()];
+        burst.extend((0..6u8).map(|n| Frame::new(0x201 + n as u32, &[n, 0x0F, 0, 0]).unwrap()));
+        burst.push(Frame::parse_candump("12345678#DEAD").unwrap());
+        burst.push(Frame::parse_candump("123#R").unwrap());
+        let received = |b: &mut UdpTransport| -> Vec<Frame> { std::iter::from_fn(|| b.recv(Duration::from_millis(20)).unwrap().map(|r| r.frame)).collect() };
+        let before = a.syscalls;
+        a.send_all(&burst).unwrap();
+        assert_eq!(a.syscalls - before, 1);
+        assert_eq!(received(&mut b), burst);
+        println!("segmentation on this kernel: {}", a.segmentation_refused.as_deref().unwrap_or("on"));
+        let on: libc::c_int = 1;
+        // SAFETY: a valid socket and a valid int option.
+        assert_eq!(unsafe { libc::setsockopt(a.tx.as_raw_fd(), libc::SOL_SOCKET, libc::SO_NO_CHECK, &on as *const _ as *const libc::c_void, std::mem::size_of::<libc::c_int>() as u32) }, 0);
+        a.send_all(&burst).unwrap();
+        assert_eq!(received(&mut b), burst, "after the refusal, a datagram per frame");
+        assert!(a.segmentation_refused.is_some(), "the kernel refused to segment with SO_NO_CHECK");
+        a.send_all(&burst).unwrap();
+        assert_eq!(received(&mut b), burst);
+        assert!(a.recv(Duration::from_millis(5)).unwrap().is_none());
     }
 
     /// A datagram carries the kernel's receive stamp on the bus's clock: the instant it reached
