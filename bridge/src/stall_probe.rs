@@ -18,6 +18,9 @@ use hdrhistogram::Histogram;
 pub const PROBE_STALL_NS: u64 = 500_000;
 /// Most stalls the probe lists (it counts all).
 const MAX_LISTED_STALLS: usize = 100_000;
+/// A probe's stack (it needs little): under mlockall the whole stack is faulted in when the
+/// thread is made, in the caller's time.
+const PROBE_STACK: usize = 256 * 1024;
 /// The fixed work a probe does at each wake-up, about this long on a CPU running at full speed.
 const WORK_NS: u64 = 5_000;
 /// A wake-up's work that took this many times its fastest is a slowed CPU: the host time-sliced
@@ -147,11 +150,14 @@ pub struct StallProbe {
 
 impl StallProbe {
     /// Starts the probe: `priority` (SCHED_FIFO, None for normal scheduling) and `cpu` (None: not
-    /// pinned). It wakes every `interval_ns`.
+    /// pinned). It wakes every `interval_ns`. Returns once the probe is in its loop (or after a
+    /// second at most), so that a run started after it never shares a CPU with its setup.
     pub fn start(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>) -> std::io::Result<StallProbe> {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
-        let handle = std::thread::Builder::new().name("stall-probe".into()).spawn(move || probe(interval_ns.max(10_000), priority, cpu, &flag))?;
+        let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
+        let handle = std::thread::Builder::new().name("stall-probe".into()).stack_size(PROBE_STACK).spawn(move || probe(interval_ns.max(10_000), priority, cpu, &flag, ready_tx))?;
+        let _ = ready_rx.recv_timeout(std::time::Duration::from_secs(1));
         Ok(StallProbe { stop, handle })
     }
 
@@ -162,18 +168,13 @@ impl StallProbe {
     }
 }
 
-fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &AtomicBool) -> ProbeRecord {
+fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &AtomicBool, ready: std::sync::mpsc::SyncSender<()>) -> ProbeRecord {
     let mut warnings = Vec::new();
-    let mut got_priority = None;
-    if let Some(p) = priority {
-        let param = libc::sched_param { sched_priority: p };
-        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
-            got_priority = Some(p);
-        } else {
-            warnings.push(format!("probe: SCHED_FIFO {p} not permitted ({})", std::io::Error::last_os_error()));
-        }
-    }
+    // Pinned first (the work is calibrated on the CPU it watches), and everything set up at the
+    // caller's normal scheduling: under mlockall the lists' megabytes are faulted in as they are
+    // allocated, and at SCHED_FIFO that took the CPU from the loop and the drives for a
+    // millisecond at the start of every run (measured: cycles 0-3 overran, the drives' thread
+    // runnable behind a probe for 1 ms).
     let mut got_cpu = None;
     if let Some(c) = cpu.filter(|&c| c < libc::CPU_SETSIZE as usize) {
         // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it for c < CPU_SETSIZE.
@@ -192,7 +193,19 @@ fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &Ato
     let mut stalls_total = 0;
     let mut slow = Vec::with_capacity(MAX_LISTED_STALLS);
     let mut slow_total = 0;
+    // The fastest of twenty runs: a preemption at normal scheduling only slows some of them.
     let rounds = calibrate_work();
+    let mut got_priority = None;
+    if let Some(p) = priority {
+        let param = libc::sched_param { sched_priority: p };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            got_priority = Some(p);
+        } else {
+            warnings.push(format!("probe: SCHED_FIFO {p} not permitted ({})", std::io::Error::last_os_error()));
+        }
+    }
+    let _ = ready.send(());
     let mut fastest = u64::MAX;
     let mut next = crate::timing::now_ns() + interval_ns;
     while !stop.load(Ordering::Relaxed) {
@@ -629,6 +642,38 @@ mod tests {
         let bursty = Preflight::judge(&[quiet(40_000, 995, &[700_000; 5])], 1.0, 1_000_000);
         assert!(!bursty.fit && bursty.wakeup_p99_us < 100.0, "{bursty:?}");
         assert!(!Preflight::judge(&[], 1.0, 1_000_000).fit, "no probe, no verdict of fitness");
+    }
+
+    /// The SCHED_FIFO policy of this process's threads named `name` (from /proc: field 41 of a
+    /// task's stat is its policy, 1 = SCHED_FIFO).
+    fn fifo_threads_named(name: &str) -> Vec<bool> {
+        std::fs::read_dir("/proc/self/task").unwrap().flatten().filter_map(|t| {
+            let comm = std::fs::read_to_string(t.path().join("comm")).ok()?;
+            if comm.trim() != name {
+                return None;
+            }
+            let stat = std::fs::read_to_string(t.path().join("stat")).ok()?;
+            let after_comm = &stat[stat.rfind(')')? + 2..];
+            // Fields from the third (state) on: the policy is field 41, the 39th here.
+            Some(after_comm.split_whitespace().nth(38)? == "1")
+        }).collect()
+    }
+
+    /// `start` returns once the probe's setup is done and it runs at its priority (its setup —
+    /// megabytes faulted in under mlockall, the work's calibration — runs before, at normal
+    /// scheduling, where it cannot hold a real-time loop off its CPU).
+    #[test]
+    fn a_probe_is_at_its_priority_when_start_returns_and_set_up_before() {
+        let probe = StallProbe::start(1_000_000, Some(1), Some(online_cpus()[0])).unwrap();
+        let policies = fifo_threads_named("stall-probe");
+        let record = probe.finish().unwrap();
+        if record.priority.is_none() {
+            println!("SCHED_FIFO not permitted here ({:?}): only the setup order is checked", record.warnings);
+            assert!(policies.iter().all(|fifo| !fifo));
+        } else {
+            // Other tests' probes (normal scheduling) may run beside it.
+            assert_eq!(policies.iter().filter(|fifo| **fifo).count(), 1, "the probe runs at SCHED_FIFO by the time start returns");
+        }
     }
 
     #[test]

@@ -59,6 +59,11 @@ pub struct LoopOutcome {
     pub latencies: Latencies,
     /// Why the loop ended early (None: it ran all its cycles).
     pub stop: Option<Stop>,
+    /// When it stopped (the port's clock, ns). Not the scheduled start of cycle `cycles_run`:
+    /// after a stall of several periods the stopping cycle is that many periods later, and a
+    /// window before the stop placed by `cycles_run` missed the stall that caused it (seen: a
+    /// 15 ms hold that ended in a stop was judged "held only 0.2 ms").
+    pub stopped_at_ns: Option<u64>,
     pub counts: SupervisorCounts,
     /// The last cycle in which every drive's feedback came in.
     pub last_complete_cycle: Option<u64>,
@@ -80,6 +85,7 @@ impl LoopOutcome {
             first_scheduled_ns: None,
             latencies: Latencies::new(),
             stop: None,
+            stopped_at_ns: None,
             counts: SupervisorCounts::default(),
             last_complete_cycle: None,
             missed_since_complete: 0,
@@ -265,6 +271,9 @@ pub fn run_loop<P: PlantPort + ?Sized>(
         }
         telemetry(&sample);
     }
+    if out.stop.is_some() {
+        out.stopped_at_ns = Some(port.now_ns());
+    }
     out.counts = supervisor.counts;
     let last = ControllerSample {
         cycle: out.cycles_run,
@@ -294,6 +303,7 @@ mod tests {
         stall_at: u64,
         stall_ns: u64,
         ran: Vec<u64>,
+        fail_read_at: Option<u64>,
     }
 
     impl PlantPort for StallingPort {
@@ -310,6 +320,9 @@ mod tests {
             Wake { scheduled_ns: Some(self.clock.start_of(k)), woke_ns: self.now_ns, cycle: k }
         }
         fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
+            if self.fail_read_at == Some(cycle) {
+                return Err(PortError::Receive(bridge::transport::TransportError::QueueFull { bus: "test".into(), waited_us: 0 }));
+            }
             self.plant.read(cycle, r)
         }
         fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
@@ -329,7 +342,7 @@ mod tests {
         let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
         let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
         let clock = PeriodClock::starting_after(0, 1_000_000);
-        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new() };
+        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at: None };
         let mut supervisor = crate::sim::supervisor_for(&cycle);
         let mut out = LoopOutcome::new();
         let initial = crate::bus_port::initial_measurement(&cycle);
@@ -345,5 +358,26 @@ mod tests {
         assert_eq!(out.overruns, 5);
         assert_eq!(out.cycles_run, 30);
         assert_eq!(out.first_scheduled_ns, Some(1_000_000));
+    }
+
+    /// A stall of 5.5 periods, and the cycle after it stops the run: the stop's instant is that
+    /// cycle's (16 ms), not the start of the cycle after the last completed one (10 ms), so
+    /// the stall lies inside the ten periods before the stop that attribution looks at.
+    #[test]
+    fn a_stop_after_a_stall_is_placed_at_the_stopping_cycle_not_after_the_last_completed_one() {
+        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+        let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+        let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
+        let clock = PeriodClock::starting_after(0, 1_000_000);
+        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at: Some(15) };
+        let mut supervisor = crate::sim::supervisor_for(&cycle);
+        let mut out = LoopOutcome::new();
+        let initial = crate::bus_port::initial_measurement(&cycle);
+        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, &mut |_| {});
+        assert!(matches!(out.stop, Some(Stop::Port { cycle: 15, .. })), "{:?}", out.stop_reason());
+        assert_eq!(out.cycles_run, 10, "cycles 0-9 completed");
+        assert_eq!(out.stopped_at_ns, Some(16_000_000), "cycle 15 (scheduled at 16 ms) stopped the run");
+        let naive = out.first_scheduled_ns.unwrap() + out.cycles_run * 1_000_000;
+        assert!(naive + 5_000_000 <= out.stopped_at_ns.unwrap(), "placed by cycles_run the stop would be {naive} ns, before the stall");
     }
 }
