@@ -543,11 +543,16 @@ mod tests {
         burst.push(Frame::parse_candump("12345678#DEAD").unwrap());
         burst.push(Frame::parse_candump("123#R").unwrap());
         let received = |b: &mut UdpTransport| -> Vec<Frame> { std::iter::from_fn(|| b.recv(Duration::from_millis(20)).unwrap().map(|r| r.frame)).collect() };
-        let before = a.syscalls;
-        a.send_all(&burst).unwrap();
-        assert_eq!(a.syscalls - before, 1);
-        assert_eq!(received(&mut b), burst);
-        println!("segmentation on this kernel: {}", a.segmentation_refused.as_deref().unwrap_or("on"));
+        // IPv6 too (python-can's default group is one).
+        let v6 = IpAddr::V6(Ipv6Addr::new(0xff15, 0, 0, 0, 0, 0, 0x7e57, 0x0002));
+        let (mut c, mut d) = (UdpTransport::open(v6, port, UdpReach::Host).unwrap(), UdpTransport::open(v6, port, UdpReach::Host).unwrap());
+        for (a, b) in [(&mut a, &mut b), (&mut c, &mut d)] {
+            let before = a.syscalls;
+            a.send_all(&burst).unwrap();
+            assert_eq!(a.syscalls - before, 1);
+            assert_eq!(received(b), burst);
+            println!("segmentation on this kernel ({}): {}", a.name(), a.segmentation_refused.as_deref().unwrap_or("on"));
+        }
         let on: libc::c_int = 1;
         // SAFETY: a valid socket and a valid int option.
         assert_eq!(unsafe { libc::setsockopt(a.tx.as_raw_fd(), libc::SOL_SOCKET, libc::SO_NO_CHECK, &on as *const _ as *const libc::c_void, std::mem::size_of::<libc::c_int>() as u32) }, 0);
