@@ -178,9 +178,13 @@ pub fn deadline_after(t: &dyn Transport, timeout: Duration) -> u64 {
 /// plant step, the longest either side waits for the other in a cycle.
 pub const LOCKSTEP_SPIN: Duration = Duration::from_micros(300);
 
-/// A receive that first polls for up to `spin` (nothing given up to the OS) and then blocks for
+/// A receive that first polls for up to `spin` (the CPU kept, not slept on) and then blocks for
 /// what is left of `timeout`. For lockstep, where the peer answers within a plant step: a vCPU
-/// that halts in a blocking wait costs a wake-up through the hypervisor on every frame.
+/// that halts in a blocking wait costs a wake-up through the hypervisor on every frame. Between
+/// polls it yields: alone on its CPU that returns at once, but when the peer shares the CPU
+/// (the other one taken, by the host or a busier task) the peer runs instead of waiting out the
+/// spin (measured with a CPU taken 20 ms in every 0.65 s: lockstep/sim median 1.84 against 2.04
+/// spinning, 12 pairs each).
 pub fn recv_spinning(t: &mut dyn Transport, spin: Duration, timeout: Duration) -> Result<Option<Received>, TransportError> {
     let start = std::time::Instant::now();
     let spin = spin.min(timeout);
@@ -192,7 +196,7 @@ pub fn recv_spinning(t: &mut dyn Transport, spin: Duration, timeout: Duration) -
         if spent >= spin {
             return t.recv(timeout.saturating_sub(spent));
         }
-        std::hint::spin_loop();
+        std::thread::yield_now();
     }
 }
 
