@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # How fast lockstep runs: the 6 s scenario over the UDP bus in lockstep (controller and emulator
-# as two processes, as a user runs them) against `controller sim`, each run a pair of the two back
-# to back: wall time of each, whether the traces are bit-identical, the ratio lockstep/sim of the
-# pair (the goal: at most 2; speed is judged as a ratio because the host's hour changes it) and
-# where a lockstep cycle goes.
+# as two processes, as a user runs them) against `controller sim`, each lockstep run between two
+# sims (the host's speed drifts within a minute: 0.34-0.59 s for the same sim, seen): wall time of
+# each, whether the traces are bit-identical, the ratio lockstep / the mean of the two sims (the
+# goal: at most 2; speed is judged as a ratio because the host's hour changes it) and where a
+# lockstep cycle goes. A sim's time is its whole command (its start, ~8 ms, included).
 #   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,10 +24,10 @@ bus="udp:239.74.163.9:$((40000 + $$ % 20000))"
 now() { date +%s.%N; }
 ratios=()
 for r in $(seq 1 "$runs"); do
-  # Paired: the sim and the lockstep run back to back, so that both see the same hour.
+  # A sim, the lockstep run, a sim: all three see the same minutes.
   t0=$(now)
   "$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
-  sim_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
+  sim_before=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 2> "$out/emulator.log" &
   emulator=$!
   sleep 0.3
@@ -35,6 +36,10 @@ for r in $(seq 1 "$runs"); do
       --trace "$out/lockstep.csv" > "$out/run.json" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
   run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   wait "$emulator" || true
+  t0=$(now)
+  "$bin"/controller sim --law "$law" --trace "$out/sim-after.csv" > /dev/null
+  sim_after=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
+  sim_s=$(awk -v a="$sim_before" -v b="$sim_after" 'BEGIN{printf "%.3f", (a+b)/2}')
   same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
   # Where a lockstep cycle goes: the law, the bus round trip (SYNC out to the sixth TPDO1 in: what
   # is left of the emulator's plant step, which it starts as the sixth RPDO1 comes and the sim
@@ -46,7 +51,7 @@ mean_us = s["cyclic_wall_s"] / n * 1e6
 print("%.3f" % s["cyclic_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the rest of the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
   ratio=$(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
   ratios+=("$ratio")
-  echo "run $r: sim ${sim_s} s, lockstep over udp ${cyclic_s} s for the 6000 cycles (${run_s} s the whole command), trace $same; lockstep/sim $ratio; $split"
+  echo "run $r: sim ${sim_before} and ${sim_after} s, lockstep over udp ${cyclic_s} s for the 6000 cycles (${run_s} s the whole command), trace $same; lockstep/sim $ratio (against their mean); $split"
 done
 worst=$(printf '%s\n' "${ratios[@]}" | sort -g | tail -1)
-echo "lockstep/sim, paired runs: ${ratios[*]} (worst $worst; goal at most 2)"
+echo "lockstep/sim, each between two sims: ${ratios[*]} (worst $worst; goal at most 2)"

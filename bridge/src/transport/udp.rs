@@ -46,9 +46,15 @@ pub struct UdpTransport {
     tx: std::net::UdpSocket,
     own_port: u16,
     filters: Vec<IdFilter>,
-    /// One recvmmsg fills these; `recv` hands them out one by one before it asks again.
-    batch: Box<[[u8; DATAGRAM_BUFFER]; BATCH]>,
+    /// One recvmmsg fills these (`RECEIVE_SLOT` bytes per datagram); `recv` hands them out one
+    /// by one before it asks again.
+    batch: Box<[u8]>,
     batch_len: [usize; BATCH],
+    /// A datagram the kernel kept whole as it came (UDP_GRO: a sender's GSO burst, or datagrams a
+    /// NIC coalesced) holds datagrams of this many bytes, the last one shorter (0: one datagram).
+    batch_segment: [usize; BATCH],
+    /// Where the next datagram begins in the current slot.
+    batch_offset: usize,
     batch_port: [u16; BATCH],
     batch_truncated: [bool; BATCH],
     /// Each datagram's kernel receive stamp (SO_TIMESTAMPNS, wall clock ns; 0: none came).
@@ -68,13 +74,19 @@ pub struct UdpTransport {
     /// kernel refused one, with its reason.
     segmentation: bool,
     pub segmentation_refused: Option<String>,
+    /// The receive socket takes a burst as one datagram (UDP_GRO) and `recv` cuts it.
+    pub receives_bursts_whole: bool,
 }
 
 /// Datagrams one recvmmsg or sendmmsg moves at most.
 pub const BATCH: usize = 16;
-/// Room for one received datagram (ours are at most `python_can::MAX_DATAGRAM`; a longer one from
-/// another implementation is truncated and counted as malformed).
-const DATAGRAM_BUFFER: usize = 1024;
+/// Room for one received datagram: with UDP_GRO a burst arrives whole, as long as UDP allows
+/// (a datagram from another implementation longer than python-can's is counted as malformed).
+const RECEIVE_SLOT: usize = 65_536;
+
+/// linux/udp.h: deliver a GSO burst (or datagrams a NIC coalesced) whole, with its segment
+/// size in a cmsg at SOL_UDP, instead of cutting it into datagrams for every receiving socket.
+const UDP_GRO: libc::c_int = 104;
 
 /// Room for one datagram's control messages (its SO_TIMESTAMPNS stamp), aligned for cmsghdr.
 const CONTROL_BUFFER: usize = 64;
@@ -156,6 +168,9 @@ impl UdpTransport {
         if stamped != 0 {
             return Err(io("SO_TIMESTAMPNS")(std::io::Error::last_os_error()));
         }
+        // Bursts whole (a kernel without UDP_GRO cuts them into datagrams, which works as well).
+        // SAFETY: a valid socket and a valid int option.
+        let receives_bursts_whole = unsafe { libc::setsockopt(rx.as_raw_fd(), libc::SOL_UDP, UDP_GRO, &on as *const _ as *const libc::c_void, std::mem::size_of::<libc::c_int>() as u32) } == 0;
         let group_addr = SocketAddr::new(group, port);
         Ok(UdpTransport {
             group: group_addr,
@@ -165,8 +180,10 @@ impl UdpTransport {
             tx,
             own_port,
             filters: Vec::new(),
-            batch: Box::new([[0; DATAGRAM_BUFFER]; BATCH]),
+            batch: vec![0; BATCH * RECEIVE_SLOT].into_boxed_slice(),
             batch_len: [0; BATCH],
+            batch_segment: [0; BATCH],
+            batch_offset: 0,
             batch_port: [0; BATCH],
             batch_truncated: [false; BATCH],
             batch_stamp_wall_ns: [0; BATCH],
@@ -179,6 +196,7 @@ impl UdpTransport {
             syscalls: 0,
             segmentation: true,
             segmentation_refused: None,
+            receives_bursts_whole,
         })
     }
 
@@ -194,7 +212,7 @@ impl UdpTransport {
             for i in 0..BATCH {
                 msgs[i].msg_hdr.msg_control = control[i].0.as_mut_ptr() as *mut libc::c_void;
                 msgs[i].msg_hdr.msg_controllen = CONTROL_BUFFER;
-                iov[i] = libc::iovec { iov_base: self.batch[i].as_mut_ptr() as *mut libc::c_void, iov_len: DATAGRAM_BUFFER };
+                iov[i] = libc::iovec { iov_base: self.batch[i * RECEIVE_SLOT..].as_mut_ptr() as *mut libc::c_void, iov_len: RECEIVE_SLOT };
                 msgs[i].msg_hdr.msg_name = &mut addrs[i] as *mut _ as *mut libc::c_void;
                 msgs[i].msg_hdr.msg_namelen = std::mem::size_of::<libc::sockaddr_storage>() as u32;
                 msgs[i].msg_hdr.msg_iov = &mut iov[i];
@@ -207,7 +225,8 @@ impl UdpTransport {
             }
             let n = n as usize;
             for i in 0..n {
-                self.batch_len[i] = (msgs[i].msg_len as usize).min(DATAGRAM_BUFFER);
+                self.batch_len[i] = (msgs[i].msg_len as usize).min(RECEIVE_SLOT);
+                self.batch_segment[i] = 0;
                 self.batch_truncated[i] = msgs[i].msg_hdr.msg_flags & libc::MSG_TRUNC != 0;
                 // Both sockaddr_in and sockaddr_in6 keep the port right after the family.
                 let sa = &addrs[i] as *const libc::sockaddr_storage as *const libc::sockaddr_in;
@@ -219,12 +238,15 @@ impl UdpTransport {
                     if (*c).cmsg_level == libc::SOL_SOCKET && (*c).cmsg_type == libc::SO_TIMESTAMPNS {
                         let ts: libc::timespec = std::ptr::read_unaligned(libc::CMSG_DATA(c) as *const libc::timespec);
                         self.batch_stamp_wall_ns[i] = ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64;
+                    } else if (*c).cmsg_level == libc::SOL_UDP && (*c).cmsg_type == UDP_GRO {
+                        self.batch_segment[i] = std::ptr::read_unaligned(libc::CMSG_DATA(c) as *const libc::c_int).max(0) as usize;
                     }
                     c = libc::CMSG_NXTHDR(hdr, c);
                 }
             }
             self.batch_count = n;
             self.batch_next = 0;
+            self.batch_offset = 0;
             Ok(n)
         }
     }
@@ -364,13 +386,21 @@ impl Transport for UdpTransport {
             }
             {
                 let i = self.batch_next;
-                self.batch_next += 1;
+                // The next datagram of slot i: all of it, or its next segment.
+                let (from, len) = (self.batch_offset, self.batch_len[i]);
+                let to = if self.batch_segment[i] > 0 { (from + self.batch_segment[i]).min(len) } else { len };
+                if to < len {
+                    self.batch_offset = to;
+                } else {
+                    self.batch_next += 1;
+                    self.batch_offset = 0;
+                }
                 if self.batch_port[i] == self.own_port {
                     self.own_seen += 1;
                 } else if self.batch_truncated[i] {
                     self.malformed += 1;
                 } else {
-                    match super::python_can::decode(&self.batch[i][..self.batch_len[i]]) {
+                    match super::python_can::decode(&self.batch[i * RECEIVE_SLOT + from..i * RECEIVE_SLOT + to]) {
                         Ok((frame, _sent)) if self.filters.is_empty() || self.filters.iter().any(|f| f.accepts(&frame)) => {
                             // The receive time is this host's kernel's (the sender's clock is another
                             // host's, in general).
@@ -551,7 +581,7 @@ mod tests {
             a.send_all(&burst).unwrap();
             assert_eq!(a.syscalls - before, 1);
             assert_eq!(received(b), burst);
-            println!("segmentation on this kernel ({}): {}", a.name(), a.segmentation_refused.as_deref().unwrap_or("on"));
+            println!("segmentation on this kernel ({}): {}; bursts received whole: {}", a.name(), a.segmentation_refused.as_deref().unwrap_or("on"), b.receives_bursts_whole);
         }
         let on: libc::c_int = 1;
         // SAFETY: a valid socket and a valid int option.
@@ -562,6 +592,32 @@ mod tests {
         a.send_all(&burst).unwrap();
         assert_eq!(received(&mut b), burst);
         assert!(a.recv(Duration::from_millis(5)).unwrap().is_none());
+    }
+
+    /// A receiver that does not take bursts whole (python-can's socket: no UDP_GRO) gets a
+    /// segmented burst as the same datagrams, one by one, each a python-can message.
+    #[test]
+    fn a_plain_socket_receives_a_segmented_burst_as_separate_python_can_datagrams() {
+        let port = 40000 + ((std::process::id() + 29) % 20000) as u16;
+        let group = Ipv4Addr::new(239, 74, 163, 81);
+        // As python-can opens it: address and port shared, joined to the group, nothing more.
+        let plain = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, Some(socket2::Protocol::UDP)).unwrap();
+        plain.set_reuse_address(true).unwrap();
+        plain.set_reuse_port(true).unwrap();
+        plain.bind(&SocketAddr::from((Ipv4Addr::UNSPECIFIED, port)).into()).unwrap();
+        let plain: std::net::UdpSocket = plain.into();
+        plain.join_multicast_v4(&group, &Ipv4Addr::UNSPECIFIED).unwrap();
+        plain.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        let mut a = UdpTransport::open(IpAddr::V4(group), port, UdpReach::Host).unwrap();
+        let burst: Vec<Frame> = (0..6u8).map(|n| Frame::new(0x181 + n as u32, &[n; 8]).unwrap()).collect();
+        a.send_all(&burst).unwrap();
+        let mut buf = [0u8; 2048];
+        let got: Vec<Frame> = (0..6).map(|_| {
+            let n = plain.recv(&mut buf).unwrap();
+            decode_python_can(&buf[..n]).unwrap().0
+        }).collect();
+        assert_eq!(got, burst);
+        assert!(a.segmentation_refused.is_none() || !a.segmentation, "sent segmented, or refused with a reason");
     }
 
     /// A datagram carries the kernel's receive stamp on the bus's clock: the instant it reached
