@@ -95,6 +95,22 @@ pub fn leave_realtime() -> Vec<String> {
     warnings
 }
 
+/// `--keep-awake` as both programs take it: the spinners when `wanted`, the CPUs they spin on
+/// recorded in `setup.kept_awake`, and what went wrong as warnings (the run goes on without).
+pub fn keep_awake_if(wanted: bool, setup: &mut RtSetup) -> (Option<KeepAwake>, Vec<String>) {
+    let mut warnings = Vec::new();
+    let keep = if wanted {
+        KeepAwake::start().map_err(|e| warnings.push(format!("--keep-awake: {e}"))).ok()
+    } else {
+        None
+    };
+    setup.kept_awake = keep.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
+    if keep.is_some() && setup.kept_awake.len() < crate::stall_probe::online_cpus().len() {
+        warnings.push(format!("--keep-awake: spinning on CPUs {:?} only (SCHED_IDLE or the CPU refused on the others)", setup.kept_awake));
+    }
+    (keep, warnings)
+}
+
 /// Keeps every online CPU from halting while it lives: one SCHED_IDLE thread per CPU that spins
 /// whenever nothing else wants the CPU. A virtual CPU that halts in idle is the host's to wake:
 /// a real-time thread's timer or frame then waits until the host runs that vCPU again (measured

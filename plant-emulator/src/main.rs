@@ -211,13 +211,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     for w in &setup.warnings {
         eprintln!("plant-emulator: warning: {w}");
     }
-    let keep_awake = cli.realtime.keep_awake.then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
-        eprintln!("plant-emulator: warning: --keep-awake: {e}");
-        None
-    });
-    setup.kept_awake = keep_awake.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
-    if keep_awake.is_some() && setup.kept_awake.len() < bridge::stall_probe::online_cpus().len() {
-        eprintln!("plant-emulator: warning: --keep-awake: spinning on CPUs {:?} only (SCHED_IDLE or the CPU refused on the others)", setup.kept_awake);
+    let (keep_awake, warnings) = bridge::timing::keep_awake_if(cli.realtime.keep_awake, &mut setup);
+    for w in &warnings {
+        eprintln!("plant-emulator: warning: {w}");
     }
     let preflight = if cli.lockstep || cli.preflight_s == 0.0 {
         None

@@ -136,13 +136,9 @@ pub fn main(a: Args) -> Outcome {
         eprintln!("controller: warning: {w}");
     }
     // From before the host check, so it measures the host as the run will find it.
-    let keep_awake = a.realtime.keep_awake.then(bridge::timing::KeepAwake::start).transpose().unwrap_or_else(|e| {
-        eprintln!("controller: warning: --keep-awake: {e}");
-        None
-    });
-    realtime.kept_awake = keep_awake.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
-    if keep_awake.is_some() && realtime.kept_awake.len() < bridge::stall_probe::online_cpus().len() {
-        eprintln!("controller: warning: --keep-awake: spinning on CPUs {:?} only (SCHED_IDLE or the CPU refused on the others)", realtime.kept_awake);
+    let (keep_awake, warnings) = bridge::timing::keep_awake_if(a.realtime.keep_awake, &mut realtime);
+    for w in &warnings {
+        eprintln!("controller: warning: {w}");
     }
     // The host's hour matters as much as ours: say before the run whether it is fit.
     let period_ns = (period * 1e9).round() as u64;
