@@ -226,7 +226,8 @@ pub fn main(a: Args) -> Outcome {
             probes: probes.iter().map(ProbeRecord::figures).collect(),
             steal_percent,
             stop_attribution: with_probes.and(outcome.stopped_at_ns).map(|at| stall_probe::attribute_stop(&probes, at, period_ns)),
-            stop_at_ns: outcome.stopped_at_ns,
+            // Real time only (a paced run): lockstep's stops have no host to attribute.
+            stop_at_ns: outcome.first_scheduled_ns.and(outcome.stopped_at_ns),
             slowest_cycle: outcome.slowest_cycle.as_ref().map(controller::summary::SlowestCycle::of),
             bus_errors: outcome.counts.bus_errors,
             queue_full_waits: end.queue_full_waits,
