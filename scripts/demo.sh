@@ -128,6 +128,7 @@ for l in "${laws[@]}"; do
       # The drives' side of it: how late the emulator got to the frames the kernel stamped, and
       # its own stall probes (below the controller's priority) around the stop, on the same clock.
       grep -h -o -E "receive stamp to handling: .*|stall probes beside the drives: .*|the longest SYNC handling: .*|the drives' thread used .*" "$out/emulator-$l.log" | sed "s/^/   emulator: /" || true
+      grep -h -o -E "the slowest cycle, .*" "$out/controller-$l.log" | sed "s/^/   controller: /" || true
       python3 - "$out/$l.json" "$out/emulator-$l.json" <<'PY' || true
 import json, sys
 run, emu = (json.load(open(p)) for p in sys.argv[1:3])
@@ -143,9 +144,6 @@ if near:
 else:
     print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
 print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))
-c = run.get("slowest_cycle")
-if c:
-    print("   controller: the slowest cycle, %d: %.0f µs (woke %.0f µs late; %.0f µs to the SYNC's send, %.0f µs waiting for feedback, %.0f µs in the law, %.0f µs sending the commands)" % (c["cycle"], c["total_us"], c["wake_late_us"], c["before_sync_us"], c["feedback_wait_us"], c["compute_us"], c["write_us"]))
 if run.get("steal_percent") is not None:
     print("   host: steal time over the run %.1f %% (the hypervisor running others on our vCPUs: slower, not stalled)" % run["steal_percent"])
 PY

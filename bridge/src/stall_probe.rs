@@ -31,7 +31,7 @@ pub const SLOW_FACTOR: u64 = 4;
 const SLOW_MIN_EXTRA_NS: u64 = 20_000;
 
 /// One wake-up of the probe that came late: scheduled at `at_ns`, woke `late_ns` after it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ProbeStall {
     pub at_ns: u64,
     pub late_ns: u64,
@@ -39,7 +39,7 @@ pub struct ProbeStall {
 
 /// One wake-up whose fixed work ran slow: at `at_ns` it took `took_ns`, `SLOW_FACTOR` or more
 /// times the fastest the probe ever did it in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SlowWork {
     pub at_ns: u64,
     pub took_ns: u64,

@@ -333,21 +333,28 @@ mod tests {
         }
     }
 
+    /// 30 cycles of PID on the simulated plant, 1 ms periods from 1 ms, stalled 5.5 periods as
+    /// cycle 10 is waited for (10 to 15.5 ms); the read of cycle `fail_read_at` fails.
+    fn run_stalled(fail_read_at: Option<u64>, telemetry: &mut dyn FnMut(&ControllerSample)) -> (StallingPort, LoopOutcome) {
+        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+        let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+        let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
+        let clock = PeriodClock::starting_after(0, 1_000_000);
+        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at };
+        let mut supervisor = crate::sim::supervisor_for(&cycle);
+        let mut out = LoopOutcome::new();
+        let initial = crate::bus_port::initial_measurement(&cycle);
+        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, telemetry);
+        (port, out)
+    }
+
     /// A stall of 5.5 periods after cycle 9 began (at 10 ms, to 15.5 ms): cycles 10–14, due at
     /// 11–15 ms, are missed and counted as one range of overruns, and the loop resumes on the
     /// grid with cycle 15 at 16 ms — no burst of back-to-back catch-up cycles.
     #[test]
     fn a_stall_longer_than_a_period_skips_to_the_grid_instead_of_catching_up() {
-        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
-        let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
-        let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
-        let clock = PeriodClock::starting_after(0, 1_000_000);
-        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at: None };
-        let mut supervisor = crate::sim::supervisor_for(&cycle);
-        let mut out = LoopOutcome::new();
-        let initial = crate::bus_port::initial_measurement(&cycle);
         let mut seen = Vec::new();
-        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, &mut |s| seen.push((s.cycle, s.flags)));
+        let (port, out) = run_stalled(None, &mut |s| seen.push((s.cycle, s.flags)));
         let cycles_seen: Vec<u64> = seen.iter().map(|s| s.0).collect();
         assert_eq!(cycles_seen, (0..=30).collect::<Vec<_>>(), "one sample per period, then the final one");
         assert!(seen[10..15].iter().all(|s| s.1 & bridge::telemetry::flag::MISSED_PERIOD != 0));
@@ -365,15 +372,7 @@ mod tests {
     /// the stall lies inside the ten periods before the stop that attribution looks at.
     #[test]
     fn a_stop_after_a_stall_is_placed_at_the_stopping_cycle_not_after_the_last_completed_one() {
-        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
-        let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
-        let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
-        let clock = PeriodClock::starting_after(0, 1_000_000);
-        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at: Some(15) };
-        let mut supervisor = crate::sim::supervisor_for(&cycle);
-        let mut out = LoopOutcome::new();
-        let initial = crate::bus_port::initial_measurement(&cycle);
-        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, &mut |_| {});
+        let (_, out) = run_stalled(Some(15), &mut |_| {});
         assert!(matches!(out.stop, Some(Stop::Port { cycle: 15, .. })), "{:?}", out.stop_reason());
         assert_eq!(out.cycles_run, 10, "cycles 0-9 completed");
         assert_eq!(out.stopped_at_ns, Some(16_000_000), "cycle 15 (scheduled at 16 ms) stopped the run");

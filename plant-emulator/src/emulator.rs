@@ -984,8 +984,7 @@ impl Emulator {
             let gap_us = at_ns.saturating_sub(self.drives[leg].last_command_ns) as f64 * 1e-3;
             self.report.max_command_gap_us = self.report.max_command_gap_us.max(gap_us);
         }
-        const HALT: u16 = 0x0100;
-        self.drives[leg].cyclic_command_since_sync = cw & 0x8F == cia402::command::ENABLE_OPERATION && cw & HALT == 0;
+        self.drives[leg].cyclic_command_since_sync = cw & 0x8F == cia402::command::ENABLE_OPERATION && cw & crate::dictionary::HALT_BIT == 0;
         if self.drives[leg].commands_at_sync {
             // The latest one before the SYNC is the one that acts. Its staleness is judged to here.
             self.catch_up_to(t, at_ns)?;

@@ -183,8 +183,8 @@ pub const LOCKSTEP_SPIN: Duration = Duration::from_micros(300);
 /// that halts in a blocking wait costs a wake-up through the hypervisor on every frame. Between
 /// polls it yields: alone on its CPU that returns at once, but when the peer shares the CPU
 /// (the other one taken, by the host or a busier task) the peer runs instead of waiting out the
-/// spin (measured with a CPU taken 20 ms in every 0.65 s: lockstep/sim median 1.84 against 2.04
-/// spinning, 12 pairs each).
+/// spin. Measured: with a CPU taken 20 ms in every 0.65 s, lockstep/sim median 1.84 against 2.04
+/// spinning (12 pairs each); without, no difference beyond the hour's noise (38 pairs each).
 pub fn recv_spinning(t: &mut dyn Transport, spin: Duration, timeout: Duration) -> Result<Option<Received>, TransportError> {
     let start = std::time::Instant::now();
     let spin = spin.min(timeout);

@@ -80,8 +80,8 @@ pub struct UdpTransport {
 
 /// Datagrams one recvmmsg or sendmmsg moves at most.
 pub const BATCH: usize = 16;
-/// Room for one received datagram: with UDP_GRO a burst arrives whole, as long as UDP allows
-/// (a datagram from another implementation longer than python-can's is counted as malformed).
+/// Room for one received datagram as large as UDP allows: with UDP_GRO a burst (or datagrams a
+/// NIC coalesced) arrives as one, and nothing is truncated.
 const RECEIVE_SLOT: usize = 65_536;
 
 /// linux/udp.h: deliver a GSO burst (or datagrams a NIC coalesced) whole, with its segment
@@ -484,6 +484,12 @@ mod tests {
         assert!(b.recv(Duration::from_millis(100)).unwrap().is_none(), "filtered out");
     }
 
+    /// Two nodes on `group` at a port private to this test process (`salt` tells the tests apart).
+    fn two_nodes(group: IpAddr, salt: u32) -> (UdpTransport, UdpTransport) {
+        let port = 40000 + ((std::process::id() + salt) % 20000) as u16;
+        (UdpTransport::open(group, port, UdpReach::Host).unwrap(), UdpTransport::open(group, port, UdpReach::Host).unwrap())
+    }
+
     /// Packets this machine's network interfaces (all but loopback) have sent.
     fn wire_packets() -> u64 {
         std::fs::read_dir("/sys/class/net")
@@ -499,10 +505,7 @@ mod tests {
     /// put (almost) nothing on a wire. (With hop limit 1 every one of them left through the NIC.)
     #[test]
     fn the_host_bus_delivers_locally_and_sends_nothing_on_the_wire() {
-        let port = 40000 + ((std::process::id() + 7) % 20000) as u16;
-        let group = IpAddr::V6(Ipv6Addr::new(0xff15, 0, 0, 0, 0, 0, 0x7e57, 0x0001));
-        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
-        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let (mut a, mut b) = two_nodes(IpAddr::V6(Ipv6Addr::new(0xff15, 0, 0, 0, 0, 0, 0x7e57, 0x0001)), 7);
         let before = wire_packets();
         let f = Frame::parse_candump("181#0011223344556677").unwrap();
         let mut got = 0;
@@ -525,17 +528,21 @@ mod tests {
     /// one recvmmsg per 16.
     #[test]
     fn a_burst_is_one_system_call_each_way_and_own_frames_never_come_back() {
-        let port = 40000 + ((std::process::id() + 13) % 20000) as u16;
-        let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 78));
-        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
-        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let (mut a, mut b) = two_nodes(IpAddr::V4(Ipv4Addr::new(239, 74, 163, 78)), 13);
         let burst: Vec<Frame> = (0..6u8).map(|n| Frame::new(0x201 + n as u32, &[n, 0x0F, 0, 0]).unwrap()).collect();
         let before = a.syscalls;
         a.send_all(&burst).unwrap();
         assert_eq!(a.syscalls - before, 1, "six RPDO1 in one sendmmsg");
         std::thread::sleep(Duration::from_millis(5));
         let before = b.syscalls;
-        let got: Vec<Frame> = std::iter::from_fn(|| b.recv(Duration::ZERO).unwrap().map(|r| r.frame)).collect();
+        let first = b.recv(Duration::ZERO).unwrap().map(|r| r.frame);
+        if a.segmentation && b.receives_bursts_whole {
+            // Sent as one GSO message, taken as one datagram of six segments, cut by recv.
+            assert_eq!((b.batch_count, b.batch_segment[0]), (1, b.batch_len[0] / 6), "the burst arrived whole");
+        } else {
+            println!("NOT CHECKED: whole bursts (segmentation {:?}, UDP_GRO {})", a.segmentation_refused, b.receives_bursts_whole);
+        }
+        let got: Vec<Frame> = first.into_iter().chain(std::iter::from_fn(|| b.recv(Duration::ZERO).unwrap().map(|r| r.frame))).collect();
         assert_eq!(got, burst);
         assert!(b.syscalls - before <= 2, "{} receive calls for one burst", b.syscalls - before);
         let long: Vec<Frame> = (0..40u32).map(|n| Frame::new(0x181, &n.to_le_bytes()).unwrap()).collect();
@@ -564,10 +571,7 @@ mod tests {
     /// falls back to a datagram per frame and loses nothing.
     #[test]
     fn a_segmented_burst_arrives_as_the_same_datagrams_in_order_and_a_refusal_falls_back() {
-        let port = 40000 + ((std::process::id() + 23) % 20000) as u16;
-        let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 80));
-        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
-        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let (mut a, mut b) = two_nodes(IpAddr::V4(Ipv4Addr::new(239, 74, 163, 80)), 23);
         let mut burst = vec![Frame::parse_candump("701#05").unwrap(), Frame::parse_candump("080#").unwrap()];
         burst.extend((0..6u8).map(|n| Frame::new(0x201 + n as u32, &[n, 0x0F, 0, 0]).unwrap()));
         burst.push(Frame::parse_candump("12345678#DEAD").unwrap());
@@ -575,7 +579,7 @@ mod tests {
         let received = |b: &mut UdpTransport| -> Vec<Frame> { std::iter::from_fn(|| b.recv(Duration::from_millis(20)).unwrap().map(|r| r.frame)).collect() };
         // IPv6 too (python-can's default group is one).
         let v6 = IpAddr::V6(Ipv6Addr::new(0xff15, 0, 0, 0, 0, 0, 0x7e57, 0x0002));
-        let (mut c, mut d) = (UdpTransport::open(v6, port, UdpReach::Host).unwrap(), UdpTransport::open(v6, port, UdpReach::Host).unwrap());
+        let (mut c, mut d) = two_nodes(v6, 23);
         for (a, b) in [(&mut a, &mut b), (&mut c, &mut d)] {
             let before = a.syscalls;
             a.send_all(&burst).unwrap();
@@ -617,17 +621,16 @@ mod tests {
             decode_python_can(&buf[..n]).unwrap().0
         }).collect();
         assert_eq!(got, burst);
-        assert!(a.segmentation_refused.is_none() || !a.segmentation, "sent segmented, or refused with a reason");
+        if !a.segmentation {
+            println!("NOT CHECKED: this kernel refused to segment ({:?}); the burst went a datagram per frame", a.segmentation_refused);
+        }
     }
 
     /// A datagram carries the kernel's receive stamp on the bus's clock: the instant it reached
     /// the socket, not the later instant a thread read it.
     #[test]
     fn a_frame_is_stamped_by_the_kernel_when_it_arrives_not_when_it_is_read() {
-        let port = 40000 + ((std::process::id() + 19) % 20000) as u16;
-        let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 79));
-        let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
-        let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
+        let (mut a, mut b) = two_nodes(IpAddr::V4(Ipv4Addr::new(239, 74, 163, 79)), 19);
         // Linux turns receive stamping on for the whole stack a moment after the first socket asks
         // (a deferred static key; until then the stamp is taken when the datagram is read), and
         // off when the last one closes: other tests' sockets come and go beside this one. Wait

@@ -25,9 +25,9 @@ pub struct Args {
 struct DrivesReport {
     realtime: Option<bridge::timing::RtSetup>,
     #[serde(default)]
-    probe_stalls: Vec<Located<ProbeStallJson>>,
+    probe_stalls: Vec<Located<ProbeStall>>,
     #[serde(default)]
-    probe_slow: Vec<Located<SlowWorkJson>>,
+    probe_slow: Vec<Located<SlowWork>>,
     /// The probes that ran (their CPUs).
     #[serde(default)]
     probes: Vec<ProbeCpu>,
@@ -43,19 +43,6 @@ struct Located<T> {
     cpu: Option<usize>,
     #[serde(flatten)]
     item: T,
-}
-
-#[derive(serde::Deserialize)]
-struct ProbeStallJson {
-    at_ns: u64,
-    late_ns: u64,
-}
-
-#[derive(serde::Deserialize)]
-struct SlowWorkJson {
-    at_ns: u64,
-    took_ns: u64,
-    fastest_ns: u64,
 }
 
 pub fn main(a: Args) -> Outcome {
@@ -96,8 +83,8 @@ fn witness(drives: &DrivesReport, cpu: usize) -> ProbeRecord {
     let mut record = ProbeRecord::empty(Some(cpu));
     // Its priority: the drives' probe runs one above them (a witness, as `drives_side` checked).
     record.priority = drives.realtime.as_ref().and_then(|r| r.fifo_priority).map(|p| (p + 1).min(99));
-    record.stalls = drives.probe_stalls.iter().filter(|s| s.cpu == Some(cpu)).map(|s| ProbeStall { at_ns: s.item.at_ns, late_ns: s.item.late_ns }).collect();
-    record.slow = drives.probe_slow.iter().filter(|s| s.cpu == Some(cpu)).map(|s| SlowWork { at_ns: s.item.at_ns, took_ns: s.item.took_ns, fastest_ns: s.item.fastest_ns }).collect();
+    record.stalls = drives.probe_stalls.iter().filter(|s| s.cpu == Some(cpu)).map(|s| s.item).collect();
+    record.slow = drives.probe_slow.iter().filter(|s| s.cpu == Some(cpu)).map(|s| s.item).collect();
     record
 }
 

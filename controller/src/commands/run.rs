@@ -243,6 +243,9 @@ pub fn main(a: Args) -> Outcome {
     if let Some(p) = &a.out.trace {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
     }
+    if let Some(c) = summary.real.as_ref().and_then(|r| r.slowest_cycle.as_ref()) {
+        eprintln!("controller: {}", c.words());
+    }
     let summary_json = serde_json::to_string(&summary).map_err(|e| e.to_string())?;
     let report = match &a.report {
         Some(dir) => {
