@@ -69,11 +69,16 @@ fi
 run_law() {
   local l=$1 name=$2
   shift 2
-  "$bin"/plant-emulator --bus "$bus" "$@" "${emulator_cpu[@]}" "${keep_awake[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" 2> "$out/emulator-$name.log" &
+  # Each paced cycle's instants, for `controller sim --replay-timing` (lockstep has no clock).
+  local emulator_timing=() controller_timing=()
+  if [[ " $* " != *" --lockstep "* ]]; then
+    emulator_timing=(--timing "$out/emulator-$name-timing.csv") controller_timing=(--timing "$out/$name/timing.csv")
+  fi
+  "$bin"/plant-emulator --bus "$bus" "$@" "${emulator_cpu[@]}" "${keep_awake[@]}" "${emulator_timing[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" 2> "$out/emulator-$name.log" &
   emulator_pid=$!
   sleep 0.3
   status=0
-  "$bin"/controller run --bus "$bus" --law "$l" "$@" "${controller_cpu[@]}" "${keep_awake[@]}" --max-missed "$tolerance" --json \
+  "$bin"/controller run --bus "$bus" --law "$l" "$@" "${controller_cpu[@]}" "${keep_awake[@]}" --max-missed "$tolerance" "${controller_timing[@]}" --json \
       --plot "$out/$name" --trace "$out/$name/trace.csv" --report "$out/$name/report" > "$out/$name.json" 2> "$out/controller-$name.log" || status=$?
   wait "$emulator_pid" 2>/dev/null || true
   emulator_pid=

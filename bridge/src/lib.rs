@@ -15,6 +15,7 @@
 
 pub mod cli;
 pub mod latency_model;
+pub mod loop_timing;
 pub mod lss_master;
 pub mod sdo_client;
 pub mod signals;

@@ -347,17 +347,20 @@ impl PlantPort for BusPort<'_> {
                 due
             }
         };
-        // The heartbeat, when due, and SYNC as one burst.
-        // The counter runs 1..=overflow (CiA 301), from 1 at the first SYNC.
+        // SYNC and, when due, the heartbeat as one burst, SYNC first (on CAN it wins the
+        // arbitration anyway). The counter runs 1..=overflow (CiA 301), from 1 at the first SYNC.
         let sync = self.bus.encode(&sync_message(self.sync_counter_overflow, self.syncs_sent));
+        // The SYNC's instant is taken as the send begins: the drives latch while the call is
+        // still under way (loopback) or a frame time after, never after it returns, and the call's
+        // return can be held (the measured after-send stamp lagged the drives' latch by 3–25 µs).
+        let sync_sent = self.t.now_ns();
         let sent = if heartbeat_due {
             let heartbeat = self.bus.encode(&Message::Heartbeat { node: self.controller_node, state: NmtState::Operational });
-            self.t.send_all(&[heartbeat, sync])
+            self.t.send_all(&[sync, heartbeat])
         } else {
             self.t.send(&sync)
         };
         sent.map_err(|source| PortError::Send { what: SendWhat::Sync, source })?;
-        let sync_sent = self.t.now_ns();
         self.sync_sent_ns = sync_sent;
         r.sync_sent_ns = Some(sync_sent);
         self.sync_times[(self.syncs_sent % SYNC_HISTORY as u64) as usize] = sync_sent;
@@ -392,14 +395,17 @@ impl PlantPort for BusPort<'_> {
         }
         r.now_ns = self.t.now_ns();
         self.read_end_ns = r.now_ns;
-        // The lag of this cycle's forces behind its latch: measured up to now, the compute and
-        // send as they took lately, the RPDO1s' transit. In lockstep the forces act over the
-        // next SYNC's period as if from t_k: no lag.
+        // Where the drives latched (at the SYNC: after t_k by its lateness) and when this
+        // cycle's forces act, both from t_k: the lag measured up to now, the compute and send as
+        // they took lately, the RPDO1s' transit. In lockstep the forces act over the next SYNC's
+        // period as if from t_k: no lag.
+        let sync_late_s = self.scheduled_ns.map_or(0.0, |t_k| sync_sent.saturating_sub(t_k) as f64 * 1e-9);
+        r.latched_lead_s = -sync_late_s;
         r.actuation_lag_s = match self.pacing {
             Pacing::Lockstep { .. } => 0.0,
             // A synchronous RPDO1 acts at the next SYNC, one period after this one's latch.
-            Pacing::RealTime { .. } if self.commands_act_at_sync => self.period_s,
-            Pacing::RealTime { .. } => r.now_ns.saturating_sub(sync_sent) as f64 * 1e-9 + self.read_to_write.unwrap_or(0.0) + self.command_transit_s,
+            Pacing::RealTime { .. } if self.commands_act_at_sync => sync_late_s + self.period_s,
+            Pacing::RealTime { .. } => sync_late_s + r.now_ns.saturating_sub(sync_sent) as f64 * 1e-9 + self.read_to_write.unwrap_or(0.0) + self.command_transit_s,
         }
         .max(0.0);
         Ok(())

@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use bridge::telemetry::{flag, ControllerSample};
 use bridge::timing::{self as rt, Latencies};
+use bridge::loop_timing::{ControllerCycleTiming, ControllerTiming};
 use bridge::LEGS;
 
 use crate::cycle::ControlCycle;
@@ -72,6 +73,9 @@ pub struct LoopOutcome {
     pub missed_since_complete: u64,
     /// The longest cycle (woke → last RPDO1 out) and where its time went.
     pub slowest_cycle: Option<CycleParts>,
+    /// Each paced cycle's instants relative to its scheduled start, up to the capacity reserved
+    /// (`recording_timing`): the replay's input (`bridge::loop_timing`).
+    pub timing: Vec<ControllerCycleTiming>,
 }
 
 impl LoopOutcome {
@@ -90,7 +94,19 @@ impl LoopOutcome {
             last_complete_cycle: None,
             missed_since_complete: 0,
             slowest_cycle: None,
+            timing: Vec::new(),
         }
+    }
+
+    /// Records the instants of up to `cycles` paced cycles (room reserved now).
+    pub fn recording_timing(mut self, cycles: u64) -> LoopOutcome {
+        self.timing = Vec::with_capacity(cycles as usize);
+        self
+    }
+
+    /// The recorded cycles as a timing file's contents (None: no cycle was paced).
+    pub fn timing_record(&self, period_ns: u64) -> Option<ControllerTiming> {
+        Some(ControllerTiming { t0_ns: self.first_scheduled_ns?, period_ns, cycles: self.timing.clone() })
     }
 
     /// Counts cycle `k` as overrun (listed, and in its range of consecutive ones).
@@ -237,6 +253,18 @@ pub fn run_loop<P: PlantPort + ?Sized>(
                 total_ns: end.saturating_sub(wake.woke_ns),
             });
         }
+        let missing_legs = (0..LEGS).filter(|&l| !fresh[l]).fold(0u8, |m, l| m | 1 << l);
+        if let Some(scheduled) = wake.scheduled_ns.filter(|_| out.timing.len() < out.timing.capacity()) {
+            let since = |ns: u64| ns as i64 - scheduled as i64;
+            out.timing.push(ControllerCycleTiming {
+                cycle: k,
+                sync_sent_ns: since(readings.sync_sent_ns.unwrap_or(wake.woke_ns)),
+                feedback_in_ns: since(readings.now_ns),
+                commands_sent_ns: since(end),
+                told_age_ns: (cycle.last_feedback_age_s * 1e9).round() as i64,
+                missing_legs,
+            });
+        }
         let overrun = wake.scheduled_ns.is_some_and(|s| end > s + period_ns);
         if overrun {
             out.overrun(k);
@@ -255,7 +283,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
             missed_feedback_total: out.counts.missed_feedback,
             overruns_total: out.overruns,
             bus_errors_total: out.counts.bus_errors,
-            missing_legs: (0..LEGS).filter(|&l| !fresh[l]).fold(0, |m, l| m | 1 << l),
+            missing_legs: missing_legs.into(),
             flags: if overrun { flag::OVERRUN } else { 0 } | if complete { 0 } else { flag::FEEDBACK_MISSING } | kind_flag,
             ..ControllerSample::default()
         };

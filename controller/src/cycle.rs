@@ -96,12 +96,14 @@ pub struct ControlCycle {
     cycles_computed: u64,
     trace: Option<Vec<CycleRecord>>,
     pub last: Option<CycleRecord>,
+    /// How old the law was told its last feedback is when its forces act (s).
+    pub last_feedback_age_s: f64,
 }
 
 impl ControlCycle {
     pub fn new(rig: Rig, law: Law, trajectory: PaperTrajectory, period_s: f64, after_s: f64) -> ControlCycle {
         let fk_guess = trajectory.pose(0.0).pose;
-        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, cycles_computed: 0, trace: None, last: None }
+        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, cycles_computed: 0, trace: None, last: None, last_feedback_age_s: 0.0 }
     }
 
     /// Keep every cycle's record (capacity reserved now, so recording allocates nothing later).
@@ -124,9 +126,12 @@ impl ControlCycle {
     }
 
     pub fn reference(&self, cycle: u64) -> Result<JointReference, CycleError> {
-        self.trajectory
-            .joints(&self.rig, self.time_of(cycle))
-            .map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })
+        self.reference_at(cycle, self.time_of(cycle))
+    }
+
+    /// The reference of instant `t_s` (s), for cycle `cycle`.
+    fn reference_at(&self, cycle: u64, t_s: f64) -> Result<JointReference, CycleError> {
+        self.trajectory.joints(&self.rig, t_s).map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })
     }
 
     /// Checks (A1) and (A3) along the whole run before anything moves (streamed: a long run
@@ -158,24 +163,28 @@ impl ControlCycle {
     /// be (the bus's lag): the law is told the feedback's age when its forces act, and the
     /// metrics compare the feedback with the reference of its own instant.
     pub fn compute_latched(&mut self, cycle: u64, latched: u64, lead_s: f64, actuation_lag_s: f64, m: &Measurement) -> Result<LawOutput, CycleError> {
-        let reference = self.reference(cycle)?;
+        // A law that predicts to the instant its forces act compares with the reference there:
+        // a jitter of the latch or of the lag moves both alike, not the error it acts on.
+        let law_t = self.time_of(cycle) + if self.law.predicts_to_actuation() { actuation_lag_s } else { 0.0 };
+        let reference = self.reference_at(cycle, law_t)?;
         let age_s = cycle.saturating_sub(latched) as f64 * self.period_s + lead_s + actuation_lag_s;
         let out = self.law.update(m, &reference, self.period_s, age_s);
+        self.last_feedback_age_s = age_s;
         self.cycles_computed += 1;
         self.metrics.mean_feedback_age_s += (age_s - self.metrics.mean_feedback_age_s) / self.cycles_computed as f64;
         self.metrics.max_feedback_age_s = self.metrics.max_feedback_age_s.max(age_s);
         if out.forces.iter().any(|f| !f.is_finite()) {
             return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
         }
-        self.record(cycle, latched, lead_s, &reference, m, &out)?;
+        self.record(cycle, latched, lead_s, (law_t, &reference), m, &out)?;
         Ok(out)
     }
 
     /// Metrics compare the measurement with the reference of the instant it was latched (the
-    /// law's own reference when that is this cycle: no second inverse kinematics).
-    fn record(&mut self, cycle: u64, latched: u64, lead_s: f64, law_reference: &JointReference, m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
+    /// law's own reference when that is of the same instant: no second inverse kinematics).
+    fn record(&mut self, cycle: u64, latched: u64, lead_s: f64, (law_t, law_reference): (f64, &JointReference), m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
         let t = (self.time_of(latched) - lead_s).max(0.0);
-        let reference = if latched == cycle && lead_s == 0.0 {
+        let reference = if t == law_t {
             *law_reference
         } else {
             self.trajectory.joints(&self.rig, t).map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })?

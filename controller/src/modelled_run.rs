@@ -62,6 +62,9 @@ pub struct ModelledRig {
     /// up without a node id (LSS), waiting to be commissioned.
     pub serials: Vec<u32>,
     pub unconfigured: bool,
+    /// Record each cycle's instants, the controller's and the drives' (`ModelledOutcome`'s
+    /// `outcome.timing` and `drive_timing`: what `controller sim --replay-timing` replays).
+    pub record_timing: bool,
 }
 
 impl ModelledRig {
@@ -90,6 +93,7 @@ impl ModelledRig {
             after_stop_s: 0.01,
             serials: Vec::new(),
             unconfigured: false,
+            record_timing: false,
         }
     }
 }
@@ -159,6 +163,8 @@ pub struct ModelledOutcome {
     pub shutdown_errors: Vec<String>,
     /// What the fault injection did to the controller's frames.
     pub injected: Option<FaultCounters>,
+    /// Each SYNC's latch and its commands' actuation, when `record_timing`.
+    pub drive_timing: Vec<bridge::loop_timing::DriveSyncTiming>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -183,7 +189,7 @@ pub fn run_modelled(
     cycles: u64,
     telemetry: &mut dyn FnMut(&ControllerSample),
 ) -> Result<ModelledOutcome, ModelledRunError> {
-    let emulator = Emulator::new(EmulatorConfig {
+    let mut emulator = Emulator::new(EmulatorConfig {
         rig: rig.clone(),
         bus: modelled.bus.clone(),
         mapping: modelled.mapping.clone(),
@@ -199,6 +205,10 @@ pub fn run_modelled(
         unconfigured: modelled.unconfigured,
         latch_at: Default::default(),
     });
+    if modelled.record_timing {
+        // A SYNC a cycle, and a few of the start-up's.
+        emulator = emulator.record_timing(cycles as usize + 64);
+    }
     let options = ModelledBusOptions {
         profile: modelled.profile,
         drive_nodes: modelled.bus.nodes.iter().map(|n| n.get()).collect(),
@@ -234,6 +244,7 @@ pub fn run_modelled(
     };
     let cyclic_s = (p.cyclic_end_ns - p.startup_ns) as f64 * 1e-9;
     let cyclic_load = p.busy_at_end.iter().zip(&p.busy_at_start).map(|(end, start)| if cyclic_s > 0.0 { (end - start) / cyclic_s } else { 0.0 }).collect();
+    let drive_timing = world.agent_mut().emulator.timing().to_vec();
     let emulator = world.agent_mut().emulator.finish();
     // The loop's own record of when cycle 0 was due (the start-up's end + one period).
     let first_cycle_s = p.outcome.first_scheduled_ns.map_or(p.startup_ns as f64 * 1e-9, |ns| ns as f64 * 1e-9);
@@ -249,6 +260,7 @@ pub fn run_modelled(
         frames: world.frames().to_vec(),
         shutdown_errors: p.shutdown_errors,
         injected: p.injected,
+        drive_timing,
     })
 }
 
@@ -298,7 +310,7 @@ fn run_phases<T: Transport + BusBusy>(t: &mut T, rig: &Rig, modelled: &ModelledR
     let mut session = BusSession::start(&mut *t, &setup, rig.max_force_n, cycle.period_s, opts).map_err(PhaseError::StartUp)?;
     let startup_ns = session.transport().now_ns();
     let busy_at_start = session.transport().busy_s();
-    let mut outcome = LoopOutcome::new();
+    let mut outcome = if modelled.record_timing { LoopOutcome::new().recording_timing(cycles) } else { LoopOutcome::new() };
     let end = session.cyclic(cycle, opts, cycles, &AtomicBool::new(false), &mut outcome, telemetry).map_err(PhaseError::Run)?;
     let cyclic_end_ns = session.transport().now_ns();
     let busy_at_end = session.transport().busy_s();

@@ -33,11 +33,12 @@ pub struct EmcyReading {
 pub struct Readings {
     /// The cycle whose state the feedback is (k, or earlier with a modelled delay).
     pub latched_cycle: u64,
-    /// The feedback was latched this long before t of `latched_cycle` (s): a fractional delay.
+    /// The feedback was latched this long before t of `latched_cycle` (s): a fractional delay;
+    /// negative where it was latched after (a real-time SYNC goes out after t_k).
     pub latched_lead_s: f64,
-    /// The port's estimate of how long after the feedback's latch the forces computed from it
-    /// begin to act (s): 0 where they act at t_k (simulation, lockstep); on a bus in real time
-    /// this cycle's SYNC → feedback in, the compute and send as they took lately, and the
+    /// The port's estimate of how long after this cycle's t_k the forces computed now begin to
+    /// act (s): 0 where they act at t_k (simulation, lockstep); on a bus in real time the SYNC's
+    /// lateness, its SYNC → feedback in, the compute and send as they took lately, and the
     /// RPDO1s' transit.
     pub actuation_lag_s: f64,
     /// The first feedback of each leg this cycle (None: missing).

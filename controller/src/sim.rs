@@ -31,6 +31,9 @@ pub struct SimOptions {
     /// The plant's masses and inertias are the rig's times this (the controller's model keeps
     /// the rig's): the model error of a robustness test.
     pub plant_mass_scale: f64,
+    /// Quantise the force commands to the RPDO's resolution (with `quantise`; false takes the
+    /// resolution out of a replay's attribution).
+    pub quantise_forces: bool,
 }
 
 /// Plant mass scales accepted (a plant a fifth or five times the model's).
@@ -38,7 +41,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0 }
+        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true }
     }
 }
 
@@ -52,6 +55,8 @@ pub enum SimError {
     Initial(#[from] DynamicsError),
     #[error("at t = {t_s:.3} s: {stop}")]
     Stopped { t_s: f64, stop: Stop },
+    #[error("--replay-timing: {0}")]
+    Replay(#[from] crate::replay::ReplayError),
 }
 
 /// The plant behind a perfect bus: latches feedback at t_k, applies forces from t_k to t_k+1.
@@ -159,12 +164,18 @@ pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result
 /// Runs `cycles` control cycles from a given plant state, through the one control loop.
 pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<SimulatedPlant, SimError> {
     let mut plant = SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, options)?;
+    let held = plant.latched[0].1;
+    run_on(&mut plant, cycle, cycles, held)?;
+    Ok(plant)
+}
+
+/// Runs `cycles` control cycles on any simulated plant (`held`: the feedback before the first).
+pub fn run_on(plant: &mut impl PlantPort, cycle: &mut ControlCycle, cycles: u64, held: Measurement) -> Result<(), SimError> {
     let mut supervisor = supervisor_for(cycle);
     let mut out = LoopOutcome::new();
-    let held = plant.latched[0].1;
-    run_loop(&mut plant, cycle, &mut supervisor, held, cycles, &AtomicBool::new(false), &mut out, &mut |_| {});
+    run_loop(plant, cycle, &mut supervisor, held, cycles, &AtomicBool::new(false), &mut out, &mut |_| {});
     match out.stop {
         Some(stop) => Err(SimError::Stopped { t_s: cycle.time_of(out.cycles_run), stop }),
-        None => Ok(plant),
+        None => Ok(()),
     }
 }

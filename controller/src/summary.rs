@@ -71,6 +71,22 @@ pub struct SimConditions {
     pub plant_mass_scale: f64,
     pub quantised: bool,
     pub smooth_corners_s: Option<f64>,
+    /// A real-time run's timing replayed (`--replay-timing`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay: Option<ReplayConditions>,
+}
+
+/// What a replay replayed: the files, the sources taken out, the ages the timing holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayConditions {
+    pub timing_file: String,
+    pub drive_timing_file: Option<String>,
+    /// Jitter sources taken out (`--replay-remove`).
+    pub removed: Vec<String>,
+    /// The mean age the law was told (s).
+    pub mean_told_age_s: f64,
+    /// The mean lag of the commands behind their feedback's latch (s).
+    pub mean_true_age_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -280,7 +296,7 @@ mod tests {
     #[test]
     fn a_summary_round_trips_through_json_with_its_parts() {
         let mut m = TrackingMetrics::new(1.0);
-        let offline = RunSummary { conditions: Some(SimConditions { feedback_delay_cycles: 0.3, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: None }), ..RunSummary::new("ftsm", 6.0, 1000.0, 628, &m) };
+        let offline = RunSummary { conditions: Some(SimConditions { feedback_delay_cycles: 0.3, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: None, replay: None }), ..RunSummary::new("ftsm", 6.0, 1000.0, 628, &m) };
         let text = serde_json::to_string(&offline).unwrap();
         let back: RunSummary = serde_json::from_str(&text).unwrap();
         assert_eq!(back, offline);
@@ -332,7 +348,7 @@ mod tests {
         let back: RunSummary = serde_json::from_str(&serde_json::to_string(&real).unwrap()).unwrap();
         assert_eq!(back, real);
         let modelled = RunSummary {
-            conditions: Some(SimConditions { feedback_delay_cycles: 0.0, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: Some(0.05) }),
+            conditions: Some(SimConditions { feedback_delay_cycles: 0.0, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: Some(0.05), replay: None }),
             bus_loop: Some(bus_loop()),
             modelled: Some(ModelledBusSummary {
                 bus_model: "fd:1000000:5000000".into(),

@@ -16,6 +16,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use bridge::loop_timing::DriveSyncTiming;
 use bridge::canopen::{object, BusConfig, DecodeCounters, Message, NmtCommand, NmtState, NodeId, PdoMapping};
 use bridge::cia402::{self, State};
 use bridge::sdo::ObjectDictionary;
@@ -499,6 +500,13 @@ pub struct Emulator {
     /// by them (a drive renumbered by LSS is still the same drive on the same bus).
     first_nodes: Vec<u8>,
     stamp_lags: StampLags,
+    /// Real time: each SYNC's latch and the instants its commands acted, up to the capacity
+    /// reserved (`record_timing`); the replay's input (`bridge::loop_timing`).
+    timing: Vec<DriveSyncTiming>,
+    /// The last SYNC has its row in `timing` (false once the room ran out).
+    timing_current: bool,
+    /// SYNCs that found no room in `timing`.
+    pub timing_dropped: u64,
 }
 
 impl Emulator {
@@ -513,7 +521,24 @@ impl Emulator {
         let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
         let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
         let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new() }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new(), timing: Vec::new(), timing_current: false, timing_dropped: 0 }
+    }
+
+    /// Record the timing of up to `max_syncs` SYNCs in real time (room reserved now).
+    pub fn record_timing(mut self, max_syncs: usize) -> Emulator {
+        self.timing = Vec::with_capacity(max_syncs);
+        self
+    }
+
+    /// The SYNCs recorded so far (`record_timing`).
+    pub fn timing(&self) -> &[DriveSyncTiming] {
+        &self.timing
+    }
+
+    /// The instant something acts on the plant that reached the drives at `at_ns`: then, or
+    /// where the plant already is if it was carried past (a catch-up).
+    fn acting_instant_ns(&self, at_ns: u64) -> u64 {
+        at_ns.max(self.plant_ns())
     }
 
     /// Publish the plant's ground truth at every SYNC.
@@ -941,6 +966,12 @@ impl Emulator {
             }
         } else {
             self.catch_up_to(t, at_ns)?;
+            self.timing_current = self.timing.len() < self.timing.capacity();
+            if self.timing_current {
+                self.timing.push(DriveSyncTiming { latch_ns: self.acting_instant_ns(at_ns), actuation_ns: [None; 6] });
+            } else if self.timing.capacity() > 0 {
+                self.timing_dropped += 1;
+            }
         }
         self.sync_phase_ns[0] = bridge::timing::now_ns();
         self.syncs += 1;
@@ -1022,6 +1053,7 @@ impl Emulator {
     /// A command takes effect at `at_ns`: the controlword's transition, the force from then on.
     fn actuate(&mut self, t: &mut dyn Transport, leg: usize, cw: u16, torque: i16, at_ns: u64) -> Result<(), EmulatorError> {
         self.catch_up_to(t, at_ns)?;
+        let acted_ns = self.acting_instant_ns(at_ns);
         let now = at_ns;
         let d = &mut self.drives[leg];
         d.apply_controlword(cw, now);
@@ -1031,6 +1063,11 @@ impl Emulator {
             self.report.ever_enabled[leg] = true;
         }
         d.command_n = self.plant.scaling.decode_force(torque);
+        if !self.cfg.lockstep && self.timing_current && d.state.applies_force() {
+            if let Some(row) = self.timing.last_mut() {
+                row.actuation_ns[leg].get_or_insert(acted_ns);
+            }
+        }
         // The limit is the drive's own (0x6072, ‰ of the rated force 0x6076), as a controller set it.
         let rated_n = d.od.get(object::MOTOR_RATED_TORQUE, 0).map_or(self.cfg.rig.rated_force_n, |v| v as f64);
         let max_n = d.od.get(object::MAX_TORQUE, 0).map_or(self.cfg.rig.max_force_n, |pm| pm as f64 * rated_n / 1000.0);

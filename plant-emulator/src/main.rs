@@ -77,6 +77,14 @@ struct Cli {
     /// Write the drives' own run figures (stamp-to-handling spread, connection aborts) as JSON here.
     #[arg(long)]
     report_json: Option<PathBuf>,
+    /// Write each SYNC's latch and the instants its commands acted on the plant (real time) to
+    /// this CSV file, for `controller sim --replay-timing` (up to --timing-max-syncs SYNCs).
+    #[arg(long, conflicts_with = "lockstep")]
+    timing: Option<PathBuf>,
+    /// Room for this many SYNCs in --timing (reserved at the start, about 100 bytes each; the
+    /// default is two minutes at 1 kHz). SYNCs beyond it are counted, not recorded.
+    #[arg(long, default_value_t = 120_000, requires = "timing")]
+    timing_max_syncs: usize,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -252,6 +260,9 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.prefix(&cfg.rig.name);
     let mut emulator = Emulator::new(cfg);
+    if cli.timing.is_some() {
+        emulator = emulator.record_timing(cli.timing_max_syncs);
+    }
     if let Some(prefix) = prefix {
         match bridge::telemetry::TelemetryPublisher::create(&bridge::telemetry::service_names(&prefix).1) {
             Ok(p) => emulator = emulator.with_telemetry(p),
@@ -275,6 +286,13 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     drop(keep_awake);
     eprintln!("plant-emulator: the drives' thread used {drives_cpu_percent:.0} % of a CPU");
     let probes: Vec<bridge::stall_probe::ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
+    // Written whatever the run's end: the timing of a run that failed is the one to look at.
+    if let Some(path) = &cli.timing {
+        std::fs::write(path, bridge::loop_timing::drive_timing_csv(emulator.timing())).map_err(|e| format!("--timing {}: {e}", path.display()))?;
+        if emulator.timing_dropped > 0 {
+            eprintln!("plant-emulator: warning: --timing: {} SYNCs beyond --timing-max-syncs {} were not recorded", emulator.timing_dropped, cli.timing_max_syncs);
+        }
+    }
     let report = report?;
     for w in probes.iter().flat_map(|p| &p.warnings) {
         eprintln!("plant-emulator: warning: {w}");

@@ -28,6 +28,9 @@ pub struct Plant {
     pub state: PlantState,
     pub scaling: PdoScaling,
     pub quantise: bool,
+    /// Force commands are quantised as the RPDO carries them (with `quantise`); off: a
+    /// continuous force resolution, to tell how much of a run's chatter the resolution makes.
+    pub forces_quantised: bool,
     max_force_n: f64,
     /// Leg length each engaged brake holds (None: released).
     brakes: [Option<f64>; LEGS],
@@ -40,6 +43,7 @@ impl Plant {
             state: initial,
             scaling: PdoScaling::for_rig(rig),
             quantise,
+            forces_quantised: true,
             max_force_n: rig.max_force_n,
             brakes: [None; LEGS],
         }
@@ -68,7 +72,7 @@ impl Plant {
 
     /// The force a drive applies for a command: quantised like the RPDO, clamped to its maximum.
     pub fn applied_force(&self, command: f64) -> f64 {
-        let f = if self.quantise { self.scaling.quantise_force(command) } else { command };
+        let f = if self.quantise && self.forces_quantised { self.scaling.quantise_force(command) } else { command };
         f.clamp(-self.max_force_n, self.max_force_n)
     }
 
@@ -153,5 +157,9 @@ mod tests {
         assert_eq!(p.applied_force(3943.6), 3940.0);
         assert_eq!(p.applied_force(2e5), 1e5);
         assert_eq!(p.applied_force(-2e5), -1e5);
+        let continuous = Plant { forces_quantised: false, ..p };
+        assert_eq!(continuous.applied_force(3943.6), 3943.6, "the force resolution taken out");
+        assert_eq!(continuous.applied_force(2e5), 1e5, "still clamped");
+        assert_eq!(continuous.measure().unwrap().q, continuous.legs().unwrap().q.map(|x| continuous.scaling.quantise_position(x)), "the feedback still quantised");
     }
 }

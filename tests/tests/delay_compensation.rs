@@ -91,3 +91,101 @@ fn with_one_and_two_periods_of_delay_ftsm_dc_keeps_law_20s_accuracy_without_its_
     let law20_delayed = &r[9];
     assert!(law20_delayed.metrics.mean_abs_force_step_n > 10.0 * 300.0, "law (20) delayed: {} N", law20_delayed.metrics.mean_abs_force_step_n);
 }
+
+/// Issue 3b/4: a real-time run's recorded timing (`assets/replay/`, the first 2000 cycles of a
+/// `scripts/demo.sh --law ftsm-dc` run over UDP) replayed offline, as it was and with each jitter
+/// source taken out: deterministic, no host in it.
+mod replay_of_a_recorded_run {
+    use super::*;
+    use controller::cycle::ControlCycle;
+    use controller::laws::Law;
+    use controller::replay::{self, JitterSource, ReplayTiming};
+    use controller::sim::SimOptions;
+
+    fn asset(name: &str) -> String {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay").join(name);
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    }
+
+    struct Recording {
+        timing: ReplayTiming,
+        cycles: u64,
+        after_s: f64,
+        real_time_step_n: f64,
+    }
+
+    fn recording() -> Recording {
+        let run: serde_json::Value = serde_json::from_str(&asset("run.json")).unwrap();
+        let controller = bridge::loop_timing::ControllerTiming::parse(&asset("ftsm-dc-controller-timing.csv")).unwrap();
+        let drives = bridge::loop_timing::parse_drive_timing(&asset("ftsm-dc-drive-timing.csv")).unwrap();
+        Recording {
+            timing: ReplayTiming::join(&controller, Some(&drives)).unwrap(),
+            cycles: run["cycles"].as_u64().unwrap(),
+            after_s: run["after_s"].as_f64().unwrap(),
+            real_time_step_n: run["real_time_mean_force_step_n"].as_f64().unwrap(),
+        }
+    }
+
+    /// The mean force step of `kind` replaying the recording with `removed` taken out.
+    fn step(r: &Recording, kind: LawKind, removed: &[JitterSource]) -> f64 {
+        let rig = Rig::paper();
+        let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &Gains::paper(), &rig), controller::trajectory::PaperTrajectory::new(None), 1e-3, r.after_s);
+        let options = SimOptions { quantise_forces: !removed.contains(&JitterSource::Resolution), ..SimOptions::default() };
+        replay::run(&mut cycle, options, r.timing.without(removed), r.cycles).unwrap();
+        cycle.metrics.mean_abs_force_step_n
+    }
+
+    fn change(with: f64, without: f64) -> f64 {
+        (without / with - 1.0).abs()
+    }
+
+    #[test]
+    fn the_replay_reproduces_the_runs_force_step_every_time() {
+        let r = recording();
+        let (a, b) = (step(&r, LawKind::FtsmDc, &[]), step(&r, LawKind::FtsmDc, &[]));
+        println!("replayed {a:.1} N/cycle, in real time {:.1}", r.real_time_step_n);
+        assert_eq!(a, b, "deterministic");
+        assert!(change(r.real_time_step_n, a) < 0.10, "replayed {a:.1} N/cycle, in real time {:.1}", r.real_time_step_n);
+    }
+
+    /// Law (20) does not use the age it is told: taking the told age's jitter, or its error, out
+    /// leaves its forces exactly as they were. ftsm-dc uses it, and since it compares its
+    /// prediction with the reference of the same instant, neither moves its chatter by 5 %.
+    #[test]
+    fn the_told_age_moves_only_the_law_that_uses_it_and_that_one_little() {
+        let r = recording();
+        let law20 = step(&r, LawKind::Ftsm, &[]);
+        assert_eq!(step(&r, LawKind::Ftsm, &[JitterSource::ToldAge]), law20);
+        assert_eq!(step(&r, LawKind::Ftsm, &[JitterSource::AgeError]), law20);
+        let dc = step(&r, LawKind::FtsmDc, &[]);
+        for source in [JitterSource::ToldAge, JitterSource::AgeError] {
+            let without = step(&r, LawKind::FtsmDc, &[source]);
+            assert!(without != dc && change(dc, without) < 0.05, "{}: {dc:.1} → {without:.1} N/cycle", source.name());
+        }
+    }
+
+    /// The latch's jitter (the SYNC's lateness after t_k) is law (20)'s chatter: it compares the
+    /// feedback latched late with the reference of t_k. ftsm-dc is told the latch, and moves less.
+    #[test]
+    fn the_latchs_jitter_makes_law_20_chatter_and_ftsm_dc_less() {
+        let r = recording();
+        let (law20, law20_exact) = (step(&r, LawKind::Ftsm, &[]), step(&r, LawKind::Ftsm, &[JitterSource::Latch]));
+        let (dc, dc_exact) = (step(&r, LawKind::FtsmDc, &[]), step(&r, LawKind::FtsmDc, &[JitterSource::Latch]));
+        println!("latch jitter taken out: law (20) {law20:.1} → {law20_exact:.1}, ftsm-dc {dc:.1} → {dc_exact:.1} N/cycle");
+        assert!(law20_exact < 0.85 * law20, "law (20): {law20:.1} → {law20_exact:.1}");
+        assert!(dc_exact < dc && change(dc, dc_exact) < change(law20, law20_exact));
+    }
+
+    /// The commands' actuation instants, the force resolution and the run's misses each make
+    /// less than a tenth of ftsm-dc's real-time force step.
+    #[test]
+    fn actuation_resolution_and_misses_make_little_of_the_chatter() {
+        let r = recording();
+        let dc = step(&r, LawKind::FtsmDc, &[]);
+        for source in [JitterSource::Actuation, JitterSource::Resolution, JitterSource::Misses] {
+            let without = step(&r, LawKind::FtsmDc, &[source]);
+            println!("{}: {dc:.1} → {without:.1} N/cycle", source.name());
+            assert!(without != dc && change(dc, without) < 0.10, "{}: {dc:.1} → {without:.1} N/cycle", source.name());
+        }
+    }
+}

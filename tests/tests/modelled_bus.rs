@@ -228,3 +228,31 @@ fn on_can_fd_ftsm_dc_is_told_the_buses_lag_and_keeps_law_20s_accuracy_without_it
     let (law20, _) = run("fd:1000000:5000000", LawKind::Ftsm, cycles, None);
     assert!(law20.metrics.mean_abs_force_step_n > 300.0, "law (20) on CAN FD: {} N", law20.metrics.mean_abs_force_step_n);
 }
+
+/// The timing both sides record (the controller's cycles, the drives' latches and actuations) is
+/// enough to run the scenario again offline: the replay of a modelled run's recording gives the
+/// run's force step and tracking, for the law that ignores the age and the one that uses it.
+#[test]
+fn a_replay_of_a_modelled_runs_recorded_timing_reproduces_its_forces() {
+    use controller::replay::{self, ReplayTiming};
+    const CYCLES: u64 = 2500;
+    for kind in [LawKind::Ftsm, LawKind::FtsmDc] {
+        let rig = ModelledRig { record_timing: true, ..modelled_rig("fd:1000000:5000000") };
+        let (run_cycle, out) = run("", kind, CYCLES, Some(rig));
+        assert!(out.outcome.stop.is_none(), "{kind:?}: {:?}", out.outcome.stop_reason());
+        let controller_timing = out.outcome.timing_record((PERIOD * 1e9) as u64).expect("cycles were recorded");
+        assert_eq!(controller_timing.cycles.len() as u64, CYCLES);
+        assert!(out.drive_timing.len() as u64 >= CYCLES, "a SYNC a cycle: {}", out.drive_timing.len());
+        let timing = ReplayTiming::join(&controller_timing, Some(&out.drive_timing)).unwrap();
+        let lag = timing.mean_true_age_s();
+        assert!(lag > 0.0 && lag < PERIOD, "{kind:?}: the commands act {lag} s after the latch");
+        let mut replayed = cycle_of(kind, CYCLES);
+        replay::run(&mut replayed, SimOptions::default(), timing, CYCLES).unwrap();
+        let (a, b) = (replayed.metrics, run_cycle.metrics);
+        println!("{kind:?}: force step {:.1} N replayed, {:.1} N on the modelled bus (lag {:.0} µs)", a.mean_abs_force_step_n, b.mean_abs_force_step_n, lag * 1e6);
+        assert!((a.mean_abs_force_step_n / b.mean_abs_force_step_n - 1.0).abs() < 0.05, "{kind:?}: {} replayed vs {}", a.mean_abs_force_step_n, b.mean_abs_force_step_n);
+        for i in 0..6 {
+            assert!((a.max_abs_joint_error_m[i] / b.max_abs_joint_error_m[i] - 1.0).abs() < 0.05, "{kind:?} joint {i}: {} vs {}", a.max_abs_joint_error_m[i], b.max_abs_joint_error_m[i]);
+        }
+    }
+}

@@ -159,6 +159,12 @@ impl Law {
         }
     }
 
+    /// The law carries its feedback forward to the instant its forces act, so it is to be given
+    /// the reference of that instant (the others: the reference of t_k, the cycle's).
+    pub fn predicts_to_actuation(&self) -> bool {
+        matches!(self, Law::FtsmDc(_))
+    }
+
     /// Forces for cycle period `dt`; `feedback_age_s`: how old the measurement will be when the
     /// forces act (only a delay-aware law uses it).
     pub fn update(&mut self, m: &Measurement, r: &JointReference, dt: f64, feedback_age_s: f64) -> LawOutput {

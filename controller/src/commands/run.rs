@@ -60,6 +60,11 @@ pub struct Args {
     /// Write the latency report (summary.json, latency.json, latency.hlog, report.md, plots) to this directory.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Write each cycle's instants (SYNC sent, feedback in, commands sent, the age told to the
+    /// law) to this CSV file: with the drives' (`plant-emulator --timing`), `controller sim
+    /// --replay-timing` runs the scenario offline with exactly these instants.
+    #[arg(long, conflicts_with = "lockstep")]
+    timing: Option<PathBuf>,
     #[command(flatten)]
     telemetry: bridge::cli::TelemetryArgs,
     #[command(flatten)]
@@ -104,6 +109,9 @@ pub fn main(a: Args) -> Outcome {
     }
     if a.report.is_some() {
         check_record_memory("--report", cycles, std::mem::size_of::<ControllerSample>())?;
+    }
+    if a.timing.is_some() {
+        check_record_memory("--timing", cycles, std::mem::size_of::<bridge::loop_timing::ControllerCycleTiming>())?;
     }
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(a.law, &gains, &rig), PaperTrajectory::new(None), period, a.out.after);
     if a.out.plot.is_some() || a.out.trace.is_some() {
@@ -187,7 +195,7 @@ pub fn main(a: Args) -> Outcome {
     };
     let cpu_before = CpuTimes::read();
     let cyclic_start = std::time::Instant::now();
-    let mut outcome = LoopOutcome::new();
+    let mut outcome = if a.timing.is_some() { LoopOutcome::new().recording_timing(cycles) } else { LoopOutcome::new() };
     let cyclic = session.cyclic(&mut cycle, &opts, cycles, &stop, &mut outcome, &mut |s| {
         if let Some(r) = relay.as_mut() {
             r.push(s);
@@ -242,6 +250,10 @@ pub fn main(a: Args) -> Outcome {
     }
     if let Some(p) = &a.out.trace {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+    }
+    if let Some(p) = &a.timing {
+        let record = outcome.timing_record(period_ns).ok_or_else(|| format!("--timing {}: no cycle ran", p.display()))?;
+        std::fs::write(p, record.to_csv()).map_err(|e| format!("--timing {}: {e}", p.display()))?;
     }
     if let Some(c) = summary.real.as_ref().and_then(|r| r.slowest_cycle.as_ref()) {
         eprintln!("controller: {}", c.words());

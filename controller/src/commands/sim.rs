@@ -13,8 +13,9 @@ use controller::cycle::{ControlCycle, CycleRecord};
 use controller::gains::Gains;
 use controller::laws::Law;
 use controller::modelled_run::{self, ModelledRig};
+use controller::replay::{self, JitterSource, ReplayTiming};
 use controller::sim::{self, SimOptions, MAX_FEEDBACK_DELAY_CYCLES, PLANT_MASS_SCALE_RANGE};
-use controller::summary::{BusLoopSummary, ErrorStateChange, ModelledBusSummary, NodeCount, RunSummary, SimConditions};
+use controller::summary::{BusLoopSummary, ErrorStateChange, ModelledBusSummary, NodeCount, ReplayConditions, RunSummary, SimConditions};
 use controller::trajectory::PaperTrajectory;
 
 use super::{check_record_memory, latency_us, usage, Failure, Laws, Outcome};
@@ -53,6 +54,8 @@ pub struct Args {
     /// Feedback reaches the law this many periods late (fractions allowed: 0.3).
     #[arg(long, default_value_t = 0.0, value_parser = feedback_delay, conflicts_with = "bus_model")]
     feedback_delay_cycles: f64,
+    #[command(flatten)]
+    replay: ReplayArgs,
     /// Do not quantise feedback and forces as the PDOs do.
     #[arg(long, conflicts_with = "bus_model")]
     no_quantise: bool,
@@ -69,6 +72,43 @@ pub struct Args {
     out: super::OutputArgs,
     #[command(flatten)]
     bus: ModelledBusArgs,
+}
+
+/// `controller sim --replay-timing`: a real-time run's timing, replayed offline.
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// Replay the timing a `controller run --timing FILE` recorded: latch, actuation and the age
+    /// told to the law, cycle by cycle.
+    #[arg(long, conflicts_with_all = ["bus_model", "feedback_delay_cycles", "plant_mass_scale"])]
+    replay_timing: Option<PathBuf>,
+    /// The drives' latch and actuation instants of the same run (`plant-emulator --timing FILE`);
+    /// without it the latch is the SYNC's send and the commands act when sent.
+    #[arg(long, requires = "replay_timing")]
+    drive_timing: Option<PathBuf>,
+    /// Take these jitter sources out of the replay (comma-separated): told-age, age-error,
+    /// latch, actuation, resolution, misses.
+    #[arg(long, requires = "replay_timing", value_delimiter = ',', value_parser = JitterSource::parse)]
+    replay_remove: Vec<JitterSource>,
+}
+
+/// The replayed timing, with the removed sources taken out.
+fn replay_timing(a: &ReplayArgs) -> Result<Option<(ReplayTiming, ReplayConditions)>, Failure> {
+    let Some(path) = &a.replay_timing else { return Ok(None) };
+    let read = |flag: &str, p: &PathBuf| std::fs::read_to_string(p).map_err(|e| format!("{flag} {}: {e}", p.display()));
+    let controller = bridge::loop_timing::ControllerTiming::parse(&read("--replay-timing", path)?).map_err(|e| format!("--replay-timing {}: {e}", path.display()))?;
+    let drives = match &a.drive_timing {
+        Some(p) => Some(bridge::loop_timing::parse_drive_timing(&read("--drive-timing", p)?).map_err(|e| format!("--drive-timing {}: {e}", p.display()))?),
+        None => None,
+    };
+    let timing = ReplayTiming::join(&controller, drives.as_deref()).map_err(|e| format!("--replay-timing {}: {e}", path.display()))?.without(&a.replay_remove);
+    let conditions = ReplayConditions {
+        timing_file: path.display().to_string(),
+        drive_timing_file: a.drive_timing.as_ref().map(|p| p.display().to_string()),
+        removed: a.replay_remove.iter().map(|s| s.name().to_string()).collect(),
+        mean_told_age_s: timing.mean_told_age_s(),
+        mean_true_age_s: timing.mean_true_age_s(),
+    };
+    Ok(Some((timing, conditions)))
 }
 
 /// `controller sim --bus-model`: the whole protocol stack on a modelled CAN bus, in virtual time.
@@ -223,12 +263,13 @@ pub fn main(a: Args) -> Outcome {
     if a.out.plot.is_some() || a.out.trace.is_some() {
         check_record_memory(if a.out.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
     }
-    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale };
+    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution) };
+    let replay = replay_timing(&a.replay)?;
     let modelled = match &a.bus.bus_model {
         Some(spec) => Some(modelled_setup(&a.bus, spec, a.plant_step, PaperTrajectory::new(a.smooth_corners).pose(0.0).pose, a.bus.faults.faults.clone())?),
         None => None,
     };
-    let conditions = SimConditions { feedback_delay_cycles: a.feedback_delay_cycles, plant_mass_scale: a.plant_mass_scale, quantised: !a.no_quantise, smooth_corners_s: a.smooth_corners };
+    let conditions = SimConditions { feedback_delay_cycles: a.feedback_delay_cycles, plant_mass_scale: a.plant_mass_scale, quantised: !a.no_quantise, smooth_corners_s: a.smooth_corners, replay: replay.as_ref().map(|(_, c)| c.clone()) };
     let mut results = Vec::new();
     let mut traces = Vec::new();
     for kind in kinds {
@@ -243,7 +284,11 @@ pub fn main(a: Args) -> Outcome {
                 RunSummary { conditions: Some(conditions.clone()), bus_loop: Some(bus_loop), modelled: Some(bus), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles_run, &cycle.metrics) }
             }
             None => {
-                sim::run(&mut cycle, options, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
+                match &replay {
+                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(drop),
+                    None => sim::run(&mut cycle, options, cycles).map(drop),
+                }
+                .map_err(|e| format!("{}: {e}", kind.name()))?;
                 RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }
             }
         };
@@ -265,6 +310,13 @@ pub fn main(a: Args) -> Outcome {
         print!("{}", controller::report::table3(&results));
         if modelled.is_some() {
             print!("{}", controller::report::bus_table(&results));
+        }
+        if let Some((_, c)) = &replay {
+            let removed = if c.removed.is_empty() { "nothing".to_string() } else { c.removed.join(", ") };
+            println!("replayed {} (age told: mean {:.0} µs; true lag behind the latch: mean {:.0} µs; taken out: {removed})", c.timing_file, c.mean_told_age_s * 1e6, c.mean_true_age_s * 1e6);
+            for s in &results {
+                println!("{}: mean force step {:.0} N/cycle", s.law, s.tracking.mean_abs_force_step_n.unwrap_or(f64::NAN));
+            }
         }
         if let Some(dir) = &a.out.plot {
             println!("plots written to {dir}", dir = dir.display());
