@@ -159,9 +159,9 @@ impl ControlCycle {
     }
 
     /// As `compute`, for feedback latched `lead_s` before t of cycle `latched` (a fractional
-    /// delay) whose forces act `actuation_lag_s` after the latch of this cycle's feedback would
-    /// be (the bus's lag): the law is told the feedback's age when its forces act, and the
-    /// metrics compare the feedback with the reference of its own instant.
+    /// delay; negative: after it) whose forces act `actuation_lag_s` after t_k of this cycle (the
+    /// bus's lag): the law is told the feedback's age when its forces act, and the metrics
+    /// compare the feedback with the reference of its own instant.
     pub fn compute_latched(&mut self, cycle: u64, latched: u64, lead_s: f64, actuation_lag_s: f64, m: &Measurement) -> Result<LawOutput, CycleError> {
         // A law that predicts to the instant its forces act compares with the reference there:
         // a jitter of the latch or of the lag moves both alike, not the error it acts on.

@@ -271,3 +271,47 @@ fn report_reads_back_the_summaries_sim_prints() {
     let (ok, _, err) = run(&["report", bad.to_str().unwrap()]);
     assert!(!ok && err.contains("bad.json") && err.contains("not a run summary"), "{err}");
 }
+
+/// `--replay-timing` on the recorded run in `assets/replay/`: the summary names what was replayed
+/// and taken out, and bad timing input is an error naming the file, the line and the column.
+#[test]
+fn sim_replays_a_recorded_timing_and_rejects_bad_timing_files() {
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay");
+    let controller = assets.join("ftsm-dc-controller-timing.csv");
+    let drives = assets.join("ftsm-dc-drive-timing.csv");
+    let (c, d) = (controller.to_str().unwrap(), drives.to_str().unwrap());
+    let (ok, out, err) = run(&["sim", "--law", "ftsm", "--duration", "1.2", "--json", "--replay-timing", c, "--drive-timing", d, "--replay-remove", "latch,resolution"]);
+    assert!(ok, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let replay = &v["replay"];
+    assert_eq!(replay["removed"], serde_json::json!(["latch", "resolution"]));
+    let (told, true_age) = (replay["mean_told_age_s"].as_f64().unwrap(), replay["mean_true_age_s"].as_f64().unwrap());
+    assert!(told > 0.0 && told < 1e-3 && true_age > 0.0 && true_age < 1e-3, "{replay}");
+
+    let (ok, _, err) = run(&["sim", "--duration", "3", "--replay-timing", c]);
+    assert!(!ok && err.contains("2000 cycles; the run needs 3000"), "{err}");
+    let (ok, _, err) = run(&["sim", "--replay-timing", c, "--replay-remove", "wobble"]);
+    assert!(!ok && err.contains("--replay-remove") && err.contains("told-age, age-error"), "{err}");
+    let (ok, _, err) = run(&["sim", "--replay-timing", c, "--feedback-delay-cycles", "1"]);
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.csv");
+    let text = std::fs::read_to_string(&controller).unwrap().replacen("\n1,", "\n1,x", 1);
+    std::fs::write(&bad, text).unwrap();
+    let (ok, _, err) = run(&["sim", "--duration", "1", "--replay-timing", bad.to_str().unwrap()]);
+    assert!(!ok && err.contains("bad.csv") && err.contains("line 5") && err.contains("sync_sent_us"), "{err}");
+    // The drives' file of another run: no SYNC near the controller's.
+    let shifted = tmp.path().join("other-run.csv");
+    let other: String = std::fs::read_to_string(&drives)
+        .unwrap()
+        .lines()
+        .map(|l| match l.split_once(',') {
+            Some((ns, rest)) if ns.bytes().all(|b| b.is_ascii_digit()) => format!("{},{rest}\n", ns.parse::<u64>().unwrap() + 7_000_000_000),
+            _ => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(&shifted, other).unwrap();
+    let (ok, _, err) = run(&["sim", "--duration", "1", "--replay-timing", c, "--drive-timing", shifted.to_str().unwrap()]);
+    assert!(!ok && err.contains("are the two files from one run?"), "{err}");
+}
