@@ -60,6 +60,9 @@ pub enum TimingFileError {
     Empty,
 }
 
+/// The longest period a timing file may give (1 s: 1 Hz).
+const MAX_PERIOD_NS: u64 = 1_000_000_000;
+
 const CONTROLLER_COLUMNS: &str = "cycle,sync_sent_us,feedback_in_us,commands_sent_us,told_age_us,missing_legs";
 const DRIVE_COLUMNS: &str = "latch_ns,actuation1_us,actuation2_us,actuation3_us,actuation4_us,actuation5_us,actuation6_us";
 
@@ -122,8 +125,8 @@ impl ControllerTiming {
         let (line, rest) = header;
         let (t0, period) = rest.split_once(",period_ns=").ok_or(TimingFileError::Header { expected: "# t0_ns=…,period_ns=…" })?;
         let mut timing = ControllerTiming { t0_ns: parse_int(line, "t0_ns", t0)?, period_ns: parse_int(line, "period_ns", period.trim())?, cycles: Vec::new() };
-        if timing.period_ns == 0 {
-            return Err(TimingFileError::Line { line, what: "period_ns: 0".into() });
+        if !(1..=MAX_PERIOD_NS).contains(&timing.period_ns) {
+            return Err(TimingFileError::Line { line, what: format!("period_ns: {} is not within 1 ns and 1 s", timing.period_ns) });
         }
         for (line, f) in rows(text, CONTROLLER_COLUMNS)? {
             expect_fields(line, &f, 6)?;
@@ -135,6 +138,9 @@ impl ControllerTiming {
                 told_age_ns: parse_us(line, "told_age_us", f[4])?,
                 missing_legs: parse_int(line, "missing_legs", f[5])?,
             };
+            if timing.t0_ns.checked_add(c.cycle.saturating_mul(timing.period_ns)).is_none() {
+                return Err(TimingFileError::Line { line, what: format!("cycle {}: its t_k is beyond the clock's range", c.cycle) });
+            }
             if c.missing_legs >> LEGS != 0 {
                 return Err(TimingFileError::Line { line, what: format!("missing_legs: {} names a leg beyond the sixth", c.missing_legs) });
             }
@@ -151,9 +157,10 @@ impl ControllerTiming {
         Ok(timing)
     }
 
-    /// The scheduled start of a cycle (ns, absolute).
+    /// The scheduled start of a cycle (ns, absolute; saturating: `parse` refuses a cycle whose
+    /// start is beyond the clock's range).
     pub fn start_ns(&self, cycle: u64) -> u64 {
-        self.t0_ns + cycle * self.period_ns
+        self.t0_ns.saturating_add(cycle.saturating_mul(self.period_ns))
     }
 }
 
@@ -225,7 +232,9 @@ mod tests {
             (good.replace("0.000,0.000,0.000,0.000,0", "0.0001,0.000,0.000,0.000,0"), "line 4: sync_sent_us"),
             (good.replace("0.000,0.000,0.000,0.000,0", "0.000,0.000,0.000,0"), "line 4: 5 fields"),
             (good.replace(",0\n", ",64\n"), "missing_legs: 64"),
-            (good.replace("period_ns=1000000", "period_ns=0"), "period_ns: 0"),
+            (good.replace("period_ns=1000000", "period_ns=0"), "period_ns: 0 is not within"),
+            (good.replace("period_ns=1000000", "period_ns=2000000000"), "period_ns: 2000000000 is not within"),
+            (good.clone() + "18446744073709551615,0,0,0,0,0\n", "line 5: cycle 18446744073709551615: its t_k is beyond"),
             (good.replace("cycle,", "cycles,"), "header line"),
             (good.clone() + "0,0,0,0,0,0\n", "line 5: cycle 0 after cycle 0"),
             (good.lines().take(3).collect::<Vec<_>>().join("\n"), "no rows"),

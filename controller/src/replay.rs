@@ -88,12 +88,17 @@ impl JitterSource {
     }
 }
 
+/// Missed periods in a row a timing file may have (the replay holds a slot for each).
+pub const MAX_MISSED_PERIODS: u64 = 10_000;
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReplayError {
     #[error("cycle {cycle} follows cycle {previous}: the controller's timing file must be in cycle order")]
     OutOfOrder { cycle: u64, previous: u64 },
     #[error("cycle {cycle}: the drives' timing has no SYNC latched within half a period of the controller's SYNC (sent at {sync_sent_ns} ns): are the two files from one run?")]
     NoDriveSync { cycle: u64, sync_sent_ns: u64 },
+    #[error("cycle {cycle} follows cycle {previous}: {MAX_MISSED_PERIODS} missed periods in a row at most (a run that lost its loop that long stopped)")]
+    Gap { cycle: u64, previous: i64 },
     #[error("the timing file has {have} cycles; the run needs {need}")]
     TooShort { have: usize, need: u64 },
 }
@@ -109,6 +114,9 @@ impl ReplayTiming {
         for c in &controller.cycles {
             if (c.cycle as usize) < cycles.len() {
                 return Err(ReplayError::OutOfOrder { cycle: c.cycle, previous: cycles.len() as u64 - 1 });
+            }
+            if c.cycle - cycles.len() as u64 > MAX_MISSED_PERIODS {
+                return Err(ReplayError::Gap { cycle: c.cycle, previous: cycles.len() as i64 - 1 });
             }
             cycles.resize(c.cycle as usize, None);
             let start = controller.start_ns(c.cycle) as i64;
@@ -342,6 +350,8 @@ mod tests {
         assert_eq!(ReplayTiming::join(&c, Some(&far)), Err(ReplayError::NoDriveSync { cycle: 1, sync_sent_ns: T0_NS + T_NS + 20_000 }));
         let backwards = controller(vec![controller_cycle(3, 0, 1, 1), controller_cycle(2, 0, 1, 1)]);
         assert_eq!(ReplayTiming::join(&backwards, None), Err(ReplayError::OutOfOrder { cycle: 2, previous: 3 }));
+        let far = controller(vec![controller_cycle(0, 0, 1, 1), controller_cycle(u32::MAX as u64, 0, 1, 1)]);
+        assert_eq!(ReplayTiming::join(&far, None), Err(ReplayError::Gap { cycle: u32::MAX as u64, previous: 0 }));
     }
 
     /// Each source taken out is constant afterwards, and the others are left as they were.
