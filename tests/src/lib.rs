@@ -83,7 +83,8 @@ pub fn run_controller_with(
     let name = bridge::telemetry::service_names(telemetry_prefix).0;
     let mut relay = bridge::telemetry::TelemetryRelay::<bridge::telemetry::ControllerSample>::start(&name).map_err(|e| e.to_string())?;
     let mut session = BusSession::start(transport, &setup, rig.max_force_n, cycle.period_s, opts).map_err(|e| e.to_string())?;
-    let mut outcome = LoopOutcome::new();
+    // Paced runs record their timing, as `controller run --timing` does.
+    let mut outcome = if opts.lockstep { LoopOutcome::new() } else { LoopOutcome::new().recording_timing(cycles) };
     let mut result = Ok(bus_port::CyclicEnd::default());
     around(&mut || result = session.cyclic(&mut cycle, opts, cycles, stop, &mut outcome, &mut |s| relay.push(s)));
     result.map_err(|e| e.to_string())?;

@@ -78,3 +78,28 @@ fn the_simulated_control_loop_allocates_nothing() {
         }
     }
 }
+
+/// The replay's plant (`controller sim --replay-timing`) in the same loop: a recorded run's
+/// timing replayed with the delay-aware law allocates nothing either.
+#[test]
+fn the_replayed_control_loop_allocates_nothing() {
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay");
+    let read = |name: &str| std::fs::read_to_string(assets.join(name)).unwrap();
+    let controller = bridge::loop_timing::ControllerTiming::parse(&read("ftsm-dc-controller-timing.csv")).unwrap();
+    let drives = bridge::loop_timing::parse_drive_timing(&read("ftsm-dc-drive-timing.csv")).unwrap();
+    let timing = controller::replay::ReplayTiming::join(&controller, Some(&drives)).unwrap();
+    let rig = Rig::paper();
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(LawKind::FtsmDc, &Gains::paper(), &rig), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(2000);
+    let start = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+    let mut plant = controller::replay::ReplayPlant::new(&cycle, start, SimOptions::default(), timing, 2000).unwrap();
+    let mut supervisor = sim::supervisor_for(&cycle);
+    let mut out = LoopOutcome::new();
+    let initial = controller::bus_port::initial_measurement(&cycle);
+    COUNTING.with(|c| c.set(true));
+    run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &AtomicBool::new(false), &mut out, &mut |_| {});
+    COUNTING.with(|c| c.set(false));
+    let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
+    assert!(out.stop.is_none(), "{:?}", out.stop);
+    assert_eq!(counted, 0, "{counted} allocations in 2000 replayed cycles");
+    assert_eq!(cycle.trace().len(), 2000);
+}

@@ -90,6 +90,9 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             }
             assert_eq!(outcome.stop_reason(), None, "{what}: the run must complete for the count to cover it");
             assert_eq!(outcome.cycles_run, 2000);
+            if !lockstep {
+                assert_eq!(outcome.timing.len() as u64, outcome.latencies.cycle.len(), "{what}: the timing of every paced cycle recorded, and counted");
+            }
             // Every period either ran a cycle or was missed whole in a host stall (not caught up).
             assert_eq!(outcome.latencies.cycle.len() as u64 + outcome.missed_periods, 2000, "{what}: {} periods measured, {} missed", outcome.latencies.cycle.len(), outcome.missed_periods);
             judged = true;
