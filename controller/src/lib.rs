@@ -11,6 +11,7 @@ pub mod cycle;
 pub mod modelled_run;
 pub mod plots;
 pub mod port;
+pub mod recording;
 pub mod replay;
 pub mod report;
 pub mod sim;

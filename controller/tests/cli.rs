@@ -315,3 +315,21 @@ fn sim_replays_a_recorded_timing_and_rejects_bad_timing_files() {
     let (ok, _, err) = run(&["sim", "--duration", "1", "--replay-timing", c, "--drive-timing", shifted.to_str().unwrap()]);
     assert!(!ok && err.contains("are the two files from one run?"), "{err}");
 }
+
+/// `--mcap` writes a finished recording (its summary section's magic at the end) of one law;
+/// with `--law all` it is refused, naming the flag. Its content is checked against the trace by
+/// an independent reader in scripts/test.sh (scripts/check_mcap.py).
+#[test]
+fn sim_writes_an_mcap_recording_of_one_law() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("run.mcap");
+    let (ok, _, err) = run(&["sim", "--law", "pid", "--duration", "1.2", "--mcap", path.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let bytes = std::fs::read(&path).unwrap();
+    let magic = b"\x89MCAP0\r\n";
+    assert!(bytes.starts_with(magic) && bytes.ends_with(magic), "{} bytes, not a finished MCAP file", bytes.len());
+    let (ok, _, err) = run(&["sim", "--law", "all", "--duration", "1.2", "--mcap", path.to_str().unwrap()]);
+    assert!(!ok && err.contains("--mcap") && err.contains("one law"), "{err}");
+    let (ok, _, err) = run(&["sim", "--law", "pid", "--duration", "1.2", "--mcap", "/nonexistent-dir/run.mcap"]);
+    assert!(!ok && err.contains("--mcap /nonexistent-dir/run.mcap"), "{err}");
+}

@@ -61,17 +61,17 @@ fn the_laws_the_model_and_the_protocol_link_no_io_crate() {
 }
 
 #[test]
-fn the_emulator_and_the_bridge_link_neither_zenoh_nor_plotters() {
+fn the_emulator_and_the_bridge_link_no_zenoh_plotters_or_mcap() {
     let graph = dependency_graph();
     for root in ["plant-emulator", "bridge"] {
         let linked = closure(&graph, root);
-        for heavy in ["zenoh", "plotters"] {
+        for heavy in ["zenoh", "plotters", "mcap"] {
             assert!(!linked.contains(heavy), "{root} links {heavy}");
         }
     }
-    // Those who need them do link them: the report plots, the relay speaks Zenoh, the controller
-    // writes its report but never touches Zenoh.
-    assert!(closure(&graph, "hil-report").contains("plotters"));
+    // Those who need them do link them: the report plots and records, the relay speaks Zenoh, the
+    // controller writes its report but never touches Zenoh.
+    assert!(closure(&graph, "hil-report").contains("plotters") && closure(&graph, "hil-report").contains("mcap"));
     assert!(closure(&graph, "hil-remote").contains("zenoh"));
     let controller = closure(&graph, "controller");
     assert!(controller.contains("plotters") && !controller.contains("zenoh"), "{controller:?}");

@@ -75,6 +75,17 @@ pub struct OutputArgs {
     /// Record every cycle (measured q, q̇, references, errors, forces) to this CSV file (one law only).
     #[arg(long)]
     pub trace: Option<std::path::PathBuf>,
+    /// Record the run as MCAP for Foxglove, Lichtblick or PlotJuggler: each cycle on
+    /// `/controller`, the summary as metadata and `summary.json` (one law only).
+    #[arg(long)]
+    pub mcap: Option<std::path::PathBuf>,
+}
+
+impl OutputArgs {
+    /// The first flag given that keeps every cycle's record, if any.
+    pub fn recording_flag(&self) -> Option<&'static str> {
+        [("--plot", self.plot.is_some()), ("--trace", self.trace.is_some()), ("--mcap", self.mcap.is_some())].into_iter().find(|(_, given)| *given).map(|(flag, _)| flag)
+    }
 }
 
 /// Bytes a per-cycle record (trace, plots, report) may take in memory.

@@ -104,8 +104,8 @@ pub fn main(a: Args) -> Outcome {
         }
     };
     let cycles = (a.duration / period).round() as u64;
-    if a.out.plot.is_some() || a.out.trace.is_some() {
-        check_record_memory(if a.out.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
+    if let Some(flag) = a.out.recording_flag() {
+        check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
     if a.report.is_some() {
         check_record_memory("--report", cycles, std::mem::size_of::<ControllerSample>())?;
@@ -114,7 +114,7 @@ pub fn main(a: Args) -> Outcome {
         check_record_memory("--timing", cycles, std::mem::size_of::<bridge::loop_timing::ControllerCycleTiming>())?;
     }
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(a.law, &gains, &rig), PaperTrajectory::new(None), period, a.out.after);
-    if a.out.plot.is_some() || a.out.trace.is_some() {
+    if a.out.recording_flag().is_some() {
         cycle = cycle.with_trace(cycles as usize);
     }
     let opts = RunOptions {
@@ -250,6 +250,9 @@ pub fn main(a: Args) -> Outcome {
     }
     if let Some(p) = &a.out.trace {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+    }
+    if let Some(p) = &a.out.mcap {
+        controller::recording::write_run(p, cycle.trace(), period, &summary).map_err(|e| format!("--mcap {e}"))?;
     }
     if let Some(p) = &a.timing {
         let record = outcome.timing_record(period_ns).ok_or_else(|| format!("--timing {}: no cycle ran", p.display()))?;

@@ -246,7 +246,7 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
 
 pub fn main(a: Args) -> Outcome {
     let kinds = a.law.0;
-    let one_law_only = [("--trace", a.out.trace.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
+    let one_law_only = [("--trace", a.out.trace.is_some()), ("--mcap", a.out.mcap.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
     if let Some((flag, _)) = one_law_only.iter().find(|(_, given)| *given).filter(|_| kinds.len() != 1) {
         return Err(usage(flag, "give one law, not all"));
     }
@@ -260,8 +260,8 @@ pub fn main(a: Args) -> Outcome {
         return Err(usage("--plant-step", format!("{} s is longer than the period {period} s", a.plant_step)));
     }
     let cycles = (a.duration / period).round() as u64;
-    if a.out.plot.is_some() || a.out.trace.is_some() {
-        check_record_memory(if a.out.plot.is_some() { "--plot" } else { "--trace" }, cycles, std::mem::size_of::<CycleRecord>())?;
+    if let Some(flag) = a.out.recording_flag() {
+        check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
     let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution) };
     let replay = replay_timing(&a.replay)?;
@@ -274,7 +274,7 @@ pub fn main(a: Args) -> Outcome {
     let mut traces = Vec::new();
     for kind in kinds {
         let mut cycle = ControlCycle::new(rig.clone(), Law::new(kind, &gains, &rig), PaperTrajectory::new(a.smooth_corners), period, a.out.after);
-        if a.out.plot.is_some() || a.out.trace.is_some() {
+        if a.out.recording_flag().is_some() {
             cycle = cycle.with_trace(cycles as usize);
         }
         cycle.check_run(cycles).map_err(|e| e.to_string())?;
@@ -292,10 +292,13 @@ pub fn main(a: Args) -> Outcome {
                 RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }
             }
         };
-        results.push(summary);
         if let Some(p) = &a.out.trace {
             controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
         }
+        if let Some(p) = &a.out.mcap {
+            controller::recording::write_run(p, cycle.trace(), period, &summary).map_err(|e| format!("--mcap {e}"))?;
+        }
+        results.push(summary);
         if a.out.plot.is_some() {
             traces.push((kind, cycle.trace().to_vec()));
         }
