@@ -2,7 +2,7 @@
 """Reads a `controller sim|run --mcap FILE` recording with the Python `mcap` reader (an
 implementation independent of the Rust writer) and checks it against the same run's
 `--trace FILE.csv`: the channels, their JSON schemas, one /controller message per cycle, log
-times t_k in order, every value equal to the trace's, the run's metadata and summary.json.
+times t_k = t0 + k·T in order (t0: 0 in a sim, the controller's clock in a real-time run), every value equal to the trace's, the run's metadata and summary.json.
 
     check_mcap.py RUN.mcap TRACE.csv PERIOD_S
 """
@@ -45,11 +45,12 @@ def main(mcap_path, trace_path, period_s):
         if len(messages) != len(trace):
             fail(f"{len(messages)} /controller messages, the trace has {len(trace)} cycles")
         previous = -1
+        t0 = messages[0][0] - round(int(trace[0]["cycle"]) * period_s * 1e9) if messages else 0
         for (log_time, msg), row in zip(messages, trace):
             cycle = int(row["cycle"])
             if msg["cycle"] != cycle:
                 fail(f"message of cycle {msg['cycle']} where the trace has cycle {cycle}")
-            if log_time != round(cycle * period_s * 1e9) or log_time <= previous:
+            if log_time != t0 + round(cycle * period_s * 1e9) or log_time <= previous:
                 fail(f"cycle {cycle}: log time {log_time} ns is not t_k in order")
             previous = log_time
             if msg["t_s"] != float(row["t_s"]):

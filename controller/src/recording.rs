@@ -1,5 +1,6 @@
 //! A run as an MCAP recording (`--mcap FILE`): each cycle's sample on `/controller`, the run's
-//! summary as metadata and as `summary.json`. Log times are the cycle's t_k on the run's clock.
+//! summary as metadata and as `summary.json`. Log times are the cycle's t_k on the run's clock:
+//! virtual from 0 in a simulation, the controller's CLOCK_MONOTONIC in real time.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -50,8 +51,9 @@ fn controller_schema() -> serde_json::Value {
     })
 }
 
-/// Writes `trace` (cycle period `period_s`) and `summary` to `path`.
-pub fn write_run(path: &Path, trace: &[CycleRecord], period_s: f64, summary: &RunSummary) -> Result<(), McapError> {
+/// Writes `trace` (cycle period `period_s`, cycle 0 at `t0_ns` on the run's clock) and `summary`
+/// to `path`.
+pub fn write_run(path: &Path, trace: &[CycleRecord], t0_ns: u64, period_s: f64, summary: &RunSummary) -> Result<(), McapError> {
     let mut rec = McapRecording::create(path)?;
     let controller = rec.json_topic("/controller", "hexapod.ControllerCycle", &controller_schema())?;
     let array = |v: &nalgebra::Vector6<f64>| -> [f64; 6] { (*v).into() };
@@ -68,9 +70,9 @@ pub fn write_run(path: &Path, trace: &[CycleRecord], period_s: f64, summary: &Ru
             forces: array(&r.forces),
             pose_error: array(&r.pose_error),
         };
-        rec.write(controller, log_time_ns(r.cycle, period_s), &message)?;
+        rec.write(controller, t0_ns + log_time_ns(r.cycle, period_s), &message)?;
     }
-    let end_ns = trace.last().map_or(0, |r| log_time_ns(r.cycle, period_s));
+    let end_ns = t0_ns + trace.last().map_or(0, |r| log_time_ns(r.cycle, period_s));
     let mut run = BTreeMap::new();
     run.insert("law".to_string(), summary.law.clone());
     run.insert("cycles".to_string(), summary.cycles.to_string());

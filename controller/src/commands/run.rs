@@ -252,7 +252,7 @@ pub fn main(a: Args) -> Outcome {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
     }
     if let Some(p) = &a.out.mcap {
-        controller::recording::write_run(p, cycle.trace(), period, &summary).map_err(|e| format!("--mcap {e}"))?;
+        controller::recording::write_run(p, cycle.trace(), outcome.first_scheduled_ns.unwrap_or(0), period, &summary).map_err(|e| format!("--mcap {e}"))?;
     }
     if let Some(p) = &a.timing {
         let record = outcome.timing_record(period_ns).ok_or_else(|| format!("--timing {}: no cycle ran", p.display()))?;

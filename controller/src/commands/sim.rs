@@ -296,7 +296,7 @@ pub fn main(a: Args) -> Outcome {
             controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
         }
         if let Some(p) = &a.out.mcap {
-            controller::recording::write_run(p, cycle.trace(), period, &summary).map_err(|e| format!("--mcap {e}"))?;
+            controller::recording::write_run(p, cycle.trace(), 0, period, &summary).map_err(|e| format!("--mcap {e}"))?;
         }
         results.push(summary);
         if a.out.plot.is_some() {
