@@ -4,7 +4,9 @@ implementation independent of the Rust writer) and checks it against the same ru
 `--trace FILE.csv`: the channels, their JSON schemas, one /controller message per cycle, log
 times t_k = t0 + k·T in order (t0: 0 in a sim, the controller's clock in a real-time run), every value equal to the trace's, the run's metadata and summary.json.
 
-    check_mcap.py RUN.mcap TRACE.csv PERIOD_S
+    check_mcap.py RUN.mcap TRACE.csv PERIOD_S [T0_NS]
+
+T0_NS: the log time cycle 0 must have (0 for a sim); without it, taken from the first message.
 """
 import csv
 import json
@@ -22,7 +24,7 @@ def fail(what):
     sys.exit(1)
 
 
-def main(mcap_path, trace_path, period_s):
+def main(mcap_path, trace_path, period_s, expected_t0_ns=None):
     with open(trace_path, newline="") as f:
         trace = list(csv.DictReader(f))
     with open(mcap_path, "rb") as f:
@@ -46,6 +48,8 @@ def main(mcap_path, trace_path, period_s):
             fail(f"{len(messages)} /controller messages, the trace has {len(trace)} cycles")
         previous = -1
         t0 = messages[0][0] - round(int(trace[0]["cycle"]) * period_s * 1e9) if messages else 0
+        if expected_t0_ns is not None and t0 != expected_t0_ns:
+            fail(f"cycle 0's log time is {t0} ns, expected {expected_t0_ns}")
         for (log_time, msg), row in zip(messages, trace):
             cycle = int(row["cycle"])
             if msg["cycle"] != cycle:
@@ -74,6 +78,6 @@ def main(mcap_path, trace_path, period_s):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 4:
-        fail("usage: check_mcap.py RUN.mcap TRACE.csv PERIOD_S")
-    main(sys.argv[1], sys.argv[2], float(sys.argv[3]))
+    if len(sys.argv) not in (4, 5):
+        fail("usage: check_mcap.py RUN.mcap TRACE.csv PERIOD_S [T0_NS]")
+    main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) == 5 else None)

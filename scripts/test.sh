@@ -67,7 +67,7 @@ HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test pyth
 
 phase "a 6 s sim's MCAP recording read by the Python mcap reader, equal to its CSV trace"
 "$HIL_BIN_DIR"/controller sim --law ftsm-dc --trace target/mcap-check.csv --mcap target/mcap-check.mcap > /dev/null
-"$venv/bin/python" scripts/check_mcap.py target/mcap-check.mcap target/mcap-check.csv 0.001
+"$venv/bin/python" scripts/check_mcap.py target/mcap-check.mcap target/mcap-check.csv 0.001 0
 
 phase "commissioning a rig by LSS with the binaries: commission, again (nothing to do), check, a lockstep run"
 scripts/commission-demo.sh

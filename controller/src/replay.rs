@@ -36,8 +36,8 @@ pub struct ReplayCycle {
 impl ReplayCycle {
     /// The mean lag of the commands that acted behind the latch (s).
     pub fn true_age_s(&self) -> Option<f64> {
-        let lags: Vec<f64> = self.actuation_s.iter().flatten().map(|a| a - self.latch_s).collect();
-        (!lags.is_empty()).then(|| lags.iter().sum::<f64>() / lags.len() as f64)
+        let (sum, n) = self.actuation_s.iter().flatten().fold((0.0, 0usize), |(s, n), a| (s + (a - self.latch_s), n + 1));
+        (n > 0).then(|| sum / n as f64)
     }
 }
 

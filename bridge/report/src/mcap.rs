@@ -53,8 +53,10 @@ impl McapRecording {
     /// A topic of JSON messages described by a JSON schema (`schema_name`: what the tools show).
     pub fn json_topic(&mut self, topic: &str, schema_name: &str, schema: &serde_json::Value) -> Result<Topic, McapError> {
         let schema_text = schema.to_string();
-        let schema_id = self.writer.add_schema(schema_name, "jsonschema", schema_text.as_bytes()).map_err(|source| McapError::Mcap { path: self.path.clone(), source })?;
-        let channel = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new()).map_err(|source| McapError::Mcap { path: self.path.clone(), source })?;
+        let schema_id = self.writer.add_schema(schema_name, "jsonschema", schema_text.as_bytes());
+        let schema_id = schema_id.map_err(self.mcap())?;
+        let channel = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new());
+        let channel = channel.map_err(self.mcap())?;
         self.topics.push(topic.to_string());
         self.sequence.push(0);
         Ok(Topic { index: self.topics.len() - 1, channel })
