@@ -1,15 +1,28 @@
 #!/usr/bin/env python3
 """Reads a `controller sim|run --mcap FILE` recording with the Python `mcap` reader (an
 implementation independent of the Rust writer) and checks it against the same run's
-`--trace FILE.csv`: the channels, their JSON schemas, one /controller message per cycle, log
-times t_k = t0 + k·T in order (t0: 0 in a sim, the controller's clock in a real-time run), every value equal to the trace's, the run's metadata and summary.json.
+`--trace FILE.csv` (and `--bus-log FILE`):
 
-    check_mcap.py RUN.mcap TRACE.csv PERIOD_S [T0_NS]
+- the five channels and their JSON schemas: /controller (hexapod.ControllerCycle), /plant
+  (hexapod.PlantTruth), /can (hexapod.CanFrame), /log (foxglove.Log), /platform
+  (foxglove.SceneUpdate);
+- /controller: one message per cycle, log times t_k = t0 + k·T in order (t0: 0 in a plain sim, the
+  modelled bus's clock at cycle 0, the controller's clock in a real-time run), t_s = k·T, every
+  value equal to the trace's (latched_s is the trace's t_s);
+- /plant (when the run has the plant's truth): the true strokes within a micrometre of the measured
+  ones at the same t_k (a sim latches its feedback at t_k, quantised to the PDO's resolution);
+- /platform: every tenth cycle, the base, the platform and six legs; each leg's drawn length
+  changes as its measured stroke does (the geometry follows the measurement);
+- /can: one message per frame of the bus log, same identifiers, in order; /log: the run's end in
+  words, and with a bus the six drives' boot-up and "Operation enabled";
+- the run's metadata and summary.json.
 
-T0_NS: the log time cycle 0 must have (0 for a sim); without it, taken from the first message.
+    check_mcap.py RUN.mcap TRACE.csv PERIOD_S [--t0 NS] [--bus-log BUS.log]
 """
+import collections
 import csv
 import json
+import math
 import sys
 
 from mcap.reader import make_reader
@@ -24,7 +37,18 @@ def fail(what):
     sys.exit(1)
 
 
-def main(mcap_path, trace_path, period_s, expected_t0_ns=None):
+def check_schema(summary, topics, topic, name, required):
+    channel = topics[topic]
+    schema = summary.schemas[channel.schema_id]
+    if channel.message_encoding != "json" or schema.encoding != "jsonschema" or schema.name != name:
+        fail(f"{topic}: message encoding {channel.message_encoding}, schema {schema.name} ({schema.encoding}), expected json / {name}")
+    properties = json.loads(schema.data)["properties"]
+    missing = [k for k in required if k not in properties]
+    if missing:
+        fail(f"{topic}: the schema lacks {missing}")
+
+
+def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
     with open(trace_path, newline="") as f:
         trace = list(csv.DictReader(f))
     with open(mcap_path, "rb") as f:
@@ -33,23 +57,25 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns=None):
         if summary is None:
             fail("no summary section: the file was not finished")
         topics = {c.topic: c for c in summary.channels.values()}
-        if set(topics) != {"/controller"}:
-            fail(f"channels {sorted(topics)}, expected /controller")
-        channel = topics["/controller"]
-        schema = summary.schemas[channel.schema_id]
-        if channel.message_encoding != "json" or schema.encoding != "jsonschema":
-            fail(f"/controller: message encoding {channel.message_encoding}, schema encoding {schema.encoding}")
-        properties = json.loads(schema.data)["properties"]
-        missing = [k for k in ["cycle", "t_s"] + ARRAYS if k not in properties]
-        if missing:
-            fail(f"the schema lacks {missing}")
-        messages = [(m.log_time, json.loads(m.data)) for _, _, m in reader.iter_messages(topics=["/controller"])]
+        expected = {"/controller", "/plant", "/can", "/log", "/platform"}
+        if set(topics) != expected:
+            fail(f"channels {sorted(topics)}, expected {sorted(expected)}")
+        check_schema(summary, topics, "/controller", "hexapod.ControllerCycle", ["cycle", "t_s", "latched_s", "flags"] + ARRAYS)
+        check_schema(summary, topics, "/plant", "hexapod.PlantTruth", ["sync", "t_s", "pose", "rates", "q", "applied_forces"])
+        check_schema(summary, topics, "/can", "hexapod.CanFrame", ["id", "function", "node", "text", "cia402_state", "sdo_index", "emcy_words"])
+        check_schema(summary, topics, "/log", "foxglove.Log", ["timestamp", "level", "message", "name", "file", "line"])
+        check_schema(summary, topics, "/platform", "foxglove.SceneUpdate", ["deletions", "entities"])
+        by_topic = {t: [] for t in expected}
+        for _, channel, m in reader.iter_messages(log_time_order=True):
+            by_topic[channel.topic].append((m.log_time, json.loads(m.data)))
+        messages = by_topic["/controller"]
         if len(messages) != len(trace):
             fail(f"{len(messages)} /controller messages, the trace has {len(trace)} cycles")
         previous = -1
         t0 = messages[0][0] - round(int(trace[0]["cycle"]) * period_s * 1e9) if messages else 0
         if expected_t0_ns is not None and t0 != expected_t0_ns:
             fail(f"cycle 0's log time is {t0} ns, expected {expected_t0_ns}")
+        measured = {}
         for (log_time, msg), row in zip(messages, trace):
             cycle = int(row["cycle"])
             if msg["cycle"] != cycle:
@@ -57,13 +83,56 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns=None):
             if log_time != t0 + round(cycle * period_s * 1e9) or log_time <= previous:
                 fail(f"cycle {cycle}: log time {log_time} ns is not t_k in order")
             previous = log_time
-            if msg["t_s"] != float(row["t_s"]):
-                fail(f"cycle {cycle}: t_s {msg['t_s']} vs the trace's {row['t_s']}")
+            if abs(msg["t_s"] - cycle * period_s) > 1e-12 or msg["latched_s"] != float(row["t_s"]):
+                fail(f"cycle {cycle}: t_s {msg['t_s']}, latched_s {msg['latched_s']} vs k·T and the trace's t_s {row['t_s']}")
             for name in ARRAYS:
                 for leg in range(6):
                     column = f"{COLUMN[name]}{leg + 1}"
                     if msg[name][leg] != float(row[column]):
                         fail(f"cycle {cycle}: {name}[{leg}] = {msg[name][leg]}, the trace's {column} is {row[column]}")
+            measured[log_time] = msg["q"]
+        plant = by_topic["/plant"]
+        compared = 0
+        for log_time, truth in plant:
+            if log_time in measured and truth["q"] is not None and int(trace[0]["cycle"]) == 0 and t0 == 0:
+                worst = max(abs(a - b) for a, b in zip(truth["q"], measured[log_time]))
+                if worst > 1e-6:
+                    fail(f"/plant at {log_time} ns: true strokes {truth['q']} vs measured {measured[log_time]} ({worst * 1e6:.2f} µm apart)")
+                compared += 1
+        platform = by_topic["/platform"]
+        if len(platform) != (len(messages) + 9) // 10:
+            fail(f"{len(platform)} /platform messages for {len(messages)} cycles, expected one every tenth")
+        first_lengths, first_q = None, None
+        for log_time, update in platform:
+            entities = {e["id"]: e for e in update["entities"]}
+            if sorted(entities) != ["base", "legs", "platform"] or entities["base"]["frame_id"] != "base":
+                fail(f"/platform at {log_time}: entities {sorted(entities)}")
+            points = entities["legs"]["lines"][0]["points"]
+            if len(points) != 12 or len(entities["platform"]["lines"][0]["points"]) != 6:
+                fail(f"/platform at {log_time}: {len(points)} leg points")
+            lengths = [math.dist([points[2 * i][c] for c in "xyz"], [points[2 * i + 1][c] for c in "xyz"]) for i in range(6)]
+            q = measured[log_time]
+            if first_lengths is None:
+                first_lengths, first_q = lengths, q
+            drift = max(abs((l - l0) - (s - s0)) for l, l0, s, s0 in zip(lengths, first_lengths, q, first_q))
+            if drift > 1e-6:
+                fail(f"/platform at {log_time}: leg lengths moved {drift * 1e6:.2f} µm off the measured strokes")
+        can = by_topic["/can"]
+        if bus_log is not None:
+            logged = [int(line.split()[2].split("#")[0], 16) for line in open(bus_log)]
+            if [m["id"] for _, m in can] != logged:
+                fail(f"/can: {len(can)} frames, the bus log {len(logged)}, or not the same identifiers in order")
+            functions = collections.Counter(m["function"] for _, m in can)
+            undecoded = [m["text"] for _, m in can if m["function"] == "undecoded" and m["id"] != 0x77F]
+            if undecoded:
+                fail(f"/can: undecoded frames other than the controller's heartbeat: {undecoded[:5]}")
+        log = [m["message"] for _, m in by_topic["/log"]]
+        if not log or not (log[-1].startswith("completed ") or "ended early" in log[-1]):
+            fail(f"/log does not end with the run's end: {log[-3:]}")
+        if bus_log is not None:
+            for text in [f"node {n}: boot-up" for n in range(1, 7)] + [f"node {n}: CiA 402 Operation enabled" for n in range(1, 7)]:
+                if text not in log:
+                    fail(f"/log lacks {text!r}: {log[:20]}")
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         if "run" not in metadata or int(metadata["run"]["cycles"]) != len(trace):
             fail(f"metadata {metadata}")
@@ -73,11 +142,18 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns=None):
         run = json.loads(attachments["summary.json"].data)
         if run["law"] != metadata["run"]["law"]:
             fail(f"summary.json law {run['law']} vs metadata {metadata['run']['law']}")
+    can_words = f"/can {len(can)} frames" + (f" = the bus log's ({', '.join(f'{k} {v}' for k, v in sorted(functions.items()))})" if bus_log else "")
     print(f"check_mcap: {mcap_path}: /controller {len(messages)} messages equal to the trace's {len(trace)} rows; "
-          f"metadata and summary.json of {run['law']} ({run['cycles']} cycles)")
+          f"/plant {len(plant)} ({compared} within 1 µm of the measured strokes); /platform {len(platform)} following the strokes; "
+          f"{can_words}; /log {len(log)} lines; metadata and summary.json of {run['law']} ({run['cycles']} cycles)")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (4, 5):
-        fail("usage: check_mcap.py RUN.mcap TRACE.csv PERIOD_S [T0_NS]")
-    main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) == 5 else None)
+    args = sys.argv[1:]
+    options = {}
+    while len(args) > 3 and args[-2] in ("--t0", "--bus-log"):
+        options[args[-2]] = args[-1]
+        args = args[:-2]
+    if len(args) != 3:
+        fail("usage: check_mcap.py RUN.mcap TRACE.csv PERIOD_S [--t0 NS] [--bus-log BUS.log]")
+    main(args[0], args[1], float(args[2]), int(options["--t0"]) if "--t0" in options else None, options.get("--bus-log"))

@@ -7,8 +7,8 @@
 #     below, never silently skipped)
 #  2. frames both ways with a real python-can peer, the controller against python-canopen
 #     LocalNode drives, python-canopen's LSS master commissioning our drives (a venv made here
-#     from PyPI); a sim's MCAP recording read by the Python mcap reader against its CSV trace
-#     (scripts/check_mcap.py); commissioning a rig by LSS with the binaries (scripts/commission-demo.sh); a
+#     from PyPI); recordings read by the field's own readers (scripts/recordings-check.sh: MCAP by
+#     the Python mcap reader against the CSV trace, pcap by tshark against the bus log); commissioning a rig by LSS with the binaries (scripts/commission-demo.sh); a
 #     real-time run's host check and the drives' stamp lag (scripts/preflight-check.sh)
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
 #     the parameter sweep as HyperQueue tasks against the sweep run at once
@@ -65,9 +65,8 @@ fi
 phase "python-can peer, and python-canopen LocalNode drives (an independent CANopen stack), on the UDP multicast bus"
 HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test python_can --test python_canopen -- --ignored --nocapture 2>&1
 
-phase "a 6 s sim's MCAP recording read by the Python mcap reader, equal to its CSV trace"
-"$HIL_BIN_DIR"/controller sim --law ftsm-dc --trace target/mcap-check.csv --mcap target/mcap-check.mcap > /dev/null
-"$venv/bin/python" scripts/check_mcap.py target/mcap-check.mcap target/mcap-check.csv 0.001 0
+phase "recordings read by the field's tools: MCAP (Python mcap reader), pcap (tshark's CANopen dissector)"
+scripts/recordings-check.sh "$venv/bin/python"
 
 phase "commissioning a rig by LSS with the binaries: commission, again (nothing to do), check, a lockstep run"
 scripts/commission-demo.sh

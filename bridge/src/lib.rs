@@ -25,7 +25,7 @@ pub mod timing;
 pub mod transport;
 
 pub use hexapod_protocol as protocol;
-pub use protocol::{bus_file, bus_model, bus_timeline, busload, can_error, canopen, cia402, cob, emcy, files, frame, frame_bits, lss, scaling, sdo, split_mix};
+pub use protocol::{bus_file, bus_model, bus_timeline, busload, can_error, canopen, cia402, cob, emcy, files, frame, frame_bits, lss, meaning, pcap, scaling, sdo, split_mix};
 pub use transport::{faults, python_can};
 
 pub use hexapod_model::{dynamics, kinematics, rig, ConfigError, Rig, RigError, LEGS};

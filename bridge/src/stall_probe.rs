@@ -324,6 +324,23 @@ pub struct OverrunBurst {
     pub probe_slowed_us: Option<f64>,
 }
 
+impl OverrunBurst {
+    /// "cycles 120–123: host (probe held 2.1 ms)", as the report lists it.
+    pub fn words(&self) -> String {
+        let cycles = if self.first == self.last { format!("cycle {}", self.first) } else { format!("cycles {}–{}", self.first, self.last) };
+        let held = match (self.probe_held_us, self.probe_slowed_us) {
+            (Some(h), _) => format!(" (probe held {:.1} ms)", h / 1e3),
+            (None, Some(s)) => format!(" (a probe's work lost {s:.0} µs to a slow CPU)"),
+            (None, None) => String::new(),
+        };
+        let cause = match self.cause {
+            BurstCause::Host => "host",
+            BurstCause::Ours => "ours",
+        };
+        format!("{cycles}: {cause}{held}")
+    }
+}
+
 /// Attributes each overrun range (`first..=last` cycle indices, cycle k scheduled at
 /// `first_scheduled_ns + k·period_ns`) to the host or to us by the probes' stalls (or their
 /// work running slow) in the window from one period before the range to its end.

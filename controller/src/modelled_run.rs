@@ -65,6 +65,8 @@ pub struct ModelledRig {
     /// Record each cycle's instants, the controller's and the drives' (`ModelledOutcome`'s
     /// `outcome.timing` and `drive_timing`: what `controller sim --replay-timing` replays).
     pub record_timing: bool,
+    /// Keep the plant's ground truth at every SYNC (`ModelledOutcome::ground_truth`).
+    pub record_ground_truth: bool,
 }
 
 impl ModelledRig {
@@ -94,6 +96,7 @@ impl ModelledRig {
             serials: Vec::new(),
             unconfigured: false,
             record_timing: false,
+            record_ground_truth: false,
         }
     }
 }
@@ -165,6 +168,8 @@ pub struct ModelledOutcome {
     pub injected: Option<FaultCounters>,
     /// Each SYNC's latch and its commands' actuation, when `record_timing`.
     pub drive_timing: Vec<bridge::loop_timing::DriveSyncTiming>,
+    /// The plant's ground truth at each SYNC, `(bus clock ns, sample)`, when `record_ground_truth`.
+    pub ground_truth: Vec<(u64, bridge::telemetry::PlantSample)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -209,6 +214,9 @@ pub fn run_modelled(
         // A SYNC a cycle, and a few of the start-up's.
         emulator = emulator.record_timing(cycles as usize + 64);
     }
+    if modelled.record_ground_truth {
+        emulator = emulator.record_ground_truth(cycles as usize + 64);
+    }
     let options = ModelledBusOptions {
         profile: modelled.profile,
         drive_nodes: modelled.bus.nodes.iter().map(|n| n.get()).collect(),
@@ -245,6 +253,7 @@ pub fn run_modelled(
     let cyclic_s = (p.cyclic_end_ns - p.startup_ns) as f64 * 1e-9;
     let cyclic_load = p.busy_at_end.iter().zip(&p.busy_at_start).map(|(end, start)| if cyclic_s > 0.0 { (end - start) / cyclic_s } else { 0.0 }).collect();
     let drive_timing = world.agent_mut().emulator.timing().to_vec();
+    let ground_truth = world.agent_mut().emulator.ground_truth().to_vec();
     let emulator = world.agent_mut().emulator.finish();
     // The loop's own record of when cycle 0 was due (the start-up's end + one period).
     let first_cycle_s = p.outcome.first_scheduled_ns.map_or(p.startup_ns as f64 * 1e-9, |ns| ns as f64 * 1e-9);
@@ -261,6 +270,7 @@ pub fn run_modelled(
         shutdown_errors: p.shutdown_errors,
         injected: p.injected,
         drive_timing,
+        ground_truth,
     })
 }
 

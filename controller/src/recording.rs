@@ -1,91 +1,99 @@
-//! A run as an MCAP recording (`--mcap FILE`): each cycle's sample on `/controller`, the run's
-//! summary as metadata and as `summary.json`. Log times are the cycle's t_k on the run's clock:
-//! virtual from 0 in a simulation, the controller's CLOCK_MONOTONIC in real time.
+//! A run as an MCAP recording (`--mcap FILE`, `hil_report::recording`): each cycle on
+//! `/controller`, the plant's truth on `/plant` (a simulation's, the modelled drives'), the bus
+//! on `/can` with what it tells on `/log`, the platform in 3D on `/platform`, the summary and
+//! the latency report. Log times are the run's clock: virtual in a simulation (0 at cycle 0, or
+//! the modelled bus's clock), the controller's CLOCK_MONOTONIC in real time.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
-use hil_report::mcap::{McapError, McapRecording};
-use serde::Serialize;
+use bridge::canopen::BusConfig;
+use bridge::frame::Frame;
+use bridge::telemetry::{ControllerSample, PlantSample};
+use hil_report::mcap::McapError;
+use hil_report::recording::{RecordingSetup, RunRecorder};
+use hil_report::report::LatencyReport;
 
-use crate::cycle::CycleRecord;
+use crate::cycle::{ControlCycle, CycleRecord};
 use crate::summary::RunSummary;
 
-/// The `/controller` message: one cycle as the law saw it (SI units; the feedback's own instant
-/// in `t_s`).
-#[derive(Serialize)]
-struct ControllerMessage {
-    cycle: u64,
-    t_s: f64,
-    q: [f64; 6],
-    qd: [f64; 6],
-    q_desired: [f64; 6],
-    joint_error: [f64; 6],
-    sync_error: [f64; 6],
-    sliding: [f64; 6],
-    forces: [f64; 6],
-    pose_error: [f64; 6],
+/// What a run leaves for its recording.
+pub struct RunRecording<'a> {
+    /// The law's cycles (its trace) and the rig.
+    pub cycle: &'a ControlCycle,
+    /// Real time: the loop's samples with their latencies and flags (a missed period has one,
+    /// the trace has no cycle for it). None: the trace alone (a simulation).
+    pub samples: Option<&'a [ControllerSample]>,
+    /// Cycle 0's t_k on the run's clock (ns).
+    pub t0_ns: u64,
+    pub ground_truth: &'a [(u64, PlantSample)],
+    /// Every frame on the bus at its instant on the run's clock (ns).
+    pub frames: &'a [(u64, Frame)],
+    pub bus: &'a BusConfig,
+    pub summary: &'a RunSummary,
+    pub latency: Option<&'a LatencyReport>,
 }
 
-fn six(what: &str) -> serde_json::Value {
-    serde_json::json!({ "type": "array", "items": { "type": "number" }, "minItems": 6, "maxItems": 6, "description": what })
-}
-
-fn controller_schema() -> serde_json::Value {
-    serde_json::json!({
-        "title": "hexapod.ControllerCycle",
-        "type": "object",
-        "properties": {
-            "cycle": { "type": "integer", "description": "cycle k (t_k = k·T)" },
-            "t_s": { "type": "number", "description": "the feedback's latch instant (s)" },
-            "q": six("leg lengths measured (m)"),
-            "qd": six("leg rates measured (m/s)"),
-            "q_desired": six("leg lengths of the reference (m)"),
-            "joint_error": six("q − q_desired (m)"),
-            "sync_error": six("synchronisation error ε (m)"),
-            "sliding": six("sliding variable s"),
-            "forces": six("leg forces commanded (N)"),
-            "pose_error": six("platform pose error: x, y, z (m), α, β, γ (rad)"),
-        },
-        "required": ["cycle", "t_s", "q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "forces", "pose_error"],
-    })
-}
-
-/// Writes `trace` (cycle period `period_s`, cycle 0 at `t0_ns` on the run's clock) and `summary`
-/// to `path`.
-pub fn write_run(path: &Path, trace: &[CycleRecord], t0_ns: u64, period_s: f64, summary: &RunSummary) -> Result<(), McapError> {
-    let mut rec = McapRecording::create(path)?;
-    let controller = rec.json_topic("/controller", "hexapod.ControllerCycle", &controller_schema())?;
-    let array = |v: &nalgebra::Vector6<f64>| -> [f64; 6] { (*v).into() };
-    for r in trace {
-        let message = ControllerMessage {
-            cycle: r.cycle,
-            t_s: r.t,
-            q: array(&r.q),
-            qd: array(&r.qd),
-            q_desired: array(&r.q_desired),
-            joint_error: array(&r.joint_error),
-            sync_error: array(&r.sync_error),
-            sliding: array(&r.sliding),
-            forces: array(&r.forces),
-            pose_error: array(&r.pose_error),
-        };
-        rec.write(controller, t0_ns + log_time_ns(r.cycle, period_s), &message)?;
+/// The trace's cycle as a sample (no latencies: a simulation's are not measured).
+fn sample_of(cycle: &ControlCycle, r: &CycleRecord) -> ControllerSample {
+    ControllerSample {
+        cycle: r.cycle,
+        t_s: cycle.time_of(r.cycle),
+        q: r.q.into(),
+        qd: r.qd.into(),
+        q_desired: r.q_desired.into(),
+        joint_error: r.joint_error.into(),
+        sync_error: r.sync_error.into(),
+        sliding: r.sliding.into(),
+        forces: r.forces.into(),
+        pose_error: r.pose_error.into(),
+        ..ControllerSample::default()
     }
-    let end_ns = t0_ns + trace.last().map_or(0, |r| log_time_ns(r.cycle, period_s));
-    let mut run = BTreeMap::new();
-    run.insert("law".to_string(), summary.law.clone());
-    run.insert("cycles".to_string(), summary.cycles.to_string());
-    run.insert("rate_hz".to_string(), summary.rate_hz.to_string());
-    if let Some(step) = summary.tracking.mean_abs_force_step_n {
-        run.insert("mean_abs_force_step_n".to_string(), step.to_string());
-    }
-    rec.metadata("run", run)?;
-    rec.attach_json("summary.json", end_ns, summary)?;
-    rec.finish()
 }
 
-/// t_k of cycle k (ns).
-fn log_time_ns(cycle: u64, period_s: f64) -> u64 {
-    (cycle as f64 * period_s * 1e9).round() as u64
+enum Event {
+    Controller(usize),
+    Plant(usize),
+    Frame(usize),
+}
+
+/// Writes the recording to `path`, every topic's messages merged in log-time order. Returns the
+/// messages written per topic (controller, plant, can, log, platform).
+pub fn write_run(path: &Path, r: &RunRecording) -> Result<[u64; 5], McapError> {
+    let period_ns = (r.cycle.period_s * 1e9).round() as u64;
+    let trace = r.cycle.trace();
+    let owned: Vec<ControllerSample>;
+    let samples: &[ControllerSample] = match r.samples {
+        Some(s) => s,
+        None => {
+            owned = trace.iter().map(|rec| sample_of(r.cycle, rec)).collect();
+            &owned
+        }
+    };
+    // The trace's latch instant of each sample's cycle (both in cycle order; a missed period has none).
+    let mut latched = Vec::with_capacity(samples.len());
+    let mut next = trace.iter().peekable();
+    for s in samples {
+        while next.peek().is_some_and(|rec| rec.cycle < s.cycle) {
+            next.next();
+        }
+        latched.push(next.peek().filter(|rec| rec.cycle == s.cycle).map(|rec| rec.t));
+    }
+    let log_time = |s: &ControllerSample| r.t0_ns + s.cycle * period_ns;
+    let mut events: Vec<(u64, Event)> = Vec::with_capacity(samples.len() + r.ground_truth.len() + r.frames.len());
+    events.extend(samples.iter().enumerate().map(|(i, s)| (log_time(s), Event::Controller(i))));
+    events.extend(r.ground_truth.iter().enumerate().map(|(i, (t, _))| (*t, Event::Plant(i))));
+    events.extend(r.frames.iter().enumerate().map(|(i, (t, _))| (*t, Event::Frame(i))));
+    events.sort_by_key(|(t, _)| *t);
+    let setup = RecordingSetup { rig: r.cycle.rig.clone(), bus: r.bus.clone(), node: "controller".into(), timed: r.samples.is_some() };
+    let mut rec = RunRecorder::create(path, setup)?;
+    for (t, event) in &events {
+        match *event {
+            Event::Controller(i) => rec.controller(*t, &samples[i], latched[i])?,
+            Event::Plant(i) => rec.plant(*t, &r.ground_truth[i].1)?,
+            Event::Frame(i) => rec.frame(*t, &r.frames[i].1)?,
+        }
+    }
+    let end_ns = events.last().map_or(r.t0_ns, |(t, _)| *t);
+    let summary = serde_json::to_value(r.summary).map_err(|source| McapError::Encode { path: path.to_path_buf(), topic: "summary.json".into(), source })?;
+    rec.finish(r.t0_ns, period_ns, end_ns, &summary, r.latency)
 }

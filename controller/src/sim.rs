@@ -5,6 +5,7 @@
 use std::sync::atomic::AtomicBool;
 
 use bridge::cia402::State;
+use bridge::telemetry::PlantSample;
 use bridge::{Rig, LEGS};
 use nalgebra::Vector6;
 use plant_emulator::dynamics::{DynamicsError, PlantState};
@@ -34,6 +35,8 @@ pub struct SimOptions {
     /// Quantise the force commands to the RPDO's resolution (with `quantise`; false takes the
     /// resolution out of a replay's attribution).
     pub quantise_forces: bool,
+    /// Keep the plant's ground truth at every t_k (`SimulatedPlant::ground_truth`).
+    pub record_ground_truth: bool,
 }
 
 /// Plant mass scales accepted (a plant a fifth or five times the model's).
@@ -41,7 +44,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true }
+        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false }
     }
 }
 
@@ -69,6 +72,10 @@ pub struct SimulatedPlant {
     latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 2],
     whole_cycles: u64,
     fraction: f64,
+    /// The forces acting since the last write (the ground truth's).
+    applied: Vector6<f64>,
+    /// `(t_k ns, truth at t_k)` while room lasts (reserved by `run_from`).
+    ground_truth: Vec<(u64, PlantSample)>,
 }
 
 impl SimulatedPlant {
@@ -90,11 +97,24 @@ impl SimulatedPlant {
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new() })
     }
 
     pub fn state(&self) -> PlantState {
         self.plant.state
+    }
+
+    /// The plant's truth at each t_k, `(ns, sample)` (`SimOptions::record_ground_truth`).
+    pub fn ground_truth(&self) -> &[(u64, PlantSample)] {
+        &self.ground_truth
+    }
+
+    fn keep_ground_truth(&mut self, cycle: u64) {
+        if self.ground_truth.len() < self.ground_truth.capacity() {
+            let operating = State::OperationEnabled.statusword_bits();
+            let sample = PlantSample { sync: cycle + 1, t_s: cycle as f64 * self.period_s, pose: self.plant.state.pose.into(), rates: self.plant.state.rates.into(), applied_forces: self.applied.into(), statuswords: [operating; 6], ..PlantSample::default() };
+            self.ground_truth.push((cycle * self.period_ns, sample));
+        }
     }
 }
 
@@ -110,6 +130,7 @@ impl PlantPort for SimulatedPlant {
     }
 
     fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
+        self.keep_ground_truth(cycle);
         let n = self.latched.len();
         if self.fraction == 0.0 {
             let m = self.plant.measure()?;
@@ -132,6 +153,7 @@ impl PlantPort for SimulatedPlant {
 
     fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
         let applied = self.plant.applied_forces(forces);
+        self.applied = applied;
         if self.fraction == 0.0 {
             return Ok(self.plant.advance(&applied, self.period_s)?);
         }
@@ -164,6 +186,9 @@ pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result
 /// Runs `cycles` control cycles from a given plant state, through the one control loop.
 pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<SimulatedPlant, SimError> {
     let mut plant = SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, options)?;
+    if options.record_ground_truth {
+        plant.ground_truth = Vec::with_capacity(cycles as usize);
+    }
     let held = plant.latched[0].1;
     run_on(&mut plant, cycle, cycles, held)?;
     Ok(plant)

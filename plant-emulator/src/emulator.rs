@@ -507,6 +507,9 @@ pub struct Emulator {
     timing_current: bool,
     /// SYNCs that found no room in `timing`.
     pub timing_dropped: u64,
+    /// The plant's ground truth at each SYNC on the bus's clock (ns), up to the capacity
+    /// reserved (`record_ground_truth`): a recording's `/plant`.
+    ground_truth: Vec<(u64, PlantSample)>,
 }
 
 impl Emulator {
@@ -521,7 +524,7 @@ impl Emulator {
         let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
         let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
         let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new(), timing: Vec::new(), timing_current: false, timing_dropped: 0 }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new(), timing: Vec::new(), timing_current: false, timing_dropped: 0, ground_truth: Vec::new() }
     }
 
     /// Record the timing of up to `max_syncs` SYNCs in real time (room reserved now).
@@ -533,6 +536,17 @@ impl Emulator {
     /// The SYNCs recorded so far (`record_timing`).
     pub fn timing(&self) -> &[DriveSyncTiming] {
         &self.timing
+    }
+
+    /// Keep the plant's ground truth at up to `max_syncs` SYNCs (room reserved now).
+    pub fn record_ground_truth(mut self, max_syncs: usize) -> Emulator {
+        self.ground_truth = Vec::with_capacity(max_syncs);
+        self
+    }
+
+    /// The ground truth kept so far, `(bus clock ns, sample)` (`record_ground_truth`).
+    pub fn ground_truth(&self) -> &[(u64, PlantSample)] {
+        &self.ground_truth
     }
 
     /// The instant something acts on the plant that reached the drives at `at_ns`: then, or
@@ -548,7 +562,8 @@ impl Emulator {
     }
 
     fn publish_ground_truth(&mut self) {
-        if self.telemetry.is_none() {
+        let keep = self.ground_truth.len() < self.ground_truth.capacity();
+        if self.telemetry.is_none() && !keep {
             return;
         }
         let f = self.applied_forces();
@@ -566,6 +581,9 @@ impl Emulator {
             if self.plant.brake_engaged(i) {
                 sample.brakes |= 1 << i;
             }
+        }
+        if keep {
+            self.ground_truth.push((self.plant_ns(), sample));
         }
         if let Some(p) = self.telemetry.as_mut() {
             p.publish(&sample);

@@ -45,6 +45,9 @@ fn start_monitor_of(pattern: &str, ports: &[u16], dir: Option<std::path::PathBuf
         endpoints: Endpoints { listen: vec![], connect: ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect() },
         duration: Some(Duration::from_secs(60)),
         record: None,
+        // Beside the report's folder (the recording begins with the first sample, the folder at the end).
+        mcap: dir.as_ref().map(|d| d.with_extension("mcap")),
+        rig: bridge::Rig::paper(),
         report: dir,
         idle_timeout: Duration::from_secs(10),
         status: false,
@@ -105,6 +108,13 @@ fn every_sample_crosses_in_order_and_the_controllers_report_follows() {
     assert_eq!(report["summary"], summary);
     assert_eq!(std::fs::read_to_string(dir.join("controller_report.md")).unwrap(), "**loop met**");
     assert!(out.latency_us.is_some());
+    // The monitor's MCAP recording: every sample on /controller in cycle order, the controller's
+    // summary attached.
+    let bytes = std::fs::read(dir.with_extension("mcap")).unwrap();
+    let cycles: Vec<u64> = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).filter(|m| m.channel.topic == "/controller").map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["cycle"].as_u64().unwrap()).collect();
+    assert_eq!(cycles, (0..3000).collect::<Vec<_>>());
+    let attached = mcap::Summary::read(&bytes).unwrap().unwrap().attachment_indexes.iter().map(|a| a.name.clone()).collect::<Vec<_>>();
+    assert!(attached.contains(&"summary.json".to_string()), "{attached:?}");
 }
 
 #[test]

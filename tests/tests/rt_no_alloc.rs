@@ -69,12 +69,24 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             // and the count covers all of it.
             cfg.watchdog_periods = 100;
             let (emulator, _) = spawn_emulator(bus, cfg);
-            let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
+            let prefix = format!("hexapod/alloc-{}-{attempt}-{}", std::process::id(), lockstep as u8);
+            // In real time, a monitor records the run to MCAP meanwhile (its own thread, its own
+            // allocations), and the controller keeps every frame for a pcap: neither may cost the
+            // loop an allocation.
+            let recording = tempfile::tempdir().unwrap();
+            let mcap_path = recording.path().join("monitor.mcap");
+            let monitor = (!lockstep).then(|| {
+                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), rig: bridge::Rig::paper() };
+                let monitor = std::thread::spawn(move || hil_report::monitor::run(&opts, &AtomicBool::new(false)));
+                std::thread::sleep(std::time::Duration::from_millis(300));
+                monitor
+            });
+            let mut t = bridge::transport::CapturingTransport::new(BusSpec::parse(bus).unwrap().open().unwrap(), if lockstep { 0 } else { 2000 * 25 + 20_000 });
             // The subject is allocation, not the watchdogs: the guest kernel of the vcan run, under
             // software emulation, was seen holding a thread for 350 ms (heartbeat lost at cycle 1555
             // of 2000), so the heartbeat timeout is generous here.
             let opts = RunOptions { lockstep, max_missed_cycles: 100, drive_heartbeat_timeout: std::time::Duration::from_secs(10), ..RunOptions::default() };
-            let (_, outcome) = run_controller_with(t.as_mut(), kind, 2000, &opts, &never, &format!("hexapod/alloc-{}", std::process::id()), |cyclic| {
+            let (_, outcome) = run_controller_with(&mut t, kind, 2000, &opts, &never, &prefix, |cyclic| {
                 COUNTING.with(|c| c.set(true));
                 cyclic();
                 COUNTING.with(|c| c.set(false));
@@ -82,6 +94,15 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             .unwrap();
             let report = emulator.join().unwrap().unwrap();
             assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 0, "{what}: allocations in the cyclic phase ({} cycles run)", outcome.cycles_run);
+            if let Some(monitor) = monitor {
+                // The recording really was on: the monitor wrote the samples it received.
+                let seen = monitor.join().unwrap().unwrap();
+                let bytes = std::fs::read(&mcap_path).unwrap();
+                let recorded = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).filter(|m| m.channel.topic == "/controller").count() as u64;
+                assert!(seen.controller.received > 0 && recorded == seen.controller.received, "{what}: the monitor received {} samples, recorded {recorded}", seen.controller.received);
+                assert!(t.frames().len() as u64 > 2000 && t.overflowed == 0, "{what}: {} frames captured, {} over", t.frames().len(), t.overflowed);
+                println!("{what}: the monitor recorded {recorded} samples to MCAP; {} frames captured for a pcap", t.frames().len());
+            }
             let gap_s = report.max_command_gap_us * 1e-6;
             let longest_period_s = outcome.latencies.period.max() as f64 * 1e-9;
             if !lockstep && outcome.stop_reason().is_some() && gap_s.max(longest_period_s).max(emulator_queue_wait_s(&report)) > 0.005 {

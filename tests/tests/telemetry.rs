@@ -20,7 +20,8 @@ fn the_monitor_records_every_sample_of_a_run() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().to_path_buf();
     let record = dir.join("run.bin");
-    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false };
+    let mcap_path = dir.join("run.mcap");
+    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false, mcap: Some(mcap_path.clone()), rig: bridge::Rig::paper() };
     let never = std::sync::Arc::new(AtomicBool::new(false));
     let flag = never.clone();
     let monitor = std::thread::spawn(move || monitor::run(&opts, &flag));
@@ -50,6 +51,22 @@ fn the_monitor_records_every_sample_of_a_run() {
     assert_eq!((latency.recorded_cycles, latency.samples_lost), (cycles, 0));
     let monitor: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("report/monitor.json")).unwrap()).unwrap();
     assert_eq!((monitor["controller_samples"].as_u64(), monitor["controller_samples_lost"].as_u64()), (Some(cycles), Some(0)));
+    // The monitor's MCAP recording holds the same run: every controller sample (values as
+    // recorded), every SYNC's ground truth at its cycle's log time, the platform every tenth cycle.
+    let bytes = std::fs::read(&mcap_path).unwrap();
+    let messages: Vec<mcap::Message> = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).collect();
+    let on = |topic: &'static str| messages.iter().filter(move |m| m.channel.topic == topic);
+    let controller: Vec<(u64, serde_json::Value)> = on("/controller").map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap())).collect();
+    assert_eq!(controller.len() as u64, cycles);
+    let period_ns = 1_000_000;
+    for ((at, m), s) in controller.iter().zip(&recorded) {
+        assert_eq!((m["cycle"].as_u64(), *at), (Some(s.cycle), controller[0].0 + s.cycle * period_ns));
+        assert_eq!(m["forces"], serde_json::json!(s.forces));
+    }
+    assert_eq!(on("/plant").count() as u64, report.syncs);
+    assert_eq!(on("/platform").count() as u64, cycles / 10);
+    let last_log: serde_json::Value = serde_json::from_slice(&on("/log").last().unwrap().data).unwrap();
+    assert_eq!(last_log["message"], format!("completed {cycles} cycles"));
 }
 
 /// Both tests create and remove iceoryx2 nodes: one at a time, so that the dead-node clean-up

@@ -28,6 +28,9 @@ enum Command {
         /// Also append every frame to this file (candump -l format).
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Also write every frame to this pcap capture (Wireshark: SocketCAN link type, ns stamps).
+        #[arg(long)]
+        pcap: Option<PathBuf>,
         /// Name each frame by its CANopen meaning.
         #[arg(long)]
         decode: bool,
@@ -64,6 +67,13 @@ enum Command {
         /// Write the latency report (summary.json, latency.hlog, report.md, plots) here.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Write an MCAP recording (Foxglove, Lichtblick, PlotJuggler): /controller, /plant,
+        /// /log, /platform, the summary and the latency report.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
+        /// The rig file whose geometry /platform draws (default: the paper's rig).
+        #[arg(long)]
+        rig: Option<PathBuf>,
         /// Stop when samples stop for this many seconds.
         #[arg(long, default_value_t = 5.0, value_parser = bridge::cli::seconds_value)]
         idle_timeout: f64,
@@ -158,6 +168,9 @@ enum Command {
         /// Write every frame in candump's log format (virtual end-of-frame times) to this file.
         #[arg(long)]
         bus_log: Option<PathBuf>,
+        /// Write every frame as a pcap capture (SocketCAN link type, virtual end-of-frame ns).
+        #[arg(long)]
+        bus_pcap: Option<PathBuf>,
         /// Write every frame as CSV (queued, start, end, id, dlc, data, bits, node, fd, brs).
         #[arg(long)]
         bus_csv: Option<PathBuf>,
@@ -251,7 +264,7 @@ fn open_bus(bus: &bridge::cli::BusArgs) -> Result<Box<dyn bridge::transport::Tra
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
-        Command::Dump { bus, log, decode, count, duration } => {
+        Command::Dump { bus, log, pcap, decode, count, duration } => {
             let duration = duration.map(Duration::from_secs_f64);
             let mut transport = open_bus(&bus)?;
             let channel = match &bus.bus.spec {
@@ -262,6 +275,14 @@ fn run(cli: Cli) -> Result<(), String> {
                 Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(|e| format!("--log {}: {e}", p.display()))?),
                 None => None,
             };
+            let mut pcap = match &pcap {
+                Some(p) => {
+                    let mut w = std::io::BufWriter::new(std::fs::File::create(p).map_err(|e| format!("--pcap {}: {e}", p.display()))?);
+                    w.write_all(&bridge::pcap::file_header()).map_err(|e| format!("--pcap {}: {e}", p.display()))?;
+                    Some((p, w, Vec::new()))
+                }
+                None => None,
+            };
             let stop = bridge::signals::stop_flag();
             let config = BusConfig::default_six();
             let mut counters = DecodeCounters::default();
@@ -269,9 +290,20 @@ fn run(cli: Cli) -> Result<(), String> {
             let mut seen = 0u64;
             let stdout = std::io::stdout();
             while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| seen < c) && deadline.is_none_or(|d| Instant::now() < d) {
-                let Some(rx) = transport.recv(Duration::from_millis(100)).map_err(|e| e.to_string())? else { continue };
+                let Some(rx) = transport.recv(Duration::from_millis(100)).map_err(|e| e.to_string())? else {
+                    // A quiet bus: what is captured so far is on disk.
+                    if let Some((p, w, _)) = pcap.as_mut() {
+                        w.flush().map_err(|e| format!("--pcap {}: {e}", p.display()))?;
+                    }
+                    continue;
+                };
                 seen += 1;
                 let t = rx.timestamp.duration_since(UNIX_EPOCH).unwrap_or_default();
+                if let Some((p, w, record)) = pcap.as_mut() {
+                    record.clear();
+                    bridge::pcap::append_record(record, t.as_nanos() as u64, &rx.frame);
+                    w.write_all(record).map_err(|e| format!("--pcap {}: {e}", p.display()))?;
+                }
                 let line = format!("({}.{:06}) {channel} {}", t.as_secs(), t.subsec_micros(), rx.frame.to_candump());
                 if let Some(f) = log.as_mut() {
                     writeln!(f, "{line}").map_err(|e| format!("--log: {e}"))?;
@@ -285,6 +317,9 @@ fn run(cli: Cli) -> Result<(), String> {
                 } else {
                     let _ = writeln!(out, "{line}");
                 }
+            }
+            if let Some((p, mut w, _)) = pcap {
+                w.flush().map_err(|e| format!("--pcap {}: {e}", p.display()))?;
             }
             if decode {
                 eprintln!("{seen} frames, {} not decoded", counters.total());
@@ -319,13 +354,16 @@ fn run(cli: Cli) -> Result<(), String> {
             let mut transport = open_bus(&bus)?;
             transport.send(&f).map_err(|e| e.to_string())?;
         }
-        Command::Monitor { telemetry, zenoh_connect, duration, record, report, idle_timeout } if !zenoh_connect.is_empty() => {
+        Command::Monitor { telemetry, zenoh_connect, duration, record, report, mcap, rig, idle_timeout } if !zenoh_connect.is_empty() => {
+            let rig = bridge::Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?;
             let opts = hil_remote::RemoteMonitorOptions {
                 pattern: telemetry,
                 endpoints: hil_remote::Endpoints { listen: Vec::new(), connect: zenoh_connect },
                 duration: duration.map(Duration::from_secs_f64),
                 record,
                 report: report.clone(),
+                mcap,
+                rig,
                 idle_timeout: Duration::from_secs_f64(idle_timeout),
                 status: true,
                 report_wait: Duration::from_secs(2),
@@ -356,7 +394,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 }
             }
         }
-        Command::Monitor { telemetry, zenoh_connect: _, duration, record, report, idle_timeout } => {
+        Command::Monitor { telemetry, zenoh_connect: _, duration, record, report, mcap, rig, idle_timeout } => {
             let opts = hil_report::monitor::MonitorOptions {
                 prefix: telemetry,
                 duration: duration.map(Duration::from_secs_f64),
@@ -364,6 +402,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 report: report.clone(),
                 idle_timeout: Duration::from_secs_f64(idle_timeout),
                 status: true,
+                mcap,
+                rig: bridge::Rig::load_or_paper(rig.as_deref()).map_err(|e| e.to_string())?,
             };
             let stop = bridge::signals::stop_flag();
             let out = hil_report::monitor::run(&opts, &stop).map_err(|e| e.to_string())?;
@@ -419,12 +459,15 @@ fn run(cli: Cli) -> Result<(), String> {
                 None => print!("{text}"),
             }
         }
-        Command::BusTimeline { bus_model, rate, feedback_deadline, cycles, json, bus_log, bus_csv } => {
+        Command::BusTimeline { bus_model, rate, feedback_deadline, cycles, json, bus_log, bus_pcap, bus_csv } => {
             use bridge::bus_timeline::{run_cycles, BusProfile, NodeTiming};
             let profile = BusProfile::parse(&bus_model).map_err(|e| e.to_string())?;
             let t = run_cycles(profile, &BusConfig::default_six(), NodeTiming::default(), 1.0 / rate, feedback_deadline, cycles).map_err(|e| e.to_string())?;
             if let Some(p) = &bus_log {
                 std::fs::write(p, t.candump_log()).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
+            }
+            if let Some(p) = &bus_pcap {
+                std::fs::write(p, bridge::bus_timeline::pcap(&t.frames)).map_err(|e| format!("--bus-pcap {}: {e}", p.display()))?;
             }
             if let Some(p) = &bus_csv {
                 std::fs::write(p, t.frames_csv()).map_err(|e| format!("--bus-csv {}: {e}", p.display()))?;

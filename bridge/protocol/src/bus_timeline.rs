@@ -292,6 +292,22 @@ pub fn candump_log(frames: &[(usize, Delivery)]) -> String {
         out
 }
 
+/// The same frames as a pcap capture (`pcap`), in the order receivers took them, stamped with
+/// their end of EOF in virtual ns from the run's start. pcap has no interface per frame: a
+/// two-bus run's frames are merged into one capture (`--bus-log` names the bus).
+pub fn pcap(frames: &[(usize, Delivery)]) -> Vec<u8> {
+    let delivered = delivered(frames);
+    crate::pcap::capture(delivered.iter().map(|(t_ns, f)| (*t_ns, f)))
+}
+
+/// The frames receivers took (a transmission a bit error destroyed is left out), each at its end
+/// of EOF in virtual ns, in time order (ties: in bus order).
+pub fn delivered(frames: &[(usize, Delivery)]) -> Vec<(u64, Frame)> {
+    let mut out: Vec<(u64, Frame)> = frames.iter().filter(|(_, d)| d.bit_error_at.is_none()).map(|(_, d)| ((d.received_s * 1e9).round() as u64, d.frame)).collect();
+    out.sort_by_key(|(t_ns, _)| *t_ns);
+    out
+}
+
 /// One row per frame: `bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs,bit_error_at` (id
 /// and data in hex; `end_s` is the end of the interframe space; `node` 0 is the controller, k the
 /// k-th drive of that bus; `bit_error_at` the bit where an error destroyed this attempt, empty for
@@ -374,6 +390,18 @@ mod tests {
         let (sync, tpdo) = (t.frames[0].1, t.frames[1].1);
         let expected = t.timing.controller_wakeup_s + (sync.received_s - sync.start_s) + t.timing.drive_sync_to_tpdo_s + (tpdo.received_s - tpdo.start_s);
         assert!((t.cycles[0].feedback_in_s[0].unwrap() - expected).abs() < 1e-12);
+    }
+
+    /// The capture holds the log's frames, each at its end of EOF in ns, in time order.
+    #[test]
+    fn the_bus_capture_holds_the_logs_frames_in_time_order() {
+        let t = timeline("two-bus:classic:1000000");
+        let captured = crate::pcap::parse(&pcap(&t.frames)).unwrap();
+        assert_eq!(captured.len(), t.candump_log().lines().count());
+        assert!(captured.windows(2).all(|w| w[0].0 <= w[1].0));
+        let mut expected: Vec<(u64, Frame)> = t.frames.iter().map(|(_, d)| ((d.received_s * 1e9).round() as u64, d.frame)).collect();
+        expected.sort_by_key(|(t_ns, _)| *t_ns);
+        assert_eq!(captured, expected);
     }
 
     /// The log reads back as frames, in bus order, and the same run gives the same bytes.

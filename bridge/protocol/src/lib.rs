@@ -4,7 +4,7 @@
 //! server (`sdo`), EMCY codes in words (`emcy`), the CiA 402 state machine (`cia402`), PDO units
 //! (`scaling`), LSS commissioning (`lss`, CiA 305), bus timing (`busload`: worst case; `frame_bits`: exact lengths; `bus_model`: a
 //! classic or FD bus with arbitration in virtual time; `bus_timeline`: the control cycle on it),
-//! the DBC/EDS files rendered from the same tables (`files`), and the house's one seeded
+//! the DBC/EDS files rendered from the same tables (`files`), pcap captures (`pcap`), a frame's CANopen meaning as fields (`meaning`), and the house's one seeded
 //! generator (`split_mix`).
 
 pub mod bus_file;
@@ -20,6 +20,8 @@ pub mod files;
 pub mod frame;
 pub mod frame_bits;
 pub mod lss;
+pub mod meaning;
+pub mod pcap;
 pub mod scaling;
 pub mod sdo;
 pub mod split_mix;

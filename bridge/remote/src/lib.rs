@@ -221,6 +221,9 @@ pub struct RemoteMonitorOptions {
     /// With one rig, these paths; with a pattern, `<path>.<rig>` (the rig's prefix with `/` → `_`).
     pub record: Option<PathBuf>,
     pub report: Option<PathBuf>,
+    /// An MCAP recording per rig (named as `record`), the platform drawn with `rig`.
+    pub mcap: Option<PathBuf>,
+    pub rig: bridge::Rig,
     pub idle_timeout: Duration,
     pub status: bool,
     /// How long to wait for the controller's report after a rig's final sample.
@@ -271,7 +274,10 @@ pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Res
             let key = sample.key_expr().as_str().to_string();
             let Some((rig_prefix, stream)) = key.rsplit_once('/') else { continue };
             if !rigs.contains_key(rig_prefix) {
-                let rig = RigMonitor::new(rig_prefix, per_rig(&opts.record, &opts.pattern, rig_prefix), opts.report.is_some())?;
+                let mut rig = RigMonitor::new(rig_prefix, per_rig(&opts.record, &opts.pattern, rig_prefix), opts.report.is_some())?;
+                if let Some(path) = per_rig(&opts.mcap, &opts.pattern, rig_prefix) {
+                    rig = rig.with_mcap(&path, &opts.rig)?;
+                }
                 rigs.insert(rig_prefix.to_string(), rig);
             }
             let rig = rigs.get_mut(rig_prefix).unwrap();
@@ -292,7 +298,11 @@ pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Res
                 "plant" => {
                     plant.clear();
                     match wire::decode_samples::<PlantSample>(&bytes, &mut plant) {
-                        Ok(_) => plant.iter().for_each(|p| rig.plant(p)),
+                        Ok(_) => {
+                            for p in &plant {
+                                rig.plant(p)?;
+                            }
+                        }
                         Err(_) => rig.out.bad_batches += 1,
                     }
                 }

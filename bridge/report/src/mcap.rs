@@ -83,7 +83,12 @@ impl McapRecording {
     /// A file inside the recording (MCAP attachment), as JSON.
     pub fn attach_json(&mut self, name: &str, log_time_ns: u64, value: &impl Serialize) -> Result<(), McapError> {
         let data = serde_json::to_vec_pretty(value).map_err(|source| McapError::Encode { path: self.path.clone(), topic: name.to_string(), source })?;
-        let attachment = mcap::Attachment { log_time: log_time_ns, create_time: log_time_ns, name: name.to_string(), media_type: "application/json".into(), data: data.into() };
+        self.attach_bytes(name, log_time_ns, "application/json", &data)
+    }
+
+    /// A file inside the recording (MCAP attachment) of the given media type.
+    pub fn attach_bytes(&mut self, name: &str, log_time_ns: u64, media_type: &str, data: &[u8]) -> Result<(), McapError> {
+        let attachment = mcap::Attachment { log_time: log_time_ns, create_time: log_time_ns, name: name.to_string(), media_type: media_type.into(), data: data.to_vec().into() };
         let result = self.writer.attach(&attachment);
         result.map_err(self.mcap())
     }

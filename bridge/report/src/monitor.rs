@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use crate::recording::{RecordingSetup, RunRecorder};
 use crate::report::{ReportBuilder, RunFindings};
 use bridge::telemetry::{self, flag, ControllerSample, GapCounter, PlantSample, TelemetrySubscriber};
 use bridge::timing::{histogram, record};
@@ -20,6 +21,9 @@ pub struct MonitorOptions {
     pub idle_timeout: Duration,
     /// Print the live status line (to stderr) once a second.
     pub status: bool,
+    /// Write an MCAP recording of the samples here (`recording`), the platform drawn with `rig`.
+    pub mcap: Option<PathBuf>,
+    pub rig: bridge::Rig,
 }
 
 /// What a report says of the 1 kHz loop.
@@ -81,6 +85,51 @@ pub enum MonitorError {
     Record { path: std::path::PathBuf, source: std::io::Error },
     #[error("--report: {0}")]
     Report(#[from] crate::report::ReportError),
+    #[error("--mcap {0}")]
+    Mcap(#[from] crate::mcap::McapError),
+}
+
+/// The monitor's MCAP recording: log times on the controller's clock (CLOCK_REALTIME: cycle k
+/// at t0 + k·T, t0 from the first sample's publish stamp less its wake-up and cycle time).
+struct MonitorRecording {
+    rec: RunRecorder,
+    t0_ns: Option<u64>,
+    period_ns: u64,
+    /// Plant samples that came before the controller's first (their SYNC's t_k unknown yet).
+    pending_plant: Vec<PlantSample>,
+    last_ns: u64,
+}
+
+/// Plant samples held at most before the controller's first sample.
+const MAX_PENDING_PLANT: usize = 10_000;
+
+impl MonitorRecording {
+    fn controller(&mut self, s: &ControllerSample) -> Result<(), crate::mcap::McapError> {
+        if self.t0_ns.is_none() {
+            self.period_ns = if s.nominal_period_ns > 0 { s.nominal_period_ns } else { 1_000_000 };
+            let published = if s.published_unix_ns > 0 { s.published_unix_ns } else { telemetry::unix_now_ns() };
+            self.t0_ns = Some(published.saturating_sub(s.wakeup_ns + s.cycle_ns + s.cycle * self.period_ns));
+            for p in std::mem::take(&mut self.pending_plant) {
+                self.plant(&p)?;
+            }
+        }
+        let at = self.t0_ns.unwrap_or(0) + s.cycle * self.period_ns;
+        self.last_ns = self.last_ns.max(at);
+        self.rec.controller(at, s, None)
+    }
+
+    fn plant(&mut self, p: &PlantSample) -> Result<(), crate::mcap::McapError> {
+        match self.t0_ns {
+            // SYNC n is cycle n − 1's.
+            Some(t0) => self.rec.plant(t0 + p.sync.saturating_sub(1) * self.period_ns, p),
+            None => {
+                if self.pending_plant.len() < MAX_PENDING_PLANT {
+                    self.pending_plant.push(*p);
+                }
+                Ok(())
+            }
+        }
+    }
 }
 
 /// One rig's side of the monitor: what it received, recorded and reports, whatever the source.
@@ -97,6 +146,7 @@ pub struct RigMonitor {
     latency: hdrhistogram::Histogram<u64>,
     pub last_sample: Option<Instant>,
     pub final_at: Option<Instant>,
+    recording: Option<MonitorRecording>,
 }
 
 impl RigMonitor {
@@ -123,7 +173,16 @@ impl RigMonitor {
             latency: histogram(),
             last_sample: None,
             final_at: None,
+            recording: None,
         })
+    }
+
+    /// Also write an MCAP recording of this rig's samples to `path` (the platform drawn with `rig`).
+    pub fn with_mcap(mut self, path: &Path, rig: &bridge::Rig) -> Result<RigMonitor, MonitorError> {
+        let setup = RecordingSetup { rig: rig.clone(), bus: bridge::canopen::BusConfig::default_six(), node: "hil-bridge monitor".into(), timed: true };
+        let rec = RunRecorder::create(path, setup)?;
+        self.recording = Some(MonitorRecording { rec, t0_ns: None, period_ns: 1_000_000, pending_plant: Vec::new(), last_ns: 0 });
+        Ok(self)
     }
 
     /// One controller sample; `received_unix_ns`: when it arrived here, for a remote monitor's
@@ -142,6 +201,9 @@ impl RigMonitor {
         if let Some(r) = self.report.as_mut() {
             r.add(s);
         }
+        if let Some(r) = self.recording.as_mut() {
+            r.controller(s)?;
+        }
         if let Some(now) = received_unix_ns {
             if s.published_unix_ns > 0 {
                 record(&mut self.latency, now.saturating_sub(s.published_unix_ns));
@@ -153,9 +215,13 @@ impl RigMonitor {
         Ok(false)
     }
 
-    pub fn plant(&mut self, p: &PlantSample) {
+    pub fn plant(&mut self, p: &PlantSample) -> Result<(), MonitorError> {
         self.last_sample = Some(Instant::now());
         self.out.plant.see(p.sync);
+        if let Some(r) = self.recording.as_mut() {
+            r.plant(p)?;
+        }
+        Ok(())
     }
 
     /// The status line of the last second (and a fresh second).
@@ -185,6 +251,7 @@ impl RigMonitor {
             let us = |q: f64| self.latency.value_at_quantile(q) as f64 / 1e3;
             self.out.latency_us = Some((us(0.5), us(0.99), self.latency.max() as f64 / 1e3));
         }
+        let mut latency = None;
         if let (Some(r), Some(dir)) = (self.report.take(), report_dir) {
             let report = r.finish(dir, &RunFindings::default())?;
             self.out.loop_verdict = Some(LoopVerdict::of(&report));
@@ -209,6 +276,20 @@ impl RigMonitor {
                     write("controller_report.md", md.to_string())?;
                 }
             }
+            latency = Some(report);
+        }
+        if let Some(mut r) = self.recording.take() {
+            // No controller sample came: the plant's own clock places them.
+            for p in std::mem::take(&mut r.pending_plant) {
+                r.rec.plant((p.t_s.max(0.0) * 1e9) as u64, &p)?;
+            }
+            // The controller's own summary when its report came (a relay's); else what was seen.
+            let summary = match &self.out.controller_report {
+                Some(report) => report["summary"].clone(),
+                None => serde_json::json!({ "source": source, "telemetry": self.prefix, "cycles": self.out.controller.received, "controller_samples_lost": self.out.controller.lost, "plant_samples": self.out.plant.received, "run_finished": self.out.saw_final }),
+            };
+            let t0 = r.t0_ns.unwrap_or(0);
+            r.rec.finish(t0, r.period_ns, r.last_ns, &summary, latency.as_ref())?;
         }
         Ok(self.out)
     }
@@ -220,6 +301,9 @@ pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, M
     let controller = TelemetrySubscriber::<ControllerSample>::create(&controller_name)?;
     let plant = TelemetrySubscriber::<PlantSample>::create(&plant_name)?;
     let mut rig = RigMonitor::new(&opts.prefix, opts.record.clone(), opts.report.is_some())?;
+    if let Some(path) = &opts.mcap {
+        rig = rig.with_mcap(path, &opts.rig)?;
+    }
     rig.out.cleaned_dead_nodes = controller.cleaned_dead_nodes + plant.cleaned_dead_nodes;
     let start = Instant::now();
     let mut next_status = start + Duration::from_secs(1);
@@ -230,7 +314,7 @@ pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, M
             }
         }
         while let Some(p) = plant.receive()? {
-            rig.plant(&p);
+            rig.plant(&p)?;
         }
         let now = Instant::now();
         if rig.last_sample.is_some_and(|t| now - t > opts.idle_timeout) {
@@ -254,7 +338,7 @@ pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, M
     let settle = Instant::now() + Duration::from_millis(100);
     while Instant::now() < settle {
         while let Some(p) = plant.receive()? {
-            rig.plant(&p);
+            rig.plant(&p)?;
         }
         std::thread::sleep(Duration::from_millis(5));
     }

@@ -109,17 +109,7 @@ fn findings_md(f: &RunFindings) -> String {
         let host = bursts.iter().filter(|b| b.cause == BurstCause::Host).count();
         md.push_str(&format!("\nOverrun bursts: {} — {host} while a probe above the loop's priority was held or slowed too (the host took a vCPU away or slowed it), {} ours:\n\n", bursts.len(), bursts.len() - host));
         for b in bursts.iter().take(LISTED_RANGES) {
-            let cycles = if b.first == b.last { b.first.to_string() } else { format!("{}–{}", b.first, b.last) };
-            let held = match (b.probe_held_us, b.probe_slowed_us) {
-                (Some(h), _) => format!(" (probe held {:.1} ms)", h / 1e3),
-                (None, Some(s)) => format!(" (a probe's work lost {s:.0} µs to a slow CPU)"),
-                (None, None) => String::new(),
-            };
-            let cause = match b.cause {
-                BurstCause::Host => "host",
-                BurstCause::Ours => "ours",
-            };
-            md.push_str(&format!("- cycles {cycles}: {cause}{held}\n"));
+            md.push_str(&format!("- {}\n", b.words()));
         }
         if bursts.len() > LISTED_RANGES {
             md.push_str(&format!("- … {} more in the run's summary.json\n", bursts.len() - LISTED_RANGES));

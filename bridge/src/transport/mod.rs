@@ -1,6 +1,6 @@
 //! Transports: one trait, so the controller and the emulator never know which bus they are on.
 //! One backend per file: `udp` (python-can's UDP multicast bus, codec in `python_can`),
-//! `socketcan`, `memory` (in-process), and `faults` (a wrapper that injects faults).
+//! `socketcan`, `memory` (in-process), `faults` (a wrapper that injects faults) and `capture` (one that keeps every frame).
 //!
 //! - `socketcan:<iface>`: Linux SocketCAN (classic and FD frames, kernel receive timestamps,
 //!   id filters in the kernel).
@@ -16,6 +16,7 @@ use std::time::{Duration, SystemTime};
 
 use crate::frame::Frame;
 
+pub mod capture;
 pub mod faults;
 pub mod memory;
 pub mod modelled;
@@ -23,6 +24,7 @@ pub mod python_can;
 pub mod socketcan;
 pub mod udp;
 
+pub use capture::{CapturedFrame, CapturingTransport, Direction};
 pub use memory::{memory_bus, MemoryTransport};
 pub use modelled::{BusAgent, ModelledBus, ModelledBusOptions};
 pub use udp::{decode_python_can, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};

@@ -105,6 +105,23 @@ fn drop_own_datagrams(own_port: u16) -> [libc::sock_filter; 4] {
     ]
 }
 
+/// Receive buffer asked for: ~4000 datagrams, a third of a second of a 1 kHz six-drive bus, so
+/// a reader the scheduler holds back (a dump beside real-time threads) loses nothing. Measured
+/// here: with the default (net.core.rmem_default, 208 KiB) `hil-bridge dump` lost 20-200 of a
+/// real-time run's start-up frames (the kernel's UDP RcvbufErrors rose by as many).
+const RECEIVE_BUFFER_BYTES: usize = 4 << 20;
+
+/// SO_RCVBUFFORCE (root: past net.core.rmem_max), else SO_RCVBUF (capped at rmem_max); a
+/// smaller buffer than asked is not an error.
+fn set_receive_buffer(socket: &socket2::Socket, bytes: usize) {
+    let size = bytes as libc::c_int;
+    // SAFETY: a valid socket and a c_int option value that outlives the call.
+    let forced = unsafe { libc::setsockopt(socket.as_raw_fd(), libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, &size as *const _ as *const libc::c_void, std::mem::size_of::<libc::c_int>() as u32) };
+    if forced != 0 {
+        let _ = socket.set_recv_buffer_size(bytes);
+    }
+}
+
 impl UdpTransport {
     pub fn open(group: IpAddr, port: u16, reach: UdpReach) -> Result<UdpTransport, TransportError> {
         use socket2::{Domain, Protocol, Socket, Type};
@@ -131,6 +148,7 @@ impl UdpTransport {
             IpAddr::V4(g) => rx.join_multicast_v4(&g, &Ipv4Addr::UNSPECIFIED).map_err(io("join the IPv4 multicast group"))?,
         }
         rx.set_nonblocking(true).map_err(io("nonblocking"))?;
+        set_receive_buffer(&rx, RECEIVE_BUFFER_BYTES);
         let tx = Socket::new(domain, Type::DGRAM, Some(Protocol::UDP)).map_err(io("socket"))?;
         match group {
             IpAddr::V6(_) => {

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use bridge::stall_probe::{self, CpuTimes, ProbeRecord};
 use bridge::telemetry::{self, ControllerSample, ReportBlob, TelemetryPublisher, TelemetryRelay};
+use bridge::transport::{CapturingTransport, Transport};
 use bridge::Rig;
 use controller::bus_port::RunOptions;
 use controller::control_loop::LoopOutcome;
@@ -65,6 +66,10 @@ pub struct Args {
     /// --replay-timing` runs the scenario offline with exactly these instants.
     #[arg(long, conflicts_with = "lockstep")]
     timing: Option<PathBuf>,
+    /// Write every frame the controller sent and received (start-up, cycles, safe stop) to this
+    /// pcap capture for Wireshark (SocketCAN link type, ns time stamps).
+    #[arg(long)]
+    bus_pcap: Option<PathBuf>,
     #[command(flatten)]
     telemetry: bridge::cli::TelemetryArgs,
     #[command(flatten)]
@@ -107,8 +112,15 @@ pub fn main(a: Args) -> Outcome {
     if let Some(flag) = a.out.recording_flag() {
         check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
-    if a.report.is_some() {
-        check_record_memory("--report", cycles, std::mem::size_of::<ControllerSample>())?;
+    let keep_samples = a.report.is_some() || a.out.mcap.is_some();
+    if keep_samples {
+        check_record_memory(if a.report.is_some() { "--report" } else { "--mcap" }, cycles, std::mem::size_of::<ControllerSample>())?;
+    }
+    // Room for every frame: a SYNC, three PDOs per drive and a heartbeat a cycle, and the
+    // start-up's and safe stop's SDO and NMT traffic.
+    let capture_frames = if a.bus_pcap.is_some() || a.out.mcap.is_some() { cycles as usize * (2 + 3 * bus_setup.bus.nodes.len()) + 20_000 } else { 0 };
+    if capture_frames > 0 {
+        check_record_memory(if a.bus_pcap.is_some() { "--bus-pcap" } else { "--mcap" }, capture_frames as u64, std::mem::size_of::<bridge::transport::CapturedFrame>())?;
     }
     if a.timing.is_some() {
         check_record_memory("--timing", cycles, std::mem::size_of::<bridge::loop_timing::ControllerCycleTiming>())?;
@@ -164,7 +176,8 @@ pub fn main(a: Args) -> Outcome {
             }
         }
     };
-    let mut session = BusSession::start(transport.as_mut(), &bus_setup, rig.max_force_n, period, &opts).map_err(|e| format!("start-up: {e}"))?;
+    let mut capture = CapturingTransport::new(transport.as_mut(), capture_frames);
+    let mut session = BusSession::start(&mut capture, &bus_setup, rig.max_force_n, period, &opts).map_err(|e| format!("start-up: {e}"))?;
 
     let prefix = a.telemetry.prefix(&rig.name);
     let mut relay = prefix.as_ref().and_then(|p| {
@@ -181,7 +194,7 @@ pub fn main(a: Args) -> Outcome {
             .ok()
     });
     // Samples for the report, all allocated before the first cycle.
-    let keep = a.report.is_some();
+    let keep = keep_samples;
     let mut samples: Vec<ControllerSample> = Vec::with_capacity(if keep { cycles as usize + 1 } else { 0 });
     // Stall probes: one per CPU, one priority above the loop, sharing nothing with it.
     let probes = if a.no_probe {
@@ -208,7 +221,8 @@ pub fn main(a: Args) -> Outcome {
     if let Some(k) = keep_awake {
         k.stop();
     }
-    let (transport, shutdown_errors) = session.safe_stop();
+    let (capture, shutdown_errors) = session.safe_stop();
+    let transport = &*capture;
     let end = cyclic.map_err(|e| e.to_string())?;
     let steal_percent = cpu_before.zip(CpuTimes::read()).and_then(|(a, b)| b.steal_percent_since(&a));
     let probes: Vec<ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
@@ -251,9 +265,6 @@ pub fn main(a: Args) -> Outcome {
     if let Some(p) = &a.out.trace {
         controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
     }
-    if let Some(p) = &a.out.mcap {
-        controller::recording::write_run(p, cycle.trace(), outcome.first_scheduled_ns.unwrap_or(0), period, &summary).map_err(|e| format!("--mcap {e}"))?;
-    }
     if let Some(p) = &a.timing {
         let record = outcome.timing_record(period_ns).ok_or_else(|| format!("--timing {}: no cycle ran", p.display()))?;
         std::fs::write(p, record.to_csv()).map_err(|e| format!("--timing {}: {e}", p.display()))?;
@@ -278,6 +289,29 @@ pub fn main(a: Args) -> Outcome {
         }
         None => None,
     };
+    if capture.overflowed > 0 {
+        eprintln!("controller: warning: the bus capture kept {} frames; {} more did not fit the room reserved", capture.frames().len(), capture.overflowed);
+    }
+    if let Some(p) = &a.bus_pcap {
+        let mut frames: Vec<(u64, &bridge::frame::Frame)> = capture.frames().iter().map(|c| (capture.wall_ns(c.t_ns), &c.frame)).collect();
+        frames.sort_by_key(|(t_ns, _)| *t_ns);
+        std::fs::write(p, bridge::pcap::capture(frames)).map_err(|e| format!("--bus-pcap {}: {e}", p.display()))?;
+    }
+    if let Some(p) = &a.out.mcap {
+        let mut frames: Vec<(u64, bridge::frame::Frame)> = capture.frames().iter().map(|c| (c.t_ns, c.frame)).collect();
+        frames.sort_by_key(|(t_ns, _)| *t_ns);
+        let recording = controller::recording::RunRecording {
+            cycle: &cycle,
+            samples: Some(&samples),
+            t0_ns: outcome.first_scheduled_ns.unwrap_or(0),
+            ground_truth: &[],
+            frames: &frames,
+            bus: &bus_setup.bus,
+            summary: &summary,
+            latency: report.as_ref(),
+        };
+        controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
+    }
     if let Some(publisher) = report_publisher.as_mut() {
         // The verdict for monitors elsewhere (hil-bridge relay carries it to Zenoh).
         if let Err(e) = publish_report(publisher, &summary, report.as_ref().map(|r| r.markdown.as_str())) {

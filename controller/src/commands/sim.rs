@@ -120,6 +120,10 @@ struct ModelledBusArgs {
     /// Write every frame in candump's log format, stamped with its end of EOF (one law only).
     #[arg(long, requires = "bus_model")]
     bus_log: Option<PathBuf>,
+    /// Write every frame as a pcap capture for Wireshark (SocketCAN link type, ns stamps at the
+    /// end of EOF in virtual time; one law only).
+    #[arg(long, requires = "bus_model")]
+    bus_pcap: Option<PathBuf>,
     /// Write one row per frame: bus,queued_s,start_s,end_s,id,dlc,data,bits,node,fd,brs (one law only).
     #[arg(long, requires = "bus_model")]
     bus_csv: Option<PathBuf>,
@@ -203,7 +207,7 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
             DriveTxOrder::ById => TxOrder::ByIdentifier,
             DriveTxOrder::Fifo => TxOrder::Fifo,
         },
-        keep_frames: a.bus_log.is_some() || a.bus_csv.is_some() || a.bus_gantt.is_some(),
+        keep_frames: a.bus_log.is_some() || a.bus_pcap.is_some() || a.bus_csv.is_some() || a.bus_gantt.is_some(),
         faults,
         bit_errors: (a.bit_error_rate > 0.0).then_some(bridge::bus_model::BitErrors { per_bit: a.bit_error_rate, seed: a.bit_error_seed }),
         ..ModelledRig::defaults(profile, start_pose)
@@ -212,8 +216,17 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
     Ok(ModelledSetup { spec: spec.to_string(), rig, opts })
 }
 
+/// What a run leaves for its MCAP recording beyond the trace: cycle 0's instant (ns), the plant's
+/// truth and the frames, on the run's clock.
+#[derive(Default)]
+struct Recorded {
+    t0_ns: u64,
+    ground_truth: Vec<(u64, bridge::telemetry::PlantSample)>,
+    frames: Vec<(u64, bridge::frame::Frame)>,
+}
+
 /// One law's run on the modelled bus: the summary's bus parts, with the bus files written.
-fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle: &mut ControlCycle, cycles: u64) -> Result<(u64, BusLoopSummary, ModelledBusSummary), String> {
+fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle: &mut ControlCycle, cycles: u64) -> Result<(u64, BusLoopSummary, ModelledBusSummary, Recorded), String> {
     let run = modelled_run::run_modelled(rig, &setup.rig, cycle, &setup.opts, cycles, &mut |_| {}).map_err(|e| e.to_string())?;
     let out = &run.outcome;
     let modelled = ModelledBusSummary {
@@ -233,6 +246,9 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
     if let Some(p) = &a.bus_log {
         std::fs::write(p, bridge::bus_timeline::candump_log(&run.frames)).map_err(|e| format!("--bus-log {}: {e}", p.display()))?;
     }
+    if let Some(p) = &a.bus_pcap {
+        std::fs::write(p, bridge::bus_timeline::pcap(&run.frames)).map_err(|e| format!("--bus-pcap {}: {e}", p.display()))?;
+    }
     if let Some(p) = &a.bus_csv {
         std::fs::write(p, bridge::bus_timeline::frames_csv(&run.frames)).map_err(|e| format!("--bus-csv {}: {e}", p.display()))?;
     }
@@ -241,12 +257,13 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
         let gantt = modelled_run::cycle_gantt(&run, k, cycle.period_s, setup.opts.feedback_deadline_fraction);
         hil_report::plot::write_gantt(dir, &format!("bus-cycle-{k}"), &gantt).map_err(|e| format!("--bus-gantt {}: {e}", dir.display()))?;
     }
-    Ok((out.cycles_run, BusLoopSummary::of(out, run.undecoded.total(), run.injected, run.shutdown_errors.clone()), modelled))
+    let recorded = Recorded { t0_ns: (run.first_cycle_s * 1e9).round() as u64, ground_truth: run.ground_truth.clone(), frames: bridge::bus_timeline::delivered(&run.frames) };
+    Ok((out.cycles_run, BusLoopSummary::of(out, run.undecoded.total(), run.injected, run.shutdown_errors.clone()), modelled, recorded))
 }
 
 pub fn main(a: Args) -> Outcome {
     let kinds = a.law.0;
-    let one_law_only = [("--trace", a.out.trace.is_some()), ("--mcap", a.out.mcap.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
+    let one_law_only = [("--trace", a.out.trace.is_some()), ("--mcap", a.out.mcap.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-pcap", a.bus.bus_pcap.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
     if let Some((flag, _)) = one_law_only.iter().find(|(_, given)| *given).filter(|_| kinds.len() != 1) {
         return Err(usage(flag, "give one law, not all"));
     }
@@ -263,10 +280,15 @@ pub fn main(a: Args) -> Outcome {
     if let Some(flag) = a.out.recording_flag() {
         check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
-    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution) };
+    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some() };
     let replay = replay_timing(&a.replay)?;
     let modelled = match &a.bus.bus_model {
-        Some(spec) => Some(modelled_setup(&a.bus, spec, a.plant_step, PaperTrajectory::new(a.smooth_corners).pose(0.0).pose, a.bus.faults.faults.clone())?),
+        Some(spec) => {
+            let mut setup = modelled_setup(&a.bus, spec, a.plant_step, PaperTrajectory::new(a.smooth_corners).pose(0.0).pose, a.bus.faults.faults.clone())?;
+            setup.rig.keep_frames |= a.out.mcap.is_some();
+            setup.rig.record_ground_truth = a.out.mcap.is_some();
+            Some(setup)
+        }
         None => None,
     };
     let conditions = SimConditions { feedback_delay_cycles: a.feedback_delay_cycles, plant_mass_scale: a.plant_mass_scale, quantised: !a.no_quantise, smooth_corners_s: a.smooth_corners, replay: replay.as_ref().map(|(_, c)| c.clone()) };
@@ -278,25 +300,27 @@ pub fn main(a: Args) -> Outcome {
             cycle = cycle.with_trace(cycles as usize);
         }
         cycle.check_run(cycles).map_err(|e| e.to_string())?;
-        let summary = match &modelled {
+        let (summary, recorded) = match &modelled {
             Some(setup) => {
-                let (cycles_run, bus_loop, bus) = on_modelled_bus(setup, &a.bus, &rig, &mut cycle, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
-                RunSummary { conditions: Some(conditions.clone()), bus_loop: Some(bus_loop), modelled: Some(bus), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles_run, &cycle.metrics) }
+                let (cycles_run, bus_loop, bus, recorded) = on_modelled_bus(setup, &a.bus, &rig, &mut cycle, cycles).map_err(|e| format!("{}: {e}", kind.name()))?;
+                (RunSummary { conditions: Some(conditions.clone()), bus_loop: Some(bus_loop), modelled: Some(bus), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles_run, &cycle.metrics) }, recorded)
             }
             None => {
-                match &replay {
-                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(drop),
-                    None => sim::run(&mut cycle, options, cycles).map(drop),
+                let ground_truth = match &replay {
+                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| Vec::new()),
+                    None => sim::run(&mut cycle, options, cycles).map(|plant| plant.ground_truth().to_vec()),
                 }
                 .map_err(|e| format!("{}: {e}", kind.name()))?;
-                RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }
+                (RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }, Recorded { ground_truth, ..Recorded::default() })
             }
         };
         if let Some(p) = &a.out.trace {
             controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
         }
         if let Some(p) = &a.out.mcap {
-            controller::recording::write_run(p, cycle.trace(), 0, period, &summary).map_err(|e| format!("--mcap {e}"))?;
+            let bus = modelled.as_ref().map_or_else(bridge::canopen::BusConfig::default_six, |m| m.rig.bus.clone());
+            let recording = controller::recording::RunRecording { cycle: &cycle, samples: None, t0_ns: recorded.t0_ns, ground_truth: &recorded.ground_truth, frames: &recorded.frames, bus: &bus, summary: &summary, latency: None };
+            controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
         }
         results.push(summary);
         if a.out.plot.is_some() {

@@ -1,0 +1,142 @@
+//! A transport wrapper that keeps every frame its node sends and receives, stamped on the bus's
+//! clock (`--bus-pcap`, the recording's `/can`). Room for the frames is reserved up front, so a
+//! real-time loop records without allocating; frames beyond it are counted, not kept.
+//!
+//! What it holds is the node's view of the bus: its own frames as it handed them to the transport
+//! (before a `--faults` wrapper inside it acts) and the frames its filters let through.
+
+use std::time::Duration;
+
+use crate::frame::Frame;
+use super::{FaultCounters, IdFilter, Received, Transport, TransportError};
+
+/// Which way a captured frame went, seen from the capturing node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    Sent,
+    Received,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CapturedFrame {
+    /// On the bus's clock (`Transport::now_ns`): when the send began, or the receive stamp.
+    pub t_ns: u64,
+    pub direction: Direction,
+    pub frame: Frame,
+}
+
+pub struct CapturingTransport<T: Transport> {
+    inner: T,
+    frames: Vec<CapturedFrame>,
+    /// Frames not kept because the reserved room was full.
+    pub overflowed: u64,
+    /// CLOCK_REALTIME − the bus's clock at the start (ns), to stamp a capture file in wall time.
+    pub wall_offset_ns: i128,
+}
+
+impl<T: Transport> CapturingTransport<T> {
+    /// Keeps at most `capacity` frames (reserved now); 0: keeps nothing, counts nothing (a
+    /// capture that is off reads no clock either).
+    pub fn new(inner: T, capacity: usize) -> CapturingTransport<T> {
+        let wall_offset_ns = crate::timing::wall_now_ns() as i128 - inner.now_ns() as i128;
+        CapturingTransport { inner, frames: Vec::with_capacity(capacity), overflowed: 0, wall_offset_ns }
+    }
+
+    fn on(&self) -> bool {
+        self.frames.capacity() > 0
+    }
+
+    fn keep(&mut self, t_ns: u64, direction: Direction, frame: &Frame) {
+        if self.frames.len() < self.frames.capacity() {
+            self.frames.push(CapturedFrame { t_ns, direction, frame: *frame });
+        } else {
+            self.overflowed += 1;
+        }
+    }
+
+    /// The frames in the order the node saw them.
+    pub fn frames(&self) -> &[CapturedFrame] {
+        &self.frames
+    }
+
+    /// A captured frame's instant in wall time (ns since the epoch), for a capture file.
+    pub fn wall_ns(&self, t_ns: u64) -> u64 {
+        (t_ns as i128 + self.wall_offset_ns).max(0) as u64
+    }
+
+    pub fn into_parts(self) -> (T, Vec<CapturedFrame>) {
+        (self.inner, self.frames)
+    }
+}
+
+impl<T: Transport> Transport for CapturingTransport<T> {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        if self.on() {
+            let t_ns = self.inner.now_ns();
+            self.keep(t_ns, Direction::Sent, frame);
+        }
+        self.inner.send(frame)
+    }
+    fn send_all(&mut self, frames: &[Frame]) -> Result<(), TransportError> {
+        if self.on() {
+            let t_ns = self.inner.now_ns();
+            for f in frames {
+                self.keep(t_ns, Direction::Sent, f);
+            }
+        }
+        self.inner.send_all(frames)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
+        let received = self.inner.recv(timeout)?;
+        if let (true, Some(r)) = (self.on(), &received) {
+            self.keep(r.stamp_ns, Direction::Received, &r.frame);
+        }
+        Ok(received)
+    }
+    fn set_filters(&mut self, filters: &[IdFilter]) -> Result<(), TransportError> {
+        self.inner.set_filters(filters)
+    }
+    fn fault_counters(&self) -> Option<FaultCounters> {
+        self.inner.fault_counters()
+    }
+    fn queue_full_waits(&self) -> u64 {
+        self.inner.queue_full_waits()
+    }
+    fn now_ns(&self) -> u64 {
+        self.inner.now_ns()
+    }
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        self.inner.sleep_until_ns(t_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transport::memory_bus;
+
+    /// Both directions are kept in order with their stamps, and frames past the room are
+    /// counted, not kept.
+    #[test]
+    fn sends_and_receives_are_kept_until_the_room_is_full() {
+        let mut ends = memory_bus(2).into_iter();
+        let (a, mut b) = (ends.next().unwrap(), ends.next().unwrap());
+        let mut a = CapturingTransport::new(a, 3);
+        a.send(&Frame::standard(0x080, &[])).unwrap();
+        b.send(&Frame::standard(0x181, &[1])).unwrap();
+        let got = a.recv(Duration::from_millis(100)).unwrap().unwrap();
+        a.send_all(&[Frame::standard(0x201, &[2]), Frame::standard(0x202, &[3])]).unwrap();
+        let kept: Vec<(Direction, u32)> = a.frames().iter().map(|c| (c.direction, c.frame.id)).collect();
+        assert_eq!(kept, [(Direction::Sent, 0x080), (Direction::Received, 0x181), (Direction::Sent, 0x201)]);
+        assert_eq!(a.frames()[1].t_ns, got.stamp_ns);
+        assert_eq!(a.overflowed, 1);
+        assert!(a.frames()[0].t_ns <= a.frames()[2].t_ns);
+        assert_eq!(b.recv(Duration::from_millis(100)).unwrap().unwrap().frame.id, 0x080);
+        let mut off = CapturingTransport::new(b, 0);
+        off.send(&Frame::standard(0x080, &[])).unwrap();
+        assert_eq!((off.frames().len(), off.overflowed), (0, 0));
+    }
+}
