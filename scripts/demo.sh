@@ -79,7 +79,8 @@ run_law() {
   sleep 0.3
   status=0
   "$bin"/controller run --bus "$bus" --law "$l" "$@" "${controller_cpu[@]}" "${keep_awake[@]}" --max-missed "$tolerance" "${controller_timing[@]}" --json \
-      --plot "$out/$name" --trace "$out/$name/trace.csv" --report "$out/$name/report" > "$out/$name.json" 2> "$out/controller-$name.log" || status=$?
+      --plot "$out/$name" --trace "$out/$name/trace.csv" --report "$out/$name/report" --mcap "$out/$name/run.mcap" --bus-pcap "$out/$name/bus.pcap" \
+      > "$out/$name.json" 2> "$out/controller-$name.log" || status=$?
   wait "$emulator_pid" 2>/dev/null || true
   emulator_pid=
   if [ ! -s "$out/$name.json" ]; then
@@ -162,5 +163,6 @@ for s in "${summaries[@]}"; do
   name=$(basename "$s" .json)
   [ -f "$out/$name/report/report.md" ] && echo "$name latency report: $(grep -m1 '^\*\*' "$out/$name/report/report.md" | tr -d '*')"
 done
-echo "plots: $out/<law>/*.svg|png, latency reports: $out/<law>/report/, per-cycle traces: $out/<law>/trace.csv, summaries: $out/<law>.json (a lockstep fallback: <law>-lockstep)"
+echo "latency reports: $out/<law>/report/report.html (a browser); recordings: $out/<law>/run.mcap (Foxglove, Lichtblick, PlotJuggler), $out/<law>/bus.pcap (Wireshark)"
+echo "plots: $out/<law>/*.svg|png, per-cycle traces: $out/<law>/trace.csv, summaries: $out/<law>.json (a lockstep fallback: <law>-lockstep)"
 exit $failed

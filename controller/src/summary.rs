@@ -266,6 +266,7 @@ impl RunSummary {
             probes: real.map(|r| r.probes.clone()).unwrap_or_default(),
             overrun_bursts: real.and_then(|r| r.overrun_bursts.clone()).unwrap_or_default(),
             slowest_cycle: real.and_then(|r| r.slowest_cycle.as_ref()).map(SlowestCycle::words),
+            preflight: real.and_then(|r| r.preflight.as_ref()).map(|p| p.verdict()),
         }
     }
 }

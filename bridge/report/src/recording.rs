@@ -83,24 +83,26 @@ struct ControllerMessage<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     latched_s: Option<f64>,
     flags: Vec<&'static str>,
-    #[serde(flatten)]
-    state: Option<ControllerState<'a>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    q: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    qd: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    q_desired: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    joint_error: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sync_error: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sliding: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    forces: Option<&'a [f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pose_error: Option<&'a [f64; 6]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     latency_us: Option<LatencyUs>,
     #[serde(skip_serializing_if = "Option::is_none")]
     missing_legs: Option<Vec<u8>>,
-}
-
-#[derive(Serialize)]
-struct ControllerState<'a> {
-    q: &'a [f64; 6],
-    qd: &'a [f64; 6],
-    q_desired: &'a [f64; 6],
-    joint_error: &'a [f64; 6],
-    sync_error: &'a [f64; 6],
-    sliding: &'a [f64; 6],
-    forces: &'a [f64; 6],
-    pose_error: &'a [f64; 6],
 }
 
 #[derive(Serialize)]
@@ -112,7 +114,7 @@ struct PlantMessage {
     /// True strokes q = l − L0 (m), from the pose by inverse kinematics.
     q: Option<[f64; 6]>,
     applied_forces: [f64; 6],
-    cia402_states: Vec<&'static str>,
+    cia402_states: [&'static str; 6],
     brakes_engaged: Vec<u8>,
     faults_total: u32,
 }
@@ -306,8 +308,84 @@ fn legs_of(bits: u32) -> Vec<u8> {
     (0..6u8).filter(|i| bits & (1 << i) != 0).map(|i| i + 1).collect()
 }
 
-fn point(v: &Vector3<f64>) -> serde_json::Value {
-    json!({ "x": v.x, "y": v.y, "z": v.z })
+/// foxglove.SceneUpdate's parts, as much of them as `/platform` uses (typed: a 100 Hz topic).
+#[derive(Serialize, Clone, Copy)]
+struct Point {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+fn point(v: &Vector3<f64>) -> Point {
+    Point { x: v.x, y: v.y, z: v.z }
+}
+
+#[derive(Serialize)]
+struct Quaternion {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+#[derive(Serialize)]
+struct Pose {
+    position: Point,
+    orientation: Quaternion,
+}
+
+#[derive(Serialize)]
+struct Color {
+    r: f64,
+    g: f64,
+    b: f64,
+    a: f64,
+}
+
+#[derive(Serialize)]
+struct LinePrimitive {
+    /// foxglove.LineType: 1 LINE_LOOP, 2 LINE_LIST.
+    r#type: u8,
+    pose: Pose,
+    thickness: f64,
+    scale_invariant: bool,
+    points: Vec<Point>,
+    color: Color,
+    colors: [Color; 0],
+    indices: [u32; 0],
+}
+
+#[derive(Serialize)]
+struct SceneEntity {
+    timestamp: Time,
+    frame_id: &'static str,
+    id: &'static str,
+    lifetime: Time,
+    frame_locked: bool,
+    metadata: [u8; 0],
+    arrows: [u8; 0],
+    cubes: [u8; 0],
+    spheres: [u8; 0],
+    cylinders: [u8; 0],
+    lines: [LinePrimitive; 1],
+    triangles: [u8; 0],
+    texts: [u8; 0],
+    models: [u8; 0],
+}
+
+#[derive(Serialize)]
+struct SceneUpdate {
+    deletions: [u8; 0],
+    entities: [SceneEntity; 3],
+}
+
+fn line(kind: u8, points: Vec<Point>, thickness: f64, (r, g, b): (f64, f64, f64)) -> LinePrimitive {
+    let pose = Pose { position: Point { x: 0.0, y: 0.0, z: 0.0 }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
+    LinePrimitive { r#type: kind, pose, thickness, scale_invariant: true, points, color: Color { r, g, b, a: 1.0 }, colors: [], indices: [] }
+}
+
+fn entity(at: Time, id: &'static str, line: LinePrimitive) -> SceneEntity {
+    SceneEntity { timestamp: at, frame_id: "base", id, lifetime: Time { sec: 0, nsec: 0 }, frame_locked: false, metadata: [], arrows: [], cubes: [], spheres: [], cylinders: [], lines: [line], triangles: [], texts: [], models: [] }
 }
 
 impl RunRecorder {
@@ -326,11 +404,28 @@ impl RunRecorder {
     /// instant its feedback was latched, where the writer knows it (the controller's trace).
     pub fn controller(&mut self, log_time_ns: u64, s: &ControllerSample, latched_s: Option<f64>) -> Result<(), McapError> {
         let missed = s.flags & flag::MISSED_PERIOD != 0;
-        let state = (!missed).then_some(ControllerState { q: &s.q, qd: &s.qd, q_desired: &s.q_desired, joint_error: &s.joint_error, sync_error: &s.sync_error, sliding: &s.sliding, forces: &s.forces, pose_error: &s.pose_error });
         let us = |ns: u64| ns as f64 / 1e3;
         let latency_us = (self.setup.timed && !missed).then(|| LatencyUs { wakeup: us(s.wakeup_ns), period: us(s.period_ns), compute: us(s.compute_ns), bus_rtt: (s.bus_rtt_ns > 0).then(|| us(s.bus_rtt_ns)), cycle: us(s.cycle_ns) });
         let missing_legs = (s.missing_legs != 0).then(|| legs_of(s.missing_legs));
-        let message = ControllerMessage { cycle: s.cycle, t_s: s.t_s, latched_s, flags: flag_names(s.flags), state, latency_us, missing_legs };
+        fn state(missed: bool, v: &[f64; 6]) -> Option<&[f64; 6]> {
+            (!missed).then_some(v)
+        }
+        let message = ControllerMessage {
+            cycle: s.cycle,
+            t_s: s.t_s,
+            latched_s,
+            flags: flag_names(s.flags),
+            q: state(missed, &s.q),
+            qd: state(missed, &s.qd),
+            q_desired: state(missed, &s.q_desired),
+            joint_error: state(missed, &s.joint_error),
+            sync_error: state(missed, &s.sync_error),
+            sliding: state(missed, &s.sliding),
+            forces: state(missed, &s.forces),
+            pose_error: state(missed, &s.pose_error),
+            latency_us,
+            missing_legs,
+        };
         self.rec.write(self.controller, log_time_ns, &message)?;
         self.counts[0] += 1;
         if !missed && s.cycle >= self.next_platform_cycle {
@@ -345,27 +440,18 @@ impl RunRecorder {
         let Ok(pose) = kinematics::forward_kinematics(&self.setup.rig, strokes, &self.fk_guess) else { return Ok(()) };
         let Ok(geometry) = kinematics::inverse_kinematics(&self.setup.rig, &pose) else { return Ok(()) };
         self.fk_guess = pose;
-        let base: Vec<_> = self.setup.rig.base_joints.iter().map(point).collect();
-        let top: Vec<_> = geometry.platform_joints.iter().map(point).collect();
-        let legs: Vec<_> = self.setup.rig.base_joints.iter().zip(&geometry.platform_joints).flat_map(|(b, a)| [point(b), point(a)]).collect();
-        let identity = json!({ "position": { "x": 0.0, "y": 0.0, "z": 0.0 }, "orientation": { "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 } });
-        let line = |kind: u8, points: Vec<serde_json::Value>, thickness: f64, (r, g, b): (f64, f64, f64)| {
-            json!({ "type": kind, "pose": identity, "thickness": thickness, "scale_invariant": true, "points": points, "color": { "r": r, "g": g, "b": b, "a": 1.0 }, "colors": [], "indices": [] })
-        };
-        let entity = |id: &str, lines: Vec<serde_json::Value>| {
-            json!({
-                "timestamp": time(log_time_ns), "frame_id": "base", "id": id, "lifetime": { "sec": 0, "nsec": 0 }, "frame_locked": false,
-                "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": lines, "triangles": [], "texts": [], "models": [],
-            })
-        };
-        let update = json!({
-            "deletions": [],
-            "entities": [
-                entity("base", vec![line(1, base, 4.0, (0.5, 0.5, 0.5))]),
-                entity("platform", vec![line(1, top, 4.0, (0.2, 0.4, 0.9))]),
-                entity("legs", vec![line(2, legs, 6.0, (0.95, 0.55, 0.1))]),
+        let base: Vec<Point> = self.setup.rig.base_joints.iter().map(point).collect();
+        let top: Vec<Point> = geometry.platform_joints.iter().map(point).collect();
+        let legs: Vec<Point> = self.setup.rig.base_joints.iter().zip(&geometry.platform_joints).flat_map(|(b, a)| [point(b), point(a)]).collect();
+        let at = time(log_time_ns);
+        let update = SceneUpdate {
+            deletions: [],
+            entities: [
+                entity(at, "base", line(1, base, 4.0, (0.5, 0.5, 0.5))),
+                entity(at, "platform", line(1, top, 4.0, (0.2, 0.4, 0.9))),
+                entity(at, "legs", line(2, legs, 6.0, (0.95, 0.55, 0.1))),
             ],
-        });
+        };
         self.rec.write(self.platform, log_time_ns, &update)?;
         self.counts[4] += 1;
         Ok(())
@@ -374,7 +460,7 @@ impl RunRecorder {
     /// The plant's ground truth at `log_time_ns`.
     pub fn plant(&mut self, log_time_ns: u64, p: &PlantSample) -> Result<(), McapError> {
         let q = kinematics::inverse_kinematics(&self.setup.rig, &Vector6::from(p.pose)).ok().map(|g| g.strokes.into());
-        let states = p.statuswords.iter().map(|&sw| bridge::cia402::State::from_statusword(sw).map_or("no CiA 402 state", bridge::meaning::cia402_state_name)).collect();
+        let states = p.statuswords.map(|sw| bridge::cia402::State::from_statusword(sw).map_or("no CiA 402 state", bridge::meaning::cia402_state_name));
         let message = PlantMessage { sync: p.sync, t_s: p.t_s, pose: p.pose, rates: p.rates, q, applied_forces: p.applied_forces, cia402_states: states, brakes_engaged: legs_of(p.brakes), faults_total: p.faults_total };
         self.rec.write(self.plant, log_time_ns, &message)?;
         self.counts[1] += 1;

@@ -22,6 +22,15 @@ use bridge::telemetry::{flag, ControllerSample, GapCounter};
 use bridge::timing::{histogram, percentiles_us, record, LatencyPercentiles, Percentiles};
 
 pub const HISTOGRAMS: [&str; 5] = ["wakeup", "period", "compute", "bus_rtt", "cycle"];
+/// What each histogram measures (below the table).
+const LEGEND: &str = "wakeup: actual wake − scheduled t_k; period: wake_k − wake_k−1; compute: the control law; bus_rtt: SYNC sent → sixth TPDO1 in; cycle: wake → last RPDO1 out. An overrun is a cycle that ends after the next cycle's start.";
+/// The report's plots (file stem, caption), as the page shows them.
+const PLOTS: [(&str, &str); 4] = [
+    ("latency_distribution", "Latency by percentile, every histogram"),
+    ("wakeup_over_time", "Wake-up latency over the run"),
+    ("tracking_errors", "Joint tracking errors"),
+    ("forces", "Leg forces"),
+];
 /// Plot series are reduced to one point per this many seconds (max or mean within).
 const BUCKET_S: f64 = 0.01;
 /// Overrunning cycles listed by index (all are counted).
@@ -50,6 +59,8 @@ pub struct RunFindings {
     pub overrun_bursts: Vec<OverrunBurst>,
     /// Where the run's longest cycle went, in words.
     pub slowest_cycle: Option<String>,
+    /// The host check before the run, in words.
+    pub preflight: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -67,52 +78,79 @@ pub struct StopFinding {
     pub attribution: Option<String>,
 }
 
-fn findings_md(f: &RunFindings) -> String {
-    let mut md = String::new();
+/// One finding as the report says it: a paragraph, or an introduction and a list.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Block {
+    Text(String),
+    List { intro: String, items: Vec<String> },
+}
+
+/// What a run knows beyond its samples, in the report's words (report.md and report.html say
+/// the same).
+pub fn findings_blocks(f: &RunFindings) -> Vec<Block> {
+    let mut blocks = Vec::new();
     if let Some(t) = &f.tracking {
-        match t.max_abs_joint_error_m {
+        blocks.push(Block::Text(match t.max_abs_joint_error_m {
             Some(joints) => {
                 let mm: Vec<String> = joints.iter().map(|e| format!("{:.2}", e * 1e3)).collect();
-                md.push_str(&format!("\nMax |joint error| for t ≥ {} s (mm, legs 1–6): {}\n", t.after_s, mm.join(", ")));
+                format!("Max |joint error| for t ≥ {} s (mm, legs 1–6): {}", t.after_s, mm.join(", "))
             }
-            None => md.push_str(&format!("\nTracking: no data for t ≥ {} s: the run ended at {:.2} s.\n", t.after_s, t.ended_at_s)),
-        }
+            None => format!("Tracking: no data for t ≥ {} s: the run ended at {:.2} s.", t.after_s, t.ended_at_s),
+        }));
     }
     if let Some(stop) = &f.stop {
         let by = stop.attribution.as_ref().map_or(String::new(), |a| format!("; stall attribution: {a}"));
-        md.push_str(&format!("\nThe run ended in the safe state ({}){by}.\n", stop.reason));
+        blocks.push(Block::Text(format!("The run ended in the safe state ({}){by}.", stop.reason)));
+    }
+    if let Some(p) = &f.preflight {
+        blocks.push(Block::Text(format!("Before the run, the {p}.")));
     }
     if let Some(slowest) = &f.slowest_cycle {
         let mut words = slowest.clone();
         if let Some(first) = words.get_mut(..1) {
             first.make_ascii_uppercase();
         }
-        md.push_str(&format!("\n{words}.\n"));
+        blocks.push(Block::Text(format!("{words}.")));
     }
     if let Some(steal) = f.steal_percent {
-        md.push_str(&format!("\nSteal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).\n"));
+        blocks.push(Block::Text(format!("Steal time over the run: {steal:.1} % of the machine's CPU time (the hypervisor ran something else while a vCPU wanted to run).")));
     }
     for p in &f.probes {
         let us = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
-        md.push_str(&format!(
-            "\nStall probe ({}, {}, 1 ms grid): wake-up p99 {} µs, p99.9 {} µs, max {} µs; {} wake-ups over 3 ms.\n",
+        blocks.push(Block::Text(format!(
+            "Stall probe ({}, {}, 1 ms grid): wake-up p99 {} µs, p99.9 {} µs, max {} µs; {} wake-ups over 3 ms.",
             p.cpu.map_or("not pinned".into(), |c| format!("CPU {c}")),
             p.priority.map_or("normal scheduling".into(), |c| format!("SCHED_FIFO {c}")),
             us(p.wakeup.p99),
             us(p.wakeup.p999),
             us(p.wakeup.max),
             p.over_3ms,
-        ));
+        )));
     }
     let bursts = &f.overrun_bursts;
     if !bursts.is_empty() {
         let host = bursts.iter().filter(|b| b.cause == BurstCause::Host).count();
-        md.push_str(&format!("\nOverrun bursts: {} — {host} while a probe above the loop's priority was held or slowed too (the host took a vCPU away or slowed it), {} ours:\n\n", bursts.len(), bursts.len() - host));
-        for b in bursts.iter().take(LISTED_RANGES) {
-            md.push_str(&format!("- {}\n", b.words()));
-        }
+        let intro = format!("Overrun bursts: {} — {host} while a probe above the loop's priority was held or slowed too (the host took a vCPU away or slowed it), {} ours:", bursts.len(), bursts.len() - host);
+        let mut items: Vec<String> = bursts.iter().take(LISTED_RANGES).map(OverrunBurst::words).collect();
         if bursts.len() > LISTED_RANGES {
-            md.push_str(&format!("- … {} more in the run's summary.json\n", bursts.len() - LISTED_RANGES));
+            items.push(format!("… {} more in the run's summary.json", bursts.len() - LISTED_RANGES));
+        }
+        blocks.push(Block::List { intro, items });
+    }
+    blocks
+}
+
+fn findings_md(f: &RunFindings) -> String {
+    let mut md = String::new();
+    for block in findings_blocks(f) {
+        match block {
+            Block::Text(text) => md.push_str(&format!("\n{text}\n")),
+            Block::List { intro, items } => {
+                md.push_str(&format!("\n{intro}\n\n"));
+                for item in items {
+                    md.push_str(&format!("- {item}\n"));
+                }
+            }
         }
     }
     md
@@ -377,14 +415,24 @@ impl ReportBuilder {
             let cells: Vec<String> = row.values().iter().map(|v| v.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into())).collect();
             md.push_str(&format!("| {name} | {} | {} |\n", row.count, cells.join(" | ")));
         }
-        md.push_str("\nwakeup: actual wake − scheduled t_k; period: wake_k − wake_k−1; compute: the control law; bus_rtt: SYNC sent → sixth TPDO1 in; cycle: wake → last RPDO1 out. An overrun is a cycle that ends after the next cycle's start.\n");
-        if !self.overrun_ranges.is_empty() {
-            md.push_str(&format!("\nOverrunning cycles ({} in all, {} runs): {}\n", self.overruns, self.overrun_ranges.len(), ranges_text(&self.overrun_ranges, LISTED_RANGES)));
+        md.push_str(&format!("\n{LEGEND}\n"));
+        let overruns = (!self.overrun_ranges.is_empty()).then(|| format!("Overrunning cycles ({} in all, {} runs): {}", self.overruns, self.overrun_ranges.len(), ranges_text(&self.overrun_ranges, LISTED_RANGES)));
+        if let Some(o) = &overruns {
+            md.push_str(&format!("\n{o}\n"));
         }
         md.push_str(&findings_md(findings));
-        md.push_str("\nFiles: `latency.json` (this report's figures), `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
+        md.push_str("\nFiles: `report.html` (this report as one page), `latency.json` (this report's figures), `latency.hlog` (HdrHistogram interval log, V2 + deflate), `latency_distribution`, `wakeup_over_time`, `tracking_errors`, `forces` (.svg and .png).\n");
         write("report.md", md.as_bytes())?;
         self.plots(dir)?;
+        let mut figures = Vec::new();
+        for (stem, caption) in PLOTS {
+            if let Ok(svg) = std::fs::read_to_string(dir.join(format!("{stem}.svg"))) {
+                figures.push((caption, svg));
+            }
+        }
+        let blocks = findings_blocks(findings);
+        let page = crate::html::Page { verdict: &verdict, met: self.met(), paced: self.paced, table_us: &table, overruns, findings: &blocks, stopped: findings.stop.as_ref().map(|s| s.reason.as_str()), figures: &figures, legend: LEGEND };
+        write("report.html", crate::html::render(&page).as_bytes())?;
         let report = LatencyReport {
             verdict,
             met: self.met(),
@@ -418,8 +466,8 @@ impl ReportBuilder {
             lines.push(Line { label: name, points });
         }
         write_figure(dir, "latency_distribution", &Figure {
-            title: "Latency by percentile (x: 1/(1-p): 10 = p90, 100 = p99, 1000 = p99.9)".into(),
-            x_label: "1/(1 - percentile)".into(),
+            title: "Latency by percentile".into(),
+            x_label: "1/(1 − p): 10 = p90, 100 = p99, 1000 = p99.9".into(),
             y_label: "µs".into(),
             panels: vec![Panel { title: "all histograms".into(), lines }],
             columns: 1,
@@ -538,6 +586,13 @@ mod tests {
         for stem in ["latency_distribution", "wakeup_over_time", "tracking_errors", "forces"] {
             assert!(dir.join(format!("{stem}.svg")).exists() && dir.join(format!("{stem}.png")).exists(), "{stem}");
         }
+        // report.html says the same as report.md, with the four plots inline.
+        let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+        assert!(html.contains(&crate::html::escape(&report.verdict)), "the verdict");
+        assert!(html.contains("Overrunning cycles (1 in all, 1 runs): 1234"));
+        assert_eq!(html.matches("<figure>\n<svg").count() + html.matches("<figure class=\"wide\">\n<svg").count(), 4);
+        // The per-leg plots (three panels a row) span the page; the single-panel ones share it.
+        assert_eq!(html.matches("<figure class=\"wide\">").count(), 2);
     }
 
     #[test]

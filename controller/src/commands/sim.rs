@@ -314,14 +314,16 @@ pub fn main(a: Args) -> Outcome {
                 (RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }, Recorded { ground_truth, ..Recorded::default() })
             }
         };
-        if let Some(p) = &a.out.trace {
-            controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
-        }
-        if let Some(p) = &a.out.mcap {
-            let bus = modelled.as_ref().map_or_else(bridge::canopen::BusConfig::default_six, |m| m.rig.bus.clone());
-            let recording = controller::recording::RunRecording { cycle: &cycle, samples: None, t0_ns: recorded.t0_ns, ground_truth: &recorded.ground_truth, frames: &recorded.frames, bus: &bus, summary: &summary, latency: None };
-            controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
-        }
+        // The trace and the recording are written side by side (two files, two cores).
+        std::thread::scope(|scope| {
+            let trace = a.out.trace.as_ref().map(|p| scope.spawn(|| controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))));
+            if let Some(p) = &a.out.mcap {
+                let bus = modelled.as_ref().map_or_else(bridge::canopen::BusConfig::default_six, |m| m.rig.bus.clone());
+                let recording = controller::recording::RunRecording { cycle: &cycle, samples: None, t0_ns: recorded.t0_ns, ground_truth: &recorded.ground_truth, frames: &recorded.frames, bus: &bus, summary: &summary, latency: None };
+                controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
+            }
+            trace.map_or(Ok(()), |t| t.join().unwrap_or_else(|_| Err("--trace: the writer panicked".into())))
+        })?;
         results.push(summary);
         if a.out.plot.is_some() {
             traces.push((kind, cycle.trace().to_vec()));
