@@ -72,7 +72,7 @@ sleep 0.3
 "$bin"/controller run --bus "$bus" --duration 4 --no-telemetry --report "$out/stopped-report" > /dev/null 2> "$out/ctl-stopped.log" &
 controller=$!
 sleep 2.5
-kill -KILL "$emulator"
+{ kill -KILL "$emulator"; wait "$emulator"; } 2> /dev/null || true
 if wait "$controller"; then echo "recordings-check: the controller did not see its drives die"; exit 1; fi
 grep -q "ended early" "$out/ctl-stopped.log" || { cat "$out/ctl-stopped.log"; exit 1; }
 # The verdict in view at the top, the five rows of the table, nothing wider than the screen.

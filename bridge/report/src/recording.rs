@@ -518,6 +518,10 @@ impl RunRecorder {
     /// `t0_ns + k·period_ns`) and how the run ended (at `end_ns`); the summary and the latency
     /// report go in as metadata and attachments.
     pub fn finish(mut self, t0_ns: u64, period_ns: u64, end_ns: u64, summary: &serde_json::Value, latency: Option<&LatencyReport>) -> Result<[u64; 5], McapError> {
+        if let Some(law) = summary["law"].as_str() {
+            let rate = summary["rate_hz"].as_f64().map_or(String::new(), |r| format!(" at {r} Hz"));
+            self.log(t0_ns, Level::Info, &format!("cycle 0: the cyclic phase begins, law {law}{rate}"))?;
+        }
         let real = &summary["real"];
         let bursts: Vec<OverrunBurst> = serde_json::from_value(real["overrun_bursts"].clone()).unwrap_or_default();
         for b in &bursts {
@@ -595,7 +599,7 @@ mod tests {
         }
         rec.plant(5, &PlantSample { sync: 1, pose: Rig::paper().home_pose.into(), statuswords: [State::OperationEnabled.statusword_bits(); 6], brakes: 0b100, ..PlantSample::default() }).unwrap();
         let counts = rec.finish(0, 1_000_000, 24_000_000, &json!({ "law": "ftsm", "cycles": 25 }), None).unwrap();
-        assert_eq!(counts, [25, 1, 0, 1, 3]);
+        assert_eq!(counts, [25, 1, 0, 2, 3]);
         let messages = read(&path);
         let controller: Vec<_> = messages.iter().filter(|(t, _, _)| t == "/controller").collect();
         assert_eq!(controller[3].2["latency_us"]["wakeup"], 12.0);
@@ -650,8 +654,9 @@ mod tests {
         let texts: Vec<&str> = log.iter().map(|(_, _, m)| m.as_str()).collect();
         assert_eq!(texts[..4], ["node 2: boot-up", "node 2: NMT pre-operational", "node 2: CiA 402 Switch on disabled", "node 2: CiA 402 Fault"]);
         assert!(texts[4].starts_with("node 2: EMCY 0x2310"), "{texts:?}");
-        assert_eq!(log[5], (4_000_000, Level::Warning as u64, "overrun, cycles 3–5: host (probe held 2.1 ms)".to_string()));
-        assert_eq!(log[6], (50_000_000, Level::Error as u64, "ended early in the safe state after 40 cycles: node 2: EMCY [ours]".to_string()));
+        assert_eq!(log[5], (1_000_000, Level::Info as u64, "cycle 0: the cyclic phase begins, law ftsm".to_string()));
+        assert_eq!(log[6], (4_000_000, Level::Warning as u64, "overrun, cycles 3–5: host (probe held 2.1 ms)".to_string()));
+        assert_eq!(log[7], (50_000_000, Level::Error as u64, "ended early in the safe state after 40 cycles: node 2: EMCY [ours]".to_string()));
         assert_eq!((log[3].1, log[4].1), (Level::Error as u64, Level::Error as u64));
     }
 }
