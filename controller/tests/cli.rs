@@ -333,3 +333,18 @@ fn sim_writes_an_mcap_recording_of_one_law() {
     let (ok, _, err) = run(&["sim", "--law", "pid", "--duration", "1.2", "--mcap", "/nonexistent-dir/run.mcap"]);
     assert!(!ok && err.contains("--mcap /nonexistent-dir/run.mcap"), "{err}");
 }
+
+/// A start-up that fails (no drive answers) still leaves its capture: what the controller sent
+/// while it waited, readable as pcap.
+#[test]
+fn a_failed_start_up_leaves_its_bus_capture() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pcap = tmp.path().join("start-up.pcap");
+    let bus = format!("udp:239.74.163.92:{}", 41000 + std::process::id() % 1000);
+    let (ok, _, err) = run(&["run", "--bus", &bus, "--boot-timeout", "0.3", "--preflight-s", "0", "--no-probe", "--no-telemetry", "--bus-pcap", pcap.to_str().unwrap()]);
+    assert!(!ok && err.contains("start-up:") && err.contains("the start-up's frames"), "{err}");
+    let frames = bridge::pcap::parse(&std::fs::read(&pcap).unwrap()).unwrap();
+    assert!(!frames.is_empty() && frames.windows(2).all(|w| w[0].0 <= w[1].0), "{} frames", frames.len());
+    // Stamped in wall time (this century), not on the monotonic clock.
+    assert!(frames[0].0 > 1_600_000_000_000_000_000, "{}", frames[0].0);
+}

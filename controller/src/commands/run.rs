@@ -177,7 +177,22 @@ pub fn main(a: Args) -> Outcome {
         }
     };
     let mut capture = CapturingTransport::new(transport.as_mut(), capture_frames);
-    let mut session = BusSession::start(&mut capture, &bus_setup, rig.max_force_n, period, &opts).map_err(|e| format!("start-up: {e}"))?;
+    let (started, failure) = match BusSession::start(&mut capture, &bus_setup, rig.max_force_n, period, &opts) {
+        Ok(session) => (Some(session), None),
+        Err(e) => (None, Some(format!("start-up: {e}"))),
+    };
+    if let Some(why) = failure {
+        // A start-up that failed is what a capture is asked for most.
+        drop(started);
+        if let Some(p) = &a.bus_pcap {
+            match write_bus_pcap(p, &capture) {
+                Ok(()) => eprintln!("controller: the start-up's frames: {}", p.display()),
+                Err(w) => eprintln!("controller: warning: {w}"),
+            }
+        }
+        return Err(why.into());
+    }
+    let mut session = started.expect("a start-up that did not fail made a session");
 
     let prefix = a.telemetry.prefix(&rig.name);
     let mut relay = prefix.as_ref().and_then(|p| {
@@ -293,9 +308,7 @@ pub fn main(a: Args) -> Outcome {
         eprintln!("controller: warning: the bus capture kept {} frames; {} more did not fit the room reserved", capture.frames().len(), capture.overflowed);
     }
     if let Some(p) = &a.bus_pcap {
-        let mut frames: Vec<(u64, &bridge::frame::Frame)> = capture.frames().iter().map(|c| (capture.wall_ns(c.t_ns), &c.frame)).collect();
-        frames.sort_by_key(|(t_ns, _)| *t_ns);
-        std::fs::write(p, bridge::pcap::capture(frames)).map_err(|e| format!("--bus-pcap {}: {e}", p.display()))?;
+        write_bus_pcap(p, capture)?;
     }
     if let Some(p) = &a.out.mcap {
         let mut frames: Vec<(u64, bridge::frame::Frame)> = capture.frames().iter().map(|c| (c.t_ns, c.frame)).collect();
@@ -334,6 +347,13 @@ pub fn main(a: Args) -> Outcome {
         }
         None => Ok(()),
     }
+}
+
+/// The captured frames as a pcap file, in time order, stamped in wall time.
+fn write_bus_pcap<T: Transport>(path: &std::path::Path, capture: &CapturingTransport<T>) -> Result<(), String> {
+    let mut frames: Vec<(u64, &bridge::frame::Frame)> = capture.frames().iter().map(|c| (capture.wall_ns(c.t_ns), &c.frame)).collect();
+    frames.sort_by_key(|(t_ns, _)| *t_ns);
+    std::fs::write(path, bridge::pcap::capture(frames)).map_err(|e| format!("--bus-pcap {}: {e}", path.display()))
 }
 
 /// Publishes the end-of-run report on `<prefix>/report` (iceoryx2), for the relay and monitors.
