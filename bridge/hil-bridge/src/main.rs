@@ -177,6 +177,10 @@ enum Command {
     },
 }
 
+/// How long `hil-bridge dump` holds a frame to write every output in time-stamp order (the
+/// largest crossing seen here was 911 ns; a host stall can hold one CPU's frames for milliseconds).
+const DUMP_REORDER_NS: u64 = 50_000_000;
+
 /// clap value parser of `--node`.
 fn node_id(text: &str) -> Result<bridge::canopen::NodeId, String> {
     let n: u8 = text.parse().map_err(|_| format!("{text:?} is not a node id"))?;
@@ -289,15 +293,18 @@ fn run(cli: Cli) -> Result<(), String> {
             let deadline = duration.map(|d| Instant::now() + d);
             let mut seen = 0u64;
             let stdout = std::io::stdout();
-            while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| seen < c) && deadline.is_none_or(|d| Instant::now() < d) {
-                let Some(rx) = transport.recv(Duration::from_millis(100)).map_err(|e| e.to_string())? else {
-                    // A quiet bus: what is captured so far is on disk.
+            // Every output in time-stamp order (the kernel's stamps of two CPUs' frames can cross).
+            let mut order = bridge::transport::TimeOrdered::new(DUMP_REORDER_NS);
+            let mut ready: Vec<bridge::transport::Received> = Vec::new();
+            let wall_ns = |r: &bridge::transport::Received| r.timestamp.duration_since(UNIX_EPOCH).unwrap_or_default().as_nanos() as u64;
+            // One frame to every output; None: a quiet bus, what is written so far goes to disk.
+            let mut emit = |rx: Option<&bridge::transport::Received>| -> Result<(), String> {
+                let Some(rx) = rx else {
                     if let Some((p, w, _)) = pcap.as_mut() {
                         w.flush().map_err(|e| format!("--pcap {}: {e}", p.display()))?;
                     }
-                    continue;
+                    return Ok(());
                 };
-                seen += 1;
                 let t = rx.timestamp.duration_since(UNIX_EPOCH).unwrap_or_default();
                 if let Some((p, w, record)) = pcap.as_mut() {
                     record.clear();
@@ -317,9 +324,31 @@ fn run(cli: Cli) -> Result<(), String> {
                 } else {
                     let _ = writeln!(out, "{line}");
                 }
+                Ok(())
+            };
+            while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| seen < c) && deadline.is_none_or(|d| Instant::now() < d) {
+                match transport.recv(Duration::from_millis(100)).map_err(|e| e.to_string())? {
+                    Some(rx) => {
+                        seen += 1;
+                        order.push(wall_ns(&rx), rx, |r| ready.push(r));
+                    }
+                    // A quiet bus: what is held is let go, and goes to disk.
+                    None => {
+                        order.flush_older_than(bridge::timing::wall_now_ns().saturating_sub(DUMP_REORDER_NS), |r| ready.push(r));
+                        ready.drain(..).try_for_each(|rx| emit(Some(&rx)))?;
+                        emit(None)?;
+                    }
+                }
+                ready.drain(..).try_for_each(|rx| emit(Some(&rx)))?;
             }
+            order.flush_older_than(u64::MAX, |r| ready.push(r));
+            ready.drain(..).try_for_each(|rx| emit(Some(&rx)))?;
+            drop(emit);
             if let Some((p, mut w, _)) = pcap {
                 w.flush().map_err(|e| format!("--pcap {}: {e}", p.display()))?;
+            }
+            if order.late > 0 {
+                eprintln!("hil-bridge dump: {} frames came more than {} ms after later-stamped ones: written out of time order", order.late, DUMP_REORDER_NS / 1_000_000);
             }
             if decode {
                 eprintln!("{seen} frames, {} not decoded", counters.total());

@@ -113,6 +113,82 @@ impl<T: Transport> Transport for CapturingTransport<T> {
     }
 }
 
+/// Puts received frames in the order of their time stamps for a reader that writes them as they
+/// come (`hil-bridge dump`): the kernel stamps frames as they arrive on each CPU, and two CPUs'
+/// frames can reach a socket out of stamp order (seen here: 911 ns, once in a 1 s run). Each
+/// frame is held until one stamped `window_ns` later has come (or `flush_older_than` lets it
+/// go); one that comes after a later-stamped frame was let go is passed on at once and counted.
+pub struct TimeOrdered {
+    window_ns: u64,
+    held: std::collections::BinaryHeap<Held>,
+    sequence: u64,
+    released_up_to_ns: u64,
+    /// Frames passed on out of stamp order (they came later than the window).
+    pub late: u64,
+}
+
+/// A held frame, ordered earliest stamp first (then arrival) in the max-heap.
+struct Held {
+    stamp_ns: u64,
+    sequence: u64,
+    frame: Received,
+}
+
+impl Held {
+    fn key(&self) -> (u64, u64) {
+        (self.stamp_ns, self.sequence)
+    }
+}
+
+impl PartialEq for Held {
+    fn eq(&self, other: &Held) -> bool {
+        self.key() == other.key()
+    }
+}
+
+impl Eq for Held {}
+
+impl PartialOrd for Held {
+    fn partial_cmp(&self, other: &Held) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Held {
+    fn cmp(&self, other: &Held) -> std::cmp::Ordering {
+        other.key().cmp(&self.key())
+    }
+}
+
+impl TimeOrdered {
+    pub fn new(window_ns: u64) -> TimeOrdered {
+        TimeOrdered { window_ns, held: Default::default(), sequence: 0, released_up_to_ns: 0, late: 0 }
+    }
+
+    /// Takes a frame stamped `stamp_ns` (any clock the caller keeps) and passes on, in stamp
+    /// order, every held frame stamped more than the window before it.
+    pub fn push(&mut self, stamp_ns: u64, frame: Received, out: impl FnMut(Received)) {
+        if stamp_ns < self.released_up_to_ns {
+            self.late += 1;
+            let mut out = out;
+            out(frame);
+            return;
+        }
+        self.held.push(Held { stamp_ns, sequence: self.sequence, frame });
+        self.sequence += 1;
+        self.flush_older_than(stamp_ns.saturating_sub(self.window_ns), out);
+    }
+
+    /// Passes on, in stamp order, every held frame stamped before `t_ns` (all: `u64::MAX`).
+    pub fn flush_older_than(&mut self, t_ns: u64, mut out: impl FnMut(Received)) {
+        while self.held.peek().is_some_and(|h| h.stamp_ns < t_ns) {
+            let h = self.held.pop().expect("peeked");
+            self.released_up_to_ns = self.released_up_to_ns.max(h.stamp_ns);
+            out(h.frame);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -138,5 +214,23 @@ mod tests {
         let mut off = CapturingTransport::new(b, 0);
         off.send(&Frame::standard(0x080, &[])).unwrap();
         assert_eq!((off.frames().len(), off.overflowed), (0, 0));
+    }
+
+    /// Frames come out in stamp order whatever their arrival order within the window; one later
+    /// than the window comes out at once, counted; the end flushes what is held.
+    #[test]
+    fn frames_are_put_in_stamp_order_within_the_window() {
+        let frame = |id: u16| Received::now(Frame::standard(id, &[]));
+        let mut order = TimeOrdered::new(1000);
+        let mut out = Vec::new();
+        for (stamp, id) in [(100, 1), (50, 2), (900, 3), (1200, 4), (2500, 5), (1000, 6), (40, 7)] {
+            order.push(stamp, frame(id), |r| out.push(r.frame.id));
+        }
+        // 1200 let 50 and 100 go (held 1000 ns), 2500 let 900 and 1200 go; 1000 and 40 came after
+        // 1200 had gone: passed on at once, late.
+        assert_eq!(out, [2, 1, 3, 4, 6, 7]);
+        assert_eq!(order.late, 2);
+        order.flush_older_than(u64::MAX, |r| out.push(r.frame.id));
+        assert_eq!(out, [2, 1, 3, 4, 6, 7, 5]);
     }
 }
