@@ -117,16 +117,10 @@ fn sdo_command_name(first_byte: u8, request: bool) -> &'static str {
 impl FrameMeaning {
     pub fn of(bus: &BusConfig, frame: &Frame) -> FrameMeaning {
         let data: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
-        let mut m = FrameMeaning { id: frame.id, extended: frame.extended, remote: frame.remote, error_frame: frame.error, fd: frame.fd, data, text: bus.describe(frame), ..FrameMeaning::default() };
         // A CAN FD bus carries the same CANopen messages in FD frames: their payload means what
-        // a classic frame's would.
-        let classic = match (frame.fd, Frame::build(frame.id, frame.extended, false, frame.data())) {
-            (true, Ok(classic)) => classic,
-            _ => *frame,
-        };
-        if frame.fd {
-            m.text = bus.describe(&classic);
-        }
+        // a classic frame's would (an FD frame longer than 8 bytes stays what it is: undecoded).
+        let classic = if frame.fd { Frame::build(frame.id, frame.extended, false, frame.data()).unwrap_or(*frame) } else { *frame };
+        let mut m = FrameMeaning { id: frame.id, extended: frame.extended, remote: frame.remote, error_frame: frame.error, fd: frame.fd, data, text: bus.describe(&classic), ..FrameMeaning::default() };
         let message = match bus.decode(&classic) {
             Ok(message) => message,
             Err(e) => {

@@ -10,18 +10,10 @@ use std::time::Duration;
 use crate::frame::Frame;
 use super::{FaultCounters, IdFilter, Received, Transport, TransportError};
 
-/// Which way a captured frame went, seen from the capturing node.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Direction {
-    Sent,
-    Received,
-}
-
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CapturedFrame {
     /// On the bus's clock (`Transport::now_ns`): when the send began, or the receive stamp.
     pub t_ns: u64,
-    pub direction: Direction,
     pub frame: Frame,
 }
 
@@ -46,9 +38,9 @@ impl<T: Transport> CapturingTransport<T> {
         self.frames.capacity() > 0
     }
 
-    fn keep(&mut self, t_ns: u64, direction: Direction, frame: &Frame) {
+    fn keep(&mut self, t_ns: u64, frame: &Frame) {
         if self.frames.len() < self.frames.capacity() {
-            self.frames.push(CapturedFrame { t_ns, direction, frame: *frame });
+            self.frames.push(CapturedFrame { t_ns, frame: *frame });
         } else {
             self.overflowed += 1;
         }
@@ -76,7 +68,7 @@ impl<T: Transport> Transport for CapturingTransport<T> {
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
         if self.on() {
             let t_ns = self.inner.now_ns();
-            self.keep(t_ns, Direction::Sent, frame);
+            self.keep(t_ns, frame);
         }
         self.inner.send(frame)
     }
@@ -84,7 +76,7 @@ impl<T: Transport> Transport for CapturingTransport<T> {
         if self.on() {
             let t_ns = self.inner.now_ns();
             for f in frames {
-                self.keep(t_ns, Direction::Sent, f);
+                self.keep(t_ns, f);
             }
         }
         self.inner.send_all(frames)
@@ -92,7 +84,7 @@ impl<T: Transport> Transport for CapturingTransport<T> {
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>, TransportError> {
         let received = self.inner.recv(timeout)?;
         if let (true, Some(r)) = (self.on(), &received) {
-            self.keep(r.stamp_ns, Direction::Received, &r.frame);
+            self.keep(r.stamp_ns, &r.frame);
         }
         Ok(received)
     }
@@ -205,8 +197,9 @@ mod tests {
         b.send(&Frame::standard(0x181, &[1])).unwrap();
         let got = a.recv(Duration::from_millis(100)).unwrap().unwrap();
         a.send_all(&[Frame::standard(0x201, &[2]), Frame::standard(0x202, &[3])]).unwrap();
-        let kept: Vec<(Direction, u32)> = a.frames().iter().map(|c| (c.direction, c.frame.id)).collect();
-        assert_eq!(kept, [(Direction::Sent, 0x080), (Direction::Received, 0x181), (Direction::Sent, 0x201)]);
+        // Sent, received, sent: in the order the node saw them.
+        let kept: Vec<u32> = a.frames().iter().map(|c| c.frame.id).collect();
+        assert_eq!(kept, [0x080, 0x181, 0x201]);
         assert_eq!(a.frames()[1].t_ns, got.stamp_ns);
         assert_eq!(a.overflowed, 1);
         assert!(a.frames()[0].t_ns <= a.frames()[2].t_ns);

@@ -24,7 +24,7 @@ pub mod python_can;
 pub mod socketcan;
 pub mod udp;
 
-pub use capture::{CapturedFrame, CapturingTransport, Direction, TimeOrdered};
+pub use capture::{CapturedFrame, CapturingTransport, TimeOrdered};
 pub use memory::{memory_bus, MemoryTransport};
 pub use modelled::{BusAgent, ModelledBus, ModelledBusOptions};
 pub use udp::{decode_python_can, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};
