@@ -50,7 +50,7 @@ probe_loops=$(( seconds * 1000000 / interval ))
 echo
 echo "bench: cyclictest alone, 2 threads, ${seconds} s"
 cyclictest -m -p $((priority + 1)) -t 2 -a -i "$interval" -l "$probe_loops" -q -h 10000 > "$out/probe-alone.txt"
-bus=udp:239.74.163.96:46003
+bus=$(private_udp_bus 96)
 "$bin"/plant-emulator --bus $bus --watchdog-periods 100000 2> "$out/emulator.log" &
 emu=$!
 sleep 0.5

@@ -15,3 +15,10 @@ else
   cargo build --release --locked -q -p controller -p plant-emulator
   bin=target/release
 fi
+
+# A UDP bus private to this script run: group 239.74.163.SALT, a port from SALT and the shell's
+# pid below the ports the kernel lends to sockets that bind port 0 (32768-60999 by default),
+# so that no other socket can hold it (bridge::transport::private_port's range).
+private_udp_bus() {
+  echo "udp:239.74.163.$1:$((20000 + ($$ * 7 + $1 * 131) % 12000))"
+}

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/bins.sh
-bus="udp:239.74.163.$((100 + RANDOM % 100)):$((30000 + RANDOM % 30000))"
+bus=$(private_udp_bus $((100 + RANDOM % 100)))
 work=$(mktemp -d)
 trap 'kill "${emulator:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
 "$bin/plant-emulator" --bus "$bus" --unconfigured --lockstep --watchdog-periods 100000 > "$work/emulator.log" 2>&1 &

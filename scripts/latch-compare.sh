@@ -20,7 +20,7 @@ done
 . scripts/bins.sh
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-bus="udp:239.74.163.10:$((40000 + $$ % 20000))"
+bus=$(private_udp_bus 10)
 printf "%-8s %-9s %-5s %9s %13s %18s %18s %s\n" law latch fit overruns "age (µs)" "step (N/cycle)" "offline at age" "stamp→handling p50/p99 (µs)"
 for r in $(seq 1 "$runs"); do
   for law in $laws; do

@@ -20,7 +20,7 @@ done
 . scripts/bins.sh
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-bus="udp:239.74.163.9:$((40000 + $$ % 20000))"
+bus=$(private_udp_bus 9)
 now() { date +%s.%N; }
 ratios=()
 for r in $(seq 1 "$runs"); do

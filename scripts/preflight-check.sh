@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 . scripts/bins.sh
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-bus="udp:239.74.163.12:$((40000 + ($$ + 3) % 20000))"
+bus=$(private_udp_bus 12)
 "$bin"/plant-emulator --bus "$bus" --preflight-s 0.3 --report-json "$out/emu.json" 2> "$out/emu.log" &
 emulator=$!
 sleep 0.3

@@ -40,7 +40,7 @@ echo "== a 6 s sim on the modelled CAN FD bus: MCAP and pcap against the bus log
 "$python" scripts/check_pcap.py "$out/bus.pcap" --log "$out/bus.log"
 
 echo "== a real-time run over UDP: hil-bridge dump --pcap beside it, the controller's --bus-pcap and --mcap"
-bus="udp:239.74.163.13:$((40000 + ($$ + 5) % 20000))"
+bus=$(private_udp_bus 13)
 "$bin"/hil-bridge dump --bus "$bus" --pcap "$out/dump.pcap" --log "$out/dump.log" > /dev/null &
 dump=$!
 sleep 0.3
@@ -60,7 +60,7 @@ sent() { tshark -r "$1" -d can.subdissector,canopen -Y 'can.id == 0x80 || (can.i
 echo "recordings-check: the dump heard $(sent "$out/dump.pcap") of the $(sent "$out/run.pcap") SYNC, RPDO1, SDO request and NMT frames the controller captured"
 
 echo "== report.html in headless chromium: a real-time run, a lockstep run, a run whose drives died"
-bus="udp:239.74.163.13:$((40000 + ($$ + 6) % 20000))"
+bus=$(private_udp_bus 14)
 "$bin"/plant-emulator --bus "$bus" --lockstep 2> "$out/emu-lockstep.log" &
 emulator=$!
 sleep 0.3

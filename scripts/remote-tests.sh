@@ -40,9 +40,9 @@ else
   ip netns del hil-rig 2>/dev/null || true; ip netns del hil-desk 2>/dev/null || true
   rig=(); desk=(); relay_at=127.0.0.1
 fi
-port=$((20000 + $$ % 20000))
+port=$((20000 + $$ % 12000))  # below the kernel's lent ports (32768-60999)
 prefix=hexapod/remote-$$
-bus=udp:239.74.163.$((100 + $$ % 100)):$((30000 + $$ % 20000))
+bus=$(private_udp_bus $((100 + $$ % 100)))
 
 start_relay() {
   "${rig[@]}" $bin/hil-bridge relay --telemetry "$prefix" --zenoh-listen "tcp/$relay_at:$port" > "$work/relay$1.out" 2> "$work/relay$1.err" &

@@ -31,7 +31,7 @@ print(f"{name:<44} cyclictest cycles over 3 ms: {n:>4}   steal {st:4.1f} %")
 PY
 }
 hil() {  # lockstep or real time HIL run over its own udp group
-  local bus=udp:239.74.163.99:46002
+  local bus; bus=$(private_udp_bus 99)
   "$bin"/plant-emulator --bus $bus --watchdog-periods 100000 "$@" 2>/dev/null &
   sleep 0.3
   "$bin"/controller run --bus $bus --law ftsm --max-missed 100000 --duration 7 --no-telemetry --no-probe "$@" >/dev/null 2>&1 || true

@@ -239,11 +239,11 @@ fn run_rejects_a_bad_bus_config_before_anything_moves() {
     let dir = tmp.path().to_path_buf();
     let bad = dir.join("bus.toml");
     std::fs::write(&bad, bridge::bus_file::DEFAULT_BUS_TOML.replacen("polarity = 1", "polarity = 0", 1)).unwrap();
-    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--duration", "0.1"]);
+    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:21001", "--bus-config", bad.to_str().unwrap(), "--duration", "0.1"]);
     assert!(!ok && err.contains("--bus-config") && err.contains("bus.toml") && err.contains("drive.polarity (node 1)"), "{err}");
-    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", "protocol/none.toml"]);
+    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:21001", "--bus-config", "protocol/none.toml"]);
     assert!(!ok && err.contains("none.toml") && err.contains("cannot read"), "{err}");
-    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:41001", "--bus-config", bad.to_str().unwrap(), "--nodes", "1,2,3,4,5,7"]);
+    let (ok, _, err) = run(&["run", "--bus", "udp:239.74.163.91:21001", "--bus-config", bad.to_str().unwrap(), "--nodes", "1,2,3,4,5,7"]);
     assert!(!ok && err.contains("'--bus-config <BUS_CONFIG>' cannot be used with '--nodes <NODES>'"), "{err}");
 }
 
@@ -340,7 +340,7 @@ fn sim_writes_an_mcap_recording_of_one_law() {
 fn a_failed_start_up_leaves_its_bus_capture() {
     let tmp = tempfile::tempdir().unwrap();
     let pcap = tmp.path().join("start-up.pcap");
-    let bus = format!("udp:239.74.163.92:{}", 41000 + std::process::id() % 1000);
+    let bus = format!("udp:239.74.163.92:{}", bridge::transport::private_port(std::process::id()));
     let (ok, _, err) = run(&["run", "--bus", &bus, "--boot-timeout", "0.3", "--preflight-s", "0", "--no-probe", "--no-telemetry", "--bus-pcap", pcap.to_str().unwrap()]);
     assert!(!ok && err.contains("start-up:") && err.contains("the start-up's frames"), "{err}");
     let frames = bridge::pcap::parse(&std::fs::read(&pcap).unwrap()).unwrap();

@@ -17,9 +17,10 @@ use controller::trajectory::PaperTrajectory;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
 
-/// A UDP multicast bus private to one test (group and port from the test's name and process id).
+/// A UDP multicast bus private to one test (group from `salt`, port from it and the process id,
+/// below the ports the kernel lends to other sockets).
 pub fn private_udp_bus(salt: u16) -> String {
-    let port = 30000 + ((std::process::id() as u16).wrapping_mul(7).wrapping_add(salt.wrapping_mul(131))) % 30000;
+    let port = bridge::transport::private_port(std::process::id().wrapping_mul(7).wrapping_add(u32::from(salt) * 131));
     format!("udp:239.74.163.{}:{port}", 100 + salt % 100)
 }
 

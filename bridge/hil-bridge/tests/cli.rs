@@ -9,7 +9,7 @@ fn exe() -> &'static str {
 
 #[test]
 fn sent_frames_are_dumped_and_logged_in_candump_format() {
-    let port = 20000 + (std::process::id() % 20000) as u16;
+    let port = bridge::transport::private_port(std::process::id());
     let bus = format!("udp:239.74.163.78:{port}");
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().to_path_buf();
@@ -56,8 +56,8 @@ fn busload_warns_and_suggests_what_fits() {
 #[test]
 fn bad_input_on_the_command_line_is_an_error_naming_the_argument() {
     let cases: &[(&[&str], &str, i32)] = &[
-        (&["send", "--bus", "udp:239.74.163.79:40999", "123#aé0"], "whole bytes", 1),
-        (&["dump", "--bus", "udp:239.74.163.79:40999", "--duration", "inf"], "--duration", 2),
+        (&["send", "--bus", "udp:239.74.163.79:20999", "123#aé0"], "whole bytes", 1),
+        (&["dump", "--bus", "udp:239.74.163.79:20999", "--duration", "inf"], "--duration", 2),
         (&["monitor", "--duration", "inf"], "--duration", 2),
         (&["monitor", "--idle-timeout", "1e300"], "--idle-timeout", 2),
         (&["dump", "--bus", "udp:1.2.3.4:5"], "--bus", 2),
@@ -94,7 +94,7 @@ fn bus_timeline_says_which_profiles_fit_and_names_bad_ones() {
 fn sdo_reads_and_writes_one_object_expedited_or_segmented() {
     use bridge::canopen::{BusConfig, Message};
     use bridge::sdo::{Access, DataType, Entry, ObjectDictionary, SdoServer};
-    let port = 20000 + ((std::process::id() + 7) % 20000) as u16;
+    let port = bridge::transport::private_port(std::process::id() + 7);
     let bus = format!("udp:239.74.163.79:{port}");
     let mut server_end = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
     let server = std::thread::spawn(move || {

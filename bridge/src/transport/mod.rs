@@ -27,7 +27,7 @@ pub mod udp;
 pub use capture::{CapturedFrame, CapturingTransport, TimeOrdered};
 pub use memory::{memory_bus, MemoryTransport};
 pub use modelled::{BusAgent, ModelledBus, ModelledBusOptions};
-pub use udp::{decode_python_can, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};
+pub use udp::{decode_python_can, ephemeral_ports, private_port, encode_python_can, UdpTransport, PYTHON_CAN_GROUP_V4, PYTHON_CAN_GROUP_V6, PYTHON_CAN_PORT, SEND_WAIT, SKIP_GRACE};
 
 /// What a fault-injecting wrapper injected, by kind (see `faults`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -51,6 +51,8 @@ pub enum TransportError {
     QueueFull { bus: String, waited_us: u64 },
     #[error("{bus}: send failed, the node's transmit queue already holds {frames} frames (the bus does not carry the traffic)")]
     TxQueueFull { bus: String, frames: usize },
+    #[error("{bus}: port {port} is held by another socket that does not share it (no SO_REUSEADDR){}; `ss -uanp sport = :{port}` names it", udp::ephemeral_hint(*.port, *.ephemeral))]
+    PortHeld { bus: String, port: u16, ephemeral: Option<(u16, u16)> },
 }
 
 /// A received frame with its receive time, twice: on the wall clock (for logs) and on the bus's

@@ -30,6 +30,33 @@ fn epoch_seconds(t: SystemTime) -> f64 {
     t.duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
+/// The ports the kernel lends to sockets that bind port 0 (`net.ipv4.ip_local_port_range`).
+/// Any program's socket may hold one of them without sharing it, so a bus port among them can
+/// be refused (EADDRINUSE) at one moment and free the next.
+pub fn ephemeral_ports() -> Option<(u16, u16)> {
+    let text = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range").ok()?;
+    let mut it = text.split_whitespace().map(|v| v.parse::<u16>().ok());
+    Some((it.next()??, it.next()??))
+}
+
+pub(super) fn ephemeral_hint(port: u16, ephemeral: Option<(u16, u16)>) -> String {
+    match ephemeral {
+        Some((low, high)) if (low..=high).contains(&port) => format!(
+            ": {port} is among the ports {low}–{high} the kernel lends to any socket that binds port 0, so pick a bus port outside them"
+        ),
+        _ => String::new(),
+    }
+}
+
+/// A port for a private bus (a test's, a script's), chosen by `seed`: below the kernel's
+/// ephemeral ports (from 20000; Linux lends from 32768 by default), so that no socket
+/// bound to port 0 can hold it.
+pub fn private_port(seed: u32) -> u16 {
+    const FIRST: u16 = 20000;
+    let end = ephemeral_ports().map(|(low, _)| low).filter(|low| *low > FIRST + 1000).unwrap_or(32768);
+    FIRST + (seed % u32::from(end - FIRST)) as u16
+}
+
 /// Longest a send waits for room in a full send buffer.
 pub const SEND_WAIT: Duration = Duration::from_micros(500);
 
@@ -87,6 +114,8 @@ const RECEIVE_SLOT: usize = 65_536;
 /// linux/udp.h: deliver a GSO burst (or datagrams a NIC coalesced) whole, with its segment
 /// size in a cmsg at SOL_UDP, instead of cutting it into datagrams for every receiving socket.
 const UDP_GRO: libc::c_int = 104;
+/// `IPV6_MULTICAST_ALL` (Linux 4.20; the libc crate names it only for some targets).
+const IPV6_MULTICAST_ALL: libc::c_int = 29;
 
 /// Room for one datagram's control messages (its SO_TIMESTAMPNS stamp), aligned for cmsghdr.
 const CONTROL_BUFFER: usize = 64;
@@ -142,7 +171,23 @@ impl UdpTransport {
             IpAddr::V6(_) => (Ipv6Addr::UNSPECIFIED, port).into(),
             IpAddr::V4(_) => (Ipv4Addr::UNSPECIFIED, port).into(),
         };
-        rx.bind(&any.into()).map_err(io("bind"))?;
+        rx.bind(&any.into()).map_err(|source| match source.kind() {
+            std::io::ErrorKind::AddrInUse => TransportError::PortHeld { bus: name.clone(), port, ephemeral: ephemeral_ports() },
+            _ => io("bind")(source),
+        })?;
+        // Only this bus's group: by default Linux hands a socket bound to the port the datagrams
+        // of every group any socket of the host joined (two buses on one port would hear each other).
+        let only_own_group: libc::c_int = 0;
+        let (level, option) = match group {
+            IpAddr::V6(_) => (libc::IPPROTO_IPV6, IPV6_MULTICAST_ALL),
+            IpAddr::V4(_) => (libc::IPPROTO_IP, libc::IP_MULTICAST_ALL),
+        };
+        // SAFETY: a valid socket and a valid int option.
+        let refused = unsafe { libc::setsockopt(rx.as_raw_fd(), level, option, &only_own_group as *const _ as *const libc::c_void, std::mem::size_of::<libc::c_int>() as u32) } != 0;
+        // A kernel older than 4.20 has no IPV6_MULTICAST_ALL: the IPv6 bus works, unfiltered.
+        if refused && group.is_ipv4() {
+            return Err(io("IP_MULTICAST_ALL")(std::io::Error::last_os_error()));
+        }
         match group {
             IpAddr::V6(g) => rx.join_multicast_v6(&g, 0).map_err(io("join the IPv6 multicast group"))?,
             IpAddr::V4(g) => rx.join_multicast_v4(&g, &Ipv4Addr::UNSPECIFIED).map_err(io("join the IPv4 multicast group"))?,
@@ -481,7 +526,7 @@ mod tests {
     #[test]
     fn udp_bus_exchanges_frames_between_two_nodes_on_loopback() {
         // A private group and port so parallel tests and demos do not interfere.
-        let port = 40000 + (std::process::id() % 20000) as u16;
+        let port = private_port(std::process::id());
         let group = IpAddr::V4(Ipv4Addr::new(239, 74, 163, 77));
         let mut a = UdpTransport::open(group, port, UdpReach::Host).unwrap();
         let mut b = UdpTransport::open(group, port, UdpReach::Host).unwrap();
@@ -504,8 +549,43 @@ mod tests {
 
     /// Two nodes on `group` at a port private to this test process (`salt` tells the tests apart).
     fn two_nodes(group: IpAddr, salt: u32) -> (UdpTransport, UdpTransport) {
-        let port = 40000 + ((std::process::id() + salt) % 20000) as u16;
+        let port = private_port(std::process::id() + salt);
         (UdpTransport::open(group, port, UdpReach::Host).unwrap(), UdpTransport::open(group, port, UdpReach::Host).unwrap())
+    }
+
+    /// Two buses on one port but different groups do not hear each other (Linux would hand each
+    /// socket bound to the port every joined group's datagrams, were it not told otherwise).
+    #[test]
+    fn two_buses_on_one_port_in_different_groups_hear_only_their_own_group() {
+        for (g1, g2) in [
+            (IpAddr::V4(Ipv4Addr::new(239, 74, 163, 82)), IpAddr::V4(Ipv4Addr::new(239, 74, 163, 83))),
+            (IpAddr::V6("ff15::7482".parse().unwrap()), IpAddr::V6("ff15::7483".parse().unwrap())),
+        ] {
+            let port = private_port(std::process::id() + 31);
+            let (mut a1, mut b1) = (UdpTransport::open(g1, port, UdpReach::Host).unwrap(), UdpTransport::open(g1, port, UdpReach::Host).unwrap());
+            let mut other = UdpTransport::open(g2, port, UdpReach::Host).unwrap();
+            let f = Frame::new(0x181, &[1, 2, 3]).unwrap();
+            a1.send(&f).unwrap();
+            assert_eq!(b1.recv(Duration::from_secs(2)).unwrap().map(|r| r.frame), Some(f), "{g1}");
+            assert!(other.recv(Duration::from_millis(50)).unwrap().is_none(), "a bus on {g2}:{port} heard {g1}:{port}'s frame");
+        }
+    }
+
+    /// A port another socket holds unshared is refused with an error that names the port (and the
+    /// kernel's lending range when the port lies in it), never a bare "address in use".
+    #[test]
+    fn a_port_held_unshared_is_refused_naming_the_port() {
+        let holder = std::net::UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0)).unwrap();
+        let port = holder.local_addr().unwrap().port();
+        let err = UdpTransport::open(IpAddr::V4(Ipv4Addr::new(239, 74, 163, 84)), port, UdpReach::Host).err().expect("the port is held");
+        let text = err.to_string();
+        assert!(matches!(err, TransportError::PortHeld { port: p, .. } if p == port), "{text}");
+        assert!(text.contains(&format!("port {port} is held")), "{text}");
+        if let Some((low, high)) = ephemeral_ports() {
+            assert!(text.contains(&format!("{low}–{high}")), "a port the kernel lent names the range: {text}");
+            assert!(!(low..=high).contains(&private_port(std::process::id())), "private ports lie outside {low}–{high}");
+        }
+        println!("{text}");
     }
 
     /// Packets this machine's network interfaces (all but loopback) have sent.
@@ -620,7 +700,7 @@ mod tests {
     /// segmented burst as the same datagrams, one by one, each a python-can message.
     #[test]
     fn a_plain_socket_receives_a_segmented_burst_as_separate_python_can_datagrams() {
-        let port = 40000 + ((std::process::id() + 29) % 20000) as u16;
+        let port = private_port(std::process::id() + 29);
         let group = Ipv4Addr::new(239, 74, 163, 81);
         // As python-can opens it: address and port shared, joined to the group, nothing more.
         let plain = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, Some(socket2::Protocol::UDP)).unwrap();
