@@ -13,8 +13,18 @@ use hil_remote::{self, Endpoints, RelayOptions, RelayOutcome, RemoteMonitorOptio
 use bridge::telemetry::{flag, wire, ControllerSample, ReportBlob, TelemetryPublisher};
 use hil_report::monitor::MonitorOutcome;
 
+/// A TCP port free now and below the kernel's lent ports, so that no connecting socket (Zenoh's
+/// own, in the tests beside) is handed it before the test listens on it.
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    for _ in 0..1000 {
+        let seed = std::process::id().wrapping_mul(13).wrapping_add(NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed) * 97);
+        let port = bridge::transport::private_port(seed);
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
+    panic!("no free TCP port among 1000 tried below the kernel's lent ports");
 }
 
 fn prefix(test: &str) -> String {
