@@ -17,8 +17,12 @@ else
 fi
 
 # A UDP bus private to this script run: group 239.74.163.SALT, a port from SALT and the shell's
-# pid below the ports the kernel lends to sockets that bind port 0 (32768-60999 by default),
-# so that no other socket can hold it (bridge::transport::private_port's range).
+# pid outside the ports the kernel lends to sockets that bind port 0 (32768-60999 by default),
+# so that no other socket can hold it: from 20000 up to them, else above them, as
+# bridge::transport::private_port_outside chooses.
 private_udp_bus() {
-  echo "udp:239.74.163.$1:$((20000 + ($$ * 7 + $1 * 131) % 12000))"
+  local low=32768 high=60999 first=20000 end=32768
+  read -r low high < /proc/sys/net/ipv4/ip_local_port_range 2>/dev/null || true
+  if [ "$low" -ge 21000 ]; then end=$low; elif [ "$high" -le 64535 ]; then first=$((high + 1)); end=65535; fi
+  echo "udp:239.74.163.$1:$((first + ($$ * 7 + $1 * 131) % (end - first)))"
 }

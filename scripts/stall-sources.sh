@@ -38,7 +38,7 @@ hil() {  # lockstep or real time HIL run over its own udp group
 }
 timers() { "$bin"/controller loop-bench --cycles 28000 --interval-us 250 --cpu 0 --priority 50 >/dev/null & "$bin"/controller loop-bench --cycles 28000 --interval-us 250 --cpu 1 --priority 50 >/dev/null; wait; }
 busy() { timeout 7 taskset -c 1 sh -c 'while :; do :; done'; }
-export -f hil timers busy
+export bin; export -f hil timers busy private_udp_bus
 for r in $(seq "$rounds"); do
   echo "== round $r"
   measure "idle"

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 fn main() {
     let arg = |i: usize, d: u64| std::env::args().nth(i).and_then(|a| a.parse().ok()).unwrap_or(d);
     let (burst, receivers, period_us, seconds) = (arg(1, 13), arg(2, 2), arg(3, 1000), arg(4, 6));
-    let spec = BusSpec::parse("udp:239.74.163.97:46001").unwrap();
+    let spec = BusSpec::parse(&format!("udp:239.74.163.97:{}", bridge::transport::private_port(std::process::id()))).unwrap();
     let mut tx = spec.open().unwrap();
     let until = Instant::now() + Duration::from_secs(seconds) + Duration::from_millis(200);
     let handles: Vec<_> = (0..receivers)

@@ -4,7 +4,7 @@ use bridge::transport::BusSpec;
 use std::time::{Duration, Instant};
 
 fn main() {
-    let spec = BusSpec::parse(&std::env::args().nth(1).unwrap_or("udp:239.74.163.98:46000".into())).unwrap();
+    let spec = BusSpec::parse(&std::env::args().nth(1).unwrap_or(format!("udp:239.74.163.98:{}", bridge::transport::private_port(std::process::id())))).unwrap();
     let mut a = spec.open().unwrap();
     let mut b = spec.open().unwrap();
     let echo = std::thread::spawn(move || {

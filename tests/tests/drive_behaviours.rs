@@ -464,7 +464,7 @@ fn over_udp_a_guarding_only_rig_runs_in_real_time() {
 /// commissioning's check at the node ids names the node and both serials.
 #[test]
 fn commissioning_names_two_drives_answering_at_one_node_id() {
-    let bus = hil_tests::private_udp_bus(47);
+    let bus = hil_tests::private_udp_bus(48);
     let serials = |first: u32| (0..6).map(|k| first + k).collect::<Vec<u32>>();
     let spawn = |first: u32| hil_tests::spawn_emulator(&bus, plant_emulator::emulator::EmulatorConfig { serials: serials(first), exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) });
     let (a, stop_a) = spawn(0x1001);

@@ -48,13 +48,23 @@ pub(super) fn ephemeral_hint(port: u16, ephemeral: Option<(u16, u16)>) -> String
     }
 }
 
-/// A port for a private bus (a test's, a script's), chosen by `seed`: below the kernel's
-/// ephemeral ports (from 20000; Linux lends from 32768 by default), so that no socket
-/// bound to port 0 can hold it.
+/// A port for a private bus (a test's, a script's), chosen by `seed`, outside the kernel's
+/// ephemeral ports so that no socket bound to port 0 can hold it: from 20000 up to them
+/// (Linux lends from 32768 by default), else above them; `None` when neither leaves 1000 ports.
+pub fn private_port_outside(ephemeral: Option<(u16, u16)>, seed: u32) -> Option<u16> {
+    let (first, end) = match ephemeral {
+        None => (20000, 32768),
+        Some((low, _)) if low >= 21000 => (20000, low),
+        Some((_, high)) if high <= 64535 => (high + 1, 65535),
+        Some(_) => return None,
+    };
+    Some(first + (seed % u32::from(end - first)) as u16)
+}
+
+/// `private_port_outside` this host's ephemeral ports; where they leave no room, a port from
+/// 20000–32767 anyway (a clash is then named by `TransportError::PortHeld`).
 pub fn private_port(seed: u32) -> u16 {
-    const FIRST: u16 = 20000;
-    let end = ephemeral_ports().map(|(low, _)| low).filter(|low| *low > FIRST + 1000).unwrap_or(32768);
-    FIRST + (seed % u32::from(end - FIRST)) as u16
+    private_port_outside(ephemeral_ports(), seed).unwrap_or(20000 + (seed % 12768) as u16)
 }
 
 /// Longest a send waits for room in a full send buffer.
@@ -103,6 +113,9 @@ pub struct UdpTransport {
     pub segmentation_refused: Option<String>,
     /// The receive socket takes a burst as one datagram (UDP_GRO) and `recv` cuts it.
     pub receives_bursts_whole: bool,
+    /// The receive socket hears only this bus's group (IP_MULTICAST_ALL off; an IPv6 bus on a
+    /// kernel older than 4.20 hears every group joined on its port).
+    pub hears_only_own_group: bool,
 }
 
 /// Datagrams one recvmmsg or sendmmsg moves at most.
@@ -260,6 +273,7 @@ impl UdpTransport {
             segmentation: true,
             segmentation_refused: None,
             receives_bursts_whole,
+            hears_only_own_group: !refused,
         })
     }
 
@@ -564,6 +578,10 @@ mod tests {
             let port = private_port(std::process::id() + 31);
             let (mut a1, mut b1) = (UdpTransport::open(g1, port, UdpReach::Host).unwrap(), UdpTransport::open(g1, port, UdpReach::Host).unwrap());
             let mut other = UdpTransport::open(g2, port, UdpReach::Host).unwrap();
+            if !other.hears_only_own_group {
+                println!("NOT CHECKED: this kernel has no IPV6_MULTICAST_ALL (before 4.20): {g2} hears every group on {port}");
+                continue;
+            }
             let f = Frame::new(0x181, &[1, 2, 3]).unwrap();
             a1.send(&f).unwrap();
             assert_eq!(b1.recv(Duration::from_secs(2)).unwrap().map(|r| r.frame), Some(f), "{g1}");
@@ -583,9 +601,20 @@ mod tests {
         assert!(text.contains(&format!("port {port} is held")), "{text}");
         if let Some((low, high)) = ephemeral_ports() {
             assert!(text.contains(&format!("{low}–{high}")), "a port the kernel lent names the range: {text}");
-            assert!(!(low..=high).contains(&private_port(std::process::id())), "private ports lie outside {low}–{high}");
         }
         println!("{text}");
+    }
+
+    /// Private ports lie outside the lent range, below it or above it, for every seed.
+    #[test]
+    fn private_ports_lie_outside_the_lent_range() {
+        for (range, expect) in [(None, 20000..32768), (Some((32768, 60999)), 20000..32768), (Some((40000, 65535)), 20000..40000), (Some((1024, 40000)), 40001..65535)] {
+            for seed in [0, 1, 11_999, 12_767, 12_768, u32::MAX] {
+                let port = private_port_outside(range, seed).unwrap();
+                assert!(expect.contains(&port), "{range:?} seed {seed}: {port}");
+            }
+        }
+        assert_eq!(private_port_outside(Some((1024, 65535)), 7), None, "no room outside 1024–65535");
     }
 
     /// Packets this machine's network interfaces (all but loopback) have sent.
