@@ -63,22 +63,37 @@ pub struct Commissioned {
     pub assigned: bool,
 }
 
+/// What commissioning did: per leg, and the LSS exchanges it took.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct Commissioning {
+    pub drives: Vec<Commissioned>,
+    /// LSS requests sent, fastscan steps nobody answered, and answers that came after their
+    /// window (dropped: on a real bus each drive answers in its own time).
+    pub lss_requests: u64,
+    pub silent_steps: u64,
+    pub late_answers: u64,
+}
+
 /// Finds every unconfigured drive by fastscan and gives it its node id from the bus file; checks
 /// the others at their node ids; resets the communication of the nodes given an id and waits for
 /// them to boot. The table in leg order.
-pub fn commission(t: &mut dyn Transport, setup: &BusSetup, opts: &CommissionOptions) -> Result<Vec<Commissioned>, CommissionError> {
+pub fn commission(t: &mut dyn Transport, setup: &BusSetup, opts: &CommissionOptions) -> Result<Commissioning, CommissionError> {
     let serials: Vec<u32> = setup.drives.iter().map(|d| d.serial.ok_or(CommissionError::NoSerial { node: d.node.get() })).collect::<Result<_, _>>()?;
     let bit_timing = opts.bitrate.map(|r| lss::bit_timing_index(r).ok_or(CommissionError::BitRate(r))).transpose()?;
     let mut master = LssMaster::new(opts.timeout);
     master.switch_global(t, false)?;
     let mut found: Vec<Option<Commissioned>> = vec![None; setup.drives.len()];
-    // The identity parts the bus file names are confirmed in one step each.
-    let known = |leg: usize| {
-        let id = setup.drives[leg].identity;
-        [id.vendor_id, id.product_code, id.revision, None]
+    // Each scan looks for the next leg not found yet by the identity the bus file gives it:
+    // five steps when that drive is there unconfigured; the parts no drive has are scanned bit
+    // by bit (which finds whichever unconfigured drive has the lowest address).
+    let hint = |found: &[Option<Commissioned>]| match found.iter().position(|f| f.is_none()) {
+        Some(leg) => {
+            let id = setup.drives[leg].identity;
+            [id.vendor_id, id.product_code, id.revision, Some(serials[leg])]
+        }
+        None => [None; 4],
     };
-    let common = if setup.drives.iter().all(|d| d.identity == setup.drives[0].identity) { known(0) } else { [None; 4] };
-    while let Some(address) = master.fastscan(t, common)? {
+    while let Some(address) = master.fastscan(t, hint(&found))? {
         let [vendor, product, revision, serial] = address;
         let Some(leg) = serials.iter().position(|s| *s == serial) else {
             master.switch_global(t, false)?;
@@ -120,7 +135,8 @@ pub fn commission(t: &mut dyn Transport, setup: &BusSetup, opts: &CommissionOpti
             found[leg] = Some(Commissioned { leg, node: drive.node.get(), serial, assigned: false });
         }
     }
-    Ok(found.into_iter().flatten().collect())
+    let drives = found.into_iter().flatten().collect();
+    Ok(Commissioning { drives, lss_requests: master.sent, silent_steps: master.silent_steps, late_answers: master.late_answers })
 }
 
 /// The serial numbers 0x1018:4 every drive answering at `node` gives, within `timeout` (one
@@ -147,11 +163,12 @@ fn serials_at(t: &mut dyn Transport, setup: &BusSetup, node: NodeId, timeout: Du
     Ok(serials)
 }
 
-/// The table in words.
-pub fn describe(done: &[Commissioned]) -> String {
+/// The table in words, and the LSS exchanges it took.
+pub fn describe(done: &Commissioning) -> String {
     let mut out = String::from("leg  serial      node  \n");
-    for c in done {
+    for c in &done.drives {
         out.push_str(&format!("{:<4} {:<#11x} {:<5} {}\n", c.leg + 1, c.serial, c.node, if c.assigned { "given its node id by LSS" } else { "already at its node id" }));
     }
+    out.push_str(&format!("LSS: {} requests, {} fastscan steps unanswered, {} answers after their window (dropped)\n", done.lss_requests, done.silent_steps, done.late_answers));
     out
 }

@@ -383,11 +383,11 @@ fn six_drives_out_of_the_box_are_commissioned_by_lss_then_found_at_their_node_id
     assert!(controller::startup::survey(&mut world, &setup, &RunOptions { boot_timeout: std::time::Duration::from_millis(300), ..RunOptions::default() }).is_err());
     let done = commission(&mut world, &setup, &opts).unwrap();
     println!("{}", controller::commission::describe(&done));
-    assert_eq!(done.iter().map(|c| (c.leg, c.node, c.serial, c.assigned)).collect::<Vec<_>>(), (0..6).map(|k| (k, 11 + k as u8, 0x1001 + k as u32, true)).collect::<Vec<_>>());
+    assert_eq!(done.drives.iter().map(|c| (c.leg, c.node, c.serial, c.assigned)).collect::<Vec<_>>(), (0..6).map(|k| (k, 11 + k as u8, 0x1001 + k as u32, true)).collect::<Vec<_>>());
     let drives = controller::startup::survey(&mut world, &setup, &RunOptions::default()).unwrap();
     assert_eq!(drives.iter().map(|d| (d.identity.node, d.identity.serial)).collect::<Vec<_>>(), (0..6).map(|k| (11 + k as u8, 0x1001 + k as u32)).collect::<Vec<_>>());
     let again = commission(&mut world, &setup, &opts).unwrap();
-    assert!(again.iter().all(|c| !c.assigned) && again.len() == 6, "{again:?}");
+    assert!(again.drives.iter().all(|c| !c.assigned) && again.drives.len() == 6, "{again:?}");
     assert_eq!(world.agent_mut().finish().node_ids, vec![11, 12, 13, 14, 15, 16]);
 }
 

@@ -194,7 +194,7 @@ fn python_canopens_lss_master_commissions_six_unconfigured_emulated_drives() {
     assert_eq!(drives.iter().map(|d| (d.identity.node, d.identity.serial)).collect::<Vec<_>>(), (0..6).map(|k| (21 + k as u8, serials[k])).collect::<Vec<_>>());
     // And ours finds nothing left to do.
     let again = controller::commission::commission(t.as_mut(), &setup, &controller::commission::CommissionOptions::default()).unwrap();
-    assert!(again.iter().all(|c| !c.assigned), "{again:?}");
+    assert!(again.drives.iter().all(|c| !c.assigned), "{again:?}");
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     assert_eq!(emulator.join().unwrap().unwrap().node_ids, vec![21, 22, 23, 24, 25, 26]);
 }
