@@ -209,6 +209,7 @@ pub fn run_modelled(
         serials: modelled.serials.clone(),
         unconfigured: modelled.unconfigured,
         latch_at: Default::default(),
+        lss_answer_seed: 0,
     });
     if modelled.record_timing {
         // A SYNC a cycle, and a few of the start-up's.

@@ -98,6 +98,8 @@ pub struct EmulatorConfig {
     pub unconfigured: bool,
     /// Where on the plant's timeline a drive latches its SYNC and applies a command.
     pub latch_at: LatchAt,
+    /// Seeds the drives' LSS answer delays (`lss-spread`): the same seed, the same delays.
+    pub lss_answer_seed: u64,
 }
 
 /// Where on the plant's timeline a drive latches its feedback at a SYNC and applies an RPDO1.
@@ -148,7 +150,7 @@ pub struct StampLagReport {
 }
 
 /// A drive's LSS slave (CiA 305): its node ids and state, kept across its resets.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct LssSlave {
     /// The node id it runs with (0xFF: none) and the one it takes at its next reset.
     active: u8,
@@ -160,6 +162,8 @@ struct LssSlave {
     /// A bit rate configured (its table index), and whether the configuration was stored.
     bit_timing: Option<u8>,
     stored: bool,
+    /// Answers not yet sent, each with its instant (every drive answers after its own delay).
+    replies: std::collections::VecDeque<(u64, [u8; 8])>,
 }
 
 /// What an emulator run did.
@@ -285,6 +289,15 @@ struct Drive {
     guard_toggle: bool,
     last_guard_ns: Option<u64>,
     life_guard_lost: bool,
+}
+
+/// The delay (ns) of drive `leg`'s answer to the `request`-th LSS request, uniform in `window`
+/// (inclusive) and fixed by `seed`: the house's SplitMix64, keyed by the three, so each drive
+/// draws its own.
+fn lss_answer_delay_ns(seed: u64, leg: usize, request: u64, (min_ns, max_ns): (u64, u64)) -> u64 {
+    let key = bridge::split_mix::SplitMix64((leg as u64) << 48 ^ request).next_u64();
+    let draw = bridge::split_mix::SplitMix64(seed ^ key).next_u64();
+    min_ns + draw % (max_ns - min_ns + 1)
 }
 
 /// How long a quick stop's ramp takes before a drive with 0x605A 0–4 falls to Switch on disabled.
@@ -496,6 +509,8 @@ pub struct Emulator {
     boot_due_ns: Vec<Option<u64>>,
     /// Each drive's LSS slave.
     lss: Vec<LssSlave>,
+    /// LSS requests heard so far: with the seed and the drive, what draws an answer's delay.
+    lss_requests: u64,
     /// The node ids the drives had when the emulator was made: a modelled bus names its drives
     /// by them (a drive renumbered by LSS is still the same drive on the same bus).
     first_nodes: Vec<u8>,
@@ -522,9 +537,9 @@ impl Emulator {
         let drives: Vec<Drive> = cfg.bus.nodes.iter().enumerate().map(|(leg, n)| Drive::new(*n, leg, &cfg, 0)).collect();
         let boot_due_ns = vec![None; drives.len()];
         let id = |n: &NodeId| if cfg.unconfigured { bridge::lss::UNCONFIGURED } else { n.get() };
-        let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false }).collect();
+        let lss = cfg.bus.nodes.iter().map(|n| LssSlave { active: id(n), pending: id(n), configuration: false, selective_matched: 0, fastscan: Default::default(), bit_timing: None, stored: false, replies: Default::default() }).collect();
         let first_nodes = cfg.bus.nodes.iter().map(|n| n.get()).collect();
-        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, first_nodes, stamp_lags: StampLags::new(), timing: Vec::new(), timing_current: false, timing_dropped: 0, ground_truth: Vec::new() }
+        Emulator { cfg, drives, plant, period_s: 1e-3, plant_time: 0.0, origin_ns: 0, syncs: 0, stepped_ahead: false, sync_phase_ns: [0; 4], report: EmulatorReport::default(), next_heartbeat_ns: 0, telemetry: None, last_judged_ns: 0, held: Duration::ZERO, boot_due_ns, lss, lss_requests: 0, first_nodes, stamp_lags: StampLags::new(), timing: Vec::new(), timing_current: false, timing_dropped: 0, ground_truth: Vec::new() }
     }
 
     /// Record the timing of up to `max_syncs` SYNCs in real time (room reserved now).
@@ -628,7 +643,7 @@ impl Emulator {
             self.report.lss_ignored += 1;
             return Ok(());
         };
-        let mut fastscan_answered = false;
+        self.lss_requests += 1;
         for leg in 0..self.drives.len() {
             if heard >> leg.min(63) & 1 == 0 || self.boot_due_ns[leg].is_some() {
                 continue;
@@ -660,11 +675,7 @@ impl Emulator {
                     if step.selected {
                         l.configuration = true;
                     }
-                    // Identical frames from several drives are one frame on a real bus.
-                    (step.answer && !fastscan_answered).then(|| {
-                        fastscan_answered = true;
-                        Response::IdentifySlave
-                    })
+                    step.answer.then_some(Response::IdentifySlave)
                 }
                 _ if !l.configuration => None,
                 Request::ConfigureNodeId { node } => {
@@ -693,9 +704,38 @@ impl Emulator {
                 Request::SwitchSelective { .. } | Request::Fastscan { .. } => None,
             };
             if let Some(r) = answer {
-                self.report.lss_answers += 1;
-                self.send(t, Message::LssResponse { payload: r.encode() })?;
+                self.answer_lss(t, leg, r.encode())?;
             }
+        }
+        Ok(())
+    }
+
+    /// Drive `leg` answers the LSS request just heard after its own delay (its state changed
+    /// when it heard it): six drives answer one request with six frames, one by one, as real
+    /// slaves do, not with one frame at one instant.
+    fn answer_lss(&mut self, t: &mut dyn Transport, leg: usize, payload: [u8; 8]) -> Result<(), EmulatorError> {
+        self.report.lss_answers += 1;
+        let now = t.now_ns();
+        let window = self.drives[leg].quirks.lss_answer_window_ns();
+        let delay = lss_answer_delay_ns(self.cfg.lss_answer_seed, leg, self.lss_requests, window);
+        let replies = &mut self.lss[leg].replies;
+        // A drive answers in the order it was asked.
+        let due = replies.back().map_or(now + delay, |r| r.0.max(now + delay));
+        if due <= now {
+            return self.send(t, Message::LssResponse { payload });
+        }
+        replies.push_back((due, payload));
+        Ok(())
+    }
+
+    /// The LSS answers of drive `leg` that are due at `now_ns`.
+    fn send_due_lss_answers(&mut self, t: &mut dyn Transport, leg: usize, now_ns: u64) -> Result<(), EmulatorError> {
+        while let Some(&(due, payload)) = self.lss[leg].replies.front() {
+            if due > now_ns {
+                break;
+            }
+            self.lss[leg].replies.pop_front();
+            self.send(t, Message::LssResponse { payload })?;
         }
         Ok(())
     }
@@ -1417,15 +1457,17 @@ impl Emulator {
     /// When the drives next want to act without a frame (bus clock, ns): a watchdog judgement or
     /// a heartbeat.
     pub fn next_timer_ns(&self) -> u64 {
-        let drives = self.drives.iter().map(Drive::next_due_ns).chain(self.boot_due_ns.iter().flatten().copied()).min().unwrap_or(u64::MAX);
+        let lss_answers = self.lss.iter().filter_map(|l| l.replies.front().map(|r| r.0));
+        let drives = self.drives.iter().map(Drive::next_due_ns).chain(self.boot_due_ns.iter().flatten().copied()).chain(lss_answers).min().unwrap_or(u64::MAX);
         (self.last_judged_ns + self.judge_every_ns()).min(self.next_heartbeat_ns).min(drives)
     }
 
     /// The drives' own timed behaviour that is due: late boots, fault resets and quick stops
-    /// that complete, modes shown, SDO answers sent.
+    /// that complete, modes shown, SDO and LSS answers sent.
     fn on_drive_timers(&mut self, t: &mut dyn Transport) -> Result<(), EmulatorError> {
         let now = t.now_ns();
         for leg in 0..self.drives.len() {
+            self.send_due_lss_answers(t, leg, now)?;
             if self.boot_due_ns[leg].is_some_and(|due| now >= due) {
                 self.boot_due_ns[leg] = None;
                 if self.lss[leg].active != bridge::lss::UNCONFIGURED {

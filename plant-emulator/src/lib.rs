@@ -12,4 +12,8 @@ pub mod quirks;
 pub use dynamics::{PlantState, PlatformDynamics, Rk4Integrator};
 
 #[cfg(test)]
+mod lss_tests;
+#[cfg(test)]
 mod quirk_tests;
+#[cfg(test)]
+mod test_rig;

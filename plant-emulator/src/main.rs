@@ -70,6 +70,10 @@ struct Cli {
     /// the plant's timeline).
     #[arg(long, default_value = "stamp")]
     latch_at: plant_emulator::emulator::LatchAt,
+    /// Seeds the drives' LSS answer delays (each drive answers after its own, `lss-spread`):
+    /// the same seed, the same delays.
+    #[arg(long, default_value_t = 0)]
+    lss_answer_seed: u64,
     /// Seconds of the host check before the drives start in real time: stall probes alone
     /// measure the wake-up latency and say whether the host is fit for a 1 ms period (0: none).
     #[arg(long, default_value_t = 1.0, value_parser = bridge::cli::seconds_or_zero)]
@@ -256,6 +260,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         serials,
         unconfigured: cli.unconfigured,
         latch_at: cli.latch_at,
+        lss_answer_seed: cli.lss_answer_seed,
     };
     eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.prefix(&cfg.rig.name);

@@ -1,44 +1,14 @@
 //! One test per vendor behaviour: what the drive does with it, against what the ideal drive does.
 //! The drives run on a test bus with a clock the test sets, so every delay is exact.
 
-use std::time::Duration;
-
 use bridge::canopen::{object, Message, NmtCommand, NodeId};
 use bridge::cia402::{command, State};
 use bridge::frame::Frame;
 use bridge::sdo::{download_request, parse_response, upload_request, SdoResponse};
-use bridge::transport::{IdFilter, Received, Transport, TransportError};
 
 use crate::emulator::{emcy_code, Emulator, EmulatorConfig};
-use crate::quirks::{DriveProfile, Quirk};
-
-/// A bus whose clock the test sets; it keeps what the drives send.
-struct TestBus {
-    now_ns: u64,
-    sent: Vec<(u64, Frame)>,
-}
-
-impl Transport for TestBus {
-    fn name(&self) -> String {
-        "test".into()
-    }
-    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
-        self.sent.push((self.now_ns, *frame));
-        Ok(())
-    }
-    fn recv(&mut self, _: Duration) -> Result<Option<Received>, TransportError> {
-        Ok(None)
-    }
-    fn set_filters(&mut self, _: &[IdFilter]) -> Result<(), TransportError> {
-        Ok(())
-    }
-    fn now_ns(&self) -> u64 {
-        self.now_ns
-    }
-    fn sleep_until_ns(&mut self, t_ns: u64) {
-        self.now_ns = self.now_ns.max(t_ns);
-    }
-}
+use crate::quirks::Quirk;
+use crate::test_rig::{config, TestBus};
 
 const NODE: u8 = 1;
 
@@ -46,26 +16,6 @@ const NODE: u8 = 1;
 struct Rig {
     emu: Emulator,
     bus: TestBus,
-}
-
-/// The six drives' configuration in these tests, every drive with `quirks`.
-fn config(quirks: &[Quirk]) -> EmulatorConfig {
-    EmulatorConfig {
-        rig: bridge::Rig::paper(),
-        bus: bridge::canopen::BusConfig::default_six(),
-        mapping: Default::default(),
-        lockstep: false,
-        initial_pose: nalgebra::Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0),
-        heartbeat_ms: 100,
-        integrator_step_s: crate::dynamics::DEFAULT_STEP_S,
-        exit_on_nmt_stop: false,
-        watchdog_periods: 3,
-        power_up_mapping: None,
-        quirks: DriveProfile::every_drive(quirks.to_vec()),
-        serials: Vec::new(),
-        unconfigured: false,
-        latch_at: Default::default(),
-    }
 }
 
 impl Rig {

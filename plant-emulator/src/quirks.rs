@@ -46,10 +46,13 @@ pub enum Quirk {
     SyncAlarm(u32),
     /// A synchronous RPDO1 (transmission type 0..=240) acts on receipt anyway, not at the SYNC.
     RpdoOnReceipt,
+    /// Each LSS answer comes after a delay of the drive's own, drawn in
+    /// [`LSS_ANSWER_MIN`, this many ms] (0: at once), as CANopenNode slaves answer one by one.
+    LssSpread(u32),
 }
 
 /// A behaviour's name, its parameter's unit (None: no parameter) and what it does.
-pub const QUIRKS: [(&str, Option<&str>, &str); 15] = [
+pub const QUIRKS: [(&str, Option<&str>, &str); 16] = [
     ("fault-at-boot", None, "powers up in Fault (EMCY 0x3220): a fault reset is needed"),
     ("fault-reset-delay", Some("MS"), "a fault reset takes MS ms to leave Fault"),
     ("quick-stop-option", Some("N"), "0x605A = N (0-4: quick stop ends in Switch on disabled by itself; 5-8: stays in Quick stop active)"),
@@ -65,6 +68,7 @@ pub const QUIRKS: [(&str, Option<&str>, &str); 15] = [
     ("guarding-only", None, "no heartbeat (0x1017 absent): node guarding only"),
     ("sync-alarm", Some("N"), "once operational, faults after N periods without SYNC"),
     ("rpdo-on-receipt", None, "a synchronous RPDO1 acts on receipt, not at the SYNC"),
+    ("lss-spread", Some("MS"), "each LSS answer comes 0.2..=MS ms late, every drive its own delay (default 3; 0: at once)"),
 ];
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -118,6 +122,7 @@ impl std::str::FromStr for Quirk {
             "guarding-only" => Quirk::GuardingOnly,
             "sync-alarm" => Quirk::SyncAlarm(number("a number of periods (1..=1000)", 1000).and_then(|n| if n == 0 { Err(QuirkError::BadValue { name: name.to_string(), value: "0".into(), expected: "a number of periods (1..=1000)" }) } else { Ok(n) })?),
             "rpdo-on-receipt" => Quirk::RpdoOnReceipt,
+            "lss-spread" => Quirk::LssSpread(number("a time in ms (0..=1000)", 1000)?),
             _ => unreachable!("every name of QUIRKS is matched"),
         })
     }
@@ -141,6 +146,7 @@ impl std::fmt::Display for Quirk {
             Quirk::GuardingOnly => write!(f, "guarding-only"),
             Quirk::SyncAlarm(n) => write!(f, "sync-alarm:{n}"),
             Quirk::RpdoOnReceipt => write!(f, "rpdo-on-receipt"),
+            Quirk::LssSpread(ms) => write!(f, "lss-spread:{ms}"),
         }
     }
 }
@@ -164,10 +170,19 @@ pub struct Quirks {
     pub guarding_only: bool,
     pub sync_alarm_periods: Option<u32>,
     pub rpdo_on_receipt: bool,
+    /// None: the field's drive, answering LSS within [`LSS_ANSWER_MIN`, `LSS_ANSWER_MAX`].
+    pub lss_spread_ms: Option<u32>,
 }
 
 /// The ideal drive's quick stop option: quick stop ramp, then stay in Quick stop active.
 pub const IDEAL_QUICK_STOP_OPTION: u8 = 6;
+
+/// A drive's LSS answer comes this long after the request at the earliest (the default window
+/// 0.2–3 ms stands for real CANopenNode slaves, each answering at its own time: six of them were
+/// measured spread over up to 3.5 ms).
+pub const LSS_ANSWER_MIN: std::time::Duration = std::time::Duration::from_micros(200);
+/// ... and this long at the latest, unless `lss-spread` says otherwise.
+pub const LSS_ANSWER_MAX: std::time::Duration = std::time::Duration::from_millis(3);
 
 impl Quirks {
     /// These behaviours together (a later one of the same name wins).
@@ -196,7 +211,15 @@ impl Quirks {
             Quirk::GuardingOnly => self.guarding_only = true,
             Quirk::SyncAlarm(n) => self.sync_alarm_periods = Some(n),
             Quirk::RpdoOnReceipt => self.rpdo_on_receipt = true,
+            Quirk::LssSpread(ms) => self.lss_spread_ms = Some(ms),
         }
+    }
+
+    /// The earliest and latest delay of this drive's LSS answers (ns): `lss-spread:0` answers
+    /// at once.
+    pub fn lss_answer_window_ns(&self) -> (u64, u64) {
+        let max_ns = self.lss_spread_ms.map_or(LSS_ANSWER_MAX.as_nanos() as u64, |ms| ms as u64 * 1_000_000);
+        ((LSS_ANSWER_MIN.as_nanos() as u64).min(max_ns), max_ns)
     }
 
     /// 0x605A as the drive holds it.

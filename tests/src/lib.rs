@@ -45,6 +45,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         serials: Vec::new(),
         unconfigured: false,
         latch_at: Default::default(),
+        lss_answer_seed: 0,
     }
 }
 

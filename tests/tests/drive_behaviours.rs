@@ -81,6 +81,7 @@ const CASES: &[Case] = &[
     runs("sync-alarm:2", &[]),
     runs("rpdo-on-receipt", &[]),
     runs("rpdo-on-receipt", &["bus.rpdo1_transmission = 1"]),
+    runs("lss-spread:0", &[]),
     // Several at once, as a real drive has them.
     runs("fault-at-boot,fault-reset-delay:200,quick-stop-option:2,slow-mode-switch:1500,halt-blocks-mode-change,mode-before-enable,count-zero-first,slow-sdo:20,no-boot-up,sync-alarm:2", &[]),
 ];
