@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use bridge::bus_file::BusSetup;
 use bridge::canopen::{object, Message, NmtCommand, NodeId};
-use bridge::lss;
+use bridge::lss::{self, Address};
 use bridge::lss_master::{LssMaster, LssMasterError};
 use bridge::sdo::{parse_response, upload_request, SdoResponse};
 use bridge::transport::{deadline_after, time_left, Transport, TransportError};
@@ -83,17 +83,21 @@ pub fn commission(t: &mut dyn Transport, setup: &BusSetup, opts: &CommissionOpti
     let mut master = LssMaster::new(opts.timeout);
     master.switch_global(t, false)?;
     let mut found: Vec<Option<Commissioned>> = vec![None; setup.drives.len()];
-    // Each scan looks for the next leg not found yet by the identity the bus file gives it:
-    // five steps when that drive is there unconfigured; the parts no drive has are scanned bit
-    // by bit (which finds whichever unconfigured drive has the lowest address).
-    let hint = |found: &[Option<Commissioned>]| match found.iter().position(|f| f.is_none()) {
+    // Each scan looks for the next leg not found yet by the identity the bus file gives it (the
+    // parts it leaves out: those of the drive found last, as a rig's drives are mostly one
+    // model): five steps when that drive is there unconfigured; a part no drive has is scanned
+    // bit by bit (which finds whichever unconfigured drive has the lowest address).
+    let mut last: Option<Address> = None;
+    let hint = |found: &[Option<Commissioned>], last: Option<Address>| match found.iter().position(|f| f.is_none()) {
         Some(leg) => {
             let id = setup.drives[leg].identity;
-            [id.vendor_id, id.product_code, id.revision, Some(serials[leg])]
+            let before = |part: usize| last.map(|a| a[part]);
+            [id.vendor_id.or(before(0)), id.product_code.or(before(1)), id.revision.or(before(2)), Some(serials[leg])]
         }
         None => [None; 4],
     };
-    while let Some(address) = master.fastscan(t, hint(&found))? {
+    while let Some(address) = master.fastscan(t, hint(&found, last))? {
+        last = Some(address);
         let [vendor, product, revision, serial] = address;
         let Some(leg) = serials.iter().position(|s| *s == serial) else {
             master.switch_global(t, false)?;

@@ -357,12 +357,19 @@ fn the_dry_run_reports_the_behaviours_it_can_see_without_moving_anything() {
 /// Six drives out of the box without node ids on the modelled bus, and the bus file that names
 /// each leg's drive by its serial (nodes 11..16: not the drives' placeholders).
 fn unconfigured_rig() -> (bridge::transport::ModelledBus<plant_emulator::emulator::Emulator>, BusSetup) {
+    unconfigured_rig_answering(None, 0)
+}
+
+/// As `unconfigured_rig`, each drive answering LSS after its own delay up to `spread_ms` (None:
+/// the emulator's default spread), drawn from `seed`.
+fn unconfigured_rig_answering(spread_ms: Option<u32>, seed: u64) -> (bridge::transport::ModelledBus<plant_emulator::emulator::Emulator>, BusSetup) {
     let mut text = bridge::bus_file::DEFAULT_BUS_TOML.replacen("nodes = [1, 2, 3, 4, 5, 6]", "nodes = [11, 12, 13, 14, 15, 16]", 1);
     for leg in 0..6 {
         text.push_str(&format!("\n[node.{}]\nserial = {:#x}\n", 11 + leg, 0x1001 + leg));
     }
     let setup = BusSetup::from_toml_str(&text, "commission.toml").unwrap();
-    let cfg = plant_emulator::emulator::EmulatorConfig { unconfigured: true, serials: (0..6).map(|k| 0x1001 + k).collect(), lockstep: false, exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
+    let quirks = DriveProfile::every_drive(spread_ms.map(|ms| parse_list(&format!("lss-spread:{ms}")).unwrap()).unwrap_or_default());
+    let cfg = plant_emulator::emulator::EmulatorConfig { unconfigured: true, serials: (0..6).map(|k| 0x1001 + k).collect(), lockstep: false, exit_on_nmt_stop: false, quirks, lss_answer_seed: seed, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
     let options = bridge::transport::ModelledBusOptions {
         profile: BusProfile::parse("classic:1000000").unwrap(),
         drive_nodes: vec![1, 2, 3, 4, 5, 6],
@@ -390,6 +397,27 @@ fn six_drives_out_of_the_box_are_commissioned_by_lss_then_found_at_their_node_id
     let again = commission(&mut world, &setup, &opts).unwrap();
     assert!(again.drives.iter().all(|c| !c.assigned) && again.drives.len() == 6, "{again:?}");
     assert_eq!(world.agent_mut().finish().node_ids, vec![11, 12, 13, 14, 15, 16]);
+}
+
+/// Real drives answer LSS each in its own time (CANopenNode slaves spread their answers over
+/// milliseconds): twenty rigs, each drive's answers spread over up to 5 ms by its own seeded
+/// draw, all commissioned to the bus file's node ids, each within 10 s on the bus's clock; and
+/// answers spread over nearly the whole window (45 of 50 ms) still count for their own step.
+#[test]
+fn six_drives_answering_lss_each_in_its_own_time_are_commissioned_every_time() {
+    use controller::commission::{commission, CommissionOptions};
+    let expected: Vec<_> = (0..6).map(|k| (k, 11 + k as u8, 0x1001 + k as u32, true)).collect();
+    for (spread_ms, seeds) in [(5, 0..20u64), (45, 100..103)] {
+        for seed in seeds {
+            let (mut world, setup) = unconfigured_rig_answering(Some(spread_ms), seed);
+            let done = commission(&mut world, &setup, &CommissionOptions { store: true, ..CommissionOptions::default() }).unwrap_or_else(|e| panic!("spread {spread_ms} ms, seed {seed}: {e}"));
+            let took_s = bridge::transport::Transport::now_ns(&world) as f64 * 1e-9;
+            assert_eq!(done.drives.iter().map(|c| (c.leg, c.node, c.serial, c.assigned)).collect::<Vec<_>>(), expected, "spread {spread_ms} ms, seed {seed}");
+            assert!(took_s < 10.0, "spread {spread_ms} ms, seed {seed}: {took_s:.2} s on the bus's clock");
+            println!("spread {spread_ms} ms, seed {seed}: commissioned in {took_s:.2} s (bus clock); {} LSS requests, {} answers after their window", done.lss_requests, done.late_answers);
+            assert_eq!(world.agent_mut().finish().node_ids, vec![11, 12, 13, 14, 15, 16]);
+        }
+    }
 }
 
 #[test]

@@ -166,14 +166,17 @@ fn python_canopen_drives_with_a_synchronous_rpdo1_act_one_sync_later() {
 /// python-canopen's LSS master commissions six of our emulated drives that power up without node
 /// ids (an LSS implementation we did not write against our LSS slaves): its fast_scan finds each
 /// by identity, configure_node_id and store_configuration give it the node id its serial maps
-/// to; afterwards the dry run finds all six at those ids, each with its serial.
+/// to; afterwards the dry run finds all six at those ids, each with its serial. Each drive answers
+/// LSS after its own delay (up to 5 ms), and python-canopen pauses 10 ms between fastscan steps.
 #[test]
 #[ignore = "needs python-canopen: run by scripts/test.sh"]
 fn python_canopens_lss_master_commissions_six_unconfigured_emulated_drives() {
     let python = std::env::var("HIL_PYTHON").expect("HIL_PYTHON must name a python with python-canopen (scripts/test.sh sets it)");
     let bus = private_udp_bus(60);
     let serials: Vec<u32> = (0..6).map(|k| 0x1001 + k).collect();
-    let cfg = plant_emulator::emulator::EmulatorConfig { unconfigured: true, serials: serials.clone(), exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
+    // Each drive answers LSS in its own time, up to 5 ms late, as real slaves do.
+    let quirks = plant_emulator::quirks::DriveProfile::every_drive(plant_emulator::quirks::parse_list("lss-spread:5").unwrap());
+    let cfg = plant_emulator::emulator::EmulatorConfig { unconfigured: true, serials: serials.clone(), exit_on_nmt_stop: false, quirks, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
     let (emulator, stop) = hil_tests::spawn_emulator(&bus, cfg);
     let (group, port) = bus.trim_start_matches("udp:").rsplit_once(':').unwrap();
     // Nodes 21..26 in leg order.
