@@ -26,3 +26,15 @@ private_udp_bus() {
   if [ "$low" -ge 21000 ]; then end=$low; elif [ "$high" -le 64535 ]; then first=$((high + 1)); end=65535; fi
   echo "udp:239.74.163.$1:$((first + ($$ * 7 + $1 * 131) % (end - first)))"
 }
+
+# Waits until FILE has a line matching PATTERN (a program's readiness line, e.g. the emulator's
+# "six drives on BUS"), at most SECONDS (default 10); fails naming what it waited for.
+wait_for_line() {
+  local file=$1 pattern=$2 seconds=${3:-10} k
+  for k in $(seq $((seconds * 20))); do
+    grep -q -- "$pattern" "$file" 2>/dev/null && return 0
+    sleep 0.05
+  done
+  echo "$(basename "$0"): no line matching '$pattern' in $file within $seconds s" >&2
+  return 1
+}

@@ -11,7 +11,7 @@ work=$(mktemp -d)
 trap 'kill "${emulator:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
 "$bin/plant-emulator" --bus "$bus" --unconfigured --lockstep --watchdog-periods 100000 > "$work/emulator.log" 2>&1 &
 emulator=$!
-sleep 0.5
+wait_for_line "$work/emulator.log" 'drives on'   # it checks the host for a second first
 echo "== controller commission (first run)"
 "$bin/controller" commission --bus "$bus" --bus-config protocol/bus-commission.toml --store | tee "$work/first.txt"
 [ "$(grep -c 'given its node id by LSS' "$work/first.txt")" = 6 ] || { echo "commission-demo: six drives should have been given node ids"; exit 1; }
