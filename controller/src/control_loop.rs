@@ -365,7 +365,7 @@ mod tests {
     /// cycle 10 is waited for (10 to 15.5 ms); the read of cycle `fail_read_at` fails.
     fn run_stalled(fail_read_at: Option<u64>, telemetry: &mut dyn FnMut(&ControllerSample)) -> (StallingPort, LoopOutcome) {
         let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
-        let initial = plant_emulator::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+        let initial = hexapod_plant::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
         let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
         let clock = PeriodClock::starting_after(0, 1_000_000);
         let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at };

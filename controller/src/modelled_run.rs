@@ -81,7 +81,7 @@ impl ModelledRig {
             initial_pose,
             drive_response: LatencyModel::fixed_s(bridge::bus_timeline::NodeTiming::default().drive_sync_to_tpdo_s),
             heartbeat_ms: 100,
-            integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
+            integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S,
             watchdog_periods: 3,
             tx_queue_frames: 32,
             drive_tx_order: bridge::bus_model::TxOrder::ByIdentifier,

@@ -149,7 +149,7 @@ pub enum PortError {
     #[error("receive failed: {0}")]
     Receive(#[source] TransportError),
     #[error("plant: {0}")]
-    Plant(#[from] plant_emulator::dynamics::DynamicsError),
+    Plant(#[from] hexapod_plant::dynamics::DynamicsError),
 }
 
 /// Which frame a failed send carried.

@@ -11,8 +11,8 @@ use bridge::cia402::State;
 use bridge::loop_timing::{ControllerTiming, DriveSyncTiming};
 use bridge::LEGS;
 use nalgebra::Vector6;
-use plant_emulator::dynamics::PlantState;
-use plant_emulator::plant::Plant;
+use hexapod_plant::dynamics::PlantState;
+use hexapod_plant::Plant;
 
 use crate::cycle::ControlCycle;
 use crate::port::{LegSample, PlantPort, PortError, PortKind, Readings, Wake};

@@ -8,8 +8,8 @@ use bridge::cia402::State;
 use bridge::telemetry::PlantSample;
 use bridge::{Rig, LEGS};
 use nalgebra::Vector6;
-use plant_emulator::dynamics::{DynamicsError, PlantState};
-use plant_emulator::plant::Plant;
+use hexapod_plant::dynamics::{DynamicsError, PlantState};
+use hexapod_plant::Plant;
 
 use crate::control_loop::{run_loop, LoopOutcome};
 use crate::cycle::ControlCycle;
@@ -44,7 +44,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false }
+        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false }
     }
 }
 

@@ -26,7 +26,7 @@ use bridge::Rig;
 use nalgebra::Vector6;
 
 use crate::dynamics::PlantState;
-use crate::plant::Plant;
+use hexapod_plant::Plant;
 use crate::quirks::{DriveProfile, Quirks};
 
 /// Every drive heard the frame (one bus).

@@ -1,12 +1,13 @@
-//! The plant side of the HIL bridge: the rigid-body dynamics of the 6-SPS platform and the six
-//! emulated CiA 402 drives in front of it.
+//! The plant side of the HIL bridge: the six emulated CiA 402 drives in front of the 6-SPS
+//! platform (the plant itself, dynamics and brakes, is the `hexapod-plant` crate).
 
 pub mod dictionary;
 /// The platform's rigid-body dynamics live in the model crate (the laws' nominal model uses them
 /// too); re-exported here where the plant's users have always found them.
-pub use bridge::dynamics;
+pub use hexapod_plant::dynamics;
 pub mod emulator;
-pub mod plant;
+/// The plant the drives act on: its own crate, re-exported where its users found it.
+pub use hexapod_plant as plant;
 pub mod quirks;
 
 pub use dynamics::{PlantState, PlatformDynamics, Rk4Integrator};

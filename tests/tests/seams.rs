@@ -76,3 +76,25 @@ fn the_emulator_and_the_bridge_link_no_zenoh_plotters_or_mcap() {
     let controller = closure(&graph, "controller");
     assert!(controller.contains("plotters") && !controller.contains("zenoh"), "{controller:?}");
 }
+
+/// The plant (dynamics, quantisation, brakes; where the actuator models go) is a crate of its own
+/// that knows no bus: the controller's offline simulation links it without the emulated drives.
+#[test]
+fn the_plant_links_no_transport_telemetry_or_emulator() {
+    let graph = dependency_graph();
+    let plant = closure(&graph, "hexapod-plant");
+    assert!(plant.contains("hexapod-model") && plant.contains("nalgebra"), "hexapod-plant is in the lock file with its dependencies: {plant:?}");
+    for heavy in ["iceoryx2", "socketcan", "socket2", "zenoh", "plotters", "mcap", "plant-emulator", "bridge"] {
+        assert!(!plant.contains(heavy), "hexapod-plant links {heavy}");
+    }
+    assert!(closure(&graph, "plant-emulator").contains("hexapod-plant"));
+}
+
+#[test]
+#[ignore = "until the controller binary moves to its own package (lead merges)"]
+fn controller_lib_does_not_link_the_emulator() {
+    let graph = dependency_graph();
+    let controller = closure(&graph, "controller");
+    assert!(controller.contains("hexapod-plant"), "{controller:?}");
+    assert!(!controller.contains("plant-emulator"), "the controller's library links the emulated drives");
+}

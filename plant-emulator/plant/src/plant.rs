@@ -5,9 +5,9 @@
 //! The offline simulation and the bus emulator both use this, so a lockstep run over the bus
 //! and `controller sim` compute the same numbers.
 
-use bridge::kinematics;
-use bridge::scaling::PdoScaling;
-use bridge::{Rig, LEGS};
+use hexapod_model::kinematics;
+use hexapod_model::{Rig, LEGS};
+use hexapod_protocol::scaling::PdoScaling;
 use nalgebra::Vector6;
 
 use crate::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator};

@@ -1,0 +1,17 @@
+//! The plant of the HIL bridge: the 6-SPS platform's rigid-body dynamics (`hexapod-model`'s,
+//! re-exported here) with what a drive does to a force command and to a measurement, and the
+//! holding brakes (`Plant`).
+//!
+//! Both the emulated drives (`plant-emulator`) and the controller's offline simulation use it, so
+//! a lockstep run over the bus and `controller sim` compute the same numbers; the controller's
+//! library links the plant without the emulated drives. The actuator models of the next issue go
+//! here too, beside `Plant`.
+//!
+//! No bus, no clock, no I/O: the crate links neither transports nor telemetry
+//! (`tests/tests/seams.rs`).
+
+pub use hexapod_model::dynamics;
+mod plant;
+
+pub use dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator, DEFAULT_STEP_S};
+pub use plant::{LegMeasurement, Plant};
