@@ -69,7 +69,7 @@ pub fn drive_dictionary(node: NodeId, mapping: &PdoMapping, rated_force_n: u32, 
     let controlword = if quirks.halt_blocks_mode_change { HALT_BIT as u32 } else { 0 };
     add(CONTROLWORD, 0, "Controlword", DataType::U16, Access::ReadWrite, controlword, None);
     add(STATUSWORD, 0, "Statusword", DataType::U16, Access::ReadOnly, 0, None);
-    add(ERROR_CODE, 0, "Error code", DataType::U16, Access::ReadOnly, if quirks.fault_at_boot { crate::emulator::emcy_code::DC_LINK_UNDER_VOLTAGE as u32 } else { 0 }, None);
+    add(ERROR_CODE, 0, "Error code", DataType::U16, Access::ReadOnly, if quirks.fault_at_boot { crate::emcy_code::DC_LINK_UNDER_VOLTAGE as u32 } else { 0 }, None);
     add(MODES_OF_OPERATION, 0, "Modes of operation", DataType::I8, Access::ReadWrite, 0, Some((10, 10)));
     add(MODES_OF_OPERATION_DISPLAY, 0, "Modes of operation display", DataType::I8, Access::ReadOnly, 0, None);
     add(QUICK_STOP_OPTION_CODE, 0, "Quick stop option code", DataType::I16, Access::ReadWrite, quirks.quick_stop_option_code() as u32, Some((0, 8)));

@@ -2,6 +2,7 @@
 //! platform (the plant itself, dynamics and brakes, is the `hexapod-plant` crate).
 
 pub mod dictionary;
+pub mod emcy_code;
 /// The platform's rigid-body dynamics live in the model crate (the laws' nominal model uses them
 /// too); re-exported here where the plant's users have always found them.
 pub use hexapod_plant::dynamics;

@@ -294,8 +294,8 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     // Written whatever the run's end: the timing of a run that failed is the one to look at.
     if let Some(path) = &cli.timing {
         std::fs::write(path, bridge::loop_timing::drive_timing_csv(emulator.timing())).map_err(|e| format!("--timing {}: {e}", path.display()))?;
-        if emulator.timing_dropped > 0 {
-            eprintln!("plant-emulator: warning: --timing: {} SYNCs beyond --timing-max-syncs {} were not recorded", emulator.timing_dropped, cli.timing_max_syncs);
+        if emulator.timing_dropped() > 0 {
+            eprintln!("plant-emulator: warning: --timing: {} SYNCs beyond --timing-max-syncs {} were not recorded", emulator.timing_dropped(), cli.timing_max_syncs);
         }
     }
     let report = report?;
