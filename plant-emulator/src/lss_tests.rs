@@ -92,3 +92,64 @@ fn a_request_acts_when_heard_only_its_answer_waits() {
     let answered: Vec<u8> = answers(&bus).into_iter().map(|(_, c)| c).collect();
     assert_eq!(answered, vec![command::SWITCH_STATE_SELECTIVE_ANSWER, command::CONFIGURE_NODE_ID]);
 }
+
+/// On the modelled bus in virtual time the delayed answers go out through the drives' timers as
+/// they do threaded: six frames on the wire, one after another, each after its drive's delay.
+#[test]
+fn on_the_modelled_bus_the_six_answers_arrive_one_by_one_in_virtual_time() {
+    use bridge::transport::{ModelledBus, ModelledBusOptions, Transport};
+    let cfg = EmulatorConfig { unconfigured: true, serials: (0..6).map(|k| 0x1001 + k).collect(), lss_answer_seed: 7, ..config(&[]) };
+    let options = ModelledBusOptions {
+        profile: bridge::bus_timeline::BusProfile::parse("classic:1000000").unwrap(),
+        drive_nodes: vec![1, 2, 3, 4, 5, 6],
+        drive_response: bridge::latency_model::LatencyModel::fixed_s(50e-6),
+        drive_tx_order: bridge::bus_model::TxOrder::ByIdentifier,
+        tx_queue_frames: 32,
+        keep_frames: false,
+        bit_errors: None,
+    };
+    let mut bus = ModelledBus::new(options, Emulator::new(cfg)).unwrap();
+    let request = Request::Fastscan { id: 0, bit_checked: FASTSCAN_RESET, sub: 0, next: 0 }.encode();
+    bus.send(&bridge::frame::Frame::standard(bridge::lss::MASTER_TO_SLAVE, &request)).unwrap();
+    let asked = bus.now_ns();
+    let mut arrivals = Vec::new();
+    while let Some(rx) = bus.recv(std::time::Duration::from_millis(10)).unwrap() {
+        if rx.frame.id == SLAVE_TO_MASTER as u32 {
+            arrivals.push(rx.stamp_ns - asked);
+        }
+    }
+    assert_eq!(arrivals.len(), 6, "{arrivals:?}");
+    assert!(arrivals.windows(2).all(|w| w[0] < w[1]), "one by one: {arrivals:?}");
+    // Within the spread, plus the request's and the answers' time on the wire.
+    let (min, max) = (LSS_ANSWER_MIN.as_nanos() as u64, LSS_ANSWER_MAX.as_nanos() as u64 + 1_000_000);
+    assert!(arrivals.iter().all(|at| (min..=max).contains(at)), "{arrivals:?}");
+}
+
+/// Threaded in real time the drives' loop wakes for each delayed answer: six frames, one by one,
+/// none before the spread's start (the host's scheduling may only make them later).
+#[test]
+fn in_real_time_the_drives_loop_sends_the_six_answers_one_by_one() {
+    use bridge::transport::Transport;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let mut ends = bridge::transport::memory_bus(2);
+    let (mut master, mut drives_end) = (ends.remove(0), ends.remove(0));
+    let cfg = EmulatorConfig { unconfigured: true, serials: (0..6).map(|k| 0x1001 + k).collect(), lss_answer_seed: 7, ..config(&[]) };
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let drives = std::thread::spawn(move || Emulator::new(cfg).run(&mut drives_end, &flag).map(|r| r.lss_answers));
+    // The drives' loop starts before it hears anything (nothing is sent without a node id).
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    let request = Request::Fastscan { id: 0, bit_checked: FASTSCAN_RESET, sub: 0, next: 0 }.encode();
+    let asked = master.now_ns();
+    master.send(&bridge::frame::Frame::standard(bridge::lss::MASTER_TO_SLAVE, &request)).unwrap();
+    let mut arrivals = Vec::new();
+    while let Some(rx) = master.recv(std::time::Duration::from_millis(200)).unwrap() {
+        if rx.frame.id == SLAVE_TO_MASTER as u32 {
+            arrivals.push(master.now_ns() - asked);
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    assert_eq!(drives.join().unwrap().unwrap(), 6);
+    assert_eq!(arrivals.len(), 6, "{arrivals:?}");
+    assert!(arrivals.iter().all(|at| *at >= LSS_ANSWER_MIN.as_nanos() as u64), "{arrivals:?}");
+}
