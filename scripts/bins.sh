@@ -12,7 +12,7 @@ elif [ -n "${bins_need_bridge:-}" ]; then
   cargo build --release --locked -q --workspace --bins
   bin=target/release
 else
-  cargo build --release --locked -q -p controller -p plant-emulator
+  cargo build --release --locked -q -p controller-cli -p plant-emulator
   bin=target/release
 fi
 

@@ -3,7 +3,7 @@
 # offline simulation without a bus: criterion's mean wall time of each, and their ratio.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo bench -p controller --bench modelled_bus -- --noplot "$@"
+cargo bench -p controller-cli --bench modelled_bus -- --noplot "$@"
 python3 - <<'PY'
 import json, glob, os
 base = "target/criterion/paper_scenario_6s_ftsm"

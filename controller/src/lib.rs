@@ -1,14 +1,14 @@
 //! The controller of the HIL bridge: the paper's synchronised fast terminal sliding mode law and
 //! its two baselines, the reference trajectory, and the one control loop
 //! (wait → read → supervise → compute → write → record) with its ports: the simulated plant, the
-//! bus in lockstep, the bus in real time, and the whole run on a modelled bus in virtual time;
-//! `sweep` runs the offline loop over a grid of laws, delays and plant model errors.
+//! bus in lockstep, the bus in real time (a modelled bus in virtual time is a transport; the run on
+//! it with the emulated drives is `controller-cli`'s); `sweep` runs the offline loop over a grid
+//! of laws, delays and plant model errors.
 
 pub mod bus_port;
 pub mod commission;
 pub mod control_loop;
 pub mod cycle;
-pub mod modelled_run;
 pub mod plots;
 pub mod port;
 pub mod recording;

@@ -17,7 +17,7 @@ use controller::bus_port::RunOptions;
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
-use controller::modelled_run::{run_modelled, ModelledOutcome, ModelledRig, ModelledRunError};
+use controller_cli::modelled_run::{run_modelled, ModelledOutcome, ModelledRig, ModelledRunError};
 use hil_tests::paper_start_pose;
 use plant_emulator::emulator::EmulatorReport;
 use plant_emulator::quirks::{parse_list, DriveProfile, QUIRKS};

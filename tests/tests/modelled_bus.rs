@@ -11,7 +11,7 @@ use controller::bus_port::RunOptions;
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
-use controller::modelled_run::{run_modelled, ModelledOutcome, ModelledRig};
+use controller_cli::modelled_run::{run_modelled, ModelledOutcome, ModelledRig};
 use controller::sim::{self, SimOptions};
 use controller::supervisor::StopCause;
 use controller::trajectory::PaperTrajectory;

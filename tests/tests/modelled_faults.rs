@@ -12,7 +12,7 @@ use controller::bus_port::RunOptions;
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
-use controller::modelled_run::{run_modelled, ModelledOutcome, ModelledRig};
+use controller_cli::modelled_run::{run_modelled, ModelledOutcome, ModelledRig};
 use controller::supervisor::StopCause;
 use controller::trajectory::PaperTrajectory;
 use hil_tests::paper_start_pose;

@@ -8,7 +8,7 @@ use controller::bus_port::RunOptions;
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
-use controller::modelled_run::{run_modelled, ModelledRig};
+use controller_cli::modelled_run::{run_modelled, ModelledRig};
 use controller::sim::{self, SimOptions};
 use controller::trajectory::PaperTrajectory;
 use criterion::{criterion_group, criterion_main, Criterion};

@@ -18,11 +18,11 @@ use bridge::Rig;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
 
-use crate::bus_port::{RunError, RunOptions};
-use crate::control_loop::LoopOutcome;
-use crate::cycle::ControlCycle;
-use crate::session::BusSession;
-use crate::startup::StartUpError;
+use controller::bus_port::{RunError, RunOptions};
+use controller::control_loop::LoopOutcome;
+use controller::cycle::ControlCycle;
+use controller::session::BusSession;
+use controller::startup::StartUpError;
 
 /// How the modelled rig is built: the bus and the nodes' timing.
 #[derive(Debug, Clone)]

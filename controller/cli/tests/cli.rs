@@ -276,7 +276,7 @@ fn report_reads_back_the_summaries_sim_prints() {
 /// and taken out, and bad timing input is an error naming the file, the line and the column.
 #[test]
 fn sim_replays_a_recorded_timing_and_rejects_bad_timing_files() {
-    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay");
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/replay");
     let controller = assets.join("ftsm-dc-controller-timing.csv");
     let drives = assets.join("ftsm-dc-drive-timing.csv");
     let (c, d) = (controller.to_str().unwrap(), drives.to_str().unwrap());

@@ -12,7 +12,7 @@ use controller::bus_port::{ControllerTiming, RunOptions};
 use controller::cycle::{ControlCycle, CycleRecord};
 use controller::gains::Gains;
 use controller::laws::Law;
-use controller::modelled_run::{self, ModelledRig};
+use controller_cli::modelled_run::{self, ModelledRig};
 use controller::replay::{self, JitterSource, ReplayTiming};
 use controller::sim::{self, SimOptions, MAX_FEEDBACK_DELAY_CYCLES, PLANT_MASS_SCALE_RANGE};
 use controller::summary::{BusLoopSummary, ErrorStateChange, ModelledBusSummary, NodeCount, ReplayConditions, RunSummary, SimConditions};

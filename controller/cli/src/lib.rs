@@ -1,0 +1,5 @@
+//! What the `controller` binary needs that links the emulated drives: the whole run on a modelled
+//! bus in virtual time (`modelled_run`: `controller sim --bus-model`, the integration
+//! tests). The controller library itself drives real or emulated drives only over a bus.
+
+pub mod modelled_run;
