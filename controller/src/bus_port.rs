@@ -19,7 +19,7 @@ use bridge::transport::Transport;
 use bridge::LEGS;
 use nalgebra::Vector6;
 
-use crate::control_loop::{run_loop, LoopOutcome};
+use crate::control_loop::{run_loop, LoopBounds, LoopController, LoopOutcome};
 use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
 use crate::port::{EmcyReading, GuardingFailure, GuardingFault, LegSample, PeriodClock, PlantPort, PortError, PortKind, Readings, SendWhat, Wake};
@@ -502,6 +502,6 @@ pub fn cyclic(
     let waits_before = t.queue_full_waits();
     let mut port = BusPort::new(t, bus, *scaling, guard_times, period_s, opts)?;
     let initial = initial_measurement(cycle);
-    run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
+    run_loop(&mut port, LoopController { cycle, supervisor: &mut supervisor, initial }, LoopBounds { cycles, stop }, out, telemetry);
     Ok(CyclicEnd { undecoded: port.undecoded, syncs_sent: port.syncs_sent, queue_full_waits: port.t.queue_full_waits() - waits_before })
 }

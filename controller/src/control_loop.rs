@@ -17,7 +17,7 @@ use bridge::LEGS;
 
 use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
-use crate::port::{PlantPort, PortKind, Readings};
+use crate::port::{PlantPort, PortKind, Readings, Wake};
 use crate::supervisor::{Stop, StopCause, Supervisor, SupervisorCounts};
 
 /// Most overrunning cycles listed by index (all are counted).
@@ -139,106 +139,172 @@ impl Default for LoopOutcome {
     }
 }
 
-/// Runs cycles 0..`cycles` (or until a stop) on `port`. `initial` is what the law holds for a leg
-/// whose first feedback is missing. `telemetry` gets one sample per cycle and a last one flagged
-/// `FINAL` (with the index after the last cycle); it must not block or allocate either.
-#[allow(clippy::too_many_arguments)]
-pub fn run_loop<P: PlantPort + ?Sized>(
-    port: &mut P,
-    cycle: &mut ControlCycle,
-    supervisor: &mut Supervisor,
-    initial: Measurement,
-    cycles: u64,
-    stop: &AtomicBool,
-    out: &mut LoopOutcome,
-    telemetry: &mut dyn FnMut(&ControllerSample),
-) {
-    let period_ns = cycle.period_ns();
+/// What the loop runs: the control cycle (law, reference, metrics), the supervisor that judges
+/// each cycle's readings, and what the law holds for a leg whose first feedback is missing.
+pub struct LoopController<'a> {
+    pub cycle: &'a mut ControlCycle,
+    pub supervisor: &'a mut Supervisor,
+    pub initial: Measurement,
+}
+
+/// How long the loop runs: cycles 0..`cycles`, or until `stop` is set.
+#[derive(Clone, Copy)]
+pub struct LoopBounds<'a> {
+    pub cycles: u64,
+    pub stop: &'a AtomicBool,
+}
+
+/// Runs the controller on `port` within `bounds` (or until a stop), filling `out`. `telemetry`
+/// gets one sample per cycle and a last one flagged `FINAL` (with the index after the last
+/// cycle); it must not block or allocate either.
+pub fn run_loop<P: PlantPort + ?Sized>(port: &mut P, controller: LoopController<'_>, bounds: LoopBounds<'_>, out: &mut LoopOutcome, telemetry: &mut dyn FnMut(&ControllerSample)) {
+    let LoopController { cycle, supervisor, initial } = controller;
+    let cycles = bounds.cycles;
     let kind_flag = if port.kind() == PortKind::Lockstep { flag::LOCKSTEP } else { 0 };
+    let mut record = LoopRecorder::new(out, telemetry, cycle.period_ns(), kind_flag);
     let mut held = initial;
     let mut readings = Readings::empty(0);
-    let mut previous_wake: Option<u64> = None;
     let mut next = 0;
     while next < cycles {
-        if stop.load(Ordering::Relaxed) {
-            out.stop = Some(Stop::Signal);
+        if bounds.stop.load(Ordering::Relaxed) {
+            record.stop(Stop::Signal);
             break;
         }
         // wait
         let wake = port.wait(next);
-        // A stall of a period or more: the periods it took are missed (overruns), not caught up;
-        // each still gets its telemetry sample, so a monitor sees the sequence whole.
-        for missed in next..wake.cycle.min(cycles) {
-            out.missed_periods += 1;
-            out.missed_since_complete += 1;
-            out.overrun(missed);
-            telemetry(&ControllerSample {
-                cycle: missed,
-                t_s: cycle.time_of(missed),
-                nominal_period_ns: period_ns,
-                missed_feedback_total: out.counts.missed_feedback,
-                overruns_total: out.overruns,
-                bus_errors_total: out.counts.bus_errors,
-                flags: flag::OVERRUN | flag::MISSED_PERIOD | kind_flag,
-                ..ControllerSample::default()
-            });
-        }
+        record.missed(next..wake.cycle.min(cycles), cycle);
         let k = wake.cycle;
         next = k + 1;
         if k >= cycles {
             break;
         }
-        if out.first_scheduled_ns.is_none() {
-            out.first_scheduled_ns = wake.scheduled_ns.map(|s| s.saturating_sub(k * period_ns));
-        }
-        let period_of_this_cycle = previous_wake.map_or(0, |p| wake.woke_ns.saturating_sub(p));
-        if let Some(scheduled) = wake.scheduled_ns {
-            rt::record(&mut out.latencies.wakeup, wake.woke_ns.saturating_sub(scheduled));
-            if previous_wake.is_some() {
-                rt::record(&mut out.latencies.period, period_of_this_cycle);
-            }
-        }
-        previous_wake = Some(wake.woke_ns);
+        record.woke(wake);
         // read
         if let Err(source) = port.read(k, &mut readings) {
-            out.stop = Some(Stop::Port { cycle: k, source });
+            record.stop(Stop::Port { cycle: k, source });
             break;
         }
         // supervise
         let fresh = match supervisor.supervise(k, &readings, &mut held) {
             Ok(f) => f,
             Err(s) => {
-                out.stop = Some(s);
+                record.stop(s);
                 break;
             }
         };
-        let complete = fresh.iter().all(|f| *f);
-        if complete {
-            out.last_complete_cycle = Some(k);
-            out.missed_since_complete = 0;
-            if let Some(rtt) = readings.bus_rtt_ns {
-                rt::record(&mut out.latencies.bus_rtt, rtt);
-            }
-        }
+        record.supervised(k, &fresh, &readings);
         // compute
         let compute_start = port.now_ns();
         let law = match cycle.compute_latched(k, readings.latched_cycle, readings.latched_lead_s, readings.actuation_lag_s, &held) {
             Ok(o) => o,
             Err(e) => {
-                out.stop = Some(Stop::Law(e));
+                record.stop(Stop::Law(e));
                 break;
             }
         };
         port.compute_done();
-        let compute_end = port.now_ns();
-        rt::record(&mut out.latencies.compute, compute_end - compute_start);
+        record.computed(compute_start, port.now_ns());
         // write
         if let Err(source) = port.write(k, &law.forces) {
-            out.stop = Some(Stop::Port { cycle: k, source });
+            record.stop(Stop::Port { cycle: k, source });
             break;
         }
         // record
-        let end = port.now_ns();
+        record.written(k, port.now_ns(), &readings, cycle, supervisor.counts);
+    }
+    record.finish(|| port.now_ns(), supervisor.counts, cycle);
+}
+
+/// The loop's instrumentation, beside it: the latency histograms, overruns, the slowest cycle,
+/// the timing record and one telemetry sample per cycle, each taken at its moment of the cycle
+/// (woke → supervised → computed → written). Allocates nothing.
+struct LoopRecorder<'a> {
+    out: &'a mut LoopOutcome,
+    telemetry: &'a mut dyn FnMut(&ControllerSample),
+    period_ns: u64,
+    /// `flag::LOCKSTEP` on a lockstep port, on every sample.
+    kind_flag: u32,
+    previous_wake: Option<u64>,
+    /// This cycle's moments (the port's clock, ns) and what the supervisor found.
+    wake: Wake,
+    period_of_this_cycle: u64,
+    compute_start: u64,
+    compute_end: u64,
+    fresh: [bool; LEGS],
+    complete: bool,
+}
+
+impl<'a> LoopRecorder<'a> {
+    fn new(out: &'a mut LoopOutcome, telemetry: &'a mut dyn FnMut(&ControllerSample), period_ns: u64, kind_flag: u32) -> LoopRecorder<'a> {
+        let wake = Wake { scheduled_ns: None, woke_ns: 0, cycle: 0 };
+        LoopRecorder { out, telemetry, period_ns, kind_flag, previous_wake: None, wake, period_of_this_cycle: 0, compute_start: 0, compute_end: 0, fresh: [false; LEGS], complete: false }
+    }
+
+    fn stop(&mut self, stop: Stop) {
+        self.out.stop = Some(stop);
+    }
+
+    /// A stall of a period or more: the periods it took are missed (overruns), not caught up;
+    /// each still gets its telemetry sample, so a monitor sees the sequence whole.
+    fn missed(&mut self, missed: std::ops::Range<u64>, cycle: &ControlCycle) {
+        for k in missed {
+            let out = &mut *self.out;
+            out.missed_periods += 1;
+            out.missed_since_complete += 1;
+            out.overrun(k);
+            (self.telemetry)(&ControllerSample {
+                cycle: k,
+                t_s: cycle.time_of(k),
+                nominal_period_ns: self.period_ns,
+                missed_feedback_total: out.counts.missed_feedback,
+                overruns_total: out.overruns,
+                bus_errors_total: out.counts.bus_errors,
+                flags: flag::OVERRUN | flag::MISSED_PERIOD | self.kind_flag,
+                ..ControllerSample::default()
+            });
+        }
+    }
+
+    /// The cycle woke: when cycle 0 was scheduled, the wake-up's lateness and the period.
+    fn woke(&mut self, wake: Wake) {
+        let out = &mut *self.out;
+        if out.first_scheduled_ns.is_none() {
+            out.first_scheduled_ns = wake.scheduled_ns.map(|s| s.saturating_sub(wake.cycle * self.period_ns));
+        }
+        self.period_of_this_cycle = self.previous_wake.map_or(0, |p| wake.woke_ns.saturating_sub(p));
+        if let Some(scheduled) = wake.scheduled_ns {
+            rt::record(&mut out.latencies.wakeup, wake.woke_ns.saturating_sub(scheduled));
+            if self.previous_wake.is_some() {
+                rt::record(&mut out.latencies.period, self.period_of_this_cycle);
+            }
+        }
+        self.previous_wake = Some(wake.woke_ns);
+        self.wake = wake;
+    }
+
+    /// The supervisor passed the readings: a cycle with every leg's feedback, and its round trip.
+    fn supervised(&mut self, k: u64, fresh: &[bool; LEGS], readings: &Readings) {
+        self.fresh = *fresh;
+        self.complete = fresh.iter().all(|f| *f);
+        if self.complete {
+            self.out.last_complete_cycle = Some(k);
+            self.out.missed_since_complete = 0;
+            if let Some(rtt) = readings.bus_rtt_ns {
+                rt::record(&mut self.out.latencies.bus_rtt, rtt);
+            }
+        }
+    }
+
+    fn computed(&mut self, start_ns: u64, end_ns: u64) {
+        (self.compute_start, self.compute_end) = (start_ns, end_ns);
+        rt::record(&mut self.out.latencies.compute, end_ns - start_ns);
+    }
+
+    /// The commands are out (at `end`): the cycle's time and where it went, its timing record,
+    /// whether it overran, and its telemetry sample.
+    fn written(&mut self, k: u64, end: u64, readings: &Readings, cycle: &ControlCycle, counts: SupervisorCounts) {
+        let (wake, out) = (self.wake, &mut *self.out);
+        let (compute_start, compute_end) = (self.compute_start, self.compute_end);
         rt::record(&mut out.latencies.cycle, end.saturating_sub(wake.woke_ns));
         if out.slowest_cycle.is_none_or(|c| end.saturating_sub(wake.woke_ns) > c.total_ns) {
             let sync_sent = readings.sync_sent_ns.unwrap_or(wake.woke_ns);
@@ -253,7 +319,7 @@ pub fn run_loop<P: PlantPort + ?Sized>(
                 total_ns: end.saturating_sub(wake.woke_ns),
             });
         }
-        let missing_legs = (0..LEGS).filter(|&l| !fresh[l]).fold(0u8, |m, l| m | 1 << l);
+        let missing_legs = (0..LEGS).filter(|&l| !self.fresh[l]).fold(0u8, |m, l| m | 1 << l);
         if let Some(scheduled) = wake.scheduled_ns.filter(|_| out.timing.len() < out.timing.capacity()) {
             let since = |ns: u64| ns as i64 - scheduled as i64;
             out.timing.push(ControllerCycleTiming {
@@ -265,26 +331,27 @@ pub fn run_loop<P: PlantPort + ?Sized>(
                 missing_legs,
             });
         }
-        let overrun = wake.scheduled_ns.is_some_and(|s| end > s + period_ns);
+        let overrun = wake.scheduled_ns.is_some_and(|s| end > s + self.period_ns);
         if overrun {
             out.overrun(k);
         }
         out.cycles_run = k + 1;
-        out.counts = supervisor.counts;
+        out.counts = counts;
+        let complete = self.complete;
         let mut sample = ControllerSample {
             cycle: k,
             t_s: cycle.time_of(k),
             wakeup_ns: wake.scheduled_ns.map_or(0, |s| wake.woke_ns.saturating_sub(s)),
-            period_ns: period_of_this_cycle,
+            period_ns: self.period_of_this_cycle,
             compute_ns: compute_end - compute_start,
             bus_rtt_ns: if complete { readings.bus_rtt_ns.unwrap_or(0) } else { 0 },
             cycle_ns: end.saturating_sub(wake.woke_ns),
-            nominal_period_ns: period_ns,
+            nominal_period_ns: self.period_ns,
             missed_feedback_total: out.counts.missed_feedback,
             overruns_total: out.overruns,
             bus_errors_total: out.counts.bus_errors,
             missing_legs: missing_legs.into(),
-            flags: if overrun { flag::OVERRUN } else { 0 } | if complete { 0 } else { flag::FEEDBACK_MISSING } | kind_flag,
+            flags: if overrun { flag::OVERRUN } else { 0 } | if complete { 0 } else { flag::FEEDBACK_MISSING } | self.kind_flag,
             ..ControllerSample::default()
         };
         if let Some(r) = &cycle.last {
@@ -297,30 +364,36 @@ pub fn run_loop<P: PlantPort + ?Sized>(
             sample.forces = r.forces.into();
             sample.pose_error = r.pose_error.into();
         }
-        telemetry(&sample);
+        (self.telemetry)(&sample);
     }
-    if out.stop.is_some() {
-        out.stopped_at_ns = Some(port.now_ns());
+
+    /// The loop ended: when it stopped (`now_ns`, asked only of a stopped run), the supervisor's
+    /// counts, and the last sample, flagged `FINAL`.
+    fn finish(self, now_ns: impl FnOnce() -> u64, counts: SupervisorCounts, cycle: &ControlCycle) {
+        let out = self.out;
+        if out.stop.is_some() {
+            out.stopped_at_ns = Some(now_ns());
+        }
+        out.counts = counts;
+        let last = ControllerSample {
+            cycle: out.cycles_run,
+            t_s: cycle.time_of(out.cycles_run),
+            nominal_period_ns: self.period_ns,
+            missed_feedback_total: out.counts.missed_feedback,
+            overruns_total: out.overruns,
+            bus_errors_total: out.counts.bus_errors,
+            stop_cause: out.stop_cause().map_or(0, |c| c as u32),
+            flags: flag::FINAL | if out.stop.is_some() { flag::SAFE_STOP } else { 0 } | self.kind_flag,
+            ..ControllerSample::default()
+        };
+        (self.telemetry)(&last);
     }
-    out.counts = supervisor.counts;
-    let last = ControllerSample {
-        cycle: out.cycles_run,
-        t_s: cycle.time_of(out.cycles_run),
-        nominal_period_ns: period_ns,
-        missed_feedback_total: out.counts.missed_feedback,
-        overruns_total: out.overruns,
-        bus_errors_total: out.counts.bus_errors,
-        stop_cause: out.stop_cause().map_or(0, |c| c as u32),
-        flags: flag::FINAL | if out.stop.is_some() { flag::SAFE_STOP } else { 0 } | kind_flag,
-        ..ControllerSample::default()
-    };
-    telemetry(&last);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::port::{PeriodClock, PortError, Wake};
+    use crate::port::{PeriodClock, PortError};
     use nalgebra::Vector6;
 
     /// The simulated plant behind a virtual period clock that the test stalls once.
@@ -372,7 +445,8 @@ mod tests {
         let mut supervisor = crate::sim::supervisor_for(&cycle);
         let mut out = LoopOutcome::new();
         let initial = crate::bus_port::initial_measurement(&cycle);
-        run_loop(&mut port, &mut cycle, &mut supervisor, initial, 30, &AtomicBool::new(false), &mut out, telemetry);
+        let controller = LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial };
+        run_loop(&mut port, controller, LoopBounds { cycles: 30, stop: &AtomicBool::new(false) }, &mut out, telemetry);
         (port, out)
     }
 

@@ -198,7 +198,8 @@ pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, init
 pub fn run_on(plant: &mut impl PlantPort, cycle: &mut ControlCycle, cycles: u64, held: Measurement) -> Result<(), SimError> {
     let mut supervisor = supervisor_for(cycle);
     let mut out = LoopOutcome::new();
-    run_loop(plant, cycle, &mut supervisor, held, cycles, &AtomicBool::new(false), &mut out, &mut |_| {});
+    let controller = crate::control_loop::LoopController { cycle: &mut *cycle, supervisor: &mut supervisor, initial: held };
+    run_loop(plant, controller, crate::control_loop::LoopBounds { cycles, stop: &AtomicBool::new(false) }, &mut out, &mut |_| {});
     match out.stop {
         Some(stop) => Err(SimError::Stopped { t_s: cycle.time_of(out.cycles_run), stop }),
         None => Ok(()),

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use bridge::Rig;
 use std::sync::atomic::AtomicBool;
 
-use controller::control_loop::{run_loop, LoopOutcome};
+use controller::control_loop::{run_loop, LoopBounds, LoopController, LoopOutcome};
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
@@ -66,7 +66,7 @@ fn the_simulated_control_loop_allocates_nothing() {
         let never = AtomicBool::new(false);
         // The whole loop: the port (plant), the supervisor, the law, the metrics, the trace.
         COUNTING.with(|c| c.set(true));
-        run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &never, &mut out, &mut |_| {});
+        run_loop(&mut plant, LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial }, LoopBounds { cycles: 2000, stop: &never }, &mut out, &mut |_| {});
         COUNTING.with(|c| c.set(false));
         let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
         assert!(out.stop.is_none(), "{:?}", out.stop);
@@ -96,7 +96,7 @@ fn the_replayed_control_loop_allocates_nothing() {
     let mut out = LoopOutcome::new();
     let initial = controller::bus_port::initial_measurement(&cycle);
     COUNTING.with(|c| c.set(true));
-    run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &AtomicBool::new(false), &mut out, &mut |_| {});
+    run_loop(&mut plant, LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial }, LoopBounds { cycles: 2000, stop: &AtomicBool::new(false) }, &mut out, &mut |_| {});
     COUNTING.with(|c| c.set(false));
     let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
     assert!(out.stop.is_none(), "{:?}", out.stop);

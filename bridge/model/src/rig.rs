@@ -143,118 +143,19 @@ impl Rig {
         Rig::from_file(&parsed, file)
     }
 
+    /// Validates a parsed rig file, naming the file and the field of the first error found.
     pub fn from_file(f: &RigFile, file: &str) -> Result<Rig, RigError> {
-        let invalid = |field: &str, reason: String| RigError::Invalid {
-            file: file.to_string(),
-            field: field.to_string(),
-            reason,
-        };
-        let positive = |field: &str, v: f64| -> Result<f64, RigError> {
-            if v.is_finite() && v > 0.0 {
-                Ok(v)
-            } else {
-                Err(invalid(field, format!("must be a finite number > 0, got {v}")))
-            }
-        };
-        let finite = |field: &str, v: f64| -> Result<f64, RigError> {
-            if v.is_finite() {
-                Ok(v)
-            } else {
-                Err(invalid(field, format!("must be finite, got {v}")))
-            }
-        };
-
-        if f.name.is_empty() || f.name.len() > 64 || !f.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-            return Err(invalid("name", format!("{:?} must be 1 to 64 letters, digits, '-' or '_'", f.name)));
-        }
-        let gravity = finite("gravity_m_s2", f.gravity_m_s2)?;
+        let check = FieldCheck { file };
+        check.name(&f.name)?;
+        let gravity = check.finite("gravity_m_s2", f.gravity_m_s2)?;
         if gravity < 0.0 {
-            return Err(invalid("gravity_m_s2", format!("is the magnitude along -Z and must be >= 0, got {gravity}")));
+            return Err(check.invalid("gravity_m_s2", format!("is the magnitude along -Z and must be >= 0, got {gravity}")));
         }
-        let l0 = positive("geometry.home_leg_length_m", f.geometry.home_leg_length_m)?;
-        for (k, v) in f.geometry.home_pose.iter().enumerate() {
-            finite(&format!("geometry.home_pose[{k}]"), *v)?;
-        }
-        let mut base = [Vector3::zeros(); LEGS];
-        let mut top = [Vector3::zeros(); LEGS];
-        for i in 0..LEGS {
-            for k in 0..3 {
-                finite(&format!("geometry.base_joints_m[{i}][{k}]"), f.geometry.base_joints_m[i][k])?;
-                finite(&format!("geometry.platform_joints_m[{i}][{k}]"), f.geometry.platform_joints_m[i][k])?;
-            }
-            base[i] = Vector3::from(f.geometry.base_joints_m[i]);
-            top[i] = Vector3::from(f.geometry.platform_joints_m[i]);
-            if base[i].z != 0.0 {
-                return Err(invalid(
-                    &format!("geometry.base_joints_m[{i}]"),
-                    format!("base joints lie in the base plane z = 0, got z = {}", base[i].z),
-                ));
-            }
-        }
-        for (name, joints) in [("geometry.base_joints_m", &base), ("geometry.platform_joints_m", &top)] {
-            for i in 0..LEGS {
-                for j in (i + 1)..LEGS {
-                    let d = (joints[i] - joints[j]).norm();
-                    if d < MIN_JOINT_SEPARATION_M {
-                        return Err(invalid(
-                            &format!("{name}[{j}]"),
-                            format!("coincides with joint {i} ({d:.3e} m apart)"),
-                        ));
-                    }
-                }
-            }
-        }
-
-        let platform_mass = positive("platform.mass_kg", f.platform.mass_kg)?;
-        let mut inertia = Vector3::zeros();
-        for k in 0..3 {
-            inertia[k] = positive(&format!("platform.inertia_kg_m2[{k}]"), f.platform.inertia_kg_m2[k])?;
-        }
-        // Principal moments of a real body obey the triangle inequality.
-        for k in 0..3 {
-            let (a, b) = (inertia[(k + 1) % 3], inertia[(k + 2) % 3]);
-            if inertia[k] > (a + b) * (1.0 + 1e-9) {
-                return Err(invalid(
-                    &format!("platform.inertia_kg_m2[{k}]"),
-                    format!("{} exceeds the sum of the other two ({a} + {b}): no rigid body has it", inertia[k]),
-                ));
-            }
-        }
-        let part = |name: &str, p: &LegPartFile| -> Result<LegPart, RigError> {
-            Ok(LegPart {
-                mass_kg: positive(&format!("leg.{name}.mass_kg"), p.mass_kg)?,
-                transverse_inertia_kg_m2: positive(
-                    &format!("leg.{name}.transverse_inertia_kg_m2"),
-                    p.transverse_inertia_kg_m2,
-                )?,
-                axial_inertia_kg_m2: positive(&format!("leg.{name}.axial_inertia_kg_m2"), p.axial_inertia_kg_m2)?,
-                com_from_joint_m: positive(&format!("leg.{name}.com_from_joint_m"), p.com_from_joint_m)?,
-            })
-        };
-        let lower = part("lower", &f.leg.lower)?;
-        let upper = part("upper", &f.leg.upper)?;
-
-        let a = &f.actuator;
-        let stroke_min = finite("actuator.stroke_min_m", a.stroke_min_m)?;
-        let stroke_max = finite("actuator.stroke_max_m", a.stroke_max_m)?;
-        if stroke_min >= stroke_max {
-            return Err(invalid(
-                "actuator.stroke_max_m",
-                format!("must exceed actuator.stroke_min_m ({stroke_min}), got {stroke_max}"),
-            ));
-        }
-        if stroke_min <= -l0 {
-            return Err(invalid(
-                "actuator.stroke_min_m",
-                format!("{stroke_min} would make the leg length zero or negative (L0 = {l0})"),
-            ));
-        }
-        let rated = positive("actuator.rated_force_n", a.rated_force_n)?;
-        let max = positive("actuator.max_force_n", a.max_force_n)?;
-        if max < rated {
-            return Err(invalid("actuator.max_force_n", format!("{max} is below the rated force {rated}")));
-        }
-
+        let (l0, base, top) = check.geometry(&f.geometry)?;
+        let (platform_mass, inertia) = check.platform(&f.platform)?;
+        let lower = check.leg_part("lower", &f.leg.lower)?;
+        let upper = check.leg_part("upper", &f.leg.upper)?;
+        let actuator = check.actuator(&f.actuator, l0)?;
         let rig = Rig {
             name: f.name.clone(),
             gravity_m_s2: gravity,
@@ -266,41 +167,12 @@ impl Rig {
             platform_inertia_kg_m2: inertia,
             lower,
             upper,
-            stroke_min_m: stroke_min,
-            stroke_max_m: stroke_max,
-            rated_force_n: rated,
-            max_force_n: max,
+            stroke_min_m: actuator.stroke_min_m,
+            stroke_max_m: actuator.stroke_max_m,
+            rated_force_n: actuator.rated_force_n,
+            max_force_n: actuator.max_force_n,
         };
-
-        let legs = kinematics::inverse_kinematics(&rig, &rig.home_pose)
-            .map_err(|e| invalid("geometry.home_pose", e.to_string()))?;
-        for i in 0..LEGS {
-            let q = legs.strokes[i];
-            if q < stroke_min || q > stroke_max {
-                return Err(invalid(
-                    "geometry.home_pose",
-                    format!("leg {} stroke {q:.4} m at the home pose is outside [{stroke_min}, {stroke_max}]", i + 1),
-                ));
-            }
-            let reach = lower.com_from_joint_m.max(upper.com_from_joint_m);
-            if reach > legs.lengths[i] {
-                return Err(invalid(
-                    "leg",
-                    format!(
-                        "a part's centre of mass ({reach} m from its joint) lies beyond leg {} ({:.4} m long at home)",
-                        i + 1,
-                        legs.lengths[i]
-                    ),
-                ));
-            }
-        }
-        let cond = kinematics::condition_number(&kinematics::jacobian(&rig, &rig.home_pose));
-        if !(cond < MAX_HOME_CONDITION) {
-            return Err(invalid(
-                "geometry.home_pose",
-                format!("the Jacobian is singular there (condition number {cond:.3e})"),
-            ));
-        }
+        check.home_pose(&rig)?;
         Ok(rig)
     }
 
@@ -325,6 +197,169 @@ impl Rig {
     /// Strokes of the legs at the rig's home pose.
     pub fn home_strokes(&self) -> Vector6<f64> {
         kinematics::inverse_kinematics(self, &self.home_pose).expect("validated").strokes
+    }
+}
+
+/// The checks of a rig file's fields, each error naming the file and the field.
+struct FieldCheck<'a> {
+    file: &'a str,
+}
+
+impl FieldCheck<'_> {
+    fn invalid(&self, field: &str, reason: String) -> RigError {
+        RigError::Invalid { file: self.file.to_string(), field: field.to_string(), reason }
+    }
+
+    fn positive(&self, field: &str, v: f64) -> Result<f64, RigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.invalid(field, format!("must be a finite number > 0, got {v}")))
+        }
+    }
+
+    fn finite(&self, field: &str, v: f64) -> Result<f64, RigError> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.invalid(field, format!("must be finite, got {v}")))
+        }
+    }
+
+    /// The name the telemetry services take.
+    fn name(&self, name: &str) -> Result<(), RigError> {
+        if name.is_empty() || name.len() > 64 || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+            return Err(self.invalid("name", format!("{name:?} must be 1 to 64 letters, digits, '-' or '_'")));
+        }
+        Ok(())
+    }
+
+    /// The home leg length and the joints: finite, the base's in its plane, no two of one side
+    /// in one place.
+    fn geometry(&self, g: &GeometryFile) -> Result<(f64, [Vector3<f64>; LEGS], [Vector3<f64>; LEGS]), RigError> {
+        let l0 = self.positive("geometry.home_leg_length_m", g.home_leg_length_m)?;
+        for (k, v) in g.home_pose.iter().enumerate() {
+            self.finite(&format!("geometry.home_pose[{k}]"), *v)?;
+        }
+        let mut base = [Vector3::zeros(); LEGS];
+        let mut top = [Vector3::zeros(); LEGS];
+        for i in 0..LEGS {
+            for k in 0..3 {
+                self.finite(&format!("geometry.base_joints_m[{i}][{k}]"), g.base_joints_m[i][k])?;
+                self.finite(&format!("geometry.platform_joints_m[{i}][{k}]"), g.platform_joints_m[i][k])?;
+            }
+            base[i] = Vector3::from(g.base_joints_m[i]);
+            top[i] = Vector3::from(g.platform_joints_m[i]);
+            if base[i].z != 0.0 {
+                return Err(self.invalid(
+                    &format!("geometry.base_joints_m[{i}]"),
+                    format!("base joints lie in the base plane z = 0, got z = {}", base[i].z),
+                ));
+            }
+        }
+        for (name, joints) in [("geometry.base_joints_m", &base), ("geometry.platform_joints_m", &top)] {
+            for i in 0..LEGS {
+                for j in (i + 1)..LEGS {
+                    let d = (joints[i] - joints[j]).norm();
+                    if d < MIN_JOINT_SEPARATION_M {
+                        return Err(self.invalid(
+                            &format!("{name}[{j}]"),
+                            format!("coincides with joint {i} ({d:.3e} m apart)"),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok((l0, base, top))
+    }
+
+    /// The platform's mass and principal inertia.
+    fn platform(&self, p: &PlatformFile) -> Result<(f64, Vector3<f64>), RigError> {
+        let platform_mass = self.positive("platform.mass_kg", p.mass_kg)?;
+        let mut inertia = Vector3::zeros();
+        for k in 0..3 {
+            inertia[k] = self.positive(&format!("platform.inertia_kg_m2[{k}]"), p.inertia_kg_m2[k])?;
+        }
+        // Principal moments of a real body obey the triangle inequality.
+        for k in 0..3 {
+            let (a, b) = (inertia[(k + 1) % 3], inertia[(k + 2) % 3]);
+            if inertia[k] > (a + b) * (1.0 + 1e-9) {
+                return Err(self.invalid(
+                    &format!("platform.inertia_kg_m2[{k}]"),
+                    format!("{} exceeds the sum of the other two ({a} + {b}): no rigid body has it", inertia[k]),
+                ));
+            }
+        }
+        Ok((platform_mass, inertia))
+    }
+
+    fn leg_part(&self, name: &str, p: &LegPartFile) -> Result<LegPart, RigError> {
+        Ok(LegPart {
+            mass_kg: self.positive(&format!("leg.{name}.mass_kg"), p.mass_kg)?,
+            transverse_inertia_kg_m2: self.positive(&format!("leg.{name}.transverse_inertia_kg_m2"), p.transverse_inertia_kg_m2)?,
+            axial_inertia_kg_m2: self.positive(&format!("leg.{name}.axial_inertia_kg_m2"), p.axial_inertia_kg_m2)?,
+            com_from_joint_m: self.positive(&format!("leg.{name}.com_from_joint_m"), p.com_from_joint_m)?,
+        })
+    }
+
+    /// The stroke (a leg never shorter than zero, `l0` the home leg length) and the forces.
+    fn actuator(&self, a: &ActuatorFile, l0: f64) -> Result<ActuatorFile, RigError> {
+        let stroke_min = self.finite("actuator.stroke_min_m", a.stroke_min_m)?;
+        let stroke_max = self.finite("actuator.stroke_max_m", a.stroke_max_m)?;
+        if stroke_min >= stroke_max {
+            return Err(self.invalid(
+                "actuator.stroke_max_m",
+                format!("must exceed actuator.stroke_min_m ({stroke_min}), got {stroke_max}"),
+            ));
+        }
+        if stroke_min <= -l0 {
+            return Err(self.invalid(
+                "actuator.stroke_min_m",
+                format!("{stroke_min} would make the leg length zero or negative (L0 = {l0})"),
+            ));
+        }
+        let rated = self.positive("actuator.rated_force_n", a.rated_force_n)?;
+        let max = self.positive("actuator.max_force_n", a.max_force_n)?;
+        if max < rated {
+            return Err(self.invalid("actuator.max_force_n", format!("{max} is below the rated force {rated}")));
+        }
+        Ok(ActuatorFile { stroke_min_m: stroke_min, stroke_max_m: stroke_max, rated_force_n: rated, max_force_n: max })
+    }
+
+    /// The home pose is reachable: every stroke within its limits, every part's centre of mass
+    /// on its leg, the Jacobian far from singular.
+    fn home_pose(&self, rig: &Rig) -> Result<(), RigError> {
+        let (stroke_min, stroke_max) = (rig.stroke_min_m, rig.stroke_max_m);
+        let legs = kinematics::inverse_kinematics(rig, &rig.home_pose)
+            .map_err(|e| self.invalid("geometry.home_pose", e.to_string()))?;
+        for i in 0..LEGS {
+            let q = legs.strokes[i];
+            if q < stroke_min || q > stroke_max {
+                return Err(self.invalid(
+                    "geometry.home_pose",
+                    format!("leg {} stroke {q:.4} m at the home pose is outside [{stroke_min}, {stroke_max}]", i + 1),
+                ));
+            }
+            let reach = rig.lower.com_from_joint_m.max(rig.upper.com_from_joint_m);
+            if reach > legs.lengths[i] {
+                return Err(self.invalid(
+                    "leg",
+                    format!(
+                        "a part's centre of mass ({reach} m from its joint) lies beyond leg {} ({:.4} m long at home)",
+                        i + 1,
+                        legs.lengths[i]
+                    ),
+                ));
+            }
+        }
+        let cond = kinematics::condition_number(&kinematics::jacobian(rig, &rig.home_pose));
+        if !(cond < MAX_HOME_CONDITION) {
+            return Err(self.invalid(
+                "geometry.home_pose",
+                format!("the Jacobian is singular there (condition number {cond:.3e})"),
+            ));
+        }
+        Ok(())
     }
 }
 

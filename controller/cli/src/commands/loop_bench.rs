@@ -2,7 +2,7 @@
 //! bus): what the OS gives it.
 
 use bridge::Rig;
-use controller::control_loop::{run_loop, LoopOutcome};
+use controller::control_loop::{run_loop, LoopBounds, LoopController, LoopOutcome};
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
@@ -38,7 +38,8 @@ pub fn main(a: Args) -> Outcome {
     let mut supervisor = controller::sim::supervisor_for(&cycle);
     let mut out = LoopOutcome::new();
     let initial = controller::bus_port::initial_measurement(&cycle);
-    run_loop(&mut port, &mut cycle, &mut supervisor, initial, a.cycles, &bridge::signals::stop_flag(), &mut out, &mut |_| {});
+    let controller = LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial };
+    run_loop(&mut port, controller, LoopBounds { cycles: a.cycles, stop: &bridge::signals::stop_flag() }, &mut out, &mut |_| {});
     if let Some(stop) = &out.stop {
         return Err(Failure::Run(format!("loop-bench stopped at cycle {}: {stop}", out.cycles_run)));
     }

@@ -3,12 +3,14 @@
 //! prints the summary, the Table 3 analogue and the latency report's verdict.
 
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 
-use bridge::stall_probe::{self, CpuTimes, ProbeRecord};
+use bridge::stall_probe::{self, CpuTimes, Preflight, ProbeRecord};
 use bridge::telemetry::{self, ControllerSample, ReportBlob, TelemetryPublisher, TelemetryRelay};
-use bridge::transport::{CapturingTransport, Transport};
+use bridge::timing::{KeepAwake, RtSetup};
+use bridge::transport::{CapturingTransport, Transport, TransportError};
 use bridge::Rig;
-use controller::bus_port::RunOptions;
+use controller::bus_port::{CyclicEnd, RunOptions};
 use controller::control_loop::LoopOutcome;
 use controller::cycle::{ControlCycle, CycleRecord};
 use controller::gains::Gains;
@@ -16,6 +18,7 @@ use controller::laws::{Law, LawKind};
 use controller::session::BusSession;
 use controller::summary::{BusLoopSummary, RealBusSummary, RunSummary, TelemetryCounts};
 use controller::trajectory::PaperTrajectory;
+use hil_report::report::LatencyReport;
 
 use super::{check_record_memory, Failure, Outcome};
 
@@ -96,7 +99,71 @@ pub struct Args {
 /// The controller's default SCHED_FIFO priority (the emulator runs below it, the probes above).
 const PRIORITY: i32 = 80;
 
+/// The stall probes' and the host check's priority: one above the loop's.
+fn probe_priority(realtime: &RtSetup) -> Option<i32> {
+    realtime.fifo_priority.map(|p| (p + 1).min(99))
+}
+
+/// The run: inputs checked before anything moves, the host set up and checked, the drives booted,
+/// the cyclic phase with its safe stop, then what it measured written out and printed.
 pub fn main(a: Args) -> Outcome {
+    let (plan, mut cycle) = prepare(&a)?;
+    let mut transport = open_bus(&a)?;
+    let bus_name = transport.name();
+    let stop = bridge::signals::stop_flag();
+    let mut host = set_up_host(&a, plan.period_ns);
+    let mut capture = CapturingTransport::new(transport.as_mut(), plan.capture_frames);
+    let (started, failure) = match BusSession::start(&mut capture, &plan.bus_setup, plan.rig.max_force_n, plan.period_s, &plan.opts) {
+        Ok(session) => (Some(session), None),
+        Err(e) => (None, Some(e.to_string())),
+    };
+    if let Some(why) = failure {
+        // No session holds the capture any more: its frames can be written.
+        drop(started);
+        return Err(start_up_failed(&a, &capture, why));
+    }
+    let session = started.expect("a start-up that did not fail made a session");
+    let mut telemetry = TelemetryOut::start(&a, &plan.rig);
+    let run = run_cyclic(&a, &plan, &mut cycle, session, &stop, &mut telemetry, &mut host)?;
+    let counts = telemetry.relay.take().map(|r| {
+        let dropped = r.dropped;
+        let (published, failed) = r.finish();
+        TelemetryCounts { service: telemetry::service_names(telemetry.prefix.as_deref().unwrap_or_default()).0, published, dropped, failed }
+    });
+    let summary = summarise(&a, &plan, &cycle, &run, bus_name, counts, host);
+    write_records(&a, &cycle, &run.outcome, plan.period_ns)?;
+    if let Some(c) = summary.real.as_ref().and_then(|r| r.slowest_cycle.as_ref()) {
+        eprintln!("controller: {}", c.words());
+    }
+    let summary_json = serde_json::to_string(&summary).map_err(|e| e.to_string())?;
+    let report = write_report(&a, &run.samples, &summary)?;
+    write_bus_recordings(&a, &plan, &cycle, &run, &summary, report.as_ref())?;
+    if let Some(publisher) = telemetry.report_publisher.as_mut() {
+        // The verdict for monitors elsewhere (hil-bridge relay carries it to Zenoh).
+        if let Err(e) = publish_report(publisher, &summary, report.as_ref().map(|r| r.markdown.as_str())) {
+            eprintln!("controller: warning: the end-of-run report was not published: {e}");
+        }
+    }
+    finish(&a, &summary, &summary_json, &run.shutdown_errors)
+}
+
+/// What the flags make of the run before anything moves.
+struct Plan {
+    rig: Rig,
+    bus_setup: bridge::bus_file::BusSetup,
+    period_s: f64,
+    period_ns: u64,
+    cycles: u64,
+    /// Every cycle's sample is kept (for `--report` or `--mcap`).
+    keep_samples: bool,
+    /// Room for this many frames in the bus capture (0: no capture).
+    capture_frames: usize,
+    opts: RunOptions,
+}
+
+/// The inputs read and checked, every record's memory bounded: everything that can be wrong with
+/// them is found before anything moves.
+fn prepare(a: &Args) -> Result<(Plan, ControlCycle), Failure> {
     let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
     let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
     let period = 1.0 / a.rate;
@@ -140,8 +207,13 @@ pub fn main(a: Args) -> Outcome {
         commands_act_at_sync: bus_setup.transmission.rpdo1 <= 240,
         ..RunOptions::default()
     };
-    // Everything that can be wrong with the inputs is found before anything moves.
     cycle.check_run(cycles).map_err(|e| e.to_string())?;
+    let plan = Plan { rig, bus_setup, period_s: period, period_ns: (period * 1e9).round() as u64, cycles, keep_samples, capture_frames, opts };
+    Ok((plan, cycle))
+}
+
+/// The bus the flags name, with the faults they inject.
+fn open_bus(a: &Args) -> Result<Box<dyn Transport + Send>, Failure> {
     if let Some(why) = &a.bus.bus.auto {
         eprintln!("controller: {why}");
     }
@@ -149,8 +221,19 @@ pub fn main(a: Args) -> Outcome {
     if let Some(f) = a.faults.faults.clone() {
         transport = Box::new(bridge::faults::FaultyTransport::new(transport, f));
     }
-    let bus_name = transport.name();
-    let stop = bridge::signals::stop_flag();
+    Ok(transport)
+}
+
+/// What the host gave the run: the real-time set-up, the CPUs kept awake, the host check.
+struct Host {
+    realtime: RtSetup,
+    keep_awake: Option<KeepAwake>,
+    preflight: Option<Preflight>,
+}
+
+/// Real-time scheduling, the CPUs kept awake, then the host check (real time only), each
+/// warning and going on where not permitted.
+fn set_up_host(a: &Args, period_ns: u64) -> Host {
     let mut realtime = bridge::timing::setup(a.realtime.fifo_priority(if a.lockstep { 0 } else { PRIORITY }), a.realtime.cpu);
     for w in &realtime.warnings {
         eprintln!("controller: warning: {w}");
@@ -161,11 +244,10 @@ pub fn main(a: Args) -> Outcome {
         eprintln!("controller: warning: {w}");
     }
     // The host's hour matters as much as ours: say before the run whether it is fit.
-    let period_ns = (period * 1e9).round() as u64;
     let preflight = if a.lockstep || a.preflight_s == 0.0 {
         None
     } else {
-        match stall_probe::preflight(a.preflight_s, period_ns, realtime.fifo_priority.map(|p| (p + 1).min(99))) {
+        match stall_probe::preflight(a.preflight_s, period_ns, probe_priority(&realtime)) {
             Ok(p) => {
                 eprintln!("controller: {}", p.verdict());
                 Some(p)
@@ -176,47 +258,73 @@ pub fn main(a: Args) -> Outcome {
             }
         }
     };
-    let mut capture = CapturingTransport::new(transport.as_mut(), capture_frames);
-    let (started, failure) = match BusSession::start(&mut capture, &bus_setup, rig.max_force_n, period, &opts) {
-        Ok(session) => (Some(session), None),
-        Err(e) => (None, Some(format!("start-up: {e}"))),
-    };
-    if let Some(why) = failure {
-        // A start-up that failed is what a capture is asked for most.
-        drop(started);
-        if let Some(p) = &a.bus_pcap {
-            match write_bus_pcap(p, &capture) {
-                Ok(()) => eprintln!("controller: the start-up's frames: {}", p.display()),
-                Err(w) => eprintln!("controller: warning: {w}"),
-            }
-        }
-        return Err(why.into());
-    }
-    let mut session = started.expect("a start-up that did not fail made a session");
+    Host { realtime, keep_awake, preflight }
+}
 
-    let prefix = a.telemetry.prefix(&rig.name);
-    let mut relay = prefix.as_ref().and_then(|p| {
-        TelemetryRelay::<ControllerSample>::start(&telemetry::service_names(p).0)
-            .map_err(|e| eprintln!("controller: warning: no telemetry: {e}"))
-            .ok()
-    });
-    // The report's publisher exists from the start, so subscribers (relay, monitors) are
-    // connected to it when the report comes: a publisher made and gone between two of their
-    // polls would take its sample with it.
-    let mut report_publisher = prefix.as_ref().filter(|_| relay.is_some()).and_then(|p| {
-        TelemetryPublisher::<ReportBlob>::create(&telemetry::report_service_name(p))
-            .map_err(|e| eprintln!("controller: warning: the end-of-run report will not be published: {e}"))
-            .ok()
-    });
+/// A failed start-up, with its frames written where `--bus-pcap` asks: a start-up that failed is
+/// what a capture is asked for most.
+fn start_up_failed<T: Transport>(a: &Args, capture: &CapturingTransport<T>, why: String) -> Failure {
+    if let Some(p) = &a.bus_pcap {
+        match write_bus_pcap(p, capture) {
+            Ok(()) => eprintln!("controller: the start-up's frames: {}", p.display()),
+            Err(w) => eprintln!("controller: warning: {w}"),
+        }
+    }
+    Failure::Run(format!("start-up: {why}"))
+}
+
+/// The run's telemetry out: each cycle's sample, and the end-of-run report.
+struct TelemetryOut {
+    prefix: Option<String>,
+    relay: Option<TelemetryRelay<ControllerSample>>,
+    report_publisher: Option<TelemetryPublisher<ReportBlob>>,
+}
+
+impl TelemetryOut {
+    fn start(a: &Args, rig: &Rig) -> TelemetryOut {
+        let prefix = a.telemetry.prefix(&rig.name);
+        let relay = prefix.as_ref().and_then(|p| {
+            TelemetryRelay::<ControllerSample>::start(&telemetry::service_names(p).0)
+                .map_err(|e| eprintln!("controller: warning: no telemetry: {e}"))
+                .ok()
+        });
+        // The report's publisher exists from the start, so subscribers (relay, monitors) are
+        // connected to it when the report comes: a publisher made and gone between two of their
+        // polls would take its sample with it.
+        let report_publisher = prefix.as_ref().filter(|_| relay.is_some()).and_then(|p| {
+            TelemetryPublisher::<ReportBlob>::create(&telemetry::report_service_name(p))
+                .map_err(|e| eprintln!("controller: warning: the end-of-run report will not be published: {e}"))
+                .ok()
+        });
+        TelemetryOut { prefix, relay, report_publisher }
+    }
+}
+
+/// What the cyclic phase and its safe stop leave.
+struct CyclicRun<'c, T: Transport> {
+    outcome: LoopOutcome,
+    end: CyclicEnd,
+    wall_s: f64,
+    /// The bus, back from the safe stop.
+    capture: &'c mut CapturingTransport<T>,
+    shutdown_errors: Vec<TransportError>,
+    /// Every cycle's sample when `Plan::keep_samples`.
+    samples: Vec<ControllerSample>,
+    probes: Vec<ProbeRecord>,
+    steal_percent: Option<f64>,
+}
+
+/// The cyclic phase with stall probes beside the loop, then the safe stop.
+fn run_cyclic<'c, T: Transport>(a: &Args, plan: &Plan, cycle: &mut ControlCycle, mut session: BusSession<&'c mut CapturingTransport<T>>, stop: &AtomicBool, telemetry: &mut TelemetryOut, host: &mut Host) -> Result<CyclicRun<'c, T>, Failure> {
+    let cycles = plan.cycles;
     // Samples for the report, all allocated before the first cycle.
-    let keep = keep_samples;
+    let keep = plan.keep_samples;
     let mut samples: Vec<ControllerSample> = Vec::with_capacity(if keep { cycles as usize + 1 } else { 0 });
     // Stall probes: one per CPU, one priority above the loop, sharing nothing with it.
     let probes = if a.no_probe {
         Vec::new()
     } else {
-        let priority = realtime.fifo_priority.map(|p| (p + 1).min(99));
-        stall_probe::start_on_every_cpu(period_ns, priority).unwrap_or_else(|e| {
+        stall_probe::start_on_every_cpu(plan.period_ns, probe_priority(&host.realtime)).unwrap_or_else(|e| {
             eprintln!("controller: warning: no stall probes: {e}");
             Vec::new()
         })
@@ -224,56 +332,60 @@ pub fn main(a: Args) -> Outcome {
     let cpu_before = CpuTimes::read();
     let cyclic_start = std::time::Instant::now();
     let mut outcome = if a.timing.is_some() { LoopOutcome::new().recording_timing(cycles) } else { LoopOutcome::new() };
-    let cyclic = session.cyclic(&mut cycle, &opts, cycles, &stop, &mut outcome, &mut |s| {
-        if let Some(r) = relay.as_mut() {
+    let cyclic = session.cyclic(cycle, &plan.opts, cycles, stop, &mut outcome, &mut |s| {
+        if let Some(r) = telemetry.relay.as_mut() {
             r.push(s);
         }
         if keep && s.flags & telemetry::flag::FINAL == 0 && samples.len() < samples.capacity() {
             samples.push(*s);
         }
     });
-    let cyclic_wall_s = cyclic_start.elapsed().as_secs_f64();
-    if let Some(k) = keep_awake {
+    let wall_s = cyclic_start.elapsed().as_secs_f64();
+    if let Some(k) = host.keep_awake.take() {
         k.stop();
     }
     let (capture, shutdown_errors) = session.safe_stop();
-    let transport = &*capture;
     let end = cyclic.map_err(|e| e.to_string())?;
     let steal_percent = cpu_before.zip(CpuTimes::read()).and_then(|(a, b)| b.steal_percent_since(&a));
     let probes: Vec<ProbeRecord> = probes.into_iter().filter_map(|p| p.finish()).collect();
     for w in probes.iter().flat_map(|p| &p.warnings) {
         eprintln!("controller: warning: {w}");
     }
+    Ok(CyclicRun { outcome, end, wall_s, capture, shutdown_errors, samples, probes, steal_percent })
+}
+
+/// The run's summary: the loop, the bus, the probes' attribution of overruns and of an early stop.
+fn summarise<T: Transport>(a: &Args, plan: &Plan, cycle: &ControlCycle, run: &CyclicRun<'_, T>, bus_name: String, telemetry: Option<TelemetryCounts>, host: Host) -> RunSummary {
+    let (outcome, probes, period_ns) = (&run.outcome, &run.probes, plan.period_ns);
     let with_probes = outcome.first_scheduled_ns.filter(|_| !probes.is_empty());
-    let telemetry = relay.map(|r| {
-        let dropped = r.dropped;
-        let (published, failed) = r.finish();
-        TelemetryCounts { service: telemetry::service_names(prefix.as_deref().unwrap_or_default()).0, published, dropped, failed }
-    });
-    let summary = RunSummary {
-        bus_loop: Some(BusLoopSummary::of(&outcome, end.undecoded.total(), transport.fault_counters(), shutdown_errors.iter().map(|e| e.to_string()).collect())),
+    RunSummary {
+        bus_loop: Some(BusLoopSummary::of(outcome, run.end.undecoded.total(), run.capture.fault_counters(), run.shutdown_errors.iter().map(|e| e.to_string()).collect())),
         real: Some(RealBusSummary {
             bus: bus_name,
             lockstep: a.lockstep,
-            cyclic_wall_s,
+            cyclic_wall_s: run.wall_s,
             overrun_cycles: outcome.overrun_cycles.clone(),
             overrun_ranges: outcome.overrun_ranges.clone(),
             missed_periods: outcome.missed_periods,
-            overrun_bursts: with_probes.map(|t0| stall_probe::attribute(&outcome.overrun_ranges, t0, period_ns, &probes)),
+            overrun_bursts: with_probes.map(|t0| stall_probe::attribute(&outcome.overrun_ranges, t0, period_ns, probes)),
             probes: probes.iter().map(ProbeRecord::figures).collect(),
-            steal_percent,
-            stop_attribution: with_probes.and(outcome.stopped_at_ns).map(|at| stall_probe::attribute_stop(&probes, at, period_ns)),
+            steal_percent: run.steal_percent,
+            stop_attribution: with_probes.and(outcome.stopped_at_ns).map(|at| stall_probe::attribute_stop(probes, at, period_ns)),
             // Real time only (a paced run): lockstep's stops have no host to attribute.
             stop_at_ns: outcome.first_scheduled_ns.and(outcome.stopped_at_ns),
             slowest_cycle: outcome.slowest_cycle.as_ref().map(controller::summary::SlowestCycle::of),
             bus_errors: outcome.counts.bus_errors,
-            queue_full_waits: end.queue_full_waits,
+            queue_full_waits: run.end.queue_full_waits,
             telemetry,
-            realtime,
-            preflight,
+            realtime: host.realtime,
+            preflight: host.preflight,
         }),
         ..RunSummary::new(a.law.name(), a.duration, a.rate, outcome.cycles_run, &cycle.metrics)
-    };
+    }
+}
+
+/// The per-cycle records the flags ask for: plots, the trace, the loop's timing.
+fn write_records(a: &Args, cycle: &ControlCycle, outcome: &LoopOutcome, period_ns: u64) -> Outcome {
     if let Some(dir) = &a.out.plot {
         controller::plots::write_run_plots(dir, &[(a.law, cycle.trace().to_vec())]).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
     }
@@ -284,26 +396,28 @@ pub fn main(a: Args) -> Outcome {
         let record = outcome.timing_record(period_ns).ok_or_else(|| format!("--timing {}: no cycle ran", p.display()))?;
         std::fs::write(p, record.to_csv()).map_err(|e| format!("--timing {}: {e}", p.display()))?;
     }
-    if let Some(c) = summary.real.as_ref().and_then(|r| r.slowest_cycle.as_ref()) {
-        eprintln!("controller: {}", c.words());
+    Ok(())
+}
+
+/// `--report DIR`: the latency report and the summary beside it.
+fn write_report(a: &Args, samples: &[ControllerSample], summary: &RunSummary) -> Result<Option<LatencyReport>, Failure> {
+    let Some(dir) = &a.report else { return Ok(None) };
+    let mut builder = hil_report::report::ReportBuilder::new();
+    for s in samples {
+        builder.add(s);
     }
-    let summary_json = serde_json::to_string(&summary).map_err(|e| e.to_string())?;
-    let report = match &a.report {
-        Some(dir) => {
-            let mut builder = hil_report::report::ReportBuilder::new();
-            for s in &samples {
-                builder.add(s);
-            }
-            let report = builder.finish(dir, &summary.findings()).map_err(|e| format!("--report {}: {e}", dir.display()))?;
-            std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?).map_err(|e| format!("--report {}: {e}", dir.display()))?;
-            if !a.out.json {
-                println!("{}", report.verdict);
-                println!("report: {} (loop {})", dir.display(), hil_report::monitor::LoopVerdict::of(&report).words());
-            }
-            Some(report)
-        }
-        None => None,
-    };
+    let report = builder.finish(dir, &summary.findings()).map_err(|e| format!("--report {}: {e}", dir.display()))?;
+    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(summary).map_err(|e| e.to_string())?).map_err(|e| format!("--report {}: {e}", dir.display()))?;
+    if !a.out.json {
+        println!("{}", report.verdict);
+        println!("report: {} (loop {})", dir.display(), hil_report::monitor::LoopVerdict::of(&report).words());
+    }
+    Ok(Some(report))
+}
+
+/// What the bus capture feeds: `--bus-pcap` and the `--mcap` recording.
+fn write_bus_recordings<T: Transport>(a: &Args, plan: &Plan, cycle: &ControlCycle, run: &CyclicRun<'_, T>, summary: &RunSummary, report: Option<&LatencyReport>) -> Outcome {
+    let capture = &*run.capture;
     if capture.overflowed > 0 {
         eprintln!("controller: warning: the bus capture kept {} frames; {} more did not fit the room reserved", capture.frames().len(), capture.overflowed);
     }
@@ -314,30 +428,29 @@ pub fn main(a: Args) -> Outcome {
         let mut frames: Vec<(u64, bridge::frame::Frame)> = capture.frames().iter().map(|c| (c.t_ns, c.frame)).collect();
         frames.sort_by_key(|(t_ns, _)| *t_ns);
         let recording = controller::recording::RunRecording {
-            cycle: &cycle,
-            samples: Some(&samples),
-            t0_ns: outcome.first_scheduled_ns.unwrap_or(0),
+            cycle,
+            samples: Some(&run.samples),
+            t0_ns: run.outcome.first_scheduled_ns.unwrap_or(0),
             ground_truth: &[],
             frames: &frames,
-            bus: &bus_setup.bus,
-            summary: &summary,
-            latency: report.as_ref(),
+            bus: &plan.bus_setup.bus,
+            summary,
+            latency: report,
         };
         controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
     }
-    if let Some(publisher) = report_publisher.as_mut() {
-        // The verdict for monitors elsewhere (hil-bridge relay carries it to Zenoh).
-        if let Err(e) = publish_report(publisher, &summary, report.as_ref().map(|r| r.markdown.as_str())) {
-            eprintln!("controller: warning: the end-of-run report was not published: {e}");
-        }
-    }
+    Ok(())
+}
+
+/// Prints the summary (JSON or the tables) and the safe stop's errors; an early stop fails the run.
+fn finish(a: &Args, summary: &RunSummary, summary_json: &str, shutdown_errors: &[TransportError]) -> Outcome {
     if a.out.json {
         println!("{summary_json}");
     } else {
-        print!("{}", controller::report::table3(std::slice::from_ref(&summary)));
-        print!("{}", controller::report::latency_table(std::slice::from_ref(&summary)));
+        print!("{}", controller::report::table3(std::slice::from_ref(summary)));
+        print!("{}", controller::report::latency_table(std::slice::from_ref(summary)));
     }
-    for e in &shutdown_errors {
+    for e in shutdown_errors {
         eprintln!("controller: safe stop: {e}");
     }
     match summary.stop_reason() {
@@ -348,7 +461,6 @@ pub fn main(a: Args) -> Outcome {
         None => Ok(()),
     }
 }
-
 /// The captured frames as a pcap file, in time order, stamped in wall time.
 fn write_bus_pcap<T: Transport>(path: &std::path::Path, capture: &CapturingTransport<T>) -> Result<(), String> {
     let mut frames: Vec<(u64, &bridge::frame::Frame)> = capture.frames().iter().map(|c| (capture.wall_ns(c.t_ns), &c.frame)).collect();
