@@ -14,6 +14,8 @@ use std::sync::Arc;
 
 use hdrhistogram::Histogram;
 
+use crate::timing::online_cpus;
+
 /// The probe counts a wake-up this late as a stall.
 pub const PROBE_STALL_NS: u64 = 500_000;
 /// Most stalls the probe lists (it counts all).
@@ -241,33 +243,6 @@ fn probe(interval_ns: u64, priority: Option<i32>, cpu: Option<usize>, stop: &Ato
 /// the peer runs) would pass for ours.
 pub fn start_on_every_cpu(interval_ns: u64, priority: Option<i32>) -> std::io::Result<Vec<StallProbe>> {
     online_cpus().into_iter().map(|cpu| StallProbe::start(interval_ns, priority, Some(cpu))).collect()
-}
-
-/// The online CPUs, from /sys/devices/system/cpu/online; where that cannot be read, CPUs
-/// 0..available_parallelism.
-pub fn online_cpus() -> Vec<usize> {
-    std::fs::read_to_string("/sys/devices/system/cpu/online")
-        .ok()
-        .and_then(|s| parse_cpu_list(&s))
-        .unwrap_or_else(|| (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect())
-}
-
-/// A kernel CPU list ("0-3,5,7-8"); None if it is malformed or empty.
-pub fn parse_cpu_list(list: &str) -> Option<Vec<usize>> {
-    let mut cpus = Vec::new();
-    for part in list.trim().split(',') {
-        match part.split_once('-') {
-            Some((a, b)) => {
-                let (a, b): (usize, usize) = (a.trim().parse().ok()?, b.trim().parse().ok()?);
-                if b < a {
-                    return None;
-                }
-                cpus.extend(a..=b);
-            }
-            None => cpus.push(part.trim().parse().ok()?),
-        }
-    }
-    (!cpus.is_empty()).then_some(cpus)
 }
 
 /// The machine's CPU time from /proc/stat (ticks of USER_HZ): all of it, and what the
@@ -508,16 +483,6 @@ pub fn preflight(seconds: f64, period_ns: u64, priority: Option<i32>) -> std::io
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_kernel_cpu_list_is_read_with_its_ranges_and_gaps() {
-        assert_eq!(parse_cpu_list("0-1\n"), Some(vec![0, 1]));
-        assert_eq!(parse_cpu_list("0,2-4,7"), Some(vec![0, 2, 3, 4, 7]));
-        assert_eq!(parse_cpu_list("3"), Some(vec![3]));
-        assert_eq!(parse_cpu_list(""), None);
-        assert_eq!(parse_cpu_list("4-2"), None);
-        assert_eq!(parse_cpu_list("0-x"), None);
-    }
 
     #[test]
     fn probes_watch_every_online_cpu_even_from_a_thread_pinned_to_one() {

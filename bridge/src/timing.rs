@@ -1,4 +1,4 @@
-//! Real-time set-up and timing, for both processes: SCHED_FIFO, mlockall, CPU pinning, prefaulting, absolute sleeps
+//! Real-time set-up and timing, for both processes: SCHED_FIFO, mlockall, the online CPUs and pinning, prefaulting, absolute sleeps
 //! on CLOCK_MONOTONIC, and the latency histograms.
 
 use hdrhistogram::Histogram;
@@ -70,6 +70,33 @@ pub fn setup(priority: Option<i32>, cpu: Option<usize>) -> RtSetup {
     r
 }
 
+/// The online CPUs, from /sys/devices/system/cpu/online; where that cannot be read, CPUs
+/// 0..available_parallelism.
+pub fn online_cpus() -> Vec<usize> {
+    std::fs::read_to_string("/sys/devices/system/cpu/online")
+        .ok()
+        .and_then(|s| parse_cpu_list(&s))
+        .unwrap_or_else(|| (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect())
+}
+
+/// A kernel CPU list ("0-3,5,7-8"); None if it is malformed or empty.
+pub fn parse_cpu_list(list: &str) -> Option<Vec<usize>> {
+    let mut cpus = Vec::new();
+    for part in list.trim().split(',') {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b): (usize, usize) = (a.trim().parse().ok()?, b.trim().parse().ok()?);
+                if b < a {
+                    return None;
+                }
+                cpus.extend(a..=b);
+            }
+            None => cpus.push(part.trim().parse().ok()?),
+        }
+    }
+    (!cpus.is_empty()).then_some(cpus)
+}
+
 /// For a helper thread spawned by a real-time loop's thread (which `setup` made SCHED_FIFO and
 /// maybe pinned): it inherited both, so at the loop's priority on the loop's CPU it would hold
 /// the loop off whenever it runs (FIFO does not preempt an equal priority; seen: the telemetry
@@ -85,7 +112,7 @@ pub fn leave_realtime() -> Vec<String> {
     // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it for c < CPU_SETSIZE.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for c in crate::stall_probe::online_cpus().into_iter().filter(|&c| c < libc::CPU_SETSIZE as usize) {
+        for c in online_cpus().into_iter().filter(|&c| c < libc::CPU_SETSIZE as usize) {
             libc::CPU_SET(c, &mut set);
         }
         if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
@@ -105,7 +132,7 @@ pub fn keep_awake_if(wanted: bool, setup: &mut RtSetup) -> (Option<KeepAwake>, V
         None
     };
     setup.kept_awake = keep.as_ref().map_or(Vec::new(), |k| k.cpus.clone());
-    if keep.is_some() && setup.kept_awake.len() < crate::stall_probe::online_cpus().len() {
+    if keep.is_some() && setup.kept_awake.len() < online_cpus().len() {
         warnings.push(format!("--keep-awake: spinning on CPUs {:?} only (SCHED_IDLE or the CPU refused on the others)", setup.kept_awake));
     }
     (keep, warnings)
@@ -133,7 +160,7 @@ impl KeepAwake {
         let stop = std::sync::Arc::new(AtomicBool::new(false));
         let mut keep = KeepAwake { stop: stop.clone(), threads: Vec::new(), cpus: Vec::new() };
         let mut started = Vec::new();
-        for cpu in crate::stall_probe::online_cpus() {
+        for cpu in online_cpus() {
             let flag = stop.clone();
             let (ready_tx, ready_rx) = std::sync::mpsc::channel();
             // On error `keep` drops: the spinners already started stop and are joined.
@@ -355,5 +382,20 @@ pub fn percentiles_us(h: &Histogram<u64>) -> Percentiles {
         p999: us(h.value_at_quantile(0.999)),
         p9999: us(h.value_at_quantile(0.9999)),
         max: us(h.max()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_kernel_cpu_list_is_read_with_its_ranges_and_gaps() {
+        assert_eq!(parse_cpu_list("0-1\n"), Some(vec![0, 1]));
+        assert_eq!(parse_cpu_list("0,2-4,7"), Some(vec![0, 2, 3, 4, 7]));
+        assert_eq!(parse_cpu_list("3"), Some(vec![3]));
+        assert_eq!(parse_cpu_list(""), None);
+        assert_eq!(parse_cpu_list("4-2"), None);
+        assert_eq!(parse_cpu_list("0-x"), None);
     }
 }

@@ -103,6 +103,15 @@ pub enum ReplayError {
     TooShort { have: usize, need: u64 },
 }
 
+/// Why a replay did not run: its timing, or the offline simulation it runs on.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayRunError {
+    #[error("--replay-timing: {0}")]
+    Timing(#[from] ReplayError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+}
+
 impl ReplayTiming {
     /// The run's timing from the controller's file, with the drives' instants from theirs (each
     /// cycle joined to the drives' SYNC latched nearest its send); without the drives' file the
@@ -215,9 +224,9 @@ pub struct ReplayPlant {
 
 impl ReplayPlant {
     /// `options.quantise_forces` false takes the force resolution out.
-    pub fn new(cycle: &ControlCycle, initial: PlantState, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, SimError> {
+    pub fn new(cycle: &ControlCycle, initial: PlantState, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, ReplayRunError> {
         if (timing.cycles.len() as u64) < cycles {
-            return Err(SimError::Replay(ReplayError::TooShort { have: timing.cycles.len(), need: cycles }));
+            return Err(ReplayError::TooShort { have: timing.cycles.len(), need: cycles }.into());
         }
         let mut plant = Plant::new(&cycle.rig, initial, options.integrator_step_s, options.quantise);
         plant.measure().map_err(SimError::Initial)?;
@@ -298,7 +307,7 @@ impl PlantPort for ReplayPlant {
 }
 
 /// Runs `cycles` cycles of `timing` from rest at the reference pose of t = 0, as `sim::run` does.
-pub fn run(cycle: &mut ControlCycle, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, SimError> {
+pub fn run(cycle: &mut ControlCycle, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, ReplayRunError> {
     let initial = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
     let mut plant = ReplayPlant::new(cycle, initial, options, timing, cycles)?;
     let m = plant.plant.measure().map_err(SimError::Initial)?;

@@ -58,8 +58,6 @@ pub enum SimError {
     Initial(#[from] DynamicsError),
     #[error("at t = {t_s:.3} s: {stop}")]
     Stopped { t_s: f64, stop: Stop },
-    #[error("--replay-timing: {0}")]
-    Replay(#[from] crate::replay::ReplayError),
 }
 
 /// The plant behind a perfect bus: latches feedback at t_k, applies forces from t_k to t_k+1.

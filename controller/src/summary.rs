@@ -256,8 +256,8 @@ impl RunSummary {
     }
 
     /// What the latency report says in words beyond the samples.
-    pub fn findings(&self) -> hil_report::report::RunFindings {
-        use hil_report::report::{RunFindings, StopFinding, TrackingFinding};
+    pub fn findings(&self) -> hil_report::findings::RunFindings {
+        use hil_report::findings::{RunFindings, StopFinding, TrackingFinding};
         let real = self.real.as_ref();
         RunFindings {
             tracking: Some(TrackingFinding { after_s: self.tracking.after_s, max_abs_joint_error_m: self.tracking.max_abs_joint_error_m, ended_at_s: self.ended_at_s }),

@@ -1,8 +1,8 @@
 //! `report.html`: the latency report as one self-contained page (no network, no other file: the
 //! styles and the plots' SVG are inline), readable on a phone and on a desk screen. It says what
-//! report.md says, from the same words (`report::findings_blocks`).
+//! report.md says, from the same words (`findings::findings_blocks`).
 
-use crate::report::Block;
+use crate::findings::Block;
 use bridge::timing::{LatencyPercentiles, Percentiles};
 
 /// What the page shows.

@@ -7,7 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::recording::{RecordingSetup, RunRecorder};
-use crate::report::{ReportBuilder, RunFindings};
+use crate::findings::RunFindings;
+use crate::report::ReportBuilder;
 use bridge::telemetry::{self, flag, ControllerSample, GapCounter, PlantSample, TelemetrySubscriber};
 use bridge::timing::{histogram, record};
 

@@ -531,7 +531,7 @@ mod tests {
     /// normal scheduling on every online CPU.
     #[test]
     fn the_relay_thread_leaves_the_loops_priority_and_cpu() {
-        let online = crate::stall_probe::online_cpus();
+        let online = crate::timing::online_cpus();
         let name = format!("hexapod/relay-test-{}/controller", std::process::id());
         let handle = std::thread::spawn(move || {
             // As `timing::setup` leaves the loop's thread (without its mlockall of the process).
@@ -554,8 +554,8 @@ mod tests {
         });
         let ((policy, cpus), was_fifo) = handle.join().unwrap();
         assert_eq!(policy, libc::SCHED_OTHER as u32, "the relay's policy (the loop's thread was FIFO: {was_fifo})");
-        let listed = crate::stall_probe::parse_cpu_list(&cpus).unwrap();
-        assert_eq!(listed, crate::stall_probe::online_cpus(), "the relay's CPUs: {cpus}");
+        let listed = crate::timing::parse_cpu_list(&cpus).unwrap();
+        assert_eq!(listed, crate::timing::online_cpus(), "the relay's CPUs: {cpus}");
     }
 
     #[test]

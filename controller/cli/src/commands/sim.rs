@@ -307,8 +307,8 @@ pub fn main(a: Args) -> Outcome {
             }
             None => {
                 let ground_truth = match &replay {
-                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| Vec::new()),
-                    None => sim::run(&mut cycle, options, cycles).map(|plant| plant.ground_truth().to_vec()),
+                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| Vec::new()).map_err(|e| e.to_string()),
+                    None => sim::run(&mut cycle, options, cycles).map(|plant| plant.ground_truth().to_vec()).map_err(|e| e.to_string()),
                 }
                 .map_err(|e| format!("{}: {e}", kind.name()))?;
                 (RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }, Recorded { ground_truth, ..Recorded::default() })
