@@ -32,7 +32,7 @@ pub struct ControllerCycleTiming {
 
 /// A run's cycles as the controller recorded them.
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct ControllerTiming {
+pub struct ControllerTimingRecord {
     /// When cycle 0 was scheduled (ns, the controller's clock).
     pub t0_ns: u64,
     pub period_ns: u64,
@@ -111,7 +111,7 @@ fn expect_fields(line: usize, fields: &[&str], n: usize) -> Result<(), TimingFil
     Ok(())
 }
 
-impl ControllerTiming {
+impl ControllerTimingRecord {
     pub fn to_csv(&self) -> String {
         let mut s = format!("# controller loop timing: t_k = t0_ns + cycle * period_ns on CLOCK_MONOTONIC; instants relative to t_k\n# t0_ns={},period_ns={}\n{CONTROLLER_COLUMNS}\n", self.t0_ns, self.period_ns);
         for c in &self.cycles {
@@ -120,11 +120,11 @@ impl ControllerTiming {
         s
     }
 
-    pub fn parse(text: &str) -> Result<ControllerTiming, TimingFileError> {
+    pub fn parse(text: &str) -> Result<ControllerTimingRecord, TimingFileError> {
         let header = text.lines().enumerate().find_map(|(i, l)| l.strip_prefix("# t0_ns=").map(|rest| (i + 1, rest))).ok_or(TimingFileError::Header { expected: "# t0_ns=…,period_ns=…" })?;
         let (line, rest) = header;
         let (t0, period) = rest.split_once(",period_ns=").ok_or(TimingFileError::Header { expected: "# t0_ns=…,period_ns=…" })?;
-        let mut timing = ControllerTiming { t0_ns: parse_int(line, "t0_ns", t0)?, period_ns: parse_int(line, "period_ns", period.trim())?, cycles: Vec::new() };
+        let mut timing = ControllerTimingRecord { t0_ns: parse_int(line, "t0_ns", t0)?, period_ns: parse_int(line, "period_ns", period.trim())?, cycles: Vec::new() };
         if !(1..=MAX_PERIOD_NS).contains(&timing.period_ns) {
             return Err(TimingFileError::Line { line, what: format!("period_ns: {} is not within 1 ns and 1 s", timing.period_ns) });
         }
@@ -208,7 +208,7 @@ mod tests {
 
     #[test]
     fn both_files_read_back_what_was_written() {
-        let c = ControllerTiming {
+        let c = ControllerTimingRecord {
             t0_ns: 123_456_789_000,
             period_ns: 1_000_000,
             cycles: vec![
@@ -216,7 +216,7 @@ mod tests {
                 ControllerCycleTiming { cycle: 2, sync_sent_ns: -5, feedback_in_ns: 800_000, commands_sent_ns: 1_200_000, told_age_ns: 0, missing_legs: 0b100001 },
             ],
         };
-        assert_eq!(ControllerTiming::parse(&c.to_csv()).unwrap(), c);
+        assert_eq!(ControllerTimingRecord::parse(&c.to_csv()).unwrap(), c);
         let d = vec![
             DriveSyncTiming { latch_ns: 123_456_795_000, actuation_ns: [Some(123_456_873_000), None, Some(123_456_795_000), Some(1), Some(123_456_873_001), Some(u32::MAX as u64)] },
             DriveSyncTiming { latch_ns: 123_457_795_000, actuation_ns: [None; LEGS] },
@@ -226,7 +226,7 @@ mod tests {
 
     #[test]
     fn bad_rows_are_named_by_line_and_column() {
-        let good = ControllerTiming { t0_ns: 1, period_ns: 1_000_000, cycles: vec![ControllerCycleTiming::default()] }.to_csv();
+        let good = ControllerTimingRecord { t0_ns: 1, period_ns: 1_000_000, cycles: vec![ControllerCycleTiming::default()] }.to_csv();
         let cases = [
             (good.replace("0.000,0.000,0.000,0.000,0", "0.000,x,0.000,0.000,0"), "line 4: feedback_in_us"),
             (good.replace("0.000,0.000,0.000,0.000,0", "0.0001,0.000,0.000,0.000,0"), "line 4: sync_sent_us"),
@@ -240,7 +240,7 @@ mod tests {
             (good.lines().take(3).collect::<Vec<_>>().join("\n"), "no rows"),
         ];
         for (text, expected) in cases {
-            let e = ControllerTiming::parse(&text).unwrap_err().to_string();
+            let e = ControllerTimingRecord::parse(&text).unwrap_err().to_string();
             assert!(e.contains(expected), "{e:?} should name {expected:?}");
         }
         let drives = drive_timing_csv(&[DriveSyncTiming { latch_ns: 5_000, actuation_ns: [Some(6_000); LEGS] }]);

@@ -54,7 +54,7 @@ pub struct RunOptions {
     pub max_leg_speed_m_s: f64,
     /// On a modelled bus (virtual clock): the controller node's wake-up latency and compute
     /// time. None on a real bus, where the host brings its own.
-    pub modelled_controller: Option<ControllerTiming>,
+    pub modelled_controller: Option<ModelledControllerLatency>,
     /// What the port adds to the lag it measures (SYNC sent → RPDO1s sent) to tell the law how
     /// old its feedback is when the forces act (s): the RPDO1s' mean time to their drives less
     /// the SYNC's, which it cannot see (`BusProfile::command_transit_s` on a modelled bus;
@@ -69,18 +69,18 @@ pub struct RunOptions {
 
 /// The controller node's timing on a modelled bus, each fixed or drawn from a recorded run.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ControllerTiming {
+pub struct ModelledControllerLatency {
     /// From t_k to the cycle's start (its SYNC queued).
     pub wakeup: LatencyModel,
     /// From the feedback in (or the deadline) to the RPDO1s queued.
     pub compute: LatencyModel,
 }
 
-impl Default for ControllerTiming {
+impl Default for ModelledControllerLatency {
     /// The bus timeline's documented defaults (`bus_timeline::NodeTiming`).
-    fn default() -> ControllerTiming {
+    fn default() -> ModelledControllerLatency {
         let n = bridge::bus_timeline::NodeTiming::default();
-        ControllerTiming { wakeup: LatencyModel::fixed_s(n.controller_wakeup_s), compute: LatencyModel::fixed_s(n.controller_compute_s) }
+        ModelledControllerLatency { wakeup: LatencyModel::fixed_s(n.controller_wakeup_s), compute: LatencyModel::fixed_s(n.controller_compute_s) }
     }
 }
 
@@ -117,7 +117,7 @@ pub enum RunError {
 enum Pacing {
     Lockstep { feedback_timeout_ns: u64 },
     /// `modelled`: the bus's clock is virtual and the node's latencies are modelled.
-    RealTime { clock: PeriodClock, window_ns: u64, modelled: Option<ControllerTiming> },
+    RealTime { clock: PeriodClock, window_ns: u64, modelled: Option<ModelledControllerLatency> },
 }
 
 pub struct BusPort<'a> {

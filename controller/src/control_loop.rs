@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use bridge::telemetry::{flag, ControllerSample};
 use bridge::timing::{self as rt, Latencies};
-use bridge::loop_timing::{ControllerCycleTiming, ControllerTiming};
+use bridge::loop_timing::{ControllerCycleTiming, ControllerTimingRecord};
 use bridge::LEGS;
 
 use crate::cycle::ControlCycle;
@@ -105,8 +105,8 @@ impl LoopOutcome {
     }
 
     /// The recorded cycles as a timing file's contents (None: no cycle was paced).
-    pub fn timing_record(&self, period_ns: u64) -> Option<ControllerTiming> {
-        Some(ControllerTiming { t0_ns: self.first_scheduled_ns?, period_ns, cycles: self.timing.clone() })
+    pub fn timing_record(&self, period_ns: u64) -> Option<ControllerTimingRecord> {
+        Some(ControllerTimingRecord { t0_ns: self.first_scheduled_ns?, period_ns, cycles: self.timing.clone() })
     }
 
     /// Counts cycle `k` as overrun (listed, and in its range of consecutive ones).

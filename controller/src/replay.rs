@@ -8,7 +8,7 @@
 use std::collections::VecDeque;
 
 use bridge::cia402::State;
-use bridge::loop_timing::{ControllerTiming, DriveSyncTiming};
+use bridge::loop_timing::{ControllerTimingRecord, DriveSyncTiming};
 use bridge::LEGS;
 use nalgebra::Vector6;
 use plant_emulator::dynamics::PlantState;
@@ -116,7 +116,7 @@ impl ReplayTiming {
     /// The run's timing from the controller's file, with the drives' instants from theirs (each
     /// cycle joined to the drives' SYNC latched nearest its send); without the drives' file the
     /// latch is taken as the SYNC's send and every command as acting when the last was sent.
-    pub fn join(controller: &ControllerTiming, drives: Option<&[DriveSyncTiming]>) -> Result<ReplayTiming, ReplayError> {
+    pub fn join(controller: &ControllerTimingRecord, drives: Option<&[DriveSyncTiming]>) -> Result<ReplayTiming, ReplayError> {
         let period_ns = controller.period_ns as i64;
         let mut cycles: Vec<Option<ReplayCycle>> = Vec::with_capacity(controller.cycles.len());
         let mut next_drive_sync = 0;
@@ -327,8 +327,8 @@ mod tests {
         ControllerCycleTiming { cycle, sync_sent_ns, feedback_in_ns: commands_sent_ns - 10_000, commands_sent_ns, told_age_ns, missing_legs: 0 }
     }
 
-    fn controller(cycles: Vec<ControllerCycleTiming>) -> ControllerTiming {
-        ControllerTiming { t0_ns: T0_NS, period_ns: T_NS, cycles }
+    fn controller(cycles: Vec<ControllerCycleTiming>) -> ControllerTimingRecord {
+        ControllerTimingRecord { t0_ns: T0_NS, period_ns: T_NS, cycles }
     }
 
     fn drive_sync(cycle: u64, latch_after_tk_ns: u64, lag_ns: u64) -> DriveSyncTiming {

@@ -116,7 +116,7 @@ mod replay_of_a_recorded_run {
 
     fn recording() -> Recording {
         let run: serde_json::Value = serde_json::from_str(&asset("run.json")).unwrap();
-        let controller = bridge::loop_timing::ControllerTiming::parse(&asset("ftsm-dc-controller-timing.csv")).unwrap();
+        let controller = bridge::loop_timing::ControllerTimingRecord::parse(&asset("ftsm-dc-controller-timing.csv")).unwrap();
         let drives = bridge::loop_timing::parse_drive_timing(&asset("ftsm-dc-drive-timing.csv")).unwrap();
         Recording {
             timing: ReplayTiming::join(&controller, Some(&drives)).unwrap(),

@@ -85,7 +85,7 @@ fn the_simulated_control_loop_allocates_nothing() {
 fn the_replayed_control_loop_allocates_nothing() {
     let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay");
     let read = |name: &str| std::fs::read_to_string(assets.join(name)).unwrap();
-    let controller = bridge::loop_timing::ControllerTiming::parse(&read("ftsm-dc-controller-timing.csv")).unwrap();
+    let controller = bridge::loop_timing::ControllerTimingRecord::parse(&read("ftsm-dc-controller-timing.csv")).unwrap();
     let drives = bridge::loop_timing::parse_drive_timing(&read("ftsm-dc-drive-timing.csv")).unwrap();
     let timing = controller::replay::ReplayTiming::join(&controller, Some(&drives)).unwrap();
     let rig = Rig::paper();

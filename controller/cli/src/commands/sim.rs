@@ -8,7 +8,7 @@ use bridge::bus_model::TxOrder;
 use bridge::faults::FaultSpec;
 use bridge::latency_model::LatencyModel;
 use bridge::Rig;
-use controller::bus_port::{ControllerTiming, RunOptions};
+use controller::bus_port::{ModelledControllerLatency, RunOptions};
 use controller::cycle::{ControlCycle, CycleRecord};
 use controller::gains::Gains;
 use controller::laws::Law;
@@ -95,7 +95,7 @@ struct ReplayArgs {
 fn replay_timing(a: &ReplayArgs) -> Result<Option<(ReplayTiming, ReplayConditions)>, Failure> {
     let Some(path) = &a.replay_timing else { return Ok(None) };
     let read = |flag: &str, p: &PathBuf| std::fs::read_to_string(p).map_err(|e| format!("{flag} {}: {e}", p.display()));
-    let controller = bridge::loop_timing::ControllerTiming::parse(&read("--replay-timing", path)?).map_err(|e| format!("--replay-timing {}: {e}", path.display()))?;
+    let controller = bridge::loop_timing::ControllerTimingRecord::parse(&read("--replay-timing", path)?).map_err(|e| format!("--replay-timing {}: {e}", path.display()))?;
     let drives = match &a.drive_timing {
         Some(p) => Some(bridge::loop_timing::parse_drive_timing(&read("--drive-timing", p)?).map_err(|e| format!("--drive-timing {}: {e}", p.display()))?),
         None => None,
@@ -195,9 +195,9 @@ fn modelled_setup(a: &ModelledBusArgs, spec: &str, plant_step: f64, start_pose: 
                 let h = bridge::latency_model::histogram_from_hlog(&log, tag).map_err(|e| format!("--timing-hlog {}: {e}", path.display()))?;
                 LatencyModel::recorded(&h, seed).map_err(|e| format!("--timing-hlog {}: {tag}: {e}", path.display()))
             };
-            ControllerTiming { wakeup: draw("wakeup", a.timing_seed)?, compute: draw("compute", a.timing_seed.wrapping_add(1))? }
+            ModelledControllerLatency { wakeup: draw("wakeup", a.timing_seed)?, compute: draw("compute", a.timing_seed.wrapping_add(1))? }
         }
-        None => ControllerTiming { wakeup: LatencyModel::fixed_s(a.wakeup_us * 1e-6), compute: LatencyModel::fixed_s(a.compute_us * 1e-6) },
+        None => ModelledControllerLatency { wakeup: LatencyModel::fixed_s(a.wakeup_us * 1e-6), compute: LatencyModel::fixed_s(a.compute_us * 1e-6) },
     };
     let rig = ModelledRig {
         drive_response: LatencyModel::fixed_s(a.drive_latency_us * 1e-6),
