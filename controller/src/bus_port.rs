@@ -19,7 +19,7 @@ use bridge::transport::Transport;
 use bridge::LEGS;
 use nalgebra::Vector6;
 
-use crate::control_loop::{run_loop, LoopOutcome};
+use crate::control_loop::{run_loop, LoopBounds, LoopController, LoopOutcome};
 use crate::cycle::ControlCycle;
 use crate::laws::Measurement;
 use crate::port::{EmcyReading, GuardingFailure, GuardingFault, LegSample, PeriodClock, PlantPort, PortError, PortKind, Readings, SendWhat, Wake};
@@ -54,7 +54,7 @@ pub struct RunOptions {
     pub max_leg_speed_m_s: f64,
     /// On a modelled bus (virtual clock): the controller node's wake-up latency and compute
     /// time. None on a real bus, where the host brings its own.
-    pub modelled_controller: Option<ControllerTiming>,
+    pub modelled_controller: Option<ModelledControllerLatency>,
     /// What the port adds to the lag it measures (SYNC sent → RPDO1s sent) to tell the law how
     /// old its feedback is when the forces act (s): the RPDO1s' mean time to their drives less
     /// the SYNC's, which it cannot see (`BusProfile::command_transit_s` on a modelled bus;
@@ -69,18 +69,18 @@ pub struct RunOptions {
 
 /// The controller node's timing on a modelled bus, each fixed or drawn from a recorded run.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ControllerTiming {
+pub struct ModelledControllerLatency {
     /// From t_k to the cycle's start (its SYNC queued).
     pub wakeup: LatencyModel,
     /// From the feedback in (or the deadline) to the RPDO1s queued.
     pub compute: LatencyModel,
 }
 
-impl Default for ControllerTiming {
+impl Default for ModelledControllerLatency {
     /// The bus timeline's documented defaults (`bus_timeline::NodeTiming`).
-    fn default() -> ControllerTiming {
+    fn default() -> ModelledControllerLatency {
         let n = bridge::bus_timeline::NodeTiming::default();
-        ControllerTiming { wakeup: LatencyModel::fixed_s(n.controller_wakeup_s), compute: LatencyModel::fixed_s(n.controller_compute_s) }
+        ModelledControllerLatency { wakeup: LatencyModel::fixed_s(n.controller_wakeup_s), compute: LatencyModel::fixed_s(n.controller_compute_s) }
     }
 }
 
@@ -117,7 +117,7 @@ pub enum RunError {
 enum Pacing {
     Lockstep { feedback_timeout_ns: u64 },
     /// `modelled`: the bus's clock is virtual and the node's latencies are modelled.
-    RealTime { clock: PeriodClock, window_ns: u64, modelled: Option<ControllerTiming> },
+    RealTime { clock: PeriodClock, window_ns: u64, modelled: Option<ModelledControllerLatency> },
 }
 
 pub struct BusPort<'a> {
@@ -502,6 +502,6 @@ pub fn cyclic(
     let waits_before = t.queue_full_waits();
     let mut port = BusPort::new(t, bus, *scaling, guard_times, period_s, opts)?;
     let initial = initial_measurement(cycle);
-    run_loop(&mut port, cycle, &mut supervisor, initial, cycles, stop, out, telemetry);
+    run_loop(&mut port, LoopController { cycle, supervisor: &mut supervisor, initial }, LoopBounds { cycles, stop }, out, telemetry);
     Ok(CyclicEnd { undecoded: port.undecoded, syncs_sent: port.syncs_sent, queue_full_waits: port.t.queue_full_waits() - waits_before })
 }

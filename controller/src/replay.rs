@@ -8,7 +8,7 @@
 use std::collections::VecDeque;
 
 use bridge::cia402::State;
-use bridge::loop_timing::{ControllerTiming, DriveSyncTiming};
+use bridge::loop_timing::{ControllerTimingRecord, DriveSyncTiming};
 use bridge::LEGS;
 use nalgebra::Vector6;
 use hexapod_plant::dynamics::PlantState;
@@ -103,11 +103,20 @@ pub enum ReplayError {
     TooShort { have: usize, need: u64 },
 }
 
+/// Why a replay did not run: its timing, or the offline simulation it runs on.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayRunError {
+    #[error("--replay-timing: {0}")]
+    Timing(#[from] ReplayError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+}
+
 impl ReplayTiming {
     /// The run's timing from the controller's file, with the drives' instants from theirs (each
     /// cycle joined to the drives' SYNC latched nearest its send); without the drives' file the
     /// latch is taken as the SYNC's send and every command as acting when the last was sent.
-    pub fn join(controller: &ControllerTiming, drives: Option<&[DriveSyncTiming]>) -> Result<ReplayTiming, ReplayError> {
+    pub fn join(controller: &ControllerTimingRecord, drives: Option<&[DriveSyncTiming]>) -> Result<ReplayTiming, ReplayError> {
         let period_ns = controller.period_ns as i64;
         let mut cycles: Vec<Option<ReplayCycle>> = Vec::with_capacity(controller.cycles.len());
         let mut next_drive_sync = 0;
@@ -215,9 +224,9 @@ pub struct ReplayPlant {
 
 impl ReplayPlant {
     /// `options.quantise_forces` false takes the force resolution out.
-    pub fn new(cycle: &ControlCycle, initial: PlantState, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, SimError> {
+    pub fn new(cycle: &ControlCycle, initial: PlantState, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, ReplayRunError> {
         if (timing.cycles.len() as u64) < cycles {
-            return Err(SimError::Replay(ReplayError::TooShort { have: timing.cycles.len(), need: cycles }));
+            return Err(ReplayError::TooShort { have: timing.cycles.len(), need: cycles }.into());
         }
         let mut plant = Plant::new(&cycle.rig, initial, options.integrator_step_s, options.quantise);
         plant.measure().map_err(SimError::Initial)?;
@@ -298,7 +307,7 @@ impl PlantPort for ReplayPlant {
 }
 
 /// Runs `cycles` cycles of `timing` from rest at the reference pose of t = 0, as `sim::run` does.
-pub fn run(cycle: &mut ControlCycle, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, SimError> {
+pub fn run(cycle: &mut ControlCycle, options: SimOptions, timing: ReplayTiming, cycles: u64) -> Result<ReplayPlant, ReplayRunError> {
     let initial = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
     let mut plant = ReplayPlant::new(cycle, initial, options, timing, cycles)?;
     let m = plant.plant.measure().map_err(SimError::Initial)?;
@@ -318,8 +327,8 @@ mod tests {
         ControllerCycleTiming { cycle, sync_sent_ns, feedback_in_ns: commands_sent_ns - 10_000, commands_sent_ns, told_age_ns, missing_legs: 0 }
     }
 
-    fn controller(cycles: Vec<ControllerCycleTiming>) -> ControllerTiming {
-        ControllerTiming { t0_ns: T0_NS, period_ns: T_NS, cycles }
+    fn controller(cycles: Vec<ControllerCycleTiming>) -> ControllerTimingRecord {
+        ControllerTimingRecord { t0_ns: T0_NS, period_ns: T_NS, cycles }
     }
 
     fn drive_sync(cycle: u64, latch_after_tk_ns: u64, lag_ns: u64) -> DriveSyncTiming {

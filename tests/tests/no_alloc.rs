@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use bridge::Rig;
 use std::sync::atomic::AtomicBool;
 
-use controller::control_loop::{run_loop, LoopOutcome};
+use controller::control_loop::{run_loop, LoopBounds, LoopController, LoopOutcome};
 use controller::cycle::ControlCycle;
 use controller::gains::Gains;
 use controller::laws::{Law, LawKind};
@@ -66,7 +66,7 @@ fn the_simulated_control_loop_allocates_nothing() {
         let never = AtomicBool::new(false);
         // The whole loop: the port (plant), the supervisor, the law, the metrics, the trace.
         COUNTING.with(|c| c.set(true));
-        run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &never, &mut out, &mut |_| {});
+        run_loop(&mut plant, LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial }, LoopBounds { cycles: 2000, stop: &never }, &mut out, &mut |_| {});
         COUNTING.with(|c| c.set(false));
         let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
         assert!(out.stop.is_none(), "{:?}", out.stop);
@@ -85,7 +85,7 @@ fn the_simulated_control_loop_allocates_nothing() {
 fn the_replayed_control_loop_allocates_nothing() {
     let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay");
     let read = |name: &str| std::fs::read_to_string(assets.join(name)).unwrap();
-    let controller = bridge::loop_timing::ControllerTiming::parse(&read("ftsm-dc-controller-timing.csv")).unwrap();
+    let controller = bridge::loop_timing::ControllerTimingRecord::parse(&read("ftsm-dc-controller-timing.csv")).unwrap();
     let drives = bridge::loop_timing::parse_drive_timing(&read("ftsm-dc-drive-timing.csv")).unwrap();
     let timing = controller::replay::ReplayTiming::join(&controller, Some(&drives)).unwrap();
     let rig = Rig::paper();
@@ -96,7 +96,7 @@ fn the_replayed_control_loop_allocates_nothing() {
     let mut out = LoopOutcome::new();
     let initial = controller::bus_port::initial_measurement(&cycle);
     COUNTING.with(|c| c.set(true));
-    run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &AtomicBool::new(false), &mut out, &mut |_| {});
+    run_loop(&mut plant, LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial }, LoopBounds { cycles: 2000, stop: &AtomicBool::new(false) }, &mut out, &mut |_| {});
     COUNTING.with(|c| c.set(false));
     let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
     assert!(out.stop.is_none(), "{:?}", out.stop);
