@@ -18,6 +18,7 @@ pub mod latency_model;
 pub mod loop_timing;
 pub mod lss_master;
 pub mod sdo_client;
+pub mod sdo_exchange;
 pub mod signals;
 pub mod stall_probe;
 pub mod telemetry;

@@ -28,7 +28,7 @@ pub enum CommissionError {
     #[error("the bit rate {0} is not in CiA 305's table (1000000, 800000, 500000, 250000, 125000, 50000, 20000, 10000)")]
     BitRate(u32),
     #[error("after the reset: {0}")]
-    Boot(#[from] crate::startup::StartUpError),
+    Boot(#[from] crate::boot::StartUpError),
     #[error(transparent)]
     Lss(#[from] LssMasterError),
     #[error(transparent)]
@@ -104,7 +104,7 @@ pub fn commission(t: &mut dyn Transport, setup: &BusSetup, opts: &CommissionOpti
         // The new node ids take effect at a reset of the communication.
         t.send(&setup.bus.encode(&Message::Nmt { command: NmtCommand::ResetCommunication, node: None }))?;
         let guarded: Vec<bool> = setup.drives.iter().map(|d| d.supervision.guard_time().is_some()).collect();
-        crate::startup::wait_for_nodes_guarding(t, &setup.bus, &guarded, opts.boot_timeout)?;
+        crate::boot::wait_for_nodes_guarding(t, &setup.bus, &guarded, opts.boot_timeout)?;
     }
     // Every leg answers at its node id with its serial, and only one drive does.
     for (leg, drive) in setup.drives.iter().enumerate() {

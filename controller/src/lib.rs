@@ -4,6 +4,7 @@
 //! bus in lockstep, the bus in real time, and the whole run on a modelled bus in virtual time;
 //! `sweep` runs the offline loop over a grid of laws, delays and plant model errors.
 
+pub mod boot;
 pub mod bus_port;
 pub mod commission;
 pub mod control_loop;
@@ -16,7 +17,8 @@ pub mod replay;
 pub mod report;
 pub mod sim;
 pub mod session;
-pub mod startup;
+/// The boot's old path (`controller::startup::survey`, …), kept for its callers.
+pub use boot as startup;
 pub mod summary;
 pub mod supervisor;
 pub mod sweep;

@@ -1,7 +1,7 @@
 //! The whole HIL run on a modelled CAN bus, in virtual time, in one thread: the controller's
 //! start-up (SDO, NMT, CiA 402), its cyclic phase on the one control loop, the safe stop, and the
 //! six emulated drives with the plant behind them, all on the modelled bus's clock. Nothing here
-//! is a second implementation: the controller code is the `session` (`startup`, `bus_port`), the drives are
+//! is a second implementation: the controller code is the `session` (`boot`, `bus_port`), the drives are
 //! `plant_emulator::Emulator`; only the bus and the clock are modelled.
 
 use std::sync::atomic::AtomicBool;
@@ -22,7 +22,7 @@ use crate::bus_port::{RunError, RunOptions};
 use crate::control_loop::LoopOutcome;
 use crate::cycle::ControlCycle;
 use crate::session::BusSession;
-use crate::startup::StartUpError;
+use crate::boot::StartUpError;
 
 /// How the modelled rig is built: the bus and the nodes' timing.
 #[derive(Debug, Clone)]

@@ -24,7 +24,7 @@ use bridge::LEGS;
 use crate::bus_port::{self, CyclicEnd, RunError, RunOptions};
 use crate::control_loop::LoopOutcome;
 use crate::cycle::ControlCycle;
-use crate::startup::{self, StartUpError};
+use crate::boot::{self, StartUpError};
 
 /// Six drives started on a transport `T` (a boxed or borrowed real bus, the modelled bus, or
 /// fault injection in front of either); stopped safely however it ends.
@@ -45,7 +45,7 @@ impl<T: Transport> BusSession<T> {
     /// Brings the drives of `setup` to Switched on. On failure the drives are put in the safe
     /// state before the error is returned.
     pub fn start(mut t: T, setup: &BusSetup, max_force_n: f64, period_s: f64, opts: &RunOptions) -> Result<BusSession<T>, StartUpError> {
-        match startup::start_up(&mut t, setup, max_force_n, period_s, opts) {
+        match boot::start_up(&mut t, setup, max_force_n, period_s, opts) {
             Ok(states) => Ok(BusSession {
                 t: Some(t),
                 bus: setup.bus.clone(),
@@ -58,7 +58,7 @@ impl<T: Transport> BusSession<T> {
             Err(e) => {
                 // The boot stopped half way: whatever was started is stopped (errors of this
                 // best-effort stop would only hide the boot's own).
-                let _ = startup::shut_down(&mut t, &setup.bus, setup.sync_counter_overflow, 0);
+                let _ = boot::shut_down(&mut t, &setup.bus, setup.sync_counter_overflow, 0);
                 Err(e)
             }
         }
@@ -93,7 +93,7 @@ impl<T: Transport> BusSession<T> {
     /// transport back.
     pub fn safe_stop(mut self) -> (T, Vec<TransportError>) {
         let mut t = self.t.take().expect("a session is only stopped by consuming it");
-        let errors = startup::shut_down(&mut t, &self.bus, self.sync_counter_overflow, self.syncs_sent);
+        let errors = boot::shut_down(&mut t, &self.bus, self.sync_counter_overflow, self.syncs_sent);
         (t, errors)
     }
 
@@ -109,7 +109,7 @@ impl<T: Transport> Drop for BusSession<T> {
         if let Some(t) = self.t.as_mut() {
             // Left without `safe_stop` (an error or a panic is on its way out): the drives are
             // stopped all the same; what failed here cannot be reported on that path.
-            let _ = startup::shut_down(t, &self.bus, self.sync_counter_overflow, self.syncs_sent);
+            let _ = boot::shut_down(t, &self.bus, self.sync_counter_overflow, self.syncs_sent);
         }
     }
 }

@@ -35,11 +35,11 @@ pub fn main(a: Args) -> Outcome {
         eprintln!("controller: {why}");
     }
     let mut transport = a.bus.bus.spec.open().map_err(|e| e.to_string())?;
-    let drives = controller::startup::survey(transport.as_mut(), &setup, &opts).map_err(|e| e.to_string())?;
+    let drives = controller::boot::survey_as(transport.as_mut(), &setup, &opts, rig.max_force_n, controller::boot::DEFAULT_PERIOD_S).map_err(|e| e.to_string())?;
     if a.json {
         println!("{}", serde_json::to_string(&drives).map_err(|e| e.to_string())?);
     } else {
-        print!("{}", controller::startup::describe_survey(&setup, &drives));
+        print!("{}", controller::boot::describe_survey(&setup, &drives));
     }
     Ok(())
 }

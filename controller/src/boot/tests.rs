@@ -1,0 +1,108 @@
+//! The boot's machine on the modelled bus, in virtual time (deterministic: the times asserted
+//! are the model's, not the host's): drives that answer late, fault and reset, hold a fixed
+//! mapping, and six at once whose exchanges overlap.
+
+use bridge::bus_timeline::BusProfile;
+use bridge::Rig;
+use plant_emulator::quirks::{parse_list, DriveProfile};
+
+use crate::bus_port::RunOptions;
+use crate::cycle::ControlCycle;
+use crate::gains::Gains;
+use crate::laws::{Law, LawKind};
+use crate::modelled_run::{run_modelled, ModelledOutcome, ModelledRig, ModelledRunError};
+use crate::trajectory::PaperTrajectory;
+
+/// The default bus file with these `[drive]` lines, drives out of the box (CiA 402's predefined
+/// mappings: every PDO remapped) with these behaviours, booted and run for 20 cycles.
+fn boot(profile: DriveProfile, drive_lines: &[&str], predefined: bool) -> Result<ModelledOutcome, ModelledRunError> {
+    let mut text = bridge::bus_file::DEFAULT_BUS_TOML.to_string();
+    for line in drive_lines {
+        text = text.replacen("\n[drive]", &format!("\n[drive]\n{line}"), 1);
+    }
+    let setup = bridge::bus_file::BusSetup::from_toml_str(&text, "test.toml").unwrap();
+    let rig = ModelledRig {
+        quirks: profile,
+        power_up_mapping: predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
+        setup: Some(setup),
+        ..ModelledRig::defaults(BusProfile::parse("fd:1000000:5000000").unwrap(), PaperTrajectory::new(None).pose(0.0).pose)
+    };
+    let paper = Rig::paper();
+    let mut cycle = ControlCycle::new(paper.clone(), Law::new(LawKind::Pid, &Gains::paper(), &paper), PaperTrajectory::new(None), 1e-3, 1.0);
+    run_modelled(&paper, &rig, &mut cycle, &RunOptions::default(), 20, &mut |_| {})
+}
+
+fn every(quirks: &str) -> DriveProfile {
+    DriveProfile::every_drive(parse_list(quirks).unwrap())
+}
+
+fn on_node(node: u8, quirks: &str) -> DriveProfile {
+    let list = quirks.split(',').map(|q| format!("{q:?}")).collect::<Vec<_>>().join(", ");
+    DriveProfile::from_toml_str(&format!("[node.{node}]\nquirks = [{list}]\n"), "test.toml").unwrap()
+}
+
+fn refusal(r: Result<ModelledOutcome, ModelledRunError>) -> String {
+    match r {
+        Err(ModelledRunError::StartUp { source, .. }) => source.to_string(),
+        Err(e) => panic!("failed otherwise: {e}"),
+        Ok(out) => panic!("booted and ran {} cycles", out.outcome.cycles_run),
+    }
+}
+
+fn ran(r: Result<ModelledOutcome, ModelledRunError>) -> ModelledOutcome {
+    let out = r.unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((out.outcome.cycles_run, out.outcome.stop_cause()), (20, None), "{:?}", out.outcome.stop_reason());
+    out
+}
+
+/// Six drives that each answer 25 ms late boot in about the time of one such drive among five
+/// prompt ones: the six drives' SDO exchanges overlap.
+#[test]
+fn six_slow_drives_boot_together_in_about_the_time_of_one() {
+    let one = ran(boot(on_node(1, "slow-sdo:25"), &[], true)).startup_s;
+    let six = ran(boot(every("slow-sdo:25"), &[], true)).startup_s;
+    let ideal = ran(boot(DriveProfile::default(), &[], true)).startup_s;
+    println!("boot in virtual time: ideal drives {ideal:.3} s, one drive slow-sdo:25 {one:.3} s, six {six:.3} s");
+    assert!(six < 1.5 * one, "six slow drives {six:.3} s, one {one:.3} s: not in parallel");
+    assert!(one > 1.0 && six < 2.5, "one {one:.3} s, six {six:.3} s");
+    assert!(ideal < one / 5.0, "ideal {ideal:.3} s");
+}
+
+/// A drive answering later than its node's `sdo_timeout_ms` is refused naming it, the object
+/// and the field; with the field raised it boots, the others meanwhile going on.
+#[test]
+fn a_drive_that_answers_late_is_refused_naming_the_field_and_boots_with_it_raised() {
+    let e = refusal(boot(on_node(2, "slow-sdo:400"), &[], true));
+    assert!(e.contains("node 2") && e.contains("no answer within 300 ms") && e.contains("raise sdo_timeout_ms"), "{e}");
+    ran(boot(on_node(2, "slow-sdo:400"), &["sdo_timeout_ms = 600"], true));
+}
+
+/// A drive in Fault at power-up whose reset takes 300 ms is reset and walked on while the other
+/// five are already done; one whose reset takes longer than the attempts is refused with 0x603F.
+#[test]
+fn a_drive_that_faults_is_reset_and_one_that_stays_in_fault_is_refused_with_its_error_code() {
+    let ideal = ran(boot(DriveProfile::default(), &[], true)).startup_s;
+    let reset = ran(boot(on_node(3, "fault-at-boot,fault-reset-delay:300"), &[], true)).startup_s;
+    assert!(reset > ideal + 0.3 && reset < ideal + 0.45, "ideal {ideal:.3} s, with the reset {reset:.3} s");
+    let e = refusal(boot(on_node(3, "fault-at-boot,fault-reset-delay:5000"), &["fault_reset_timeout_ms = 200", "fault_reset_attempts = 2"], true));
+    assert!(e.contains("node 3") && e.contains("still in Fault after 2 fault reset") && e.contains("0x603F 0x3220") && e.contains("fault_reset_timeout_ms"), "{e}");
+}
+
+/// A fixed TPDO mapping equal to the bus file's is left alone; one that differs is refused
+/// naming the drive's mapping and `pdo.tpdo1`.
+#[test]
+fn a_fixed_mapping_is_left_alone_when_equal_and_refused_when_not() {
+    ran(boot(on_node(4, "fixed-tpdo-mapping"), &[], false));
+    let e = refusal(boot(on_node(4, "fixed-tpdo-mapping"), &[], true));
+    assert!(e.contains("node 4") && e.contains("TPDO1 mapping 0x1a00 is fixed") && e.contains("pdo.tpdo1"), "{e}");
+}
+
+/// Every drive slow to switch modes is awaited at once, each up to its own deadline: six take
+/// as long as one.
+#[test]
+fn slow_mode_switches_are_awaited_together() {
+    let six = ran(boot(every("slow-mode-switch:1000"), &[], true)).startup_s;
+    assert!(six > 1.0 && six < 1.2, "{six:.3} s");
+    let e = refusal(boot(on_node(5, "slow-mode-switch:1500"), &["mode_switch_timeout_ms = 1000"], true));
+    assert!(e.contains("node 5") && e.contains("0x6061 is -1") && e.contains("mode_switch_timeout_ms"), "{e}");
+}
