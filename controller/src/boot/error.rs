@@ -45,6 +45,14 @@ pub enum StartUpError {
     NotCia402 { node: u8, device_type: u32 },
 }
 
+/// Why a step's own machine (a PDO's, the identification) ends without going on: an SDO error
+/// (which the drive's machine words with the node's `sdo_timeout_ms`) or a refusal.
+#[derive(Debug)]
+pub enum StepFailure {
+    Sdo(SdoError),
+    Refused(StartUpError),
+}
+
 fn list(nodes: &[u8]) -> String {
     nodes.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
 }

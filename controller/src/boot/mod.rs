@@ -8,9 +8,13 @@
 
 mod drive;
 mod error;
+mod findings;
+mod link;
+mod pdo;
 mod plan;
 mod report;
 mod survey;
+mod walk;
 
 #[cfg(test)]
 mod tests;
@@ -26,9 +30,10 @@ use bridge::LEGS;
 
 use crate::bus_port::RunOptions;
 
-pub use drive::{DriveBoot, Mode, PdoHeld, Phase};
+pub use drive::{DriveBoot, Mode, Phase};
+pub use pdo::PdoHeld;
 pub use error::StartUpError;
-pub use plan::{boot_plans, boot_up_plans, DrivePlan, Effect, Inspected, PdoTarget, Setting, Step, GUARD_PROBE, POLL};
+pub use plan::{boot_plans, boot_up_plans, DrivePlan, Effect, Inspected, PdoTarget, Request, Setting, Step, GUARD_PROBE, POLL};
 pub use report::{DriveIdentity, DriveReport, DriveSurvey, PdoSurvey, StepRecord};
 pub use survey::describe_survey;
 

@@ -57,6 +57,13 @@ pub struct PdoTarget {
     pub configure: bool,
 }
 
+/// One SDO exchange a step asks of its drive.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Request {
+    Upload { index: u16, subindex: u8 },
+    Download { index: u16, subindex: u8, value: Vec<u8> },
+}
+
 /// An object the boot writes, and what writing it means for the boot.
 #[derive(Debug, Clone)]
 pub struct Setting {
