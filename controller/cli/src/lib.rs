@@ -3,3 +3,7 @@
 //! tests). The controller library itself drives real or emulated drives only over a bus.
 
 pub mod modelled_run;
+
+/// The boot's machine on the modelled bus (it needs the emulated drives, so its tests live here).
+#[cfg(test)]
+mod boot_tests;
