@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Six CiA 402 drives written with python-canopen's LocalNode, for tests/tests/python_canopen.rs.
+"""Six CiA 402 drives written with python-canopen's LocalNode, for tests/tests/hil/python_canopen.rs.
 
 A CANopen stack the project did not write: python-canopen serves SDO (expedited and segmented),
 NMT and the heartbeat; this file adds what a LocalNode leaves to its application: the PDOs it

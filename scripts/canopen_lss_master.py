@@ -3,7 +3,7 @@ drive without a node id, configure_node_id gives it the node id its serial numbe
 store_configuration stores it, and switching back to waiting lets it take the id. Prints one JSON
 line per drive found, then exits 0 when every serial given was found.
 
-Used by tests/tests/python_canopen.rs (an independent LSS master against our LSS slaves)."""
+Used by tests/tests/hil/python_canopen.rs (an independent LSS master against our LSS slaves)."""
 
 import argparse
 import json

@@ -63,7 +63,9 @@ if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, 
 fi
 
 phase "python-can peer, and python-canopen LocalNode drives (an independent CANopen stack), on the UDP multicast bus"
-HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test python_can --test python_canopen -- --ignored --nocapture 2>&1
+# The integration tests are one binary per package (`hil`: tests/tests/hil/, `transports`:
+# bridge/tests/transports/), a module per file: the filters pick the python modules' tests.
+HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test transports --test hil -- --ignored --nocapture python_can:: python_canopen:: 2>&1
 
 phase "recordings read by the field's tools: MCAP (Python mcap reader), pcap (tshark's CANopen dissector)"
 scripts/recordings-check.sh "$venv/bin/python"

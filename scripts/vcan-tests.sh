@@ -35,7 +35,11 @@ done
 # The test binaries of the one workspace test build (scripts/test.sh hands its build's JSON in
 # HIL_TEST_BUILD_JSON; run alone, this builds the same selection, which costs nothing when it is
 # up to date). They are linked dynamically: their libraries go into the guest beside them.
-guest_tests="socketcan_vcan socketcan_sja1000 hil_loop rt_no_alloc"
+# The integration tests are one binary per package, a module per file: each binary the guest
+# runs, with the modules whose ignored tests need its CAN kernel.
+guest_tests="transports hil"
+guest_filters_transports="socketcan_vcan:: socketcan_sja1000::"
+guest_filters_hil="hil_loop:: rt_no_alloc::"
 json=${HIL_TEST_BUILD_JSON:-}
 if [ -z "$json" ]; then
   echo "vcan-tests: building the workspace's test binaries"
@@ -72,7 +76,12 @@ for m in $can_modules; do cp "$mods/$m" "$root/mod/"; done
 # Debian's ip, the test binaries and the libraries they link (the loader included).
 cp -L /bin/ip "$root/iproute2/ip"
 n=0
-for b in $bins; do n=$((n + 1)); cp "$b" "$root/t/$(basename "${b%-*}")"; done
+for b in $bins; do
+  n=$((n + 1)); name=$(basename "${b%-*}")
+  cp "$b" "$root/t/$name"
+  filters_var=guest_filters_$name
+  echo "echo '== guest: /t/$name --ignored ${!filters_var}'; /t/$name --ignored --test-threads=1 --nocapture ${!filters_var} || rc=1" >> "$root/run-tests"
+done
 for lib in $(ldd /bin/ip $bins | grep -o '/lib[^ ]*' | sort -u); do mkdir -p "$root$(dirname "$lib")"; cp -L "$lib" "$root$lib"; done
 cat > "$root/init" <<'INIT'
 #!/bin/busybox sh
@@ -89,7 +98,7 @@ for c in can0 can1; do
 done
 $IP -details link show can0 | head -n 4
 rc=0
-for t in /t/*; do echo "== guest: $t --ignored"; $t --ignored --test-threads=1 --nocapture || rc=1; done
+. /run-tests
 for c in can0 can1; do echo "guest: $c"; $IP -details -statistics link show $c | grep -A1 -E "re-started|RX:|TX:" ; done
 echo "HIL-GUEST-EXIT-CODE=$rc"
 poweroff -f

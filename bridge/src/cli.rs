@@ -290,3 +290,57 @@ mod tests {
         assert!(parse_six("1,2,3,4,5,NaN", "--q").is_err());
     }
 }
+
+/// The environment variable that makes a binary check its command-line definition
+/// (`clap::Command::debug_assert`), parse its arguments with its real parser (every field read,
+/// as a run reads them), print what it parsed (`parsed_line`) and exit 0 without running: the
+/// tests run every command the docs show this way (`tests/tests/hil/docs_commands.rs`).
+pub const PARSE_ONLY_ENV: &str = "HIL_CLI_PARSE_ONLY";
+
+/// Whether `PARSE_ONLY_ENV` is set (to anything but empty or `0`).
+pub fn parse_only() -> bool {
+    std::env::var_os(PARSE_ONLY_ENV).is_some_and(|v| !v.is_empty() && v != "0")
+}
+
+/// One line naming what a command line parsed to: the subcommand path and every argument given
+/// on the command line with its values, e.g. `parsed: controller run --bus=udp --law=ftsm`
+/// (positional arguments as `<name>=value`).
+pub fn parsed_line(command: &clap::Command, matches: &clap::ArgMatches) -> String {
+    fn args(c: &clap::Command, m: &clap::ArgMatches, top: bool, out: &mut String) {
+        let mut given: Vec<(String, Vec<String>)> = c
+            .get_arguments()
+            .filter(|a| (top || !a.is_global_set()) && m.value_source(a.get_id().as_str()) == Some(clap::parser::ValueSource::CommandLine))
+            .map(|a| {
+                let id = a.get_id().as_str();
+                let name = if a.is_positional() { format!("<{id}>") } else { format!("--{}", a.get_long().unwrap_or(id)) };
+                // Flags without a value have no raw values to show.
+                let values = match m.try_get_raw(id) {
+                    Ok(Some(v)) if a.get_action().takes_values() => v.map(|v| v.to_string_lossy().into_owned()).collect(),
+                    _ => Vec::new(),
+                };
+                (name, values)
+            })
+            .collect();
+        given.sort();
+        for (name, values) in given {
+            out.push(' ');
+            out.push_str(&name);
+            if !values.is_empty() {
+                out.push('=');
+                out.push_str(&values.join(","));
+            }
+        }
+        if let Some((name, sub)) = m.subcommand() {
+            out.push(' ');
+            out.push_str(name);
+            if let Some(sc) = c.find_subcommand(name) {
+                args(sc, sub, false, out);
+            }
+        }
+    }
+    let mut command = command.clone();
+    command.build();
+    let mut line = format!("parsed: {}", command.get_name());
+    args(&command, matches, true, &mut line);
+    line
+}

@@ -348,3 +348,23 @@ fn a_failed_start_up_leaves_its_bus_capture() {
     // Stamped in wall time (this century), not on the monotonic clock.
     assert!(frames[0].0 > 1_600_000_000_000_000_000, "{}", frames[0].0);
 }
+
+/// The binary's definition (clap's `debug_assert`) and its parser with every field read, for each
+/// subcommand (`HIL_CLI_PARSE_ONLY`; the docs' commands: tests/tests/hil/docs_commands.rs).
+#[test]
+fn every_subcommand_parses_with_the_definition_checked() {
+    for args in [
+        &["sim", "--law", "all", "--duration", "1"][..],
+        &["sweep", "--laws", "ftsm,pid", "--delays", "0,1", "--mass-scales", "0.8,1"],
+        &["run", "--bus", "udp", "--law", "ftsm-dc", "--lockstep"],
+        &["check", "--bus", "udp"],
+        &["commission", "--bus", "udp", "--bus-config", "protocol/bus-commission.toml", "--store"],
+        &["report", "a.json", "b.json"],
+        &["attribute", "run.json", "--drives", "emulator.json"],
+        &["loop-bench"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_controller")).args(args).env(bridge::cli::PARSE_ONLY_ENV, "1").output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success() && stdout.starts_with(&format!("parsed: controller {}", args[0])), "{args:?}: {:?}\n{stdout}{}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+}

@@ -9,6 +9,10 @@ pub mod emulator;
 pub mod plant;
 pub mod quirks;
 
+/// What `plant-emulator` prints on stderr (`plant-emulator: six drives on BUS (...)`) once its
+/// drives are on the bus, just before they boot: the readiness signal scripts and tests wait for.
+pub const READY_LINE: &str = "six drives on";
+
 pub use dynamics::{PlantState, PlatformDynamics, Rk4Integrator};
 
 #[cfg(test)]

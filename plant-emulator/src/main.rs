@@ -51,8 +51,8 @@ struct Cli {
     cia402_predefined: bool,
     /// Vendor behaviours of every drive, NAME[,NAME...] (e.g. fault-at-boot,slow-sdo:25; the
     /// list is in docs/drives.md); none: the ideal drive.
-    #[arg(long, value_parser = plant_emulator::quirks::quirk_list)]
-    quirks: Option<Vec<plant_emulator::quirks::Quirk>>,
+    #[arg(long, value_parser = quirk_list)]
+    quirks: Option<Quirks>,
     /// A drive profile file: behaviours of every drive and per node (examples in protocol/drives/).
     #[arg(long)]
     drive_profile: Option<PathBuf>,
@@ -63,7 +63,7 @@ struct Cli {
     /// Each drive's serial number 0x1018:4, in leg order (default: its node id, or 0x1001..
     /// with --unconfigured), e.g. 0x1001,0x1002,...
     #[arg(long, value_parser = serial_list)]
-    serials: Option<Vec<u32>>,
+    serials: Option<Serials>,
     /// Where a drive latches its feedback at a SYNC and applies a command on the plant's
     /// timeline: `stamp` (the frame's kernel receive stamp, like a drive latching in hardware)
     /// or `handling` (when this process's thread gets to the frame: its scheduling then enters
@@ -156,8 +156,21 @@ fn reachable_legs(rig: &Rig, pose: &nalgebra::Vector6<f64>) -> Result<(kinematic
 /// The first serial number of `--unconfigured` drives (the next ones count up).
 const DEFAULT_FIRST_SERIAL: u32 = 0x1001;
 
+/// `--quirks`'s list, one value (a newtype: clap's derive reads an `Option<Vec<T>>` field as
+/// many values of T, which a parser returning the whole list is not).
+#[derive(Clone, Debug)]
+struct Quirks(Vec<plant_emulator::quirks::Quirk>);
+
+fn quirk_list(text: &str) -> Result<Quirks, String> {
+    plant_emulator::quirks::quirk_list(text).map(Quirks)
+}
+
+/// `--serials`' list, one value (as `Quirks`).
+#[derive(Clone, Debug)]
+struct Serials(Vec<u32>);
+
 /// `0x1001,0x1002,...` or decimal.
-fn serial_list(text: &str) -> Result<Vec<u32>, String> {
+fn serial_list(text: &str) -> Result<Serials, String> {
     text.split(',')
         .map(|s| {
             let s = s.trim();
@@ -167,7 +180,8 @@ fn serial_list(text: &str) -> Result<Vec<u32>, String> {
             }
             .map_err(|_| format!("{s:?} is not a serial number (decimal or 0x hex)"))
         })
-        .collect()
+        .collect::<Result<Vec<_>, _>>()
+        .map(Serials)
 }
 
 /// Per node, the behaviours it has (for the start-up line).
@@ -209,7 +223,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         None => Default::default(),
     };
     if let Some(list) = &cli.quirks {
-        quirks = quirks.merged(plant_emulator::quirks::DriveProfile::every_drive(list.clone()));
+        quirks = quirks.merged(plant_emulator::quirks::DriveProfile::every_drive(list.0.clone()));
     }
     if !quirks.is_ideal() {
         eprintln!("plant-emulator: drive behaviours: {}", describe_profile(&quirks, &bus_config));
@@ -237,7 +251,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             }
         }
     };
-    let serials = cli.serials.clone().unwrap_or_else(|| if cli.unconfigured { (0..bus_config.nodes.len() as u32).map(|k| DEFAULT_FIRST_SERIAL + k).collect() } else { Vec::new() });
+    let serials = cli.serials.clone().map(|s| s.0).unwrap_or_else(|| if cli.unconfigured { (0..bus_config.nodes.len() as u32).map(|k| DEFAULT_FIRST_SERIAL + k).collect() } else { Vec::new() });
     if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
         return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
     }
@@ -257,7 +271,6 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         unconfigured: cli.unconfigured,
         latch_at: cli.latch_at,
     };
-    eprintln!("plant-emulator: six drives on {} ({})", transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let prefix = cli.telemetry.prefix(&cfg.rig.name);
     let mut emulator = Emulator::new(cfg);
     if cli.timing.is_some() {
@@ -279,6 +292,8 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             Vec::new()
         })
     };
+    // Ready: everything of the drives' set-up done (telemetry, stall probes), their loop next.
+    eprintln!("plant-emulator: {} {} ({})", plant_emulator::READY_LINE, transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     let (wall_before, cpu_before) = (bridge::timing::now_ns(), bridge::timing::thread_cpu_ns());
     let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string());
     // How much of a CPU the drives need: in an hour the host runs code slower, headroom goes.
@@ -411,9 +426,17 @@ fn refuse_drive_flags_beside_a_command(matches: &clap::ArgMatches) {
 }
 
 fn main() -> ExitCode {
+    let parse_only = bridge::cli::parse_only();
+    if parse_only {
+        Cli::command().debug_assert();
+    }
     let matches = Cli::command().get_matches();
     refuse_drive_flags_beside_a_command(&matches);
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    if parse_only {
+        println!("{}", bridge::cli::parsed_line(&Cli::command(), &matches));
+        return ExitCode::SUCCESS;
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -422,3 +445,4 @@ fn main() -> ExitCode {
         }
     }
 }
+

@@ -1,6 +1,6 @@
 //! Vendor behaviours of CiA 402 drives as they are in the field, named and combinable: each is a
 //! small, documented deviation of the emulated drive from the ideal one (which is what a drive
-//! without any does). A controller is tested against them (`tests/tests/drive_behaviours.rs`);
+//! without any does). A controller is tested against them (`tests/tests/hil/drive_behaviours.rs`);
 //! `plant-emulator --quirks NAME[,NAME...]` gives them to every drive, a drive profile file
 //! (`--drive-profile FILE`, examples in `protocol/drives/`) per node.
 

@@ -71,3 +71,41 @@ fn unreachable_and_malformed_inputs_fail_with_a_reason() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("--bus runs the drives") && err.contains("statics"), "{err}");
 }
+
+/// The binary's own parser (`HIL_CLI_PARSE_ONLY`: its definition checked by clap's
+/// `debug_assert`, every field read as a run reads them, then exit): (exit code, stdout, stderr).
+fn parse_only(args: &[&str]) -> (Option<i32>, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_plant-emulator")).args(args).env(bridge::cli::PARSE_ONLY_ENV, "1").output().unwrap();
+    (out.status.code(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+/// `--quirks` and `--serials` are lists in one value: they once aborted every start with clap's
+/// "Mismatch between definition and access" (an `Option<Vec<T>>` whose parser returned the Vec).
+#[test]
+fn quirks_and_serials_parse_as_lists_of_one_value() {
+    let (code, out, err) = parse_only(&["--bus", "udp", "--quirks", "fault-at-boot,slow-mode-switch:300,slow-sdo:15,quick-stop-option:2", "--lockstep"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(out.trim(), "parsed: plant-emulator --bus=udp --lockstep --quirks=fault-at-boot,slow-mode-switch:300,slow-sdo:15,quick-stop-option:2");
+    let (code, out, err) = parse_only(&["--bus", "udp", "--unconfigured", "--serials", "0x1001,0x1002,4099,0x1004,0x1005,0x1006"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(out.trim(), "parsed: plant-emulator --bus=udp --serials=0x1001,0x1002,4099,0x1004,0x1005,0x1006 --unconfigured");
+    // A calculation parses too (and refuses the drives' flags beside it, as a run does).
+    assert_eq!(parse_only(&["statics", "--pose", "0.1,0.1,2.5,0,0,0", "--json"]).0, Some(0));
+    let (code, _, err) = parse_only(&["--quirks", "fault-at-boot", "statics", "--pose", "0.1,0.1,2.5,0,0,0"]);
+    assert!(code == Some(2) && err.contains("--quirks runs the drives"), "{code:?} {err}");
+}
+
+#[test]
+fn a_bad_quirk_or_serial_is_a_usage_error_naming_the_flag() {
+    for (args, flag, what) in [
+        (&["--bus", "udp", "--quirks", "fault-at-boot,no-such-quirk"][..], "--quirks", "no-such-quirk"),
+        (&["--bus", "udp", "--serials", "0x1001,0xZZ"][..], "--serials", "0xZZ"),
+    ] {
+        let (code, _, err) = parse_only(args);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(err.contains(flag) && err.contains(what), "{args:?}: {err}");
+    }
+    // The run itself names a list of the wrong length.
+    let (ok, _, err) = run(&["--bus", "udp:239.74.163.250:20999", "--unconfigured", "--serials", "0x1001,0x1002", "--preflight-s", "0"]);
+    assert!(!ok && err.contains("--serials: 2 serial numbers for 6 drives"), "{err}");
+}

@@ -18,10 +18,44 @@ use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
 
 /// A UDP multicast bus private to one test (group from `salt`, port from it and the process id,
-/// below the ports the kernel lends to other sockets).
+/// below the ports the kernel lends to other sockets). All the tests run in one process (one
+/// test binary), so no port is handed out twice in it: a port another call had moves on to the
+/// next free one, whatever the salts.
 pub fn private_udp_bus(salt: u16) -> String {
-    let port = bridge::transport::private_port(std::process::id().wrapping_mul(7).wrapping_add(u32::from(salt) * 131));
+    static HANDED_OUT: std::sync::Mutex<std::collections::BTreeSet<u16>> = std::sync::Mutex::new(std::collections::BTreeSet::new());
+    let mut handed_out = HANDED_OUT.lock().unwrap_or_else(|e| e.into_inner());
+    let mut seed = std::process::id().wrapping_mul(7).wrapping_add(u32::from(salt) * 131);
+    let port = loop {
+        let port = bridge::transport::private_port(seed);
+        if handed_out.insert(port) {
+            break port;
+        }
+        seed = seed.wrapping_add(1);
+    };
     format!("udp:239.74.163.{}:{port}", 100 + salt % 100)
+}
+
+/// The two cores of the one test binary: a real-time test holds them alone, every other test
+/// shares them with the rest.
+static CORES: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// Held by each test that runs the bus in real time (its reactions measured in periods, its
+/// lockstep feedback awaited within 20 ms): it runs alone, no other test of the binary beside
+/// it, as it did in a test binary of its own (the binaries ran one after another).
+pub fn one_real_time_test_at_a_time() -> std::sync::RwLockWriteGuard<'static, ()> {
+    CORES.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Held by every other test of the binary: they run side by side, but not beside a real-time one.
+pub fn beside_other_tests() -> std::sync::RwLockReadGuard<'static, ()> {
+    CORES.read().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A name no other call in this process gets (for telemetry services and files of tests that
+/// run at once in the one test binary): `what-PID-N`.
+pub fn unique_name(what: &str) -> String {
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    format!("{what}-{}-{}", std::process::id(), NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
 }
 
 pub fn paper_start_pose() -> Vector6<f64> {
@@ -61,7 +95,7 @@ pub fn spawn_emulator(bus: &str, cfg: EmulatorConfig) -> (JoinHandle<Result<Emul
 
 /// The controller's bus run, in-process: start-up, `cycles` cycles at 1 kHz, safe stop.
 pub fn run_controller(transport: &mut dyn Transport, kind: LawKind, cycles: u64, lockstep: bool, stop: &AtomicBool) -> Result<(ControlCycle, LoopOutcome), String> {
-    let prefix = format!("hexapod/test-{}-{}", std::process::id(), kind.name());
+    let prefix = format!("hexapod/{}", unique_name(&format!("test-{}", kind.name())));
     run_controller_with(transport, kind, cycles, &RunOptions { lockstep, ..RunOptions::default() }, stop, &prefix, |f| f())
 }
 

@@ -10,7 +10,7 @@ use bridge::busload;
 use bridge::canopen::{BusConfig, DecodeCounters, PdoMapping};
 use bridge::frame::Frame;
 use bridge::transport::BusSpec;
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 #[derive(Parser)]
 #[command(name = "hil-bridge", version, about = "CAN tools of the hexapod HIL bridge")]
@@ -560,7 +560,17 @@ fn run(cli: Cli) -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let parse_only = bridge::cli::parse_only();
+    if parse_only {
+        Cli::command().debug_assert();
+    }
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    if parse_only {
+        println!("{}", bridge::cli::parsed_line(&Cli::command(), &matches));
+        return ExitCode::SUCCESS;
+    }
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("hil-bridge: error: {e}");
@@ -568,3 +578,4 @@ fn main() -> ExitCode {
         }
     }
 }
+

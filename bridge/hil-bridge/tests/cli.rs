@@ -149,3 +149,22 @@ fn sdo_reads_and_writes_one_object_expedited_or_segmented() {
     }
     server.join().unwrap();
 }
+
+/// The binary's definition (clap's `debug_assert`) and its parser with every field read
+/// (`HIL_CLI_PARSE_ONLY`; the docs' commands: tests/tests/hil/docs_commands.rs).
+#[test]
+fn every_subcommand_parses_with_the_definition_checked() {
+    for args in [
+        &["dump", "--bus", "udp", "--decode", "--count", "3"][..],
+        &["send", "--bus", "udp", "123#DEADBEEF"],
+        &["sdo", "--bus", "udp", "read", "--node", "3", "0x1018:1"],
+        &["monitor", "--zenoh-connect", "tcp/127.0.0.1:7447", "--zenoh-connect", "tcp/127.0.0.1:7448"],
+        &["relay", "--zenoh-listen", "tcp/0.0.0.0:7447"],
+        &["csv", "record.bin"],
+        &["busload", "--json"],
+    ] {
+        let out = Command::new(exe()).args(args).env(bridge::cli::PARSE_ONLY_ENV, "1").output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success() && stdout.starts_with(&format!("parsed: hil-bridge {}", args[0])), "{args:?}: {:?}\n{stdout}{}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+}

@@ -206,6 +206,20 @@ pub enum TelemetryError {
     ThreadDied,
 }
 
+/// The iceoryx2 nodes on this host whose process is gone and whose resources are still there
+/// (the next node's start removes them: `create_node`).
+pub fn dead_nodes() -> usize {
+    quiet_logs();
+    let mut dead = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::<ipc::Service>::Dead(_) = state {
+            dead += 1;
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
 fn create_node() -> Result<(Node<ipc::Service>, usize), TelemetryError> {
     quiet_logs();
     let mut cleaned = 0;

@@ -7,7 +7,7 @@
 //! QEMU's CAN bus does not model acknowledgement or bit errors (a lone controller's frames
 //! "succeed", its error counters stay 0), so error passive and bus-off cannot be provoked here;
 //! the controller's reaction to the error frames SocketCAN delivers for them is tested with
-//! injected frames (tests/tests/faults.rs).
+//! injected frames (tests/tests/hil/faults.rs).
 
 use std::time::{Duration, Instant};
 

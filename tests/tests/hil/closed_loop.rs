@@ -43,6 +43,7 @@ fn holding_force() -> f64 {
 
 #[test]
 fn ftsm_settles_a_step_far_below_the_baselines_stiffness_deflection() {
+    let _beside = hil_tests::beside_other_tests();
     // The fast TSM's power term Λ2·sig(E)^α is stiff near E = 0: the weight is carried with a
     // steady error well below what the baselines' linear stiffness needs.
     let (early, late) = step_response(LawKind::Ftsm);
@@ -53,6 +54,7 @@ fn ftsm_settles_a_step_far_below_the_baselines_stiffness_deflection() {
 
 #[test]
 fn pid_settles_to_the_static_deflection_of_its_stiffness() {
+    let _beside = hil_tests::beside_other_tests();
     // No gravity feed-forward: a proportional spring Kp holds the weight with e ≈ τ_hold / Kp
     // (the integral, Kp/Ki = 200 s, has hardly acted after 3 s).
     let (early, late) = step_response(LawKind::Pid);
@@ -63,6 +65,7 @@ fn pid_settles_to_the_static_deflection_of_its_stiffness() {
 
 #[test]
 fn asstc_settles_to_the_static_deflection_of_its_stiffness() {
+    let _beside = hil_tests::beside_other_tests();
     // The position stiffness of (C5) is K_r·Λ̃ (through r̃ = ė* + Λ̃e*, e* ≈ c·e, times c⁻¹).
     let (early, late) = step_response(LawKind::Asstc);
     let g = Gains::paper().asstc;
@@ -73,6 +76,7 @@ fn asstc_settles_to_the_static_deflection_of_its_stiffness() {
 
 #[test]
 fn paper_scenario_ranks_the_laws_as_the_paper_does() {
+    let _beside = hil_tests::beside_other_tests();
     // Table 3's ordering of joint errors: proposed < ASSTC < PID (not its numbers).
     let rig = Rig::paper();
     let gains = Gains::paper();
@@ -91,6 +95,7 @@ fn paper_scenario_ranks_the_laws_as_the_paper_does() {
 
 #[test]
 fn quantisation_changes_the_result_only_slightly() {
+    let _beside = hil_tests::beside_other_tests();
     let rig = Rig::paper();
     let gains = Gains::paper();
     let run = |quantise: bool| {
@@ -105,6 +110,7 @@ fn quantisation_changes_the_result_only_slightly() {
 
 #[test]
 fn one_period_of_feedback_delay_makes_the_proposed_law_chatter() {
+    let _beside = hil_tests::beside_other_tests();
     // Measured, not hidden: with one period of delay, law (20)'s force changes by kN per cycle.
     let rig = Rig::paper();
     let gains = Gains::paper();
@@ -122,6 +128,7 @@ fn one_period_of_feedback_delay_makes_the_proposed_law_chatter() {
 /// whole period's; the metrics judge the feedback against the reference of its own instant.
 #[test]
 fn a_fractional_feedback_delay_lies_between_none_and_one_period() {
+    let _beside = hil_tests::beside_other_tests();
     let rig = Rig::paper();
     let gains = Gains::paper();
     let run = |delay: f64| {

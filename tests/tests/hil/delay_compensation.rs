@@ -24,6 +24,7 @@ fn rows(r: &PointResult) -> [f64; 18] {
 /// prediction failed.
 #[test]
 fn every_implicit_step_of_a_delayed_run_converged_and_every_prediction_succeeded() {
+    let _beside = hil_tests::beside_other_tests();
     use controller::cycle::ControlCycle;
     use controller::laws::Law;
     use controller::sim::{self, SimOptions};
@@ -52,6 +53,7 @@ fn point(law: LawKind, delay_cycles: f64, plant_mass_scale: f64) -> GridPoint {
 
 #[test]
 fn without_delay_ftsm_dc_stays_within_five_percent_of_law_20_on_every_table_3_row() {
+    let _beside = hil_tests::beside_other_tests();
     let r = runs(&[point(LawKind::Ftsm, 0.0, 1.0), point(LawKind::FtsmDc, 0.0, 1.0)]);
     let (law20, dc) = (rows(&r[0]), rows(&r[1]));
     for i in 0..18 {
@@ -68,6 +70,7 @@ fn without_delay_ftsm_dc_stays_within_five_percent_of_law_20_on_every_table_3_ro
 /// period, is far outside the first bound (the test can tell them apart).
 #[test]
 fn with_one_and_two_periods_of_delay_ftsm_dc_keeps_law_20s_accuracy_without_its_chatter() {
+    let _beside = hil_tests::beside_other_tests();
     let scales = [0.8, 1.0, 1.2];
     let mut points = Vec::new();
     for &m in &scales {
@@ -141,6 +144,7 @@ mod replay_of_a_recorded_run {
 
     #[test]
     fn the_replay_reproduces_the_runs_force_step_every_time() {
+        let _beside = hil_tests::beside_other_tests();
         let r = recording();
         let (a, b) = (step(&r, LawKind::FtsmDc, &[]), step(&r, LawKind::FtsmDc, &[]));
         println!("replayed {a:.1} N/cycle, in real time {:.1}", r.real_time_step_n);
@@ -153,6 +157,7 @@ mod replay_of_a_recorded_run {
     /// prediction with the reference of the same instant, neither moves its chatter by 5 %.
     #[test]
     fn the_told_age_moves_only_the_law_that_uses_it_and_that_one_little() {
+        let _beside = hil_tests::beside_other_tests();
         let r = recording();
         let law20 = step(&r, LawKind::Ftsm, &[]);
         assert_eq!(step(&r, LawKind::Ftsm, &[JitterSource::ToldAge]), law20);
@@ -168,6 +173,7 @@ mod replay_of_a_recorded_run {
     /// feedback latched late with the reference of t_k. ftsm-dc is told the latch, and moves less.
     #[test]
     fn the_latchs_jitter_makes_law_20_chatter_and_ftsm_dc_less() {
+        let _beside = hil_tests::beside_other_tests();
         let r = recording();
         let (law20, law20_exact) = (step(&r, LawKind::Ftsm, &[]), step(&r, LawKind::Ftsm, &[JitterSource::Latch]));
         let (dc, dc_exact) = (step(&r, LawKind::FtsmDc, &[]), step(&r, LawKind::FtsmDc, &[JitterSource::Latch]));
@@ -180,6 +186,7 @@ mod replay_of_a_recorded_run {
     /// less than a tenth of ftsm-dc's real-time force step.
     #[test]
     fn actuation_resolution_and_misses_make_little_of_the_chatter() {
+        let _beside = hil_tests::beside_other_tests();
         let r = recording();
         let dc = step(&r, LawKind::FtsmDc, &[]);
         for source in [JitterSource::Actuation, JitterSource::Resolution, JitterSource::Misses] {

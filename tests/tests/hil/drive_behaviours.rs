@@ -128,6 +128,7 @@ fn in_safe_state(e: &EmulatorReport) -> Result<(), String> {
 
 #[test]
 fn every_drive_behaviour_boots_runs_and_stops_safely_or_is_refused_naming_drive_object_and_remedy() {
+    let _beside = hil_tests::beside_other_tests();
     let mut failures = Vec::new();
     let mut table = Vec::new();
     for case in CASES {
@@ -183,6 +184,7 @@ fn in_safe_state_or_never_started(e: &EmulatorReport) -> Result<(), String> {
 
 #[test]
 fn the_matrix_covers_every_named_behaviour() {
+    let _beside = hil_tests::beside_other_tests();
     for (name, _, _) in QUIRKS {
         assert!(CASES.iter().any(|c| c.quirks.split(',').any(|q| q.split(':').next() == Some(name))), "no case for {name}");
     }
@@ -193,6 +195,7 @@ fn the_matrix_covers_every_named_behaviour() {
 /// them, drives out of the box; then a drive of another revision is refused before anything moves.
 #[test]
 fn over_udp_six_different_drives_boot_run_and_stop_and_a_wrong_revision_is_refused() {
+    let _beside = hil_tests::beside_other_tests();
     let profile = DriveProfile::from_toml_str(
         r#"
         quirks = ["no-boot-up"]
@@ -263,6 +266,7 @@ fn guarding_frames(out: &ModelledOutcome, node: u32) -> (Vec<f64>, Vec<f64>) {
 
 #[test]
 fn a_guarding_only_rig_runs_the_papers_scenario_guarded_every_half_guard_time() {
+    let _beside = hil_tests::beside_other_tests();
     let (rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
     let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, 6000, &mut |_| {}).unwrap();
     assert_eq!((out.outcome.cycles_run, out.outcome.stop_cause()), (6000, None), "{:?}", out.outcome.stop_reason());
@@ -285,6 +289,7 @@ fn a_guarding_only_rig_runs_the_papers_scenario_guarded_every_half_guard_time() 
 /// request it answered, to the judgement's quarter period.
 #[test]
 fn a_killed_controller_leaves_every_guarded_drive_braked_by_life_guarding_within_its_life_time() {
+    let _beside = hil_tests::beside_other_tests();
     let (mut rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
     rig.watchdog_periods = 1000;
     rig.after_stop_s = 0.5;
@@ -306,6 +311,7 @@ fn a_killed_controller_leaves_every_guarded_drive_braked_by_life_guarding_within
 /// controller within its guard time of the last answer; a drive without power, within it too.
 #[test]
 fn a_guarded_drive_lost_stops_the_controller_within_its_guard_time() {
+    let _beside = hil_tests::beside_other_tests();
     let (mut rig, opts, mut cycle) = guarded_rig(LawKind::Ftsm);
     rig.faults = Some(bridge::faults::FaultSpec::parse("burst=20+1000000000,only=heartbeat").unwrap());
     let out = run_modelled(&Rig::paper(), &rig, &mut cycle, &opts, 3000, &mut |_| {}).unwrap();
@@ -326,6 +332,7 @@ fn a_guarded_drive_lost_stops_the_controller_within_its_guard_time() {
 /// only, a slow SDO server, an identity the bus file does not expect — and writes nothing.
 #[test]
 fn the_dry_run_reports_the_behaviours_it_can_see_without_moving_anything() {
+    let _beside = hil_tests::beside_other_tests();
     let profile = DriveProfile::from_toml_str(
         "[node.2]\nquirks = [\"quick-stop-option:2\"]\n[node.3]\nquirks = [\"guarding-only\"]\n[node.5]\nquirks = [\"slow-sdo:40\"]\n[node.6]\nquirks = [\"identity-revision:0x20000\"]\n",
         "check.toml",
@@ -376,6 +383,7 @@ fn unconfigured_rig() -> (bridge::transport::ModelledBus<plant_emulator::emulato
 
 #[test]
 fn six_drives_out_of_the_box_are_commissioned_by_lss_then_found_at_their_node_ids_and_a_second_run_changes_nothing() {
+    let _beside = hil_tests::beside_other_tests();
     use controller::commission::{commission, CommissionOptions};
     let (mut world, setup) = unconfigured_rig();
     let opts = CommissionOptions { store: true, bitrate: Some(1_000_000), ..CommissionOptions::default() };
@@ -393,6 +401,7 @@ fn six_drives_out_of_the_box_are_commissioned_by_lss_then_found_at_their_node_id
 
 #[test]
 fn commissioning_names_a_drive_the_bus_file_lacks_and_a_node_without_a_serial() {
+    let _beside = hil_tests::beside_other_tests();
     use controller::commission::{commission, CommissionOptions};
     let (mut world, setup) = unconfigured_rig();
     let mut wrong = setup.clone();
@@ -428,6 +437,7 @@ fn guarded_over_udp(salt: u16, lockstep: bool, cycles: u64) -> (controller::cont
 
 #[test]
 fn over_udp_a_guarding_only_rig_runs_the_papers_scenario_in_lockstep() {
+    let _beside = hil_tests::beside_other_tests();
     let (outcome, report) = guarded_over_udp(43, true, 6000);
     assert_eq!((outcome.cycles_run, outcome.stop_cause()), (6000, None), "{:?}", outcome.stop_reason());
     in_safe_state(&report).unwrap();
@@ -438,6 +448,7 @@ fn over_udp_a_guarding_only_rig_runs_the_papers_scenario_in_lockstep() {
 /// and says so; a stop without such evidence fails.
 #[test]
 fn over_udp_a_guarding_only_rig_runs_in_real_time() {
+    let _beside = hil_tests::beside_other_tests();
     const ATTEMPTS: usize = 3;
     for attempt in 1..=ATTEMPTS {
         let (outcome, report) = guarded_over_udp(44 + attempt as u16, false, 6000);
@@ -464,6 +475,7 @@ fn over_udp_a_guarding_only_rig_runs_in_real_time() {
 /// commissioning's check at the node ids names the node and both serials.
 #[test]
 fn commissioning_names_two_drives_answering_at_one_node_id() {
+    let _beside = hil_tests::beside_other_tests();
     let bus = hil_tests::private_udp_bus(48);
     let serials = |first: u32| (0..6).map(|k| first + k).collect::<Vec<u32>>();
     let spawn = |first: u32| hil_tests::spawn_emulator(&bus, plant_emulator::emulator::EmulatorConfig { serials: serials(first), exit_on_nmt_stop: false, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) });

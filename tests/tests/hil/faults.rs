@@ -28,12 +28,10 @@ const PERIOD: f64 = 1e-3;
 /// is no way out: the laws are tuned for 1 kHz and chatter into the over-force fault at 250 Hz.
 const N: u32 = 30;
 
-/// The real-time tests here measure reactions in periods: they run one at a time, so that they do
-/// not take the two cores from each other.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+/// The real-time tests here measure reactions in periods: they run one at a time (with every
+/// other real-time test of the binary), so that they do not take the two cores from each other.
+fn serial() -> std::sync::RwLockWriteGuard<'static, ()> {
+    one_real_time_test_at_a_time()
 }
 
 const ATTEMPTS: usize = 5;
@@ -245,12 +243,14 @@ fn corrupted_feedback_is_caught_as_implausible_and_never_applied() {
 
 #[test]
 fn a_bus_off_error_frame_ends_the_run_in_the_safe_state() {
+    // Real time: the helper holds the cores alone (serial()).
     // What SocketCAN delivers when the controller goes bus-off (CAN_ERR_BUSOFF = 0x40).
     an_error_frame_ends_the_run_in_the_safe_state(63, bridge::frame::Frame::error_frame(0x40, &[0; 8]), StopCause::BusOff);
 }
 
 #[test]
 fn an_error_passive_interface_ends_the_run_in_the_safe_state() {
+    // Real time: the helper holds the cores alone (serial()).
     // CAN_ERR_CRTL with CAN_ERR_CRTL_TX_PASSIVE in data[1], as an SJA1000 reports it.
     let frame = bridge::frame::Frame::error_frame(bridge::can_error::CRTL, &[0, bridge::can_error::crtl::TX_PASSIVE, 0, 0, 0, 0, 0, 0]);
     an_error_frame_ends_the_run_in_the_safe_state(64, frame, StopCause::ErrorPassive);

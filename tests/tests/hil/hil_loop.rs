@@ -66,6 +66,7 @@ fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles
 
 #[test]
 fn lockstep_run_over_udp_reproduces_controller_sim_exactly() {
+    let _beside = hil_tests::beside_other_tests();
     lockstep_equals_sim(&private_udp_bus(1), LawKind::Ftsm, 1500);
 }
 
@@ -74,6 +75,7 @@ fn lockstep_run_over_udp_reproduces_controller_sim_exactly() {
 /// drives run what they were given, and the run is still `controller sim` to the bit.
 #[test]
 fn drives_with_cia402_predefined_mappings_are_configured_at_boot_and_reproduce_controller_sim() {
+    let _beside = hil_tests::beside_other_tests();
     let bus = private_udp_bus(9);
     lockstep_equals_sim_from(&bus, &bus, LawKind::Ftsm, 500, Some(plant_emulator::dictionary::cia402_predefined_mapping()));
 }
@@ -81,6 +83,7 @@ fn drives_with_cia402_predefined_mappings_are_configured_at_boot_and_reproduce_c
 #[test]
 #[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn lockstep_run_over_vcan_reproduces_controller_sim_exactly() {
+    let _beside = hil_tests::beside_other_tests();
     lockstep_equals_sim("socketcan:vcan0", LawKind::Ftsm, 1500);
 }
 
@@ -90,11 +93,13 @@ fn lockstep_run_over_vcan_reproduces_controller_sim_exactly() {
 #[test]
 #[ignore = "needs can0 and can1 (emulated SJA1000s on one bus): run by scripts/vcan-tests.sh in a guest kernel"]
 fn lockstep_run_between_two_sja1000_controllers_reproduces_controller_sim_exactly() {
+    let _beside = hil_tests::beside_other_tests();
     lockstep_equals_sim_from("socketcan:can0", "socketcan:can1", LawKind::Ftsm, 1500, Some(plant_emulator::dictionary::cia402_predefined_mapping()));
 }
 
 #[test]
 fn a_drive_that_never_answers_is_named_within_the_boot_timeout() {
+    let _beside = hil_tests::beside_other_tests();
     let bus = private_udp_bus(2);
     // Only five drives on the bus: node 4 is missing.
     let (emulator, stop) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 5, 6], true));
@@ -111,6 +116,7 @@ fn a_drive_that_never_answers_is_named_within_the_boot_timeout() {
 
 #[test]
 fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
+    let _beside = hil_tests::beside_other_tests();
     let bus = private_udp_bus(3);
     let (emulator, _) = spawn_emulator(&bus, emulator_config(&[1, 2, 3, 4, 5, 6], true));
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
@@ -139,6 +145,7 @@ fn a_stop_request_ends_the_run_in_the_safe_state_and_the_emulator_exits() {
 /// and no drive was started: no SYNC, command or NMT reached them).
 #[test]
 fn the_dry_run_reports_what_the_boot_would_write_and_writes_nothing() {
+    let _beside = hil_tests::beside_other_tests();
     let bus = private_udp_bus(10);
     let cfg = plant_emulator::emulator::EmulatorConfig { power_up_mapping: Some(plant_emulator::dictionary::cia402_predefined_mapping()), ..emulator_config(&[1, 2, 3, 4, 5, 6], false) };
     let (emulator, stop) = spawn_emulator(&bus, cfg);
@@ -187,6 +194,7 @@ fn lockstep_traced(bus: &str, setup: &bridge::bus_file::BusSetup, opts: &control
 /// (no time of its own) is still `controller sim` to the bit.
 #[test]
 fn a_synchronous_rpdo1_boots_runs_and_stops_like_an_asynchronous_one() {
+    let _beside = hil_tests::beside_other_tests();
     let mut setup = bridge::bus_file::BusSetup::default_six();
     setup.transmission.rpdo1 = 1;
     let opts = controller::bus_port::RunOptions { lockstep: true, commands_act_at_sync: true, ..Default::default() };
@@ -207,6 +215,7 @@ fn a_synchronous_rpdo1_boots_runs_and_stops_like_an_asynchronous_one() {
 /// carry say so by EMCY 0x8240, which stops the run.
 #[test]
 fn a_sync_counter_configured_at_boot_is_carried_and_checked() {
+    let _beside = hil_tests::beside_other_tests();
     let mut setup = bridge::bus_file::BusSetup::default_six();
     setup.sync_counter_overflow = 16;
     let opts = controller::bus_port::RunOptions { lockstep: true, sync_counter_overflow: 16, ..Default::default() };

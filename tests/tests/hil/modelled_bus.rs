@@ -36,6 +36,7 @@ fn run(spec: &str, kind: LawKind, cycles: u64, rig: Option<ModelledRig>) -> (Con
 
 #[test]
 fn can_fd_and_two_classic_buses_carry_the_cycle_with_no_missed_feedback() {
+    let _beside = hil_tests::beside_other_tests();
     for spec in ["fd:1000000:5000000", "two-bus:classic:1000000"] {
         let (_, out) = run(spec, LawKind::Ftsm, 2000, None);
         let o = &out.outcome;
@@ -54,6 +55,7 @@ fn can_fd_and_two_classic_buses_carry_the_cycle_with_no_missed_feedback() {
 
 #[test]
 fn a_classic_1_mbit_bus_does_not_carry_the_cycle_and_the_run_says_which_drives_miss() {
+    let _beside = hil_tests::beside_other_tests();
     let (_, out) = run("classic:1000000", LawKind::Ftsm, 2000, None);
     let o = &out.outcome;
     // More traffic than the bus carries: feedback misses its deadline, the lowest-priority
@@ -72,6 +74,7 @@ fn a_classic_1_mbit_bus_does_not_carry_the_cycle_and_the_run_says_which_drives_m
 /// order it queued them.
 #[test]
 fn over_a_whole_run_the_bus_keeps_its_rules() {
+    let _beside = hil_tests::beside_other_tests();
     for (spec, nominal, data) in [("two-bus:classic:1000000", 1e6, None), ("fd:1000000:5000000", 1e6, Some(5e6))] {
         let (_, out) = run(spec, LawKind::Pid, 300, None);
         let buses = out.frames.iter().map(|(b, _)| *b).max().unwrap() + 1;
@@ -108,6 +111,7 @@ fn over_a_whole_run_the_bus_keeps_its_rules() {
 
 #[test]
 fn the_same_arguments_give_the_same_frames_trace_and_outcome() {
+    let _beside = hil_tests::beside_other_tests();
     let (c1, a) = run("fd:1000000:5000000", LawKind::Ftsm, 400, None);
     let (c2, b) = run("fd:1000000:5000000", LawKind::Ftsm, 400, None);
     assert_eq!(a.frames, b.frames);
@@ -121,6 +125,7 @@ fn the_same_arguments_give_the_same_frames_trace_and_outcome() {
 /// for the robust baseline.
 #[test]
 fn tracking_on_the_modelled_bus_stays_near_the_offline_simulation() {
+    let _beside = hil_tests::beside_other_tests();
     let cycles = 2000;
     for kind in [LawKind::Ftsm, LawKind::Asstc] {
         let (on_bus, out) = run("fd:1000000:5000000", kind, cycles, None);
@@ -138,6 +143,7 @@ fn tracking_on_the_modelled_bus_stays_near_the_offline_simulation() {
 /// cycle (dropped SYNCs are sparse enough that no drive's SYNC watchdog trips).
 #[test]
 fn each_dropped_sync_costs_exactly_six_feedback_samples() {
+    let _beside = hil_tests::beside_other_tests();
     let mut rig = modelled_rig("fd:1000000:5000000");
     rig.faults = Some(bridge::faults::FaultSpec::parse("drop=0.01,only=sync,seed=5").unwrap());
     rig.keep_frames = false;
@@ -153,6 +159,7 @@ fn each_dropped_sync_costs_exactly_six_feedback_samples() {
 /// later on the same bus), the cycle still fits, and nothing else changes.
 #[test]
 fn rare_bit_errors_cost_retransmissions_and_no_feedback() {
+    let _beside = hil_tests::beside_other_tests();
     let mut rig = modelled_rig("fd:1000000:5000000");
     rig.bit_errors = Some(bridge::bus_model::BitErrors { per_bit: 1e-5, seed: 11 });
     let (_, out) = run("", LawKind::Asstc, 2000, Some(rig));
@@ -172,6 +179,7 @@ fn rare_bit_errors_cost_retransmissions_and_no_feedback() {
 /// state.
 #[test]
 fn frequent_bit_errors_drive_a_node_error_passive_and_the_rig_to_its_safe_state() {
+    let _beside = hil_tests::beside_other_tests();
     let mut rig = modelled_rig("fd:1000000:5000000");
     rig.bit_errors = Some(bridge::bus_model::BitErrors { per_bit: 1.2e-3, seed: 2 });
     let (_, out) = run("", LawKind::Asstc, 2000, Some(rig));
@@ -190,6 +198,7 @@ fn frequent_bit_errors_drive_a_node_error_passive_and_the_rig_to_its_safe_state(
 /// bounds over the paper's scenario while law (20) on the same bus does not.
 #[test]
 fn on_can_fd_ftsm_dc_is_told_the_buses_lag_and_keeps_law_20s_accuracy_without_its_chatter() {
+    let _beside = hil_tests::beside_other_tests();
     let cycles = 6000;
     let (dc, out) = run("fd:1000000:5000000", LawKind::FtsmDc, cycles, None);
     assert!(out.outcome.stop.is_none(), "{:?}", out.outcome.stop_reason());
@@ -234,6 +243,7 @@ fn on_can_fd_ftsm_dc_is_told_the_buses_lag_and_keeps_law_20s_accuracy_without_it
 /// run's force step and tracking, for the law that ignores the age and the one that uses it.
 #[test]
 fn a_replay_of_a_modelled_runs_recorded_timing_reproduces_its_forces() {
+    let _beside = hil_tests::beside_other_tests();
     use controller::replay::{self, ReplayTiming};
     const CYCLES: u64 = 2500;
     for kind in [LawKind::Ftsm, LawKind::FtsmDc] {

@@ -89,6 +89,7 @@ fn every_drive_faulted(out: &ModelledOutcome) {
 /// 0x8100, and the controller stops in the safe state on it.
 #[test]
 fn lost_syncs_trip_every_drives_sync_watchdog_after_exactly_n_periods() {
+    let _beside = hil_tests::beside_other_tests();
     // About 8 controller frames a cycle: the SYNCs among frames 800..1600 are dropped.
     let out = run(&ModelledRig { faults: faults("burst=800+800,only=sync"), ..rig() }, &RunOptions::default(), 1000);
     every_drive_faulted(&out);
@@ -103,6 +104,7 @@ fn lost_syncs_trip_every_drives_sync_watchdog_after_exactly_n_periods() {
 /// EMCY (its safe stop's commands then reach the drives whose watchdogs had not tripped yet).
 #[test]
 fn lost_commands_trip_the_drives_rpdo_watchdogs_after_exactly_n_periods() {
+    let _beside = hil_tests::beside_other_tests();
     let out = run(&ModelledRig { faults: faults("burst=1500+1000,only=rpdo"), ..rig() }, &RunOptions::default(), 1000);
     let worst = watchdogs_tripped_in_bounds(&out, &[emcy_code::RPDO_TIMEOUT]);
     println!("RPDO1s lost: {} drives faulted, at most {worst:.3} periods after their last command (N = {N})", out.emulator.fault_log.len());
@@ -114,6 +116,7 @@ fn lost_commands_trip_the_drives_rpdo_watchdogs_after_exactly_n_periods() {
 /// drive faults on its own N periods after the last SYNC it heard and brakes.
 #[test]
 fn a_silent_controller_leaves_every_drive_faulted_and_braked_after_n_periods() {
+    let _beside = hil_tests::beside_other_tests();
     // From the 2000th frame on the controller sends nothing.
     let out = run(&ModelledRig { faults: faults("burst=2000+1000000000"), ..rig() }, &RunOptions::default(), 1000);
     every_drive_faulted(&out);
@@ -127,6 +130,7 @@ fn a_silent_controller_leaves_every_drive_faulted_and_braked_after_n_periods() {
 /// consumer (0x1016, the controller's default 300 ms) trips within one period of its timeout.
 #[test]
 fn a_lost_controller_heartbeat_trips_every_drives_consumer_within_a_period_of_its_timeout() {
+    let _beside = hil_tests::beside_other_tests();
     let opts = RunOptions::default();
     let out = run(&ModelledRig { faults: faults("burst=3000+1000000000,only=heartbeat"), ..rig() }, &opts, 1500);
     let log = &out.emulator.fault_log;
@@ -145,6 +149,7 @@ fn a_lost_controller_heartbeat_trips_every_drives_consumer_within_a_period_of_it
 /// in the safe state on the (N + 1)-th cycle without it.
 #[test]
 fn drives_without_power_are_noticed_on_the_n_plus_first_cycle_without_feedback() {
+    let _beside = hil_tests::beside_other_tests();
     let out = run(&ModelledRig { drives_power_off_at_s: Some(1.0), ..rig() }, &RunOptions::default(), 3000);
     let o = &out.outcome;
     assert_eq!(o.stop_cause(), Some(StopCause::FeedbackMissing), "{:?}", o.stop_reason());
@@ -161,6 +166,7 @@ fn drives_without_power_are_noticed_on_the_n_plus_first_cycle_without_feedback()
 /// from the drive's last heartbeat or from the start of the cyclic phase, when its watch begins.
 #[test]
 fn a_drive_heartbeat_slower_than_the_consumer_timeout_ends_the_run_within_a_period_of_it() {
+    let _beside = hil_tests::beside_other_tests();
     let opts = RunOptions::default();
     let out = run(&ModelledRig { heartbeat_ms: 2000, ..rig() }, &opts, 3000);
     let o = &out.outcome;
@@ -195,6 +201,7 @@ fn reported_states(out: &ModelledOutcome, node: u8, from_ns: u64) -> Vec<State> 
 /// in Fault.
 #[test]
 fn the_boot_writes_the_bus_files_stale_command_settings_and_the_drives_react_by_them() {
+    let _beside = hil_tests::beside_other_tests();
     let text = DEFAULT_BUS_TOML.replacen("\n[drive]", "\n[drive]\ncommand_timeout_ms = 7\nabort_connection = \"quick-stop\"", 1);
     let setup = BusSetup::from_toml_str(&format!("{text}\n[node.3]\nabort_connection = \"fault\"\nfault_reaction = \"slow-down\"\n"), "stale.toml").unwrap();
     // 50 ms after the stop: node 3's 20 ms fault reaction ends meanwhile.

@@ -1,7 +1,6 @@
 //! The control loop on the simulated plant allocates nothing: counted with a global allocator.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+use crate::counting;
 
 use bridge::Rig;
 use std::sync::atomic::AtomicBool;
@@ -14,44 +13,11 @@ use controller::sim::{self, SimOptions, SimulatedPlant};
 use controller::trajectory::PaperTrajectory;
 use plant_emulator::dynamics::PlantState;
 
-struct Counting;
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    // Only the loop's own thread counts: the test harness's threads allocate when they like.
-    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn note() {
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_simulated_control_loop_allocates_nothing() {
-    // The counter itself works: one allocation while counting is one count.
-    COUNTING.with(|c| c.set(true));
-    let probe = std::hint::black_box(Box::new(7u64));
-    COUNTING.with(|c| c.set(false));
-    drop(probe);
-    assert_eq!(ALLOCATIONS.swap(0, Ordering::Relaxed), 1);
+    let _beside = hil_tests::beside_other_tests();
+    counting::assert_it_counts();
     let rig = Rig::paper();
     let gains = Gains::paper();
     // With a delay the delay-compensated law runs its predictor and its bounded step too.
@@ -65,10 +31,9 @@ fn the_simulated_control_loop_allocates_nothing() {
         let initial = controller::bus_port::initial_measurement(&cycle);
         let never = AtomicBool::new(false);
         // The whole loop: the port (plant), the supervisor, the law, the metrics, the trace.
-        COUNTING.with(|c| c.set(true));
+        counting::start();
         run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &never, &mut out, &mut |_| {});
-        COUNTING.with(|c| c.set(false));
-        let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
+        let counted = counting::stop();
         assert!(out.stop.is_none(), "{:?}", out.stop);
         assert_eq!(counted, 0, "{kind:?} (delay {delay}): {counted} allocations in 2000 cycles");
         assert_eq!(cycle.trace().len(), 2000, "the trace recorded every cycle");
@@ -83,6 +48,7 @@ fn the_simulated_control_loop_allocates_nothing() {
 /// timing replayed with the delay-aware law allocates nothing either.
 #[test]
 fn the_replayed_control_loop_allocates_nothing() {
+    let _beside = hil_tests::beside_other_tests();
     let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/replay");
     let read = |name: &str| std::fs::read_to_string(assets.join(name)).unwrap();
     let controller = bridge::loop_timing::ControllerTiming::parse(&read("ftsm-dc-controller-timing.csv")).unwrap();
@@ -95,10 +61,9 @@ fn the_replayed_control_loop_allocates_nothing() {
     let mut supervisor = sim::supervisor_for(&cycle);
     let mut out = LoopOutcome::new();
     let initial = controller::bus_port::initial_measurement(&cycle);
-    COUNTING.with(|c| c.set(true));
+    counting::start();
     run_loop(&mut plant, &mut cycle, &mut supervisor, initial, 2000, &AtomicBool::new(false), &mut out, &mut |_| {});
-    COUNTING.with(|c| c.set(false));
-    let counted = ALLOCATIONS.swap(0, Ordering::Relaxed);
+    let counted = counting::stop();
     assert!(out.stop.is_none(), "{:?}", out.stop);
     assert_eq!(counted, 0, "{counted} allocations in 2000 replayed cycles");
     assert_eq!(cycle.trace().len(), 2000);

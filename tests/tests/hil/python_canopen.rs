@@ -138,6 +138,7 @@ fn check_positions_and_physics(setup: &BusSetup, cycle: &ControlCycle, positions
 #[test]
 #[ignore = "needs python-canopen: run by scripts/test.sh with HIL_PYTHON set"]
 fn python_canopen_drives_are_configured_at_boot_and_follow_the_controller_in_lockstep() {
+    let _beside = hil_tests::beside_other_tests();
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/bus-rotary.toml");
     let setup = BusSetup::load(std::path::Path::new(file)).unwrap();
     let (cycle, positions, survey) = run_against_python_drives(40, &setup);
@@ -156,6 +157,7 @@ fn python_canopen_drives_are_configured_at_boot_and_follow_the_controller_in_loc
 #[test]
 #[ignore = "needs python-canopen: run by scripts/test.sh with HIL_PYTHON set"]
 fn python_canopen_drives_with_a_synchronous_rpdo1_act_one_sync_later() {
+    let _beside = hil_tests::beside_other_tests();
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../protocol/bus-rotary.toml");
     let mut setup = BusSetup::load(std::path::Path::new(file)).unwrap();
     setup.transmission.rpdo1 = 1;
@@ -170,6 +172,7 @@ fn python_canopen_drives_with_a_synchronous_rpdo1_act_one_sync_later() {
 #[test]
 #[ignore = "needs python-canopen: run by scripts/test.sh"]
 fn python_canopens_lss_master_commissions_six_unconfigured_emulated_drives() {
+    let _beside = hil_tests::beside_other_tests();
     let python = std::env::var("HIL_PYTHON").expect("HIL_PYTHON must name a python with python-canopen (scripts/test.sh sets it)");
     let bus = private_udp_bus(60);
     let serials: Vec<u32> = (0..6).map(|k| 0x1001 + k).collect();

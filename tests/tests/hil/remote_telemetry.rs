@@ -90,6 +90,7 @@ fn finish_run(reports: &mut TelemetryPublisher<ReportBlob>, p: &mut TelemetryPub
 
 #[test]
 fn every_sample_crosses_in_order_and_the_controllers_report_follows() {
+    let _beside = hil_tests::beside_other_tests();
     let prefix = prefix("all");
     let port = free_port();
     let mut controller = TelemetryPublisher::<ControllerSample>::create(&bridge::telemetry::service_names(&prefix).0).unwrap();
@@ -129,6 +130,7 @@ fn every_sample_crosses_in_order_and_the_controllers_report_follows() {
 
 #[test]
 fn a_restarted_relay_resumes_and_the_monitor_counts_the_gap_exactly() {
+    let _beside = hil_tests::beside_other_tests();
     let prefix = prefix("restart");
     let port = free_port();
     let mut controller = TelemetryPublisher::<ControllerSample>::create(&bridge::telemetry::service_names(&prefix).0).unwrap();
@@ -164,6 +166,7 @@ fn a_restarted_relay_resumes_and_the_monitor_counts_the_gap_exactly() {
 
 #[test]
 fn bad_input_is_an_error_or_a_counted_drop() {
+    let _beside = hil_tests::beside_other_tests();
     // A malformed key expression, a malformed endpoint, an endpoint nobody listens on.
     let e = hil_remote::key_expr("hexapod//paper").unwrap_err().to_string();
     assert!(e.contains("hexapod//paper") && e.contains("key expression"), "{e}");
@@ -208,6 +211,7 @@ fn bad_input_is_an_error_or_a_counted_drop() {
 /// rig counted, recorded and reported on its own.
 #[test]
 fn one_monitor_watches_several_rigs() {
+    let _beside = hil_tests::beside_other_tests();
     let base = prefix("multi");
     let (a, b) = (format!("{base}/a"), format!("{base}/b"));
     let (port_a, port_b) = (free_port(), free_port());

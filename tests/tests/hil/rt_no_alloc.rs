@@ -1,59 +1,21 @@
 //! The real-time cyclic phase over a real transport allocates nothing: a counting allocator
 //! counts the controller thread's allocations during the whole cyclic phase.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::AtomicBool;
+
+use crate::counting;
 
 use bridge::transport::BusSpec;
 use controller::bus_port::RunOptions;
 use controller::laws::LawKind;
 use hil_tests::*;
 
-struct Counting;
-static COUNTED: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    // try_with: the thread-local may be gone while a thread exits.
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        COUNTED.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn counter_works() {
-    // The counter itself works: one allocation while counting is one count.
-    COUNTING.with(|c| c.set(true));
-    let probe = std::hint::black_box(Box::new(7u64));
-    COUNTING.with(|c| c.set(false));
-    drop(probe);
-    assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 1);
-}
 
 /// Counts the controller thread's allocations over whole cyclic phases on `bus`: every law in
 /// lockstep, and with `real_time` the proposed law in real time too (the two pacings of the bus
 /// port).
 fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
-    counter_works();
+    counting::assert_it_counts();
     let never = AtomicBool::new(false);
     let runs = LawKind::ALL.iter().map(|k| (*k, true)).chain(real_time.then_some((LawKind::Ftsm, false)));
     for (kind, lockstep) in runs {
@@ -86,14 +48,15 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             // software emulation, was seen holding a thread for 350 ms (heartbeat lost at cycle 1555
             // of 2000), so the heartbeat timeout is generous here.
             let opts = RunOptions { lockstep, max_missed_cycles: 100, drive_heartbeat_timeout: std::time::Duration::from_secs(10), ..RunOptions::default() };
+            let mut counted = u64::MAX;
             let (_, outcome) = run_controller_with(&mut t, kind, 2000, &opts, &never, &prefix, |cyclic| {
-                COUNTING.with(|c| c.set(true));
+                counting::start();
                 cyclic();
-                COUNTING.with(|c| c.set(false));
+                counted = counting::stop();
             })
             .unwrap();
             let report = emulator.join().unwrap().unwrap();
-            assert_eq!(COUNTED.swap(0, Ordering::Relaxed), 0, "{what}: allocations in the cyclic phase ({} cycles run)", outcome.cycles_run);
+            assert_eq!(counted, 0, "{what}: allocations in the cyclic phase ({} cycles run)", outcome.cycles_run);
             if let Some(monitor) = monitor {
                 // The recording really was on: the monitor wrote the samples it received.
                 let seen = monitor.join().unwrap().unwrap();
@@ -127,6 +90,7 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
 
 #[test]
 fn the_cyclic_phase_over_udp_allocates_nothing() {
+    let _real_time = one_real_time_test_at_a_time();
     cyclic_phase_allocates_nothing(&private_udp_bus(11), true);
 }
 
@@ -136,5 +100,6 @@ fn the_cyclic_phase_over_udp_allocates_nothing() {
 #[test]
 #[ignore = "needs vcan0: run by scripts/vcan-tests.sh in a guest kernel"]
 fn the_cyclic_phase_over_vcan_allocates_nothing() {
+    let _beside = hil_tests::beside_other_tests();
     cyclic_phase_allocates_nothing("socketcan:vcan0", false);
 }

@@ -14,6 +14,7 @@ use hil_tests::*;
 
 #[test]
 fn the_monitor_records_every_sample_of_a_run() {
+    let _beside = hil_tests::beside_other_tests();
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = format!("hexapod/monitor-test-{}", std::process::id());
     let bus = private_udp_bus(21);
@@ -75,6 +76,7 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[test]
 fn a_publisher_killed_with_sigkill_is_cleaned_up_by_the_next_start() {
+    let _beside = hil_tests::beside_other_tests();
     let name = format!("hexapod/kill-test-{}/controller", std::process::id());
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let mut child = Command::new(env!("CARGO_BIN_EXE_telemetry-child"))
@@ -88,7 +90,12 @@ fn a_publisher_killed_with_sigkill_is_cleaned_up_by_the_next_start() {
     child.kill().unwrap();
     child.wait().unwrap();
     let sub = TelemetrySubscriber::<ControllerSample>::create(&name).unwrap();
-    assert!(sub.cleaned_dead_nodes >= 1, "the dead publisher's node was removed");
+    // All the tests run in this one process: another test's node may start between the kill and
+    // this start and remove the dead node first. Either way a start removed it: none is left.
+    assert_eq!(bridge::telemetry::dead_nodes(), 0, "the dead publisher's node is still there after the next start");
+    if sub.cleaned_dead_nodes == 0 {
+        println!("the dead publisher's node was removed by another test's node starting first (this start found none left)");
+    }
     let mut p = TelemetryPublisher::<ControllerSample>::create(&name).expect("a new publisher after the killed one");
     p.publish(&ControllerSample { cycle: 42, ..ControllerSample::default() });
     let mut got = None;
