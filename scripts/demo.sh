@@ -65,7 +65,8 @@ if [ ${#cpus[@]} -ge 2 ]; then
 fi
 
 # One run of law $1 with the emulator; $2: a name for its files; the rest: extra options of both.
-# Sets $status (the controller's exit status).
+# Sets $status (the controller's exit status). The controller starts when the emulator's drives
+# are on the bus (its --ready-file), not after a guessed sleep.
 run_law() {
   local l=$1 name=$2
   shift 2
@@ -74,88 +75,52 @@ run_law() {
   if [[ " $* " != *" --lockstep "* ]]; then
     emulator_timing=(--timing "$out/emulator-$name-timing.csv") controller_timing=(--timing "$out/$name/timing.csv")
   fi
-  "$bin"/plant-emulator --bus "$bus" "$@" "${emulator_cpu[@]}" "${keep_awake[@]}" "${emulator_timing[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" 2> "$out/emulator-$name.log" &
+  local ready="$out/emulator-$name.ready"
+  rm -f "$ready" "$out/$name.json" "$out/emulator-$name.json"
+  "$bin"/plant-emulator --bus "$bus" "$@" "${emulator_cpu[@]}" "${keep_awake[@]}" "${emulator_timing[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" --ready-file "$ready" 2> "$out/emulator-$name.log" &
   emulator_pid=$!
-  sleep 0.3
+  # The drives come up after the emulator's host check (1 s); 30 s is for a broken start.
+  local deadline=$((SECONDS + 30))
+  until [ -e "$ready" ]; do
+    if ! kill -0 "$emulator_pid" 2>/dev/null || [ "$SECONDS" -ge "$deadline" ]; then
+      echo "plant-emulator ($name) did not bring its drives up:"; cat "$out/emulator-$name.log"; exit 1
+    fi
+    sleep 0.02
+  done
   status=0
   "$bin"/controller run --bus "$bus" --law "$l" "$@" "${controller_cpu[@]}" "${keep_awake[@]}" --max-missed "$tolerance" "${controller_timing[@]}" --json \
       --plot "$out/$name" --trace "$out/$name/trace.csv" --report "$out/$name/report" --mcap "$out/$name/run.mcap" --bus-pcap "$out/$name/bus.pcap" \
       > "$out/$name.json" 2> "$out/controller-$name.log" || status=$?
   wait "$emulator_pid" 2>/dev/null || true
   emulator_pid=
-  if [ ! -s "$out/$name.json" ]; then
-    echo "controller run ($name) failed:"; cat "$out/controller-$name.log"; exit 1
-  fi
 }
 
-# A summary's string field (the JSON is one line, keys unique).
-field() { grep -o "\"$2\":\"[^\"]*\"" "$1" | head -1 | sed "s/^\"$2\":\"//; s/\"\$//"; }
-
+# What each run shows and what comes next is `controller judge-run`'s (controller/src/demo_verdict.rs):
+# its exit status 0: the run's Table 3 stands; 1: printed, but the demo fails; 3: a host-attributed
+# safe stop, so the same law again in lockstep gives Table 3; 4: nothing to judge, the demo stops.
+judge_flags=()
+[ -n "$strict" ] && judge_flags+=(--strict)
+[ ${#lockstep[@]} -gt 0 ] && judge_flags+=(--lockstep)
+steps="$out/steps.jsonl"
+: > "$steps"
 summaries=()
-failed=0
 for l in "${laws[@]}"; do
   echo "== $l: plant-emulator and controller on --bus $bus ${lockstep[*]:-}"
   run_law "$l" "$l" "${lockstep[@]}"
-  grep -h "host check" "$out/controller-$l.log" | sed 's/^/   /' || true
-  grep -h -E "auto:|warning" "$out/controller-$l.log" | sort -u || true
-  if [ "$status" = 0 ]; then
-    echo "   $l: the run completed"
-    summaries+=("$out/$l.json")
-    continue
-  fi
-  reason=$(field "$out/$l.json" stop_reason)
-  by=$(field "$out/$l.json" stop_attribution)
-  echo "   $l: the run ended early in the safe state: $reason"
-  echo "   who held the loop: ${by:-no stall probes ran}"
-  # The drives' side: their stall probe on the CPU they were pinned to (nothing of the
-  # controller runs there) witnesses the host by the same rule.
-  if [[ "$by" != host:* ]] && [ -s "$out/emulator-$l.json" ]; then
-    drives_by=$("$bin"/controller attribute "$out/$l.json" --drives "$out/emulator-$l.json" || true)
-    echo "   $drives_by"
-    case "$drives_by" in "drives' side (CPU "*"): host:"*) by="host: on the drives' side, ${drives_by#*: host: }" ;; esac
-  fi
-  if [ -n "$strict" ] || [ ${#lockstep[@]} -gt 0 ]; then
-    failed=1
-    summaries+=("$out/$l.json")
-    continue
-  fi
-  case "$by" in
-    host:*)
-      echo "   the host stalled, not the product: $l again in lockstep over $bus for Table 3"
+  next=0
+  "$bin"/controller judge-run --law "$l" --summary "$out/$l.json" --status "$status" --bus "$bus" "${judge_flags[@]}" \
+      --controller-log "$out/controller-$l.log" --drives "$out/emulator-$l.json" --emulator-log "$out/emulator-$l.log" --record "$steps" || next=$?
+  case "$next" in
+    0|1) summaries+=("$out/$l.json") ;;
+    3)
       run_law "$l" "$l-lockstep" --lockstep
-      if [ "$status" != 0 ]; then
-        echo "   $l in lockstep ended early too: $(field "$out/$l-lockstep.json" stop_reason)"
-        failed=1
-      fi
+      fallback=0
+      "$bin"/controller judge-run --law "$l" --summary "$out/$l-lockstep.json" --status "$status" --fallback \
+          --controller-log "$out/controller-$l-lockstep.log" --record "$steps" || fallback=$?
+      [ "$fallback" = 4 ] && exit 1
       summaries+=("$out/$l-lockstep.json")
       ;;
-    *)
-      echo "   the stop is not attributed to the host: it is ours (or the peer's)"
-      # The drives' side of it: how late the emulator got to the frames the kernel stamped, and
-      # its own stall probes (below the controller's priority) around the stop, on the same clock.
-      grep -h -o -E "receive stamp to handling: .*|stall probes beside the drives: .*|the longest SYNC handling: .*|the drives' thread used .*" "$out/emulator-$l.log" | sed "s/^/   emulator: /" || true
-      grep -h -o -E "the slowest cycle, .*" "$out/controller-$l.log" | sed "s/^/   controller: /" || true
-      python3 - "$out/$l.json" "$out/emulator-$l.json" <<'PY' || true
-import json, sys
-run, emu = (json.load(open(p)) for p in sys.argv[1:3])
-stop = run.get("stop_at_ns")
-if stop is None:
-    sys.exit()
-period = 1e9 / run["rate_hz"]
-near = [s for s in emu.get("probe_stalls", []) if s["at_ns"] <= stop + period and s["at_ns"] + s["late_ns"] >= stop - 10 * period]
-if near:
-    # On the controller's CPU its loop runs above these probes: there a hold may be the loop's.
-    held = ", ".join("%.1f ms on CPU %s, %.1f ms before the stop" % (s["late_ns"] / 1e6, s["cpu"], (stop - s["at_ns"]) / 1e6) for s in near)
-    print("   emulator: its stall probes (below the controller's loop) were held in the ten periods before the stop: %s" % held)
-else:
-    print("   emulator: no stall probe beside the drives was held in the ten periods before the stop either")
-print("   emulator: a drive's longest time without a command while enabled: %.1f ms" % (emu.get("max_command_gap_us", 0) / 1e3))
-if run.get("steal_percent") is not None:
-    print("   host: steal time over the run %.1f %% (the hypervisor running others on our vCPUs: slower, not stalled)" % run["steal_percent"])
-PY
-      failed=1
-      summaries+=("$out/$l.json")
-      ;;
+    *) exit 1 ;;
   esac
 done
 "$bin"/controller report "${summaries[@]}"
@@ -165,4 +130,5 @@ for s in "${summaries[@]}"; do
 done
 echo "latency reports: $out/<law>/report/report.html (a browser); recordings: $out/<law>/run.mcap (Foxglove, Lichtblick, PlotJuggler), $out/<law>/bus.pcap (Wireshark)"
 echo "plots: $out/<law>/*.svg|png, per-cycle traces: $out/<law>/trace.csv, summaries: $out/<law>.json (a lockstep fallback: <law>-lockstep)"
-exit $failed
+# The demo's exit status from the steps judged: 0 when the product behaved as designed.
+exec "$bin"/controller judge-run --conclude "$steps"

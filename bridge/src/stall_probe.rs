@@ -363,6 +363,12 @@ pub fn attribute(ranges: &[(u64, u64)], first_scheduled_ns: u64, period_ns: u64,
 /// Slow wake-ups of one probe in the window before a stop that make it the host's.
 pub const SLOW_WAKEUPS_FOR_HOST: usize = 3;
 
+/// The window `attribute_stop` judges a stop at `stop_at_ns` by: the ten periods before it and
+/// the one it fell in (ns, on CLOCK_MONOTONIC).
+pub fn stop_window(stop_at_ns: u64, period_ns: u64) -> (u64, u64) {
+    (stop_at_ns.saturating_sub(period_ns.saturating_mul(10)), stop_at_ns.saturating_add(period_ns))
+}
+
 /// Who held the loop just before a stop at `stop_at_ns`, by what the probes saw in the ten
 /// periods before it (a stop takes several missed cycles; less than a period of holding
 /// cannot explain one):
@@ -373,7 +379,7 @@ pub const SLOW_WAKEUPS_FOR_HOST: usize = 3;
 ///
 /// In words, for the summary and the report ("host: …" when the host is the cause).
 pub fn attribute_stop(probes: &[ProbeRecord], stop_at_ns: u64, period_ns: u64) -> String {
-    let (from, to) = (stop_at_ns.saturating_sub(period_ns.saturating_mul(10)), stop_at_ns.saturating_add(period_ns));
+    let (from, to) = stop_window(stop_at_ns, period_ns);
     if !probes.is_empty() && !probes.iter().any(ProbeRecord::is_witness) {
         return "not judged: the stall probes ran without real-time priority, below nothing of ours (the loop could hold them)".to_string();
     }

@@ -8,6 +8,7 @@ pub mod bus_port;
 pub mod commission;
 pub mod control_loop;
 pub mod cycle;
+pub mod demo_verdict;
 pub mod modelled_run;
 pub mod plots;
 pub mod port;

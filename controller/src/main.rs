@@ -30,6 +30,11 @@ enum Command {
     /// A dry run for the first contact with a rig: find the nodes, identify each, print its
     /// mappings and what the boot would write. Reads only: no SDO download, no NMT command.
     Check(commands::check::Args),
+    /// The demo's decisions on one run from its files (scripts/demo.sh): what the run shows, and
+    /// by the exit status what comes next — 0 its Table 3 stands, 1 the demo fails (Table 3
+    /// still printed), 3 a host-attributed safe stop: run it again in lockstep, 4 nothing to
+    /// judge (the demo stops); `--conclude` the demo's own exit status.
+    JudgeRun(commands::judge_run::Args),
     /// Give drives out of the box their node ids by LSS (CiA 305), by the serial numbers the bus
     /// file names per node; a second run changes nothing.
     Commission(commands::commission::Args),
@@ -57,6 +62,7 @@ fn main() -> ExitCode {
         Command::Run(a) => ("run", commands::run::main(*a)),
         Command::Check(a) => ("check", commands::check::main(a)),
         Command::Commission(a) => ("commission", commands::commission::main(a)),
+        Command::JudgeRun(a) => ("judge-run", commands::judge_run::main(a)),
         Command::Sim(a) => ("sim", commands::sim::main(*a)),
         Command::Sweep(a) => ("sweep", commands::sweep::main(a)),
     };

@@ -361,6 +361,8 @@ fn every_subcommand_parses_with_the_definition_checked() {
         &["commission", "--bus", "udp", "--bus-config", "protocol/bus-commission.toml", "--store"],
         &["report", "a.json", "b.json"],
         &["attribute", "run.json", "--drives", "emulator.json"],
+        &["judge-run", "--law", "ftsm", "--summary", "s.json", "--status", "1", "--strict"],
+        &["judge-run", "--conclude", "steps.jsonl"],
         &["loop-bench"],
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_controller")).args(args).env(bridge::cli::PARSE_ONLY_ENV, "1").output().unwrap();

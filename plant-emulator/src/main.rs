@@ -74,6 +74,10 @@ struct Cli {
     /// measure the wake-up latency and say whether the host is fit for a 1 ms period (0: none).
     #[arg(long, default_value_t = 1.0, value_parser = bridge::cli::seconds_or_zero)]
     preflight_s: f64,
+    /// Write this file (the bus, one line) once the drives are on the bus, just before they boot:
+    /// what a script waits for instead of a sleep (written whole: a rename).
+    #[arg(long)]
+    ready_file: Option<PathBuf>,
     /// Write the drives' own run figures (stamp-to-handling spread, connection aborts) as JSON here.
     #[arg(long)]
     report_json: Option<PathBuf>,
@@ -294,6 +298,10 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     };
     // Ready: everything of the drives' set-up done (telemetry, stall probes), their loop next.
     eprintln!("plant-emulator: {} {} ({})", plant_emulator::READY_LINE, transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
+    if let Some(path) = &cli.ready_file {
+        let partial = path.with_extension("partial");
+        std::fs::write(&partial, format!("{}\n", transport.name())).and_then(|()| std::fs::rename(&partial, path)).map_err(|e| format!("--ready-file {}: {e}", path.display()))?;
+    }
     let (wall_before, cpu_before) = (bridge::timing::now_ns(), bridge::timing::thread_cpu_ns());
     let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string());
     // How much of a CPU the drives need: in an hour the host runs code slower, headroom goes.

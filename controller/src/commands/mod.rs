@@ -4,6 +4,7 @@
 pub mod attribute;
 pub mod check;
 pub mod commission;
+pub mod judge_run;
 pub mod loop_bench;
 pub mod report;
 pub mod run;
