@@ -370,3 +370,44 @@ fn every_subcommand_parses_with_the_definition_checked() {
         assert!(out.status.success() && stdout.starts_with(&format!("parsed: controller {}", args[0])), "{args:?}: {:?}\n{stdout}{}", out.status, String::from_utf8_lossy(&out.stderr));
     }
 }
+
+/// `judge-run` answers the demo by its exit status (scripts/demo.sh acts on it): 4 when there is
+/// no summary to judge, 1 for an early end that is not the host's, 0 for a completed run; its
+/// `--conclude` gives the demo's exit status from the steps recorded; a bad file is a usage
+/// error naming the flag.
+#[test]
+fn judge_run_answers_the_demo_by_its_exit_status() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name).display().to_string();
+    let judge = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_controller")).arg("judge-run").args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let steps = path("steps.jsonl");
+    std::fs::write(path("controller.log"), "controller: error: --bus: no such interface\n").unwrap();
+    let (code, out, _) = judge(&["--law", "pid", "--summary", &path("missing.json"), "--status", "1", "--controller-log", &path("controller.log"), "--record", &steps]);
+    assert_eq!(code, Some(4), "{out}");
+    assert!(out.contains("controller run (pid) failed:") && out.contains("no such interface"), "{out}");
+    // A real summary (an offline run's: no real-time part, so no stall probes to blame the host).
+    let (ok, summary, err) = run(&["sim", "--law", "ftsm", "--duration", "0.2", "--json"]);
+    assert!(ok, "{err}");
+    std::fs::write(path("run.json"), &summary).unwrap();
+    let (code, out, _) = judge(&["--law", "ftsm", "--summary", &path("run.json"), "--status", "0", "--record", &steps]);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("ftsm: the run completed"), "{out}");
+    let (code, out, _) = judge(&["--law", "ftsm", "--summary", &path("run.json"), "--status", "1", "--record", &steps]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.contains("who held the loop: no stall probes ran") && out.contains("it is ours"), "{out}");
+    let (code, out, _) = judge(&["--conclude", &steps]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(out.starts_with("demo: ") && out.contains("NOT as designed"), "{out}");
+    std::fs::write(&steps, "{\"law\":\"ftsm\",\"fallback\":false,\"next\":\"fallback\"}\n{\"law\":\"ftsm\",\"fallback\":true,\"next\":\"stands\"}\n").unwrap();
+    let (code, out, _) = judge(&["--conclude", &steps]);
+    assert_eq!(code, Some(0), "a host-attributed stop whose lockstep run completed: {out}");
+    std::fs::write(&steps, "not json\n").unwrap();
+    let (code, _, err) = judge(&["--conclude", &steps]);
+    assert!(code == Some(2) && err.contains("--conclude") && err.contains("line 1"), "{code:?} {err}");
+    std::fs::write(path("bad.json"), "{}").unwrap();
+    let (code, _, err) = judge(&["--law", "ftsm", "--summary", &path("bad.json"), "--status", "1"]);
+    assert!(code == Some(2) && err.contains("--summary") && err.contains("not a run summary"), "{code:?} {err}");
+}
