@@ -10,6 +10,7 @@ pub mod bus_port;
 pub mod commission;
 pub mod control_loop;
 pub mod cycle;
+pub mod demo_verdict;
 pub mod plots;
 pub mod port;
 pub mod recording;

@@ -5,7 +5,7 @@ mod commands;
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 #[derive(Parser)]
 #[command(name = "hil-bridge", version, about = "CAN tools of the hexapod HIL bridge")]
@@ -42,7 +42,17 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let result = match Cli::parse().command {
+    let parse_only = bridge::cli::parse_only();
+    if parse_only {
+        Cli::command().debug_assert();
+    }
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    if parse_only {
+        println!("{}", bridge::cli::parsed_line(&Cli::command(), &matches));
+        return ExitCode::SUCCESS;
+    }
+    let result = match cli.command {
         Command::Dump(a) => commands::dump::main(a),
         Command::Send(a) => commands::send::main(a),
         Command::Monitor(a) => commands::monitor::main(a),
@@ -61,3 +71,4 @@ fn main() -> ExitCode {
         }
     }
 }
+
