@@ -2,8 +2,9 @@
 # How fast lockstep runs: the 6 s scenario over the UDP bus in lockstep (controller and emulator
 # as two processes, as a user runs them) against `controller sim`, each lockstep run between two
 # sims (the host's speed drifts within a minute: 0.34-0.59 s for the same sim, seen): wall time of
-# each, whether the traces are bit-identical, the ratio lockstep / the mean of the two sims (the
-# goal: at most 2; speed is judged as a ratio because the host's hour changes it) and where a
+# each, whether the traces are bit-identical, the ratio lockstep / the mean of the two sims for
+# the whole command, the six drives' boot included (the goal: at most 1.6; speed is judged as a
+# ratio because the host's hour changes it), the same for the cyclic part alone, and where a
 # lockstep cycle goes. A sim's time is its whole command (its start, ~8 ms, included).
 #   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N]
 set -euo pipefail
@@ -22,15 +23,16 @@ out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 bus=$(private_udp_bus 9)
 now() { date +%s.%N; }
-ratios=()
+ratios=() whole_ratios=()
 for r in $(seq 1 "$runs"); do
   # A sim, the lockstep run, a sim: all three see the same minutes.
   t0=$(now)
   "$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
   sim_before=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
-  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 2> "$out/emulator.log" &
+  rm -f "$out/ready"
+  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 --ready-file "$out/ready" 2> "$out/emulator.log" &
   emulator=$!
-  sleep 0.3
+  until [ -e "$out/ready" ]; do kill -0 "$emulator" 2>/dev/null || { cat "$out/emulator.log"; exit 1; }; sleep 0.02; done
   t0=$(now)
   "$bin"/controller run --bus "$bus" --law "$law" --lockstep --priority 0 --no-telemetry --json \
       --trace "$out/lockstep.csv" > "$out/run.json" 2> "$out/controller.log" || { cat "$out/controller.log"; exit 1; }
@@ -50,8 +52,9 @@ s = json.load(open(sys.argv[1])); l = s["latency_us"]; n = s["cycles"]
 mean_us = s["cyclic_wall_s"] / n * 1e6
 print("%.3f" % s["cyclic_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the rest of the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
   ratio=$(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
-  ratios+=("$ratio")
-  echo "run $r: sim ${sim_before} and ${sim_after} s, lockstep over udp ${cyclic_s} s for the 6000 cycles (${run_s} s the whole command), trace $same; lockstep/sim $ratio (against their mean); $split"
+  whole=$(awk -v a="$run_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
+  ratios+=("$ratio") whole_ratios+=("$whole")
+  echo "run $r: sim ${sim_before} and ${sim_after} s; lockstep over udp ${run_s} s the whole command (boot included), ${cyclic_s} s the 6000 cycles; trace $same; lockstep/sim $whole whole, $ratio cyclic (against the sims' mean); $split"
 done
-worst=$(printf '%s\n' "${ratios[@]}" | sort -g | tail -1)
-echo "lockstep/sim, each between two sims: ${ratios[*]} (worst $worst; goal at most 2)"
+worst() { printf '%s\n' "$@" | sort -g | tail -1; }
+echo "lockstep/sim, each between two sims: whole command ${whole_ratios[*]} (worst $(worst "${whole_ratios[@]}"); goal at most 1.6), cyclic part ${ratios[*]} (worst $(worst "${ratios[@]}"))"

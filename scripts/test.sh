@@ -13,6 +13,8 @@
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
 #     the parameter sweep as HyperQueue tasks against the sweep run at once
 #  4. SocketCAN on vcan0 and two emulated SJA1000s for real, in a guest kernel (scripts/vcan-tests.sh)
+#  0. first, in a second: the code's shape (no file over 600 lines, no function over 150, no
+#     import circle)
 # Each phase's wall time is printed as it ends and in a table at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +33,9 @@ phase() { # ends the running phase (prints its time) and starts the next one, na
   [ -n "$phase_name" ] && echo "== $phase_name"
   return 0
 }
+
+phase "the code's shape: file and function lengths, import circles (scripts/code-shape.sh)"
+scripts/code-shape.sh
 
 phase "build: every test binary of the workspace (cargo test --no-run)"
 mkdir -p target
@@ -72,6 +77,9 @@ scripts/recordings-check.sh "$venv/bin/python"
 
 phase "commissioning a rig by LSS with the binaries: commission, again (nothing to do), check, a lockstep run"
 scripts/commission-demo.sh
+# LSS at a real bus's timing: each drive answers after its own delay, up to 5 ms apart (CI: three
+# rounds; scripts/commission-repeat.sh 20 5 is the full check)
+scripts/commission-repeat.sh 3 5
 
 phase "a real-time run with the binaries: the host check before it, in its summary, and the drives' stamp lag"
 scripts/preflight-check.sh

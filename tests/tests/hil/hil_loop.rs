@@ -156,8 +156,17 @@ fn the_dry_run_reports_what_the_boot_would_write_and_writes_nothing() {
     let second = controller::startup::survey(t.as_mut(), &setup, &opts).unwrap();
     stop.store(true, Ordering::Relaxed);
     let report = emulator.join().unwrap().unwrap();
-    // What the drives hold is the same the second time (how fast they answered is a measurement).
-    let held = |s: &[controller::startup::DriveSurvey]| s.iter().map(|d| controller::startup::DriveSurvey { slowest_sdo_answer_ms: 0.0, ..d.clone() }).collect::<Vec<_>>();
+    // What the drives hold is the same the second time (how fast they answered, and when each
+    // was first heard, are measurements).
+    let held = |s: &[controller::startup::DriveSurvey]| {
+        s.iter()
+            .map(|d| {
+                let mut d = controller::startup::DriveSurvey { slowest_sdo_answer_ms: 0.0, done_after_ns: 0, ..d.clone() };
+                d.steps.iter_mut().filter(|s| s.found.starts_with("heard after ")).for_each(|s| s.found = "heard".into());
+                d
+            })
+            .collect::<Vec<_>>()
+    };
     assert_eq!(held(&first), held(&second), "the dry run changed something");
     assert_eq!(first.len(), 6);
     for d in &first {

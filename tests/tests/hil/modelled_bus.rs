@@ -240,7 +240,12 @@ fn on_can_fd_ftsm_dc_is_told_the_buses_lag_and_keeps_law_20s_accuracy_without_it
 
 /// The timing both sides record (the controller's cycles, the drives' latches and actuations) is
 /// enough to run the scenario again offline: the replay of a modelled run's recording gives the
-/// run's force step and tracking, for the law that ignores the age and the one that uses it.
+/// run's tracking for the law that ignores the age and the one that uses it, and the delay-aware
+/// law's force step. Law (20)'s chatter under a half-period delay is a limit cycle that tiny
+/// differences move (its mean force step on the same bus was 727-1234 N as only the heartbeats'
+/// period changed, 7-100 ms, and its replays -12 % to +26 % off, either sign; `ftsm-dc`'s within
+/// 3.4 %, 2026-12-24): for it the replay must show the chatter the delay causes (over three times
+/// the undelayed simulation's) within the spread the run itself has.
 #[test]
 fn a_replay_of_a_modelled_runs_recorded_timing_reproduces_its_forces() {
     let _beside = hil_tests::beside_other_tests();
@@ -260,7 +265,15 @@ fn a_replay_of_a_modelled_runs_recorded_timing_reproduces_its_forces() {
         replay::run(&mut replayed, SimOptions::default(), timing, CYCLES).unwrap();
         let (a, b) = (replayed.metrics, run_cycle.metrics);
         println!("{kind:?}: force step {:.1} N replayed, {:.1} N on the modelled bus (lag {:.0} µs)", a.mean_abs_force_step_n, b.mean_abs_force_step_n, lag * 1e6);
-        assert!((a.mean_abs_force_step_n / b.mean_abs_force_step_n - 1.0).abs() < 0.05, "{kind:?}: {} replayed vs {}", a.mean_abs_force_step_n, b.mean_abs_force_step_n);
+        if kind == LawKind::FtsmDc {
+            assert!((a.mean_abs_force_step_n / b.mean_abs_force_step_n - 1.0).abs() < 0.05, "{kind:?}: {} replayed vs {}", a.mean_abs_force_step_n, b.mean_abs_force_step_n);
+        } else {
+            let mut undelayed = cycle_of(kind, CYCLES);
+            sim::run(&mut undelayed, SimOptions::default(), CYCLES).unwrap();
+            let chatter_floor = 3.0 * undelayed.metrics.mean_abs_force_step_n;
+            assert!(a.mean_abs_force_step_n > chatter_floor && b.mean_abs_force_step_n > chatter_floor, "{kind:?}: the delay's chatter: {} replayed, {} run, {} undelayed", a.mean_abs_force_step_n, b.mean_abs_force_step_n, undelayed.metrics.mean_abs_force_step_n);
+            assert!((a.mean_abs_force_step_n / b.mean_abs_force_step_n - 1.0).abs() < 0.35, "{kind:?}: {} replayed vs {}", a.mean_abs_force_step_n, b.mean_abs_force_step_n);
+        }
         for i in 0..6 {
             assert!((a.max_abs_joint_error_m[i] / b.max_abs_joint_error_m[i] - 1.0).abs() < 0.05, "{kind:?} joint {i}: {} vs {}", a.max_abs_joint_error_m[i], b.max_abs_joint_error_m[i]);
         }

@@ -45,6 +45,17 @@ fn sent(out: &ModelledOutcome, function: u16, node: u8) -> Vec<&Delivery> {
     out.frames.iter().map(|(_, d)| d).filter(|d| d.frame.id & 0x780 == function as u32 && (d.frame.id & 0x7F) as u8 == node && d.bit_error_at.is_none()).collect()
 }
 
+/// How many frames the controller sends before the SYNC of cycle `cycle` on `rig` without faults,
+/// as the fault injection counts them (its `burst=FIRST+COUNT` index): the boot's frames vary
+/// with the bus file and the boot's order, so a burst meant to begin at a cycle is placed by this.
+fn controller_frames_before_sync(rig: &ModelledRig, cycle: usize) -> usize {
+    let out = run(&ModelledRig { faults: None, ..rig.clone() }, &RunOptions::default(), cycle as u64 + 10);
+    let sent: Vec<_> = out.frames.iter().map(|(_, d)| d).filter(|d| d.node == 0).collect();
+    let syncs: Vec<usize> = sent.iter().enumerate().filter(|(_, d)| d.frame.id == 0x80).map(|(i, _)| i).collect();
+    assert!(syncs.len() > cycle, "a SYNC a cycle: {} SYNCs", syncs.len());
+    syncs[cycle]
+}
+
 /// How long a drive's watchdog waited before it tripped, in periods: from the last SYNC the
 /// drive heard (a SYNC timeout) or the last RPDO1 to it (an RPDO timeout) to its fault.
 fn watchdog_wait(out: &ModelledOutcome, f: &FaultRecord) -> f64 {
@@ -205,7 +216,12 @@ fn the_boot_writes_the_bus_files_stale_command_settings_and_the_drives_react_by_
     let text = DEFAULT_BUS_TOML.replacen("\n[drive]", "\n[drive]\ncommand_timeout_ms = 7\nabort_connection = \"quick-stop\"", 1);
     let setup = BusSetup::from_toml_str(&format!("{text}\n[node.3]\nabort_connection = \"fault\"\nfault_reaction = \"slow-down\"\n"), "stale.toml").unwrap();
     // 50 ms after the stop: node 3's 20 ms fault reaction ends meanwhile.
-    let out = run(&ModelledRig { setup: Some(setup), faults: faults("burst=1500+2000,only=rpdo"), after_stop_s: 0.05, ..rig() }, &RunOptions::default(), 1000);
+    let rig = ModelledRig { setup: Some(setup), after_stop_s: 0.05, ..rig() };
+    // Every command from cycle 200 on is lost, so that all six wait from the same cycle's
+    // commands (a burst from within a cycle would let some drives react a period before the
+    // others, and the controller's safe stop would come before the others react).
+    let first = controller_frames_before_sync(&rig, 200);
+    let out = run(&ModelledRig { faults: faults(&format!("burst={first}+2000,only=rpdo")), ..rig }, &RunOptions::default(), 1000);
     let log = &out.emulator.fault_log;
     assert!(log.iter().any(|f| f.leg == 2) && log.iter().any(|f| f.leg != 2), "node 3 and another reacted: {log:?}");
     for f in log {

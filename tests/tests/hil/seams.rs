@@ -91,7 +91,6 @@ fn the_plant_links_no_transport_telemetry_or_emulator() {
 }
 
 #[test]
-#[ignore = "until the controller binary moves to its own package (lead merges)"]
 fn controller_lib_does_not_link_the_emulator() {
     let graph = dependency_graph();
     let controller = closure(&graph, "controller");
