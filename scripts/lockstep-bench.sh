@@ -6,16 +6,20 @@
 # the whole command, the six drives' boot included (the goal: at most 1.6; speed is judged as a
 # ratio because the host's hour changes it), the same for the cyclic part alone, and where a
 # lockstep cycle goes. A sim's time is its whole command (its start, ~8 ms, included).
-#   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N]
+# Each run prints the boot's wall time too (the summary's `real.boot_wall_s`); --quirks gives
+# every emulated drive those behaviours (e.g. slow-sdo:25: every SDO answer 25 ms late).
+#   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N] [--quirks LIST]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 law=ftsm
 runs=3
+quirks=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
     --runs) runs=$2; shift 2 ;;
-    *) echo "lockstep-bench.sh: unknown argument $1 (use --law LAW, --runs N)" >&2; exit 2 ;;
+    --quirks) quirks=(--quirks "$2"); shift 2 ;;
+    *) echo "lockstep-bench.sh: unknown argument $1 (use --law LAW, --runs N, --quirks LIST)" >&2; exit 2 ;;
   esac
 done
 . scripts/bins.sh
@@ -23,14 +27,14 @@ out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 bus=$(private_udp_bus 9)
 now() { date +%s.%N; }
-ratios=() whole_ratios=()
+ratios=() whole_ratios=() boots=()
 for r in $(seq 1 "$runs"); do
   # A sim, the lockstep run, a sim: all three see the same minutes.
   t0=$(now)
   "$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
   sim_before=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   rm -f "$out/ready"
-  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 --ready-file "$out/ready" 2> "$out/emulator.log" &
+  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 "${quirks[@]}" --ready-file "$out/ready" 2> "$out/emulator.log" &
   emulator=$!
   until [ -e "$out/ready" ]; do kill -0 "$emulator" 2>/dev/null || { cat "$out/emulator.log"; exit 1; }; sleep 0.02; done
   t0=$(now)
@@ -46,15 +50,15 @@ for r in $(seq 1 "$runs"); do
   # Where a lockstep cycle goes: the law, the bus round trip (SYNC out to the sixth TPDO1 in: what
   # is left of the emulator's plant step, which it starts as the sixth RPDO1 comes and the sim
   # does too, and the TPDO1s' way over the bus), the rest (the RPDO1s' way).
-  read -r cyclic_s split < <(python3 -c '
+  read -r cyclic_s boot_s split < <(python3 -c '
 import json, sys
 s = json.load(open(sys.argv[1])); l = s["latency_us"]; n = s["cycles"]
 mean_us = s["cyclic_wall_s"] / n * 1e6
-print("%.3f" % s["cyclic_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the rest of the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
+print("%.3f" % s["cyclic_wall_s"], "%.3f" % s["boot_wall_s"], "a cycle %.0f µs (sim %.0f µs): law p50 %.0f, bus round trip p50 %.0f (the rest of the emulator'"'"'s plant step inside)" % (mean_us, float(sys.argv[2]) / n * 1e6, l["compute"]["p50"], l["bus_rtt"]["p50"]))' "$out/run.json" "$sim_s")
   ratio=$(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
   whole=$(awk -v a="$run_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
-  ratios+=("$ratio") whole_ratios+=("$whole")
-  echo "run $r: sim ${sim_before} and ${sim_after} s; lockstep over udp ${run_s} s the whole command (boot included), ${cyclic_s} s the 6000 cycles; trace $same; lockstep/sim $whole whole, $ratio cyclic (against the sims' mean); $split"
+  ratios+=("$ratio") whole_ratios+=("$whole") boots+=("$boot_s")
+  echo "run $r: sim ${sim_before} and ${sim_after} s; lockstep over udp ${run_s} s the whole command (boot included: ${boot_s} s), ${cyclic_s} s the 6000 cycles; trace $same; lockstep/sim $whole whole, $ratio cyclic (against the sims' mean); $split"
 done
 worst() { printf '%s\n' "$@" | sort -g | tail -1; }
-echo "lockstep/sim, each between two sims: whole command ${whole_ratios[*]} (worst $(worst "${whole_ratios[@]}"); goal at most 1.6), cyclic part ${ratios[*]} (worst $(worst "${ratios[@]}"))"
+echo "lockstep/sim, each between two sims: whole command ${whole_ratios[*]} (worst $(worst "${whole_ratios[@]}"); goal at most 1.6), cyclic part ${ratios[*]} (worst $(worst "${ratios[@]}")); the boot ${boots[*]} s${quirks[*]:+ with ${quirks[*]}}"

@@ -2,19 +2,21 @@
 # The project's test command (README, "The two commands"; .ci/run calls exactly this). Everything is
 # compiled once: one `cargo test --workspace` build whose binaries every later phase uses (a `-p`
 # selection would unify features differently and compile the workspace again).
-#  1. cargo build of every test binary, then cargo test --workspace (the SocketCAN and python
-#     tests are #[ignore] there: they need a CAN kernel or a python peer, and are run explicitly
-#     below, never silently skipped)
+#  0. first, in a second: the code's shape (no file over 600 lines, no function over 150, no
+#     import circle: scripts/code-shape.sh)
+#  1. cargo build of every test binary, and beside it what later phases install (Debian's tshark,
+#     chromium, qemu and kernel, the python venv from PyPI: scripts/provision.sh); then cargo
+#     test --workspace (the SocketCAN and python tests are #[ignore] there: they need a CAN
+#     kernel or a python peer, and are run explicitly below, never silently skipped)
 #  2. frames both ways with a real python-can peer, the controller against python-canopen
-#     LocalNode drives, python-canopen's LSS master commissioning our drives (a venv made here
-#     from PyPI); recordings read by the field's own readers (scripts/recordings-check.sh: MCAP by
-#     the Python mcap reader against the CSV trace, pcap by tshark against the bus log); commissioning a rig by LSS with the binaries (scripts/commission-demo.sh); a
-#     real-time run's host check and the drives' stamp lag (scripts/preflight-check.sh)
+#     LocalNode drives, python-canopen's LSS master commissioning our drives; recordings read by
+#     the field's own readers (scripts/recordings-check.sh: MCAP by the Python mcap reader against
+#     the CSV trace, pcap by tshark against the bus log); commissioning a rig by LSS with the
+#     binaries (scripts/commission-demo.sh, scripts/commission-repeat.sh); a real-time run's host
+#     check and the drives' stamp lag (scripts/preflight-check.sh)
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
 #     the parameter sweep as HyperQueue tasks against the sweep run at once
 #  4. SocketCAN on vcan0 and two emulated SJA1000s for real, in a guest kernel (scripts/vcan-tests.sh)
-#  0. first, in a second: the code's shape (no file over 600 lines, no function over 150, no
-#     import circle)
 # Each phase's wall time is printed as it ends and in a table at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,12 +39,24 @@ phase() { # ends the running phase (prints its time) and starts the next one, na
 phase "the code's shape: file and function lengths, import circles (scripts/code-shape.sh)"
 scripts/code-shape.sh
 
-phase "build: every test binary of the workspace (cargo test --no-run)"
+phase "build: every test binary of the workspace (cargo test --no-run); beside it, the Debian packages and the python venv (scripts/provision.sh)"
 mkdir -p target
+venv=target/pyvenv
+# The installs wait on the network and the disk, the build on the CPUs: side by side. Its log is
+# printed when it is waited for, after the build.
+scripts/provision.sh "$venv" > target/provision.log 2>&1 &
+provision=$!
 cargo test --workspace --locked --no-run --message-format=json-render-diagnostics > target/test-build.json
 # The binaries the integration tests ran are the scripts' too (the test profile is optimised).
 export HIL_BIN_DIR="$(pwd)/target/debug"
 export HIL_TEST_BUILD_JSON="$(pwd)/target/test-build.json"
+
+# The tests run on a quiet machine: the installs end first.
+phase "the Debian packages and the python venv from PyPI (python-can, canopen, hyperqueue, mcap): waiting for scripts/provision.sh"
+provision_status=0
+wait "$provision" || provision_status=$?
+cat target/provision.log
+[ "$provision_status" = 0 ] || { echo "provision.sh failed (exit $provision_status)"; exit 1; }
 
 phase "cargo test (workspace)"
 # Fault tests that repeat an attempt (only on measured host-stall evidence) log it here.
@@ -58,13 +72,6 @@ if [ -s "$HIL_RETRY_LOG" ]; then
   fi
 else
   echo "== no test attempt was repeated"
-fi
-
-phase "python venv from PyPI (python-can, canopen, hyperqueue, mcap)"
-venv=target/pyvenv
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, canopen, hyperqueue, mcap" 2>/dev/null; then
-  python3 -m venv "$venv"
-  "$venv/bin/pip" install -q python-can msgpack canopen hyperqueue mcap
 fi
 
 phase "python-can peer, and python-canopen LocalNode drives (an independent CANopen stack), on the UDP multicast bus"

@@ -326,6 +326,7 @@ mod tests {
         let real = RealBusSummary {
             bus: "udp".into(),
             lockstep: false,
+            boot_wall_s: 0.02,
             cyclic_wall_s: 0.05,
             overrun_cycles: vec![],
             overrun_ranges: vec![],

@@ -143,6 +143,9 @@ pub struct ErrorStateChange {
 pub struct RealBusSummary {
     pub bus: String,
     pub lockstep: bool,
+    /// Wall time of the drives' boot (every drive at once: survey, PDO writes, walk to Switched on).
+    #[serde(default)]
+    pub boot_wall_s: f64,
     pub cyclic_wall_s: f64,
     /// The first overrunning cycles (at most 1000) and every run of them.
     pub overrun_cycles: Vec<u64>,
@@ -328,6 +331,7 @@ mod tests {
             real: Some(RealBusSummary {
                 bus: "udp".into(),
                 lockstep: false,
+                boot_wall_s: 0.02,
                 cyclic_wall_s: 6.01,
                 overrun_cycles: vec![71, 72],
                 overrun_ranges: vec![(71, 72)],

@@ -773,8 +773,13 @@ fn the_emulators_quirks_boot_and_run_200_lockstep_cycles() {
     let s = summary(&r.stdout).unwrap_or_else(|| panic!("no summary: {}\n{}", r.stdout, r.stderr));
     assert!(r.ok && s["completed"] == true, "controller run --lockstep over drives with {quirks}: {:?}\n{}\nemulator: {log}", s.get("stop_reason"), r.stderr);
     assert_eq!(s["cycles"].as_u64(), Some(200));
+    // The boot's wall time, in the summary and on stderr: no shorter than the drives' 300 ms
+    // mode switch, which it waits for.
+    let boot_s = s["boot_wall_s"].as_f64().unwrap_or_else(|| panic!("no boot_wall_s in the summary: {s}"));
+    assert!(boot_s >= 0.3, "the boot took {boot_s} s, less than the drives' 300 ms mode switch");
+    assert!(r.stderr.contains("6 drives booted in"), "{}", r.stderr);
     assert!(status.success(), "the emulator: {status:?}: {log}");
-    println!("plant-emulator --quirks {quirks} --lockstep: booted, 200 cycles, safe stop");
+    println!("plant-emulator --quirks {quirks} --lockstep: booted in {boot_s:.2} s, 200 cycles, safe stop");
 }
 
 /// README, Commissioning a new rig: six drives out of the box (`--unconfigured`, the serials of

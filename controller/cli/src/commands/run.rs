@@ -113,6 +113,7 @@ pub fn main(a: Args) -> Outcome {
     let stop = bridge::signals::stop_flag();
     let mut host = set_up_host(&a, plan.period_ns);
     let mut capture = CapturingTransport::new(transport.as_mut(), plan.capture_frames);
+    let boot_started = std::time::Instant::now();
     let (started, failure) = match BusSession::start(&mut capture, &plan.bus_setup, plan.rig.max_force_n, plan.period_s, &plan.opts) {
         Ok(session) => (Some(session), None),
         Err(e) => (None, Some(e.to_string())),
@@ -123,8 +124,11 @@ pub fn main(a: Args) -> Outcome {
         return Err(start_up_failed(&a, &capture, why));
     }
     let session = started.expect("a start-up that did not fail made a session");
+    let boot_wall_s = boot_started.elapsed().as_secs_f64();
+    eprintln!("controller: {} drives booted in {:.0} ms", plan.bus_setup.bus.nodes.len(), boot_wall_s * 1e3);
     let mut telemetry = TelemetryOut::start(&a, &plan.rig);
-    let run = run_cyclic(&a, &plan, &mut cycle, session, &stop, &mut telemetry, &mut host)?;
+    let mut run = run_cyclic(&a, &plan, &mut cycle, session, &stop, &mut telemetry, &mut host)?;
+    run.boot_wall_s = boot_wall_s;
     let counts = telemetry.relay.take().map(|r| {
         let dropped = r.dropped;
         let (published, failed) = r.finish();
@@ -305,6 +309,8 @@ struct CyclicRun<'c, T: Transport> {
     outcome: LoopOutcome,
     end: CyclicEnd,
     wall_s: f64,
+    /// The boot before it (wall time).
+    boot_wall_s: f64,
     /// The bus, back from the safe stop.
     capture: &'c mut CapturingTransport<T>,
     shutdown_errors: Vec<TransportError>,
@@ -351,7 +357,7 @@ fn run_cyclic<'c, T: Transport>(a: &Args, plan: &Plan, cycle: &mut ControlCycle,
     for w in probes.iter().flat_map(|p| &p.warnings) {
         eprintln!("controller: warning: {w}");
     }
-    Ok(CyclicRun { outcome, end, wall_s, capture, shutdown_errors, samples, probes, steal_percent })
+    Ok(CyclicRun { outcome, end, wall_s, boot_wall_s: 0.0, capture, shutdown_errors, samples, probes, steal_percent })
 }
 
 /// The run's summary: the loop, the bus, the probes' attribution of overruns and of an early stop.
@@ -363,6 +369,7 @@ fn summarise<T: Transport>(a: &Args, plan: &Plan, cycle: &ControlCycle, run: &Cy
         real: Some(RealBusSummary {
             bus: bus_name,
             lockstep: a.lockstep,
+            boot_wall_s: run.boot_wall_s,
             cyclic_wall_s: run.wall_s,
             overrun_cycles: outcome.overrun_cycles.clone(),
             overrun_ranges: outcome.overrun_ranges.clone(),
