@@ -214,7 +214,9 @@ impl SdoExchange {
     }
 
     /// An SDO response from this exchange's node. An initiate answer names the object (others
-    /// are stale and ignored), a segment answer names none.
+    /// are stale and ignored), a segment answer names none. Once segments flow, an answer that
+    /// names this object is stale too unless it aborts: the second answer to a retried initiate
+    /// request (a server that answered after the timeout answers both).
     pub fn on_response(&mut self, payload: &[u8; 8], now_ns: u64) {
         if self.is_done() {
             self.ignored += 1;
@@ -225,7 +227,9 @@ impl SdoExchange {
             Err(e) => return self.finish(Err(e.into())),
         };
         let names_object = matches!(response, SdoResponse::Uploaded { .. } | SdoResponse::UploadSegmented { .. } | SdoResponse::Downloaded { .. } | SdoResponse::Aborted { .. });
-        if (names_object && mux(payload) != (self.index, self.subindex)) || (matches!(self.stage, Stage::Initiate) && !names_object) {
+        let initiating = matches!(self.stage, Stage::Initiate);
+        let stale_initiate_answer = !initiating && names_object && !matches!(response, SdoResponse::Aborted { .. });
+        if (names_object && mux(payload) != (self.index, self.subindex)) || (initiating && !names_object) || stale_initiate_answer {
             self.ignored += 1;
             return;
         }
@@ -326,4 +330,46 @@ pub fn number(node: NodeId, index: u16, subindex: u8, data: &[u8]) -> Result<u32
 /// An uploaded VISIBLE_STRING (a device name, a version), lossily as UTF-8.
 pub fn text(data: &[u8]) -> String {
     String::from_utf8_lossy(data).trim_end_matches('\0').to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NODE: u8 = 2;
+
+    /// A drive that answered a segmented upload's initiate after the timeout answers the retried
+    /// request as well: that second initiate answer, coming while segments flow, is ignored, and
+    /// the transfer ends with the object's bytes.
+    #[test]
+    fn a_retried_initiates_second_answer_during_the_segments_is_ignored() {
+        let node = NodeId::new(NODE).unwrap();
+        let timeout = Duration::from_millis(10);
+        let mut x = SdoExchange::upload(node, 0x1008, 0, timeout, 1, 0);
+        assert_eq!(x.take_requests().len(), 1);
+        // No answer within the timeout: the request goes again.
+        x.on_clock(11_000_000);
+        assert_eq!(x.take_requests().last().map(|r| r[0]), Some(0x40), "the retry: an initiate upload request");
+        // The answers to both initiate requests: segmented, 5 bytes.
+        let initiate_answer = [0x41, 0x08, 0x10, 0x00, 5, 0, 0, 0];
+        x.on_response(&initiate_answer, 12_000_000);
+        assert_eq!(x.take_requests().len(), 1, "the first segment request");
+        x.on_response(&initiate_answer, 12_100_000);
+        assert_eq!(x.ignored, 1, "the second initiate answer is stale");
+        assert!(x.take_outcome().is_none(), "the transfer goes on");
+        // The segment: toggle 0, 2 bytes unused, the last one.
+        x.on_response(&[0x05, b'h', b'e', b'l', b'l', b'o', 0, 0], 12_200_000);
+        assert_eq!(x.take_outcome().expect("the transfer ended").expect("with the bytes"), b"hello".to_vec());
+    }
+
+    /// An abort during the segments is the server's answer, not a stale one.
+    #[test]
+    fn an_abort_during_the_segments_ends_the_transfer() {
+        let node = NodeId::new(NODE).unwrap();
+        let mut x = SdoExchange::upload(node, 0x1008, 0, Duration::from_millis(10), 1, 0);
+        x.take_requests();
+        x.on_response(&[0x41, 0x08, 0x10, 0x00, 20, 0, 0, 0], 1_000_000);
+        x.on_response(&[0x80, 0x08, 0x10, 0x00, 0x00, 0x00, 0x04, 0x08], 2_000_000);
+        assert!(matches!(x.take_outcome(), Some(Err(SdoError::Aborted { index: 0x1008, .. }))));
+    }
 }
