@@ -302,6 +302,24 @@ pub fn parse_only() -> bool {
     std::env::var_os(PARSE_ONLY_ENV).is_some_and(|v| !v.is_empty() && v != "0")
 }
 
+/// The process's command line parsed as `C` (a bad one exits with clap's usage, status 2), after
+/// `check` has seen the matches. With `PARSE_ONLY_ENV` set, the definition is checked too
+/// (clap's `debug_assert`), the parsed line printed, and None returned: the caller exits 0.
+pub fn parse_command_line<C: clap::Parser>(check: impl FnOnce(&clap::ArgMatches)) -> Option<C> {
+    let parse_only = parse_only();
+    if parse_only {
+        C::command().debug_assert();
+    }
+    let matches = C::command().get_matches();
+    check(&matches);
+    let cli = C::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    if parse_only {
+        println!("{}", parsed_line(&C::command(), &matches));
+        return None;
+    }
+    Some(cli)
+}
+
 /// One line naming what a command line parsed to: the subcommand path and every argument given
 /// on the command line with its values, e.g. `parsed: controller run --bus=udp --law=ftsm`
 /// (positional arguments as `<name>=value`).

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use bridge::cli::parse_six;
 use bridge::kinematics;
 use bridge::Rig;
-use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 use plant_emulator::PlatformDynamics;
 use serde_json::json;
 
@@ -439,17 +439,7 @@ fn refuse_drive_flags_beside_a_command(matches: &clap::ArgMatches) {
 }
 
 fn main() -> ExitCode {
-    let parse_only = bridge::cli::parse_only();
-    if parse_only {
-        Cli::command().debug_assert();
-    }
-    let matches = Cli::command().get_matches();
-    refuse_drive_flags_beside_a_command(&matches);
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    if parse_only {
-        println!("{}", bridge::cli::parsed_line(&Cli::command(), &matches));
-        return ExitCode::SUCCESS;
-    }
+    let Some(cli) = bridge::cli::parse_command_line::<Cli>(refuse_drive_flags_beside_a_command) else { return ExitCode::SUCCESS };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

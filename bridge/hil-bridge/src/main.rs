@@ -5,7 +5,7 @@ mod commands;
 
 use std::process::ExitCode;
 
-use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
 #[command(name = "hil-bridge", version, about = "CAN tools of the hexapod HIL bridge")]
@@ -42,16 +42,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let parse_only = bridge::cli::parse_only();
-    if parse_only {
-        Cli::command().debug_assert();
-    }
-    let matches = Cli::command().get_matches();
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    if parse_only {
-        println!("{}", bridge::cli::parsed_line(&Cli::command(), &matches));
-        return ExitCode::SUCCESS;
-    }
+    let Some(cli) = bridge::cli::parse_command_line::<Cli>(|_| {}) else { return ExitCode::SUCCESS };
     let result = match cli.command {
         Command::Dump(a) => commands::dump::main(a),
         Command::Send(a) => commands::send::main(a),

@@ -6,7 +6,7 @@ mod commands;
 
 use std::process::ExitCode;
 
-use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 use commands::Failure;
 
 #[derive(Parser)]
@@ -45,16 +45,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let parse_only = bridge::cli::parse_only();
-    if parse_only {
-        Cli::command().debug_assert();
-    }
-    let matches = Cli::command().get_matches();
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    if parse_only {
-        println!("{}", bridge::cli::parsed_line(&Cli::command(), &matches));
-        return ExitCode::SUCCESS;
-    }
+    let Some(cli) = bridge::cli::parse_command_line::<Cli>(|_| {}) else { return ExitCode::SUCCESS };
     let (name, result) = match cli.command {
         Command::Attribute(a) => ("attribute", commands::attribute::main(a)),
         Command::LoopBench(a) => ("loop-bench", commands::loop_bench::main(a)),
