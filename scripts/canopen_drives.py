@@ -194,6 +194,11 @@ class Drive:
 
     # -- PDOs -------------------------------------------------------------------------------
     def on_nmt(self):
+        if self.node.nmt.state == "INITIALISING":
+            # A reset: python-canopen's NmtSlave leaves its end to the application, which ends
+            # it as a device does, by its boot-up and pre-operational (the heartbeat restarts).
+            self.node.nmt.state = "INITIALISING"
+            self.node.nmt.state = "PRE-OPERATIONAL"
         operational = self.node.nmt.state == "OPERATIONAL"
         if operational and not self.operational:
             # Run what the dictionary holds now (the controller's boot may have rewritten it).

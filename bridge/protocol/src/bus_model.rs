@@ -70,8 +70,6 @@ pub enum BusModelError {
     NotModelled(Frame),
     #[error("node {node}: not one of the bus's {nodes} nodes")]
     UnknownNode { node: usize, nodes: usize },
-    #[error("node {node}: frame queued at {at_s} s, before the bus's present {now_s} s")]
-    InThePast { node: usize, at_s: f64, now_s: f64 },
 }
 
 /// How a node's transmit queue orders its own frames.
@@ -216,16 +214,19 @@ impl TimedBus {
         }
     }
 
-    /// Queues `frame` at node `node`'s controller at virtual time `at_s`.
+    /// Queues `frame` at node `node`'s controller at virtual time `at_s`. The queue is kept in
+    /// the order of the instants: a node may be handed a frame for an instant before one it
+    /// already holds (a drive's answer is handed over ahead, at its response latency, and its
+    /// heartbeat falls due meanwhile).
     pub fn queue(&mut self, node: usize, frame: Frame, at_s: f64) -> Result<(), BusModelError> {
         let nodes = self.queues.len();
-        let q = self.queues.get_mut(node).ok_or(BusModelError::UnknownNode { node, nodes })?;
-        if q.back().is_some_and(|p| at_s < p.queued_s) {
-            return Err(BusModelError::InThePast { node, at_s, now_s: q.back().map_or(0.0, |p| p.queued_s) });
+        if node >= nodes {
+            return Err(BusModelError::UnknownNode { node, nodes });
         }
         let (bits, duration_s, eof_to_end_s) = self.timing(&frame)?;
         let q = &mut self.queues[node];
-        q.push_back(Pending { frame, queued_s: at_s, bits, duration_s, eof_to_end_s });
+        let at = q.iter().rposition(|p| p.queued_s <= at_s).map_or(0, |i| i + 1);
+        q.insert(at, Pending { frame, queued_s: at_s, bits, duration_s, eof_to_end_s });
         Ok(())
     }
 
@@ -501,7 +502,18 @@ mod tests {
         assert!(matches!(bus.queue(0, fd, 0.0), Err(BusModelError::FdOnClassic(_))));
         assert!(matches!(TimedBus::fd(1e6, 5e5, 1), Err(BusModelError::DataBitrate { .. })), "a data rate below the nominal one");
         assert!(TimedBus::fd(1e6, 10e6, 1).unwrap_err().to_string().contains("8 Mbit/s"));
-        bus.queue(0, Frame::standard(1, &[]), 1.0).unwrap();
-        assert!(matches!(bus.queue(0, Frame::standard(2, &[]), 0.5), Err(BusModelError::InThePast { .. })));
+    }
+
+    /// A frame handed to a node for an instant before one it already holds goes first: the
+    /// queue is in the order of the instants, whatever order they were handed over in.
+    #[test]
+    fn a_frame_for_an_earlier_instant_goes_before_one_queued_ahead() {
+        let mut bus = TimedBus::classic(1e6, 1).unwrap();
+        bus.set_order(0, TxOrder::Fifo);
+        bus.queue(0, Frame::standard(0x181, &[1]), 1.0).unwrap();
+        bus.queue(0, Frame::standard(0x701, &[5]), 0.5).unwrap();
+        bus.queue(0, Frame::standard(0x281, &[2]), 1.0).unwrap();
+        let sent: Vec<(u32, f64)> = std::iter::from_fn(|| bus.start_next()).map(|d| (d.frame.id, d.queued_s)).collect();
+        assert_eq!(sent, vec![(0x701, 0.5), (0x181, 1.0), (0x281, 1.0)]);
     }
 }

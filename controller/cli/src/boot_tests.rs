@@ -16,17 +16,23 @@ use controller::trajectory::PaperTrajectory;
 /// The default bus file with these `[drive]` lines, drives out of the box (CiA 402's predefined
 /// mappings: every PDO remapped) with these behaviours, booted and run for 20 cycles.
 fn boot(profile: DriveProfile, drive_lines: &[&str], predefined: bool) -> Result<ModelledOutcome, ModelledRunError> {
+    boot_with(profile, drive_lines, predefined, |_| {})
+}
+
+/// As `boot`, the modelled rig changed by `change` first.
+fn boot_with(profile: DriveProfile, drive_lines: &[&str], predefined: bool, change: impl FnOnce(&mut ModelledRig)) -> Result<ModelledOutcome, ModelledRunError> {
     let mut text = bridge::bus_file::DEFAULT_BUS_TOML.to_string();
     for line in drive_lines {
         text = text.replacen("\n[drive]", &format!("\n[drive]\n{line}"), 1);
     }
     let setup = bridge::bus_file::BusSetup::from_toml_str(&text, "test.toml").unwrap();
-    let rig = ModelledRig {
+    let mut rig = ModelledRig {
         quirks: profile,
         power_up_mapping: predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
         setup: Some(setup),
         ..ModelledRig::defaults(BusProfile::parse("fd:1000000:5000000").unwrap(), PaperTrajectory::new(None).pose(0.0).pose)
     };
+    change(&mut rig);
     let paper = Rig::paper();
     let mut cycle = ControlCycle::new(paper.clone(), Law::new(LawKind::Pid, &Gains::paper(), &paper), PaperTrajectory::new(None), 1e-3, 1.0);
     run_modelled(&paper, &rig, &mut cycle, &RunOptions::default(), 20, &mut |_| {})
@@ -105,4 +111,52 @@ fn slow_mode_switches_are_awaited_together() {
     assert!(six > 1.0 && six < 1.2, "{six:.3} s");
     let e = refusal(boot(on_node(5, "slow-mode-switch:1500"), &["mode_switch_timeout_ms = 1000"], true));
     assert!(e.contains("node 5") && e.contains("0x6061 is -1") && e.contains("mode_switch_timeout_ms"), "{e}");
+}
+
+/// For each node of the default bus: when the controller's NMT reset communication of it was
+/// queued, when the node's first boot-up after it was received, and when the controller queued
+/// its first SDO request to it after the reset (s, virtual time).
+fn reset_boot_up_and_first_request(out: &ModelledOutcome) -> Vec<(f64, Option<f64>, f64)> {
+    let frames: Vec<_> = out.frames.iter().map(|(_, d)| d).filter(|d| d.bit_error_at.is_none()).collect();
+    (1..=6u32)
+        .map(|node| {
+            let reset = frames.iter().find(|d| d.frame.id == 0 && d.frame.data() == [0x82, node as u8]).unwrap_or_else(|| panic!("node {node}: no NMT reset communication sent")).queued_s;
+            let boot_up = frames.iter().find(|d| d.frame.id == 0x700 + node && d.frame.data() == [0] && d.received_s > reset).map(|d| d.received_s);
+            let request = frames.iter().find(|d| d.frame.id == 0x600 + node && d.queued_s > reset).unwrap_or_else(|| panic!("node {node}: no SDO request after the reset")).queued_s;
+            (reset, boot_up, request)
+        })
+        .collect()
+}
+
+/// CiA 302-2's boot: each drive's communication is reset, and its boot-up, not its next
+/// heartbeat (1 s here), lets the boot go on. (A boot-up waits behind the other drives' SDO
+/// traffic: 0x700 + node loses every arbitration to 0x580 and 0x600.)
+#[test]
+fn each_drive_is_reset_and_its_boot_up_heard_at_once() {
+    let out = ran(boot_with(DriveProfile::default(), &[], true, |rig| {
+        rig.heartbeat_ms = 1000;
+        rig.keep_frames = true;
+    }));
+    for (node, (reset, boot_up, request)) in (1..).zip(reset_boot_up_and_first_request(&out)) {
+        let boot_up = boot_up.unwrap_or_else(|| panic!("node {node}: no boot-up after its reset"));
+        assert!(request >= boot_up - 1e-9 && request - reset < 0.1, "node {node}: reset at {reset:.4} s, boot-up {boot_up:.4} s, first request {request:.4} s");
+    }
+    assert!(out.startup_s < 0.5, "boot {:.3} s: the heartbeat was awaited", out.startup_s);
+}
+
+/// A drive that sends no boot-up even after a reset is heard by a heartbeat `GUARD_PROBE`
+/// (100 ms) after it (one sent before the reset could still be on its way); the others do not
+/// wait for it.
+#[test]
+fn a_drive_without_boot_up_is_heard_by_its_heartbeat_from_the_guard_probe_on() {
+    let out = ran(boot_with(on_node(3, "no-boot-up"), &[], true, |rig| {
+        rig.heartbeat_ms = 30;
+        rig.keep_frames = true;
+    }));
+    for (node, (reset, boot_up, request)) in (1..).zip(reset_boot_up_and_first_request(&out)) {
+        match node {
+            3 => assert!(boot_up.is_none() && request - reset >= 0.1 && request - reset < 0.14, "node 3: reset at {reset:.4} s, first request {request:.4} s"),
+            _ => assert!(boot_up.is_some_and(|b| request >= b - 1e-9) && request - reset < 0.1, "node {node}: reset at {reset:.4} s, boot-up {boot_up:?}, first request {request:.4} s"),
+        }
+    }
 }

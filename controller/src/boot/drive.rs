@@ -46,8 +46,10 @@ enum Purpose {
 /// Where the drive's current step is.
 #[derive(Debug)]
 pub enum Phase {
-    /// Not heard yet; a guarded node is asked by node guarding every `GUARD_PROBE`.
-    WaitBootUp { guarded: bool },
+    /// Not heard yet; a guarded node is asked by node guarding every `GUARD_PROBE`. `reset_ns`:
+    /// when the boot reset the node's communication (a dry run does not): until `GUARD_PROBE`
+    /// after it, only its boot-up counts (a heartbeat may be from before the reset).
+    WaitBootUp { guarded: bool, reset_ns: Option<u64> },
     Identify(Identify),
     ConfigurePdo(ConfigurePdo),
     /// A step of one exchange: a setting, the rated check, the heartbeat, an inspection.
@@ -121,9 +123,10 @@ impl<'p> DriveBoot<'p> {
         self.link.next_due_ns()
     }
 
-    /// A boot-up, heartbeat or guard answer from the node.
-    pub fn on_heard(&mut self, now_ns: u64) {
-        if !matches!(self.phase, Phase::WaitBootUp { .. }) {
+    /// A boot-up (`boot_up`), heartbeat or guard answer from the node.
+    pub fn on_heard(&mut self, boot_up: bool, now_ns: u64) {
+        let Phase::WaitBootUp { reset_ns, .. } = self.phase else { return };
+        if !boot_up && reset_ns.is_some_and(|reset| now_ns < reset.saturating_add(GUARD_PROBE.as_nanos() as u64)) {
             return;
         }
         self.link.cancel();
@@ -221,7 +224,13 @@ impl<'p> DriveBoot<'p> {
         let dry = self.mode == Mode::Dry;
         match step {
             Step::BootUp { guarded } => {
-                self.phase = Phase::WaitBootUp { guarded: *guarded };
+                // CiA 302-2's boot of a slave not kept alive: reset its communication, and its
+                // boot-up says it is ready, at once, not at its next heartbeat.
+                let reset_ns = (!dry).then(|| {
+                    self.link.send(Message::Nmt { command: NmtCommand::ResetCommunication, node: Some(self.plan.node) });
+                    now_ns
+                });
+                self.phase = Phase::WaitBootUp { guarded: *guarded, reset_ns };
                 if *guarded {
                     self.on_wake(now_ns);
                 }
@@ -274,7 +283,7 @@ impl<'p> DriveBoot<'p> {
     /// A wait ended: ask again.
     fn on_wake(&mut self, now_ns: u64) {
         match self.phase {
-            Phase::WaitBootUp { guarded: true } => {
+            Phase::WaitBootUp { guarded: true, .. } => {
                 self.link.send(Message::GuardRequest { node: self.plan.node });
                 self.wait(GUARD_PROBE.as_nanos() as u64, now_ns);
             }

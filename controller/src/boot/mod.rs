@@ -79,7 +79,8 @@ pub fn run_plans(t: &mut dyn Transport, bus: &BusConfig, plans: &[DrivePlan], mo
         let Some(rx) = t.recv(Duration::from_nanos(due.saturating_sub(now)))? else { continue };
         let now = t.now_ns();
         match bus.decode(&rx.frame) {
-            Ok(Message::Heartbeat { node, .. } | Message::GuardResponse { node, .. }) => drives.iter_mut().filter(|d| d.node() == node).for_each(|d| d.on_heard(now)),
+            Ok(Message::Heartbeat { node, state }) => drives.iter_mut().filter(|d| d.node() == node).for_each(|d| d.on_heard(state == NmtState::BootUp, now)),
+            Ok(Message::GuardResponse { node, .. }) => drives.iter_mut().filter(|d| d.node() == node).for_each(|d| d.on_heard(false, now)),
             Ok(Message::SdoResponse { node, payload }) => drives.iter_mut().filter(|d| d.node() == node).for_each(|d| d.on_sdo_response(&payload, now)),
             _ => {}
         }

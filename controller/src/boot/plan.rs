@@ -25,8 +25,10 @@ pub struct DrivePlan {
 /// One step of a drive's boot.
 #[derive(Debug, Clone)]
 pub enum Step {
-    /// A boot-up, heartbeat or guard answer (a guarded node is asked every `GUARD_PROBE`); then
-    /// the node is sent to pre-operational (a previous controller may have left it operational).
+    /// The node's communication reset (CiA 302-2), then its boot-up; a heartbeat or guard answer
+    /// counts from `GUARD_PROBE` after the reset (a guarded node is asked every `GUARD_PROBE`);
+    /// then the node is sent to pre-operational (in case it did not reset). A dry run does not
+    /// reset: any of the three counts at once.
     BootUp { guarded: bool },
     /// 0x1000 must name CiA 402; 0x1018:1–4 against the bus file; 0x1008 by segmented upload.
     Identify(ExpectedIdentity),

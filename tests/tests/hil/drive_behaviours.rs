@@ -59,7 +59,9 @@ const CASES: &[Case] = &[
     runs("quick-stop-option:2", &[]),
     runs("quick-stop-option:5", &[]),
     runs("slow-mode-switch:3000", &[]),
-    refused("slow-mode-switch:8000", &[], &["node 1", "0x6061 is -1", "mode_switch_timeout_ms"]),
+    // Every drive is slow: the one whose poll first finds its deadline passed is named, and
+    // which that is depends on the boot-ups' order on the bus.
+    refused("slow-mode-switch:8000", &[], &["0x6061 is -1", "raise mode_switch_timeout_ms for node "]),
     runs("slow-mode-switch:8000", &["mode_switch_timeout_ms = 10000"]),
     runs("halt-blocks-mode-change", &[]),
     runs("mode-before-enable", &[]),

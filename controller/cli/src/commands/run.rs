@@ -80,7 +80,8 @@ pub struct Args {
     /// Fastest plausible leg speed (m/s): faster feedback is a fault.
     #[arg(long, default_value_t = 2.0, value_parser = bridge::cli::positive_number)]
     max_leg_speed: f64,
-    /// Run no stall probe beside the loop (it attributes each overrun burst to the host or to us).
+    /// Run no stall probe beside the loop (it attributes each overrun burst to the host or to us;
+    /// a lockstep run, which has no period to overrun, runs none).
     #[arg(long)]
     no_probe: bool,
     /// The RPDO1s' mean time from queued to received by their drives, less the SYNC's (µs), added
@@ -326,8 +327,9 @@ fn run_cyclic<'c, T: Transport>(a: &Args, plan: &Plan, cycle: &mut ControlCycle,
     // Samples for the report, all allocated before the first cycle.
     let keep = plan.keep_samples;
     let mut samples: Vec<ControllerSample> = Vec::with_capacity(if keep { cycles as usize + 1 } else { 0 });
-    // Stall probes: one per CPU, one priority above the loop, sharing nothing with it.
-    let probes = if a.no_probe {
+    // Stall probes: one per CPU, one priority above the loop, sharing nothing with it. Lockstep
+    // has no period to overrun, so nothing to attribute: no probe takes the CPUs' time there.
+    let probes = if a.no_probe || a.lockstep {
         Vec::new()
     } else {
         stall_probe::start_on_every_cpu(plan.period_ns, probe_priority(&host.realtime)).unwrap_or_else(|e| {
