@@ -240,15 +240,25 @@ impl ControlCycle {
 
 }
 
-/// Writes a trace as CSV: one row per cycle, every signal of `CycleRecord`.
-pub fn write_trace_csv(path: &std::path::Path, trace: &[CycleRecord]) -> std::io::Result<()> {
+/// Writes a trace as CSV: one row per cycle, every signal of `CycleRecord`; with `delivered`
+/// (a simulation through actuators) the force each actuator delivered to its leg over the cycle
+/// after it, `delivered1`..`delivered6`, beside the commanded `force1`..`force6`.
+pub fn write_trace_csv(path: &std::path::Path, trace: &[CycleRecord], delivered: Option<&[Vector6<f64>]>) -> std::io::Result<()> {
     use std::io::Write;
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     // The same columns as a telemetry record's CSV (`hil-bridge csv`).
-    writeln!(f, "{}", bridge::telemetry::signal_header())?;
+    write!(f, "{}", bridge::telemetry::signal_header())?;
+    if delivered.is_some() {
+        (1..=6).try_for_each(|i| write!(f, ",delivered{i}"))?;
+    }
+    writeln!(f)?;
     for r in trace {
         let groups = [r.q, r.qd, r.q_desired, r.joint_error, r.sync_error, r.sliding, r.forces, r.pose_error].map(Into::into);
         bridge::telemetry::write_signal_row(&mut f, r.cycle, r.t, groups)?;
+        if let Some(d) = delivered {
+            let row = d.get(r.cycle as usize).copied().unwrap_or_else(|| Vector6::repeat(f64::NAN));
+            row.iter().try_for_each(|v| write!(f, ",{v:e}"))?;
+        }
         writeln!(f)?;
     }
     f.flush()

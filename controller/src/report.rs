@@ -50,6 +50,9 @@ pub fn table3(summaries: &[RunSummary]) -> String {
     for s in summaries.iter().filter(|s| rows_of(s).is_none()) {
         out.push_str(&format!("{}: no data for t >= {after} s: the run ended at {:.2} s\n", s.law, s.ended_at_s));
     }
+    for s in summaries.iter().filter(|s| rows_of(s).is_some() && s.sim_stop_reason.is_some()) {
+        out.push_str(&format!("{}: its maxima are until it ended early, {}\n", s.law, s.sim_stop_reason.as_deref().unwrap_or_default()));
+    }
     for (row, name) in ROW_NAMES.iter().enumerate() {
         out.push_str(&format!("{name:<14}"));
         for (s, w) in summaries.iter().zip(&widths) {

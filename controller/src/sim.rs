@@ -37,6 +37,8 @@ pub struct SimOptions {
     pub quantise_forces: bool,
     /// Keep the plant's ground truth at every t_k (`SimulatedPlant::ground_truth`).
     pub record_ground_truth: bool,
+    /// An actuator between each drive and its leg (None: ideal force sources, exact sensors).
+    pub actuator: Option<hexapod_plant::ActuatorParams>,
 }
 
 /// Plant mass scales accepted (a plant a fifth or five times the model's).
@@ -44,7 +46,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false }
+        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None }
     }
 }
 
@@ -74,6 +76,11 @@ pub struct SimulatedPlant {
     applied: Vector6<f64>,
     /// `(t_k ns, truth at t_k)` while room lasts (reserved by `run_from`).
     ground_truth: Vec<(u64, PlantSample)>,
+    /// With actuators: the force each delivered to its leg over each period (its mean), while
+    /// room lasts (reserved by `run_from`).
+    delivered: Vec<Vector6<f64>>,
+    /// The legs whose i²t trip an EMCY has reported, a bit per leg.
+    overload_reported: u8,
 }
 
 impl SimulatedPlant {
@@ -90,12 +97,13 @@ impl SimulatedPlant {
             Plant::new(rig, initial, options.integrator_step_s, options.quantise)
         } else {
             Plant::new(&rig.with_masses_scaled(scale), initial, options.integrator_step_s, options.quantise)
-        };
+        }
+        .with_actuators(options.actuator)?;
         let m0 = plant.measure()?;
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new() })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), overload_reported: 0 })
     }
 
     pub fn state(&self) -> PlantState {
@@ -105,6 +113,17 @@ impl SimulatedPlant {
     /// The plant's truth at each t_k, `(ns, sample)` (`SimOptions::record_ground_truth`).
     pub fn ground_truth(&self) -> &[(u64, PlantSample)] {
         &self.ground_truth
+    }
+
+    /// With actuators, the mean force each delivered to its leg, period by period.
+    pub fn delivered_forces(&self) -> &[Vector6<f64>] {
+        &self.delivered
+    }
+
+    fn keep_delivered(&mut self) {
+        if let Some(f) = self.plant.delivered_forces().filter(|_| self.delivered.len() < self.delivered.capacity()) {
+            self.delivered.push(f);
+        }
     }
 
     fn keep_ground_truth(&mut self, cycle: u64) {
@@ -143,8 +162,17 @@ impl PlantPort for SimulatedPlant {
         for leg in 0..LEGS {
             let latched_ns = latched_cycle * self.period_ns;
             r.feedback[leg] = Some(LegSample { q: seen.q[leg], qd: seen.qd[leg], latched_ns, received_ns: latched_ns });
-            // The simulated drives are always in operation.
-            r.statusword[leg] = Some(State::OperationEnabled.statusword_bits());
+            // The simulated drives are in operation, unless an actuator's i²t tripped its drive.
+            let tripped = self.plant.overloaded_legs() >> leg & 1 == 1;
+            r.statusword[leg] = Some(if tripped { State::Fault } else { State::OperationEnabled }.statusword_bits());
+        }
+        // A drive that trips says so as a drive does: EMCY 0x2310 (continuous over-current),
+        // error register generic + current, once.
+        let new_trips = self.plant.overloaded_legs() & !self.overload_reported;
+        if new_trips != 0 {
+            let leg = new_trips.trailing_zeros();
+            r.emcy = Some(crate::port::EmcyReading { node: leg as u8 + 1, code: 0x2310, register: 0x03 });
+            self.overload_reported |= 1 << leg;
         }
         Ok(())
     }
@@ -153,7 +181,9 @@ impl PlantPort for SimulatedPlant {
         let applied = self.plant.applied_forces(forces);
         self.applied = applied;
         if self.fraction == 0.0 {
-            return Ok(self.plant.advance(&applied, self.period_s)?);
+            self.plant.advance(&applied, self.period_s)?;
+            self.keep_delivered();
+            return Ok(());
         }
         // A fractional delay: latch at t_{k+1} − f·T, inside this period.
         let before = (1.0 - self.fraction) * self.period_s;
@@ -161,7 +191,9 @@ impl PlantPort for SimulatedPlant {
         let m = self.plant.measure()?;
         let n = self.latched.len();
         self.latched[(cycle + 1) as usize % n] = (cycle + 1, Measurement { q: m.q, qd: m.qd });
-        Ok(self.plant.advance(&applied, self.period_s - before)?)
+        self.plant.advance(&applied, self.period_s - before)?;
+        self.keep_delivered();
+        Ok(())
     }
 }
 
@@ -183,13 +215,32 @@ pub fn run(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result
 
 /// Runs `cycles` control cycles from a given plant state, through the one control loop.
 pub fn run_from(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<SimulatedPlant, SimError> {
+    match run_from_to_stop(cycle, options, cycles, initial)? {
+        (plant, None) => Ok(plant),
+        (_, Some((t_s, stop))) => Err(SimError::Stopped { t_s, stop }),
+    }
+}
+
+/// As `run`, a stop in the safe state being a result: the plant, and when and why it stopped.
+pub fn run_to_stop(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -> Result<(SimulatedPlant, Option<(f64, Stop)>), SimError> {
+    let initial = PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
+    run_from_to_stop(cycle, options, cycles, initial)
+}
+
+fn run_from_to_stop(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<(SimulatedPlant, Option<(f64, Stop)>), SimError> {
     let mut plant = SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, options)?;
     if options.record_ground_truth {
         plant.ground_truth = Vec::with_capacity(cycles as usize);
     }
+    if options.actuator.is_some() {
+        plant.delivered = Vec::with_capacity(cycles as usize);
+    }
     let held = plant.latched[0].1;
-    run_on(&mut plant, cycle, cycles, held)?;
-    Ok(plant)
+    match run_on(&mut plant, cycle, cycles, held) {
+        Ok(()) => Ok((plant, None)),
+        Err(SimError::Stopped { t_s, stop }) => Ok((plant, Some((t_s, stop)))),
+        Err(e) => Err(e),
+    }
 }
 
 /// Runs `cycles` control cycles on any simulated plant (`held`: the feedback before the first).

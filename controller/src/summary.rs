@@ -41,6 +41,9 @@ pub struct RunSummary {
     /// Runs on a real bus (UDP, SocketCAN), in real time or lockstep.
     #[serde(flatten)]
     pub real: Option<RealBusSummary>,
+    /// An offline run that ended early in the safe state (a drive's i²t tripped): why.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sim_stop_reason: Option<String>,
 }
 
 /// The Table 3 figures (t ≥ `after_s`); the maxima are null when the run ended before the window.
@@ -74,6 +77,9 @@ pub struct SimConditions {
     /// A real-time run's timing replayed (`--replay-timing`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replay: Option<ReplayConditions>,
+    /// The actuator behind each drive (`--actuator`); absent: ideal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuator: Option<String>,
 }
 
 /// What a replay replayed: the files, the sources taken out, the ages the timing holds.
@@ -251,11 +257,12 @@ impl RunSummary {
             bus_loop: None,
             modelled: None,
             real: None,
+            sim_stop_reason: None,
         }
     }
 
     pub fn stop_reason(&self) -> Option<&str> {
-        self.bus_loop.as_ref().and_then(|b| b.stop_reason.as_deref())
+        self.bus_loop.as_ref().and_then(|b| b.stop_reason.as_deref()).or(self.sim_stop_reason.as_deref())
     }
 
     /// What the latency report says in words beyond the samples.
@@ -300,7 +307,7 @@ mod tests {
     #[test]
     fn a_summary_round_trips_through_json_with_its_parts() {
         let mut m = TrackingMetrics::new(1.0);
-        let offline = RunSummary { conditions: Some(SimConditions { feedback_delay_cycles: 0.3, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: None, replay: None }), ..RunSummary::new("ftsm", 6.0, 1000.0, 628, &m) };
+        let offline = RunSummary { conditions: Some(SimConditions { feedback_delay_cycles: 0.3, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: None, replay: None, actuator: None }), ..RunSummary::new("ftsm", 6.0, 1000.0, 628, &m) };
         let text = serde_json::to_string(&offline).unwrap();
         let back: RunSummary = serde_json::from_str(&text).unwrap();
         assert_eq!(back, offline);
@@ -353,7 +360,7 @@ mod tests {
         let back: RunSummary = serde_json::from_str(&serde_json::to_string(&real).unwrap()).unwrap();
         assert_eq!(back, real);
         let modelled = RunSummary {
-            conditions: Some(SimConditions { feedback_delay_cycles: 0.0, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: Some(0.05), replay: None }),
+            conditions: Some(SimConditions { feedback_delay_cycles: 0.0, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: Some(0.05), replay: None, actuator: None }),
             bus_loop: Some(bus_loop()),
             modelled: Some(ModelledBusSummary {
                 bus_model: "fd:1000000:5000000".into(),

@@ -411,3 +411,67 @@ fn judge_run_answers_the_demo_by_its_exit_status() {
     let (code, _, err) = judge(&["--law", "ftsm", "--summary", &path("bad.json"), "--status", "1"]);
     assert!(code == Some(2) && err.contains("--summary") && err.contains("not a run summary"), "{code:?} {err}");
 }
+
+/// The columns of a trace CSV by name.
+fn trace_columns(path: &std::path::Path, names: &[&str]) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let index: Vec<usize> = names.iter().map(|n| header.iter().position(|h| h == n).unwrap_or_else(|| panic!("no column {n} in {header:?}"))).collect();
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    index.iter().map(|&i| rows.iter().map(|r| r[i]).collect()).collect()
+}
+
+/// `--actuator ideal` is the plant without actuators to the byte (table and trace); the
+/// ball-screw preset's trace adds the force each drive delivered into its screw, which follows
+/// the command (quantised as the RPDO carries it, cut at the drive's peak) as a second-order
+/// loop of the preset's bandwidth and damping does: integrated here on its own, from the trace's
+/// commands alone.
+#[test]
+fn the_ideal_actuator_changes_nothing_and_the_ballscrew_one_delivers_its_forces_late() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = |n: &str| tmp.path().join(n);
+    let (ok, plain, err) = run(&["sim", "--law", "all", "--duration", "1.2"]);
+    assert!(ok, "{err}");
+    let (ok, ideal, err) = run(&["sim", "--law", "all", "--duration", "1.2", "--actuator", "ideal"]);
+    assert!(ok, "{err}");
+    assert_eq!(plain, ideal);
+    for (name, extra) in [("plain.csv", None), ("ideal.csv", Some("ideal")), ("screw.csv", Some("ballscrew-servo"))] {
+        let file = path(name);
+        let mut args = vec!["sim", "--law", "asstc", "--duration", "1.2", "--trace", file.to_str().unwrap()];
+        args.extend(extra.iter().flat_map(|a| ["--actuator", a]));
+        let (ok, _, err) = run(&args);
+        assert!(ok, "{name}: {err}");
+    }
+    assert_eq!(std::fs::read(path("plain.csv")).unwrap(), std::fs::read(path("ideal.csv")).unwrap());
+    // The preset: 1 kHz, damping 0.7, peak 13 460 N, efficiency 0.9; the RPDO's force unit 10 N.
+    let (w, z, peak, eta, period) = (std::f64::consts::TAU * 1000.0, 0.7, 13_460.0, 0.9, 1e-3);
+    for leg in 1..=6 {
+        let cols = trace_columns(&path("screw.csv"), &[&format!("force{leg}"), &format!("delivered{leg}")]);
+        let (u, d) = (&cols[0], &cols[1]);
+        let steps = 20_000;
+        let h = period / steps as f64;
+        let (mut f, mut rate) = (0.0f64, 0.0f64);
+        let mut worst = (0.0f64, 0);
+        let mut saturated = 0;
+        for k in 0..u.len() {
+            let command = ((u[k] / 10.0).round() * 10.0).clamp(-peak, peak);
+            saturated += usize::from(command.abs() == peak);
+            let mut mean = 0.0;
+            for _ in 0..steps {
+                // Semi-implicit Euler at 50 ns.
+                rate += (w * w * (command - f) - 2.0 * z * w * rate) * h;
+                f += rate * h;
+                mean += f / steps as f64;
+            }
+            // From 20 ms on the start (the loop held the platform before) has died out.
+            if k >= 20 && (d[k] - eta * mean).abs() > worst.0 {
+                worst = ((d[k] - eta * mean).abs(), k);
+            }
+        }
+        println!("leg {leg}: delivered against the loop integrated here: worst {:.1} N at cycle {}; {saturated} cycles at the peak", worst.0, worst.1);
+        assert!(worst.0 < 3.0, "leg {leg}: {} N off at cycle {}", worst.0, worst.1);
+    }
+    let (ok, _, err) = run(&["sim", "--actuator", "no-such-actuator.toml"]);
+    assert!(!ok && err.contains("--actuator: no-such-actuator.toml: cannot read") && err.contains("ballscrew-servo"), "{err}");
+}

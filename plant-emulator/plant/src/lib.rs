@@ -4,14 +4,16 @@
 //!
 //! Both the emulated drives (`plant-emulator`) and the controller's offline simulation use it, so
 //! a lockstep run over the bus and `controller sim` compute the same numbers; the controller's
-//! library links the plant without the emulated drives. The actuator models of the next issue go
-//! here too, beside `Plant`.
+//! library links the plant without the emulated drives. `actuator`: what stands between a drive's
+//! force command and its leg on a real rig (`Plant::with_actuators`).
 //!
-//! No bus, no clock, no I/O: the crate links neither transports nor telemetry
+//! No bus, no clock, no I/O but reading a rig or actuator file: the crate links neither transports nor telemetry
 //! (`tests/tests/seams.rs`).
 
 pub use hexapod_model::dynamics;
+pub mod actuator;
 mod plant;
 
 pub use dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator, DEFAULT_STEP_S};
+pub use actuator::{load_actuator, ActuatorError, ActuatorParams, LegActuator};
 pub use plant::{LegMeasurement, Plant};

@@ -10,6 +10,7 @@ use hexapod_model::{Rig, LEGS};
 use hexapod_protocol::scaling::PdoScaling;
 use nalgebra::Vector6;
 
+use crate::actuator::{ActuatorParams, LegActuator};
 use crate::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator};
 
 /// Stiffness and damping of an engaged holding brake (a leg held at its length).
@@ -34,6 +35,17 @@ pub struct Plant {
     max_force_n: f64,
     /// Leg length each engaged brake holds (None: released).
     brakes: [Option<f64>; LEGS],
+    /// The actuators between the drives and the legs (None: ideal force sources, exact sensors).
+    actuators: Option<Actuators>,
+}
+
+/// The six legs' actuators, and the mean force each drive delivered into its screw over the
+/// last `advance`.
+#[derive(Debug, Clone)]
+struct Actuators {
+    params: ActuatorParams,
+    legs: [LegActuator; LEGS],
+    delivered: Vector6<f64>,
 }
 
 impl Plant {
@@ -46,7 +58,40 @@ impl Plant {
             forces_quantised: true,
             max_force_n: rig.max_force_n,
             brakes: [None; LEGS],
+            actuators: None,
         }
+    }
+
+    /// The plant with an actuator per leg (`None`: ideal), each at rest holding the platform
+    /// where it is.
+    pub fn with_actuators(mut self, params: Option<ActuatorParams>) -> Result<Plant, DynamicsError> {
+        self.actuators = match params {
+            None => None,
+            Some(params) => {
+                let q = self.legs()?.q;
+                let hold = self.integrator.dynamics.holding_forces(&self.state.pose)?;
+                let legs = std::array::from_fn(|i| LegActuator::holding(&params, q[i], hold[i]));
+                Some(Actuators { params, legs, delivered: hold })
+            }
+        };
+        Ok(self)
+    }
+
+    /// The mean force each drive delivered into its screw over the last `advance`: the force
+    /// loop's output through the screw's efficiency, before the rotor's inertia, friction and the
+    /// screw's compliance act on it (None: ideal, the applied force is what the leg gets).
+    pub fn delivered_forces(&self) -> Option<Vector6<f64>> {
+        self.actuators.as_ref().map(|a| a.delivered)
+    }
+
+    /// Each leg's actuator (None: ideal).
+    pub fn actuator_states(&self) -> Option<&[LegActuator; LEGS]> {
+        self.actuators.as_ref().map(|a| &a.legs)
+    }
+
+    /// The drives whose i²t tripped, a bit per leg.
+    pub fn overloaded_legs(&self) -> u8 {
+        self.actuators.as_ref().map_or(0, |a| a.legs.iter().enumerate().filter(|(_, l)| l.tripped).fold(0, |m, (i, _)| m | 1 << i))
     }
 
     pub fn rig(&self) -> &Rig {
@@ -60,9 +105,13 @@ impl Plant {
         Ok(LegMeasurement { q: g.strokes, qd: j * self.state.rates })
     }
 
-    /// What the drives report.
+    /// What the drives report: the legs, or with actuators their encoders and velocity
+    /// estimates.
     pub fn measure(&self) -> Result<LegMeasurement, DynamicsError> {
-        let m = self.legs()?;
+        let m = match &self.actuators {
+            None => self.legs()?,
+            Some(a) => LegMeasurement { q: Vector6::from_fn(|i, _| a.legs[i].encoder_m(&a.params)), qd: Vector6::from_fn(|i, _| a.legs[i].velocity_estimate) },
+        };
         if self.quantise {
             Ok(LegMeasurement { q: m.q.map(|x| self.scaling.quantise_position(x)), qd: m.qd.map(|x| self.scaling.quantise_velocity(x)) })
         } else {
@@ -104,6 +153,9 @@ impl Plant {
             self.state.rates = Vector6::zeros();
             return Ok(());
         }
+        if self.actuators.is_some() {
+            return self.advance_through_actuators(applied, dt);
+        }
         if self.brakes.iter().all(|b| b.is_none()) {
             self.state = self.integrator.advance(&self.state, applied, dt)?;
             return Ok(());
@@ -121,6 +173,38 @@ impl Plant {
             }
             self.state = self.integrator.step_by(&self.state, &f, h)?;
             left -= h;
+        }
+        Ok(())
+    }
+
+    /// Advances by `dt` through the actuators: each integrator step, every actuator runs with its
+    /// leg moving as it moves at the step's start, and the platform takes their mean forces. A
+    /// braked leg is held by its brake; its actuator follows, delivering nothing.
+    fn advance_through_actuators(&mut self, applied: &Vector6<f64>, dt: f64) -> Result<(), DynamicsError> {
+        let mut left = dt;
+        let mut delivered = Vector6::zeros();
+        while left > self.integrator.step_s * 1e-6 {
+            let h = if left < self.integrator.step_s * (1.0 + 1e-9) { left } else { self.integrator.step_s };
+            let m = self.legs()?;
+            let brakes = self.brakes;
+            let Some(a) = self.actuators.as_mut() else { break };
+            let mut f = Vector6::zeros();
+            for i in 0..LEGS {
+                f[i] = match brakes[i] {
+                    None => a.legs[i].advance(&a.params, applied[i], m.q[i], m.qd[i], h),
+                    Some(hold) => {
+                        let brake = -BRAKE_STIFFNESS_N_PER_M * (m.q[i] - hold) - BRAKE_DAMPING_N_S_PER_M * m.qd[i];
+                        a.legs[i] = LegActuator { heat: a.legs[i].heat, tripped: a.legs[i].tripped, ..LegActuator::holding(&a.params, m.q[i], 0.0) };
+                        brake
+                    }
+                };
+            }
+            self.state = self.integrator.step_by(&self.state, &f, h)?;
+            delivered += Vector6::from_fn(|i, _| a.legs[i].delivered_n) * h;
+            left -= h;
+        }
+        if let Some(a) = self.actuators.as_mut() {
+            a.delivered = delivered / dt;
         }
         Ok(())
     }

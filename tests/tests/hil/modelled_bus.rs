@@ -44,6 +44,9 @@ fn can_fd_and_two_classic_buses_carry_the_cycle_with_no_missed_feedback() {
         assert_eq!(o.cycles_run, 2000, "{spec}");
         assert_eq!(o.counts.missed_feedback, 0, "{spec}: {:?}", o.counts.missed_feedback_by_leg);
         assert_eq!(o.counts.late_feedback, 0, "{spec}");
+        // Every frame the drives sent got a place in a queue (a heartbeat due while a TPDO1 was
+        // handed over ahead was once dropped here).
+        assert_eq!((out.counters.agent_unroutable, out.counters.agent_queue_full), (0, 0), "{spec}");
         assert_eq!(o.latencies.bus_rtt.len(), 2000, "{spec}: every cycle's six TPDO1 in");
         // SYNC to the sixth TPDO1 within the 0.8 ms deadline, and each bus busy less than the period.
         assert!(o.latencies.bus_rtt.max() < 800_000, "{spec}: bus_rtt max {} ns", o.latencies.bus_rtt.max());

@@ -399,7 +399,7 @@ fn write_records(a: &Args, cycle: &ControlCycle, outcome: &LoopOutcome, period_n
         controller::plots::write_run_plots(dir, &[(a.law, cycle.trace().to_vec())]).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
     }
     if let Some(p) = &a.out.trace {
-        controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))?;
+        controller::cycle::write_trace_csv(p, cycle.trace(), None).map_err(|e| format!("--trace {}: {e}", p.display()))?;
     }
     if let Some(p) = &a.timing {
         let record = outcome.timing_record(period_ns).ok_or_else(|| format!("--timing {}: no cycle ran", p.display()))?;

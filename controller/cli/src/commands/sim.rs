@@ -65,6 +65,10 @@ pub struct Args {
     /// Blend the trajectory's corners over this many seconds (sharp corners when absent).
     #[arg(long, value_parser = bridge::cli::positive_number)]
     smooth_corners: Option<f64>,
+    /// An actuator behind each drive: a preset (ideal, ballscrew-servo: rigs/actuators/) or a
+    /// file; ideal (force sources with exact sensors) when absent.
+    #[arg(long, value_name = "NAME|FILE", conflicts_with_all = ["bus_model", "replay_timing"])]
+    actuator: Option<String>,
     /// RK4 step of the plant (s).
     #[arg(long, default_value_t = 1e-4, value_parser = bridge::cli::positive_number)]
     plant_step: f64,
@@ -223,6 +227,8 @@ struct Recorded {
     t0_ns: u64,
     ground_truth: Vec<(u64, bridge::telemetry::PlantSample)>,
     frames: Vec<(u64, bridge::frame::Frame)>,
+    /// Through actuators: each period's mean delivered forces.
+    delivered: Option<Vec<nalgebra::Vector6<f64>>>,
 }
 
 /// One law's run on the modelled bus: the summary's bus parts, with the bus files written.
@@ -257,7 +263,7 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
         let gantt = modelled_run::cycle_gantt(&run, k, cycle.period_s, setup.opts.feedback_deadline_fraction);
         hil_report::plot::write_gantt(dir, &format!("bus-cycle-{k}"), &gantt).map_err(|e| format!("--bus-gantt {}: {e}", dir.display()))?;
     }
-    let recorded = Recorded { t0_ns: (run.first_cycle_s * 1e9).round() as u64, ground_truth: run.ground_truth.clone(), frames: bridge::bus_timeline::delivered(&run.frames) };
+    let recorded = Recorded { t0_ns: (run.first_cycle_s * 1e9).round() as u64, ground_truth: run.ground_truth.clone(), frames: bridge::bus_timeline::delivered(&run.frames), delivered: None };
     Ok((out.cycles_run, BusLoopSummary::of(out, run.undecoded.total(), run.injected, run.shutdown_errors.clone()), modelled, recorded))
 }
 
@@ -280,7 +286,11 @@ pub fn main(a: Args) -> Outcome {
     if let Some(flag) = a.out.recording_flag() {
         check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
-    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some() };
+    let actuator = match &a.actuator {
+        Some(name) => hexapod_plant::load_actuator(name).map_err(|e| format!("--actuator: {e}"))?,
+        None => None,
+    };
+    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some(), actuator };
     let replay = replay_timing(&a.replay)?;
     let modelled = match &a.bus.bus_model {
         Some(spec) => {
@@ -291,7 +301,7 @@ pub fn main(a: Args) -> Outcome {
         }
         None => None,
     };
-    let conditions = SimConditions { feedback_delay_cycles: a.feedback_delay_cycles, plant_mass_scale: a.plant_mass_scale, quantised: !a.no_quantise, smooth_corners_s: a.smooth_corners, replay: replay.as_ref().map(|(_, c)| c.clone()) };
+    let conditions = SimConditions { feedback_delay_cycles: a.feedback_delay_cycles, plant_mass_scale: a.plant_mass_scale, quantised: !a.no_quantise, smooth_corners_s: a.smooth_corners, replay: replay.as_ref().map(|(_, c)| c.clone()), actuator: a.actuator.clone().filter(|_| actuator.is_some()) };
     let mut results = Vec::new();
     let mut traces = Vec::new();
     for kind in kinds {
@@ -306,17 +316,20 @@ pub fn main(a: Args) -> Outcome {
                 (RunSummary { conditions: Some(conditions.clone()), bus_loop: Some(bus_loop), modelled: Some(bus), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles_run, &cycle.metrics) }, recorded)
             }
             None => {
-                let ground_truth = match &replay {
-                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| Vec::new()).map_err(|e| e.to_string()),
-                    None => sim::run(&mut cycle, options, cycles).map(|plant| plant.ground_truth().to_vec()).map_err(|e| e.to_string()),
+                // A drive that tripped ends its law's run in the safe state: a result, as on the bus.
+                let (ground_truth, delivered, stopped) = match &replay {
+                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| (Vec::new(), None, None)).map_err(|e| e.to_string()),
+                    None => sim::run_to_stop(&mut cycle, options, cycles).map(|(plant, stopped)| (plant.ground_truth().to_vec(), options.actuator.map(|_| plant.delivered_forces().to_vec()), stopped)).map_err(|e| e.to_string()),
                 }
                 .map_err(|e| format!("{}: {e}", kind.name()))?;
-                (RunSummary { conditions: Some(conditions.clone()), ..RunSummary::new(kind.name(), a.duration, a.rate, cycles, &cycle.metrics) }, Recorded { ground_truth, ..Recorded::default() })
+                let ran = stopped.as_ref().map_or(cycles, |(t_s, _)| (t_s * a.rate).round() as u64);
+                let summary = RunSummary { conditions: Some(conditions.clone()), sim_stop_reason: stopped.map(|(t_s, stop)| format!("at t = {t_s:.3} s: {stop}")), ..RunSummary::new(kind.name(), a.duration, a.rate, ran, &cycle.metrics) };
+                (summary, Recorded { ground_truth, delivered, ..Recorded::default() })
             }
         };
         // The trace and the recording are written side by side (two files, two cores).
         std::thread::scope(|scope| {
-            let trace = a.out.trace.as_ref().map(|p| scope.spawn(|| controller::cycle::write_trace_csv(p, cycle.trace()).map_err(|e| format!("--trace {}: {e}", p.display()))));
+            let trace = a.out.trace.as_ref().map(|p| scope.spawn(|| controller::cycle::write_trace_csv(p, cycle.trace(), recorded.delivered.as_deref()).map_err(|e| format!("--trace {}: {e}", p.display()))));
             if let Some(p) = &a.out.mcap {
                 let bus = modelled.as_ref().map_or_else(bridge::canopen::BusConfig::default_six, |m| m.rig.bus.clone());
                 let recording = controller::recording::RunRecording { cycle: &cycle, samples: None, t0_ns: recorded.t0_ns, ground_truth: &recorded.ground_truth, frames: &recorded.frames, bus: &bus, summary: &summary, latency: None };

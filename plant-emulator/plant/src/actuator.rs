@@ -1,0 +1,278 @@
+//! What stands between a drive's force command and its leg on a real rig: the drive's force
+//! (current) loop, the motor's rotor reflected through the screw, friction at the nut, the
+//! screw's axial compliance, and an encoder that counts, with the drive's velocity estimate.
+//!
+//! Per leg, along the leg's axis (a two-mass leg: the motor side `x` with the reflected rotor
+//! mass, the leg side the platform's stroke `q`):
+//! - force loop: f'' = ω²(u − f) − 2ζω f' (u: the command the drive holds, sampled at its
+//!   arrival), f cut to the drive's peak; i²t: a heat state that reaches 1 after `peak_time_s`
+//!   at the peak from cold and cools below the continuous force; at 1 the drive trips.
+//! - rotor: m_r x'' = η f − F_screw − F_friction, m_r = J (2π / lead)².
+//! - screw: F_screw = k (x − q) + c (x' − q'), the force on the leg.
+//! - friction: stuck while |x'| = 0 and the force it must hold is at most the breakaway force
+//!   (no creep), else Coulomb + Stribeck + viscous against the motion.
+//! - encoder: x counted in whole increments; the velocity the drive reports is the counts'
+//!   difference over each sub-step through a first-order filter at `velocity_filter_hz`.
+//!
+//! Pure arithmetic: no I/O, no allocation; `Plant` calls it between the platform's RK4 steps.
+
+use serde::Deserialize;
+
+/// One actuator's parameters, as a preset file gives them (`rigs/actuators/*.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorParams {
+    pub force_bandwidth_hz: f64,
+    pub force_damping: f64,
+    pub peak_force_n: f64,
+    pub continuous_force_n: f64,
+    pub peak_time_s: f64,
+    pub rotor_inertia_kg_m2: f64,
+    pub screw_lead_m: f64,
+    pub screw_efficiency: f64,
+    pub coulomb_n: f64,
+    pub breakaway_n: f64,
+    pub stribeck_velocity_m_s: f64,
+    pub viscous_n_s_per_m: f64,
+    pub screw_stiffness_n_per_m: f64,
+    pub screw_damping_n_s_per_m: f64,
+    pub encoder_increments_per_m: f64,
+    pub velocity_filter_hz: f64,
+}
+
+/// An actuator file: `model = "ideal"` (a force source with exact sensors) or
+/// `model = "two-mass"` with its parameters.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "model", rename_all = "kebab-case", deny_unknown_fields)]
+enum ActuatorFile {
+    Ideal,
+    TwoMass(ActuatorParams),
+}
+
+/// The presets shipped, by name.
+pub const PRESETS: [(&str, &str); 2] = [
+    ("ideal", include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/actuators/ideal.toml"))),
+    ("ballscrew-servo", include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/actuators/ballscrew-servo.toml"))),
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActuatorError {
+    #[error("{file}: cannot read: {source} (nor is it a preset: {presets})")]
+    Io { file: String, source: std::io::Error, presets: String },
+    #[error("{file}: {message}")]
+    Parse { file: String, message: String },
+    #[error("{file}: {field} {reason}")]
+    Invalid { file: String, field: &'static str, reason: String },
+}
+
+/// `--actuator NAME|FILE`: a preset's name, else a file. None: the ideal actuator.
+pub fn load_actuator(name_or_file: &str) -> Result<Option<ActuatorParams>, ActuatorError> {
+    match PRESETS.iter().find(|(name, _)| *name == name_or_file) {
+        Some((name, text)) => parse_actuator(text, &format!("preset {name}")),
+        None => {
+            let text = std::fs::read_to_string(name_or_file).map_err(|source| ActuatorError::Io { file: name_or_file.to_string(), source, presets: PRESETS.map(|(name, _)| name).join(", ") })?;
+            parse_actuator(&text, name_or_file)
+        }
+    }
+}
+
+/// Parses and checks an actuator file; the error names the file and the field.
+pub fn parse_actuator(text: &str, file: &str) -> Result<Option<ActuatorParams>, ActuatorError> {
+    let parsed: ActuatorFile = toml::from_str(text).map_err(|e| ActuatorError::Parse { file: file.to_string(), message: e.to_string() })?;
+    match parsed {
+        ActuatorFile::Ideal => Ok(None),
+        ActuatorFile::TwoMass(p) => p.checked(file).map(Some),
+    }
+}
+
+impl ActuatorParams {
+    fn checked(self, file: &str) -> Result<ActuatorParams, ActuatorError> {
+        let bad = |field: &'static str, reason: String| ActuatorError::Invalid { file: file.to_string(), field, reason };
+        let positive = [
+            ("force_bandwidth_hz", self.force_bandwidth_hz),
+            ("force_damping", self.force_damping),
+            ("peak_force_n", self.peak_force_n),
+            ("continuous_force_n", self.continuous_force_n),
+            ("peak_time_s", self.peak_time_s),
+            ("rotor_inertia_kg_m2", self.rotor_inertia_kg_m2),
+            ("screw_lead_m", self.screw_lead_m),
+            ("screw_efficiency", self.screw_efficiency),
+            ("stribeck_velocity_m_s", self.stribeck_velocity_m_s),
+            ("screw_stiffness_n_per_m", self.screw_stiffness_n_per_m),
+            ("encoder_increments_per_m", self.encoder_increments_per_m),
+            ("velocity_filter_hz", self.velocity_filter_hz),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(field, format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        for (field, v) in [("coulomb_n", self.coulomb_n), ("breakaway_n", self.breakaway_n), ("viscous_n_s_per_m", self.viscous_n_s_per_m), ("screw_damping_n_s_per_m", self.screw_damping_n_s_per_m)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(field, format!("must be a finite number >= 0, got {v}")));
+            }
+        }
+        if self.screw_efficiency > 1.0 {
+            return Err(bad("screw_efficiency", format!("is a fraction of at most 1, got {}", self.screw_efficiency)));
+        }
+        if self.breakaway_n < self.coulomb_n {
+            return Err(bad("breakaway_n", format!("{} N is below coulomb_n {} N (the force to start moving is at least the force to keep moving)", self.breakaway_n, self.coulomb_n)));
+        }
+        if self.continuous_force_n > self.peak_force_n {
+            return Err(bad("continuous_force_n", format!("{} N is above peak_force_n {} N", self.continuous_force_n, self.peak_force_n)));
+        }
+        Ok(self)
+    }
+
+    /// The rotor's inertia as a mass along the leg (kg): J (2π / lead)².
+    pub fn reflected_mass_kg(&self) -> f64 {
+        self.rotor_inertia_kg_m2 * (std::f64::consts::TAU / self.screw_lead_m).powi(2)
+    }
+
+    /// The force loop's natural angular frequency (rad/s).
+    fn omega(&self) -> f64 {
+        std::f64::consts::TAU * self.force_bandwidth_hz
+    }
+
+    /// The longest sub-step that resolves the fastest part (the force loop, the rotor on the
+    /// screw, the dampers' time constants) with RK4: a fifth of its time scale.
+    pub fn sub_step_s(&self) -> f64 {
+        let m = self.reflected_mass_kg();
+        let fastest = [self.omega(), (self.screw_stiffness_n_per_m / m).sqrt(), (self.screw_damping_n_s_per_m + self.viscous_n_s_per_m) / m].into_iter().fold(0.0, f64::max);
+        0.2 / fastest
+    }
+
+    /// The dry friction's level at velocity `v` (N): the breakaway force at rest falling to the
+    /// Coulomb force over the Stribeck velocity (viscous friction comes on top).
+    pub fn dry_friction_n(&self, v: f64) -> f64 {
+        self.coulomb_n + (self.breakaway_n - self.coulomb_n) * (-(v / self.stribeck_velocity_m_s).powi(2)).exp()
+    }
+}
+
+/// One leg's actuator state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LegActuator {
+    /// The force the drive's loop delivers (N) and its rate (N/s).
+    pub force_n: f64,
+    pub force_rate: f64,
+    /// The motor side's position along the leg (m) and its velocity.
+    pub motor_m: f64,
+    pub motor_m_s: f64,
+    /// The heat of i²t: 1 trips the drive.
+    pub heat: f64,
+    pub tripped: bool,
+    /// The encoder's count and the drive's filtered velocity estimate (m/s).
+    pub counts: i64,
+    pub velocity_estimate: f64,
+    /// The force the drive delivered into the screw over the last `advance` (η f, its mean).
+    pub delivered_n: f64,
+}
+
+impl LegActuator {
+    /// At rest, holding `force_n` on the leg at stroke `q`: the screw compressed by the force, the
+    /// drive delivering it through the efficiency, the encoder reading the motor side.
+    pub fn holding(p: &ActuatorParams, q: f64, force_n: f64) -> LegActuator {
+        let motor_m = q + force_n / p.screw_stiffness_n_per_m;
+        LegActuator { force_n: force_n / p.screw_efficiency, motor_m, counts: (motor_m * p.encoder_increments_per_m).round() as i64, ..LegActuator::default() }
+    }
+
+    /// The force on the leg from the screw, the leg at `q`, `qd`.
+    pub fn screw_force_n(&self, p: &ActuatorParams, q: f64, qd: f64) -> f64 {
+        p.screw_stiffness_n_per_m * (self.motor_m - q) + p.screw_damping_n_s_per_m * (self.motor_m_s - qd)
+    }
+
+    /// The position the encoder reports (m).
+    pub fn encoder_m(&self, p: &ActuatorParams) -> f64 {
+        self.counts as f64 / p.encoder_increments_per_m
+    }
+
+    /// Advances by `h` under the command `command_n` with the leg moving from `q` at `qd`;
+    /// returns the mean force on the leg over `h` (and keeps the drive's in `delivered_n`).
+    /// Sub-steps of at most `p.sub_step_s()`.
+    pub fn advance(&mut self, p: &ActuatorParams, command_n: f64, q: f64, qd: f64, h: f64) -> f64 {
+        let n = (h / p.sub_step_s()).ceil().max(1.0) as usize;
+        let dt = h / n as f64;
+        let (mut on_leg, mut delivered) = (0.0, 0.0);
+        for i in 0..n {
+            let t0 = i as f64 * dt;
+            let (screw, drive) = self.sub_step(p, command_n, q + qd * t0, qd, dt);
+            on_leg += screw * dt;
+            delivered += drive * dt;
+        }
+        self.delivered_n = p.screw_efficiency * delivered / h;
+        on_leg / h
+    }
+
+    /// One sub-step of `dt`; returns the mean screw force over it and the force loop's mean
+    /// output (RK4's weights on its stages).
+    fn sub_step(&mut self, p: &ActuatorParams, command_n: f64, q: f64, qd: f64, dt: f64) -> (f64, f64) {
+        let u = if self.tripped { 0.0 } else { command_n.clamp(-p.peak_force_n, p.peak_force_n) };
+        let (w, zeta, m, eta) = (p.omega(), p.force_damping, p.reflected_mass_kg(), p.screw_efficiency);
+        let drive = eta * self.force_n - self.screw_force_n(p, q, qd);
+        // Stuck: the rotor holds while the force it must resist is within the breakaway force.
+        let stuck = self.motor_m_s == 0.0 && drive.abs() <= p.breakaway_n;
+        // Sliding, friction opposes the sub-step's first direction throughout it (RK4's stages
+        // must not see its sign flip: that pumps energy in and creeps); a reversal inside the
+        // sub-step is a stop, found below.
+        let direction = if self.motor_m_s != 0.0 { self.motor_m_s.signum() } else { drive.signum() };
+        let friction = |v: f64| direction * p.dry_friction_n(v) + p.viscous_n_s_per_m * v;
+        // State: (f, f', x, x'); the leg at q + qd t inside the sub-step.
+        let deriv = |s: [f64; 4], t: f64| -> ([f64; 4], f64) {
+            let screw = p.screw_stiffness_n_per_m * (s[2] - (q + qd * t)) + p.screw_damping_n_s_per_m * (s[3] - qd);
+            let force_rate = [s[1], w * w * (u - s[0]) - 2.0 * zeta * w * s[1]];
+            match stuck {
+                true => ([force_rate[0], force_rate[1], 0.0, 0.0], screw),
+                false => ([force_rate[0], force_rate[1], s[3], (eta * s[0] - screw - friction(s[3])) / m], screw),
+            }
+        };
+        let s0 = [self.force_n, self.force_rate, self.motor_m, self.motor_m_s];
+        let add = |s: [f64; 4], k: [f64; 4], c: f64| std::array::from_fn::<f64, 4, _>(|i| s[i] + k[i] * c);
+        let (k1, f1) = deriv(s0, 0.0);
+        let s2 = add(s0, k1, dt / 2.0);
+        let (k2, f2) = deriv(s2, dt / 2.0);
+        let s3 = add(s0, k2, dt / 2.0);
+        let (k3, f3) = deriv(s3, dt / 2.0);
+        let s4 = add(s0, k3, dt);
+        let (k4, f4) = deriv(s4, dt);
+        let drive = (s0[0] + 2.0 * s2[0] + 2.0 * s3[0] + s4[0]) / 6.0;
+        let s1: [f64; 4] = std::array::from_fn(|i| s0[i] + (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * dt / 6.0);
+        (self.force_n, self.force_rate) = (s1[0], s1[1]);
+        if !stuck && s1[3] * direction < 0.0 {
+            // The rotor stopped inside the sub-step: where its velocity crossed zero (linearly),
+            // having moved the area under it; friction holds it there until the force on it
+            // exceeds the breakaway force.
+            let stop_after = if s0[3] == 0.0 { 0.0 } else { dt * s0[3] / (s0[3] - s1[3]) };
+            self.motor_m = s0[2] + 0.5 * s0[3] * stop_after;
+            self.motor_m_s = 0.0;
+        } else {
+            (self.motor_m, self.motor_m_s) = (s1[2], s1[3]);
+        }
+        self.heat_up(p, dt);
+        self.count(p, dt);
+        ((f1 + 2.0 * f2 + 2.0 * f3 + f4) / 6.0, drive)
+    }
+
+    /// i²t: heat rises with f² above the continuous force squared, so that the peak from cold
+    /// trips after `peak_time_s`, and falls back towards 0 below it.
+    fn heat_up(&mut self, p: &ActuatorParams, dt: f64) {
+        let (peak2, cont2) = (p.peak_force_n.powi(2), p.continuous_force_n.powi(2));
+        let rate = (self.force_n.powi(2) - cont2) / ((peak2 - cont2).max(1e-9) * p.peak_time_s);
+        self.heat = (self.heat + rate * dt).max(0.0);
+        if self.heat >= 1.0 {
+            self.tripped = true;
+        }
+    }
+
+    /// The encoder counts the motor side; the drive differentiates the counts and filters them.
+    fn count(&mut self, p: &ActuatorParams, dt: f64) {
+        let counts = (self.motor_m * p.encoder_increments_per_m).round() as i64;
+        let raw = (counts - self.counts) as f64 / p.encoder_increments_per_m / dt;
+        let alpha = 1.0 - (-std::f64::consts::TAU * p.velocity_filter_hz * dt).exp();
+        self.velocity_estimate += alpha * (raw - self.velocity_estimate);
+        self.counts = counts;
+    }
+}
+
+#[cfg(test)]
+#[path = "actuator_tests.rs"]
+mod tests;
