@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # What the actuators cost: `controller sim --actuator NAME` against `controller sim` (the ideal
 # plant), side by side, each actuator run between two ideal ones (the host's speed drifts within a
-# minute), for one law: the wall time of each and the ratio to the two ideal runs' mean (the
-# goal for ballscrew-servo: at most 1.5).
+# minute), for one law that runs to the end on both (asstc by default: law (20) trips the
+# preset's drives at about 3.2 s, and a run cut short is no measure of the cost): the wall time of
+# each and the ratio to the two ideal runs' mean (the goal for ballscrew-servo: at most 1.5).
 #   scripts/actuator-bench.sh [--law ftsm|ftsm-dc|asstc|pid] [--runs N] [--actuator NAME|FILE]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-law=ftsm runs=3 actuator=ballscrew-servo
+law=asstc runs=3 actuator=ballscrew-servo
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
@@ -17,7 +18,11 @@ while [ $# -gt 0 ]; do
 done
 . scripts/bins.sh
 now() { date +%s.%N; }
-timed() { local t0; t0=$(now); "$@" > /dev/null; awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}'; }
+timed() {
+  local t0; t0=$(now)
+  "$@" > /dev/null || { echo "actuator-bench.sh: '$*' did not run to the end (above): its time is no measure" >&2; exit 1; }
+  awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}'
+}
 ratios=()
 for r in $(seq 1 "$runs"); do
   before=$(timed "$bin"/controller sim --law "$law")

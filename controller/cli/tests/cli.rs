@@ -475,3 +475,54 @@ fn the_ideal_actuator_changes_nothing_and_the_ballscrew_one_delivers_its_forces_
     let (ok, _, err) = run(&["sim", "--actuator", "no-such-actuator.toml"]);
     assert!(!ok && err.contains("--actuator: no-such-actuator.toml: cannot read") && err.contains("ballscrew-servo"), "{err}");
 }
+
+/// The limit: an actuator with a fast, well-damped force loop, a light rotor on a stiff, damped
+/// screw, no friction, no loss and a fine encoder is nearly a force source with exact sensors:
+/// each law's Table 3 joint errors within 15 % of the ideal plant's, and its force steps too.
+/// (Stiff enough: the encoder reads the motor side, so a force F shows as F / k of position,
+/// and a law whose stiffness near zero error is above k chatters; law (20)'s is, at the preset's
+/// 1.34e8 N/m and still at 1e8.)
+#[test]
+fn an_actuator_near_the_ideal_gives_the_ideal_plants_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("near-ideal.toml");
+    let preset = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/actuators/ballscrew-servo.toml")).unwrap();
+    let mut text = String::new();
+    for line in preset.lines() {
+        let key = line.split(" = ").next().unwrap_or_default();
+        let value = match key {
+            "force_bandwidth_hz" => "10000.0",
+            "peak_force_n" | "continuous_force_n" => "1e6",
+            "rotor_inertia_kg_m2" => "1e-6",
+            "screw_efficiency" => "1.0",
+            "coulomb_n" | "breakaway_n" | "viscous_n_s_per_m" => "0.0",
+            "screw_stiffness_n_per_m" => "1e9",
+            "screw_damping_n_s_per_m" => "14000.0",
+            "encoder_increments_per_m" => "1e9",
+            "velocity_filter_hz" => "10000.0",
+            _ => {
+                text.push_str(line);
+                text.push('\n');
+                continue;
+            }
+        };
+        text.push_str(&format!("{key} = {value}\n"));
+    }
+    std::fs::write(&file, text).unwrap();
+    let json = |extra: &[&str]| {
+        let mut args = vec!["sim", "--law", "all", "--duration", "2", "--json"];
+        args.extend(extra);
+        let (ok, out, err) = run(&args);
+        assert!(ok, "{err}");
+        serde_json::from_str::<Value>(&out).unwrap()
+    };
+    let (ideal, near) = (json(&[]), json(&["--actuator", file.to_str().unwrap()]));
+    for (i, n) in ideal.as_array().unwrap().iter().zip(near.as_array().unwrap()) {
+        let law = i["law"].as_str().unwrap();
+        let worst = |v: &Value| v["max_abs_joint_error_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).fold(0.0, f64::max);
+        let step = |v: &Value| v["mean_abs_force_step_n"].as_f64().unwrap();
+        println!("{law}: joint error {:.5} m ideal, {:.5} m near it; force step {:.0} N, {:.0} N", worst(i), worst(n), step(i), step(n));
+        assert!((worst(n) / worst(i) - 1.0).abs() < 0.15, "{law}: {} m against {} m", worst(n), worst(i));
+        assert!((step(n) / step(i) - 1.0).abs() < 0.15, "{law}: {} N against {} N", step(n), step(i));
+    }
+}
