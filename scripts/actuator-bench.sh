@@ -2,7 +2,7 @@
 # What the actuators cost: `controller sim --actuator NAME` against `controller sim` (the ideal
 # plant), side by side, each actuator run between two ideal ones (the host's speed drifts within a
 # minute), for one law that runs to the end on both (asstc by default: law (20) trips the
-# preset's drives at about 3.2 s, and a run cut short is no measure of the cost): the wall time of
+# preset's drives at about 3.3 s, and a run cut short is no measure of the cost): the wall time of
 # each and the ratio to the two ideal runs' mean (the goal for ballscrew-servo: at most 1.5).
 #   scripts/actuator-bench.sh [--law ftsm|ftsm-dc|asstc|pid] [--runs N] [--actuator NAME|FILE]
 set -euo pipefail

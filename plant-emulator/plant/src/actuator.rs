@@ -134,19 +134,65 @@ impl ActuatorParams {
         std::f64::consts::TAU * self.force_bandwidth_hz
     }
 
-    /// The longest sub-step that resolves the fastest part (the force loop, the rotor on the
-    /// screw, the dampers' time constants) with RK4: a fifth of its time scale.
+    /// The longest sub-step that resolves the mechanics (the rotor on the screw, the dampers'
+    /// time constants) with RK4: a fifth of its time scale. The force loop is linear with its
+    /// input held, so it is stepped exactly (`ForceLoopStep`) and sets no limit.
     pub fn sub_step_s(&self) -> f64 {
         let m = self.reflected_mass_kg();
-        let fastest = [self.omega(), (self.screw_stiffness_n_per_m / m).sqrt(), (self.screw_damping_n_s_per_m + self.viscous_n_s_per_m) / m].into_iter().fold(0.0, f64::max);
+        let fastest = [(self.screw_stiffness_n_per_m / m).sqrt(), (self.screw_damping_n_s_per_m + self.viscous_n_s_per_m) / m].into_iter().fold(0.0, f64::max);
         0.2 / fastest
     }
 
     /// The dry friction's level at velocity `v` (N): the breakaway force at rest falling to the
     /// Coulomb force over the Stribeck velocity (viscous friction comes on top).
     pub fn dry_friction_n(&self, v: f64) -> f64 {
-        self.coulomb_n + (self.breakaway_n - self.coulomb_n) * (-(v / self.stribeck_velocity_m_s).powi(2)).exp()
+        let x = v / self.stribeck_velocity_m_s;
+        // Beyond six Stribeck velocities the excess is below 1e-15 of itself (and exp's
+        // underflow path is slow).
+        match x.abs() < 6.0 {
+            true => self.coulomb_n + (self.breakaway_n - self.coulomb_n) * (-x * x).exp(),
+            false => self.coulomb_n,
+        }
     }
+}
+
+/// The force loop over one sub-step, exactly: for y = (f − u, f'), y' = A y with
+/// A = [[0, 1], [−ω², −2ζω]], so y(τ) = e^(Aτ) y(0); the transitions to the sub-step's middle and
+/// end, and the velocity filter's factor for the sub-step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct ForceLoopStep {
+    half: [[f64; 2]; 2],
+    full: [[f64; 2]; 2],
+    filter_alpha: f64,
+}
+
+impl ForceLoopStep {
+    fn new(p: &ActuatorParams, dt: f64) -> ForceLoopStep {
+        let (w, z) = (p.omega(), p.force_damping);
+        let a = [[0.0, 1.0], [-w * w, -2.0 * z * w]];
+        ForceLoopStep { half: expm(a, dt / 2.0), full: expm(a, dt), filter_alpha: 1.0 - (-std::f64::consts::TAU * p.velocity_filter_hz * dt).exp() }
+    }
+
+    /// (f, f') after `phi`, from (f, f') under the held command `u`.
+    fn apply(phi: &[[f64; 2]; 2], f: f64, rate: f64, u: f64) -> (f64, f64) {
+        let (e, r) = (f - u, rate);
+        (u + phi[0][0] * e + phi[0][1] * r, phi[1][0] * e + phi[1][1] * r)
+    }
+}
+
+/// e^(A t) of a 2x2 matrix: scaling and squaring with a Taylor series (any damping).
+fn expm(a: [[f64; 2]; 2], t: f64) -> [[f64; 2]; 2] {
+    let mul = |x: [[f64; 2]; 2], y: [[f64; 2]; 2]| std::array::from_fn(|i| std::array::from_fn(|j| x[i][0] * y[0][j] + x[i][1] * y[1][j]));
+    let norm = a.iter().flatten().map(|v| v.abs()).sum::<f64>() * t.abs();
+    let squarings = norm.max(1.0).log2().ceil() as i32 + 4;
+    let scale = t / 2f64.powi(squarings);
+    let m: [[f64; 2]; 2] = std::array::from_fn(|i| std::array::from_fn(|j| a[i][j] * scale));
+    let (mut sum, mut term) = ([[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]);
+    for k in 1..=12 {
+        term = mul(term, m).map(|row| row.map(|v| v / k as f64));
+        sum = std::array::from_fn(|i| std::array::from_fn(|j| sum[i][j] + term[i][j]));
+    }
+    (0..squarings).fold(sum, |e, _| mul(e, e))
 }
 
 /// One leg's actuator state.
@@ -166,6 +212,8 @@ pub struct LegActuator {
     pub velocity_estimate: f64,
     /// The force the drive delivered into the screw over the last `advance` (η f, its mean).
     pub delivered_n: f64,
+    /// The force loop's step for the last sub-step length (a leg keeps its parameters).
+    step: Option<(f64, ForceLoopStep)>,
 }
 
 impl LegActuator {
@@ -174,6 +222,11 @@ impl LegActuator {
     pub fn holding(p: &ActuatorParams, q: f64, force_n: f64) -> LegActuator {
         let motor_m = q + force_n / p.screw_stiffness_n_per_m;
         LegActuator { force_n: force_n / p.screw_efficiency, motor_m, counts: (motor_m * p.encoder_increments_per_m).round() as i64, ..LegActuator::default() }
+    }
+
+    /// A braked leg at `q`: the actuator follows it, delivering nothing; its heat stays.
+    pub fn follow_brake(&mut self, p: &ActuatorParams, q: f64) {
+        *self = LegActuator { heat: self.heat, tripped: self.tripped, step: self.step, ..LegActuator::holding(p, q, 0.0) };
     }
 
     /// The force on the leg from the screw, the leg at `q`, `qd`.
@@ -192,10 +245,18 @@ impl LegActuator {
     pub fn advance(&mut self, p: &ActuatorParams, command_n: f64, q: f64, qd: f64, h: f64) -> f64 {
         let n = (h / p.sub_step_s()).ceil().max(1.0) as usize;
         let dt = h / n as f64;
+        let step = match self.step {
+            Some((cached, step)) if cached == dt => step,
+            _ => {
+                let step = ForceLoopStep::new(p, dt);
+                self.step = Some((dt, step));
+                step
+            }
+        };
         let (mut on_leg, mut delivered) = (0.0, 0.0);
         for i in 0..n {
             let t0 = i as f64 * dt;
-            let (screw, drive) = self.sub_step(p, command_n, q + qd * t0, qd, dt);
+            let (screw, drive) = self.sub_step(p, &step, command_n, q + qd * t0, qd, dt);
             on_leg += screw * dt;
             delivered += drive * dt;
         }
@@ -204,11 +265,15 @@ impl LegActuator {
     }
 
     /// One sub-step of `dt`; returns the mean screw force over it and the force loop's mean
-    /// output (RK4's weights on its stages).
-    fn sub_step(&mut self, p: &ActuatorParams, command_n: f64, q: f64, qd: f64, dt: f64) -> (f64, f64) {
+    /// output (Simpson's rule on its exact values at the start, middle and end, which are also
+    /// what RK4's stages of the mechanics see).
+    fn sub_step(&mut self, p: &ActuatorParams, step: &ForceLoopStep, command_n: f64, q: f64, qd: f64, dt: f64) -> (f64, f64) {
         let u = if self.tripped { 0.0 } else { command_n.clamp(-p.peak_force_n, p.peak_force_n) };
-        let (w, zeta, m, eta) = (p.omega(), p.force_damping, p.reflected_mass_kg(), p.screw_efficiency);
-        let drive = eta * self.force_n - self.screw_force_n(p, q, qd);
+        let (m, eta) = (p.reflected_mass_kg(), p.screw_efficiency);
+        let f0 = self.force_n;
+        let (f_half, _) = ForceLoopStep::apply(&step.half, f0, self.force_rate, u);
+        let (f_end, rate_end) = ForceLoopStep::apply(&step.full, f0, self.force_rate, u);
+        let drive = eta * f0 - self.screw_force_n(p, q, qd);
         // Stuck: the rotor holds while the force it must resist is within the breakaway force.
         let stuck = self.motor_m_s == 0.0 && drive.abs() <= p.breakaway_n;
         // Sliding, friction opposes the sub-step's first direction throughout it (RK4's stages
@@ -216,40 +281,35 @@ impl LegActuator {
         // sub-step is a stop, found below.
         let direction = if self.motor_m_s != 0.0 { self.motor_m_s.signum() } else { drive.signum() };
         let friction = |v: f64| direction * p.dry_friction_n(v) + p.viscous_n_s_per_m * v;
-        // State: (f, f', x, x'); the leg at q + qd t inside the sub-step.
-        let deriv = |s: [f64; 4], t: f64| -> ([f64; 4], f64) {
-            let screw = p.screw_stiffness_n_per_m * (s[2] - (q + qd * t)) + p.screw_damping_n_s_per_m * (s[3] - qd);
-            let force_rate = [s[1], w * w * (u - s[0]) - 2.0 * zeta * w * s[1]];
+        // State: (x, x'); the force loop's f and the leg at q + qd t inside the sub-step given.
+        let deriv = |s: [f64; 2], t: f64, f: f64| -> ([f64; 2], f64) {
+            let screw = p.screw_stiffness_n_per_m * (s[0] - (q + qd * t)) + p.screw_damping_n_s_per_m * (s[1] - qd);
             match stuck {
-                true => ([force_rate[0], force_rate[1], 0.0, 0.0], screw),
-                false => ([force_rate[0], force_rate[1], s[3], (eta * s[0] - screw - friction(s[3])) / m], screw),
+                true => ([0.0, 0.0], screw),
+                false => ([s[1], (eta * f - screw - friction(s[1])) / m], screw),
             }
         };
-        let s0 = [self.force_n, self.force_rate, self.motor_m, self.motor_m_s];
-        let add = |s: [f64; 4], k: [f64; 4], c: f64| std::array::from_fn::<f64, 4, _>(|i| s[i] + k[i] * c);
-        let (k1, f1) = deriv(s0, 0.0);
-        let s2 = add(s0, k1, dt / 2.0);
-        let (k2, f2) = deriv(s2, dt / 2.0);
-        let s3 = add(s0, k2, dt / 2.0);
-        let (k3, f3) = deriv(s3, dt / 2.0);
-        let s4 = add(s0, k3, dt);
-        let (k4, f4) = deriv(s4, dt);
-        let drive = (s0[0] + 2.0 * s2[0] + 2.0 * s3[0] + s4[0]) / 6.0;
-        let s1: [f64; 4] = std::array::from_fn(|i| s0[i] + (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * dt / 6.0);
-        (self.force_n, self.force_rate) = (s1[0], s1[1]);
-        if !stuck && s1[3] * direction < 0.0 {
+        let s0 = [self.motor_m, self.motor_m_s];
+        let add = |s: [f64; 2], k: [f64; 2], c: f64| [s[0] + k[0] * c, s[1] + k[1] * c];
+        let (k1, g1) = deriv(s0, 0.0, f0);
+        let (k2, g2) = deriv(add(s0, k1, dt / 2.0), dt / 2.0, f_half);
+        let (k3, g3) = deriv(add(s0, k2, dt / 2.0), dt / 2.0, f_half);
+        let (k4, g4) = deriv(add(s0, k3, dt), dt, f_end);
+        let s1: [f64; 2] = std::array::from_fn(|i| s0[i] + (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * dt / 6.0);
+        (self.force_n, self.force_rate) = (f_end, rate_end);
+        if !stuck && s1[1] * direction < 0.0 {
             // The rotor stopped inside the sub-step: where its velocity crossed zero (linearly),
             // having moved the area under it; friction holds it there until the force on it
             // exceeds the breakaway force.
-            let stop_after = if s0[3] == 0.0 { 0.0 } else { dt * s0[3] / (s0[3] - s1[3]) };
-            self.motor_m = s0[2] + 0.5 * s0[3] * stop_after;
+            let stop_after = if s0[1] == 0.0 { 0.0 } else { dt * s0[1] / (s0[1] - s1[1]) };
+            self.motor_m = s0[0] + 0.5 * s0[1] * stop_after;
             self.motor_m_s = 0.0;
         } else {
-            (self.motor_m, self.motor_m_s) = (s1[2], s1[3]);
+            (self.motor_m, self.motor_m_s) = (s1[0], s1[1]);
         }
         self.heat_up(p, dt);
-        self.count(p, dt);
-        ((f1 + 2.0 * f2 + 2.0 * f3 + f4) / 6.0, drive)
+        self.count(p, step.filter_alpha, dt);
+        ((g1 + 2.0 * g2 + 2.0 * g3 + g4) / 6.0, (f0 + 4.0 * f_half + f_end) / 6.0)
     }
 
     /// i²t: heat rises with f² above the continuous force squared, so that the peak from cold
@@ -263,11 +323,11 @@ impl LegActuator {
         }
     }
 
-    /// The encoder counts the motor side; the drive differentiates the counts and filters them.
-    fn count(&mut self, p: &ActuatorParams, dt: f64) {
+    /// The encoder counts the motor side; the drive differentiates the counts and filters them
+    /// (`alpha`: the first-order filter's factor for `dt`).
+    fn count(&mut self, p: &ActuatorParams, alpha: f64, dt: f64) {
         let counts = (self.motor_m * p.encoder_increments_per_m).round() as i64;
         let raw = (counts - self.counts) as f64 / p.encoder_increments_per_m / dt;
-        let alpha = 1.0 - (-std::f64::consts::TAU * p.velocity_filter_hz * dt).exp();
         self.velocity_estimate += alpha * (raw - self.velocity_estimate);
         self.counts = counts;
     }

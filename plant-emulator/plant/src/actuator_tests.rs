@@ -145,7 +145,7 @@ fn the_encoder_counts_in_steps_of_one_increment() {
     let mut readings = Vec::new();
     for i in 0..2000 {
         a.motor_m = i as f64 * 1e-9;
-        a.count(&p, 1e-4);
+        a.count(&p, ForceLoopStep::new(&p, 1e-4).filter_alpha, 1e-4);
         readings.push(a.encoder_m(&p));
     }
     let n = p.encoder_increments_per_m;
@@ -167,7 +167,7 @@ fn the_velocity_filter_cuts_off_where_it_says() {
         let n = (periods / f / dt) as usize;
         for i in 0..n {
             a.motor_m = amplitude * (std::f64::consts::TAU * f * i as f64 * dt).sin();
-            a.count(&p, dt);
+            a.count(&p, ForceLoopStep::new(&p, dt).filter_alpha, dt);
             if i > n / 2 {
                 peak = peak.max(a.velocity_estimate.abs());
             }

@@ -194,7 +194,7 @@ impl Plant {
                     None => a.legs[i].advance(&a.params, applied[i], m.q[i], m.qd[i], h),
                     Some(hold) => {
                         let brake = -BRAKE_STIFFNESS_N_PER_M * (m.q[i] - hold) - BRAKE_DAMPING_N_S_PER_M * m.qd[i];
-                        a.legs[i] = LegActuator { heat: a.legs[i].heat, tripped: a.legs[i].tripped, ..LegActuator::holding(&a.params, m.q[i], 0.0) };
+                        a.legs[i].follow_brake(&a.params, m.q[i]);
                         brake
                     }
                 };
