@@ -98,7 +98,7 @@ impl SimulatedPlant {
         } else {
             Plant::new(&rig.with_masses_scaled(scale), initial, options.integrator_step_s, options.quantise)
         }
-        .with_actuators(options.actuator)?;
+        .with_actuators(options.actuator);
         let m0 = plant.measure()?;
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
@@ -166,12 +166,12 @@ impl PlantPort for SimulatedPlant {
             let tripped = self.plant.overloaded_legs() >> leg & 1 == 1;
             r.statusword[leg] = Some(if tripped { State::Fault } else { State::OperationEnabled }.statusword_bits());
         }
-        // A drive that trips says so as a drive does: EMCY 0x2310 (continuous over-current),
-        // error register generic + current, once.
+        // A drive that trips says so as the emulated drives do: EMCY 0x2310 (continuous
+        // over-current), once.
         let new_trips = self.plant.overloaded_legs() & !self.overload_reported;
         if new_trips != 0 {
             let leg = new_trips.trailing_zeros();
-            r.emcy = Some(crate::port::EmcyReading { node: leg as u8 + 1, code: 0x2310, register: 0x03 });
+            r.emcy = Some(crate::port::EmcyReading { node: leg as u8 + 1, code: 0x2310, register: 0x01 });
             self.overload_reported |= 1 << leg;
         }
         Ok(())

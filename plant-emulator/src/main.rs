@@ -56,6 +56,10 @@ struct Cli {
     /// A drive profile file: behaviours of every drive and per node (examples in protocol/drives/).
     #[arg(long)]
     drive_profile: Option<PathBuf>,
+    /// An actuator behind each drive: a preset (ideal, ballscrew-servo: rigs/actuators/) or a
+    /// file; ideal (force sources with exact sensors) when absent.
+    #[arg(long, value_name = "NAME|FILE")]
+    actuator: Option<String>,
     /// The drives power up without a node id and answer only LSS (CiA 305) until a master
     /// (`controller commission`) gives them one; serials 0x1001.. unless --serials.
     #[arg(long)]
@@ -211,6 +215,27 @@ const PAPER_START_POSE: [f64; 6] = [0.1, 0.1, 2.5, 0.0, 0.0, 0.0];
 /// The emulator's default SCHED_FIFO priority: below the controller's 80.
 const PRIORITY: i32 = 70;
 
+/// What the flags say the drives are: their behaviours, serial numbers and actuators, each
+/// checked before anything opens.
+fn drives_of(cli: &Cli, bus_config: &bridge::canopen::BusConfig) -> Result<(plant_emulator::quirks::DriveProfile, Vec<u32>, Option<hexapod_plant::ActuatorParams>), String> {
+    let mut quirks = match &cli.drive_profile {
+        Some(path) => plant_emulator::quirks::DriveProfile::load(path).map_err(|e| e.to_string())?,
+        None => Default::default(),
+    };
+    if let Some(list) = &cli.quirks {
+        quirks = quirks.merged(plant_emulator::quirks::DriveProfile::every_drive(list.0.clone()));
+    }
+    let serials = cli.serials.clone().map(|s| s.0).unwrap_or_else(|| if cli.unconfigured { (0..bus_config.nodes.len() as u32).map(|k| DEFAULT_FIRST_SERIAL + k).collect() } else { Vec::new() });
+    if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
+        return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
+    }
+    let actuator = match &cli.actuator {
+        Some(name) => hexapod_plant::load_actuator(name).map_err(|e| format!("--actuator: {e}"))?,
+        None => None,
+    };
+    Ok((quirks, serials, actuator))
+}
+
 fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(), String> {
     use plant_emulator::emulator::{Emulator, EmulatorConfig};
     let (bus_config, mapping) = cli.drives.bus()?;
@@ -222,16 +247,10 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     if let Some(why) = &bus.auto {
         eprintln!("plant-emulator: {why}");
     }
+    let (quirks, serials, actuator) = drives_of(cli, &bus_config)?;
     let mut transport = bus.spec.open().map_err(|e| e.to_string())?;
     if let Some(f) = cli.faults.faults.clone() {
         transport = Box::new(bridge::faults::FaultyTransport::new(transport, f));
-    }
-    let mut quirks = match &cli.drive_profile {
-        Some(path) => plant_emulator::quirks::DriveProfile::load(path).map_err(|e| e.to_string())?,
-        None => Default::default(),
-    };
-    if let Some(list) = &cli.quirks {
-        quirks = quirks.merged(plant_emulator::quirks::DriveProfile::every_drive(list.0.clone()));
     }
     if !quirks.is_ideal() {
         eprintln!("plant-emulator: drive behaviours: {}", describe_profile(&quirks, &bus_config));
@@ -259,10 +278,6 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
             }
         }
     };
-    let serials = cli.serials.clone().map(|s| s.0).unwrap_or_else(|| if cli.unconfigured { (0..bus_config.nodes.len() as u32).map(|k| DEFAULT_FIRST_SERIAL + k).collect() } else { Vec::new() });
-    if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
-        return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
-    }
     let cfg = EmulatorConfig {
         rig,
         bus: bus_config,
@@ -279,6 +294,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         unconfigured: cli.unconfigured,
         latch_at: cli.latch_at,
         lss_answer_seed: cli.lss_answer_seed,
+        actuator,
     };
     let prefix = cli.telemetry.prefix(&cfg.rig.name);
     let mut emulator = Emulator::new(cfg);

@@ -55,5 +55,6 @@ pub(crate) fn config(quirks: &[Quirk]) -> EmulatorConfig {
         unconfigured: false,
         latch_at: Default::default(),
         lss_answer_seed: 0,
+        actuator: None,
     }
 }

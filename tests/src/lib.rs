@@ -80,6 +80,7 @@ pub fn emulator_config(nodes: &[u8], lockstep: bool) -> EmulatorConfig {
         unconfigured: false,
         latch_at: Default::default(),
         lss_answer_seed: 0,
+        actuator: None,
     }
 }
 

@@ -210,6 +210,7 @@ pub fn run_modelled(
         unconfigured: modelled.unconfigured,
         latch_at: Default::default(),
         lss_answer_seed: 0,
+        actuator: None,
     });
     if modelled.record_timing {
         // A SYNC a cycle, and a few of the start-up's.

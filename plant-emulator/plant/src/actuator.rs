@@ -224,6 +224,11 @@ impl LegActuator {
         LegActuator { force_n: force_n / p.screw_efficiency, motor_m, counts: (motor_m * p.encoder_increments_per_m).round() as i64, ..LegActuator::default() }
     }
 
+    /// Its brake opens with the drive holding `force_n` on the leg at `q`; its heat stays.
+    pub fn release_holding(&mut self, p: &ActuatorParams, q: f64, force_n: f64) {
+        *self = LegActuator { heat: self.heat, tripped: self.tripped, step: self.step, ..LegActuator::holding(p, q, force_n) };
+    }
+
     /// A braked leg at `q`: the actuator follows it, delivering nothing; its heat stays.
     pub fn follow_brake(&mut self, p: &ActuatorParams, q: f64) {
         *self = LegActuator { heat: self.heat, tripped: self.tripped, step: self.step, ..LegActuator::holding(p, q, 0.0) };

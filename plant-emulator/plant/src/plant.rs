@@ -63,18 +63,21 @@ impl Plant {
     }
 
     /// The plant with an actuator per leg (`None`: ideal), each at rest holding the platform
-    /// where it is.
-    pub fn with_actuators(mut self, params: Option<ActuatorParams>) -> Result<Plant, DynamicsError> {
-        self.actuators = match params {
-            None => None,
-            Some(params) => {
-                let q = self.legs()?.q;
-                let hold = self.integrator.dynamics.holding_forces(&self.state.pose)?;
-                let legs = std::array::from_fn(|i| LegActuator::holding(&params, q[i], hold[i]));
-                Some(Actuators { params, legs, delivered: hold })
-            }
-        };
-        Ok(self)
+    /// where it is (holding nothing at a pose where that cannot be computed: the plant's own
+    /// steps then say why).
+    pub fn with_actuators(mut self, params: Option<ActuatorParams>) -> Plant {
+        self.actuators = params.map(|params| {
+            let hold = self.holding_forces();
+            let q = self.legs().map_or(Vector6::zeros(), |m| m.q);
+            Actuators { params, legs: std::array::from_fn(|i| LegActuator::holding(&params, q[i], hold[i])), delivered: hold }
+        });
+        self
+    }
+
+    /// The leg forces that hold the platform still where it is (zero where they cannot be
+    /// computed).
+    fn holding_forces(&self) -> Vector6<f64> {
+        self.integrator.dynamics.holding_forces(&self.state.pose).unwrap_or_else(|_| Vector6::zeros())
     }
 
     /// The mean force each drive delivered into its screw over the last `advance`: the force
@@ -129,12 +132,20 @@ impl Plant {
         commands.map(|f| self.applied_force(f))
     }
 
-    /// Engages (at the leg's present length) or releases one leg's brake.
+    /// Engages (at the leg's present length) or releases one leg's brake. A drive builds the
+    /// force that holds its leg before its brake opens: a released leg's actuator starts holding
+    /// the platform where it is.
     pub fn set_brake(&mut self, leg: usize, engaged: bool) -> Result<(), DynamicsError> {
         if engaged && self.brakes[leg].is_none() {
             self.brakes[leg] = Some(self.legs()?.q[leg]);
-        } else if !engaged {
+        } else if !engaged && self.brakes[leg].is_some() {
             self.brakes[leg] = None;
+            if self.actuators.is_some() {
+                let (q, hold) = (self.legs()?.q[leg], self.holding_forces()[leg]);
+                if let Some(a) = self.actuators.as_mut() {
+                    a.legs[leg].release_holding(&a.params, q, hold);
+                }
+            }
         }
         Ok(())
     }

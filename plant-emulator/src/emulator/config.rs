@@ -35,6 +35,8 @@ pub struct EmulatorConfig {
     pub latch_at: LatchAt,
     /// Seeds the drives' LSS answer delays (`lss-spread`): the same seed, the same delays.
     pub lss_answer_seed: u64,
+    /// An actuator between each drive and its leg (None: ideal force sources, exact sensors).
+    pub actuator: Option<hexapod_plant::ActuatorParams>,
 }
 
 /// Where on the plant's timeline a drive latches its feedback at a SYNC and applies an RPDO1.

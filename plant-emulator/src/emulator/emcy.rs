@@ -37,14 +37,20 @@ impl Emulator {
         self.send(t, Message::Emcy { node, code, register: 0x01, vendor: [0; 5] })
     }
 
-    /// Stroke limits at `at_ns` (where the plant is): a leg outside them faults its drive (brake, EMCY).
+    /// Stroke limits and i²t at `at_ns` (where the plant is): a leg outside its stroke, or whose
+    /// actuator's i²t tripped, faults its drive (brake, EMCY).
     pub(super) fn check_limits(&mut self, t: &mut dyn Transport, at_ns: u64) -> Result<(), EmulatorError> {
         let q = self.plant.legs()?.q;
         let (lo, hi) = (self.cfg.rig.stroke_min_m, self.cfg.rig.stroke_max_m);
+        let overloaded = self.plant.overloaded_legs();
         for i in 0..self.drives.len().min(6) {
-            let out = q[i] < lo || q[i] > hi;
-            if out && !matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
+            if matches!(self.drives[i].state, State::Fault | State::FaultReactionActive) {
+                continue;
+            }
+            if q[i] < lo || q[i] > hi {
                 self.fault(t, i, emcy_code::STROKE_LIMIT, at_ns)?;
+            } else if overloaded >> i & 1 == 1 && self.drives[i].state.applies_force() {
+                self.fault(t, i, emcy_code::CONTINUOUS_OVER_CURRENT, at_ns)?;
             }
         }
         Ok(())

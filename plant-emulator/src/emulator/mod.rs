@@ -164,7 +164,7 @@ struct Instruments {
 
 impl Emulator {
     pub fn new(cfg: EmulatorConfig) -> Emulator {
-        let mut plant = Plant::new(&cfg.rig, PlantState::at_rest(cfg.initial_pose), cfg.integrator_step_s, true);
+        let mut plant = Plant::new(&cfg.rig, PlantState::at_rest(cfg.initial_pose), cfg.integrator_step_s, true).with_actuators(cfg.actuator);
         for leg in 0..cfg.bus.nodes.len().min(6) {
             // Brakes hold the legs until a drive enables operation.
             let _ = plant.set_brake(leg, true);

@@ -14,8 +14,13 @@ use controller::trajectory::PaperTrajectory;
 use hil_tests::*;
 
 fn sim_trace(kind: LawKind, cycles: u64) -> ControlCycle {
+    sim_trace_through(kind, cycles, None)
+}
+
+/// As `sim_trace`, with an actuator behind each drive.
+fn sim_trace_through(kind: LawKind, cycles: u64, actuator: Option<hexapod_plant::ActuatorParams>) -> ControlCycle {
     let mut c = ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
-    sim::run(&mut c, SimOptions::default(), cycles).unwrap();
+    sim::run(&mut c, SimOptions { actuator, ..SimOptions::default() }, cycles).unwrap();
     c
 }
 
@@ -23,11 +28,23 @@ fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
     lockstep_equals_sim_from(bus, bus, kind, cycles, None)
 }
 
+/// What the emulated drives are like: their power-up mappings (None: the controller's) and the
+/// actuator behind each (None: ideal).
+#[derive(Default)]
+struct Drives {
+    power_up_mapping: Option<bridge::canopen::PdoMapping>,
+    actuator: Option<hexapod_plant::ActuatorParams>,
+}
+
 /// The controller on `bus`, the emulator on `emulator_bus` (the same bus, or the other
 /// interface of one physical bus); `power_up_mapping`: what the drives carry before the
 /// controller's boot configures them.
 fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles: u64, power_up_mapping: Option<bridge::canopen::PdoMapping>) {
-    let cfg = plant_emulator::emulator::EmulatorConfig { power_up_mapping, ..emulator_config(&[1, 2, 3, 4, 5, 6], true) };
+    lockstep_equals_sim_with(bus, emulator_bus, kind, cycles, Drives { power_up_mapping, actuator: None })
+}
+
+fn lockstep_equals_sim_with(bus: &str, emulator_bus: &str, kind: LawKind, cycles: u64, drives: Drives) {
+    let cfg = plant_emulator::emulator::EmulatorConfig { power_up_mapping: drives.power_up_mapping, actuator: drives.actuator, ..emulator_config(&[1, 2, 3, 4, 5, 6], true) };
     let (emulator, _) = spawn_emulator(emulator_bus, cfg);
     let mut t = BusSpec::parse(bus).unwrap().open().unwrap();
     let never = AtomicBool::new(false);
@@ -55,7 +72,7 @@ fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles
     // Every cycle's six commands carried the plant before the next SYNC (off the SYNC's round
     // trip), and the trace below is still the sim's.
     assert_eq!(report.periods_stepped_ahead, cycles, "periods the plant was carried as the sixth command came");
-    let offline = sim_trace(kind, cycles);
+    let offline = sim_trace_through(kind, cycles, drives.actuator);
     assert_eq!(over_bus.trace().len(), offline.trace().len());
     for (a, b) in over_bus.trace().iter().zip(offline.trace()) {
         // Bit for bit: the same quantisation, the same plant steps, the same law.
@@ -68,6 +85,18 @@ fn lockstep_equals_sim_from(bus: &str, emulator_bus: &str, kind: LawKind, cycles
 fn lockstep_run_over_udp_reproduces_controller_sim_exactly() {
     let _beside = hil_tests::beside_other_tests();
     lockstep_equals_sim(&private_udp_bus(1), LawKind::Ftsm, 1500);
+}
+
+/// With the ball-screw actuator behind every emulated drive (`plant-emulator --actuator`), the
+/// lockstep run is still `controller sim --actuator` to the bit: the one plant, the drives'
+/// brakes opening with the holding force built up.
+#[test]
+fn lockstep_through_actuators_reproduces_controller_sim_through_them_exactly() {
+    let _beside = hil_tests::beside_other_tests();
+    let actuator = hexapod_plant::load_actuator("ballscrew-servo").unwrap();
+    assert!(actuator.is_some());
+    let bus = private_udp_bus(15);
+    lockstep_equals_sim_with(&bus, &bus, LawKind::Asstc, 1500, Drives { actuator, ..Drives::default() });
 }
 
 /// Drives out of the box (CiA 402's predefined mappings: RPDO1 = controlword, TPDO1 =
@@ -237,4 +266,27 @@ fn a_sync_counter_configured_at_boot_is_carried_and_checked() {
     let why = outcome.stop_reason().expect("the drives' EMCY stops the run");
     assert!(why.contains("0x8240") && why.contains("unexpected SYNC data length"), "{why}");
     assert!(report.sync_length_errors > 0);
+}
+
+/// Law (20) on the ball-screw actuators holds its drives at their peak until node 5's i²t trips
+/// (offline at 3.25 s): over the bus in lockstep the drive faults with EMCY 0x2310, the
+/// controller stops in the safe state, and every leg ends braked.
+#[test]
+fn an_actuator_whose_i2t_trips_faults_its_drive_with_emcy_0x2310_and_the_rig_stops_safely() {
+    let _beside = hil_tests::beside_other_tests();
+    let bus = private_udp_bus(16);
+    let actuator = hexapod_plant::load_actuator("ballscrew-servo").unwrap();
+    let cfg = plant_emulator::emulator::EmulatorConfig { actuator, ..emulator_config(&[1, 2, 3, 4, 5, 6], true) };
+    let (emulator, _) = spawn_emulator(&bus, cfg);
+    let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
+    let opts = controller::bus_port::RunOptions { lockstep: true, ..Default::default() };
+    let prefix = format!("hexapod/test-{}-i2t", std::process::id());
+    let (_, outcome) = run_controller_with(t.as_mut(), LawKind::Ftsm, 5000, &opts, &AtomicBool::new(false), &prefix, |f| f()).unwrap();
+    let report = emulator.join().unwrap().unwrap();
+    let reason = outcome.stop_reason().unwrap_or_default();
+    println!("stopped at cycle {}: {reason}", outcome.cycles_run);
+    assert!(reason.contains("EMCY error code 0x2310"), "{reason}");
+    assert!(outcome.cycles_run > 2000 && outcome.cycles_run < 5000, "{}", outcome.cycles_run);
+    assert!(report.fault_log.iter().any(|f| f.code == 0x2310), "{:?}", report.fault_log);
+    assert!(report.brakes_engaged.iter().all(|b| *b), "brakes {:?}", report.brakes_engaged);
 }
