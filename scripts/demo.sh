@@ -2,7 +2,7 @@
 # The product's main job (README, first command): build, pick the bus, start the six emulated
 # drives, run the 1 kHz controller on the paper's scenario over the bus, print the Table 3
 # analogue next to the paper's and the latency percentiles, and say where plots and reports went.
-#   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--no-keep-awake] [--out DIR]
+#   scripts/demo.sh [--law ftsm|ftsm-dc|asstc|pid|all] [--bus auto|udp|socketcan:IFACE] [--lockstep] [--strict] [--no-keep-awake] [--actuator NAME|FILE] [--out DIR]
 # Works without root (real-time scheduling is then refused with a warning and the run goes on).
 #
 # It answers in every hour of a shared host. Both programs check the host before the run (the
@@ -18,6 +18,8 @@
 # real-time run ended early.
 # Both programs keep the CPUs from halting while they run (--keep-awake: in a VM a halted vCPU
 # waits for the host to wake it); --no-keep-awake lets them halt, for comparison.
+# --actuator NAME|FILE: the emulated drives through that actuator (rigs/actuators/; README,
+# Actuators as they are); a drive whose i²t trips stops the rig, as designed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 law=ftsm
@@ -27,6 +29,7 @@ out=out/demo
 tolerance=5
 strict=
 keep_awake=(--keep-awake)
+actuator=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
@@ -34,8 +37,9 @@ while [ $# -gt 0 ]; do
     --lockstep) lockstep=(--lockstep); shift ;;
     --strict) tolerance=3; strict=1; shift ;;
     --no-keep-awake) keep_awake=(); shift ;;
+    --actuator) actuator=(--actuator "$2"); shift 2 ;;
     --out) out=$2; shift 2 ;;
-    *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --strict, --no-keep-awake, --out DIR)" >&2; exit 2 ;;
+    *) echo "demo.sh: unknown argument $1 (use --law LAW, --bus SPEC, --lockstep, --strict, --no-keep-awake, --actuator NAME|FILE, --out DIR)" >&2; exit 2 ;;
   esac
 done
 case "$law" in all) laws=(ftsm ftsm-dc asstc pid) ;; ftsm|ftsm-dc|asstc|pid) laws=("$law") ;; *) echo "demo.sh: --law must be ftsm, ftsm-dc, asstc, pid or all" >&2; exit 2 ;; esac
@@ -77,7 +81,7 @@ run_law() {
   fi
   local ready="$out/emulator-$name.ready"
   rm -f "$ready" "$out/$name.json" "$out/emulator-$name.json"
-  "$bin"/plant-emulator --bus "$bus" "$@" "${emulator_cpu[@]}" "${keep_awake[@]}" "${emulator_timing[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" --ready-file "$ready" 2> "$out/emulator-$name.log" &
+  "$bin"/plant-emulator --bus "$bus" "$@" "${actuator[@]}" "${emulator_cpu[@]}" "${keep_awake[@]}" "${emulator_timing[@]}" --watchdog-periods "$tolerance" --report-json "$out/emulator-$name.json" --ready-file "$ready" 2> "$out/emulator-$name.log" &
   emulator_pid=$!
   # The drives come up after the emulator's host check (1 s); 30 s is for a broken start.
   local deadline=$((SECONDS + 30))

@@ -175,6 +175,9 @@ impl Next {
     }
 }
 
+/// The EMCY a drive sends when its actuator's i²t trips (continuous over-current).
+const I2T_TRIP: u16 = 0x2310;
+
 /// One run as the demo judges it.
 #[derive(Debug, Clone)]
 pub struct RunFiles<'a> {
@@ -243,6 +246,13 @@ pub fn judge_run(f: &RunFiles, mode: Mode, bus: &str) -> Judgement {
                 by = side.host;
             }
         }
+    }
+    // A drive's i²t (EMCY 0x2310, continuous over-current): the law asked its actuator for more
+    // force, longer, than it gives, and the drive stopped the rig. That is the drive's protection
+    // working, not a fault of ours or a host stall; the Table 3 is the run's until the stop.
+    if !mode.strict && run.stop_reason().is_some_and(|r| r.contains(&format!("EMCY error code {I2T_TRIP:#06x}"))) {
+        lines.push(format!("   a drive's i²t tripped: {} asked its actuator for more force, for longer, than it gives, and the drive stopped the rig as designed; its Table 3 is until the stop", f.law));
+        return Judgement { lines, next: Next::Stands };
     }
     if mode.strict || mode.lockstep {
         return Judgement { lines, next: Next::Fails };
@@ -420,6 +430,22 @@ mod tests {
         let none = drives(&[]);
         let j = judge_run(&files(&run, 1, Some(&none)), Mode::default(), "udp");
         assert!(j.lines.contains(&"   emulator: no stall probe beside the drives was held in the ten periods before the stop either".to_string()), "{:?}", j.lines);
+    }
+
+    /// A drive that tripped its i²t stopped the rig as designed (its actuator's limit, not a
+    /// fault): the run stands, in lockstep too; under --strict any early end fails.
+    #[test]
+    fn an_i2t_trip_stands_as_the_drives_protection_unless_strict() {
+        let mut run = summary(Some(STOP), Some("no probe on this host was held or slowed in the ten periods before the stop (the peer's host, or ours)"), Some(1));
+        if let Some(b) = run.bus_loop.as_mut() {
+            b.stop_reason = Some("node 5: EMCY error code 0x2310: continuous over-current (output side) (error register 0x01: generic)".into());
+        }
+        for (mode, next) in [(Mode::default(), Next::Stands), (Mode { strict: false, lockstep: true }, Next::Stands), (Mode { strict: true, lockstep: false }, Next::Fails)] {
+            let j = judge_run(&files(&run, 1, None), mode, "udp");
+            assert_eq!(j.next, next, "{mode:?}: {:?}", j.lines);
+        }
+        let j = judge_run(&files(&run, 1, None), Mode::default(), "udp");
+        assert!(j.lines.iter().any(|l| l.contains("a drive's i²t tripped: ftsm asked its actuator")), "{:?}", j.lines);
     }
 
     #[test]
