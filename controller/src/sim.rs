@@ -81,6 +81,9 @@ pub struct SimulatedPlant {
     delivered: Vec<Vector6<f64>>,
     /// The legs whose i²t trip an EMCY has reported, a bit per leg.
     overload_reported: u8,
+    /// With actuators: the drives' peak force, and the cycles in which a command reached it.
+    peak_force_n: Option<f64>,
+    cycles_at_force_limit: u64,
 }
 
 impl SimulatedPlant {
@@ -103,7 +106,7 @@ impl SimulatedPlant {
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), overload_reported: 0 })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), overload_reported: 0, peak_force_n: options.actuator.map(|a| a.peak_force_n), cycles_at_force_limit: 0 })
     }
 
     pub fn state(&self) -> PlantState {
@@ -113,6 +116,12 @@ impl SimulatedPlant {
     /// The plant's truth at each t_k, `(ns, sample)` (`SimOptions::record_ground_truth`).
     pub fn ground_truth(&self) -> &[(u64, PlantSample)] {
         &self.ground_truth
+    }
+
+    /// With actuators: how long some drive was held at its peak force, its command beyond it
+    /// (s; None: ideal, no such limit).
+    pub fn time_at_force_limit_s(&self) -> Option<f64> {
+        self.peak_force_n.map(|_| self.cycles_at_force_limit as f64 * self.period_s)
     }
 
     /// With actuators, the mean force each delivered to its leg, period by period.
@@ -180,6 +189,9 @@ impl PlantPort for SimulatedPlant {
     fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
         let applied = self.plant.applied_forces(forces);
         self.applied = applied;
+        if self.peak_force_n.is_some_and(|peak| applied.iter().any(|f| f.abs() >= peak)) {
+            self.cycles_at_force_limit += 1;
+        }
         if self.fraction == 0.0 {
             self.plant.advance(&applied, self.period_s)?;
             self.keep_delivered();

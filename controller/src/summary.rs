@@ -44,6 +44,9 @@ pub struct RunSummary {
     /// An offline run that ended early in the safe state (a drive's i²t tripped): why.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sim_stop_reason: Option<String>,
+    /// An offline run through actuators: how long some drive was held at its peak force (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_at_force_limit_s: Option<f64>,
 }
 
 /// The Table 3 figures (t ≥ `after_s`); the maxima are null when the run ended before the window.
@@ -258,6 +261,7 @@ impl RunSummary {
             modelled: None,
             real: None,
             sim_stop_reason: None,
+            time_at_force_limit_s: None,
         }
     }
 

@@ -30,11 +30,13 @@ pub struct Scenario {
     pub period_s: f64,
     /// Table 3 maxima over t ≥ this.
     pub after_s: f64,
+    /// An actuator behind each drive (None: ideal).
+    pub actuator: Option<hexapod_plant::ActuatorParams>,
 }
 
 impl Default for Scenario {
     fn default() -> Scenario {
-        Scenario { duration_s: 6.0, period_s: 1e-3, after_s: 1.0 }
+        Scenario { duration_s: 6.0, period_s: 1e-3, after_s: 1.0, actuator: None }
     }
 }
 
@@ -68,7 +70,7 @@ pub fn run_point(rig: &Rig, gains: &Gains, scenario: &Scenario, point: &GridPoin
     let cycles = (scenario.duration_s / scenario.period_s).round() as u64;
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(point.law, gains, rig), PaperTrajectory::new(None), scenario.period_s, scenario.after_s);
     cycle.check_run(cycles).map_err(|e| e.to_string())?;
-    let options = SimOptions { feedback_delay_cycles: point.delay_cycles, plant_mass_scale: point.plant_mass_scale, ..SimOptions::default() };
+    let options = SimOptions { feedback_delay_cycles: point.delay_cycles, plant_mass_scale: point.plant_mass_scale, actuator: scenario.actuator, ..SimOptions::default() };
     let (stopped, ended_at_s) = match sim::run(&mut cycle, options, cycles) {
         Ok(_) => (None, scenario.duration_s),
         Err(sim::SimError::Stopped { t_s, stop }) => (Some(stop.to_string()), t_s),

@@ -229,10 +229,7 @@ fn drives_of(cli: &Cli, bus_config: &bridge::canopen::BusConfig) -> Result<(plan
     if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
         return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
     }
-    let actuator = match &cli.actuator {
-        Some(name) => hexapod_plant::load_actuator(name).map_err(|e| format!("--actuator: {e}"))?,
-        None => None,
-    };
+    let actuator = hexapod_plant::actuator_flag(cli.actuator.as_deref())?;
     Ok((quirks, serials, actuator))
 }
 

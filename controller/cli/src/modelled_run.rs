@@ -67,6 +67,8 @@ pub struct ModelledRig {
     pub record_timing: bool,
     /// Keep the plant's ground truth at every SYNC (`ModelledOutcome::ground_truth`).
     pub record_ground_truth: bool,
+    /// An actuator behind each drive (None: ideal force sources, exact sensors).
+    pub actuator: Option<hexapod_plant::ActuatorParams>,
 }
 
 impl ModelledRig {
@@ -97,6 +99,7 @@ impl ModelledRig {
             unconfigured: false,
             record_timing: false,
             record_ground_truth: false,
+            actuator: None,
         }
     }
 }
@@ -210,7 +213,7 @@ pub fn run_modelled(
         unconfigured: modelled.unconfigured,
         latch_at: Default::default(),
         lss_answer_seed: 0,
-        actuator: None,
+        actuator: modelled.actuator,
     });
     if modelled.record_timing {
         // A SYNC a cycle, and a few of the start-up's.

@@ -446,6 +446,18 @@ fn the_ideal_actuator_changes_nothing_and_the_ballscrew_one_delivers_its_forces_
     assert_eq!(std::fs::read(path("plain.csv")).unwrap(), std::fs::read(path("ideal.csv")).unwrap());
     // The preset: 1 kHz, damping 0.7, peak 13 460 N, efficiency 0.9; the RPDO's force unit 10 N.
     let (w, z, peak, eta, period) = (std::f64::consts::TAU * 1000.0, 0.7, 13_460.0, 0.9, 1e-3);
+    // The time at the force limit the summary gives: the cycles in which some leg's command (as
+    // the RPDO carries it) reached the peak, counted here from the trace.
+    let commands = trace_columns(&path("screw.csv"), &["force1", "force2", "force3", "force4", "force5", "force6"]);
+    let at_limit = (0..commands[0].len()).filter(|&k| commands.iter().any(|c| ((c[k] / 10.0).round() * 10.0).abs() >= peak)).count();
+    let (ok, out, err) = run(&["sim", "--law", "asstc", "--duration", "1.2", "--actuator", "ballscrew-servo", "--json"]);
+    assert!(ok, "{err}");
+    let summary: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["actuator"], "ballscrew-servo");
+    let reported = summary["time_at_force_limit_s"].as_f64().unwrap();
+    assert!(at_limit > 0 && (reported - at_limit as f64 * period).abs() < 1e-9, "summary {reported} s, trace {at_limit} cycles");
+    let (_, plain_json, _) = run(&["sim", "--law", "asstc", "--duration", "1.2", "--json"]);
+    assert!(!plain_json.contains("time_at_force_limit_s") && !plain_json.contains("\"actuator\""), "{plain_json}");
     for leg in 1..=6 {
         let cols = trace_columns(&path("screw.csv"), &[&format!("force{leg}"), &format!("delivered{leg}")]);
         let (u, d) = (&cols[0], &cols[1]);

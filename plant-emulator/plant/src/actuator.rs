@@ -76,6 +76,11 @@ pub fn load_actuator(name_or_file: &str) -> Result<Option<ActuatorParams>, Actua
     }
 }
 
+/// The `--actuator NAME|FILE` flag of every program that takes it: absent, the ideal actuator.
+pub fn actuator_flag(value: Option<&str>) -> Result<Option<ActuatorParams>, String> {
+    value.map_or(Ok(None), |v| load_actuator(v).map_err(|e| format!("--actuator: {e}")))
+}
+
 /// Parses and checks an actuator file; the error names the file and the field.
 pub fn parse_actuator(text: &str, file: &str) -> Result<Option<ActuatorParams>, ActuatorError> {
     let parsed: ActuatorFile = toml::from_str(text).map_err(|e| ActuatorError::Parse { file: file.to_string(), message: e.to_string() })?;

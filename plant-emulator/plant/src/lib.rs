@@ -15,5 +15,5 @@ pub mod actuator;
 mod plant;
 
 pub use dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator, DEFAULT_STEP_S};
-pub use actuator::{load_actuator, ActuatorError, ActuatorParams, LegActuator};
+pub use actuator::{actuator_flag, load_actuator, ActuatorError, ActuatorParams, LegActuator};
 pub use plant::{LegMeasurement, Plant};

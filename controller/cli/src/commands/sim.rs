@@ -67,7 +67,7 @@ pub struct Args {
     smooth_corners: Option<f64>,
     /// An actuator behind each drive: a preset (ideal, ballscrew-servo: rigs/actuators/) or a
     /// file; ideal (force sources with exact sensors) when absent.
-    #[arg(long, value_name = "NAME|FILE", conflicts_with_all = ["bus_model", "replay_timing"])]
+    #[arg(long, value_name = "NAME|FILE", conflicts_with = "replay_timing")]
     actuator: Option<String>,
     /// RK4 step of the plant (s).
     #[arg(long, default_value_t = 1e-4, value_parser = bridge::cli::positive_number)]
@@ -286,10 +286,7 @@ pub fn main(a: Args) -> Outcome {
     if let Some(flag) = a.out.recording_flag() {
         check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
-    let actuator = match &a.actuator {
-        Some(name) => hexapod_plant::load_actuator(name).map_err(|e| format!("--actuator: {e}"))?,
-        None => None,
-    };
+    let actuator = hexapod_plant::actuator_flag(a.actuator.as_deref())?;
     let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some(), actuator };
     let replay = replay_timing(&a.replay)?;
     let modelled = match &a.bus.bus_model {
@@ -297,6 +294,7 @@ pub fn main(a: Args) -> Outcome {
             let mut setup = modelled_setup(&a.bus, spec, a.plant_step, PaperTrajectory::new(a.smooth_corners).pose(0.0).pose, a.bus.faults.faults.clone())?;
             setup.rig.keep_frames |= a.out.mcap.is_some();
             setup.rig.record_ground_truth = a.out.mcap.is_some();
+            setup.rig.actuator = actuator;
             Some(setup)
         }
         None => None,
@@ -317,13 +315,13 @@ pub fn main(a: Args) -> Outcome {
             }
             None => {
                 // A drive that tripped ends its law's run in the safe state: a result, as on the bus.
-                let (ground_truth, delivered, stopped) = match &replay {
-                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| (Vec::new(), None, None)).map_err(|e| e.to_string()),
-                    None => sim::run_to_stop(&mut cycle, options, cycles).map(|(plant, stopped)| (plant.ground_truth().to_vec(), options.actuator.map(|_| plant.delivered_forces().to_vec()), stopped)).map_err(|e| e.to_string()),
+                let (ground_truth, delivered, stopped, at_limit) = match &replay {
+                    Some((timing, _)) => replay::run(&mut cycle, options, timing.clone(), cycles).map(|_| (Vec::new(), None, None, None)).map_err(|e| e.to_string()),
+                    None => sim::run_to_stop(&mut cycle, options, cycles).map(|(plant, stopped)| (plant.ground_truth().to_vec(), options.actuator.map(|_| plant.delivered_forces().to_vec()), stopped, plant.time_at_force_limit_s())).map_err(|e| e.to_string()),
                 }
                 .map_err(|e| format!("{}: {e}", kind.name()))?;
                 let ran = stopped.as_ref().map_or(cycles, |(t_s, _)| (t_s * a.rate).round() as u64);
-                let summary = RunSummary { conditions: Some(conditions.clone()), sim_stop_reason: stopped.map(|(t_s, stop)| format!("at t = {t_s:.3} s: {stop}")), ..RunSummary::new(kind.name(), a.duration, a.rate, ran, &cycle.metrics) };
+                let summary = RunSummary { conditions: Some(conditions.clone()), sim_stop_reason: stopped.map(|(t_s, stop)| format!("at t = {t_s:.3} s: {stop}")), time_at_force_limit_s: at_limit, ..RunSummary::new(kind.name(), a.duration, a.rate, ran, &cycle.metrics) };
                 (summary, Recorded { ground_truth, delivered, ..Recorded::default() })
             }
         };

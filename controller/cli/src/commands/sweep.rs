@@ -34,6 +34,10 @@ pub struct Args {
     duration: f64,
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// An actuator behind each drive: a preset (ideal, ballscrew-servo: rigs/actuators/) or a
+    /// file; ideal when absent.
+    #[arg(long, value_name = "NAME|FILE")]
+    actuator: Option<String>,
     #[arg(long)]
     gains: Option<PathBuf>,
     /// Write one row per grid point to this CSV file.
@@ -62,7 +66,8 @@ pub fn main(a: Args) -> Outcome {
     let rows = if a.merge.is_empty() {
         let rig = Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
         let gains = Gains::load_or_paper(a.gains.as_deref()).map_err(|e| e.to_string())?;
-        let scenario = sweep::Scenario { duration_s: a.duration, ..sweep::Scenario::default() };
+        let actuator = hexapod_plant::actuator_flag(a.actuator.as_deref())?;
+        let scenario = sweep::Scenario { duration_s: a.duration, actuator, ..sweep::Scenario::default() };
         let mut points = sweep::grid(&a.laws.0, &a.delays, &a.mass_scales);
         if a.list {
             for (k, p) in points.iter().enumerate() {
