@@ -175,9 +175,6 @@ impl Next {
     }
 }
 
-/// The EMCY a drive sends when its actuator's i²t trips (continuous over-current).
-const I2T_TRIP: u16 = 0x2310;
-
 /// One run as the demo judges it.
 #[derive(Debug, Clone)]
 pub struct RunFiles<'a> {
@@ -250,7 +247,7 @@ pub fn judge_run(f: &RunFiles, mode: Mode, bus: &str) -> Judgement {
     // A drive's i²t (EMCY 0x2310, continuous over-current): the law asked its actuator for more
     // force, longer, than it gives, and the drive stopped the rig. That is the drive's protection
     // working, not a fault of ours or a host stall; the Table 3 is the run's until the stop.
-    if !mode.strict && run.stop_reason().is_some_and(|r| r.contains(&format!("EMCY error code {I2T_TRIP:#06x}"))) {
+    if !mode.strict && run.stop_reason().is_some_and(|r| r.contains(&format!("EMCY error code {:#06x}", hexapod_plant::actuator::TRIP_EMCY_CODE))) {
         lines.push(format!("   a drive's i²t tripped: {} asked its actuator for more force, for longer, than it gives, and the drive stopped the rig as designed; its Table 3 is until the stop", f.law));
         return Judgement { lines, next: Next::Stands };
     }

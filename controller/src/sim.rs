@@ -180,7 +180,7 @@ impl PlantPort for SimulatedPlant {
         let new_trips = self.plant.overloaded_legs() & !self.overload_reported;
         if new_trips != 0 {
             let leg = new_trips.trailing_zeros();
-            r.emcy = Some(crate::port::EmcyReading { node: leg as u8 + 1, code: 0x2310, register: 0x01 });
+            r.emcy = Some(crate::port::EmcyReading { node: leg as u8 + 1, code: hexapod_plant::actuator::TRIP_EMCY_CODE, register: 0x01 });
             self.overload_reported |= 1 << leg;
         }
         Ok(())

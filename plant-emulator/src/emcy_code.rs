@@ -4,7 +4,7 @@
 /// Reference limit: a leg left its stroke limits.
 pub const STROKE_LIMIT: u16 = 0x8612;
 /// Continuous over-current: the drive's i²t tripped (its actuator held too much force too long).
-pub const CONTINUOUS_OVER_CURRENT: u16 = 0x2310;
+pub const CONTINUOUS_OVER_CURRENT: u16 = hexapod_plant::actuator::TRIP_EMCY_CODE;
 /// Communication: no SYNC for N periods.
 pub const SYNC_TIMEOUT: u16 = 0x8100;
 /// RPDO timeout: no RPDO1 for N periods.

@@ -269,6 +269,20 @@ fn no_boot_up_sends_heartbeats_but_no_boot_up_message() {
 }
 
 #[test]
+fn a_slow_reset_is_silent_and_deaf_until_its_boot_up() {
+    let mut rig = Rig::new(&[Quirk::SlowReset(300)]);
+    rig.frame(Message::Nmt { command: NmtCommand::ResetCommunication, node: Some(Rig::node()) });
+    let reset_at = rig.bus.now_ns;
+    rig.wait_ms(100);
+    assert!(rig.sdo(upload_request(object::DEVICE_TYPE, 0)).is_none(), "no SDO answer while resetting");
+    rig.wait_ms(250);
+    let boot_ups: Vec<u64> = rig.bus.sent.iter().filter(|(at, f)| *at > reset_at && f.id == 0x700 + NODE as u32 && f.data() == [0x00]).map(|(at, _)| at - reset_at).collect();
+    assert_eq!(boot_ups.len(), 1, "one boot-up after the reset");
+    assert!((300_000_000..301_000_000).contains(&boot_ups[0]), "boot-up {} ms after the reset", boot_ups[0] / 1_000_000);
+    assert!(rig.read(object::DEVICE_TYPE, 0).is_ok(), "answers once booted");
+}
+
+#[test]
 fn guarding_only_has_no_heartbeat_producer() {
     let mut rig = Rig::new(&[Quirk::GuardingOnly]);
     assert_eq!(rig.read(object::HEARTBEAT_PRODUCER_TIME, 0), Err(0x0602_0000));

@@ -39,6 +39,9 @@ pub enum Quirk {
     LateBoot(u32),
     /// No boot-up message: the drive was already running (its heartbeats still come).
     NoBootUp,
+    /// An NMT reset (node or communication) takes this long (ms): silent and deaf until its
+    /// boot-up ends it.
+    SlowReset(u32),
     /// No heartbeat producer (0x1017 absent): the drive supports node guarding only.
     GuardingOnly,
     /// Once operational, the drive faults (EMCY 0x8100) after this many periods without SYNC,
@@ -52,7 +55,7 @@ pub enum Quirk {
 }
 
 /// A behaviour's name, its parameter's unit (None: no parameter) and what it does.
-pub const QUIRKS: [(&str, Option<&str>, &str); 16] = [
+pub const QUIRKS: [(&str, Option<&str>, &str); 17] = [
     ("fault-at-boot", None, "powers up in Fault (EMCY 0x3220): a fault reset is needed"),
     ("fault-reset-delay", Some("MS"), "a fault reset takes MS ms to leave Fault"),
     ("quick-stop-option", Some("N"), "0x605A = N (0-4: quick stop ends in Switch on disabled by itself; 5-8: stays in Quick stop active)"),
@@ -65,6 +68,7 @@ pub const QUIRKS: [(&str, Option<&str>, &str); 16] = [
     ("identity-revision", Some("N"), "0x1018:3 revision number = N"),
     ("late-boot", Some("MS"), "boots MS ms after power-up, silent until then"),
     ("no-boot-up", None, "sends no boot-up message (already running); heartbeats still come"),
+    ("slow-reset", Some("MS"), "an NMT reset takes MS ms: silent and deaf until its boot-up"),
     ("guarding-only", None, "no heartbeat (0x1017 absent): node guarding only"),
     ("sync-alarm", Some("N"), "once operational, faults after N periods without SYNC"),
     ("rpdo-on-receipt", None, "a synchronous RPDO1 acts on receipt, not at the SYNC"),
@@ -119,6 +123,7 @@ impl std::str::FromStr for Quirk {
             "identity-revision" => Quirk::IdentityRevision(number("a revision number (u32)", u32::MAX)?),
             "late-boot" => Quirk::LateBoot(number(MS, 600_000)?),
             "no-boot-up" => Quirk::NoBootUp,
+            "slow-reset" => Quirk::SlowReset(number(MS, 600_000)?),
             "guarding-only" => Quirk::GuardingOnly,
             "sync-alarm" => Quirk::SyncAlarm(number("a number of periods (1..=1000)", 1000).and_then(|n| if n == 0 { Err(QuirkError::BadValue { name: name.to_string(), value: "0".into(), expected: "a number of periods (1..=1000)" }) } else { Ok(n) })?),
             "rpdo-on-receipt" => Quirk::RpdoOnReceipt,
@@ -143,6 +148,7 @@ impl std::fmt::Display for Quirk {
             Quirk::IdentityRevision(n) => write!(f, "identity-revision:{n}"),
             Quirk::LateBoot(ms) => write!(f, "late-boot:{ms}"),
             Quirk::NoBootUp => write!(f, "no-boot-up"),
+            Quirk::SlowReset(ms) => write!(f, "slow-reset:{ms}"),
             Quirk::GuardingOnly => write!(f, "guarding-only"),
             Quirk::SyncAlarm(n) => write!(f, "sync-alarm:{n}"),
             Quirk::RpdoOnReceipt => write!(f, "rpdo-on-receipt"),
@@ -167,6 +173,7 @@ pub struct Quirks {
     pub identity_revision: Option<u32>,
     pub late_boot_ms: u32,
     pub no_boot_up: bool,
+    pub slow_reset_ms: u32,
     pub guarding_only: bool,
     pub sync_alarm_periods: Option<u32>,
     pub rpdo_on_receipt: bool,
@@ -208,6 +215,7 @@ impl Quirks {
             Quirk::IdentityRevision(n) => self.identity_revision = Some(n),
             Quirk::LateBoot(ms) => self.late_boot_ms = ms,
             Quirk::NoBootUp => self.no_boot_up = true,
+            Quirk::SlowReset(ms) => self.slow_reset_ms = ms,
             Quirk::GuardingOnly => self.guarding_only = true,
             Quirk::SyncAlarm(n) => self.sync_alarm_periods = Some(n),
             Quirk::RpdoOnReceipt => self.rpdo_on_receipt = true,

@@ -144,6 +144,24 @@ fn each_drive_is_reset_and_its_boot_up_heard_at_once() {
     assert!(out.startup_s < 0.5, "boot {:.3} s: the heartbeat was awaited", out.startup_s);
 }
 
+/// Drives whose reset takes 300 ms (off the bus meanwhile) are awaited to their reset's boot-up.
+/// Their power-up boot-ups (the controller starts with them here) come after the reset was
+/// sent and are taken first; each drive's boot starts over at its reset's boot-up, with a
+/// request right after it, and the boot ends soon after the 300 ms.
+#[test]
+fn drives_whose_reset_takes_time_are_awaited_to_their_boot_ups() {
+    let out = ran(boot_with(every("slow-reset:300"), &[], true, |rig| rig.keep_frames = true));
+    let frames: Vec<_> = out.frames.iter().map(|(_, d)| d).filter(|d| d.bit_error_at.is_none()).collect();
+    for node in 1..=6u32 {
+        let reset = frames.iter().find(|d| d.frame.id == 0 && d.frame.data() == [0x82, node as u8]).expect("a reset").queued_s;
+        let last_boot_up = frames.iter().filter(|d| d.frame.id == 0x700 + node && d.frame.data() == [0]).map(|d| d.received_s).fold(0.0, f64::max);
+        let request = frames.iter().find(|d| d.frame.id == 0x600 + node && d.queued_s >= last_boot_up - 1e-9).map(|d| d.queued_s);
+        assert!(last_boot_up - reset >= 0.3, "node {node}: the reset's boot-up {:.4} s after it", last_boot_up - reset);
+        assert!(request.is_some_and(|r| r - last_boot_up < 0.05), "node {node}: first request after the boot-up at {last_boot_up:.4} s: {request:?}");
+    }
+    assert!(out.startup_s > 0.3 && out.startup_s < 0.6, "boot {:.3} s", out.startup_s);
+}
+
 /// A drive that sends no boot-up even after a reset is heard by a heartbeat `GUARD_PROBE`
 /// (100 ms) after it (one sent before the reset could still be on its way); the others do not
 /// wait for it.

@@ -74,6 +74,9 @@ pub struct DriveBoot<'p> {
     started_ns: u64,
     mode_written_ns: u64,
     watches_controller: bool,
+    /// It booted again while an exchange was out (when, bus clock): its boot starts over once
+    /// that exchange ends, so that a late answer to it is never taken for the next request's.
+    restart_after_ns: Option<u64>,
     failure: Option<StartUpError>,
     pub report: DriveReport,
 }
@@ -82,7 +85,7 @@ impl<'p> DriveBoot<'p> {
     pub fn new(plan: &'p DrivePlan, mode: Mode, now_ns: u64) -> DriveBoot<'p> {
         let report = DriveReport { leg: plan.leg, ..DriveReport::default() };
         let link = Link::new(plan.node, plan.sdo_timeout);
-        let mut d = DriveBoot { plan, mode, step: 0, phase: Phase::Ready, link, started_ns: now_ns, mode_written_ns: now_ns, watches_controller: false, failure: None, report };
+        let mut d = DriveBoot { plan, mode, step: 0, phase: Phase::Ready, link, started_ns: now_ns, mode_written_ns: now_ns, watches_controller: false, restart_after_ns: None, failure: None, report };
         d.report.identity.node = plan.node.get();
         d.enter_step(now_ns);
         d
@@ -125,6 +128,17 @@ impl<'p> DriveBoot<'p> {
 
     /// A boot-up (`boot_up`), heartbeat or guard answer from the node.
     pub fn on_heard(&mut self, boot_up: bool, now_ns: u64) {
+        if boot_up && !matches!(self.phase, Phase::WaitBootUp { .. } | Phase::Ready | Phase::Failed) {
+            // It booted again while being configured (its reset's own boot-up, after one sent
+            // before the reset reached it; or a power cycle): what was written is gone, so its
+            // boot starts over from this boot-up (CiA 302-2 restarts a slave's boot likewise),
+            // once no answer of the old boot can still come.
+            match self.link.is_exchanging() {
+                true => self.restart_after_ns = Some(now_ns),
+                false => self.start_over(now_ns, now_ns),
+            }
+            return;
+        }
         let Phase::WaitBootUp { reset_ns, .. } = self.phase else { return };
         if !boot_up && reset_ns.is_some_and(|reset| now_ns < reset.saturating_add(GUARD_PROBE.as_nanos() as u64)) {
             return;
@@ -137,6 +151,17 @@ impl<'p> DriveBoot<'p> {
         }
         self.report.steps.push(StepRecord::found(format!("heard after {:.0} ms", now_ns.saturating_sub(self.started_ns) as f64 * 1e-6)));
         self.next_step(now_ns);
+    }
+
+    /// The boot starts over from a boot-up heard at `booted_ns`.
+    fn start_over(&mut self, booted_ns: u64, now_ns: u64) {
+        self.link.cancel();
+        self.watches_controller = false;
+        self.report.steps.push(StepRecord::found(format!("booted again after {:.0} ms, during its boot: the boot starts over", booted_ns.saturating_sub(self.started_ns) as f64 * 1e-6)));
+        self.step = self.plan.steps.iter().position(|s| matches!(s, Step::BootUp { .. })).unwrap_or(0);
+        let guarded = matches!(self.plan.steps.get(self.step), Some(Step::BootUp { guarded: true }));
+        self.phase = Phase::WaitBootUp { guarded, reset_ns: None };
+        self.on_heard(true, now_ns);
     }
 
     /// An SDO response from the node.
@@ -158,6 +183,10 @@ impl<'p> DriveBoot<'p> {
 
     fn handle(&mut self, purpose: Purpose, r: Result<Vec<u8>, SdoError>, now_ns: u64) {
         self.report.slowest_sdo_answer_ms = self.link.slowest_answer_ms;
+        if let Some(booted_ns) = self.restart_after_ns.take() {
+            // The old boot's last exchange ended (answered or timed out): it counts for nothing.
+            return self.start_over(booted_ns, now_ns);
+        }
         if let Err(e) = self.answered(purpose, r, now_ns) {
             self.phase = Phase::Failed;
             self.link.cancel();

@@ -47,6 +47,11 @@ impl<P: Copy> Link<P> {
         let _ = self.collect();
     }
 
+    /// An exchange is outstanding (its answer may still come).
+    pub fn is_exchanging(&self) -> bool {
+        self.outstanding.is_some()
+    }
+
     pub fn send(&mut self, m: Message) {
         self.outbox.push(m);
     }

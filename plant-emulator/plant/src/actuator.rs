@@ -49,6 +49,10 @@ enum ActuatorFile {
     TwoMass(ActuatorParams),
 }
 
+/// The EMCY error code a drive sends when its actuator's i²t trips it (CiA 301: continuous
+/// over-current); the emulated drives, the offline simulation and the demo's judge use this one.
+pub const TRIP_EMCY_CODE: u16 = 0x2310;
+
 /// The presets shipped, by name.
 pub const PRESETS: [(&str, &str); 2] = [
     ("ideal", include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/actuators/ideal.toml"))),

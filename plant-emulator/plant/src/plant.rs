@@ -87,11 +87,6 @@ impl Plant {
         self.actuators.as_ref().map(|a| a.delivered)
     }
 
-    /// Each leg's actuator (None: ideal).
-    pub fn actuator_states(&self) -> Option<&[LegActuator; LEGS]> {
-        self.actuators.as_ref().map(|a| &a.legs)
-    }
-
     /// The drives whose i²t tripped, a bit per leg.
     pub fn overloaded_legs(&self) -> u8 {
         self.actuators.as_ref().map_or(0, |a| a.legs.iter().enumerate().filter(|(_, l)| l.tripped).fold(0, |m, (i, _)| m | 1 << i))

@@ -71,7 +71,11 @@ impl Emulator {
                     }
                 }
                 NmtCommand::EnterPreOperational => self.drives[i].nmt = NmtState::PreOperational,
-                NmtCommand::ResetNode | NmtCommand::ResetCommunication => self.boot(t, i)?,
+                // A reset that takes time: the drive is off the bus until its boot-up.
+                NmtCommand::ResetNode | NmtCommand::ResetCommunication => match self.drives[i].quirks.slow_reset_ms {
+                    0 => self.boot(t, i)?,
+                    ms => self.nmt.boot_due_ns[i] = Some(t.now_ns() + ms as u64 * 1_000_000),
+                },
             }
         }
         self.send_status_changes(t)

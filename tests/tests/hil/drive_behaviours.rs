@@ -76,7 +76,9 @@ const CASES: &[Case] = &[
     refused("late-boot:8000", &[], &["node(s) 1, 2, 3, 4, 5, 6", "bus.boot_timeout_ms"]),
     runs("late-boot:8000", &["bus.boot_timeout_ms = 10000"]),
     runs("no-boot-up", &[]),
-    refused("guarding-only", &[], &["node 1", "0x1017 absent", "supervision = \"guarding\""]),
+    runs("slow-reset:400", &[]),
+    // Every drive has it: which is refused first depends on their boot-ups' order on the bus.
+    refused("guarding-only", &[], &["0x1017 absent", "set supervision = \"guarding\" for node "]),
     runs("guarding-only", &["supervision = \"guarding\""]),
     runs("guarding-only,no-boot-up", &["supervision = \"guarding\"", "guard_time_ms = 50", "life_time_factor = 4"]),
     runs("", &["supervision = \"guarding\""]),
