@@ -10,7 +10,9 @@ implementation independent of the Rust writer) and checks it against the same ru
   modelled bus's clock at cycle 0, the controller's clock in a real-time run), t_s = k·T, every
   value equal to the trace's (latched_s is the trace's t_s);
 - /plant (when the run has the plant's truth): the true strokes within a micrometre of the measured
-  ones at the same t_k (a sim latches its feedback at t_k, quantised to the PDO's resolution);
+  ones at the same t_k (a sim latches its feedback at t_k, quantised to the PDO's resolution); with
+  actuators (motor_q given) the motor-side strokes instead, which the drives' encoders count, and
+  each t_k's delivered forces equal to the trace's delivered1..6 of the period before;
 - /platform: every tenth cycle, the base, the platform and six legs; each leg's drawn length
   changes as its measured stroke does (the geometry follows the measurement);
 - /can: one message per frame of the bus log, same identifiers, in order; /log: the run's end in
@@ -61,7 +63,7 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
         if set(topics) != expected:
             fail(f"channels {sorted(topics)}, expected {sorted(expected)}")
         check_schema(summary, topics, "/controller", "hexapod.ControllerCycle", ["cycle", "t_s", "latched_s", "flags"] + ARRAYS)
-        check_schema(summary, topics, "/plant", "hexapod.PlantTruth", ["sync", "t_s", "pose", "rates", "q", "applied_forces"])
+        check_schema(summary, topics, "/plant", "hexapod.PlantTruth", ["sync", "t_s", "pose", "rates", "q", "applied_forces", "delivered_forces", "motor_q"])
         check_schema(summary, topics, "/can", "hexapod.CanFrame", ["id", "function", "node", "text", "cia402_state", "sdo_index", "emcy_words"])
         check_schema(summary, topics, "/log", "foxglove.Log", ["timestamp", "level", "message", "name", "file", "line"])
         check_schema(summary, topics, "/platform", "foxglove.SceneUpdate", ["deletions", "entities"])
@@ -76,7 +78,10 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
         if expected_t0_ns is not None and t0 != expected_t0_ns:
             fail(f"cycle 0's log time is {t0} ns, expected {expected_t0_ns}")
         measured = {}
+        delivered = {}
         for (log_time, msg), row in zip(messages, trace):
+            if "delivered1" in row:
+                delivered[log_time + round(period_s * 1e9)] = [float(row[f"delivered{leg}"]) for leg in range(1, 7)]
             cycle = int(row["cycle"])
             if msg["cycle"] != cycle:
                 fail(f"message of cycle {msg['cycle']} where the trace has cycle {cycle}")
@@ -93,12 +98,20 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
             measured[log_time] = msg["q"]
         plant = by_topic["/plant"]
         compared = 0
+        delivered_compared = 0
         for log_time, truth in plant:
-            if log_time in measured and truth["q"] is not None and int(trace[0]["cycle"]) == 0 and t0 == 0:
-                worst = max(abs(a - b) for a, b in zip(truth["q"], measured[log_time]))
+            sensed = truth["q"] if truth["motor_q"] is None else truth["motor_q"]
+            if log_time in measured and sensed is not None and int(trace[0]["cycle"]) == 0 and t0 == 0:
+                worst = max(abs(a - b) for a, b in zip(sensed, measured[log_time]))
                 if worst > 1e-6:
-                    fail(f"/plant at {log_time} ns: true strokes {truth['q']} vs measured {measured[log_time]} ({worst * 1e6:.2f} µm apart)")
+                    fail(f"/plant at {log_time} ns: true {'motor-side ' if truth['motor_q'] else ''}strokes {sensed} vs measured {measured[log_time]} ({worst * 1e6:.2f} µm apart)")
                 compared += 1
+            if log_time in delivered:
+                if truth["motor_q"] is None or truth["delivered_forces"] != delivered[log_time]:
+                    fail(f"/plant at {log_time} ns: delivered forces {truth['delivered_forces']} (motor_q {truth['motor_q']}), the trace's of the period before {delivered[log_time]}")
+                delivered_compared += 1
+        if delivered and delivered_compared < len(delivered) - 1:
+            fail(f"/plant: {delivered_compared} messages compared with the trace's {len(delivered)} delivered rows")
         platform = by_topic["/platform"]
         if len(platform) != (len(messages) + 9) // 10:
             fail(f"{len(platform)} /platform messages for {len(messages)} cycles, expected one every tenth")
@@ -144,7 +157,7 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
             fail(f"summary.json law {run['law']} vs metadata {metadata['run']['law']}")
     can_words = f"/can {len(can)} frames" + (f" = the bus log's ({', '.join(f'{k} {v}' for k, v in sorted(functions.items()))})" if bus_log else "")
     print(f"check_mcap: {mcap_path}: /controller {len(messages)} messages equal to the trace's {len(trace)} rows; "
-          f"/plant {len(plant)} ({compared} within 1 µm of the measured strokes); /platform {len(platform)} following the strokes; "
+          f"/plant {len(plant)} ({compared} within 1 µm of the measured strokes{f', {delivered_compared} with the delivered forces of the trace' if delivered else ''}); /platform {len(platform)} following the strokes; "
           f"{can_words}; /log {len(log)} lines; metadata and summary.json of {run['law']} ({run['cycles']} cycles)")
 
 

@@ -33,6 +33,8 @@ rm -rf "$out" && mkdir -p "$out"
 echo "== a 6 s sim (no bus): every MCAP channel against the trace"
 "$bin"/controller sim --law ftsm-dc --trace "$out/sim.csv" --mcap "$out/sim.mcap" > /dev/null
 "$python" scripts/check_mcap.py "$out/sim.mcap" "$out/sim.csv" 0.001 --t0 0
+"$bin"/controller sim --law asstc --actuator ballscrew-servo --trace "$out/actuator.csv" --mcap "$out/actuator.mcap" > /dev/null
+"$python" scripts/check_mcap.py "$out/actuator.mcap" "$out/actuator.csv" 0.001 --t0 0
 
 echo "== a 6 s sim on the modelled CAN FD bus: MCAP and pcap against the bus log"
 "$bin"/controller sim --law ftsm-dc --bus-model fd:1000000:5000000 --trace "$out/bus.csv" --mcap "$out/bus.mcap" --bus-log "$out/bus.log" --bus-pcap "$out/bus.pcap" > /dev/null

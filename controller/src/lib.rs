@@ -6,6 +6,7 @@
 //! of laws, delays and plant model errors.
 
 pub mod boot;
+pub mod campaign;
 pub mod bus_port;
 pub mod commission;
 pub mod control_loop;

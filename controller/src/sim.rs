@@ -38,7 +38,7 @@ pub struct SimOptions {
     /// Keep the plant's ground truth at every t_k (`SimulatedPlant::ground_truth`).
     pub record_ground_truth: bool,
     /// An actuator between each drive and its leg (None: ideal force sources, exact sensors).
-    pub actuator: Option<hexapod_plant::ActuatorParams>,
+    pub actuator: Option<hexapod_plant::LegActuators>,
 }
 
 /// Plant mass scales accepted (a plant a fifth or five times the model's).
@@ -79,10 +79,12 @@ pub struct SimulatedPlant {
     /// With actuators: the force each delivered to its leg over each period (its mean), while
     /// room lasts (reserved by `run_from`).
     delivered: Vec<Vector6<f64>>,
+    /// The last period's mean delivered forces (None before the first, or ideal).
+    last_delivered: Option<Vector6<f64>>,
     /// The legs whose i²t trip an EMCY has reported, a bit per leg.
     overload_reported: u8,
     /// With actuators: the drives' peak force, and the cycles in which a command reached it.
-    peak_force_n: Option<f64>,
+    peak_force_n: Option<[f64; 6]>,
     cycles_at_force_limit: u64,
 }
 
@@ -106,7 +108,7 @@ impl SimulatedPlant {
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), overload_reported: 0, peak_force_n: options.actuator.map(|a| a.peak_force_n), cycles_at_force_limit: 0 })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0 })
     }
 
     pub fn state(&self) -> PlantState {
@@ -129,9 +131,17 @@ impl SimulatedPlant {
         &self.delivered
     }
 
-    fn keep_delivered(&mut self) {
-        if let Some(f) = self.plant.delivered_forces().filter(|_| self.delivered.len() < self.delivered.capacity()) {
-            self.delivered.push(f);
+    /// Keeps the period's mean delivered forces; `earlier`: the same over the first `earlier_s`
+    /// of the period, when it was advanced in two parts (a fractional feedback delay).
+    fn keep_delivered(&mut self, earlier: Option<(Vector6<f64>, f64)>) {
+        let Some(last) = self.plant.delivered_forces() else { return };
+        let mean = match earlier {
+            Some((first, first_s)) => (first * first_s + last * (self.period_s - first_s)) / self.period_s,
+            None => last,
+        };
+        self.last_delivered = Some(mean);
+        if self.delivered.len() < self.delivered.capacity() {
+            self.delivered.push(mean);
         }
     }
 
@@ -139,6 +149,7 @@ impl SimulatedPlant {
         if self.ground_truth.len() < self.ground_truth.capacity() {
             let operating = State::OperationEnabled.statusword_bits();
             let sample = PlantSample { sync: cycle + 1, t_s: cycle as f64 * self.period_s, pose: self.plant.state.pose.into(), rates: self.plant.state.rates.into(), applied_forces: self.applied.into(), statuswords: [operating; 6], ..PlantSample::default() };
+            let sample = PlantSample { delivered_forces: self.last_delivered.or(self.plant.delivered_forces()).unwrap_or(self.applied).into(), motor_strokes: self.plant.motor_strokes().map_or([f64::NAN; 6], Into::into), ..sample };
             self.ground_truth.push((cycle * self.period_ns, sample));
         }
     }
@@ -189,22 +200,23 @@ impl PlantPort for SimulatedPlant {
     fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
         let applied = self.plant.applied_forces(forces);
         self.applied = applied;
-        if self.peak_force_n.is_some_and(|peak| applied.iter().any(|f| f.abs() >= peak)) {
+        if self.peak_force_n.is_some_and(|peak| applied.iter().zip(peak).any(|(f, peak)| f.abs() >= peak)) {
             self.cycles_at_force_limit += 1;
         }
         if self.fraction == 0.0 {
             self.plant.advance(&applied, self.period_s)?;
-            self.keep_delivered();
+            self.keep_delivered(None);
             return Ok(());
         }
         // A fractional delay: latch at t_{k+1} − f·T, inside this period.
         let before = (1.0 - self.fraction) * self.period_s;
         self.plant.advance(&applied, before)?;
+        let delivered_before = self.plant.delivered_forces().map(|f| (f, before));
         let m = self.plant.measure()?;
         let n = self.latched.len();
         self.latched[(cycle + 1) as usize % n] = (cycle + 1, Measurement { q: m.q, qd: m.qd });
         self.plant.advance(&applied, self.period_s - before)?;
-        self.keep_delivered();
+        self.keep_delivered(delivered_before);
         Ok(())
     }
 }

@@ -31,7 +31,7 @@ pub struct Scenario {
     /// Table 3 maxima over t ≥ this.
     pub after_s: f64,
     /// An actuator behind each drive (None: ideal).
-    pub actuator: Option<hexapod_plant::ActuatorParams>,
+    pub actuator: Option<hexapod_plant::LegActuators>,
 }
 
 impl Default for Scenario {

@@ -217,7 +217,7 @@ const PRIORITY: i32 = 70;
 
 /// What the flags say the drives are: their behaviours, serial numbers and actuators, each
 /// checked before anything opens.
-fn drives_of(cli: &Cli, bus_config: &bridge::canopen::BusConfig) -> Result<(plant_emulator::quirks::DriveProfile, Vec<u32>, Option<hexapod_plant::ActuatorParams>), String> {
+fn drives_of(cli: &Cli, bus_config: &bridge::canopen::BusConfig) -> Result<(plant_emulator::quirks::DriveProfile, Vec<u32>, Option<hexapod_plant::LegActuators>), String> {
     let mut quirks = match &cli.drive_profile {
         Some(path) => plant_emulator::quirks::DriveProfile::load(path).map_err(|e| e.to_string())?,
         None => Default::default(),
@@ -229,7 +229,8 @@ fn drives_of(cli: &Cli, bus_config: &bridge::canopen::BusConfig) -> Result<(plan
     if serials.len() > bus_config.nodes.len() || (!serials.is_empty() && serials.len() != bus_config.nodes.len()) {
         return Err(format!("--serials: {} serial numbers for {} drives", serials.len(), bus_config.nodes.len()));
     }
-    let actuator = hexapod_plant::actuator_flag(cli.actuator.as_deref())?;
+    let nodes: Vec<u8> = bus_config.nodes.iter().map(|n| n.get()).collect();
+    let actuator = quirks.actuators(&nodes, cli.actuator.as_deref())?;
     Ok((quirks, serials, actuator))
 }
 

@@ -8,6 +8,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use bridge::ConfigError;
+use hexapod_plant::{ActuatorSpec, LegActuators};
 use serde::Deserialize;
 
 /// One behaviour, with its parameter.
@@ -251,17 +252,27 @@ pub fn quirk_list(text: &str) -> Result<Vec<Quirk>, String> {
     parse_list(text).map_err(|e| e.to_string())
 }
 
-/// A drive profile file: the behaviours of every drive, and of single nodes.
+/// A drive profile file: the behaviours of every drive and of single nodes, and the actuators
+/// behind them (an actuator file's format, `hexapod_plant::actuator_file`).
 ///
 /// ```toml
 /// quirks = ["fault-at-boot", "fault-reset-delay:200"]   # every drive
+/// actuator = "ballscrew-servo"                          # or a file, or an [actuator] table
 /// [node.3]
 /// quirks = ["slow-sdo:25"]                              # node 3 as well
+/// [node.3.actuator]
+/// coulomb_n = 400.0                                     # node 3's actuator differs in this
 /// ```
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DriveProfile {
     pub all: Vec<Quirk>,
     pub nodes: HashMap<u8, Vec<Quirk>>,
+    /// Every drive's actuator (None: `--actuator`'s, else ideal).
+    pub actuator: Option<ActuatorSpec>,
+    /// Single nodes' actuator fields, over every drive's.
+    pub node_actuators: Vec<(u8, toml::Table)>,
+    /// The file it came from, for errors.
+    pub file: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -269,6 +280,7 @@ pub struct DriveProfile {
 struct ProfileFile {
     #[serde(default)]
     quirks: Vec<String>,
+    actuator: Option<toml::Value>,
     #[serde(default)]
     node: HashMap<String, NodeFile>,
 }
@@ -276,20 +288,27 @@ struct ProfileFile {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct NodeFile {
+    #[serde(default)]
     quirks: Vec<String>,
+    actuator: Option<toml::Table>,
 }
 
 impl DriveProfile {
     /// The same behaviours for every drive.
     pub fn every_drive(all: Vec<Quirk>) -> DriveProfile {
-        DriveProfile { all, nodes: HashMap::new() }
+        DriveProfile { all, ..DriveProfile::default() }
     }
 
     pub fn load(path: &Path) -> Result<DriveProfile, ConfigError> {
-        DriveProfile::from_toml_str(&ConfigError::read(path)?, &path.display().to_string())
+        DriveProfile::parse(&ConfigError::read(path)?, &path.display().to_string(), path.parent())
     }
 
     pub fn from_toml_str(text: &str, file: &str) -> Result<DriveProfile, ConfigError> {
+        DriveProfile::parse(text, file, None)
+    }
+
+    /// `dir`: where an `actuator = "FILE"` is looked for (the profile's own directory).
+    fn parse(text: &str, file: &str, dir: Option<&Path>) -> Result<DriveProfile, ConfigError> {
         let f: ProfileFile = ConfigError::parse(text, file)?;
         let invalid = |field: String, reason: String| ConfigError::Invalid { file: file.to_string(), field, reason };
         let list = |field: &str, items: &[String]| -> Result<Vec<Quirk>, ConfigError> {
@@ -297,16 +316,55 @@ impl DriveProfile {
         };
         let all = list("quirks", &f.quirks)?;
         let mut nodes = HashMap::new();
+        let mut node_actuators = Vec::new();
         for (key, n) in &f.node {
             let id = key.parse::<u8>().ok().filter(|n| (1..=127).contains(n)).ok_or_else(|| invalid(format!("node.{key}"), format!("{key:?} is not a node id 1..=127")))?;
             nodes.insert(id, list(&format!("node.{key}.quirks"), &n.quirks)?);
+            if let Some(t) = &n.actuator {
+                node_actuators.push((id, t.clone()));
+            }
         }
-        Ok(DriveProfile { all, nodes })
+        node_actuators.sort_by_key(|(id, _)| *id);
+        let actuator = match f.actuator {
+            None => None,
+            Some(toml::Value::String(name)) => {
+                let path = if hexapod_plant::actuator_file::PRESETS.iter().any(|(p, _)| *p == name) { name } else { dir.map_or(name.clone(), |d| d.join(&name).display().to_string()) };
+                Some(ActuatorSpec::load(&path).map_err(|e| invalid("actuator".into(), e.to_string()))?)
+            }
+            Some(toml::Value::Table(t)) => Some(ActuatorSpec::from_table(t, &format!("{file} [actuator]")).map_err(|e| invalid("actuator".into(), e.to_string()))?),
+            Some(other) => return Err(invalid("actuator".into(), format!("must be a preset's name, a file or a table, got {}", other.type_str()))),
+        };
+        Ok(DriveProfile { all, nodes, actuator, node_actuators, file: Some(file.to_string()) })
+    }
+
+    /// The six legs' actuators, leg i behind `nodes[i]`: the profile's (or `flag`'s, the
+    /// `--actuator` given beside it) with its nodes' own fields over them. Checked, naming the
+    /// file and the field; a profile and a flag that both name one are refused.
+    pub fn actuators(&self, nodes: &[u8], flag: Option<&str>) -> Result<Option<LegActuators>, String> {
+        let file = self.file.as_deref().unwrap_or("drive profile");
+        let spec = match (&self.actuator, flag) {
+            (Some(_), Some(f)) => return Err(format!("--actuator {f}: {file} names the actuators already (actuator); give one of the two")),
+            (Some(s), None) => Some(s.clone()),
+            (None, Some(f)) => Some(ActuatorSpec::load(f).map_err(|e| format!("--actuator: {e}"))?),
+            (None, None) => None,
+        };
+        let mut overrides = Vec::new();
+        for (node, fields) in &self.node_actuators {
+            let leg = nodes.iter().position(|n| n == node).ok_or_else(|| format!("{file}: node.{node}.actuator: node {node} is not one of the bus's drives ({nodes:?})"))?;
+            overrides.push((leg, format!("node.{node}.actuator"), fields.clone()));
+        }
+        match spec {
+            None if overrides.is_empty() => Ok(None),
+            None => Err(format!("{file}: {}: sets an actuator's fields, but neither the profile (actuator) nor --actuator names the actuator they change", overrides[0].1)),
+            Some(spec) => spec.resolve(&overrides).map_err(|e| if overrides.is_empty() { e.to_string() } else { format!("{file} over {e}") }),
+        }
     }
 
     /// Everything `other` says, after what this one says.
     pub fn merged(mut self, other: DriveProfile) -> DriveProfile {
         self.all.extend(other.all);
+        self.actuator = other.actuator.or(self.actuator);
+        self.node_actuators.extend(other.node_actuators);
         for (node, list) in other.nodes {
             self.nodes.entry(node).or_default().extend(list);
         }
@@ -322,6 +380,7 @@ impl DriveProfile {
         q
     }
 
+    /// No vendor behaviour on any drive (the actuators aside).
     pub fn is_ideal(&self) -> bool {
         self.all.is_empty() && self.nodes.values().all(Vec::is_empty)
     }
@@ -365,6 +424,30 @@ mod tests {
         assert!(e.contains("t.toml") && e.contains("node.3.quirks[0]"), "{e}");
         let e = DriveProfile::from_toml_str("[node.200]\nquirks = []\n", "t.toml").unwrap_err().to_string();
         assert!(e.contains("node.200"), "{e}");
+    }
+
+    #[test]
+    fn a_profile_sets_every_drives_actuator_and_a_nodes_own_fields() {
+        let nodes = [11, 12, 13, 14, 15, 16];
+        let p = DriveProfile::from_toml_str("actuator = \"ballscrew-servo\"\n[node.13.actuator]\ncoulomb_n = 400.0\nbreakaway_n = 600.0\n", "p.toml").unwrap();
+        let legs = p.actuators(&nodes, None).unwrap().unwrap();
+        let base = *hexapod_plant::load_actuator("ballscrew-servo").unwrap().unwrap().leg(0);
+        assert_eq!(legs.leg(2), &hexapod_plant::ActuatorParams { coulomb_n: 400.0, breakaway_n: 600.0, ..base }, "node 13 is the third drive");
+        assert!([0, 1, 3, 4, 5].iter().all(|&i| legs.leg(i) == &base));
+        // The same node's fields over `--actuator`'s when the profile names none.
+        let only_node = DriveProfile::from_toml_str("[node.13.actuator]\ncoulomb_n = 400.0\nbreakaway_n = 600.0\n", "n.toml").unwrap();
+        assert_eq!(only_node.actuators(&nodes, Some("ballscrew-servo")).unwrap(), Some(legs));
+        let refused = |p: &DriveProfile, flag: Option<&str>| p.actuators(&nodes, flag).unwrap_err();
+        assert!(refused(&p, Some("ideal")).contains("--actuator ideal: p.toml names the actuators already"), "{}", refused(&p, Some("ideal")));
+        assert!(refused(&only_node, None).contains("n.toml: node.13.actuator: sets an actuator's fields, but neither"), "{}", refused(&only_node, None));
+        let elsewhere = DriveProfile::from_toml_str("actuator = \"ballscrew-servo\"\n[node.3.actuator]\ncoulomb_n = 1.0\n", "e.toml").unwrap();
+        assert!(refused(&elsewhere, None).contains("e.toml: node.3.actuator: node 3 is not one of the bus's drives"), "{}", refused(&elsewhere, None));
+        let negative = DriveProfile::from_toml_str("actuator = \"ballscrew-servo\"\n[node.12.actuator]\nviscous_n_s_per_m = -1.0\n", "v.toml").unwrap();
+        assert!(refused(&negative, None).contains("node.12.actuator.viscous_n_s_per_m must be a finite number >= 0"), "{}", refused(&negative, None));
+        let e = DriveProfile::from_toml_str("actuator = \"no-such.toml\"\n", "m.toml").unwrap_err().to_string();
+        assert!(e.contains("m.toml") && e.contains("actuator") && e.contains("no-such.toml: cannot read"), "{e}");
+        let inline = DriveProfile::from_toml_str("[actuator]\nmodel = \"ideal\"\n", "i.toml").unwrap();
+        assert_eq!(inline.actuators(&nodes, None).unwrap(), None);
     }
 
     /// One shipped, documented example per behaviour in `protocol/drives/`, each loading.

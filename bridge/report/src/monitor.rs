@@ -219,6 +219,9 @@ impl RigMonitor {
     pub fn plant(&mut self, p: &PlantSample) -> Result<(), MonitorError> {
         self.last_sample = Some(Instant::now());
         self.out.plant.see(p.sync);
+        if let Some(r) = self.report.as_mut() {
+            r.plant(p);
+        }
         if let Some(r) = self.recording.as_mut() {
             r.plant(p)?;
         }

@@ -114,6 +114,9 @@ struct PlantMessage {
     /// True strokes q = l − L0 (m), from the pose by inverse kinematics.
     q: Option<[f64; 6]>,
     applied_forces: [f64; 6],
+    delivered_forces: [f64; 6],
+    /// Motor-side strokes (m), where they differ from the legs' (actuators behind the drives).
+    motor_q: Option<[f64; 6]>,
     cia402_states: [&'static str; 6],
     brakes_engaged: Vec<u8>,
     faults_total: u32,
@@ -201,7 +204,9 @@ fn plant_schema() -> serde_json::Value {
             "pose": six("platform pose: x, y, z (m), α, β, γ (rad)"),
             "rates": six("pose rates"),
             "q": { "type": ["array", "null"], "items": { "type": "number" }, "description": "true leg strokes (m)" },
-            "applied_forces": six("leg forces acting (N)"),
+            "applied_forces": six("leg forces commanded and acting, as the drive holds them (N)"),
+            "delivered_forces": six("the force each drive's actuator delivered into its screw, mean over the period before t_s (N); the applied force without actuators"),
+            "motor_q": { "type": ["array", "null"], "items": { "type": "number" }, "description": "motor-side strokes (m) where the encoders count; null without actuators (the motor is the leg)" },
             "cia402_states": { "type": "array", "items": { "type": "string" }, "description": "each drive's CiA 402 state" },
             "brakes_engaged": { "type": "array", "items": { "type": "integer" }, "description": "legs (1–6) held by their brake" },
             "faults_total": { "type": "integer" },
@@ -461,7 +466,7 @@ impl RunRecorder {
     pub fn plant(&mut self, log_time_ns: u64, p: &PlantSample) -> Result<(), McapError> {
         let q = kinematics::inverse_kinematics(&self.setup.rig, &Vector6::from(p.pose)).ok().map(|g| g.strokes.into());
         let states = p.statuswords.map(|sw| bridge::cia402::State::from_statusword(sw).map_or("no CiA 402 state", bridge::meaning::cia402_state_name));
-        let message = PlantMessage { sync: p.sync, t_s: p.t_s, pose: p.pose, rates: p.rates, q, applied_forces: p.applied_forces, cia402_states: states, brakes_engaged: legs_of(p.brakes), faults_total: p.faults_total };
+        let message = PlantMessage { sync: p.sync, t_s: p.t_s, pose: p.pose, rates: p.rates, q, applied_forces: p.applied_forces, delivered_forces: p.delivered_forces, motor_q: p.motor_strokes.iter().all(|x| x.is_finite()).then_some(p.motor_strokes), cia402_states: states, brakes_engaged: legs_of(p.brakes), faults_total: p.faults_total };
         self.rec.write(self.plant, log_time_ns, &message)?;
         self.counts[1] += 1;
         Ok(())

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::findings::{findings_blocks, findings_md, RunFindings, LISTED_RANGES};
 use crate::plot::{write_figure, Figure, Line, Panel};
-use bridge::telemetry::{flag, ControllerSample, GapCounter};
+use bridge::telemetry::{flag, ControllerSample, GapCounter, PlantSample};
 use bridge::timing::{histogram, percentiles_us, record, LatencyPercentiles, Percentiles};
 
 pub const HISTOGRAMS: [&str; 5] = ["wakeup", "period", "compute", "bus_rtt", "cycle"];
@@ -33,6 +33,9 @@ const PLOTS: [(&str, &str); 4] = [
 ];
 /// Plot series are reduced to one point per this many seconds (max or mean within).
 const BUCKET_S: f64 = 0.01;
+/// The delivered forces' buckets: 10 SYNCs (10 ms at 1 kHz), up to a day's at 1 kHz.
+const SYNCS_PER_BUCKET: u64 = 10;
+const MAX_PLOTTED_SYNCS: u64 = 86_400_000;
 /// Overrunning cycles listed by index (all are counted).
 const LISTED_OVERRUNS: usize = 1000;
 
@@ -126,6 +129,10 @@ pub struct ReportBuilder {
     paced: bool,
     first_t: f64,
     last_t: f64,
+    /// With actuators behind the drives (the plant's samples say): per `SYNCS_PER_BUCKET` SYNCs
+    /// from the first (the plant's clock need not be the controller's; its SYNC count is the
+    /// controller's cycle + 1), the sum of the delivered forces (kN) and their count.
+    delivered: Vec<([f64; 6], u32)>,
 }
 
 impl Default for ReportBuilder {
@@ -155,6 +162,7 @@ impl ReportBuilder {
             paced: false,
             first_t: 0.0,
             last_t: 0.0,
+            delivered: Vec::new(),
         }
     }
 
@@ -225,6 +233,23 @@ impl ReportBuilder {
             b.force_sum_kn[i] += s.forces[i] / 1e3;
         }
         b.n += 1;
+    }
+
+    /// A plant sample: with actuators (its motor strokes known), its delivered forces go into
+    /// the force plot beside the commanded ones.
+    pub fn plant(&mut self, p: &PlantSample) {
+        if !p.motor_strokes.iter().all(|x| x.is_finite()) || p.sync == 0 || p.sync > MAX_PLOTTED_SYNCS {
+            return;
+        }
+        let k = ((p.sync - 1) / SYNCS_PER_BUCKET) as usize;
+        if self.delivered.len() <= k {
+            self.delivered.resize(k + 1, ([0.0; 6], 0));
+        }
+        let (sum, n) = &mut self.delivered[k];
+        for i in 0..6 {
+            sum[i] += p.delivered_forces[i] / 1e3;
+        }
+        *n += 1;
     }
 
     fn percentile_table(&self) -> LatencyPercentiles {
@@ -389,7 +414,16 @@ impl ReportBuilder {
             title: "Leg forces (mean per 10 ms)".into(),
             x_label: "t (s)".into(),
             y_label: "kN".into(),
-            panels: per_leg(&|x, i| x.force_sum_kn[i] / x.n.max(1) as f64),
+            panels: (0..6)
+                .map(|i| {
+                    let mut lines = vec![Line { label: "commanded", points: b.iter().map(|x| (x.t, x.force_sum_kn[i] / x.n.max(1) as f64)).collect() }];
+                    if !self.delivered.is_empty() {
+                        let points = self.delivered.iter().enumerate().filter(|(_, (_, n))| *n > 0).map(|(k, (sum, n))| ((k as u64 * SYNCS_PER_BUCKET) as f64 * self.nominal_period_ns as f64 * 1e-9, sum[i] / *n as f64)).collect();
+                        lines.push(Line { label: "delivered (actuator)", points });
+                    }
+                    Panel { title: format!("leg {}", i + 1), lines }
+                })
+                .collect(),
             columns: 3,
             log_x: false,
             log_y: false,
@@ -482,6 +516,30 @@ mod tests {
         assert_eq!(html.matches("<figure>\n<svg").count() + html.matches("<figure class=\"wide\">\n<svg").count(), 4);
         // The per-leg plots (three panels a row) span the page; the single-panel ones share it.
         assert_eq!(html.matches("<figure class=\"wide\">").count(), 2);
+    }
+
+    /// With actuators behind the drives the force plot shows what they delivered beside what was
+    /// commanded, at the SYNC's cycle; without (motor strokes NaN) only the commands.
+    #[test]
+    fn the_force_plot_shows_the_delivered_forces_beside_the_commanded_with_actuators() {
+        let plot = |motor: f64| {
+            let tmp = tempfile::tempdir().unwrap();
+            let mut b = ReportBuilder::new();
+            for k in 0..300 {
+                b.add(&ControllerSample { forces: [1000.0; 6], ..sample(k, 20, false) });
+                b.plant(&PlantSample { sync: k + 1, delivered_forces: [900.0; 6], motor_strokes: [motor; 6], ..PlantSample::default() });
+            }
+            assert_eq!(b.delivered.len(), if motor.is_finite() { 30 } else { 0 });
+            if motor.is_finite() {
+                assert!(b.delivered.iter().all(|(sum, n)| *n == 10 && (sum[0] / 10.0 - 0.9).abs() < 1e-12), "10 SYNCs a bucket, 0.9 kN each");
+            }
+            b.finish(tmp.path(), &RunFindings::default()).unwrap();
+            std::fs::read_to_string(tmp.path().join("forces.svg")).unwrap()
+        };
+        let with = plot(0.5);
+        assert_eq!(with.matches("delivered (actuator)").count(), 6, "a legend per leg");
+        assert!(with.contains("commanded"));
+        assert!(!plot(f64::NAN).contains("delivered"));
     }
 
     #[test]

@@ -94,6 +94,12 @@ pub struct PlantSample {
     pub pose: [f64; 6],
     pub rates: [f64; 6],
     pub applied_forces: [f64; 6],
+    /// With actuators behind the drives: the mean force each delivered into its screw over the
+    /// period before `t_s` (N); without, the applied forces.
+    pub delivered_forces: [f64; 6],
+    /// With actuators: each motor side's position along its leg, as a stroke (m; it differs from
+    /// the leg's by the screw's compression); without, NaN (the motor is the leg).
+    pub motor_strokes: [f64; 6],
     /// CiA 402 statusword of each drive.
     pub statuswords: [u16; 6],
     /// Bit i: leg i's brake engaged.

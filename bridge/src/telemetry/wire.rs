@@ -8,7 +8,7 @@
 //! | bytes | field | |
 //! |---|---|---|
 //! | 0..4 | magic | `HXTB` |
-//! | 4..6 | version | 1 |
+//! | 4..6 | version | 2 |
 //! | 6 | kind | 1 controller sample, 2 plant sample, 3 end-of-run report |
 //! | 7 | reserved | 0 |
 //! | 8..12 | count | samples in the batch (1 for a report) |
@@ -23,7 +23,8 @@ compile_error!("the telemetry wire layout is little-endian: samples are sent as 
 use super::{ControllerSample, PlantSample};
 
 pub const MAGIC: [u8; 4] = *b"HXTB";
-pub const VERSION: u16 = 1;
+/// 2: plant samples carry delivered forces and motor strokes (280 bytes, were 184).
+pub const VERSION: u16 = 2;
 pub const HEADER_BYTES: usize = 24;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -185,9 +186,9 @@ mod tests {
     fn foreign_batches_are_refused_with_the_reason() {
         let mut wire = Vec::new();
         encode_batch(&[sample(1)], 0, &mut wire);
-        let mut v2 = wire.clone();
-        v2[4] = 2;
-        assert_eq!(decode_header(&v2), Err(WireError::Version { found: 2 }));
+        let mut v1 = wire.clone();
+        v1[4] = 1;
+        assert_eq!(decode_header(&v1), Err(WireError::Version { found: 1 }), "the layout before the plant's delivered forces");
         assert_eq!(decode_header(&wire[..10]), Err(WireError::TooShort { len: 10 }));
         assert!(matches!(decode_header(b"HXTA-and-more-than-24-bytes"), Err(WireError::BadMagic { .. })));
         assert!(matches!(decode_header(&wire[..wire.len() - 1]), Err(WireError::Length { .. })));
@@ -208,14 +209,14 @@ mod tests {
     }
 
     /// Every byte a plant sample puts on the wire is a field's (the 4 former padding bytes are
-    /// `_reserved`, zero); the layout's size is unchanged, so version 1 readers still read it.
+    /// `_reserved`, zero).
     #[test]
     fn a_plant_sample_sends_only_its_fields() {
-        assert_eq!(std::mem::size_of::<PlantSample>(), 184);
+        assert_eq!(std::mem::size_of::<PlantSample>(), 280);
         let s = PlantSample { sync: u64::MAX, brakes: 0x3f, faults_total: 7, ..PlantSample::default() };
         let mut wire = Vec::new();
         encode_batch(&[s], 0, &mut wire);
-        assert_eq!(&wire[HEADER_BYTES + 180..], &[0u8; 4], "the reserved bytes");
+        assert_eq!(&wire[HEADER_BYTES + 276..], &[0u8; 4], "the reserved bytes");
         let mut back = Vec::new();
         decode_samples::<PlantSample>(&wire, &mut back).unwrap();
         assert_eq!(back, [s]);
@@ -225,9 +226,9 @@ mod tests {
         /// Any payload bytes of the right length decode to samples (all bit patterns are valid
         /// `Pod` values), which re-encode to the same bytes.
         #[test]
-        fn any_payload_bytes_are_samples(payload in proptest::collection::vec(any::<u8>(), 184 * 3)) {
+        fn any_payload_bytes_are_samples(payload in proptest::collection::vec(any::<u8>(), 280 * 3)) {
             let mut wire = Vec::new();
-            header(Kind::Plant, 3, 184, 0, &mut wire);
+            header(Kind::Plant, 3, 280, 0, &mut wire);
             wire.extend_from_slice(&payload);
             let mut back = Vec::<PlantSample>::new();
             decode_samples(&wire, &mut back).unwrap();

@@ -42,6 +42,9 @@ enum Command {
     Sim(Box<commands::sim::Args>),
     /// The offline loop over a grid: laws × feedback delays × plant mass scales, on all cores.
     Sweep(commands::sweep::Args),
+    /// Many offline runs over an uncertain plant (a campaign file's distributions), on all
+    /// cores: one row per law and run in DIR/runs.csv; `sim --campaign DIR --run K` replays one.
+    Campaign(commands::campaign::Args),
 }
 
 fn main() -> ExitCode {
@@ -56,6 +59,7 @@ fn main() -> ExitCode {
         Command::JudgeRun(a) => ("judge-run", commands::judge_run::main(a)),
         Command::Sim(a) => ("sim", commands::sim::main(*a)),
         Command::Sweep(a) => ("sweep", commands::sweep::main(a)),
+        Command::Campaign(a) => ("campaign", commands::campaign::main(a)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -68,7 +68,7 @@ pub struct ModelledRig {
     /// Keep the plant's ground truth at every SYNC (`ModelledOutcome::ground_truth`).
     pub record_ground_truth: bool,
     /// An actuator behind each drive (None: ideal force sources, exact sensors).
-    pub actuator: Option<hexapod_plant::ActuatorParams>,
+    pub actuator: Option<hexapod_plant::LegActuators>,
 }
 
 impl ModelledRig {

@@ -444,6 +444,10 @@ fn the_ideal_actuator_changes_nothing_and_the_ballscrew_one_delivers_its_forces_
         assert!(ok, "{name}: {err}");
     }
     assert_eq!(std::fs::read(path("plain.csv")).unwrap(), std::fs::read(path("ideal.csv")).unwrap());
+    // With a fractional feedback delay each period is stepped in two parts, the latch between:
+    // the delivered force is still the whole period's mean.
+    let (ok, _, err) = run(&["sim", "--law", "asstc", "--duration", "1.2", "--feedback-delay-cycles", "0.3", "--actuator", "ballscrew-servo", "--trace", path("screw-late.csv").to_str().unwrap()]);
+    assert!(ok, "{err}");
     // The preset: 1 kHz, damping 0.7, peak 13 460 N, efficiency 0.9; the RPDO's force unit 10 N.
     let (w, z, peak, eta, period) = (std::f64::consts::TAU * 1000.0, 0.7, 13_460.0, 0.9, 1e-3);
     // The time at the force limit the summary gives: the cycles in which some leg's command (as
@@ -458,8 +462,8 @@ fn the_ideal_actuator_changes_nothing_and_the_ballscrew_one_delivers_its_forces_
     assert!(at_limit > 0 && (reported - at_limit as f64 * period).abs() < 1e-9, "summary {reported} s, trace {at_limit} cycles");
     let (_, plain_json, _) = run(&["sim", "--law", "asstc", "--duration", "1.2", "--json"]);
     assert!(!plain_json.contains("time_at_force_limit_s") && !plain_json.contains("\"actuator\""), "{plain_json}");
-    for leg in 1..=6 {
-        let cols = trace_columns(&path("screw.csv"), &[&format!("force{leg}"), &format!("delivered{leg}")]);
+    for (trace, leg) in ["screw.csv", "screw-late.csv"].into_iter().flat_map(|t| (1..=6).map(move |leg| (t, leg))) {
+        let cols = trace_columns(&path(trace), &[&format!("force{leg}"), &format!("delivered{leg}")]);
         let (u, d) = (&cols[0], &cols[1]);
         let steps = 20_000;
         let h = period / steps as f64;
@@ -481,8 +485,8 @@ fn the_ideal_actuator_changes_nothing_and_the_ballscrew_one_delivers_its_forces_
                 worst = ((d[k] - eta * mean).abs(), k);
             }
         }
-        println!("leg {leg}: delivered against the loop integrated here: worst {:.1} N at cycle {}; {saturated} cycles at the peak", worst.0, worst.1);
-        assert!(worst.0 < 3.0, "leg {leg}: {} N off at cycle {}", worst.0, worst.1);
+        println!("{trace} leg {leg}: delivered against the loop integrated here: worst {:.1} N at cycle {}; {saturated} cycles at the peak", worst.0, worst.1);
+        assert!(worst.0 < 3.0, "{trace} leg {leg}: {} N off at cycle {}", worst.0, worst.1);
     }
     let (ok, _, err) = run(&["sim", "--actuator", "no-such-actuator.toml"]);
     assert!(!ok && err.contains("--actuator: no-such-actuator.toml: cannot read") && err.contains("ballscrew-servo"), "{err}");
@@ -536,5 +540,47 @@ fn an_actuator_near_the_ideal_gives_the_ideal_plants_results() {
         println!("{law}: joint error {:.5} m ideal, {:.5} m near it; force step {:.0} N, {:.0} N", worst(i), worst(n), step(i), step(n));
         assert!((worst(n) / worst(i) - 1.0).abs() < 0.15, "{law}: {} m against {} m", worst(n), worst(i));
         assert!((step(n) / step(i) - 1.0).abs() < 0.15, "{law}: {} N against {} N", step(n), step(i));
+    }
+}
+
+/// `controller campaign` on all cores: the same seed gives the same file, `controller sim
+/// --campaign DIR --run K` gives run K's rows to the byte, and a bad campaign file is refused
+/// before anything runs or is written.
+#[test]
+fn a_campaign_replays_any_run_exactly_and_refuses_a_bad_file_before_running() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("c.toml");
+    std::fs::write(&spec, "laws = [\"pid\", \"asstc\"]\nduration_s = 0.3\nruns = 6\nseed = 5\n[parameters]\nplant_mass_scale = { uniform = [0.8, 1.2] }\nfeedback_delay_cycles = { discrete = [0.0, 0.5, 1.0] }\n").unwrap();
+    let out = |name: &str| tmp.path().join(name);
+    let (ok, said, err) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--out", out("a").to_str().unwrap()]);
+    assert!(ok && said.contains("6 runs of pid, asstc (12 rows)"), "{said}{err}");
+    let (ok, _, err) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--out", out("b").to_str().unwrap(), "--jobs", "1"]);
+    assert!(ok, "{err}");
+    let rows = std::fs::read_to_string(out("a").join("runs.csv")).unwrap();
+    assert_eq!(rows, std::fs::read_to_string(out("b").join("runs.csv")).unwrap(), "the same seed on 2 threads and on 1: the same file");
+    assert_eq!(rows.lines().count(), 13);
+    let (ok, replayed, err) = run(&["sim", "--campaign", out("a").to_str().unwrap(), "--run", "4"]);
+    assert!(ok, "{err}");
+    let expected: Vec<&str> = rows.lines().filter(|l| l.starts_with("run,") || l.starts_with("4,")).collect();
+    assert_eq!(replayed.lines().collect::<Vec<_>>(), expected);
+    assert!(err.contains("run 4: feedback_delay_cycles = "), "{err}");
+    let (ok, other_seed, _) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--seed", "6", "--out", out("c").to_str().unwrap()]);
+    assert!(ok && other_seed.contains("12 rows"));
+    assert_ne!(rows, std::fs::read_to_string(out("c").join("runs.csv")).unwrap());
+    let (ok, _, err) = run(&["sim", "--campaign", out("a").to_str().unwrap(), "--run", "6"]);
+    assert!(!ok && err.contains("--run 6: the campaign has runs 0..5"), "{err}");
+    std::fs::write(&spec, "laws = [\"pid\"]\nruns = 6\n[parameters]\nplant_mass_scale = { uniform = [1.2, 0.8] }\n").unwrap();
+    let (ok, _, err) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--out", out("d").to_str().unwrap()]);
+    assert!(!ok && err.contains("parameters.plant_mass_scale: uniform's bounds cross") && !out("d").exists(), "{err}");
+}
+
+/// The campaign files shipped load, every draw of theirs checked.
+#[test]
+fn the_shipped_campaign_files_load() {
+    for name in ["nominal-20", "timing", "actuator"] {
+        let path = format!("{}/../../protocol/campaigns/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let c = controller::campaign::Campaign::from_toml_str(&text, &path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((c.runs, c.laws.len()), (200, 4), "{name}");
     }
 }

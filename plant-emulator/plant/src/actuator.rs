@@ -40,99 +40,11 @@ pub struct ActuatorParams {
     pub velocity_filter_hz: f64,
 }
 
-/// An actuator file: `model = "ideal"` (a force source with exact sensors) or
-/// `model = "two-mass"` with its parameters.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(tag = "model", rename_all = "kebab-case", deny_unknown_fields)]
-enum ActuatorFile {
-    Ideal,
-    TwoMass(ActuatorParams),
-}
-
 /// The EMCY error code a drive sends when its actuator's i²t trips it (CiA 301: continuous
 /// over-current); the emulated drives, the offline simulation and the demo's judge use this one.
 pub const TRIP_EMCY_CODE: u16 = 0x2310;
 
-/// The presets shipped, by name.
-pub const PRESETS: [(&str, &str); 2] = [
-    ("ideal", include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/actuators/ideal.toml"))),
-    ("ballscrew-servo", include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../rigs/actuators/ballscrew-servo.toml"))),
-];
-
-#[derive(Debug, thiserror::Error)]
-pub enum ActuatorError {
-    #[error("{file}: cannot read: {source} (nor is it a preset: {presets})")]
-    Io { file: String, source: std::io::Error, presets: String },
-    #[error("{file}: {message}")]
-    Parse { file: String, message: String },
-    #[error("{file}: {field} {reason}")]
-    Invalid { file: String, field: &'static str, reason: String },
-}
-
-/// `--actuator NAME|FILE`: a preset's name, else a file. None: the ideal actuator.
-pub fn load_actuator(name_or_file: &str) -> Result<Option<ActuatorParams>, ActuatorError> {
-    match PRESETS.iter().find(|(name, _)| *name == name_or_file) {
-        Some((name, text)) => parse_actuator(text, &format!("preset {name}")),
-        None => {
-            let text = std::fs::read_to_string(name_or_file).map_err(|source| ActuatorError::Io { file: name_or_file.to_string(), source, presets: PRESETS.map(|(name, _)| name).join(", ") })?;
-            parse_actuator(&text, name_or_file)
-        }
-    }
-}
-
-/// The `--actuator NAME|FILE` flag of every program that takes it: absent, the ideal actuator.
-pub fn actuator_flag(value: Option<&str>) -> Result<Option<ActuatorParams>, String> {
-    value.map_or(Ok(None), |v| load_actuator(v).map_err(|e| format!("--actuator: {e}")))
-}
-
-/// Parses and checks an actuator file; the error names the file and the field.
-pub fn parse_actuator(text: &str, file: &str) -> Result<Option<ActuatorParams>, ActuatorError> {
-    let parsed: ActuatorFile = toml::from_str(text).map_err(|e| ActuatorError::Parse { file: file.to_string(), message: e.to_string() })?;
-    match parsed {
-        ActuatorFile::Ideal => Ok(None),
-        ActuatorFile::TwoMass(p) => p.checked(file).map(Some),
-    }
-}
-
 impl ActuatorParams {
-    fn checked(self, file: &str) -> Result<ActuatorParams, ActuatorError> {
-        let bad = |field: &'static str, reason: String| ActuatorError::Invalid { file: file.to_string(), field, reason };
-        let positive = [
-            ("force_bandwidth_hz", self.force_bandwidth_hz),
-            ("force_damping", self.force_damping),
-            ("peak_force_n", self.peak_force_n),
-            ("continuous_force_n", self.continuous_force_n),
-            ("peak_time_s", self.peak_time_s),
-            ("rotor_inertia_kg_m2", self.rotor_inertia_kg_m2),
-            ("screw_lead_m", self.screw_lead_m),
-            ("screw_efficiency", self.screw_efficiency),
-            ("stribeck_velocity_m_s", self.stribeck_velocity_m_s),
-            ("screw_stiffness_n_per_m", self.screw_stiffness_n_per_m),
-            ("encoder_increments_per_m", self.encoder_increments_per_m),
-            ("velocity_filter_hz", self.velocity_filter_hz),
-        ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(field, format!("must be a finite number > 0, got {v}")));
-            }
-        }
-        for (field, v) in [("coulomb_n", self.coulomb_n), ("breakaway_n", self.breakaway_n), ("viscous_n_s_per_m", self.viscous_n_s_per_m), ("screw_damping_n_s_per_m", self.screw_damping_n_s_per_m)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(bad(field, format!("must be a finite number >= 0, got {v}")));
-            }
-        }
-        if self.screw_efficiency > 1.0 {
-            return Err(bad("screw_efficiency", format!("is a fraction of at most 1, got {}", self.screw_efficiency)));
-        }
-        if self.breakaway_n < self.coulomb_n {
-            return Err(bad("breakaway_n", format!("{} N is below coulomb_n {} N (the force to start moving is at least the force to keep moving)", self.breakaway_n, self.coulomb_n)));
-        }
-        if self.continuous_force_n > self.peak_force_n {
-            return Err(bad("continuous_force_n", format!("{} N is above peak_force_n {} N", self.continuous_force_n, self.peak_force_n)));
-        }
-        Ok(self)
-    }
-
     /// The rotor's inertia as a mass along the leg (kg): J (2π / lead)².
     pub fn reflected_mass_kg(&self) -> f64 {
         self.rotor_inertia_kg_m2 * (std::f64::consts::TAU / self.screw_lead_m).powi(2)

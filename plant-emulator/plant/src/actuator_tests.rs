@@ -1,9 +1,10 @@
 //! The actuator against physics: each effect against its closed form, not its own output.
 
 use super::*;
+use crate::actuator_file::{load_actuator, parse_actuator, PRESETS};
 
 fn preset() -> ActuatorParams {
-    load_actuator("ballscrew-servo").unwrap().expect("ballscrew-servo is a two-mass actuator")
+    *load_actuator("ballscrew-servo").unwrap().expect("ballscrew-servo is a two-mass actuator").leg(0)
 }
 
 /// The preset without friction or screw damping: a lossless two-mass leg.

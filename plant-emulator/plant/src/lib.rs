@@ -12,8 +12,10 @@
 
 pub use hexapod_model::dynamics;
 pub mod actuator;
+pub mod actuator_file;
 mod plant;
 
 pub use dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator, DEFAULT_STEP_S};
-pub use actuator::{actuator_flag, load_actuator, ActuatorError, ActuatorParams, LegActuator};
+pub use actuator::{ActuatorParams, LegActuator};
+pub use actuator_file::{actuator_flag, load_actuator, ActuatorError, ActuatorSpec, LegActuators, LegOverride};
 pub use plant::{LegMeasurement, Plant};

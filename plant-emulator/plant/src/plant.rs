@@ -10,7 +10,8 @@ use hexapod_model::{Rig, LEGS};
 use hexapod_protocol::scaling::PdoScaling;
 use nalgebra::Vector6;
 
-use crate::actuator::{ActuatorParams, LegActuator};
+use crate::actuator::LegActuator;
+use crate::actuator_file::LegActuators;
 use crate::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator};
 
 /// Stiffness and damping of an engaged holding brake (a leg held at its length).
@@ -43,7 +44,7 @@ pub struct Plant {
 /// last `advance`.
 #[derive(Debug, Clone)]
 struct Actuators {
-    params: ActuatorParams,
+    params: LegActuators,
     legs: [LegActuator; LEGS],
     delivered: Vector6<f64>,
 }
@@ -65,11 +66,11 @@ impl Plant {
     /// The plant with an actuator per leg (`None`: ideal), each at rest holding the platform
     /// where it is (holding nothing at a pose where that cannot be computed: the plant's own
     /// steps then say why).
-    pub fn with_actuators(mut self, params: Option<ActuatorParams>) -> Plant {
+    pub fn with_actuators(mut self, params: Option<LegActuators>) -> Plant {
         self.actuators = params.map(|params| {
             let hold = self.holding_forces();
             let q = self.legs().map_or(Vector6::zeros(), |m| m.q);
-            Actuators { params, legs: std::array::from_fn(|i| LegActuator::holding(&params, q[i], hold[i])), delivered: hold }
+            Actuators { params, legs: std::array::from_fn(|i| LegActuator::holding(params.leg(i), q[i], hold[i])), delivered: hold }
         });
         self
     }
@@ -85,6 +86,12 @@ impl Plant {
     /// screw's compliance act on it (None: ideal, the applied force is what the leg gets).
     pub fn delivered_forces(&self) -> Option<Vector6<f64>> {
         self.actuators.as_ref().map(|a| a.delivered)
+    }
+
+    /// Each motor side's position along its leg as a stroke (m), where the actuators' encoders
+    /// count (None: ideal, the motor is the leg).
+    pub fn motor_strokes(&self) -> Option<Vector6<f64>> {
+        self.actuators.as_ref().map(|a| Vector6::from_fn(|i, _| a.legs[i].motor_m))
     }
 
     /// The drives whose i²t tripped, a bit per leg.
@@ -108,7 +115,7 @@ impl Plant {
     pub fn measure(&self) -> Result<LegMeasurement, DynamicsError> {
         let m = match &self.actuators {
             None => self.legs()?,
-            Some(a) => LegMeasurement { q: Vector6::from_fn(|i, _| a.legs[i].encoder_m(&a.params)), qd: Vector6::from_fn(|i, _| a.legs[i].velocity_estimate) },
+            Some(a) => LegMeasurement { q: Vector6::from_fn(|i, _| a.legs[i].encoder_m(a.params.leg(i))), qd: Vector6::from_fn(|i, _| a.legs[i].velocity_estimate) },
         };
         if self.quantise {
             Ok(LegMeasurement { q: m.q.map(|x| self.scaling.quantise_position(x)), qd: m.qd.map(|x| self.scaling.quantise_velocity(x)) })
@@ -138,7 +145,7 @@ impl Plant {
             if self.actuators.is_some() {
                 let (q, hold) = (self.legs()?.q[leg], self.holding_forces()[leg]);
                 if let Some(a) = self.actuators.as_mut() {
-                    a.legs[leg].release_holding(&a.params, q, hold);
+                    a.legs[leg].release_holding(a.params.leg(leg), q, hold);
                 }
             }
         }
@@ -197,10 +204,10 @@ impl Plant {
             let mut f = Vector6::zeros();
             for i in 0..LEGS {
                 f[i] = match brakes[i] {
-                    None => a.legs[i].advance(&a.params, applied[i], m.q[i], m.qd[i], h),
+                    None => a.legs[i].advance(a.params.leg(i), applied[i], m.q[i], m.qd[i], h),
                     Some(hold) => {
                         let brake = -BRAKE_STIFFNESS_N_PER_M * (m.q[i] - hold) - BRAKE_DAMPING_N_S_PER_M * m.qd[i];
-                        a.legs[i].follow_brake(&a.params, m.q[i]);
+                        a.legs[i].follow_brake(a.params.leg(i), m.q[i]);
                         brake
                     }
                 };
@@ -238,6 +245,23 @@ mod tests {
         let q0 = Plant::new(&rig, PlantState::at_rest(pose), 1e-4, true).legs().unwrap().q;
         for i in 1..LEGS {
             assert!((q[i] - q0[i]).abs() < 1e-4, "braked leg {} moved {:e}", i + 1, q[i] - q0[i]);
+        }
+    }
+
+    /// Each leg gets its own actuator: a coarse encoder on leg 3 alone counts in its steps there.
+    #[test]
+    fn each_leg_measures_through_its_own_actuator() {
+        let rig = Rig::paper();
+        let text = format!("{}\n[leg.3]\nencoder_increments_per_m = 1000.0\n", crate::actuator_file::PRESETS[1].1);
+        let legs = crate::actuator_file::parse_actuator(&text, "coarse.toml").unwrap();
+        let p = Plant { quantise: false, ..Plant::new(&rig, PlantState::at_rest(Vector6::new(0.1, 0.1, 2.5, 0.0, 0.0, 0.0)), 1e-4, false) }.with_actuators(legs);
+        let (q, truth) = (p.measure().unwrap().q, p.legs().unwrap().q);
+        // Whole counts of each leg's own encoder, the motor side within the screw's compression
+        // (the holding force over its stiffness, ~30 µm) of the leg.
+        let whole = |x: f64, per_m: f64| ((x * per_m) - (x * per_m).round()).abs() < 1e-6;
+        assert!(whole(q[2], 1000.0) && (q[2] - truth[2]).abs() <= 1e-3 + 1e-4, "leg 3 in whole millimetres: {} (true {})", q[2], truth[2]);
+        for i in [0, 1, 3, 4, 5] {
+            assert!(whole(q[i], 6.5536e6) && !whole(q[i], 1000.0) && (q[i] - truth[i]).abs() <= 1e-4, "leg {} in 0.15 µm counts: {} (true {})", i + 1, q[i], truth[i]);
         }
     }
 

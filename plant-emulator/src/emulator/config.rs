@@ -36,7 +36,7 @@ pub struct EmulatorConfig {
     /// Seeds the drives' LSS answer delays (`lss-spread`): the same seed, the same delays.
     pub lss_answer_seed: u64,
     /// An actuator between each drive and its leg (None: ideal force sources, exact sensors).
-    pub actuator: Option<hexapod_plant::ActuatorParams>,
+    pub actuator: Option<hexapod_plant::LegActuators>,
 }
 
 /// Where on the plant's timeline a drive latches its feedback at a SYNC and applies an RPDO1.

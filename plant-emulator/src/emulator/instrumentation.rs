@@ -49,6 +49,8 @@ impl Emulator {
             pose: self.plant.state.pose.into(),
             rates: self.plant.state.rates.into(),
             applied_forces: f.into(),
+            delivered_forces: self.plant.delivered_forces().unwrap_or(f).into(),
+            motor_strokes: self.plant.motor_strokes().map_or([f64::NAN; 6], Into::into),
             faults_total: self.report.faults as u32,
             ..PlantSample::default()
         };

@@ -563,6 +563,23 @@ fn run_for_real(args: &[String], doc: &DocCommand) -> String {
             }
             "ran: ended in the safe state, the bus not carrying the cycle, as docs/bus.md says".into()
         }
+        ("controller", "campaign") => {
+            // 20 runs (a replay of run 17 follows in the docs), each shortened.
+            set_flag(&mut rest, "--runs", "20");
+            set_flag(&mut rest, "--duration", "0.3");
+            let r = run(binary, &rest, false);
+            if !r.ok {
+                fail(&doc.at, args, "the campaign failed", &r);
+            }
+            "ran (--runs 20 --duration 0.3, shortened)".into()
+        }
+        ("controller", "sim") if has(&rest, "--campaign") => {
+            let r = run(binary, &rest, false);
+            if !r.ok || r.stdout.lines().count() < 2 {
+                fail(&doc.at, args, "the replay of a campaign's run failed", &r);
+            }
+            "ran: the campaign's run replayed (the campaign above, shortened)".into()
+        }
         ("controller", "sim" | "sweep") => {
             // A replay runs the recorded run's length (assets/replay: 2000 cycles).
             let duration = if has(&rest, "--replay-timing") { "2" } else if sub == "sweep" { "1.5" } else { "0.5" };

@@ -18,7 +18,7 @@ fn sim_trace(kind: LawKind, cycles: u64) -> ControlCycle {
 }
 
 /// As `sim_trace`, with an actuator behind each drive.
-fn sim_trace_through(kind: LawKind, cycles: u64, actuator: Option<hexapod_plant::ActuatorParams>) -> ControlCycle {
+fn sim_trace_through(kind: LawKind, cycles: u64, actuator: Option<hexapod_plant::LegActuators>) -> ControlCycle {
     let mut c = ControlCycle::new(Rig::paper(), Law::new(kind, &Gains::paper(), &Rig::paper()), PaperTrajectory::new(None), 1e-3, 1.0).with_trace(cycles as usize);
     sim::run(&mut c, SimOptions { actuator, ..SimOptions::default() }, cycles).unwrap();
     c
@@ -33,7 +33,7 @@ fn lockstep_equals_sim(bus: &str, kind: LawKind, cycles: u64) {
 #[derive(Default)]
 struct Drives {
     power_up_mapping: Option<bridge::canopen::PdoMapping>,
-    actuator: Option<hexapod_plant::ActuatorParams>,
+    actuator: Option<hexapod_plant::LegActuators>,
 }
 
 /// The controller on `bus`, the emulator on `emulator_bus` (the same bus, or the other
@@ -97,6 +97,22 @@ fn lockstep_through_actuators_reproduces_controller_sim_through_them_exactly() {
     assert!(actuator.is_some());
     let bus = private_udp_bus(15);
     lockstep_equals_sim_with(&bus, &bus, LawKind::Asstc, 1500, Drives { actuator, ..Drives::default() });
+}
+
+/// One leg's actuator differing (a drive profile's `[node.3.actuator]`, `protocol/drives/worn-nut.toml`):
+/// the emulated drives through it are `controller sim` through the same legs given by an actuator
+/// file's `[leg.3]`, to the bit.
+#[test]
+fn one_legs_own_actuator_from_a_drive_profile_reproduces_controller_sim_with_that_leg() {
+    let _beside = hil_tests::beside_other_tests();
+    let profile = plant_emulator::quirks::DriveProfile::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../protocol/drives/worn-nut.toml")).unwrap();
+    let from_profile = profile.actuators(&[1, 2, 3, 4, 5, 6], None).unwrap();
+    let file = format!("{}\n[leg.3]\ncoulomb_n = 300.0\nbreakaway_n = 450.0\nscrew_stiffness_n_per_m = 0.9e8\n", hexapod_plant::actuator_file::PRESETS[1].1);
+    let from_file = hexapod_plant::actuator_file::parse_actuator(&file, "worn-leg-3.toml").unwrap();
+    assert_eq!(from_profile, from_file, "node 3 is leg 3 on the default bus");
+    assert!(from_profile.is_some_and(|a| !a.is_uniform()));
+    let bus = private_udp_bus(17);
+    lockstep_equals_sim_with(&bus, &bus, LawKind::Asstc, 1500, Drives { actuator: from_profile, ..Drives::default() });
 }
 
 /// Drives out of the box (CiA 402's predefined mappings: RPDO1 = controlword, TPDO1 =

@@ -10,6 +10,7 @@ pub mod report;
 pub mod run;
 pub mod sim;
 pub mod sweep;
+pub mod campaign;
 
 use bridge::cli::FlagError;
 use controller::laws::LawKind;

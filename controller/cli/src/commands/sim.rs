@@ -37,6 +37,13 @@ fn bit_error_rate(text: &str) -> Result<f64, String> {
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// Replay a run of a `controller campaign --out DIR`: its rows (every law of the campaign)
+    /// printed as DIR/runs.csv has them.
+    #[arg(long, value_name = "DIR", requires = "run")]
+    campaign: Option<PathBuf>,
+    /// The run to replay (0-based, the `run` column of runs.csv).
+    #[arg(long, requires = "campaign")]
+    run: Option<u64>,
     /// ftsm, ftsm-dc, asstc, pid, or all.
     #[arg(long, default_value = "ftsm", value_parser = super::laws_or_all)]
     law: Laws,
@@ -268,6 +275,9 @@ fn on_modelled_bus(setup: &ModelledSetup, a: &ModelledBusArgs, rig: &Rig, cycle:
 }
 
 pub fn main(a: Args) -> Outcome {
+    if let (Some(dir), Some(run)) = (&a.campaign, a.run) {
+        return super::campaign::replay(dir, run, None);
+    }
     let kinds = a.law.0;
     let one_law_only = [("--trace", a.out.trace.is_some()), ("--mcap", a.out.mcap.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-pcap", a.bus.bus_pcap.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
     if let Some((flag, _)) = one_law_only.iter().find(|(_, given)| *given).filter(|_| kinds.len() != 1) {

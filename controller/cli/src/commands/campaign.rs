@@ -1,0 +1,118 @@
+//! `controller campaign`: many offline runs over an uncertain plant on all cores, one row per
+//! (law, run) in `DIR/runs.csv`; `controller sim --campaign DIR --run K` replays run K.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use bridge::Rig;
+use controller::campaign::{self, Campaign, CampaignRow};
+use controller::gains::Gains;
+use controller::laws::LawKind;
+use rayon::prelude::*;
+
+use super::Outcome;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The campaign file (TOML: laws, duration, runs, seed, an actuator, [parameters]).
+    #[arg(long)]
+    spec: PathBuf,
+    /// Runs (each law runs each): the file's when absent.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    runs: Option<u64>,
+    /// The seed of every draw: the file's when absent.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Each run's length (s): the file's when absent.
+    #[arg(long, value_parser = bridge::cli::seconds_value)]
+    duration: Option<f64>,
+    /// Where runs.csv and campaign.json (what replays a run) go; made if missing.
+    #[arg(long)]
+    out: PathBuf,
+    /// Worker threads (all cores when absent).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
+    jobs: Option<u64>,
+}
+
+/// What a campaign's directory keeps to replay any run: the file as given, its runs and seed.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Stored {
+    spec_file: String,
+    spec: String,
+    runs: u64,
+    seed: u64,
+    duration_s: f64,
+}
+
+/// Loads a campaign, the flags over the file's runs, seed and duration, every draw checked.
+fn load(file: &str, text: &str, runs: Option<u64>, seed: Option<u64>, duration_s: Option<f64>) -> Result<Campaign, String> {
+    let c = Campaign::from_toml_str(text, file)?;
+    let c = Campaign { runs: runs.unwrap_or(c.runs), seed: seed.unwrap_or(c.seed), duration_s: duration_s.unwrap_or(c.duration_s), ..c };
+    c.check_draws(file)?;
+    Ok(c)
+}
+
+pub fn main(a: Args) -> Outcome {
+    let file = a.spec.display().to_string();
+    let text = std::fs::read_to_string(&a.spec).map_err(|e| format!("--spec {file}: {e}"))?;
+    let c = load(&file, &text, a.runs, a.seed, a.duration)?;
+    let (rig, gains) = (Rig::paper(), Gains::paper());
+    campaign::check_laws(&c, &rig, &gains)?;
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("--out {}: {e}", a.out.display()))?;
+    let stored = Stored { spec_file: file.clone(), spec: text, runs: c.runs, seed: c.seed, duration_s: c.duration_s };
+    write(&a.out.join("campaign.json"), &serde_json::to_string_pretty(&stored).map_err(|e| e.to_string())?)?;
+    let tasks: Vec<(u64, LawKind)> = (0..c.runs).flat_map(|run| c.laws.iter().map(move |&law| (run, law))).collect();
+    let done = AtomicU64::new(0);
+    let start = Instant::now();
+    let finished = std::sync::atomic::AtomicBool::new(false);
+    let rows = std::thread::scope(|scope| {
+        let progress = scope.spawn(|| {
+            while !finished.load(Ordering::Relaxed) {
+                std::thread::park_timeout(Duration::from_secs(1));
+                eprintln!("{}", progress_line(done.load(Ordering::Relaxed), tasks.len() as u64, start.elapsed()));
+            }
+        });
+        let work = || tasks.par_iter().map(|&(run, law)| campaign::run_one(&c, &rig, &gains, law, run).inspect(|_| { done.fetch_add(1, Ordering::Relaxed); })).collect::<Result<Vec<CampaignRow>, String>>();
+        let rows = match a.jobs {
+            Some(n) => rayon::ThreadPoolBuilder::new().num_threads(n as usize).build().map_err(|e| format!("--jobs: {e}")).and_then(|p| p.install(work)),
+            None => work(),
+        };
+        finished.store(true, Ordering::Relaxed);
+        progress.thread().unpark();
+        rows
+    })?;
+    let elapsed = start.elapsed().as_secs_f64();
+    write(&a.out.join("runs.csv"), &campaign::csv(&c, &rows))?;
+    let stopped = rows.iter().filter(|r| !r.stop_reason.is_empty()).count();
+    println!("campaign: {} runs of {} ({} rows) in {elapsed:.1} s, {:.1} rows/s on {} threads; {stopped} stopped early; {}", c.runs, c.laws.iter().map(|l| l.name()).collect::<Vec<_>>().join(", "), rows.len(), rows.len() as f64 / elapsed, rayon::current_num_threads().min(a.jobs.unwrap_or(u64::MAX) as usize), a.out.join("runs.csv").display());
+    Ok(())
+}
+
+fn progress_line(done: u64, total: u64, elapsed: Duration) -> String {
+    let rate = done as f64 / elapsed.as_secs_f64().max(1e-9);
+    let left = if done > 0 { format!("{:.0} s left", (total - done) as f64 / rate) } else { "time left unknown".into() };
+    format!("campaign: {done}/{total} rows, {rate:.1} rows/s, {left}")
+}
+
+fn write(path: &Path, text: &str) -> Result<(), String> {
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// `controller sim --campaign DIR --run K`: run K again, its rows printed as runs.csv has them
+/// (header first), each of the campaign's laws or `laws` only.
+pub fn replay(dir: &Path, run: u64, laws: Option<&[LawKind]>) -> Outcome {
+    let path = dir.join("campaign.json");
+    let stored: Stored = serde_json::from_str(&std::fs::read_to_string(&path).map_err(|e| format!("--campaign {}: {e}", path.display()))?).map_err(|e| format!("--campaign {}: {e}", path.display()))?;
+    let c = load(&stored.spec_file, &stored.spec, Some(stored.runs), Some(stored.seed), Some(stored.duration_s))?;
+    if run >= c.runs {
+        return Err(format!("--run {run}: the campaign has runs 0..{}", c.runs - 1).into());
+    }
+    let (rig, gains) = (Rig::paper(), Gains::paper());
+    campaign::check_laws(&c, &rig, &gains)?;
+    let laws: Vec<LawKind> = c.laws.iter().copied().filter(|l| laws.is_none_or(|only| only.contains(l))).collect();
+    let rows = laws.iter().map(|&law| campaign::run_one(&c, &rig, &gains, law, run)).collect::<Result<Vec<_>, _>>()?;
+    eprintln!("campaign {}: run {run}: {}", dir.display(), campaign::describe_draw(&c, run));
+    print!("{}", campaign::csv(&c, &rows));
+    Ok(())
+}

@@ -1,0 +1,333 @@
+//! `controller campaign`: the offline closed loop over an uncertain plant, many runs, each with
+//! its own draw of the parameters a campaign file names. A run's draw comes from (seed, run
+//! index, parameter) alone, so any run replays exactly (`controller sim --campaign DIR --run K`)
+//! and the runs may go to any core in any order.
+//!
+//! ```toml
+//! laws = ["ftsm", "asstc"]
+//! duration_s = 6.0
+//! runs = 200
+//! seed = 1
+//! actuator = "ballscrew-servo"      # the actuator the actuator.* parameters change (optional)
+//! [parameters]
+//! plant_mass_scale = { uniform = [0.8, 1.2] }
+//! feedback_delay_cycles = { discrete = [0.0, 0.5, 1.0] }
+//! actuator.coulomb_n = { normal = [150.0, 30.0], min = 0.0 }
+//! actuator.screw_stiffness_n_per_m = { log_normal = [1.34e8, 0.2] }
+//! ```
+
+use std::collections::BTreeMap;
+
+use bridge::split_mix::SplitMix64;
+use bridge::Rig;
+use hexapod_plant::ActuatorSpec;
+use serde::Deserialize;
+
+use crate::cycle::ControlCycle;
+use crate::gains::Gains;
+use crate::laws::{Law, LawKind};
+use crate::sim::{self, SimOptions, MAX_FEEDBACK_DELAY_CYCLES};
+use crate::trajectory::PaperTrajectory;
+
+/// A parameter's distribution; `min`/`max` cut a draw (a normal friction stays ≥ 0).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Distribution {
+    Fixed(f64),
+    Uniform { lo: f64, hi: f64 },
+    Normal { mean: f64, sd: f64 },
+    /// exp(ln(median) + sigma · N(0, 1)).
+    LogNormal { median: f64, sigma: f64 },
+    Discrete(Vec<f64>),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Parameter {
+    /// `plant_mass_scale`, `feedback_delay_cycles` or `actuator.FIELD`.
+    pub name: String,
+    pub distribution: Distribution,
+    pub min: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Campaign {
+    pub laws: Vec<LawKind>,
+    pub duration_s: f64,
+    pub runs: u64,
+    pub seed: u64,
+    pub actuator: Option<ActuatorSpec>,
+    pub parameters: Vec<Parameter>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CampaignFile {
+    laws: Vec<String>,
+    #[serde(default = "six_seconds")]
+    duration_s: f64,
+    #[serde(default = "one_run")]
+    runs: u64,
+    #[serde(default)]
+    seed: u64,
+    actuator: Option<String>,
+    #[serde(default)]
+    parameters: toml::Table,
+}
+
+fn six_seconds() -> f64 {
+    6.0
+}
+
+fn one_run() -> u64 {
+    1
+}
+
+/// The parameters a campaign may draw, besides `actuator.FIELD`.
+const PLANT_PARAMETERS: [&str; 2] = ["plant_mass_scale", "feedback_delay_cycles"];
+
+impl Campaign {
+    /// Parses and checks a campaign file, every run's draw included: nothing runs on a file
+    /// with an error, which names the file and the field (or the run whose draw is invalid).
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Campaign, String> {
+        let f: CampaignFile = toml::from_str(text).map_err(|e| format!("{file}: {e}"))?;
+        let bad = |field: &str, reason: String| format!("{file}: {field}: {reason}");
+        if f.laws.is_empty() {
+            return Err(bad("laws", "names no law".into()));
+        }
+        let laws = f.laws.iter().enumerate().map(|(k, l)| LawKind::parse(l).map_err(|e| bad(&format!("laws[{k}]"), e.to_string()))).collect::<Result<Vec<_>, _>>()?;
+        if !(f.duration_s.is_finite() && f.duration_s > 0.0) {
+            return Err(bad("duration_s", format!("must be a finite number > 0, got {}", f.duration_s)));
+        }
+        if f.runs == 0 {
+            return Err(bad("runs", "must be at least 1".into()));
+        }
+        let actuator = f.actuator.as_deref().map(ActuatorSpec::load).transpose().map_err(|e| bad("actuator", e.to_string()))?;
+        let mut parameters = Vec::new();
+        for (key, value) in &f.parameters {
+            if key == "actuator" {
+                let toml::Value::Table(fields) = value else { return Err(bad("parameters.actuator", "must be a table of actuator fields".into())) };
+                for (field, d) in fields {
+                    parameters.push(parameter(&format!("actuator.{field}"), d).map_err(|e| bad(&format!("parameters.actuator.{field}"), e))?);
+                }
+            } else if PLANT_PARAMETERS.contains(&key.as_str()) {
+                parameters.push(parameter(key, value).map_err(|e| bad(&format!("parameters.{key}"), e))?);
+            } else {
+                return Err(bad(&format!("parameters.{key}"), format!("is not a parameter ({}, actuator.FIELD)", PLANT_PARAMETERS.join(", "))));
+            }
+        }
+        if actuator.is_none() && parameters.iter().any(|p| p.name.starts_with("actuator.")) {
+            return Err(bad("actuator", "is missing: the actuator.* parameters change an actuator the file must name".into()));
+        }
+        let c = Campaign { laws, duration_s: f.duration_s, runs: f.runs, seed: f.seed, actuator, parameters };
+        c.check_draws(file)?;
+        Ok(c)
+    }
+
+    /// Every run's draw resolved before anything runs (a drawn friction below zero, a delay
+    /// beyond the simulation's, an unknown actuator field are refused here).
+    pub fn check_draws(&self, file: &str) -> Result<(), String> {
+        for run in 0..self.runs {
+            self.options(run).map_err(|e| format!("{file}: run {run}: {e}"))?;
+        }
+        Ok(())
+    }
+
+    /// Run `run`'s value of each parameter, in the order of their names.
+    pub fn draw(&self, run: u64) -> Vec<f64> {
+        self.parameters.iter().enumerate().map(|(j, p)| p.draw(self.seed, run, j as u64)).collect()
+    }
+
+    /// Run `run`'s simulation options.
+    pub fn options(&self, run: u64) -> Result<SimOptions, String> {
+        let values = self.draw(run);
+        let mut options = SimOptions::default();
+        let mut fields = toml::Table::new();
+        for (p, v) in self.parameters.iter().zip(&values) {
+            match p.name.as_str() {
+                "plant_mass_scale" if !(*v > 0.0 && v.is_finite()) => return Err(format!("plant_mass_scale {v} must be > 0")),
+                "plant_mass_scale" => options.plant_mass_scale = *v,
+                "feedback_delay_cycles" if !(0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(v) => return Err(format!("feedback_delay_cycles {v} is outside 0..={MAX_FEEDBACK_DELAY_CYCLES}")),
+                "feedback_delay_cycles" => options.feedback_delay_cycles = *v,
+                name => {
+                    fields.insert(name.trim_start_matches("actuator.").to_string(), toml::Value::Float(*v));
+                }
+            }
+        }
+        options.actuator = match &self.actuator {
+            None => None,
+            Some(spec) => {
+                let every_leg: Vec<_> = (0..6).map(|leg| (leg, "parameters.actuator".to_string(), fields.clone())).collect();
+                spec.resolve(if fields.is_empty() { &[] } else { &every_leg }).map_err(|e| e.to_string())?
+            }
+        };
+        Ok(options)
+    }
+
+    pub fn cycles(&self) -> u64 {
+        (self.duration_s / PERIOD_S).round() as u64
+    }
+}
+
+/// The campaign's control period (the paper's 1 kHz).
+pub const PERIOD_S: f64 = 1e-3;
+
+fn number(v: &toml::Value) -> Option<f64> {
+    v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).filter(|x| x.is_finite())
+}
+
+fn numbers(v: &toml::Value, n: Option<usize>) -> Result<Vec<f64>, String> {
+    let list = v.as_array().ok_or("must be an array of numbers")?;
+    let xs: Vec<f64> = list.iter().map(number).collect::<Option<_>>().ok_or("must be an array of finite numbers")?;
+    match n {
+        Some(n) if xs.len() != n => Err(format!("must be {n} numbers, got {}", xs.len())),
+        _ if xs.is_empty() => Err("must give at least one value".into()),
+        _ => Ok(xs),
+    }
+}
+
+/// One `[parameters]` entry: `{ uniform = [lo, hi] }`, `{ normal = [mean, sd] }`,
+/// `{ log_normal = [median, sigma] }`, `{ discrete = [v, ...] }` or `{ fixed = v }`, with
+/// optional `min` and `max`.
+fn parameter(name: &str, value: &toml::Value) -> Result<Parameter, String> {
+    let t = value.as_table().ok_or("must be a table: { uniform = [lo, hi] }, { normal = [mean, sd] }, { log_normal = [median, sigma] }, { discrete = [...] } or { fixed = v }")?;
+    let bound = |key: &str, default: f64| t.get(key).map_or(Ok(default), |v| number(v).ok_or(format!("{key} must be a finite number")));
+    let (min, max) = (bound("min", f64::NEG_INFINITY)?, bound("max", f64::INFINITY)?);
+    if min > max {
+        return Err(format!("min {min} is above max {max}"));
+    }
+    let kinds: Vec<&String> = t.keys().filter(|k| !["min", "max"].contains(&k.as_str())).collect();
+    let [kind] = kinds[..] else { return Err(format!("must give one distribution (uniform, normal, log_normal, discrete, fixed), got {kinds:?}")) };
+    let v = &t[kind];
+    let distribution = match kind.as_str() {
+        "fixed" => Distribution::Fixed(number(v).ok_or("fixed must be a finite number")?),
+        "uniform" => match numbers(v, Some(2)).map_err(|e| format!("uniform {e}"))?[..] {
+            [lo, hi] if lo <= hi => Distribution::Uniform { lo, hi },
+            [lo, hi] => return Err(format!("uniform's bounds cross: {lo} > {hi}")),
+            _ => unreachable!("two numbers"),
+        },
+        "normal" => match numbers(v, Some(2)).map_err(|e| format!("normal {e}"))?[..] {
+            [mean, sd] if sd >= 0.0 => Distribution::Normal { mean, sd },
+            [_, sd] => return Err(format!("normal's standard deviation {sd} must be >= 0")),
+            _ => unreachable!("two numbers"),
+        },
+        "log_normal" => match numbers(v, Some(2)).map_err(|e| format!("log_normal {e}"))?[..] {
+            [median, sigma] if median > 0.0 && sigma >= 0.0 => Distribution::LogNormal { median, sigma },
+            [median, sigma] => return Err(format!("log_normal needs a median > 0 and a sigma >= 0, got {median} and {sigma}")),
+            _ => unreachable!("two numbers"),
+        },
+        "discrete" => Distribution::Discrete(numbers(v, None).map_err(|e| format!("discrete {e}"))?),
+        other => return Err(format!("{other:?} is not a distribution (uniform, normal, log_normal, discrete, fixed)")),
+    };
+    Ok(Parameter { name: name.to_string(), distribution, min, max })
+}
+
+impl Parameter {
+    /// The value of run `run`: from (seed, run, index) alone.
+    pub fn draw(&self, seed: u64, run: u64, index: u64) -> f64 {
+        let mut rng = SplitMix64(seed ^ run.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ (index + 1).wrapping_mul(0xABC9_8388_FB8F_AC03));
+        let mut gauss = || {
+            // Box–Muller; 1 − u keeps the logarithm's argument in (0, 1].
+            let (u, v) = (1.0 - rng.next_unit(), rng.next_unit());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let x = match &self.distribution {
+            Distribution::Fixed(x) => *x,
+            Distribution::Uniform { lo, hi } => lo + (hi - lo) * rng.next_unit(),
+            Distribution::Normal { mean, sd } => mean + sd * gauss(),
+            Distribution::LogNormal { median, sigma } => (median.ln() + sigma * gauss()).exp(),
+            Distribution::Discrete(values) => values[((rng.next_unit() * values.len() as f64) as usize).min(values.len() - 1)],
+        };
+        x.clamp(self.min, self.max)
+    }
+}
+
+/// One (law, run): the draw and what came of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CampaignRow {
+    pub run: u64,
+    pub law: LawKind,
+    pub values: Vec<f64>,
+    pub mean_abs_force_step_n: f64,
+    pub max_joint_error_m: f64,
+    pub max_sync_error: f64,
+    pub max_position_error_m: f64,
+    pub max_force_n: f64,
+    pub time_at_force_limit_s: f64,
+    pub ended_at_s: f64,
+    pub stop_reason: String,
+}
+
+fn largest(v: &[f64; 6]) -> f64 {
+    v.iter().copied().fold(0.0, |m, x| if x.is_nan() || x > m { x } else { m })
+}
+
+/// Run `run` of law `law` (the reference's assumptions are checked once per law beforehand:
+/// `check_laws`).
+pub fn run_one(c: &Campaign, rig: &Rig, gains: &Gains, law: LawKind, run: u64) -> Result<CampaignRow, String> {
+    let options = c.options(run)?;
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, 1.0);
+    let (plant, stopped) = sim::run_to_stop(&mut cycle, options, c.cycles()).map_err(|e| format!("run {run}, {}: {e}", law.name()))?;
+    let m = &cycle.metrics;
+    Ok(CampaignRow {
+        run,
+        law,
+        values: c.draw(run),
+        mean_abs_force_step_n: m.mean_abs_force_step_n,
+        max_joint_error_m: largest(&m.max_abs_joint_error_m),
+        max_sync_error: largest(&m.max_abs_sync_error),
+        max_position_error_m: m.max_abs_pose_error[..3].iter().copied().fold(0.0, f64::max),
+        max_force_n: largest(&m.max_abs_force_n),
+        time_at_force_limit_s: plant.time_at_force_limit_s().unwrap_or(0.0),
+        ended_at_s: stopped.as_ref().map_or(c.duration_s, |(t, _)| *t),
+        stop_reason: stopped.map(|(_, s)| s.to_string()).unwrap_or_default(),
+    })
+}
+
+/// (A1) and (A3) along the reference for every law, once: the draws change neither.
+pub fn check_laws(c: &Campaign, rig: &Rig, gains: &Gains) -> Result<(), String> {
+    for &law in &c.laws {
+        ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, 1.0).check_run(c.cycles()).map_err(|e| format!("{}: {e}", law.name()))?;
+    }
+    Ok(())
+}
+
+/// The CSV header: the run, the law, each parameter, the metrics.
+pub fn csv_header(c: &Campaign) -> Vec<String> {
+    let mut h = vec!["run".to_string(), "law".to_string()];
+    h.extend(c.parameters.iter().map(|p| p.name.clone()));
+    h.extend(["mean_abs_force_step_n", "max_joint_error_m", "max_sync_error", "max_position_error_m", "max_force_n", "time_at_force_limit_s", "completed", "ended_at_s", "stop_reason"].map(String::from));
+    h
+}
+
+impl CampaignRow {
+    /// The row's fields, numbers in their shortest exact form (a replay compares equal as text).
+    pub fn fields(&self) -> Vec<String> {
+        let mut f = vec![self.run.to_string(), self.law.name().to_string()];
+        f.extend(self.values.iter().map(|v| v.to_string()));
+        f.extend([self.mean_abs_force_step_n, self.max_joint_error_m, self.max_sync_error, self.max_position_error_m, self.max_force_n, self.time_at_force_limit_s].map(|v| v.to_string()));
+        f.extend([self.stop_reason.is_empty().to_string(), self.ended_at_s.to_string(), self.stop_reason.clone()]);
+        f
+    }
+}
+
+/// The rows as CSV text, header first.
+pub fn csv(c: &Campaign, rows: &[CampaignRow]) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    // In memory, every record as long as the header: writing cannot fail.
+    w.write_record(csv_header(c)).expect("in memory");
+    for r in rows {
+        w.write_record(r.fields()).expect("in memory");
+    }
+    String::from_utf8(w.into_inner().expect("in memory")).expect("the fields are UTF-8")
+}
+
+/// The runs' parameter names and values side by side, for a replay's words.
+pub fn describe_draw(c: &Campaign, run: u64) -> String {
+    let values = c.draw(run);
+    let named: BTreeMap<&str, f64> = c.parameters.iter().map(|p| p.name.as_str()).zip(values).collect();
+    named.iter().map(|(k, v)| format!("{k} = {v}")).collect::<Vec<_>>().join(", ")
+}
+
+#[cfg(test)]
+#[path = "campaign_tests.rs"]
+mod tests;
