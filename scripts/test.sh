@@ -101,6 +101,13 @@ rm -rf target/sweep-hq
 "$HIL_BIN_DIR"/controller sweep "${grid[@]}" --csv target/sweep-direct.csv > /dev/null
 cmp target/sweep-hq/sweep.csv target/sweep-direct.csv && echo "sweep-hq: $(($(wc -l < target/sweep-direct.csv) - 1)) rows, equal to the one-process sweep"
 
+phase "a 200-run campaign as HyperQueue tasks on two workers (chunks of 25 runs, then a merge) = the campaign on all cores"
+rm -rf target/campaign-hq target/campaign-direct
+campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 0.5)
+"$venv/bin/python" scripts/campaign-hq.py --workers 2 --chunk 25 --out target/campaign-hq --controller "$HIL_BIN_DIR/controller" -- "${campaign[@]}" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
+"$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null
+cmp target/campaign-hq/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: $(($(wc -l < target/campaign-direct/runs.csv) - 1)) rows on two HyperQueue workers, equal to the campaign on all cores"
+
 phase "SocketCAN on vcan0 and two SJA1000s (guest kernel)"
 scripts/vcan-tests.sh
 

@@ -321,6 +321,50 @@ pub fn csv(c: &Campaign, rows: &[CampaignRow]) -> String {
     String::from_utf8(w.into_inner().expect("in memory")).expect("the fields are UTF-8")
 }
 
+/// The merge of a campaign run in chunks (one file per task, in any order): every (run, law)
+/// of runs 0..runs exactly once, else refused naming the duplicate or the gap; the rows sorted as
+/// the one-process campaign writes them (by run, the laws in the file's order), its file to the
+/// byte. A task that ran twice (a worker lost, its task rerun) gives the same rows twice: a
+/// duplicate equal to the first is dropped, a different one refused.
+pub fn merge(c: &Campaign, texts: &[(String, String)]) -> Result<String, String> {
+    let header = csv_header(c);
+    let mut rows: BTreeMap<(u64, usize), (csv::StringRecord, String)> = BTreeMap::new();
+    for (name, text) in texts {
+        let mut reader = csv::ReaderBuilder::new().has_headers(true).from_reader(text.as_bytes());
+        let found: Vec<String> = reader.headers().map_err(|e| format!("{name}: {e}"))?.iter().map(String::from).collect();
+        if found != header {
+            return Err(format!("{name}: the header is not this campaign's ({})", header.join(",")));
+        }
+        for record in reader.records() {
+            let record = record.map_err(|e| format!("{name}: {e}"))?;
+            let at = format!("{name}:{}", record.position().map_or(0, |p| p.line()));
+            let run: u64 = record[0].parse().map_err(|e| format!("{at}: run {:?}: {e}", &record[0]))?;
+            let law = c.laws.iter().position(|l| l.name() == &record[1]).ok_or_else(|| format!("{at}: law {:?} is not one of the campaign's", &record[1]))?;
+            if run >= c.runs {
+                return Err(format!("{at}: run {run} is beyond the campaign's {} runs", c.runs));
+            }
+            match rows.get(&(run, law)) {
+                Some((same, _)) if *same == record => {}
+                Some((_, first)) => return Err(format!("{at}: run {run} of {} again, with other results than {first}'s", &record[1])),
+                None => {
+                    rows.insert((run, law), (record, at));
+                }
+            }
+        }
+    }
+    let expected = c.runs as usize * c.laws.len();
+    if rows.len() != expected {
+        let missing = (0..c.runs).flat_map(|r| (0..c.laws.len()).map(move |l| (r, l))).find(|k| !rows.contains_key(k)).expect("fewer rows than keys");
+        return Err(format!("{} of {expected} rows: run {} of {} is missing (and {} more)", rows.len(), missing.0, c.laws[missing.1].name(), expected - rows.len() - 1));
+    }
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(&header).map_err(|e| e.to_string())?;
+    for (record, _) in rows.values() {
+        w.write_record(record).map_err(|e| e.to_string())?;
+    }
+    String::from_utf8(w.into_inner().map_err(|e| e.to_string())?).map_err(|e| e.to_string())
+}
+
 /// The runs' parameter names and values side by side, for a replay's words.
 pub fn describe_draw(c: &Campaign, run: u64) -> String {
     let values = c.draw(run);

@@ -107,3 +107,25 @@ fn rows_print_the_same_text_for_the_same_run() {
     assert_eq!(csv_header(&c).len(), a.fields().len());
     assert_eq!(describe_draw(&c, 5), format!("plant_mass_scale = {}", c.draw(5)[0]));
 }
+
+#[test]
+fn chunks_merge_to_the_one_process_file_and_gaps_and_conflicts_are_refused() {
+    let c = Campaign { laws: vec![LawKind::Pid, LawKind::Asstc], runs: 5, ..campaign("[parameters]\nplant_mass_scale = { uniform = [0.9, 1.1] }\n").unwrap() };
+    let c = Campaign { duration_s: 0.2, ..c };
+    let (rig, gains) = (Rig::paper(), Gains::paper());
+    let rows: Vec<CampaignRow> = (0..5).flat_map(|r| c.laws.clone().into_iter().map(move |l| (r, l))).map(|(r, l)| run_one(&c, &rig, &gains, l, r).unwrap()).collect();
+    let whole = csv(&c, &rows);
+    let chunk = |runs: std::ops::Range<u64>| csv(&c, &rows.iter().filter(|r| runs.contains(&r.run)).cloned().collect::<Vec<_>>());
+    let named = |parts: &[(&str, String)]| parts.iter().map(|(n, t)| (n.to_string(), t.clone())).collect::<Vec<_>>();
+    // Out of order, one chunk run twice (a rerun task): the same file.
+    let parts = named(&[("rows/3.csv", chunk(3..5)), ("rows/0.csv", chunk(0..3)), ("rows/3-again.csv", chunk(3..5))]);
+    assert_eq!(merge(&c, &parts).unwrap(), whole);
+    let e = merge(&c, &named(&[("rows/0.csv", chunk(0..3))])).unwrap_err();
+    assert!(e.contains("6 of 10 rows: run 3 of pid is missing"), "{e}");
+    let mut other = rows[4].clone();
+    other.max_force_n += 1.0;
+    let e = merge(&c, &named(&[("a.csv", whole.clone()), ("b.csv", csv(&c, &[other]))])).unwrap_err();
+    assert!(e.starts_with("b.csv:2: run 2 of pid again, with other results than a.csv:6's"), "{e}");
+    let e = merge(&c, &named(&[("h.csv", "run,law\n0,pid\n".into())])).unwrap_err();
+    assert!(e.contains("h.csv: the header is not this campaign's"), "{e}");
+}

@@ -29,6 +29,8 @@ fn the_monitor_records_every_sample_of_a_run() {
     std::thread::sleep(Duration::from_millis(300));
     let mut emulator_cfg = emulator_config(&[1, 2, 3, 4, 5, 6], true);
     emulator_cfg.heartbeat_ms = 50;
+    // Through actuators: the plant's samples carry what they delivered, the report draws it.
+    emulator_cfg.actuator = hexapod_plant::load_actuator("ballscrew-servo").unwrap();
     let mut t_emulator = BusSpec::parse(&bus).unwrap().open().unwrap();
     let plant_service = service_names(&prefix).1;
     let emulator = std::thread::spawn(move || {
@@ -38,7 +40,7 @@ fn the_monitor_records_every_sample_of_a_run() {
     });
     let mut t = BusSpec::parse(&bus).unwrap().open().unwrap();
     let cycles = 3000;
-    let (_, outcome) = run_controller_with(t.as_mut(), LawKind::Ftsm, cycles, &controller::bus_port::RunOptions { lockstep: true, ..Default::default() }, &never, &prefix, |f| f()).unwrap();
+    let (_, outcome) = run_controller_with(t.as_mut(), LawKind::Asstc, cycles, &controller::bus_port::RunOptions { lockstep: true, ..Default::default() }, &never, &prefix, |f| f()).unwrap();
     assert_eq!(outcome.cycles_run, cycles);
     let report = emulator.join().unwrap().unwrap();
     let seen = monitor.join().unwrap().unwrap();
@@ -65,6 +67,20 @@ fn the_monitor_records_every_sample_of_a_run() {
         assert_eq!(m["forces"], serde_json::json!(s.forces));
     }
     assert_eq!(on("/plant").count() as u64, report.syncs);
+    // The actuators' side in the plant's truth: delivered forces beside the applied ones, the
+    // motor sides' strokes within the screws' compression (~30 µm at the holding force) of the legs'.
+    let mut lagging = 0;
+    for m in on("/plant").skip(10) {
+        let p: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let (q, motor) = (p["q"].as_array().unwrap(), p["motor_q"].as_array().expect("motor strokes with actuators"));
+        assert!(q.iter().zip(motor).all(|(a, b)| (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 2e-4), "{q:?} {motor:?}");
+        let six = |key: &str| p[key].as_array().unwrap().iter().map(|f| f.as_f64().unwrap()).collect::<Vec<_>>();
+        let (delivered, applied) = (six("delivered_forces"), six("applied_forces"));
+        lagging += usize::from(delivered.iter().zip(&applied).any(|(d, a)| (d - a).abs() > 1.0));
+    }
+    assert!(lagging > 100, "the delivered forces are not the applied ones: they lag the command ({lagging} SYNCs)");
+    let forces_plot = std::fs::read_to_string(dir.join("report/forces.svg")).unwrap();
+    assert_eq!(forces_plot.matches("delivered (actuator)").count(), 6, "the report's force plot draws the delivered forces of each leg");
     assert_eq!(on("/platform").count() as u64, cycles / 10);
     let last_log: serde_json::Value = serde_json::from_slice(&on("/log").last().unwrap().data).unwrap();
     assert_eq!(last_log["message"], format!("completed {cycles} cycles"));

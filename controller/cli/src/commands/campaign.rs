@@ -33,6 +33,20 @@ pub struct Args {
     /// Worker threads (all cores when absent).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024))]
     jobs: Option<u64>,
+    /// Run only runs FIRST..FIRST+COUNT, their rows to DIR/rows/FIRST.csv: one task of a
+    /// campaign spread over machines (scripts/campaign-hq.py).
+    #[arg(long, value_name = "FIRST:COUNT", value_parser = chunk, conflicts_with = "merge")]
+    chunk: Option<(u64, u64)>,
+    /// Merge DIR/rows/*.csv into DIR/runs.csv, running nothing: every run exactly once (a rerun
+    /// task's equal rows are dropped; a gap or a conflicting duplicate is refused).
+    #[arg(long)]
+    merge: bool,
+}
+
+fn chunk(text: &str) -> Result<(u64, u64), String> {
+    let (first, count) = text.split_once(':').ok_or("FIRST:COUNT, e.g. 0:50")?;
+    let n = |s: &str, what: &str| s.parse::<u64>().map_err(|e| format!("{what} {s:?}: {e}"));
+    Ok((n(first, "FIRST")?, n(count, "COUNT")?.max(1)))
 }
 
 /// What a campaign's directory keeps to replay any run: the file as given, its runs and seed.
@@ -57,12 +71,20 @@ pub fn main(a: Args) -> Outcome {
     let file = a.spec.display().to_string();
     let text = std::fs::read_to_string(&a.spec).map_err(|e| format!("--spec {file}: {e}"))?;
     let c = load(&file, &text, a.runs, a.seed, a.duration)?;
+    if a.merge {
+        return merge(&c, &a.out);
+    }
     let (rig, gains) = (Rig::paper(), Gains::paper());
     campaign::check_laws(&c, &rig, &gains)?;
-    std::fs::create_dir_all(&a.out).map_err(|e| format!("--out {}: {e}", a.out.display()))?;
+    std::fs::create_dir_all(a.out.join("rows")).map_err(|e| format!("--out {}: {e}", a.out.display()))?;
     let stored = Stored { spec_file: file.clone(), spec: text, runs: c.runs, seed: c.seed, duration_s: c.duration_s };
     write(&a.out.join("campaign.json"), &serde_json::to_string_pretty(&stored).map_err(|e| e.to_string())?)?;
-    let tasks: Vec<(u64, LawKind)> = (0..c.runs).flat_map(|run| c.laws.iter().map(move |&law| (run, law))).collect();
+    let runs = match a.chunk {
+        Some((first, _)) if first >= c.runs => return Err(format!("--chunk {first}: the campaign has runs 0..{}", c.runs - 1).into()),
+        Some((first, count)) => first..(first + count).min(c.runs),
+        None => 0..c.runs,
+    };
+    let tasks: Vec<(u64, LawKind)> = runs.clone().flat_map(|run| c.laws.iter().map(move |&law| (run, law))).collect();
     let done = AtomicU64::new(0);
     let start = Instant::now();
     let finished = std::sync::atomic::AtomicBool::new(false);
@@ -83,9 +105,25 @@ pub fn main(a: Args) -> Outcome {
         rows
     })?;
     let elapsed = start.elapsed().as_secs_f64();
-    write(&a.out.join("runs.csv"), &campaign::csv(&c, &rows))?;
+    let written = match a.chunk {
+        Some(_) => a.out.join("rows").join(format!("{}.csv", runs.start)),
+        None => a.out.join("runs.csv"),
+    };
+    write(&written, &campaign::csv(&c, &rows))?;
     let stopped = rows.iter().filter(|r| !r.stop_reason.is_empty()).count();
-    println!("campaign: {} runs of {} ({} rows) in {elapsed:.1} s, {:.1} rows/s on {} threads; {stopped} stopped early; {}", c.runs, c.laws.iter().map(|l| l.name()).collect::<Vec<_>>().join(", "), rows.len(), rows.len() as f64 / elapsed, rayon::current_num_threads().min(a.jobs.unwrap_or(u64::MAX) as usize), a.out.join("runs.csv").display());
+    println!("campaign: {} runs of {} ({} rows) in {elapsed:.1} s, {:.1} rows/s on {} threads; {stopped} stopped early; {}", runs.end - runs.start, c.laws.iter().map(|l| l.name()).collect::<Vec<_>>().join(", "), rows.len(), rows.len() as f64 / elapsed, rayon::current_num_threads().min(a.jobs.unwrap_or(u64::MAX) as usize), written.display());
+    Ok(())
+}
+
+/// `--merge`: DIR/rows/*.csv into DIR/runs.csv.
+fn merge(c: &Campaign, dir: &Path) -> Outcome {
+    let rows_dir = dir.join("rows");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&rows_dir).map_err(|e| format!("--merge {}: {e}", rows_dir.display()))?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "csv")).collect();
+    files.sort();
+    let texts = files.iter().map(|f| std::fs::read_to_string(f).map(|t| (f.display().to_string(), t)).map_err(|e| format!("--merge {}: {e}", f.display()))).collect::<Result<Vec<_>, _>>()?;
+    let merged = campaign::merge(c, &texts).map_err(|e| format!("--merge {e}"))?;
+    write(&dir.join("runs.csv"), &merged)?;
+    println!("campaign: merged {} files into {} ({} rows)", files.len(), dir.join("runs.csv").display(), merged.lines().count() - 1);
     Ok(())
 }
 

@@ -1,0 +1,75 @@
+#!/usr/bin/env python3
+"""`controller campaign` spread over machines with HyperQueue: one task per chunk of runs, each
+writing its rows, then one merge task that depends on them all.
+
+    scripts/campaign-hq.py [--server-dir DIR] [--workers N] [--chunk RUNS] [--controller PATH]
+                           --out DIR -- CAMPAIGN-FLAGS
+
+CAMPAIGN-FLAGS are `controller campaign`'s (--spec FILE, --runs, --seed, --duration). Task K runs
+`controller campaign FLAGS --out DIR --chunk FIRST:RUNS` (rows to DIR/rows/FIRST.csv); the merge
+task runs `controller campaign FLAGS --out DIR --merge`: every run exactly once (a rerun task's
+equal rows dropped, a gap or a differing duplicate refused), DIR/runs.csv the one-process
+campaign's file to the byte (scripts/test.sh compares them).
+
+Without --server-dir a HyperQueue server and --workers local workers (one core each by default,
+so the chunks spread) start in this process (HyperQueue's Python API from PyPI, `pip install
+hyperqueue`, carries the engine). With --server-dir the job goes to a running server (`hq server
+start`, workers on other machines with `hq worker start`): then DIR and the controller binary
+must be at the same path on every worker (a shared file system).
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from hyperqueue import Client, Job, LocalCluster
+from hyperqueue.cluster import WorkerConfig
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--server-dir", help="a running HyperQueue server's directory (default: start one here)")
+    ap.add_argument("--workers", type=int, default=2, help="local workers (without --server-dir)")
+    ap.add_argument("--cores", type=int, default=1, help="each local worker's cores")
+    ap.add_argument("--chunk", type=int, default=25, help="runs per task")
+    ap.add_argument("--controller", default="target/release/controller")
+    ap.add_argument("--out", required=True, help="rows/, runs.csv and campaign.json go here")
+    ap.add_argument("flags", nargs=argparse.REMAINDER, help="-- then controller campaign's flags")
+    a = ap.parse_args()
+    flags = [f for f in a.flags if f != "--"] if a.flags[:1] == ["--"] else a.flags
+    controller = str(Path(a.controller).resolve())
+    out = Path(a.out).resolve()
+    (out / "rows").mkdir(parents=True, exist_ok=True)
+    for old in (out / "rows").glob("*.csv"):
+        old.unlink()
+    # The campaign's runs as the controller reads them (the file's, or --runs): a one-run chunk
+    # writes campaign.json, which says.
+    subprocess.run([controller, "campaign", *flags, "--out", str(out), "--chunk", "0:1"], check=True, capture_output=True)
+    runs = json.loads((out / "campaign.json").read_text())["runs"]
+    (out / "rows" / "0.csv").unlink()
+    firsts = list(range(0, runs, a.chunk))
+    job = Job()
+    tasks = [job.program([controller, "campaign", *flags, "--out", str(out), "--chunk", f"{f}:{a.chunk}"], name=f"runs {f}..{min(f + a.chunk, runs) - 1}",
+                         stdout=str(out / "rows" / f"{f}.out"), stderr=str(out / "rows" / f"{f}.err")) for f in firsts]
+    job.program([controller, "campaign", *flags, "--out", str(out), "--merge"], deps=tasks, name="merge",
+                stdout=str(out / "merge.out"), stderr=str(out / "merge.err"))
+
+    def run(client):
+        submitted = client.submit(job)
+        client.wait_for_jobs([submitted])
+
+    print(f"campaign-hq: {runs} runs as {len(firsts)} tasks of {a.chunk} runs and one merge task", file=sys.stderr)
+    if a.server_dir:
+        run(Client(a.server_dir))
+    else:
+        with LocalCluster(server_dir=str(out / "hq-server"), worker_config=WorkerConfig(cores=a.cores)) as cluster:
+            for _ in range(a.workers - 1):
+                cluster.start_worker(WorkerConfig(cores=a.cores))
+            run(cluster.client())
+    print((out / "merge.out").read_text(), end="")
+
+
+if __name__ == "__main__":
+    main()
