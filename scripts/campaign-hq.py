@@ -19,13 +19,13 @@ must be at the same path on every worker (a shared file system).
 """
 import argparse
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
-from hyperqueue import Client, Job, LocalCluster
-from hyperqueue.cluster import WorkerConfig
+from hyperqueue import Job
+
+from hq_run import run_job
 
 
 def main():
@@ -56,18 +56,8 @@ def main():
     job.program([controller, "campaign", *flags, "--out", str(out), "--merge"], deps=tasks, name="merge",
                 stdout=str(out / "merge.out"), stderr=str(out / "merge.err"))
 
-    def run(client):
-        submitted = client.submit(job)
-        client.wait_for_jobs([submitted])
-
     print(f"campaign-hq: {runs} runs as {len(firsts)} tasks of {a.chunk} runs and one merge task", file=sys.stderr)
-    if a.server_dir:
-        run(Client(a.server_dir))
-    else:
-        with LocalCluster(server_dir=str(out / "hq-server"), worker_config=WorkerConfig(cores=a.cores)) as cluster:
-            for _ in range(a.workers - 1):
-                cluster.start_worker(WorkerConfig(cores=a.cores))
-            run(cluster.client())
+    run_job(job, a.server_dir, out / "hq-server", workers=a.workers, cores=a.cores)
     print((out / "merge.out").read_text(), end="")
 
 

@@ -22,8 +22,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hyperqueue import Client, Job, LocalCluster
-from hyperqueue.cluster import WorkerConfig
+from hyperqueue import Job
+
+from hq_run import run_job
 
 
 def main():
@@ -48,16 +49,8 @@ def main():
     job.program([controller, "sweep", "--merge", *rows, "--csv", str(work / "sweep.csv"), "--plot", str(work)], deps=tasks, name="merge",
                 stdout=str(work / "merge.out"), stderr=str(work / "merge.err"))
 
-    def run(client):
-        submitted = client.submit(job)
-        client.wait_for_jobs([submitted])
-
     print(f"sweep-hq: {n} grid points as {n} tasks and one merge task", file=sys.stderr)
-    if a.server_dir:
-        run(Client(a.server_dir))
-    else:
-        with LocalCluster(server_dir=str(work / "hq-server"), worker_config=WorkerConfig(cores=a.cores or os.cpu_count())) as cluster:
-            run(cluster.client())
+    run_job(job, a.server_dir, work / "hq-server", workers=1, cores=a.cores or os.cpu_count())
     print((work / "merge.out").read_text(), end="")
     print(f"sweep-hq: {work / 'sweep.csv'}, {work / 'sweep.svg'}", file=sys.stderr)
 

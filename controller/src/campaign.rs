@@ -27,6 +27,7 @@ use crate::cycle::ControlCycle;
 use crate::gains::Gains;
 use crate::laws::{Law, LawKind};
 use crate::sim::{self, SimOptions, MAX_FEEDBACK_DELAY_CYCLES};
+use crate::sweep::Headline;
 use crate::trajectory::PaperTrajectory;
 
 /// A parameter's distribution; `min`/`max` cut a draw (a normal friction stays ≥ 0).
@@ -257,26 +258,22 @@ pub struct CampaignRow {
     pub stop_reason: String,
 }
 
-fn largest(v: &[f64; 6]) -> f64 {
-    v.iter().copied().fold(0.0, |m, x| if x.is_nan() || x > m { x } else { m })
-}
-
 /// Run `run` of law `law` (the reference's assumptions are checked once per law beforehand:
 /// `check_laws`).
 pub fn run_one(c: &Campaign, rig: &Rig, gains: &Gains, law: LawKind, run: u64) -> Result<CampaignRow, String> {
     let options = c.options(run)?;
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, 1.0);
     let (plant, stopped) = sim::run_to_stop(&mut cycle, options, c.cycles()).map_err(|e| format!("run {run}, {}: {e}", law.name()))?;
-    let m = &cycle.metrics;
+    let h = Headline::of(&cycle.metrics);
     Ok(CampaignRow {
         run,
         law,
         values: c.draw(run),
-        mean_abs_force_step_n: m.mean_abs_force_step_n,
-        max_joint_error_m: largest(&m.max_abs_joint_error_m),
-        max_sync_error: largest(&m.max_abs_sync_error),
-        max_position_error_m: m.max_abs_pose_error[..3].iter().copied().fold(0.0, f64::max),
-        max_force_n: largest(&m.max_abs_force_n),
+        mean_abs_force_step_n: h.mean_abs_force_step_n,
+        max_joint_error_m: h.max_joint_error_m,
+        max_sync_error: h.max_sync_error,
+        max_position_error_m: h.max_position_error_m,
+        max_force_n: h.max_force_n,
         time_at_force_limit_s: plant.time_at_force_limit_s().unwrap_or(0.0),
         ended_at_s: stopped.as_ref().map_or(c.duration_s, |(t, _)| *t),
         stop_reason: stopped.map(|(_, s)| s.to_string()).unwrap_or_default(),
@@ -365,11 +362,9 @@ pub fn merge(c: &Campaign, texts: &[(String, String)]) -> Result<String, String>
     String::from_utf8(w.into_inner().map_err(|e| e.to_string())?).map_err(|e| e.to_string())
 }
 
-/// The runs' parameter names and values side by side, for a replay's words.
+/// A run's parameter names and values side by side, for a replay's words.
 pub fn describe_draw(c: &Campaign, run: u64) -> String {
-    let values = c.draw(run);
-    let named: BTreeMap<&str, f64> = c.parameters.iter().map(|p| p.name.as_str()).zip(values).collect();
-    named.iter().map(|(k, v)| format!("{k} = {v}")).collect::<Vec<_>>().join(", ")
+    c.parameters.iter().zip(c.draw(run)).map(|(p, v)| format!("{} = {v}", p.name)).collect::<Vec<_>>().join(", ")
 }
 
 #[cfg(test)]

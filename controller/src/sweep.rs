@@ -92,6 +92,29 @@ fn largest(v: &[f64; 6]) -> f64 {
     v.iter().copied().fold(0.0, |m, x| if x.is_nan() || x > m { x } else { m })
 }
 
+/// A run's figures as a sweep's or a campaign's row has them: the largest over the legs (a NaN,
+/// a run driven unstable, wins), the position error over x, y, z.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Headline {
+    pub mean_abs_force_step_n: f64,
+    pub max_joint_error_m: f64,
+    pub max_sync_error: f64,
+    pub max_position_error_m: f64,
+    pub max_force_n: f64,
+}
+
+impl Headline {
+    pub fn of(m: &TrackingMetrics) -> Headline {
+        Headline {
+            mean_abs_force_step_n: m.mean_abs_force_step_n,
+            max_joint_error_m: largest(&m.max_abs_joint_error_m),
+            max_sync_error: largest(&m.max_abs_sync_error),
+            max_position_error_m: m.max_abs_pose_error[..3].iter().copied().fold(0.0, f64::max),
+            max_force_n: largest(&m.max_abs_force_n),
+        }
+    }
+}
+
 pub const CSV_HEADER: &str = "law,delay_cycles,plant_mass_scale,mean_abs_force_step_n,max_joint_error_m,max_sync_error,max_position_error_m,max_force_n,completed,ended_at_s,stop_reason";
 
 /// One grid point's outcome as the CSV carries it: what a task of a distributed sweep writes,
@@ -113,16 +136,16 @@ pub struct SweepRow {
 
 impl From<&PointResult> for SweepRow {
     fn from(r: &PointResult) -> SweepRow {
-        let m = &r.metrics;
+        let h = Headline::of(&r.metrics);
         SweepRow {
             law: r.point.law,
             delay_cycles: r.point.delay_cycles,
             plant_mass_scale: r.point.plant_mass_scale,
-            mean_abs_force_step_n: m.mean_abs_force_step_n,
-            max_joint_error_m: largest(&m.max_abs_joint_error_m),
-            max_sync_error: largest(&m.max_abs_sync_error),
-            max_position_error_m: m.max_abs_pose_error[..3].iter().copied().fold(0.0, f64::max),
-            max_force_n: largest(&m.max_abs_force_n),
+            mean_abs_force_step_n: h.mean_abs_force_step_n,
+            max_joint_error_m: h.max_joint_error_m,
+            max_sync_error: h.max_sync_error,
+            max_position_error_m: h.max_position_error_m,
+            max_force_n: h.max_force_n,
             completed: r.stopped.is_none(),
             ended_at_s: r.ended_at_s,
             stop_reason: r.stopped.clone().unwrap_or_default(),

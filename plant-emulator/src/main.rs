@@ -253,6 +253,12 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     if !quirks.is_ideal() {
         eprintln!("plant-emulator: drive behaviours: {}", describe_profile(&quirks, &bus_config));
     }
+    if let Some(a) = &actuator {
+        // Which nodes' actuators differ from the first drive's (a profile's [node.N.actuator]).
+        let differing: Vec<String> = bus_config.nodes.iter().enumerate().skip(1).filter(|(i, _)| a.leg(*i) != a.leg(0)).map(|(_, n)| n.get().to_string()).collect();
+        let which = if differing.is_empty() { "the same behind every drive".to_string() } else { format!("node(s) {} differing from node {}'s", differing.join(", "), bus_config.nodes[0].get()) };
+        eprintln!("plant-emulator: actuators (two-mass, {:.0} kg reflected at node {}): {which}", a.leg(0).reflected_mass_kg(), bus_config.nodes[0].get());
+    }
     let stop = bridge::signals::stop_flag();
     let mut setup = bridge::timing::setup(cli.realtime.fifo_priority(if cli.lockstep { 0 } else { PRIORITY }), cli.realtime.cpu);
     for w in &setup.warnings {

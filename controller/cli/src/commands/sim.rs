@@ -39,7 +39,7 @@ fn bit_error_rate(text: &str) -> Result<f64, String> {
 pub struct Args {
     /// Replay a run of a `controller campaign --out DIR`: its rows (every law of the campaign)
     /// printed as DIR/runs.csv has them.
-    #[arg(long, value_name = "DIR", requires = "run")]
+    #[arg(long, value_name = "DIR", requires = "run", conflicts_with_all = ["law", "duration", "rate", "rig", "gains", "feedback_delay_cycles", "plant_mass_scale", "actuator", "bus_model", "replay_timing"])]
     campaign: Option<PathBuf>,
     /// The run to replay (0-based, the `run` column of runs.csv).
     #[arg(long, requires = "campaign")]
