@@ -1,4 +1,4 @@
-//! One 1 ms plant step: ten RK4 steps of 0.1 ms of the full 13-body model.
+//! One 1 ms plant step of the full 13-body model at the default RK4 step (two of 0.5 ms).
 
 use bridge::Rig;
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -13,7 +13,7 @@ fn plant_step(c: &mut Criterion) {
         rates: Vector6::new(0.2, 0.0, 0.5, 0.025, 0.0, 0.0),
     };
     let forces = Vector6::from_element(3500.0);
-    c.bench_function("plant_step_1ms_10xrk4", |b| {
+    c.bench_function("plant_step_1ms", |b| {
         b.iter(|| rk.advance(black_box(&state), black_box(&forces), 1e-3).unwrap())
     });
 }

@@ -64,6 +64,14 @@ impl ActuatorParams {
         0.2 / fastest
     }
 
+    /// The longest platform step that resolves this screw against a leg carrying `leg_mass_kg`
+    /// of the platform: twelve steps per period of that mode. The platform steps with the screw's
+    /// force held over each step (the leg's motion extrapolated from the step's start), so a
+    /// stiffer screw needs shorter steps.
+    pub fn coupled_step_s(&self, leg_mass_kg: f64) -> f64 {
+        std::f64::consts::TAU / 12.0 / (self.screw_stiffness_n_per_m / leg_mass_kg).sqrt()
+    }
+
     /// The dry friction's level at velocity `v` (N): the breakaway force at rest falling to the
     /// Coulomb force over the Stribeck velocity (viscous friction comes on top).
     pub fn dry_friction_n(&self, v: f64) -> f64 {

@@ -17,6 +17,11 @@ use crate::dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator
 /// Stiffness and damping of an engaged holding brake (a leg held at its length).
 const BRAKE_STIFFNESS_N_PER_M: f64 = 1e8;
 const BRAKE_DAMPING_N_S_PER_M: f64 = 2e5;
+/// The longest platform step with a brake engaged: its force depends on the leg's motion and is
+/// held over each step, so its stiff spring needs short steps (actuators' screws set their own:
+/// `ActuatorParams::coupled_step_s`). The ideal plant's forces are held by the drives anyway and
+/// take `DEFAULT_STEP_S`.
+const BRAKED_STEP_S: f64 = 1e-4;
 
 /// Strokes and stroke rates, as measured (quantised when the plant quantises).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -152,6 +157,14 @@ impl Plant {
         Ok(())
     }
 
+    /// The platform's step through the actuators: the integrator's, or shorter where a screw is
+    /// stiff against its leg's share of the platform (a sixth of its mass).
+    fn actuated_step_s(&self) -> f64 {
+        let share_kg = self.rig().platform_mass_kg / LEGS as f64;
+        let Some(a) = &self.actuators else { return self.integrator.step_s };
+        (0..LEGS).map(|i| a.params.leg(i).coupled_step_s(share_kg)).fold(self.integrator.step_s, f64::min)
+    }
+
     pub fn brake_engaged(&self, leg: usize) -> bool {
         self.brakes[leg].is_some()
     }
@@ -175,8 +188,9 @@ impl Plant {
         }
         // Some legs braked: the brake force depends on the state, so step by step.
         let mut left = dt;
+        let step = self.integrator.step_s.min(BRAKED_STEP_S);
         while left > 1e-12 {
-            let h = left.min(self.integrator.step_s);
+            let h = left.min(step);
             let m = self.legs()?;
             let mut f = *applied;
             for (i, b) in self.brakes.iter().enumerate() {
@@ -194,10 +208,11 @@ impl Plant {
     /// leg moving as it moves at the step's start, and the platform takes their mean forces. A
     /// braked leg is held by its brake; its actuator follows, delivering nothing.
     fn advance_through_actuators(&mut self, applied: &Vector6<f64>, dt: f64) -> Result<(), DynamicsError> {
-        let mut left = dt;
         let mut delivered = Vector6::zeros();
-        while left > self.integrator.step_s * 1e-6 {
-            let h = if left < self.integrator.step_s * (1.0 + 1e-9) { left } else { self.integrator.step_s };
+        // Equal steps: none much shorter than the others.
+        let steps = (dt / self.actuated_step_s() * (1.0 - 1e-9)).ceil().max(1.0) as usize;
+        let h = dt / steps as f64;
+        for _ in 0..steps {
             let m = self.legs()?;
             let brakes = self.brakes;
             let Some(a) = self.actuators.as_mut() else { break };
@@ -214,7 +229,6 @@ impl Plant {
             }
             self.state = self.integrator.step_by(&self.state, &f, h)?;
             delivered += Vector6::from_fn(|i, _| a.legs[i].delivered_n) * h;
-            left -= h;
         }
         if let Some(a) = self.actuators.as_mut() {
             a.delivered = delivered / dt;

@@ -76,8 +76,8 @@ pub struct Args {
     /// file; ideal (force sources with exact sensors) when absent.
     #[arg(long, value_name = "NAME|FILE", conflicts_with = "replay_timing")]
     actuator: Option<String>,
-    /// RK4 step of the plant (s).
-    #[arg(long, default_value_t = 1e-4, value_parser = bridge::cli::positive_number)]
+    /// RK4 step of the plant (s); two per 1 ms period by default.
+    #[arg(long, default_value_t = hexapod_plant::dynamics::DEFAULT_STEP_S, value_parser = bridge::cli::positive_number)]
     plant_step: f64,
     #[command(flatten)]
     out: super::OutputArgs,
