@@ -8,18 +8,22 @@
 # lockstep cycle goes. A sim's time is its whole command (its start, ~8 ms, included).
 # Each run prints the boot's wall time too (the summary's `real.boot_wall_s`); --quirks gives
 # every emulated drive those behaviours (e.g. slow-sdo:25: every SDO answer 25 ms late).
-#   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N] [--quirks LIST]
+# --plant-step S runs both the sims and the emulator at that RK4 step (default the plant's, 0.5 ms;
+# 1e-4 is the step the 1.6 goal was set against, five times the plant's work).
+#   scripts/lockstep-bench.sh [--law ftsm|asstc|pid] [--runs N] [--quirks LIST] [--plant-step S]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 law=ftsm
 runs=3
 quirks=()
+step=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --law) law=$2; shift 2 ;;
     --runs) runs=$2; shift 2 ;;
     --quirks) quirks=(--quirks "$2"); shift 2 ;;
-    *) echo "lockstep-bench.sh: unknown argument $1 (use --law LAW, --runs N, --quirks LIST)" >&2; exit 2 ;;
+    --plant-step) step=(--plant-step "$2"); shift 2 ;;
+    *) echo "lockstep-bench.sh: unknown argument $1 (use --law LAW, --runs N, --quirks LIST, --plant-step S)" >&2; exit 2 ;;
   esac
 done
 . scripts/bins.sh
@@ -27,14 +31,14 @@ out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 bus=$(private_udp_bus 9)
 now() { date +%s.%N; }
-ratios=() whole_ratios=() boots=()
+ratios=() whole_ratios=() boots=() differs=0
 for r in $(seq 1 "$runs"); do
   # A sim, the lockstep run, a sim: all three see the same minutes.
   t0=$(now)
-  "$bin"/controller sim --law "$law" --trace "$out/sim.csv" > /dev/null
+  "$bin"/controller sim --law "$law" "${step[@]}" --trace "$out/sim.csv" > /dev/null
   sim_before=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   rm -f "$out/ready"
-  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 "${quirks[@]}" --ready-file "$out/ready" 2> "$out/emulator.log" &
+  "$bin"/plant-emulator --bus "$bus" --lockstep --priority 0 "${quirks[@]}" "${step[@]}" --ready-file "$out/ready" 2> "$out/emulator.log" &
   emulator=$!
   until [ -e "$out/ready" ]; do kill -0 "$emulator" 2>/dev/null || { cat "$out/emulator.log"; exit 1; }; sleep 0.02; done
   t0=$(now)
@@ -43,7 +47,7 @@ for r in $(seq 1 "$runs"); do
   run_s=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   wait "$emulator" || true
   t0=$(now)
-  "$bin"/controller sim --law "$law" --trace "$out/sim-after.csv" > /dev/null
+  "$bin"/controller sim --law "$law" "${step[@]}" --trace "$out/sim-after.csv" > /dev/null
   sim_after=$(awk -v a="$(now)" -v b="$t0" 'BEGIN{printf "%.3f", a-b}')
   sim_s=$(awk -v a="$sim_before" -v b="$sim_after" 'BEGIN{printf "%.3f", (a+b)/2}')
   same=$(cmp -s "$out/sim.csv" "$out/lockstep.csv" && echo "bit-identical to sim" || echo "DIFFERS from sim")
@@ -58,7 +62,9 @@ print("%.3f" % s["cyclic_wall_s"], "%.3f" % s["boot_wall_s"], "a cycle %.0f µs 
   ratio=$(awk -v a="$cyclic_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
   whole=$(awk -v a="$run_s" -v b="$sim_s" 'BEGIN{printf "%.2f", a/b}')
   ratios+=("$ratio") whole_ratios+=("$whole") boots+=("$boot_s")
+  [ "$same" = "bit-identical to sim" ] || differs=1
   echo "run $r: sim ${sim_before} and ${sim_after} s; lockstep over udp ${run_s} s the whole command (boot included: ${boot_s} s), ${cyclic_s} s the 6000 cycles; trace $same; lockstep/sim $whole whole, $ratio cyclic (against the sims' mean); $split"
 done
 worst() { printf '%s\n' "$@" | sort -g | tail -1; }
-echo "lockstep/sim, each between two sims: whole command ${whole_ratios[*]} (worst $(worst "${whole_ratios[@]}"); goal at most 1.6), cyclic part ${ratios[*]} (worst $(worst "${ratios[@]}")); the boot ${boots[*]} s${quirks[*]:+ with ${quirks[*]}}"
+echo "lockstep/sim, each between two sims: whole command ${whole_ratios[*]} (worst $(worst "${whole_ratios[@]}"); goal at most 1.6), cyclic part ${ratios[*]} (worst $(worst "${ratios[@]}")); the boot ${boots[*]} s${quirks[*]:+ with ${quirks[*]}}${step[*]:+; ${step[*]}}"
+[ "$differs" = 0 ] || { echo "lockstep-bench.sh: a lockstep trace differs from the sim's (above)" >&2; exit 1; }

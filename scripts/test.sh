@@ -16,7 +16,8 @@
 #     check and the drives' stamp lag (scripts/preflight-check.sh)
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
 #     the parameter sweep as HyperQueue tasks against the sweep run at once
-#  4. SocketCAN on vcan0 and two emulated SJA1000s for real, in a guest kernel (scripts/vcan-tests.sh)
+#  4. the benchmark scripts, shortened (they run, and fail if a lockstep trace differs from the sim)
+#  5. SocketCAN on vcan0 and two emulated SJA1000s for real, in a guest kernel (scripts/vcan-tests.sh)
 # Each phase's wall time is printed as it ends and in a table at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -107,6 +108,11 @@ campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 0.5)
 "$venv/bin/python" scripts/campaign-hq.py --workers 2 --chunk 25 --out target/campaign-hq --controller "$HIL_BIN_DIR/controller" -- "${campaign[@]}" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
 "$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null
 cmp target/campaign-hq/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: $(($(wc -l < target/campaign-direct/runs.csv) - 1)) rows on two HyperQueue workers, equal to the campaign on all cores"
+
+phase "the benchmark scripts the docs show, shortened (they run and check themselves; their figures are judged in docs/, not here)"
+scripts/campaign-bench.sh --runs 20 --duration 1
+scripts/lockstep-bench.sh --runs 1 --plant-step 1e-4
+scripts/actuator-bench.sh --runs 1
 
 phase "SocketCAN on vcan0 and two SJA1000s (guest kernel)"
 scripts/vcan-tests.sh

@@ -60,6 +60,10 @@ struct Cli {
     /// file; ideal (force sources with exact sensors) when absent.
     #[arg(long, value_name = "NAME|FILE")]
     actuator: Option<String>,
+    /// RK4 step of the plant (s), as `controller sim --plant-step`: a lockstep run equals the sim
+    /// at the same step. At most a millisecond.
+    #[arg(long, default_value_t = plant_emulator::dynamics::DEFAULT_STEP_S, value_parser = plant_step)]
+    plant_step: f64,
     /// The drives power up without a node id and answer only LSS (CiA 305) until a master
     /// (`controller commission`) gives them one; serials 0x1001.. unless --serials.
     #[arg(long)]
@@ -289,7 +293,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
         lockstep: cli.lockstep,
         initial_pose,
         heartbeat_ms: cli.heartbeat_ms,
-        integrator_step_s: plant_emulator::dynamics::DEFAULT_STEP_S,
+        integrator_step_s: cli.plant_step,
         exit_on_nmt_stop: !cli.stay,
         watchdog_periods: cli.watchdog_periods,
         power_up_mapping: cli.cia402_predefined.then(plant_emulator::dictionary::cia402_predefined_mapping),
@@ -469,3 +473,12 @@ fn main() -> ExitCode {
     }
 }
 
+/// clap value parser for `--plant-step`: a positive step of at most 1 ms (a drive's period is no
+/// shorter on the rigs this emulates).
+fn plant_step(text: &str) -> Result<f64, String> {
+    let v = bridge::cli::positive_number(text)?;
+    if v > 1e-3 {
+        return Err(format!("{v} s is longer than 1 ms"));
+    }
+    Ok(v)
+}

@@ -96,10 +96,12 @@ fn quirks_and_serials_parse_as_lists_of_one_value() {
 }
 
 #[test]
-fn a_bad_quirk_or_serial_is_a_usage_error_naming_the_flag() {
+fn a_bad_quirk_serial_or_plant_step_is_a_usage_error_naming_the_flag() {
     for (args, flag, what) in [
         (&["--bus", "udp", "--quirks", "fault-at-boot,no-such-quirk"][..], "--quirks", "no-such-quirk"),
         (&["--bus", "udp", "--serials", "0x1001,0xZZ"][..], "--serials", "0xZZ"),
+        (&["--bus", "udp", "--plant-step", "0.002"][..], "--plant-step", "longer than 1 ms"),
+        (&["--bus", "udp", "--plant-step", "-1e-4"][..], "--plant-step", "-1e-4"),
     ] {
         let (code, _, err) = parse_only(args);
         assert_eq!(code, Some(2), "{args:?}: {err}");
