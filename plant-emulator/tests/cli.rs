@@ -101,7 +101,7 @@ fn a_bad_quirk_serial_or_plant_step_is_a_usage_error_naming_the_flag() {
         (&["--bus", "udp", "--quirks", "fault-at-boot,no-such-quirk"][..], "--quirks", "no-such-quirk"),
         (&["--bus", "udp", "--serials", "0x1001,0xZZ"][..], "--serials", "0xZZ"),
         (&["--bus", "udp", "--plant-step", "0.002"][..], "--plant-step", "longer than 1 ms"),
-        (&["--bus", "udp", "--plant-step", "-1e-4"][..], "--plant-step", "-1e-4"),
+        (&["--bus", "udp", "--plant-step=0"][..], "--plant-step", "0"),
     ] {
         let (code, _, err) = parse_only(args);
         assert_eq!(code, Some(2), "{args:?}: {err}");
