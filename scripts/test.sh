@@ -104,13 +104,18 @@ cmp target/sweep-hq/sweep.csv target/sweep-direct.csv && echo "sweep-hq: $(($(wc
 
 phase "a 200-run campaign as HyperQueue tasks on two workers (chunks of 25 runs, then a merge) = the campaign on all cores"
 rm -rf target/campaign-hq target/campaign-direct
-campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 0.5)
+campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 1.2)
 "$venv/bin/python" scripts/campaign-hq.py --workers 2 --chunk 25 --out target/campaign-hq --controller "$HIL_BIN_DIR/controller" -- "${campaign[@]}" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
 "$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null
 cmp target/campaign-hq/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: $(($(wc -l < target/campaign-direct/runs.csv) - 1)) rows on two HyperQueue workers, equal to the campaign on all cores"
+# Its report.html in headless chromium: the shares in view, a table row per law, no request leaving it.
+campaign_check='(() => { const v = document.getElementById("verdict"); const r = v.getBoundingClientRect(); if (!(r.width > 0 && r.bottom <= innerHeight)) return "the shares are not in view";
+  const rows = document.querySelectorAll("#inside tbody tr").length; if (rows !== 4) return rows + " rows in #inside";
+  if (!document.querySelector("figure svg")) return "no plot"; return "ok"; })()'
+timeout -k 5 120 "$venv/bin/python" scripts/check_page.py target/campaign-direct/report.html target/campaign-page --expect "Inside the tolerance" --expect "controller sim --campaign" --check "$campaign_check" < /dev/null
 
 phase "the benchmark scripts the docs show, shortened (they run and check themselves; their figures are judged in docs/, not here)"
-scripts/campaign-bench.sh --runs 20 --duration 1
+scripts/campaign-bench.sh --runs 20 --duration 1.2
 scripts/lockstep-bench.sh --runs 1 --plant-step 1e-4
 scripts/actuator-bench.sh --runs 1
 

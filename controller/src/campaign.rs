@@ -14,6 +14,8 @@
 //! feedback_delay_cycles = { discrete = [0.0, 0.5, 1.0] }
 //! actuator.coulomb_n = { normal = [150.0, 30.0], min = 0.0 }
 //! actuator.screw_stiffness_n_per_m = { log_normal = [1.34e8, 0.2] }
+//! [tolerance]                        # a run is inside when it ran to the end and each is at most
+//! max_joint_error_m = 0.005          # its bound (report.html's fraction; optional)
 //! ```
 
 use std::collections::BTreeMap;
@@ -58,6 +60,73 @@ pub struct Campaign {
     pub seed: u64,
     pub actuator: Option<ActuatorSpec>,
     pub parameters: Vec<Parameter>,
+    /// The bounds a run must keep to count as inside the tolerance (and run to the end).
+    pub tolerance: Vec<(Metric, f64)>,
+}
+
+/// A run's figures, as runs.csv names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Metric {
+    JointError,
+    SyncError,
+    PositionError,
+    ForceStep,
+    PeakForce,
+    TimeAtForceLimit,
+}
+
+impl Metric {
+    pub const ALL: [Metric; 6] = [Metric::JointError, Metric::SyncError, Metric::PositionError, Metric::ForceStep, Metric::PeakForce, Metric::TimeAtForceLimit];
+
+    /// The column of runs.csv (and the key of a `[tolerance]` bound).
+    pub fn name(self) -> &'static str {
+        match self {
+            Metric::JointError => "max_joint_error_m",
+            Metric::SyncError => "max_sync_error",
+            Metric::PositionError => "max_position_error_m",
+            Metric::ForceStep => "mean_abs_force_step_n",
+            Metric::PeakForce => "max_force_n",
+            Metric::TimeAtForceLimit => "time_at_force_limit_s",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Metric> {
+        Metric::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    pub fn of(self, row: &CampaignRow) -> f64 {
+        match self {
+            Metric::JointError => row.max_joint_error_m,
+            Metric::SyncError => row.max_sync_error,
+            Metric::PositionError => row.max_position_error_m,
+            Metric::ForceStep => row.mean_abs_force_step_n,
+            Metric::PeakForce => row.max_force_n,
+            Metric::TimeAtForceLimit => row.time_at_force_limit_s,
+        }
+    }
+}
+
+/// `[tolerance]` entries (or `--tolerance NAME=BOUND`): each a metric's column and a bound > 0.
+pub fn tolerance_bounds<'a>(entries: impl IntoIterator<Item = (&'a str, f64)>, field: &str) -> Result<Vec<(Metric, f64)>, String> {
+    let mut bounds: Vec<(Metric, f64)> = Vec::new();
+    for (name, bound) in entries {
+        let names = Metric::ALL.map(Metric::name).join(", ");
+        let m = Metric::parse(name).ok_or_else(|| format!("{field}.{name}: is not a metric ({names})"))?;
+        if !(bound.is_finite() && bound > 0.0) {
+            return Err(format!("{field}.{name}: the bound must be a finite number > 0, got {bound}"));
+        }
+        bounds.retain(|(other, _)| *other != m);
+        bounds.push((m, bound));
+    }
+    bounds.sort_by_key(|(m, _)| *m);
+    Ok(bounds)
+}
+
+impl CampaignRow {
+    /// Ran to the end and kept every bound.
+    pub fn inside(&self, tolerance: &[(Metric, f64)]) -> bool {
+        self.stop_reason.is_empty() && tolerance.iter().all(|(m, bound)| m.of(self) <= *bound)
+    }
 }
 
 #[derive(Deserialize)]
@@ -73,6 +142,8 @@ struct CampaignFile {
     actuator: Option<String>,
     #[serde(default)]
     parameters: toml::Table,
+    #[serde(default)]
+    tolerance: BTreeMap<String, f64>,
 }
 
 fn six_seconds() -> f64 {
@@ -119,14 +190,18 @@ impl Campaign {
         if actuator.is_none() && parameters.iter().any(|p| p.name.starts_with("actuator.")) {
             return Err(bad("actuator", "is missing: the actuator.* parameters change an actuator the file must name".into()));
         }
-        let c = Campaign { laws, duration_s: f.duration_s, runs: f.runs, seed: f.seed, actuator, parameters };
+        let tolerance = tolerance_bounds(f.tolerance.iter().map(|(k, v)| (k.as_str(), *v)), "tolerance").map_err(|e| format!("{file}: {e}"))?;
+        let c = Campaign { laws, duration_s: f.duration_s, runs: f.runs, seed: f.seed, actuator, parameters, tolerance };
         c.check_draws(file)?;
         Ok(c)
     }
 
-    /// Every run's draw resolved before anything runs (a drawn friction below zero, a delay
+    /// The duration against the metrics' window, and every run's draw resolved before anything runs (a drawn friction below zero, a delay
     /// beyond the simulation's, an unknown actuator field are refused here).
     pub fn check_draws(&self, file: &str) -> Result<(), String> {
+        if self.duration_s <= METRICS_AFTER_S {
+            return Err(format!("{file}: duration_s: {} s ends before the metrics' window (t ≥ {METRICS_AFTER_S} s) opens: a run must be longer", self.duration_s));
+        }
         for run in 0..self.runs {
             self.options(run).map_err(|e| format!("{file}: run {run}: {e}"))?;
         }
@@ -171,6 +246,9 @@ impl Campaign {
 
 /// The campaign's control period (the paper's 1 kHz).
 pub const PERIOD_S: f64 = 1e-3;
+
+/// The metrics judge t ≥ 1 s, as Table 3 does (the start's transient left out).
+pub const METRICS_AFTER_S: f64 = 1.0;
 
 fn number(v: &toml::Value) -> Option<f64> {
     v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).filter(|x| x.is_finite())
@@ -262,7 +340,7 @@ pub struct CampaignRow {
 /// `check_laws`).
 pub fn run_one(c: &Campaign, rig: &Rig, gains: &Gains, law: LawKind, run: u64) -> Result<CampaignRow, String> {
     let options = c.options(run)?;
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, 1.0);
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, METRICS_AFTER_S);
     let (plant, stopped) = sim::run_to_stop(&mut cycle, options, c.cycles()).map_err(|e| format!("run {run}, {}: {e}", law.name()))?;
     let h = Headline::of(&cycle.metrics);
     Ok(CampaignRow {
@@ -283,7 +361,7 @@ pub fn run_one(c: &Campaign, rig: &Rig, gains: &Gains, law: LawKind, run: u64) -
 /// (A1) and (A3) along the reference for every law, once: the draws change neither.
 pub fn check_laws(c: &Campaign, rig: &Rig, gains: &Gains) -> Result<(), String> {
     for &law in &c.laws {
-        ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, 1.0).check_run(c.cycles()).map_err(|e| format!("{}: {e}", law.name()))?;
+        ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, METRICS_AFTER_S).check_run(c.cycles()).map_err(|e| format!("{}: {e}", law.name()))?;
     }
     Ok(())
 }
@@ -360,6 +438,38 @@ pub fn merge(c: &Campaign, texts: &[(String, String)]) -> Result<String, String>
         w.write_record(record).map_err(|e| e.to_string())?;
     }
     String::from_utf8(w.into_inner().map_err(|e| e.to_string())?).map_err(|e| e.to_string())
+}
+
+/// runs.csv's rows read back (a merged file's too), each number exactly as written.
+pub fn rows_from_csv(c: &Campaign, text: &str, name: &str) -> Result<Vec<CampaignRow>, String> {
+    let mut reader = csv::ReaderBuilder::new().has_headers(true).from_reader(text.as_bytes());
+    let header = csv_header(c);
+    let found: Vec<String> = reader.headers().map_err(|e| format!("{name}: {e}"))?.iter().map(String::from).collect();
+    if found != header {
+        return Err(format!("{name}: the header is not this campaign's ({})", header.join(",")));
+    }
+    let p = c.parameters.len();
+    let mut rows = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| format!("{name}: {e}"))?;
+        let at = format!("{name}:{}", record.position().map_or(0, |p| p.line()));
+        let number = |k: usize| record[k].parse::<f64>().map_err(|e| format!("{at}: {} {:?}: {e}", header[k], &record[k]));
+        let metrics = (0..6).map(|k| number(2 + p + k)).collect::<Result<Vec<f64>, String>>()?;
+        rows.push(CampaignRow {
+            run: record[0].parse().map_err(|e| format!("{at}: run {:?}: {e}", &record[0]))?,
+            law: LawKind::parse(&record[1]).map_err(|e| format!("{at}: law: {e}"))?,
+            values: (0..p).map(|k| number(2 + k)).collect::<Result<_, _>>()?,
+            mean_abs_force_step_n: metrics[0],
+            max_joint_error_m: metrics[1],
+            max_sync_error: metrics[2],
+            max_position_error_m: metrics[3],
+            max_force_n: metrics[4],
+            time_at_force_limit_s: metrics[5],
+            ended_at_s: number(2 + p + 7)?,
+            stop_reason: record[2 + p + 8].to_string(),
+        });
+    }
+    Ok(rows)
 }
 
 /// A run's parameter names and values side by side, for a replay's words.

@@ -1,7 +1,7 @@
 use super::*;
 
 fn campaign(extra: &str) -> Result<Campaign, String> {
-    Campaign::from_toml_str(&format!("laws = [\"pid\"]\nduration_s = 0.5\nruns = 50\nseed = 7\n{extra}"), "c.toml")
+    Campaign::from_toml_str(&format!("laws = [\"pid\"]\nduration_s = 1.5\nruns = 50\nseed = 7\n{extra}"), "c.toml")
 }
 
 #[test]
@@ -9,9 +9,10 @@ fn a_campaign_of_zero_width_distributions_is_the_nominal_simulation() {
     let c = campaign("[parameters]\nplant_mass_scale = { fixed = 1.0 }\nfeedback_delay_cycles = { uniform = [0.0, 0.0] }\n").unwrap();
     let (rig, gains) = (Rig::paper(), Gains::paper());
     let row = run_one(&c, &rig, &gains, LawKind::Pid, 3).unwrap();
-    let nominal = crate::sweep::run_point(&rig, &gains, &crate::sweep::Scenario { duration_s: 0.5, ..Default::default() }, &crate::sweep::GridPoint { law: LawKind::Pid, delay_cycles: 0.0, plant_mass_scale: 1.0 }).unwrap();
+    let nominal = crate::sweep::run_point(&rig, &gains, &crate::sweep::Scenario { duration_s: 1.5, ..Default::default() }, &crate::sweep::GridPoint { law: LawKind::Pid, delay_cycles: 0.0, plant_mass_scale: 1.0 }).unwrap();
     let n = crate::sweep::SweepRow::from(&nominal);
     assert_eq!((row.max_joint_error_m, row.mean_abs_force_step_n, row.max_force_n), (n.max_joint_error_m, n.mean_abs_force_step_n, n.max_force_n));
+    assert!(row.max_joint_error_m > 1e-3 && row.mean_abs_force_step_n > 1.0, "the window t ≥ 1 s has samples: {row:?}");
     // The parameters in the order of their names (the CSV's columns too).
     assert_eq!(c.parameters.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), ["feedback_delay_cycles", "plant_mass_scale"]);
     assert_eq!((row.values.as_slice(), row.stop_reason.as_str()), ([0.0, 1.0].as_slice(), ""));
@@ -87,6 +88,8 @@ fn bad_campaign_files_are_refused_before_any_run_naming_the_field() {
     assert!(e.contains("breakaway_n 250 N is below coulomb_n"), "a draw that breaks a rule between fields: {e}");
     let e = refused("[parameters]\nactuator.coulomb_n = { fixed = 1.0 }\n");
     assert!(e.contains("c.toml: actuator: is missing"), "{e}");
+    let short = Campaign::from_toml_str("laws = [\"pid\"]\nduration_s = 1.0\n", "c.toml").unwrap_err();
+    assert!(short.contains("c.toml: duration_s: 1 s ends before the metrics' window (t ≥ 1 s)"), "{short}");
     let e = refused("[parameters]\nplant_mass_scale = { normal = [1.0, -0.1] }\n");
     assert!(e.contains("standard deviation -0.1"), "{e}");
     let e = refused("[parameters]\nplant_mass_scale = { gamma = [1.0, 2.0] }\n");
@@ -111,7 +114,7 @@ fn rows_print_the_same_text_for_the_same_run() {
 #[test]
 fn chunks_merge_to_the_one_process_file_and_gaps_and_conflicts_are_refused() {
     let c = Campaign { laws: vec![LawKind::Pid, LawKind::Asstc], runs: 5, ..campaign("[parameters]\nplant_mass_scale = { uniform = [0.9, 1.1] }\n").unwrap() };
-    let c = Campaign { duration_s: 0.2, ..c };
+    let c = Campaign { duration_s: 1.2, ..c };
     let (rig, gains) = (Rig::paper(), Gains::paper());
     let rows: Vec<CampaignRow> = (0..5).flat_map(|r| c.laws.clone().into_iter().map(move |l| (r, l))).map(|(r, l)| run_one(&c, &rig, &gains, l, r).unwrap()).collect();
     let whole = csv(&c, &rows);

@@ -56,10 +56,14 @@ const STYLE: &str = "
 body { margin: 0 auto; max-width: 72rem; padding: 1rem; font: 16px/1.5 system-ui, -apple-system, 'Segoe UI', sans-serif; color: var(--ink); background: #fff; }
 h1 { font-size: 1.5rem; margin: 0 0 .75rem; }
 h2 { font-size: 1.15rem; margin: 1.5rem 0 .5rem; }
+h3 { font-size: 1rem; margin: 1rem 0 .25rem; }
+td.strong { font-weight: 700; }
+td.why { white-space: normal; min-width: 12rem; text-align: left; }
+code { font-size: .85rem; }
 .verdict { padding: .75rem 1rem; border-radius: .4rem; font-weight: 600; overflow-wrap: anywhere; }
 .met { background: #dafbe1; border-left: .4rem solid #1a7f37; }
 .not-met { background: #ffebe9; border-left: .4rem solid #cf222e; }
-.not-judged { background: #f6f8fa; border-left: .4rem solid #57606a; }
+.not-judged, .info { background: #f6f8fa; border-left: .4rem solid #57606a; }
 .stopped { margin-top: .5rem; background: #fff8c5; border-left: .4rem solid #9a6700; }
 .scroll { overflow-x: auto; }
 table { border-collapse: collapse; font-variant-numeric: tabular-nums; min-width: 100%; }
@@ -73,6 +77,24 @@ figure svg { width: 100%; height: auto; display: block; border: 1px solid var(--
 figcaption { color: var(--muted); font-size: .9rem; }
 ";
 
+/// A self-contained page's head and heading: the styles inline, and a policy that lets no
+/// request leave it (nothing to load, nothing to connect to). The caller closes body and html.
+pub fn page_start(title: &str) -> String {
+    let mut h = String::new();
+    h.push_str("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n");
+    h.push_str("<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n");
+    h.push_str("<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; style-src 'unsafe-inline'\">\n");
+    h.push_str(&format!("<title>{0}</title>\n<style>{STYLE}</style>\n</head>\n<body>\n<h1>{0}</h1>\n", escape(title)));
+    h
+}
+
+/// A plot (an SVG document) as a figure of the page, with its caption; a wide one (several panels
+/// side by side) spans the page.
+pub fn figure(caption: &str, svg: &str) -> String {
+    let class = if is_wide(svg) { " class=\"wide\"" } else { "" };
+    format!("<figure{class}>\n{}\n<figcaption>{}</figcaption>\n</figure>\n", inline_svg(svg), escape(caption))
+}
+
 pub fn render(p: &Page) -> String {
     let class = if !p.paced {
         "not-judged"
@@ -81,14 +103,7 @@ pub fn render(p: &Page) -> String {
     } else {
         "not-met"
     };
-    let mut h = String::new();
-    h.push_str("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n");
-    h.push_str("<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n");
-    // No request may leave the page: nothing to load, nothing to connect to.
-    h.push_str("<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; style-src 'unsafe-inline'\">\n");
-    h.push_str("<title>Latency report</title>\n<style>");
-    h.push_str(STYLE);
-    h.push_str("</style>\n</head>\n<body>\n<h1>Latency report</h1>\n");
+    let mut h = page_start("Latency report");
     h.push_str(&format!("<p id=\"verdict\" class=\"verdict {class}\">{}</p>\n", escape(p.verdict)));
     if let Some(reason) = p.stopped {
         h.push_str(&format!("<p id=\"stopped\" class=\"verdict stopped\">The run ended early in the safe state: {}</p>\n", escape(reason)));
@@ -129,8 +144,7 @@ pub fn render(p: &Page) -> String {
     if !p.figures.is_empty() {
         h.push_str("<h2>Plots</h2>\n<div class=\"figures\">\n");
         for (caption, svg) in p.figures {
-            let class = if is_wide(svg) { " class=\"wide\"" } else { "" };
-            h.push_str(&format!("<figure{class}>\n{}\n<figcaption>{}</figcaption>\n</figure>\n", inline_svg(svg), escape(caption)));
+            h.push_str(&figure(caption, svg));
         }
         h.push_str("</div>\n");
     }

@@ -160,13 +160,25 @@ where
     root.present().map_err(draw_error)
 }
 
+fn figure_size(fig: &Figure) -> (u32, u32) {
+    let columns = fig.columns.max(1) as u32;
+    let rows = fig.panels.len().div_ceil(columns as usize).max(1) as u32;
+    (420 * columns, 280 * rows + 40)
+}
+
+/// The figure as an SVG document in memory (for a page that carries its plots inline).
+pub fn figure_svg(fig: &Figure) -> Result<String, PlotError> {
+    register_font();
+    let mut svg = String::new();
+    draw(SVGBackend::with_string(&mut svg, figure_size(fig)).into_drawing_area(), fig)?;
+    Ok(svg)
+}
+
 /// Writes `stem.svg` and `stem.png` in `dir`.
 pub fn write_figure(dir: &Path, stem: &str, fig: &Figure) -> Result<(), PlotError> {
     register_font();
     std::fs::create_dir_all(dir).map_err(|source| PlotError::Io { path: dir.to_path_buf(), source })?;
-    let columns = fig.columns.max(1) as u32;
-    let rows = fig.panels.len().div_ceil(columns as usize).max(1) as u32;
-    let size = (420 * columns, 280 * rows + 40);
+    let size = figure_size(fig);
     let svg = dir.join(format!("{stem}.svg"));
     draw(SVGBackend::new(&svg, size).into_drawing_area(), fig)?;
     let png = dir.join(format!("{stem}.png"));

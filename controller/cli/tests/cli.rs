@@ -550,7 +550,7 @@ fn an_actuator_near_the_ideal_gives_the_ideal_plants_results() {
 fn a_campaign_replays_any_run_exactly_and_refuses_a_bad_file_before_running() {
     let tmp = tempfile::tempdir().unwrap();
     let spec = tmp.path().join("c.toml");
-    std::fs::write(&spec, "laws = [\"pid\", \"asstc\"]\nduration_s = 0.3\nruns = 6\nseed = 5\n[parameters]\nplant_mass_scale = { uniform = [0.8, 1.2] }\nfeedback_delay_cycles = { discrete = [0.0, 0.5, 1.0] }\n").unwrap();
+    std::fs::write(&spec, "laws = [\"pid\", \"asstc\"]\nduration_s = 1.2\nruns = 6\nseed = 5\n[parameters]\nplant_mass_scale = { uniform = [0.8, 1.2] }\nfeedback_delay_cycles = { discrete = [0.0, 0.5, 1.0] }\n").unwrap();
     let out = |name: &str| tmp.path().join(name);
     let (ok, said, err) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--out", out("a").to_str().unwrap()]);
     assert!(ok && said.contains("6 runs of pid, asstc (12 rows)"), "{said}{err}");
@@ -572,6 +572,35 @@ fn a_campaign_replays_any_run_exactly_and_refuses_a_bad_file_before_running() {
     std::fs::write(&spec, "laws = [\"pid\"]\nruns = 6\n[parameters]\nplant_mass_scale = { uniform = [1.2, 0.8] }\n").unwrap();
     let (ok, _, err) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--out", out("d").to_str().unwrap()]);
     assert!(!ok && err.contains("parameters.plant_mass_scale: uniform's bounds cross") && !out("d").exists(), "{err}");
+}
+
+/// A campaign's report.html: written beside runs.csv, its shares inside the tolerance the rows'
+/// (counted here from runs.csv on its own), again with another bound from `--report-only`
+/// without running anything; a bad bound refused naming it.
+#[test]
+fn a_campaign_reports_the_share_inside_its_tolerance_and_reports_again_with_another() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("c.toml");
+    std::fs::write(&spec, "laws = [\"pid\"]\nduration_s = 1.5\nruns = 8\nseed = 2\n[parameters]\nplant_mass_scale = { uniform = [0.8, 1.2] }\n[tolerance]\nmax_joint_error_m = 0.5\n").unwrap();
+    let dir = tmp.path().join("c");
+    let (ok, said, err) = run(&["campaign", "--spec", spec.to_str().unwrap(), "--out", dir.to_str().unwrap()]);
+    assert!(ok && said.contains("pid: 8 runs, 8 ran to the end, 8 inside the tolerance (100.0 %"), "{said}{err}");
+    let page = std::fs::read_to_string(dir.join("report.html")).unwrap();
+    assert!(page.contains("inside the tolerance: pid 100.0 %") && page.contains("--campaign") && page.contains("<svg"), "{page}");
+    // The median joint error as a bound: half the runs inside, by runs.csv's own numbers.
+    let rows = std::fs::read_to_string(dir.join("runs.csv")).unwrap();
+    let column = rows.lines().next().unwrap().split(',').position(|c| c == "max_joint_error_m").unwrap();
+    let mut errors: Vec<f64> = rows.lines().skip(1).map(|l| l.split(',').nth(column).unwrap().parse().unwrap()).collect();
+    errors.sort_by(f64::total_cmp);
+    let bound = errors[3];
+    let (ok, said, err) = run(&["campaign", "--out", dir.to_str().unwrap(), "--report-only", "--tolerance", &format!("max_joint_error_m={bound}")]);
+    assert!(ok && said.contains("4 inside the tolerance (50.0 %") && !said.contains("rows/s"), "{said}{err}");
+    assert_eq!(std::fs::read_to_string(dir.join("runs.csv")).unwrap(), rows, "nothing ran");
+    assert!(std::fs::read_to_string(dir.join("report.html")).unwrap().contains("pid 50.0 %"));
+    for (flag, says) in [("max_joint_error=1", "--tolerance.max_joint_error: is not a metric"), ("max_joint_error_m=-1", "-1")] {
+        let (ok, _, err) = run(&["campaign", "--out", dir.to_str().unwrap(), "--report-only", &format!("--tolerance={flag}")]);
+        assert!(!ok && err.contains("--tolerance") && err.contains(says), "{err}");
+    }
 }
 
 /// The campaign files shipped load, every draw of theirs checked.

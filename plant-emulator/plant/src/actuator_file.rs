@@ -74,6 +74,11 @@ impl ActuatorSpec {
         }
     }
 
+    /// Where it came from: "preset NAME" or the file's path.
+    pub fn source(&self) -> &str {
+        &self.file
+    }
+
     pub fn from_toml_str(text: &str, file: &str) -> Result<ActuatorSpec, ActuatorError> {
         let table: toml::Table = toml::from_str(text).map_err(|e| ActuatorError::Parse { file: file.to_string(), message: e.to_string() })?;
         ActuatorSpec::from_table(table, file)

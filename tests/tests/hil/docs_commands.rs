@@ -563,15 +563,24 @@ fn run_for_real(args: &[String], doc: &DocCommand) -> String {
             }
             "ran: ended in the safe state, the bus not carrying the cycle, as docs/bus.md says".into()
         }
+        ("controller", "campaign") if has(&rest, "--report-only") => {
+            // The report of the campaign above again, with the bounds given.
+            let r = run(binary, &rest, false);
+            if !r.ok || !r.stdout.contains("inside the tolerance") {
+                fail(&doc.at, args, "the campaign's report again failed", &r);
+            }
+            "ran: the report of the campaign above (shortened) again".into()
+        }
         ("controller", "campaign") => {
-            // 20 runs (a replay of run 17 follows in the docs), each shortened.
+            // 20 runs (a replay of run 17 follows in the docs), each shortened to just past the
+            // metrics' window (t ≥ 1 s).
             set_flag(&mut rest, "--runs", "20");
-            set_flag(&mut rest, "--duration", "0.3");
+            set_flag(&mut rest, "--duration", "1.2");
             let r = run(binary, &rest, false);
             if !r.ok {
                 fail(&doc.at, args, "the campaign failed", &r);
             }
-            "ran (--runs 20 --duration 0.3, shortened)".into()
+            "ran (--runs 20 --duration 1.2, shortened)".into()
         }
         ("controller", "sim") if has(&rest, "--campaign") => {
             let r = run(binary, &rest, false);

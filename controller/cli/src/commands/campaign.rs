@@ -1,5 +1,6 @@
 //! `controller campaign`: many offline runs over an uncertain plant on all cores, one row per
-//! (law, run) in `DIR/runs.csv`; `controller sim --campaign DIR --run K` replays run K.
+//! (law, run) in `DIR/runs.csv` and `DIR/report.html`; `controller sim --campaign DIR --run K`
+//! replays run K.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -7,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use bridge::Rig;
 use controller::campaign::{self, Campaign, CampaignRow};
+use controller::campaign_report;
 use controller::gains::Gains;
 use controller::laws::LawKind;
 use rayon::prelude::*;
@@ -15,9 +17,10 @@ use super::Outcome;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The campaign file (TOML: laws, duration, runs, seed, an actuator, [parameters]).
-    #[arg(long)]
-    spec: PathBuf,
+    /// The campaign file (TOML: laws, duration, runs, seed, an actuator, [parameters],
+    /// [tolerance]); with --report-only, DIR/campaign.json's when absent.
+    #[arg(long, required_unless_present = "report_only")]
+    spec: Option<PathBuf>,
     /// Runs (each law runs each): the file's when absent.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     runs: Option<u64>,
@@ -41,6 +44,21 @@ pub struct Args {
     /// task's equal rows are dropped; a gap or a conflicting duplicate is refused).
     #[arg(long)]
     merge: bool,
+    /// Write DIR/report.html again from DIR/runs.csv (with other --tolerance bounds), running
+    /// nothing.
+    #[arg(long, conflicts_with_all = ["merge", "chunk", "runs", "seed", "duration", "jobs"])]
+    report_only: bool,
+    /// A bound a run must keep to count as inside the tolerance, e.g. max_joint_error_m=0.005
+    /// (repeatable; over the file's [tolerance] entry of that metric).
+    #[arg(long, value_name = "METRIC=BOUND", value_parser = tolerance_entry)]
+    tolerance: Vec<(String, f64)>,
+}
+
+fn tolerance_entry(text: &str) -> Result<(String, f64), String> {
+    let (name, bound) = text.split_once('=').ok_or("METRIC=BOUND, e.g. max_joint_error_m=0.005")?;
+    let bound = bridge::cli::positive_number(bound)?;
+    campaign::tolerance_bounds([(name, bound)], "--tolerance")?;
+    Ok((name.to_string(), bound))
 }
 
 fn chunk(text: &str) -> Result<(u64, u64), String> {
@@ -68,11 +86,30 @@ fn load(file: &str, text: &str, runs: Option<u64>, seed: Option<u64>, duration_s
 }
 
 pub fn main(a: Args) -> Outcome {
-    let file = a.spec.display().to_string();
-    let text = std::fs::read_to_string(&a.spec).map_err(|e| format!("--spec {file}: {e}"))?;
-    let c = load(&file, &text, a.runs, a.seed, a.duration)?;
+    let (file, text, c) = match &a.spec {
+        Some(spec) => {
+            let file = spec.display().to_string();
+            let text = std::fs::read_to_string(spec).map_err(|e| format!("--spec {file}: {e}"))?;
+            let c = load(&file, &text, a.runs, a.seed, a.duration)?;
+            (file, text, c)
+        }
+        None => {
+            let stored = stored(&a.out)?;
+            let c = load(&stored.spec_file, &stored.spec, Some(stored.runs), Some(stored.seed), Some(stored.duration_s))?;
+            (stored.spec_file, stored.spec, c)
+        }
+    };
+    let extra: Vec<(&str, f64)> = a.tolerance.iter().map(|(n, b)| (n.as_str(), *b)).collect();
+    let tolerance = campaign::tolerance_bounds(c.tolerance.iter().map(|(m, b)| (m.name(), *b)).chain(extra), "--tolerance")?;
+    let c = Campaign { tolerance, ..c };
+    if a.report_only {
+        let runs_csv = a.out.join("runs.csv");
+        let text = std::fs::read_to_string(&runs_csv).map_err(|e| format!("--report-only {}: {e}", runs_csv.display()))?;
+        let rows = campaign::rows_from_csv(&c, &text, &runs_csv.display().to_string())?;
+        return report(&c, &rows, &file, &a.out);
+    }
     if a.merge {
-        return merge(&c, &a.out);
+        return merge(&c, &file, &a.out);
     }
     let (rig, gains) = (Rig::paper(), Gains::paper());
     campaign::check_laws(&c, &rig, &gains)?;
@@ -112,11 +149,28 @@ pub fn main(a: Args) -> Outcome {
     write(&written, &campaign::csv(&c, &rows))?;
     let stopped = rows.iter().filter(|r| !r.stop_reason.is_empty()).count();
     println!("campaign: {} runs of {} ({} rows) in {elapsed:.1} s, {:.1} rows/s on {} threads; {stopped} stopped early; {}", runs.end - runs.start, c.laws.iter().map(|l| l.name()).collect::<Vec<_>>().join(", "), rows.len(), rows.len() as f64 / elapsed, rayon::current_num_threads().min(a.jobs.unwrap_or(u64::MAX) as usize), written.display());
+    match a.chunk {
+        // A chunk's rows are a part: the merge writes the report.
+        Some(_) => Ok(()),
+        None => report(&c, &rows, &file, &a.out),
+    }
+}
+
+/// DIR/report.html from the rows, and a line per law on the console.
+fn report(c: &Campaign, rows: &[CampaignRow], file: &str, dir: &Path) -> Outcome {
+    let page = campaign_report::render(c, rows, file, &dir.display().to_string())?;
+    let path = dir.join("report.html");
+    write(&path, &page)?;
+    println!("campaign: inside the tolerance = {}", campaign_report::tolerance_words(c));
+    for line in campaign_report::summary_lines(c, rows) {
+        println!("campaign: {line}");
+    }
+    println!("campaign: {}", path.display());
     Ok(())
 }
 
-/// `--merge`: DIR/rows/*.csv into DIR/runs.csv.
-fn merge(c: &Campaign, dir: &Path) -> Outcome {
+/// `--merge`: DIR/rows/*.csv into DIR/runs.csv, and its report.
+fn merge(c: &Campaign, file: &str, dir: &Path) -> Outcome {
     let rows_dir = dir.join("rows");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&rows_dir).map_err(|e| format!("--merge {}: {e}", rows_dir.display()))?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "csv")).collect();
     files.sort();
@@ -124,7 +178,13 @@ fn merge(c: &Campaign, dir: &Path) -> Outcome {
     let merged = campaign::merge(c, &texts).map_err(|e| format!("--merge {e}"))?;
     write(&dir.join("runs.csv"), &merged)?;
     println!("campaign: merged {} files into {} ({} rows)", files.len(), dir.join("runs.csv").display(), merged.lines().count() - 1);
-    Ok(())
+    let rows = campaign::rows_from_csv(c, &merged, &dir.join("runs.csv").display().to_string())?;
+    report(c, &rows, file, dir)
+}
+
+fn stored(dir: &Path) -> Result<Stored, String> {
+    let path = dir.join("campaign.json");
+    serde_json::from_str(&std::fs::read_to_string(&path).map_err(|e| format!("--campaign {}: {e}", path.display()))?).map_err(|e| format!("--campaign {}: {e}", path.display()))
 }
 
 fn progress_line(done: u64, total: u64, elapsed: Duration) -> String {
@@ -140,8 +200,7 @@ fn write(path: &Path, text: &str) -> Result<(), String> {
 /// `controller sim --campaign DIR --run K`: run K again, its rows printed as runs.csv has them
 /// (header first), each of the campaign's laws or `laws` only.
 pub fn replay(dir: &Path, run: u64, laws: Option<&[LawKind]>) -> Outcome {
-    let path = dir.join("campaign.json");
-    let stored: Stored = serde_json::from_str(&std::fs::read_to_string(&path).map_err(|e| format!("--campaign {}: {e}", path.display()))?).map_err(|e| format!("--campaign {}: {e}", path.display()))?;
+    let stored = stored(dir)?;
     let c = load(&stored.spec_file, &stored.spec, Some(stored.runs), Some(stored.seed), Some(stored.duration_s))?;
     if run >= c.runs {
         return Err(format!("--run {run}: the campaign has runs 0..{}", c.runs - 1).into());
