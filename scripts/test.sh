@@ -102,12 +102,18 @@ rm -rf target/sweep-hq
 "$HIL_BIN_DIR"/controller sweep "${grid[@]}" --csv target/sweep-direct.csv > /dev/null
 cmp target/sweep-hq/sweep.csv target/sweep-direct.csv && echo "sweep-hq: $(($(wc -l < target/sweep-direct.csv) - 1)) rows, equal to the one-process sweep"
 
-phase "a 200-run campaign as HyperQueue tasks on two workers (chunks of 25 runs, then a merge) = the campaign on all cores"
+phase "a 200-run campaign as HyperQueue tasks on two workers (chunks of 25 runs, then a merge) = the campaign on all cores, also with a worker lost mid-campaign; its report.html in chromium"
 rm -rf target/campaign-hq target/campaign-direct
 campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 1.2)
 "$venv/bin/python" scripts/campaign-hq.py --workers 2 --chunk 25 --out target/campaign-hq --controller "$HIL_BIN_DIR/controller" -- "${campaign[@]}" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
 "$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null
 cmp target/campaign-hq/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: $(($(wc -l < target/campaign-direct/runs.csv) - 1)) rows on two HyperQueue workers, equal to the campaign on all cores"
+# Again with a worker lost mid-campaign (its connection to the server cut once two chunks are
+# done): the server reruns its task on the other; the script fails unless a chunk started twice.
+rm -rf target/campaign-lost
+"$venv/bin/python" scripts/campaign-hq.py --workers 2 --chunk 25 --lose-worker-after 2 --out target/campaign-lost --controller "$HIL_BIN_DIR/controller" -- "${campaign[@]}" > target/campaign-lost.log 2>&1 || { cat target/campaign-lost.log; exit 1; }
+grep '^campaign-hq: after' target/campaign-lost.log
+cmp target/campaign-lost/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: a worker lost mid-campaign, the rows still complete and equal to the campaign on all cores"
 # Its report.html in headless chromium: the shares in view, a table row per law, no request leaving it.
 campaign_check='(() => { const v = document.getElementById("verdict"); const r = v.getBoundingClientRect(); if (!(r.width > 0 && r.bottom <= innerHeight)) return "the shares are not in view";
   const rows = document.querySelectorAll("#inside tbody tr").length; if (rows !== 4) return rows + " rows in #inside";
