@@ -20,7 +20,6 @@
 
 use std::collections::BTreeMap;
 
-use bridge::split_mix::SplitMix64;
 use bridge::Rig;
 use hexapod_plant::ActuatorSpec;
 use serde::Deserialize;
@@ -28,29 +27,12 @@ use serde::Deserialize;
 use crate::cycle::ControlCycle;
 use crate::gains::Gains;
 use crate::laws::{Law, LawKind};
-use crate::sim::{self, SimOptions, MAX_FEEDBACK_DELAY_CYCLES};
+pub use crate::campaign_draw::{Distribution, Parameter, RunSetup};
+use crate::campaign_draw;
+use crate::sim;
+use hexapod_plant::dynamics::PlantState;
 use crate::sweep::Headline;
 use crate::trajectory::PaperTrajectory;
-
-/// A parameter's distribution; `min`/`max` cut a draw (a normal friction stays ≥ 0).
-#[derive(Debug, Clone, PartialEq)]
-pub enum Distribution {
-    Fixed(f64),
-    Uniform { lo: f64, hi: f64 },
-    Normal { mean: f64, sd: f64 },
-    /// exp(ln(median) + sigma · N(0, 1)).
-    LogNormal { median: f64, sigma: f64 },
-    Discrete(Vec<f64>),
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct Parameter {
-    /// `plant_mass_scale`, `feedback_delay_cycles` or `actuator.FIELD`.
-    pub name: String,
-    pub distribution: Distribution,
-    pub min: f64,
-    pub max: f64,
-}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Campaign {
@@ -154,8 +136,6 @@ fn one_run() -> u64 {
     1
 }
 
-/// The parameters a campaign may draw, besides `actuator.FIELD`.
-const PLANT_PARAMETERS: [&str; 2] = ["plant_mass_scale", "feedback_delay_cycles"];
 
 impl Campaign {
     /// Parses and checks a campaign file, every run's draw included: nothing runs on a file
@@ -174,18 +154,14 @@ impl Campaign {
             return Err(bad("runs", "must be at least 1".into()));
         }
         let actuator = f.actuator.as_deref().map(ActuatorSpec::load).transpose().map_err(|e| bad("actuator", e.to_string()))?;
+        let mut entries = Vec::new();
+        campaign_draw::flatten(&f.parameters, "", &mut entries).map_err(|e| bad("parameters", e))?;
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
         let mut parameters = Vec::new();
-        for (key, value) in &f.parameters {
-            if key == "actuator" {
-                let toml::Value::Table(fields) = value else { return Err(bad("parameters.actuator", "must be a table of actuator fields".into())) };
-                for (field, d) in fields {
-                    parameters.push(parameter(&format!("actuator.{field}"), d).map_err(|e| bad(&format!("parameters.actuator.{field}"), e))?);
-                }
-            } else if PLANT_PARAMETERS.contains(&key.as_str()) {
-                parameters.push(parameter(key, value).map_err(|e| bad(&format!("parameters.{key}"), e))?);
-            } else {
-                return Err(bad(&format!("parameters.{key}"), format!("is not a parameter ({}, actuator.FIELD)", PLANT_PARAMETERS.join(", "))));
-            }
+        for (name, value) in &entries {
+            let field = format!("parameters.{name}");
+            campaign_draw::check_name(name).map_err(|e| bad(&field, e))?;
+            parameters.push(campaign_draw::parameter(name, value).map_err(|e| bad(&field, e))?);
         }
         if actuator.is_none() && parameters.iter().any(|p| p.name.starts_with("actuator.")) {
             return Err(bad("actuator", "is missing: the actuator.* parameters change an actuator the file must name".into()));
@@ -203,7 +179,7 @@ impl Campaign {
             return Err(format!("{file}: duration_s: {} s ends before the metrics' window (t ≥ {METRICS_AFTER_S} s) opens: a run must be longer", self.duration_s));
         }
         for run in 0..self.runs {
-            self.options(run).map_err(|e| format!("{file}: run {run}: {e}"))?;
+            self.setup(run, &Gains::paper()).map_err(|e| format!("{file}: run {run}: {e}"))?;
         }
         Ok(())
     }
@@ -213,30 +189,11 @@ impl Campaign {
         self.parameters.iter().enumerate().map(|(j, p)| p.draw(self.seed, run, j as u64)).collect()
     }
 
-    /// Run `run`'s simulation options.
-    pub fn options(&self, run: u64) -> Result<SimOptions, String> {
-        let values = self.draw(run);
-        let mut options = SimOptions::default();
-        let mut fields = toml::Table::new();
-        for (p, v) in self.parameters.iter().zip(&values) {
-            match p.name.as_str() {
-                "plant_mass_scale" if !(*v > 0.0 && v.is_finite()) => return Err(format!("plant_mass_scale {v} must be > 0")),
-                "plant_mass_scale" => options.plant_mass_scale = *v,
-                "feedback_delay_cycles" if !(0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(v) => return Err(format!("feedback_delay_cycles {v} is outside 0..={MAX_FEEDBACK_DELAY_CYCLES}")),
-                "feedback_delay_cycles" => options.feedback_delay_cycles = *v,
-                name => {
-                    fields.insert(name.trim_start_matches("actuator.").to_string(), toml::Value::Float(*v));
-                }
-            }
-        }
-        options.actuator = match &self.actuator {
-            None => None,
-            Some(spec) => {
-                let every_leg: Vec<_> = (0..6).map(|leg| (leg, "parameters.actuator".to_string(), fields.clone())).collect();
-                spec.resolve(if fields.is_empty() { &[] } else { &every_leg }).map_err(|e| e.to_string())?
-            }
-        };
-        Ok(options)
+    /// Run `run`'s setup from the campaign's gains (`gains`: the laws' own, the draws' factors
+    /// on them).
+    pub fn setup(&self, run: u64, gains: &Gains) -> Result<RunSetup, String> {
+        let noise_seed = self.seed ^ run.wrapping_mul(0x94D0_49BB_1331_11EB) ^ 0x5E45_5E45;
+        campaign_draw::resolve(&self.parameters, &self.draw(run), self.actuator.as_ref(), gains, noise_seed)
     }
 
     pub fn cycles(&self) -> u64 {
@@ -249,76 +206,6 @@ pub const PERIOD_S: f64 = 1e-3;
 
 /// The metrics judge t ≥ 1 s, as Table 3 does (the start's transient left out).
 pub const METRICS_AFTER_S: f64 = 1.0;
-
-fn number(v: &toml::Value) -> Option<f64> {
-    v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).filter(|x| x.is_finite())
-}
-
-fn numbers(v: &toml::Value, n: Option<usize>) -> Result<Vec<f64>, String> {
-    let list = v.as_array().ok_or("must be an array of numbers")?;
-    let xs: Vec<f64> = list.iter().map(number).collect::<Option<_>>().ok_or("must be an array of finite numbers")?;
-    match n {
-        Some(n) if xs.len() != n => Err(format!("must be {n} numbers, got {}", xs.len())),
-        _ if xs.is_empty() => Err("must give at least one value".into()),
-        _ => Ok(xs),
-    }
-}
-
-/// One `[parameters]` entry: `{ uniform = [lo, hi] }`, `{ normal = [mean, sd] }`,
-/// `{ log_normal = [median, sigma] }`, `{ discrete = [v, ...] }` or `{ fixed = v }`, with
-/// optional `min` and `max`.
-fn parameter(name: &str, value: &toml::Value) -> Result<Parameter, String> {
-    let t = value.as_table().ok_or("must be a table: { uniform = [lo, hi] }, { normal = [mean, sd] }, { log_normal = [median, sigma] }, { discrete = [...] } or { fixed = v }")?;
-    let bound = |key: &str, default: f64| t.get(key).map_or(Ok(default), |v| number(v).ok_or(format!("{key} must be a finite number")));
-    let (min, max) = (bound("min", f64::NEG_INFINITY)?, bound("max", f64::INFINITY)?);
-    if min > max {
-        return Err(format!("min {min} is above max {max}"));
-    }
-    let kinds: Vec<&String> = t.keys().filter(|k| !["min", "max"].contains(&k.as_str())).collect();
-    let [kind] = kinds[..] else { return Err(format!("must give one distribution (uniform, normal, log_normal, discrete, fixed), got {kinds:?}")) };
-    let v = &t[kind];
-    let distribution = match kind.as_str() {
-        "fixed" => Distribution::Fixed(number(v).ok_or("fixed must be a finite number")?),
-        "uniform" => match numbers(v, Some(2)).map_err(|e| format!("uniform {e}"))?[..] {
-            [lo, hi] if lo <= hi => Distribution::Uniform { lo, hi },
-            [lo, hi] => return Err(format!("uniform's bounds cross: {lo} > {hi}")),
-            _ => unreachable!("two numbers"),
-        },
-        "normal" => match numbers(v, Some(2)).map_err(|e| format!("normal {e}"))?[..] {
-            [mean, sd] if sd >= 0.0 => Distribution::Normal { mean, sd },
-            [_, sd] => return Err(format!("normal's standard deviation {sd} must be >= 0")),
-            _ => unreachable!("two numbers"),
-        },
-        "log_normal" => match numbers(v, Some(2)).map_err(|e| format!("log_normal {e}"))?[..] {
-            [median, sigma] if median > 0.0 && sigma >= 0.0 => Distribution::LogNormal { median, sigma },
-            [median, sigma] => return Err(format!("log_normal needs a median > 0 and a sigma >= 0, got {median} and {sigma}")),
-            _ => unreachable!("two numbers"),
-        },
-        "discrete" => Distribution::Discrete(numbers(v, None).map_err(|e| format!("discrete {e}"))?),
-        other => return Err(format!("{other:?} is not a distribution (uniform, normal, log_normal, discrete, fixed)")),
-    };
-    Ok(Parameter { name: name.to_string(), distribution, min, max })
-}
-
-impl Parameter {
-    /// The value of run `run`: from (seed, run, index) alone.
-    pub fn draw(&self, seed: u64, run: u64, index: u64) -> f64 {
-        let mut rng = SplitMix64(seed ^ run.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ (index + 1).wrapping_mul(0xABC9_8388_FB8F_AC03));
-        let mut gauss = || {
-            // Box–Muller; 1 − u keeps the logarithm's argument in (0, 1].
-            let (u, v) = (1.0 - rng.next_unit(), rng.next_unit());
-            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-        };
-        let x = match &self.distribution {
-            Distribution::Fixed(x) => *x,
-            Distribution::Uniform { lo, hi } => lo + (hi - lo) * rng.next_unit(),
-            Distribution::Normal { mean, sd } => mean + sd * gauss(),
-            Distribution::LogNormal { median, sigma } => (median.ln() + sigma * gauss()).exp(),
-            Distribution::Discrete(values) => values[((rng.next_unit() * values.len() as f64) as usize).min(values.len() - 1)],
-        };
-        x.clamp(self.min, self.max)
-    }
-}
 
 /// One (law, run): the draw and what came of it.
 #[derive(Debug, Clone, PartialEq)]
@@ -336,12 +223,16 @@ pub struct CampaignRow {
     pub stop_reason: String,
 }
 
-/// Run `run` of law `law` (the reference's assumptions are checked once per law beforehand:
-/// `check_laws`).
+/// Run `run` of law `law` (the reference's assumptions are checked once per law beforehand,
+/// `check_laws`, and again for a run whose gains a draw changed).
 pub fn run_one(c: &Campaign, rig: &Rig, gains: &Gains, law: LawKind, run: u64) -> Result<CampaignRow, String> {
-    let options = c.options(run)?;
-    let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, gains, rig), PaperTrajectory::new(None), PERIOD_S, METRICS_AFTER_S);
-    let (plant, stopped) = sim::run_to_stop(&mut cycle, options, c.cycles()).map_err(|e| format!("run {run}, {}: {e}", law.name()))?;
+    let setup = c.setup(run, gains)?;
+    let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, &setup.gains, rig), PaperTrajectory::new(None), PERIOD_S, METRICS_AFTER_S);
+    if setup.gains != *gains {
+        cycle.check_run(c.cycles()).map_err(|e| format!("run {run}, {} with its drawn gains: {e}", law.name()))?;
+    }
+    let start = PlantState::at_rest(cycle.trajectory.pose(0.0).pose + setup.start_offset);
+    let (plant, stopped) = sim::run_from_to_stop(&mut cycle, setup.options, c.cycles(), start).map_err(|e| format!("run {run}, {}: {e}", law.name()))?;
     let h = Headline::of(&cycle.metrics);
     Ok(CampaignRow {
         run,

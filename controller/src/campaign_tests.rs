@@ -65,7 +65,7 @@ fn the_distributions_draw_what_they_say() {
 fn actuator_parameters_change_every_legs_actuator() {
     let c = campaign("actuator = \"ballscrew-servo\"\n[parameters]\nactuator.coulomb_n = { uniform = [100.0, 200.0] }\n").unwrap();
     let drawn = c.draw(4)[0];
-    let legs = c.options(4).unwrap().actuator.unwrap();
+    let legs = c.setup(4, &Gains::paper()).unwrap().options.actuator.unwrap();
     assert!((0..6).all(|i| legs.leg(i).coulomb_n == drawn) && (100.0..200.0).contains(&drawn));
     assert_eq!(legs.leg(0).breakaway_n, 250.0, "the rest is the preset's");
 }

@@ -7,6 +7,7 @@
 
 pub mod boot;
 pub mod campaign;
+pub mod campaign_draw;
 pub mod campaign_report;
 pub mod bus_port;
 pub mod commission;

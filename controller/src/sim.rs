@@ -39,6 +39,35 @@ pub struct SimOptions {
     pub record_ground_truth: bool,
     /// An actuator between each drive and its leg (None: ideal force sources, exact sensors).
     pub actuator: Option<hexapod_plant::LegActuators>,
+    /// Noise on what the drives report, and feedback that never arrives.
+    pub sensor: SensorNoise,
+}
+
+/// What a drive's report suffers on its way: Gaussian noise on its position and velocity (then
+/// quantised as the PDO carries it), and a share of the cycles whose feedback is lost (the
+/// supervisor holds the last, and stops the rig after `max_missed_cycles` in a row). Each
+/// (cycle, leg) draws from `seed` alone, so a run replays exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SensorNoise {
+    pub position_sd_m: f64,
+    pub velocity_sd_m_s: f64,
+    pub lost_rate: f64,
+    pub seed: u64,
+}
+
+impl SensorNoise {
+    fn is_quiet(&self) -> bool {
+        self.position_sd_m == 0.0 && self.velocity_sd_m_s == 0.0 && self.lost_rate == 0.0
+    }
+
+    /// (lost, position noise, velocity noise) of one leg's report in one cycle.
+    fn draw(&self, cycle: u64, leg: usize) -> (bool, f64, f64) {
+        let mut rng = bridge::split_mix::SplitMix64(self.seed ^ cycle.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (leg as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F));
+        let lost = rng.next_unit() < self.lost_rate;
+        let (u, v) = (1.0 - rng.next_unit(), rng.next_unit());
+        let (r, a) = ((-2.0 * u.ln()).sqrt(), std::f64::consts::TAU * v);
+        (lost, self.position_sd_m * r * a.cos(), self.velocity_sd_m_s * r * a.sin())
+    }
 }
 
 /// Plant mass scales accepted (a plant a fifth or five times the model's).
@@ -46,7 +75,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None }
+        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None, sensor: SensorNoise::default() }
     }
 }
 
@@ -86,6 +115,8 @@ pub struct SimulatedPlant {
     /// With actuators: the drives' peak force, and the cycles in which a command reached it.
     peak_force_n: Option<[f64; 6]>,
     cycles_at_force_limit: u64,
+    sensor: SensorNoise,
+    quantise: bool,
 }
 
 impl SimulatedPlant {
@@ -108,7 +139,7 @@ impl SimulatedPlant {
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0 })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0, sensor: options.sensor, quantise: options.quantise })
     }
 
     pub fn state(&self) -> PlantState {
@@ -142,6 +173,21 @@ impl SimulatedPlant {
         self.last_delivered = Some(mean);
         if self.delivered.len() < self.delivered.capacity() {
             self.delivered.push(mean);
+        }
+    }
+
+    /// A leg's report as it arrives: with the sensors' noise (quantised again as the PDO carries
+    /// it), or None when this cycle's is lost.
+    fn reported(&self, cycle: u64, leg: usize, q: f64, qd: f64) -> Option<(f64, f64)> {
+        if self.sensor.is_quiet() {
+            return Some((q, qd));
+        }
+        let (lost, dq, dqd) = self.sensor.draw(cycle, leg);
+        let s = &self.plant.scaling;
+        match (lost, self.quantise) {
+            (true, _) => None,
+            (false, true) => Some((s.quantise_position(q + dq), s.quantise_velocity(qd + dqd))),
+            (false, false) => Some((q + dq, qd + dqd)),
         }
     }
 
@@ -181,7 +227,7 @@ impl PlantPort for SimulatedPlant {
         r.latched_lead_s = if latched_cycle > 0 { self.fraction * self.period_s } else { 0.0 };
         for leg in 0..LEGS {
             let latched_ns = latched_cycle * self.period_ns;
-            r.feedback[leg] = Some(LegSample { q: seen.q[leg], qd: seen.qd[leg], latched_ns, received_ns: latched_ns });
+            r.feedback[leg] = self.reported(cycle, leg, seen.q[leg], seen.qd[leg]).map(|(q, qd)| LegSample { q, qd, latched_ns, received_ns: latched_ns });
             // The simulated drives are in operation, unless an actuator's i²t tripped its drive.
             let tripped = self.plant.overloaded_legs() >> leg & 1 == 1;
             r.statusword[leg] = Some(if tripped { State::Fault } else { State::OperationEnabled }.statusword_bits());
@@ -251,7 +297,8 @@ pub fn run_to_stop(cycle: &mut ControlCycle, options: SimOptions, cycles: u64) -
     run_from_to_stop(cycle, options, cycles, initial)
 }
 
-fn run_from_to_stop(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<(SimulatedPlant, Option<(f64, Stop)>), SimError> {
+/// As `run_to_stop`, from a given plant state.
+pub fn run_from_to_stop(cycle: &mut ControlCycle, options: SimOptions, cycles: u64, initial: PlantState) -> Result<(SimulatedPlant, Option<(f64, Stop)>), SimError> {
     let mut plant = SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, options)?;
     if options.record_ground_truth {
         plant.ground_truth = Vec::with_capacity(cycles as usize);

@@ -1,0 +1,85 @@
+use super::*;
+use crate::campaign::Campaign;
+use crate::port::{PlantPort, Readings};
+use crate::sim::SimulatedPlant;
+use bridge::Rig;
+use hexapod_plant::dynamics::PlantState;
+
+fn campaign(parameters: &str) -> Result<Campaign, String> {
+    Campaign::from_toml_str(&format!("laws = [\"pid\"]\nduration_s = 1.5\nruns = 20\nseed = 4\nactuator = \"ballscrew-servo\"\n[parameters]\n{parameters}"), "c.toml")
+}
+
+/// Each kind of parameter reaches what it names, and only that.
+#[test]
+fn each_parameter_reaches_what_it_names() {
+    let c = campaign("actuator.leg.3.coulomb_n = { uniform = [100.0, 200.0] }\ngain_factor.pid.kp = { uniform = [0.9, 1.1] }\nstart_offset.z_m = { fixed = 0.02 }\nsensor.position_noise_m = { fixed = 1e-5 }\nsensor.lost_feedback_rate = { fixed = 0.01 }\n").unwrap();
+    let names: Vec<&str> = c.parameters.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["actuator.leg.3.coulomb_n", "gain_factor.pid.kp", "sensor.lost_feedback_rate", "sensor.position_noise_m", "start_offset.z_m"]);
+    let paper = Gains::paper();
+    let s = c.setup(5, &paper).unwrap();
+    let [coulomb, kp_factor, ..] = c.draw(5)[..] else { panic!() };
+    let legs = s.options.actuator.unwrap();
+    assert!(legs.leg(2).coulomb_n == coulomb && (100.0..200.0).contains(&coulomb), "leg 3 drawn");
+    assert!((0..6).filter(|&i| i != 2).all(|i| legs.leg(i).coulomb_n == 150.0), "the other legs keep the preset's");
+    assert_eq!(s.gains.pid.kp, paper.pid.kp * kp_factor);
+    assert_eq!((s.gains.pid.kd, s.gains.ftsm), (paper.pid.kd, paper.ftsm), "the other gains stay");
+    assert_eq!(s.start_offset, Vector6::new(0.0, 0.0, 0.02, 0.0, 0.0, 0.0));
+    assert_eq!((s.options.sensor.position_sd_m, s.options.sensor.lost_rate), (1e-5, 0.01));
+    assert_ne!(c.setup(5, &paper).unwrap().options.sensor.seed, c.setup(6, &paper).unwrap().options.sensor.seed, "each run its own noise");
+    let row = crate::campaign::run_one(&c, &Rig::paper(), &paper, crate::laws::LawKind::Pid, 5).unwrap();
+    assert!(row.max_joint_error_m > 1e-3, "{row:?}");
+}
+
+#[test]
+fn a_parameter_that_names_nothing_is_refused_naming_it() {
+    for (text, says) in [
+        ("actuator.leg.7.coulomb_n = { fixed = 1.0 }\n", "parameters.actuator.leg.7.coulomb_n: is not a parameter"),
+        ("gain_factor.lqr.k = { fixed = 1.0 }\n", "parameters.gain_factor.lqr.k: is not a parameter"),
+        ("gain_factor.pid.kq = { fixed = 1.0 }\n", "gain_factor.pid.kq: the pid gains have no kq"),
+        ("gain_factor.pid.kp = { fixed = -1.0 }\n", "pid.kp"),
+        ("sensor.lost_feedback_rate = { fixed = 1.5 }\n", "sensor.lost_feedback_rate 1.5 is a share: at most 1"),
+        ("sensor.position_noise_m = { normal = [0.0, 1e-5] }\n", "sensor.position_noise_m -"),
+        ("sensor.colour = { fixed = 1.0 }\n", "parameters.sensor.colour: is not a parameter"),
+        ("start_offset.q_m = { fixed = 1.0 }\n", "parameters.start_offset.q_m: is not a parameter"),
+        ("actuator.leg.2 = { fixed = 1.0 }\n", "parameters.actuator.leg.2: is not a parameter"),
+    ] {
+        let e = campaign(text).unwrap_err();
+        assert!(e.contains("c.toml") && e.contains(says), "{text}: {e}");
+    }
+}
+
+/// The sensors' noise against its definition: the reports of a platform held still scatter
+/// about the truth with the standard deviations asked (then quantised as the PDO carries them),
+/// the share asked is lost, and the same seed gives the same reports.
+#[test]
+fn the_sensors_noise_and_losses_are_what_they_say() {
+    let rig = Rig::paper();
+    let start = PlantState::at_rest(crate::trajectory::PaperTrajectory::new(None).pose(0.0).pose);
+    let sensor = SensorNoise { position_sd_m: 2e-5, velocity_sd_m_s: 1e-3, lost_rate: 0.2, seed: 9 };
+    let reports = |sensor: SensorNoise| {
+        let mut plant = SimulatedPlant::new(&rig, start, 1e-3, SimOptions { sensor, ..SimOptions::default() }).unwrap();
+        let truth = plant.plant.measure().unwrap();
+        let mut r = Readings::empty(0);
+        let mut out = Vec::new();
+        for k in 0..4000 {
+            plant.read(k, &mut r).unwrap();
+            out.extend(r.feedback.iter().enumerate().map(|(leg, s)| s.map(|s| (s.q - truth.q[leg], s.qd - truth.qd[leg]))));
+        }
+        out
+    };
+    let all = reports(sensor);
+    let lost = all.iter().filter(|x| x.is_none()).count() as f64 / all.len() as f64;
+    assert!((lost - 0.2).abs() < 0.01, "lost share {lost}");
+    let kept: Vec<(f64, f64)> = all.iter().flatten().copied().collect();
+    let stats = |f: fn(&(f64, f64)) -> f64| {
+        let mean = kept.iter().map(f).sum::<f64>() / kept.len() as f64;
+        (mean, (kept.iter().map(|x| (f(x) - mean).powi(2)).sum::<f64>() / kept.len() as f64).sqrt())
+    };
+    let ((mq, sq), (mv, sv)) = (stats(|x| x.0), stats(|x| x.1));
+    assert!(mq.abs() < 1e-6 && (sq / 2e-5 - 1.0).abs() < 0.05, "position noise mean {mq:e}, sd {sq:e}");
+    assert!(mv.abs() < 5e-5 && (sv / 1e-3 - 1.0).abs() < 0.05, "velocity noise mean {mv:e}, sd {sv:e}");
+    assert_eq!(reports(sensor), all, "the same seed, the same reports");
+    assert_ne!(reports(SensorNoise { seed: 10, ..sensor }), all);
+    let quiet = reports(SensorNoise::default());
+    assert!(quiet.iter().all(|x| *x == Some((0.0, 0.0))), "no noise: the truth as measured");
+}
