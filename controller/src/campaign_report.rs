@@ -269,8 +269,22 @@ fn worst_section(c: &Campaign, laws: &[LawResults], dir: &str) -> String {
     h
 }
 
+/// Whether a parameter can change a law's runs: another law's gains cannot (law (20)'s `[ftsm]`
+/// gains are ftsm-dc's too).
+fn acts_on(parameter: &str, law: LawKind) -> bool {
+    match parameter.split('.').collect::<Vec<_>>()[..] {
+        ["gain_factor", table, _] => match law {
+            LawKind::Ftsm => table == "ftsm",
+            LawKind::FtsmDc => table == "ftsm" || table == "ftsm_dc",
+            LawKind::Asstc => table == "asstc",
+            LawKind::Pid => table == "pid",
+        },
+        _ => true,
+    }
+}
+
 fn sensitivity_section(c: &Campaign, laws: &[LawResults]) -> String {
-    let mut h = String::from("<h2>What the results follow</h2>\n<p class=\"legend\">Spearman's rank correlation of each drawn parameter with each metric and with being outside the tolerance, per law; in bold where it is beyond what chance gives at this many runs (|ρ| ≥ 1.96/√(n−1)); – where a parameter or a metric does not vary.</p>\n");
+    let mut h = String::from("<h2>What the results follow</h2>\n<p class=\"legend\">Spearman's rank correlation of each drawn parameter with each metric and with being outside the tolerance, per law (another law's gains left out); in bold where it is beyond what chance gives at this many runs (|ρ| ≥ 1.96/√(n−1): a parameter that changes nothing is bold in about one cell in twenty); – where a parameter or a metric does not vary.</p>\n");
     for l in laws {
         let n = l.rows.len();
         let noise = 1.96 / ((n as f64 - 1.0).max(1.0)).sqrt();
@@ -280,7 +294,7 @@ fn sensitivity_section(c: &Campaign, laws: &[LawResults]) -> String {
         }
         h.push_str("<th>outside</th></tr></thead>\n<tbody>\n");
         let outside: Vec<f64> = l.rows.iter().map(|r| if r.inside(&c.tolerance) { 0.0 } else { 1.0 }).collect();
-        for (j, p) in c.parameters.iter().enumerate() {
+        for (j, p) in c.parameters.iter().enumerate().filter(|(_, p)| acts_on(&p.name, l.law)) {
             let x: Vec<f64> = l.rows.iter().map(|r| r.values[j]).collect();
             h.push_str(&format!("<tr><td>{}</td>", escape(&p.name)));
             let columns = Metric::ALL.map(|m| l.rows.iter().map(|r| m.of(r)).collect::<Vec<f64>>());

@@ -120,3 +120,13 @@ fn the_sensitivity_finds_that_pids_error_follows_the_plants_mass() {
     let rho = spearman(&mass, &error).unwrap();
     assert!(rho > 0.9, "ρ = {rho}: {mass:?} {error:?}");
 }
+
+/// Another law's gains change nothing of a law's runs: its table leaves them out (they could
+/// only show chance).
+#[test]
+fn a_laws_sensitivity_leaves_out_the_other_laws_gains() {
+    assert!(acts_on("gain_factor.ftsm.k1", LawKind::Ftsm) && acts_on("gain_factor.ftsm.k1", LawKind::FtsmDc));
+    assert!(acts_on("gain_factor.ftsm_dc.max_overshoot", LawKind::FtsmDc) && !acts_on("gain_factor.ftsm_dc.max_overshoot", LawKind::Ftsm));
+    assert!(!acts_on("gain_factor.asstc.kr", LawKind::Pid) && acts_on("gain_factor.pid.kp", LawKind::Pid));
+    assert!(acts_on("plant_mass_scale", LawKind::Pid) && acts_on("actuator.leg.2.coulomb_n", LawKind::Asstc));
+}

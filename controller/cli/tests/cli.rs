@@ -606,7 +606,7 @@ fn a_campaign_reports_the_share_inside_its_tolerance_and_reports_again_with_anot
 /// The campaign files shipped load, every draw of theirs checked.
 #[test]
 fn the_shipped_campaign_files_load() {
-    for name in ["nominal-20", "timing", "actuator"] {
+    for name in ["nominal-20", "timing", "actuator", "as-built"] {
         let path = format!("{}/../../protocol/campaigns/{name}.toml", env!("CARGO_MANIFEST_DIR"));
         let text = std::fs::read_to_string(&path).unwrap();
         let c = controller::campaign::Campaign::from_toml_str(&text, &path).unwrap_or_else(|e| panic!("{e}"));
