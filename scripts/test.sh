@@ -105,7 +105,7 @@ cmp target/sweep-hq/sweep.csv target/sweep-direct.csv && echo "sweep-hq: $(($(wc
 phase "a 200-run campaign as HyperQueue tasks on two workers (chunks of 25 runs, then a merge) = the campaign on all cores, also with a worker lost mid-campaign; its report.html in chromium"
 rm -rf target/campaign-hq target/campaign-direct
 campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 1.2)
-"$venv/bin/python" scripts/campaign-hq.py --workers 2 --chunk 25 --out target/campaign-hq --controller "$HIL_BIN_DIR/controller" -- "${campaign[@]}" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
+"$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-hq --engine hyperqueue --hq-workers 2 --hq-chunk 25 --python "$venv/bin/python" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
 "$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null
 cmp target/campaign-hq/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: $(($(wc -l < target/campaign-direct/runs.csv) - 1)) rows on two HyperQueue workers, equal to the campaign on all cores"
 # Again with a worker lost mid-campaign (its connection to the server cut once two chunks are

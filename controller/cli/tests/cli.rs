@@ -603,6 +603,27 @@ fn a_campaign_reports_the_share_inside_its_tolerance_and_reports_again_with_anot
     }
 }
 
+/// `--engine hyperqueue` needs a Python with HyperQueue's API and says so; its flags beside the
+/// local engine are refused (scripts/test.sh runs the engine on two workers against the local
+/// campaign).
+#[test]
+fn the_hyperqueue_engine_says_what_it_needs_and_its_flags_need_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = concat!(env!("CARGO_MANIFEST_DIR"), "/../../protocol/campaigns/timing.toml");
+    let out = tmp.path().join("c");
+    let (ok, _, err) = run(&["campaign", "--spec", spec, "--out", out.to_str().unwrap(), "--engine", "hyperqueue", "--python", "/bin/false"]);
+    assert!(!ok && err.contains("--engine hyperqueue: /bin/false cannot import hyperqueue (pip install hyperqueue"), "{err}");
+    let (ok, _, err) = run(&["campaign", "--spec", spec, "--out", out.to_str().unwrap(), "--engine", "hyperqueue", "--python", "/no/such/python"]);
+    assert!(!ok && err.contains("--python /no/such/python"), "{err}");
+    for flag in [["--hq-workers", "3"], ["--hq-chunk", "10"], ["--python", "python3"]] {
+        let (ok, _, err) = run(&["campaign", "--spec", spec, "--out", out.to_str().unwrap(), flag[0], flag[1]]);
+        assert!(!ok && err.contains(&format!("{} is for --engine hyperqueue", flag[0])), "{err}");
+    }
+    let (ok, _, err) = run(&["campaign", "--spec", spec, "--out", out.to_str().unwrap(), "--engine", "hyperqueue", "--jobs", "2"]);
+    assert!(!ok && err.contains("--jobs"), "{err}");
+    assert!(!out.join("runs.csv").exists(), "nothing ran");
+}
+
 /// The campaign files shipped load, every draw of theirs checked.
 #[test]
 fn the_shipped_campaign_files_load() {

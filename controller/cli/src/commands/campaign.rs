@@ -52,6 +52,70 @@ pub struct Args {
     /// (repeatable; over the file's [tolerance] entry of that metric).
     #[arg(long, value_name = "METRIC=BOUND", value_parser = tolerance_entry)]
     tolerance: Vec<(String, f64)>,
+    /// Where the runs go: this machine's cores (local) or HyperQueue tasks of --hq-chunk runs
+    /// each and a merge task after them (scripts/campaign-hq.py, run by --python).
+    #[arg(long, value_enum, default_value = "local", conflicts_with_all = ["chunk", "merge", "report_only", "jobs"])]
+    engine: Engine,
+    /// With --engine hyperqueue: a running server's directory (its workers run the tasks; DIR and
+    /// this binary at the same path on each); else a server and --hq-workers local workers.
+    #[arg(long, value_name = "DIR")]
+    hq_server: Option<PathBuf>,
+    /// With --engine hyperqueue and no --hq-server: local workers of one core each (2).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1024), conflicts_with = "hq_server")]
+    hq_workers: Option<u64>,
+    /// With --engine hyperqueue: runs per task (25).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    hq_chunk: Option<u64>,
+    /// With --engine hyperqueue: the Python that has HyperQueue's API, `pip install hyperqueue`
+    /// (python3).
+    #[arg(long)]
+    python: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Engine {
+    Local,
+    Hyperqueue,
+}
+
+/// The HyperQueue driver, carried in the binary so that `--engine hyperqueue` needs nothing of
+/// the source tree: written beside the campaign and run by `--python`.
+const CAMPAIGN_HQ_PY: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/campaign-hq.py"));
+const HQ_RUN_PY: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scripts/hq_run.py"));
+
+/// `--engine hyperqueue`: the campaign as HyperQueue tasks, this binary running each.
+fn on_hyperqueue(a: &Args) -> Outcome {
+    let spec = a.spec.as_ref().ok_or_else(|| "--engine hyperqueue: --spec is needed".to_string())?;
+    let python_path = a.python.clone().unwrap_or_else(|| PathBuf::from("python3"));
+    let python = python_path.display().to_string();
+    let probe = std::process::Command::new(&python_path).args(["-c", "import hyperqueue"]).output().map_err(|e| format!("--python {python}: {e}"))?;
+    if !probe.status.success() {
+        return Err(format!("--engine hyperqueue: {python} cannot import hyperqueue (pip install hyperqueue, or --python a venv that has it): {}", String::from_utf8_lossy(&probe.stderr).trim()).into());
+    }
+    let driver = a.out.join("hq-driver");
+    std::fs::create_dir_all(&driver).map_err(|e| format!("--out {}: {e}", a.out.display()))?;
+    write(&driver.join("campaign-hq.py"), CAMPAIGN_HQ_PY)?;
+    write(&driver.join("hq_run.py"), HQ_RUN_PY)?;
+    let me = std::env::current_exe().map_err(|e| format!("this binary's path: {e}"))?;
+    let mut command = std::process::Command::new(&python_path);
+    command.arg(driver.join("campaign-hq.py")).arg("--controller").arg(&me).arg("--out").arg(&a.out).arg("--chunk").arg(a.hq_chunk.unwrap_or(25).to_string());
+    match &a.hq_server {
+        Some(dir) => command.arg("--server-dir").arg(dir),
+        None => command.arg("--workers").arg(a.hq_workers.unwrap_or(2).to_string()),
+    };
+    command.arg("--").arg("--spec").arg(spec);
+    let optional = [("--runs", a.runs.map(|v| v.to_string())), ("--seed", a.seed.map(|v| v.to_string())), ("--duration", a.duration.map(|v| v.to_string()))];
+    for (flag, value) in optional.iter().filter_map(|(f, v)| v.as_ref().map(|v| (f, v))) {
+        command.arg(flag).arg(value);
+    }
+    for (name, bound) in &a.tolerance {
+        command.arg(format!("--tolerance={name}={bound}"));
+    }
+    let status = command.status().map_err(|e| format!("--python {python}: {e}"))?;
+    match status.success() {
+        true => Ok(()),
+        false => Err(format!("--engine hyperqueue: the campaign's job failed ({status}); its tasks' output is in {}", a.out.join("rows").display()).into()),
+    }
 }
 
 fn tolerance_entry(text: &str) -> Result<(String, f64), String> {
@@ -86,6 +150,13 @@ fn load(file: &str, text: &str, runs: Option<u64>, seed: Option<u64>, duration_s
 }
 
 pub fn main(a: Args) -> Outcome {
+    if a.engine == Engine::Hyperqueue {
+        return on_hyperqueue(&a);
+    }
+    let engine_flag = [(a.hq_server.is_some(), "--hq-server"), (a.hq_workers.is_some(), "--hq-workers"), (a.hq_chunk.is_some(), "--hq-chunk"), (a.python.is_some(), "--python")].into_iter().find(|(given, _)| *given);
+    if let Some((_, flag)) = engine_flag {
+        return Err(format!("{flag} is for --engine hyperqueue (this campaign runs on this machine's cores)").into());
+    }
     let (file, text, c) = match &a.spec {
         Some(spec) => {
             let file = spec.display().to_string();
