@@ -9,6 +9,9 @@
 //!   deviations), `sensor.lost_feedback_rate` (the share of the cycles whose report is lost);
 //! - `start_offset.x_m`, `start_offset.y_m`, `start_offset.z_m`: the platform starts this far off
 //!   the reference's first pose (at rest);
+//! - `payload.mass_kg`, `payload.inertia_kg_m2` (each principal moment, about its centre),
+//!   `payload.com_x_m`, `payload.com_y_m`, `payload.com_z_m` (its centre in the platform's frame):
+//!   a body fixed to the plant's platform that the laws' model does not have;
 //! - `actuator.FIELD` (every leg) and `actuator.leg.N.FIELD` (leg N, 1..=6, drawn apart);
 //! - `gain_factor.LAW.FIELD`: that gain of that law (ftsm, ftsm_dc, asstc, pid: the gains file's
 //!   tables) times the draw, its tolerance band.
@@ -114,7 +117,21 @@ impl Parameter {
 
 
 /// The parameters besides the actuators' and the gains'.
-pub const PARAMETERS: [&str; 8] = ["plant_mass_scale", "feedback_delay_cycles", "sensor.position_noise_m", "sensor.velocity_noise_m_s", "sensor.lost_feedback_rate", "start_offset.x_m", "start_offset.y_m", "start_offset.z_m"];
+pub const PARAMETERS: [&str; 13] = [
+    "plant_mass_scale",
+    "feedback_delay_cycles",
+    "sensor.position_noise_m",
+    "sensor.velocity_noise_m_s",
+    "sensor.lost_feedback_rate",
+    "start_offset.x_m",
+    "start_offset.y_m",
+    "start_offset.z_m",
+    "payload.mass_kg",
+    "payload.inertia_kg_m2",
+    "payload.com_x_m",
+    "payload.com_y_m",
+    "payload.com_z_m",
+];
 
 const DISTRIBUTIONS: [&str; 5] = ["uniform", "normal", "log_normal", "discrete", "fixed"];
 
@@ -183,6 +200,13 @@ pub fn resolve(parameters: &[Parameter], values: &[f64], actuator: Option<&Actua
             ["start_offset", "x_m"] => start_offset[0] = v,
             ["start_offset", "y_m"] => start_offset[1] = v,
             ["start_offset", _] => start_offset[2] = v,
+            ["payload", "mass_kg" | "inertia_kg_m2"] if !non_negative => return bad("must be >= 0"),
+            ["payload", "mass_kg"] => options.payload.mass_kg = v,
+            ["payload", "inertia_kg_m2"] => options.payload.inertia_kg_m2 = nalgebra::Vector3::from_element(v),
+            ["payload", axis] if !v.is_finite() => return bad(&format!("({axis}) must be finite")),
+            ["payload", "com_x_m"] => options.payload.com_m.x = v,
+            ["payload", "com_y_m"] => options.payload.com_m.y = v,
+            ["payload", _] => options.payload.com_m.z = v,
             ["actuator", field] => {
                 every_leg.insert(field.to_string(), toml::Value::Float(v));
             }

@@ -83,3 +83,23 @@ fn the_sensors_noise_and_losses_are_what_they_say() {
     let quiet = reports(SensorNoise::default());
     assert!(quiet.iter().all(|x| *x == Some((0.0, 0.0))), "no noise: the truth as measured");
 }
+
+/// A payload reaches the plant and not the laws' model: PID, whose error grows with the plant's
+/// mass (the sweep's), follows a heavier plant the worse.
+#[test]
+fn a_payload_weighs_on_the_plant_alone() {
+    let c = Campaign::from_toml_str("laws = [\"pid\"]\nduration_s = 2.0\nruns = 2\n[parameters]\npayload.mass_kg = { discrete = [0.0, 300.0] }\npayload.inertia_kg_m2 = { fixed = 20.0 }\npayload.com_x_m = { fixed = 0.2 }\n", "p.toml").unwrap();
+    let paper = Gains::paper();
+    let runs: Vec<(f64, f64)> = (0..8)
+        .map(|k| {
+            let s = c.setup(k, &paper).unwrap();
+            assert_eq!((s.options.payload.inertia_kg_m2, s.options.payload.com_m), (nalgebra::Vector3::from_element(20.0), nalgebra::Vector3::new(0.2, 0.0, 0.0)));
+            let row = crate::campaign::run_one(&c, &Rig::paper(), &paper, crate::laws::LawKind::Pid, k).unwrap();
+            (s.options.payload.mass_kg, row.max_joint_error_m)
+        })
+        .collect();
+    let error_with = |mass: f64| runs.iter().filter(|r| r.0 == mass).map(|r| r.1).next().expect("both draws among 8 runs");
+    assert!(error_with(300.0) > 1.05 * error_with(0.0), "{runs:?}");
+    let e = Campaign::from_toml_str("laws = [\"pid\"]\nduration_s = 2.0\n[parameters]\npayload.mass_kg = { fixed = -1.0 }\n", "p.toml").unwrap_err();
+    assert!(e.contains("p.toml: run 0: payload.mass_kg -1 must be >= 0"), "{e}");
+}

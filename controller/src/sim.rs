@@ -41,6 +41,8 @@ pub struct SimOptions {
     pub actuator: Option<hexapod_plant::LegActuators>,
     /// Noise on what the drives report, and feedback that never arrives.
     pub sensor: SensorNoise,
+    /// A payload on the plant's platform (the controller's model has none).
+    pub payload: hexapod_plant::Payload,
 }
 
 /// What a drive's report suffers on its way: Gaussian noise on its position and velocity (then
@@ -75,7 +77,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None, sensor: SensorNoise::default() }
+        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None, sensor: SensorNoise::default(), payload: hexapod_plant::Payload::default() }
     }
 }
 
@@ -134,6 +136,7 @@ impl SimulatedPlant {
         } else {
             Plant::new(&rig.with_masses_scaled(scale), initial, options.integrator_step_s, options.quantise)
         }
+        .with_payload(options.payload)
         .with_actuators(options.actuator);
         let m0 = plant.measure()?;
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).

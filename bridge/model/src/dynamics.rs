@@ -146,15 +146,61 @@ pub enum DynamicsError {
     Singular([f64; 6]),
 }
 
+/// A payload fixed to the platform: its mass, its principal moments of inertia about its own
+/// centre of mass (platform frame) and where that centre is (platform frame, from the platform's
+/// centre). None by default; the laws' model never has one (a campaign's model error).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Payload {
+    pub mass_kg: f64,
+    pub inertia_kg_m2: Vector3<f64>,
+    pub com_m: Vector3<f64>,
+}
+
 /// The platform model of a rig.
 #[derive(Debug, Clone)]
 pub struct PlatformDynamics {
     rig: Rig,
+    payload: Payload,
 }
+
+/// What a payload adds to M_x, to the velocity-product terms and to G_x.
+type PayloadTerms = (Matrix6<f64>, Vector6<f64>, Vector6<f64>);
 
 impl PlatformDynamics {
     pub fn new(rig: Rig) -> PlatformDynamics {
-        PlatformDynamics { rig }
+        PlatformDynamics { rig, payload: Payload::default() }
+    }
+
+    pub fn with_payload(self, payload: Payload) -> PlatformDynamics {
+        PlatformDynamics { payload, ..self }
+    }
+
+    /// A rigid body moving with the platform, its centre at arm c = R·c_p: v = [I | −[c]×·E]·Ṗ
+    /// = J·Ṗ, ω = E·ṙ. It adds m·JᵀJ + Eᵀ·I_w·E to M_x, m·Jᵀ·(α_b × c + ω × (ω × c)) +
+    /// Eᵀ·(I_w·α_b + ω × I_w·ω) to the velocity products (α_b: the platform's angular
+    /// acceleration at P̈ = 0) and −m·Jᵀ·g to G_x.
+    fn payload_terms(&self, rotation: &Matrix3<f64>, e: &Matrix3<f64>, omega: &Vector3<f64>, alpha_bias: &Vector3<f64>) -> PayloadTerms {
+        let p = &self.payload;
+        let (mut mass, mut velocity, mut gravity) = (Matrix6::zeros(), Vector6::zeros(), Vector6::zeros());
+        if p.mass_kg == 0.0 && p.inertia_kg_m2 == Vector3::zeros() {
+            return (mass, velocity, gravity);
+        }
+        let c = rotation * p.com_m;
+        let r = -skew(&c) * e;
+        let inertia = rotation * Matrix3::from_diagonal(&p.inertia_kg_m2) * rotation.transpose();
+        for k in 0..3 {
+            mass[(k, k)] = p.mass_kg;
+        }
+        mass.fixed_view_mut::<3, 3>(0, 3).copy_from(&(p.mass_kg * r));
+        mass.fixed_view_mut::<3, 3>(3, 0).copy_from(&(p.mass_kg * r.transpose()));
+        mass.fixed_view_mut::<3, 3>(3, 3).copy_from(&(p.mass_kg * r.transpose() * r + e.transpose() * inertia * e));
+        let a = alpha_bias.cross(&c) + omega.cross(&omega.cross(&c));
+        velocity.fixed_rows_mut::<3>(0).copy_from(&(p.mass_kg * a));
+        velocity.fixed_rows_mut::<3>(3).copy_from(&(p.mass_kg * r.transpose() * a + e.transpose() * (inertia * alpha_bias + omega.cross(&(inertia * omega)))));
+        let weight = -p.mass_kg * self.gravity_vector();
+        gravity.fixed_rows_mut::<3>(0).copy_from(&weight);
+        gravity.fixed_rows_mut::<3>(3).copy_from(&(r.transpose() * weight));
+        (mass, velocity, gravity)
     }
 
     pub fn rig(&self) -> &Rig {
@@ -233,6 +279,8 @@ impl PlatformDynamics {
         mass.fixed_view_mut::<3, 3>(0, 3).add_assign(&sum_r);
         mass.fixed_view_mut::<3, 3>(3, 0).add_assign(&sum_r.transpose());
         mass.fixed_view_mut::<3, 3>(3, 3).add_assign(&sum_rtr);
+        let (pm, pv, pg) = self.payload_terms(&g.rotation, &e, &omega, &b.platform_alpha);
+        let (mass, velocity_terms, gravity) = (mass + pm, velocity_terms + pv, gravity + pg);
         Ok(TaskSpaceTerms { mass_matrix: mass, bias: velocity_terms + gravity, gravity, jacobian, strokes: g.strokes })
     }
 
@@ -265,6 +313,8 @@ impl PlatformDynamics {
             velocity_terms += ml * jl.transpose() * b.lower[i] + mu * ju.transpose() * b.upper[i] + leg_inertia * jw.transpose() * b.leg_alpha[i];
             gravity -= jl.transpose() * (ml * gravity_acc) + ju.transpose() * (mu * gravity_acc);
         }
+        let (pm, pv, pg) = self.payload_terms(&j.geometry.rotation, &e, &omega, &b.platform_alpha);
+        let (mass, velocity_terms, gravity) = (mass + pm, velocity_terms + pv, gravity + pg);
         Ok(TaskSpaceTerms { mass_matrix: mass, bias: velocity_terms + gravity, gravity, jacobian: j.stroke, strokes: j.geometry.strokes })
     }
 
@@ -303,6 +353,7 @@ impl PlatformDynamics {
             let upper = g.platform_joints[i] - g.axes[i] * rig.upper.com_from_joint_m;
             mass_height += rig.lower.mass_kg * lower.z + rig.upper.mass_kg * upper.z;
         }
+        mass_height += self.payload.mass_kg * (pose[2] + (g.rotation * self.payload.com_m).z);
         Ok(rig.gravity_m_s2 * mass_height)
     }
 
@@ -326,6 +377,11 @@ impl PlatformDynamics {
             t += 0.5 * rig.lower.mass_kg * vl.norm_squared() + 0.5 * w.dot(&(tensor(&rig.lower) * w));
             t += 0.5 * rig.upper.mass_kg * vu.norm_squared() + 0.5 * w.dot(&(tensor(&rig.upper) * w));
         }
+        // The payload: its centre moves with v + ω × c, it turns with the platform.
+        let (pl, rotation) = (&self.payload, &j.geometry.rotation);
+        let v_payload = v + omega.cross(&(rotation * pl.com_m));
+        let payload_inertia = rotation * Matrix3::from_diagonal(&pl.inertia_kg_m2) * rotation.transpose();
+        t += 0.5 * pl.mass_kg * v_payload.norm_squared() + 0.5 * omega.dot(&(payload_inertia * omega));
         Ok(t)
     }
 
@@ -588,6 +644,47 @@ mod tests {
         let expected = mdot * s.rates - dt_dp;
         let velocity_terms = t.bias - t.gravity;
         assert!((velocity_terms - expected).amax() < 1e-3 * expected.amax().max(1.0), "{velocity_terms} vs {expected}");
+    }
+
+    /// A heavy payload off the platform's centre against physics, as the bare platform is:
+    /// energy kept in free flight, G_x the potential's gradient, the velocity products Lagrange's
+    /// from M_x by finite differences, M_x the bodies' kinetic energy, and the holding forces
+    /// carrying its weight too.
+    #[test]
+    fn a_payload_off_centre_obeys_the_same_physics() {
+        let payload = Payload { mass_kg: 500.0, inertia_kg_m2: Vector3::new(40.0, 60.0, 80.0), com_m: Vector3::new(0.3, -0.2, 0.4) };
+        let m = model().with_payload(payload);
+        let s0 = PlantState { pose: Vector6::new(0.05, -0.05, 2.5, 0.02, 0.01, 0.0), rates: Vector6::new(0.2, 0.1, 2.5, 0.1, -0.1, 0.2) };
+        let rk = Rk4Integrator::new(m.clone(), 1e-4);
+        let (mut s, e0, mut worst) = (s0, total_energy(&m, &s0), 0.0f64);
+        for _ in 0..500 {
+            s = rk.advance(&s, &Vector6::zeros(), 1e-3).unwrap();
+            worst = worst.max(((total_energy(&m, &s) - e0) / e0).abs());
+        }
+        assert!(worst < 1e-6, "relative energy drift {worst:e}");
+        let pose = Vector6::new(-0.2, 0.15, 2.8, 0.1, -0.05, 0.2);
+        let t = m.task_space_terms(&PlantState { pose, rates: s0.rates }).unwrap();
+        let fd = potential_gradient(&m, &pose);
+        assert!((t.gravity - fd).amax() < 1e-4 * fd.amax(), "{} vs {fd}", t.gravity);
+        let h = 1e-6;
+        let mass = |p: Vector6<f64>| m.task_space_terms(&PlantState::at_rest(p)).unwrap().mass_matrix;
+        let mdot = (mass(pose + s0.rates * h) - mass(pose - s0.rates * h)) / (2.0 * h);
+        let dt_dp = Vector6::from_fn(|k, _| {
+            let d = Vector6::from_fn(|i, _| if i == k { h } else { 0.0 });
+            0.5 * s0.rates.dot(&((mass(pose + d) - mass(pose - d)) / (2.0 * h) * s0.rates))
+        });
+        let expected = mdot * s0.rates - dt_dp;
+        assert!((t.bias - t.gravity - expected).amax() < 1e-3 * expected.amax(), "{} vs {expected}", t.bias - t.gravity);
+        let state = PlantState { pose, rates: s0.rates };
+        let (bodies, matrix) = (m.kinetic_energy_of_bodies(&state).unwrap(), m.kinetic_energy(&state).unwrap());
+        assert!((bodies - matrix).abs() < 1e-9 * bodies && bodies > model().kinetic_energy_of_bodies(&state).unwrap(), "{bodies} vs {matrix}");
+        let vertical = |d: &PlatformDynamics| {
+            let tau = d.holding_forces(&holding_pose()).unwrap();
+            let j = crate::kinematics::jacobian(d.rig(), &holding_pose());
+            (0..6).map(|i| tau[i] * j[(i, 2)]).sum::<f64>()
+        };
+        let carried = vertical(&m) - vertical(&model());
+        assert!((carried / (500.0 * Rig::paper().gravity_m_s2) - 1.0).abs() < 1e-9, "the legs carry {carried} N more");
     }
 
     proptest! {

@@ -15,7 +15,7 @@ pub mod actuator;
 pub mod actuator_file;
 mod plant;
 
-pub use dynamics::{DynamicsError, PlantState, PlatformDynamics, Rk4Integrator, DEFAULT_STEP_S};
+pub use dynamics::{DynamicsError, Payload, PlantState, PlatformDynamics, Rk4Integrator, DEFAULT_STEP_S};
 pub use actuator::{ActuatorParams, LegActuator};
 pub use actuator_file::{actuator_flag, load_actuator, ActuatorError, ActuatorSpec, LegActuators, LegOverride};
 pub use plant::{LegMeasurement, Plant};

@@ -68,6 +68,13 @@ impl Plant {
         }
     }
 
+    /// The plant with a payload on its platform (before `with_actuators`, whose drives then hold
+    /// it too).
+    pub fn with_payload(mut self, payload: crate::Payload) -> Plant {
+        self.integrator.dynamics = self.integrator.dynamics.clone().with_payload(payload);
+        self
+    }
+
     /// The plant with an actuator per leg (`None`: ideal), each at rest holding the platform
     /// where it is (holding nothing at a pose where that cannot be computed: the plant's own
     /// steps then say why).
