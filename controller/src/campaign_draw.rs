@@ -4,9 +4,11 @@
 //!
 //! `[parameters]` keys (TOML's dotted keys, so `sensor.position_noise_m = { ... }` is the table
 //! `sensor` with the entry `position_noise_m`):
-//! - `plant_mass_scale`, `feedback_delay_cycles` (0..=64 periods, fractions allowed);
+//! - `plant_mass_scale`, `feedback_delay_cycles` (0..=64 periods, fractions allowed),
+//!   `feedback_jitter_cycles` (0..=1: each period's latch moves by up to half this either way);
 //! - `sensor.position_noise_m`, `sensor.velocity_noise_m_s` (the drives' reports' standard
-//!   deviations), `sensor.lost_feedback_rate` (the share of the cycles whose report is lost);
+//!   deviations), `sensor.lost_feedback_rate` (the share of the cycles whose report is lost),
+//!   `sensor.resolution_m` (positions reported in whole steps of it: a coarser encoder);
 //! - `start_offset.x_m`, `start_offset.y_m`, `start_offset.z_m`: the platform starts this far off
 //!   the reference's first pose (at rest);
 //! - `payload.mass_kg`, `payload.inertia_kg_m2` (each principal moment, about its centre),
@@ -117,10 +119,12 @@ impl Parameter {
 
 
 /// The parameters besides the actuators' and the gains'.
-pub const PARAMETERS: [&str; 13] = [
+pub const PARAMETERS: [&str; 15] = [
     "plant_mass_scale",
     "feedback_delay_cycles",
+    "feedback_jitter_cycles",
     "sensor.position_noise_m",
+    "sensor.resolution_m",
     "sensor.velocity_noise_m_s",
     "sensor.lost_feedback_rate",
     "start_offset.x_m",
@@ -191,10 +195,13 @@ pub fn resolve(parameters: &[Parameter], values: &[f64], actuator: Option<&Actua
             ["plant_mass_scale"] => options.plant_mass_scale = v,
             ["feedback_delay_cycles"] if !(0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&v) => return bad(&format!("is outside 0..={MAX_FEEDBACK_DELAY_CYCLES}")),
             ["feedback_delay_cycles"] => options.feedback_delay_cycles = v,
+            ["feedback_jitter_cycles"] if !(0.0..=1.0).contains(&v) => return bad("is outside 0..=1"),
+            ["feedback_jitter_cycles"] => options.feedback_jitter_cycles = v,
             ["sensor", _] if !non_negative => return bad("must be >= 0"),
             ["sensor", "position_noise_m"] => options.sensor.position_sd_m = v,
             ["sensor", "velocity_noise_m_s"] => options.sensor.velocity_sd_m_s = v,
             ["sensor", "lost_feedback_rate"] if v > 1.0 => return bad("is a share: at most 1"),
+            ["sensor", "resolution_m"] => options.sensor.resolution_m = v,
             ["sensor", _] => options.sensor.lost_rate = v,
             ["start_offset", axis] if !v.is_finite() => return bad(&format!("({axis}) must be finite")),
             ["start_offset", "x_m"] => start_offset[0] = v,

@@ -55,7 +55,7 @@ fn a_parameter_that_names_nothing_is_refused_naming_it() {
 fn the_sensors_noise_and_losses_are_what_they_say() {
     let rig = Rig::paper();
     let start = PlantState::at_rest(crate::trajectory::PaperTrajectory::new(None).pose(0.0).pose);
-    let sensor = SensorNoise { position_sd_m: 2e-5, velocity_sd_m_s: 1e-3, lost_rate: 0.2, seed: 9 };
+    let sensor = SensorNoise { position_sd_m: 2e-5, velocity_sd_m_s: 1e-3, lost_rate: 0.2, resolution_m: 0.0, seed: 9 };
     let reports = |sensor: SensorNoise| {
         let mut plant = SimulatedPlant::new(&rig, start, 1e-3, SimOptions { sensor, ..SimOptions::default() }).unwrap();
         let truth = plant.plant.measure().unwrap();
@@ -102,4 +102,50 @@ fn a_payload_weighs_on_the_plant_alone() {
     assert!(error_with(300.0) > 1.05 * error_with(0.0), "{runs:?}");
     let e = Campaign::from_toml_str("laws = [\"pid\"]\nduration_s = 2.0\n[parameters]\npayload.mass_kg = { fixed = -1.0 }\n", "p.toml").unwrap_err();
     assert!(e.contains("p.toml: run 0: payload.mass_kg -1 must be >= 0"), "{e}");
+}
+
+/// A coarser encoder reports whole steps of its resolution, within half a step of the truth.
+#[test]
+fn a_coarse_resolution_reports_whole_steps() {
+    let rig = Rig::paper();
+    let start = PlantState::at_rest(crate::trajectory::PaperTrajectory::new(None).pose(0.0).pose);
+    let sensor = SensorNoise { resolution_m: 1e-3, ..SensorNoise::default() };
+    let mut plant = SimulatedPlant::new(&rig, start, 1e-3, SimOptions { sensor, quantise: false, ..SimOptions::default() }).unwrap();
+    let truth = plant.plant.measure().unwrap();
+    let mut r = Readings::empty(0);
+    plant.read(0, &mut r).unwrap();
+    for (leg, s) in r.feedback.iter().enumerate() {
+        let q = s.unwrap().q;
+        assert!(((q * 1e3).round() - q * 1e3).abs() < 1e-9 && (q - truth.q[leg]).abs() <= 0.5e-3, "leg {}: {q} (true {})", leg + 1, truth.q[leg]);
+    }
+}
+
+/// A jittered delay: each sample's latch lies within half the jitter of the delay's, spread
+/// evenly over it, and the law is told each sample's own lead; without jitter, the delay's.
+#[test]
+fn a_jittered_delay_latches_each_sample_where_it_says() {
+    let rig = Rig::paper();
+    let start = PlantState::at_rest(crate::trajectory::PaperTrajectory::new(None).pose(0.0).pose);
+    let leads = |jitter: f64| {
+        let options = SimOptions { feedback_delay_cycles: 1.5, feedback_jitter_cycles: jitter, sensor: SensorNoise { seed: 3, ..SensorNoise::default() }, ..SimOptions::default() };
+        let mut plant = SimulatedPlant::new(&rig, start, 1e-3, options).unwrap();
+        let mut r = Readings::empty(0);
+        let mut out = Vec::new();
+        for k in 0..2000 {
+            plant.read(k, &mut r).unwrap();
+            if k >= 3 {
+                assert_eq!(r.latched_cycle, k - 1, "one whole period old, then the fraction");
+                out.push(r.latched_lead_s / 1e-3);
+            }
+            plant.write(k, &Vector6::from_element(3000.0)).unwrap();
+        }
+        out
+    };
+    let jittered = leads(0.4);
+    assert!(jittered.iter().all(|f| (0.3 - 1e-12..=0.7 + 1e-12).contains(f)), "within 0.5 ± 0.2");
+    let mean = jittered.iter().sum::<f64>() / jittered.len() as f64;
+    let below = jittered.iter().filter(|f| **f < 0.5).count() as f64 / jittered.len() as f64;
+    assert!((mean - 0.5).abs() < 0.01 && (below - 0.5).abs() < 0.05, "mean {mean}, share below 0.5 {below}");
+    assert!(leads(0.0).iter().all(|f| (f - 0.5).abs() < 1e-12));
+    assert!(SimulatedPlant::new(&rig, start, 1e-3, SimOptions { feedback_jitter_cycles: 1.5, ..SimOptions::default() }).is_err());
 }

@@ -27,6 +27,9 @@ pub struct SimOptions {
     pub integrator_step_s: f64,
     /// The feedback is this many periods old (fractions allowed: 0.3 = latched 0.3 T before t_k).
     pub feedback_delay_cycles: f64,
+    /// Each period's latch moves by up to half this many periods either way about the delay's
+    /// (uniformly, within that period: 0..=1), drawn per cycle from `sensor.seed`.
+    pub feedback_jitter_cycles: f64,
     /// Quantise positions, velocities and forces exactly as the PDOs do.
     pub quantise: bool,
     /// The plant's masses and inertias are the rig's times this (the controller's model keeps
@@ -54,12 +57,15 @@ pub struct SensorNoise {
     pub position_sd_m: f64,
     pub velocity_sd_m_s: f64,
     pub lost_rate: f64,
+    /// A coarser encoder than the PDO's count: the position reported in whole steps of this (m;
+    /// 0: the PDO's resolution alone).
+    pub resolution_m: f64,
     pub seed: u64,
 }
 
 impl SensorNoise {
     fn is_quiet(&self) -> bool {
-        self.position_sd_m == 0.0 && self.velocity_sd_m_s == 0.0 && self.lost_rate == 0.0
+        self.position_sd_m == 0.0 && self.velocity_sd_m_s == 0.0 && self.lost_rate == 0.0 && self.resolution_m == 0.0
     }
 
     /// (lost, position noise, velocity noise) of one leg's report in one cycle.
@@ -77,7 +83,7 @@ pub const PLANT_MASS_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 
 impl Default for SimOptions {
     fn default() -> SimOptions {
-        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None, sensor: SensorNoise::default(), payload: hexapod_plant::Payload::default() }
+        SimOptions { integrator_step_s: hexapod_plant::dynamics::DEFAULT_STEP_S, feedback_delay_cycles: 0.0, feedback_jitter_cycles: 0.0, quantise: true, plant_mass_scale: 1.0, quantise_forces: true, record_ground_truth: false, actuator: None, sensor: SensorNoise::default(), payload: hexapod_plant::Payload::default() }
     }
 }
 
@@ -85,6 +91,8 @@ impl Default for SimOptions {
 pub enum SimError {
     #[error("--feedback-delay-cycles: between 0 and {MAX_FEEDBACK_DELAY_CYCLES} periods, got {0}")]
     DelayTooLong(f64),
+    #[error("feedback_jitter_cycles: between 0 and 1 period, got {0}")]
+    Jitter(f64),
     #[error("--plant-mass-scale: between {lo} and {hi}, got {0}", lo = PLANT_MASS_SCALE_RANGE.0, hi = PLANT_MASS_SCALE_RANGE.1)]
     MassScale(f64),
     #[error("the initial state: {0}")]
@@ -99,10 +107,12 @@ pub struct SimulatedPlant {
     period_s: f64,
     period_ns: u64,
     /// Ring buffer of latched feedback, so the controller can see it N periods late: at t_k, or,
-    /// with a fractional delay n + f, at t_k − f·T (latched inside the period before).
-    latched: [(u64, Measurement); MAX_FEEDBACK_DELAY_CYCLES + 2],
+    /// with a fractional delay n + f, at t_k − f·T (latched inside the period before); each
+    /// with the f it was latched at.
+    latched: [(u64, Measurement, f64); MAX_FEEDBACK_DELAY_CYCLES + 2],
     whole_cycles: u64,
     fraction: f64,
+    jitter: f64,
     /// The forces acting since the last write (the ground truth's).
     applied: Vector6<f64>,
     /// `(t_k ns, truth at t_k)` while room lasts (reserved by `run_from`).
@@ -127,6 +137,10 @@ impl SimulatedPlant {
         if !(d.is_finite() && (0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&d)) {
             return Err(SimError::DelayTooLong(d));
         }
+        let jitter = options.feedback_jitter_cycles;
+        if !(0.0..=1.0).contains(&jitter) {
+            return Err(SimError::Jitter(jitter));
+        }
         let scale = options.plant_mass_scale;
         if !(scale.is_finite() && (PLANT_MASS_SCALE_RANGE.0..=PLANT_MASS_SCALE_RANGE.1).contains(&scale)) {
             return Err(SimError::MassScale(scale));
@@ -142,7 +156,7 @@ impl SimulatedPlant {
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0, sensor: options.sensor, quantise: options.quantise })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0, 0.0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, jitter, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0, sensor: options.sensor, quantise: options.quantise })
     }
 
     pub fn state(&self) -> PlantState {
@@ -179,6 +193,21 @@ impl SimulatedPlant {
         }
     }
 
+    /// Whether a period's latch falls inside it (a fractional delay, or a jittered one) rather
+    /// than at its t_k.
+    fn latches_inside_periods(&self) -> bool {
+        self.fraction != 0.0 || self.jitter != 0.0
+    }
+
+    /// The f of the latch for t_k: the delay's, moved by the jitter's draw, within the period.
+    fn latch_fraction(&self, cycle: u64) -> f64 {
+        if self.jitter == 0.0 {
+            return self.fraction;
+        }
+        let u = bridge::split_mix::SplitMix64(self.sensor.seed ^ 0x6A09_E667_F3BC_C909 ^ cycle.wrapping_mul(0xBB67_AE85_84CA_A73B)).next_unit();
+        (self.fraction + self.jitter * (u - 0.5)).clamp(0.0, 1.0 - 1e-9)
+    }
+
     /// A leg's report as it arrives: with the sensors' noise (quantised again as the PDO carries
     /// it), or None when this cycle's is lost.
     fn reported(&self, cycle: u64, leg: usize, q: f64, qd: f64) -> Option<(f64, f64)> {
@@ -186,11 +215,13 @@ impl SimulatedPlant {
             return Some((q, qd));
         }
         let (lost, dq, dqd) = self.sensor.draw(cycle, leg);
+        let res = self.sensor.resolution_m;
+        let q = if res > 0.0 { ((q + dq) / res).round() * res } else { q + dq };
         let s = &self.plant.scaling;
         match (lost, self.quantise) {
             (true, _) => None,
-            (false, true) => Some((s.quantise_position(q + dq), s.quantise_velocity(qd + dqd))),
-            (false, false) => Some((q + dq, qd + dqd)),
+            (false, true) => Some((s.quantise_position(q), s.quantise_velocity(qd + dqd))),
+            (false, false) => Some((q, qd + dqd)),
         }
     }
 
@@ -218,16 +249,16 @@ impl PlantPort for SimulatedPlant {
     fn read(&mut self, cycle: u64, r: &mut Readings) -> Result<(), PortError> {
         self.keep_ground_truth(cycle);
         let n = self.latched.len();
-        if self.fraction == 0.0 {
+        if !self.latches_inside_periods() {
             let m = self.plant.measure()?;
-            self.latched[cycle as usize % n] = (cycle, Measurement { q: m.q, qd: m.qd });
+            self.latched[cycle as usize % n] = (cycle, Measurement { q: m.q, qd: m.qd }, 0.0);
         }
         let delay = self.whole_cycles;
-        let (latched_cycle, seen) = if cycle < delay { (0, self.latched[0].1) } else { self.latched[((cycle - delay) as usize) % n] };
+        let (latched_cycle, seen, lead) = if cycle < delay { (0, self.latched[0].1, 0.0) } else { self.latched[((cycle - delay) as usize) % n] };
         r.clear(cycle * self.period_ns);
         r.latched_cycle = latched_cycle;
         // Before the first fractional latch the feedback is the initial state (t = 0).
-        r.latched_lead_s = if latched_cycle > 0 { self.fraction * self.period_s } else { 0.0 };
+        r.latched_lead_s = if latched_cycle > 0 { lead * self.period_s } else { 0.0 };
         for leg in 0..LEGS {
             let latched_ns = latched_cycle * self.period_ns;
             r.feedback[leg] = self.reported(cycle, leg, seen.q[leg], seen.qd[leg]).map(|(q, qd)| LegSample { q, qd, latched_ns, received_ns: latched_ns });
@@ -252,18 +283,19 @@ impl PlantPort for SimulatedPlant {
         if self.peak_force_n.is_some_and(|peak| applied.iter().zip(peak).any(|(f, peak)| f.abs() >= peak)) {
             self.cycles_at_force_limit += 1;
         }
-        if self.fraction == 0.0 {
+        if !self.latches_inside_periods() {
             self.plant.advance(&applied, self.period_s)?;
             self.keep_delivered(None);
             return Ok(());
         }
         // A fractional delay: latch at t_{k+1} − f·T, inside this period.
-        let before = (1.0 - self.fraction) * self.period_s;
+        let f = self.latch_fraction(cycle + 1);
+        let before = (1.0 - f) * self.period_s;
         self.plant.advance(&applied, before)?;
         let delivered_before = self.plant.delivered_forces().map(|f| (f, before));
         let m = self.plant.measure()?;
         let n = self.latched.len();
-        self.latched[(cycle + 1) as usize % n] = (cycle + 1, Measurement { q: m.q, qd: m.qd });
+        self.latched[(cycle + 1) as usize % n] = (cycle + 1, Measurement { q: m.q, qd: m.qd }, f);
         self.plant.advance(&applied, self.period_s - before)?;
         self.keep_delivered(delivered_before);
         Ok(())

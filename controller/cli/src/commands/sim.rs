@@ -297,7 +297,7 @@ pub fn main(a: Args) -> Outcome {
         check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
     let actuator = hexapod_plant::actuator_flag(a.actuator.as_deref())?;
-    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some(), actuator, sensor: Default::default(), payload: Default::default() };
+    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, feedback_jitter_cycles: 0.0, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some(), actuator, sensor: Default::default(), payload: Default::default() };
     let replay = replay_timing(&a.replay)?;
     let modelled = match &a.bus.bus_model {
         Some(spec) => {
