@@ -24,9 +24,9 @@ if [ $((${#recordings[@]} + ${#guest[@]})) -gt 0 ] && command -v apt-get > /dev/
   [ ${#recordings[@]} -eq 0 ] || install "${recordings[@]}"
   [ ${#guest[@]} -eq 0 ] || install --no-install-recommends "${guest[@]}"
 fi
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, canopen, hyperqueue, mcap" 2> /dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, canopen, hyperqueue, mcap, polars" 2> /dev/null; then
   echo "provision: python venv $venv from PyPI"
   python3 -m venv "$venv"
-  "$venv/bin/pip" install -q python-can msgpack canopen hyperqueue mcap
+  "$venv/bin/pip" install -q python-can msgpack canopen hyperqueue mcap polars
 fi
 echo "provision: done"

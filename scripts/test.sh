@@ -53,7 +53,7 @@ export HIL_BIN_DIR="$(pwd)/target/debug"
 export HIL_TEST_BUILD_JSON="$(pwd)/target/test-build.json"
 
 # The tests run on a quiet machine: the installs end first.
-phase "the Debian packages and the python venv from PyPI (python-can, canopen, hyperqueue, mcap): waiting for scripts/provision.sh"
+phase "the Debian packages and the python venv from PyPI (python-can, canopen, hyperqueue, mcap, polars): waiting for scripts/provision.sh"
 provision_status=0
 wait "$provision" || provision_status=$?
 cat target/provision.log
@@ -106,7 +106,9 @@ phase "a 200-run campaign as HyperQueue tasks on two workers (chunks of 25 runs,
 rm -rf target/campaign-hq target/campaign-direct
 campaign=(--spec protocol/campaigns/timing.toml --runs 200 --duration 1.2)
 "$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-hq --engine hyperqueue --hq-workers 2 --hq-chunk 25 --python "$venv/bin/python" > target/campaign-hq.log 2>&1 || { cat target/campaign-hq.log; exit 1; }
-"$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null
+"$HIL_BIN_DIR"/controller campaign "${campaign[@]}" --out target/campaign-direct 2> /dev/null > target/campaign-direct.log
+# What the controller said of it against runs.csv read by polars.
+"$venv/bin/python" scripts/check_campaign.py target/campaign-direct target/campaign-direct.log
 cmp target/campaign-hq/runs.csv target/campaign-direct/runs.csv && echo "campaign-hq: $(($(wc -l < target/campaign-direct/runs.csv) - 1)) rows on two HyperQueue workers, equal to the campaign on all cores"
 # Again with a worker lost mid-campaign (its connection to the server cut once two chunks are
 # done): the server reruns its task on the other; the script fails unless a chunk started twice.
