@@ -178,8 +178,15 @@ impl Campaign {
         if self.duration_s <= METRICS_AFTER_S {
             return Err(format!("{file}: duration_s: {} s ends before the metrics' window (t ≥ {METRICS_AFTER_S} s) opens: a run must be longer", self.duration_s));
         }
+        let (rig, start) = (Rig::paper(), PaperTrajectory::new(None).pose(0.0).pose);
         for run in 0..self.runs {
-            self.setup(run, &Gains::paper()).map_err(|e| format!("{file}: run {run}: {e}"))?;
+            let setup = self.setup(run, &Gains::paper()).map_err(|e| format!("{file}: run {run}: {e}"))?;
+            // The start the platform must reach: every leg within its stroke.
+            let pose = start + setup.start_offset;
+            let strokes = bridge::kinematics::inverse_kinematics(&rig, &pose).map_err(|e| format!("{file}: run {run}: start_offset: {e}"))?.strokes;
+            if let Some(leg) = (0..6).find(|&i| !(rig.stroke_min_m..=rig.stroke_max_m).contains(&strokes[i])) {
+                return Err(format!("{file}: run {run}: start_offset: leg {} would start at a stroke of {:.4} m, outside [{}, {}] m", leg + 1, strokes[leg], rig.stroke_min_m, rig.stroke_max_m));
+            }
         }
         Ok(())
     }
@@ -229,7 +236,13 @@ pub fn run_one(c: &Campaign, rig: &Rig, gains: &Gains, law: LawKind, run: u64) -
     let setup = c.setup(run, gains)?;
     let mut cycle = ControlCycle::new(rig.clone(), Law::new(law, &setup.gains, rig), PaperTrajectory::new(None), PERIOD_S, METRICS_AFTER_S);
     if setup.gains != *gains {
-        cycle.check_run(c.cycles()).map_err(|e| format!("run {run}, {} with its drawn gains: {e}", law.name()))?;
+        // Gains a band reaches that break the law's assumptions are a result, not a crash of
+        // the campaign: the run is a row that never started, saying why.
+        if let Err(e) = cycle.check_run(c.cycles()) {
+            let h = Headline::of(&cycle.metrics);
+            let nothing = CampaignRow { run, law, values: c.draw(run), mean_abs_force_step_n: h.mean_abs_force_step_n, max_joint_error_m: h.max_joint_error_m, max_sync_error: h.max_sync_error, max_position_error_m: h.max_position_error_m, max_force_n: h.max_force_n, time_at_force_limit_s: 0.0, ended_at_s: 0.0, stop_reason: String::new() };
+            return Ok(CampaignRow { stop_reason: format!("not run: its drawn gains break the law's assumptions: {e}"), ..nothing });
+        }
     }
     let start = PlantState::at_rest(cycle.trajectory.pose(0.0).pose + setup.start_offset);
     let (plant, stopped) = sim::run_from_to_stop(&mut cycle, setup.options, c.cycles(), start).map_err(|e| format!("run {run}, {}: {e}", law.name()))?;
@@ -359,6 +372,16 @@ pub fn rows_from_csv(c: &Campaign, text: &str, name: &str) -> Result<Vec<Campaig
             ended_at_s: number(2 + p + 7)?,
             stop_reason: record[2 + p + 8].to_string(),
         });
+    }
+    // Every (run, law) of the campaign exactly once: the report describes this campaign.
+    let mut seen = std::collections::BTreeSet::new();
+    for r in &rows {
+        if !c.laws.contains(&r.law) || r.run >= c.runs || !seen.insert((r.run, r.law.name())) {
+            return Err(format!("{name}: run {} of {} is not this campaign's, or there twice ({} runs of {})", r.run, r.law.name(), c.runs, c.laws.iter().map(|l| l.name()).collect::<Vec<_>>().join(", ")));
+        }
+    }
+    if seen.len() as u64 != c.runs * c.laws.len() as u64 {
+        return Err(format!("{name}: {} rows for {} runs of {} laws", seen.len(), c.runs, c.laws.len()));
     }
     Ok(rows)
 }

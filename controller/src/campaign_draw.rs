@@ -23,7 +23,7 @@ use hexapod_plant::ActuatorSpec;
 use nalgebra::Vector6;
 
 use crate::gains::Gains;
-use crate::sim::{SensorNoise, SimOptions, MAX_FEEDBACK_DELAY_CYCLES};
+use crate::sim::{SensorNoise, SimOptions, MAX_FEEDBACK_DELAY_CYCLES, PLANT_MASS_SCALE_RANGE};
 
 /// A parameter's distribution; `min`/`max` cut a draw (a normal friction stays ≥ 0).
 #[derive(Debug, Clone, PartialEq)]
@@ -185,13 +185,14 @@ pub fn resolve(parameters: &[Parameter], values: &[f64], actuator: Option<&Actua
     let mut start_offset = Vector6::zeros();
     let (mut every_leg, mut legs) = (toml::Table::new(), vec![toml::Table::new(); 6]);
     let mut gain_table = toml::Table::try_from(gains).map_err(|e| e.to_string())?;
-    let mut scaled_gains = false;
+    let mut scaled_gains = Vec::new();
     for (p, &v) in parameters.iter().zip(values) {
         let name = p.name.as_str();
         let bad = |rule: &str| Err(format!("{name} {v} {rule}"));
         let non_negative = v.is_finite() && v >= 0.0;
         match name.split('.').collect::<Vec<_>>()[..] {
             ["plant_mass_scale"] if !(v > 0.0 && v.is_finite()) => return bad("must be > 0"),
+            ["plant_mass_scale"] if !(PLANT_MASS_SCALE_RANGE.0..=PLANT_MASS_SCALE_RANGE.1).contains(&v) => return bad(&format!("is outside {}..={}", PLANT_MASS_SCALE_RANGE.0, PLANT_MASS_SCALE_RANGE.1)),
             ["plant_mass_scale"] => options.plant_mass_scale = v,
             ["feedback_delay_cycles"] if !(0.0..=MAX_FEEDBACK_DELAY_CYCLES as f64).contains(&v) => return bad(&format!("is outside 0..={MAX_FEEDBACK_DELAY_CYCLES}")),
             ["feedback_delay_cycles"] => options.feedback_delay_cycles = v,
@@ -224,14 +225,14 @@ pub fn resolve(parameters: &[Parameter], values: &[f64], actuator: Option<&Actua
                 let gain = gain_table.get_mut(law).and_then(|t| t.get_mut(field)).ok_or_else(|| format!("{name}: the {law} gains have no {field}"))?;
                 let base = gain.as_float().ok_or_else(|| format!("{name}: {law}.{field} is not a number"))?;
                 *gain = toml::Value::Float(base * v);
-                scaled_gains = true;
+                scaled_gains.push(format!("{name} = {v}"));
             }
             _ => return Err(format!("{name}: not a parameter")),
         }
     }
-    let gains = match scaled_gains {
-        false => *gains,
-        true => Gains::from_toml_str(&toml::to_string(&gain_table).map_err(|e| e.to_string())?, "parameters.gain_factor").map_err(|e| e.to_string())?,
+    let gains = match scaled_gains.is_empty() {
+        true => *gains,
+        false => Gains::from_toml_str(&toml::to_string(&gain_table).map_err(|e| e.to_string())?, "parameters.gain_factor").map_err(|e| format!("{}: the gains it gives: {e}", scaled_gains.join(", ")))?,
     };
     options.actuator = match actuator {
         None => None,

@@ -36,7 +36,9 @@ fn a_parameter_that_names_nothing_is_refused_naming_it() {
         ("actuator.leg.7.coulomb_n = { fixed = 1.0 }\n", "parameters.actuator.leg.7.coulomb_n: is not a parameter"),
         ("gain_factor.lqr.k = { fixed = 1.0 }\n", "parameters.gain_factor.lqr.k: is not a parameter"),
         ("gain_factor.pid.kq = { fixed = 1.0 }\n", "gain_factor.pid.kq: the pid gains have no kq"),
-        ("gain_factor.pid.kp = { fixed = -1.0 }\n", "pid.kp"),
+        ("gain_factor.pid.kp = { fixed = -1.0 }\n", "gain_factor.pid.kp = -1: the gains it gives: "),
+        ("plant_mass_scale = { fixed = 6.0 }\n", "plant_mass_scale 6 is outside 0.2..=5"),
+        ("start_offset.z_m = { fixed = 5.0 }\n", "run 0: start_offset: "),
         ("sensor.lost_feedback_rate = { fixed = 1.5 }\n", "sensor.lost_feedback_rate 1.5 is a share: at most 1"),
         ("sensor.position_noise_m = { normal = [0.0, 1e-5] }\n", "sensor.position_noise_m -"),
         ("sensor.colour = { fixed = 1.0 }\n", "parameters.sensor.colour: is not a parameter"),
@@ -110,13 +112,16 @@ fn a_coarse_resolution_reports_whole_steps() {
     let rig = Rig::paper();
     let start = PlantState::at_rest(crate::trajectory::PaperTrajectory::new(None).pose(0.0).pose);
     let sensor = SensorNoise { resolution_m: 1e-3, ..SensorNoise::default() };
-    let mut plant = SimulatedPlant::new(&rig, start, 1e-3, SimOptions { sensor, quantise: false, ..SimOptions::default() }).unwrap();
-    let truth = plant.plant.measure().unwrap();
+    let mut plant = SimulatedPlant::new(&rig, start, 1e-3, SimOptions { sensor, ..SimOptions::default() }).unwrap();
+    let truth = plant.plant.legs().unwrap();
+    let count = plant.plant.scaling.position_m_per_increment;
     let mut r = Readings::empty(0);
     plant.read(0, &mut r).unwrap();
     for (leg, s) in r.feedback.iter().enumerate() {
         let q = s.unwrap().q;
-        assert!(((q * 1e3).round() - q * 1e3).abs() < 1e-9 && (q - truth.q[leg]).abs() <= 0.5e-3, "leg {}: {q} (true {})", leg + 1, truth.q[leg]);
+        // A whole millimetre, as the PDO's count carries it (within half a count of it).
+        assert!(((q * 1e3).round() - q * 1e3).abs() * 1e-3 <= count / 2.0 + 1e-15 && (q - truth.q[leg]).abs() <= 0.5e-3 + count, "leg {}: {q} (true {})", leg + 1, truth.q[leg]);
+        assert!((q - truth.q[leg]).abs() > 10.0 * count, "leg {}: {q} is the PDO's count of the truth, not a millimetre step", leg + 1);
     }
 }
 
@@ -147,5 +152,11 @@ fn a_jittered_delay_latches_each_sample_where_it_says() {
     let below = jittered.iter().filter(|f| **f < 0.5).count() as f64 / jittered.len() as f64;
     assert!((mean - 0.5).abs() < 0.01 && (below - 0.5).abs() < 0.05, "mean {mean}, share below 0.5 {below}");
     assert!(leads(0.0).iter().all(|f| (f - 0.5).abs() < 1e-12));
+    // At a whole-period delay the window cannot reach before the period: it lies after, [0, 0.4].
+    let mut plant = SimulatedPlant::new(&rig, start, 1e-3, SimOptions { feedback_delay_cycles: 1.0, feedback_jitter_cycles: 0.4, ..SimOptions::default() }).unwrap();
+    let fs: Vec<f64> = (1..2000).map(|k| plant.latch_fraction(k)).collect();
+    let mean = fs.iter().sum::<f64>() / fs.len() as f64;
+    assert!(fs.iter().all(|f| (0.0..=0.4).contains(f)) && (mean - 0.2).abs() < 0.01, "mean {mean}");
+    let _ = plant.read(0, &mut Readings::empty(0));
     assert!(SimulatedPlant::new(&rig, start, 1e-3, SimOptions { feedback_jitter_cycles: 1.5, ..SimOptions::default() }).is_err());
 }

@@ -81,6 +81,9 @@ pub fn wilson(k: usize, n: usize) -> (f64, f64) {
 /// An empirical CDF as a staircase through at most `steps` evenly spaced quantiles.
 fn cdf_points(sorted: &[f64], steps: usize) -> Vec<(f64, f64)> {
     let n = sorted.len();
+    if n == 0 {
+        return Vec::new();
+    }
     let step = n.div_ceil(steps.max(1)).max(1);
     let mut points = Vec::new();
     let mut below = 0.0;
@@ -173,6 +176,15 @@ fn worst_runs<'a>(c: &Campaign, rows: &[&'a CampaignRow], count: usize) -> Vec<&
     v
 }
 
+/// Four significant digits, whatever the scale (a noise of 1e-6 m, a stiffness of 1e8 N/m).
+fn significant(v: f64) -> String {
+    match v.abs() {
+        0.0 => "0".into(),
+        a if !(1e-3..1e5).contains(&a) => format!("{v:.3e}"),
+        a => format!("{v:.*}", (3 - a.log10().floor() as i64).max(0) as usize),
+    }
+}
+
 fn distribution_words(d: &Distribution) -> String {
     match d {
         Distribution::Fixed(x) => format!("fixed {x}"),
@@ -258,7 +270,7 @@ fn worst_section(c: &Campaign, laws: &[LawResults], dir: &str) -> String {
         for r in worst_runs(c, &l.rows, 5) {
             h.push_str(&format!("<tr><td>{}</td>", r.run));
             for v in &r.values {
-                h.push_str(&format!("<td>{v:.4}</td>"));
+                h.push_str(&format!("<td>{}</td>", significant(*v)));
             }
             let why = if r.stop_reason.is_empty() { "ran to the end" } else { &r.stop_reason };
             let command = format!("controller sim --campaign {dir} --run {}", r.run);

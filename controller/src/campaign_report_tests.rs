@@ -34,6 +34,8 @@ fn quantiles_intervals_and_cdfs() {
     assert!(p.len() <= 400 && p.windows(2).all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1), "a staircase, rising");
     assert_eq!(p.last(), Some(&(999.0, 1.0)));
     assert_eq!(cdf_points(&[7.0], 200), vec![(7.0, 0.0), (7.0, 1.0)]);
+    assert!(cdf_points(&[], 200).is_empty());
+    assert_eq!((significant(1e-6), significant(1.23456e8), significant(0.812345), significant(150.0), significant(0.0)), ("1.000e-6".into(), "1.235e8".into(), "0.8123".into(), "150.0".into(), "0".into()));
 }
 
 fn row(run: u64, law: LawKind, mass: f64, joint_mm: f64, stopped: Option<f64>) -> CampaignRow {
@@ -100,10 +102,18 @@ fn a_bad_tolerance_is_refused_naming_it() {
 /// runs.csv read back gives the rows that wrote it, every number to the bit.
 #[test]
 fn rows_read_back_from_csv_are_the_rows_written() {
-    let c = two_law_campaign("");
+    let c = Campaign { runs: 1, ..two_law_campaign("") };
     let rows = vec![row(0, LawKind::Pid, 0.8123456789012345, 3.3, None), row(0, LawKind::Asstc, 0.8123456789012345, 2.0, Some(1.25))];
-    let back = campaign::rows_from_csv(&c, &campaign::csv(&c, &rows), "runs.csv").unwrap();
+    let text = campaign::csv(&c, &rows);
+    let back = campaign::rows_from_csv(&c, &text, "runs.csv").unwrap();
     assert_eq!(back, rows);
+    // Another campaign's file: a gap, a law it does not have, a row twice.
+    let e = campaign::rows_from_csv(&Campaign { runs: 2, ..c.clone() }, &text, "runs.csv").unwrap_err();
+    assert!(e.contains("runs.csv: 2 rows for 2 runs of 2 laws"), "{e}");
+    let e = campaign::rows_from_csv(&Campaign { laws: vec![LawKind::Pid], ..c.clone() }, &text, "runs.csv").unwrap_err();
+    assert!(e.contains("run 0 of asstc is not this campaign's"), "{e}");
+    let twice = campaign::csv(&c, &[rows[0].clone(), rows[0].clone()]);
+    assert!(campaign::rows_from_csv(&c, &twice, "runs.csv").unwrap_err().contains("or there twice"));
     let e = campaign::rows_from_csv(&c, "run,law\n", "runs.csv").unwrap_err();
     assert!(e.contains("runs.csv: the header"), "{e}");
 }

@@ -199,13 +199,16 @@ impl SimulatedPlant {
         self.fraction != 0.0 || self.jitter != 0.0
     }
 
-    /// The f of the latch for t_k: the delay's, moved by the jitter's draw, within the period.
-    fn latch_fraction(&self, cycle: u64) -> f64 {
+    /// The f of the latch for t_k: uniform over a window of the jitter's width about the delay's
+    /// f, the window moved inside the period where it would leave it (a whole-period delay's
+    /// jitter only ever adds to it).
+    pub(crate) fn latch_fraction(&self, cycle: u64) -> f64 {
         if self.jitter == 0.0 {
             return self.fraction;
         }
         let u = bridge::split_mix::SplitMix64(self.sensor.seed ^ 0x6A09_E667_F3BC_C909 ^ cycle.wrapping_mul(0xBB67_AE85_84CA_A73B)).next_unit();
-        (self.fraction + self.jitter * (u - 0.5)).clamp(0.0, 1.0 - 1e-9)
+        let lo = (self.fraction - self.jitter / 2.0).max(0.0).min(1.0 - self.jitter);
+        (lo + self.jitter * u).min(1.0 - 1e-9)
     }
 
     /// A leg's report as it arrives: with the sensors' noise (quantised again as the PDO carries

@@ -477,8 +477,9 @@ pub struct Rk4Integrator {
 
 /// Two RK4 steps per 1 ms control period. The platform's motion under forces held over a period
 /// is smooth: at this step RK4's error over a period is far below the encoders' 0.15 µm count
-/// (`default_step_error_is_far_below_an_encoder_count`), and the closed loop's figures equal
-/// those at 0.1 ms (ten steps, five times the work) to 1e-9 m. Actuators sub-step on their own.
+/// (`default_step_error_is_far_below_an_encoder_count`), and the closed loop's printed Table 3
+/// analogue equals that at 0.1 ms (ten steps, five times the work; docs/model-and-laws.md has
+/// the differences). Actuators sub-step on their own.
 pub const DEFAULT_STEP_S: f64 = 5e-4;
 
 impl Rk4Integrator {
@@ -801,7 +802,7 @@ mod tests {
         assert!(order > 3.5 && order < 4.5, "observed order {order} ({e1:e}, {e2:e})");
     }
 
-    /// The default step against a step 50 times finer, over a second of fast motion under large
+    /// The default step against a step 50 times finer, over 0.2 s of fast motion under large
     /// forces (legs at 1 m/s, spin at 0.5 rad/s): the pose differs by far less than one encoder
     /// count of the paper's rig (1/6.5536e6 m), so the sensors cannot tell the two apart.
     #[test]

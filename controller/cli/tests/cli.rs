@@ -597,7 +597,7 @@ fn a_campaign_reports_the_share_inside_its_tolerance_and_reports_again_with_anot
     assert!(ok && said.contains("4 inside the tolerance (50.0 %") && !said.contains("rows/s"), "{said}{err}");
     assert_eq!(std::fs::read_to_string(dir.join("runs.csv")).unwrap(), rows, "nothing ran");
     assert!(std::fs::read_to_string(dir.join("report.html")).unwrap().contains("pid 50.0 %"));
-    for (flag, says) in [("max_joint_error=1", "--tolerance.max_joint_error: is not a metric"), ("max_joint_error_m=-1", "-1")] {
+    for (flag, says) in [("max_joint_error=1", "--tolerance.max_joint_error: is not a metric"), ("max_joint_error_m=-1", "must be a positive number, got -1")] {
         let (ok, _, err) = run(&["campaign", "--out", dir.to_str().unwrap(), "--report-only", &format!("--tolerance={flag}")]);
         assert!(!ok && err.contains("--tolerance") && err.contains(says), "{err}");
     }

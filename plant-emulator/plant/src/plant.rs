@@ -165,11 +165,12 @@ impl Plant {
     }
 
     /// The platform's step through the actuators: the integrator's, or shorter where a screw is
-    /// stiff against its leg's share of the platform (a sixth of its mass).
+    /// stiff against its leg's share of the platform (a sixth of its mass), or a brake engaged.
     fn actuated_step_s(&self) -> f64 {
         let share_kg = self.rig().platform_mass_kg / LEGS as f64;
         let Some(a) = &self.actuators else { return self.integrator.step_s };
-        (0..LEGS).map(|i| a.params.leg(i).coupled_step_s(share_kg)).fold(self.integrator.step_s, f64::min)
+        let longest = if self.brakes.iter().any(|b| b.is_some()) { self.integrator.step_s.min(BRAKED_STEP_S) } else { self.integrator.step_s };
+        (0..LEGS).map(|i| a.params.leg(i).coupled_step_s(share_kg)).fold(longest, f64::min)
     }
 
     pub fn brake_engaged(&self, leg: usize) -> bool {

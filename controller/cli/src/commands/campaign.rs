@@ -268,7 +268,9 @@ fn progress_line(done: u64, total: u64, elapsed: Duration) -> String {
 /// a task run twice at once (its worker lost, the task rerun elsewhere) or killed mid-write never
 /// leaves a torn file for the merge.
 fn write(path: &Path, text: &str) -> Result<(), String> {
-    let partial = path.with_extension(format!("partial.{}", std::process::id()));
+    // Its own name on any host sharing the directory: the pid and the clock's nanoseconds.
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    let partial = path.with_extension(format!("partial.{}.{nanos}", std::process::id()));
     std::fs::write(&partial, text).and_then(|()| std::fs::rename(&partial, path)).map_err(|e| {
         let _ = std::fs::remove_file(&partial);
         format!("{}: {e}", path.display())
