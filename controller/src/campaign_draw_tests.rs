@@ -160,3 +160,36 @@ fn a_jittered_delay_latches_each_sample_where_it_says() {
     let _ = plant.read(0, &mut Readings::empty(0));
     assert!(SimulatedPlant::new(&rig, start, 1e-3, SimOptions { feedback_jitter_cycles: 1.5, ..SimOptions::default() }).is_err());
 }
+
+/// Each jittered sample is the plant where it was at its own instant, t_k − (1 + f)·T: a plant
+/// walked there on its own under the same held forces reads the same (to the PDO's count), and
+/// one that assumed the delay's f instead does not.
+#[test]
+fn a_jittered_sample_is_the_plant_at_its_own_instant() {
+    let rig = Rig::paper();
+    let start = PlantState::at_rest(crate::trajectory::PaperTrajectory::new(None).pose(0.0).pose);
+    let options = SimOptions { feedback_delay_cycles: 1.5, feedback_jitter_cycles: 0.4, sensor: SensorNoise { seed: 3, ..SensorNoise::default() }, ..SimOptions::default() };
+    let mut plant = SimulatedPlant::new(&rig, start, 1e-3, options).unwrap();
+    let forces = Vector6::from_element(3000.0);
+    let mut reference = hexapod_plant::Plant::new(&rig, start, hexapod_plant::DEFAULT_STEP_S, true);
+    let applied = reference.applied_forces(&forces);
+    let (mut at_s, mut r) = (0.0, Readings::empty(0));
+    let (mut worst, mut worst_if_fixed) = (0.0f64, 0.0f64);
+    for k in 0..300 {
+        plant.read(k, &mut r).unwrap();
+        if k >= 3 {
+            let instant = r.latched_cycle as f64 * 1e-3 - r.latched_lead_s;
+            reference.advance(&applied, instant - at_s).unwrap();
+            at_s = instant;
+            let truth = reference.measure().unwrap();
+            let seen = r.feedback[0].unwrap().q;
+            worst = worst.max((seen - truth.q[0]).abs());
+            let fixed = r.latched_cycle as f64 * 1e-3 - 0.5e-3;
+            worst_if_fixed = worst_if_fixed.max((seen - truth.q[0] - truth.qd[0] * (fixed - instant)).abs());
+        }
+        plant.write(k, &forces).unwrap();
+    }
+    let count = reference.scaling.position_m_per_increment;
+    assert!(worst <= 2.0 * count, "a sample {worst:e} m off the plant at its instant");
+    assert!(worst_if_fixed > 50.0 * count, "the delay's own f would read {worst_if_fixed:e} m off: the jitter must show");
+}
