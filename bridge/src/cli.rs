@@ -362,3 +362,15 @@ pub fn parsed_line(command: &clap::Command, matches: &clap::ArgMatches) -> Strin
     args(&command, matches, true, &mut line);
     line
 }
+
+/// Writes a file whole or not at all: the text goes to a file of its own beside it first (named
+/// by the pid and the clock's nanoseconds, so hosts sharing the directory never pick the same)
+/// and is renamed over `path`. A reader polling for the file (a ready file), or a merge after a
+/// task that ran twice at once or died mid-write, never sees it torn.
+pub fn write_whole(path: &std::path::Path, text: &str) -> std::io::Result<()> {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    let partial = path.with_extension(format!("partial.{}.{nanos}", std::process::id()));
+    std::fs::write(&partial, text).and_then(|()| std::fs::rename(&partial, path)).inspect_err(|_| {
+        let _ = std::fs::remove_file(&partial);
+    })
+}

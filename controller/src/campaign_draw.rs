@@ -101,11 +101,7 @@ impl Parameter {
     /// The value of run `run`: from (seed, run, index) alone.
     pub fn draw(&self, seed: u64, run: u64, index: u64) -> f64 {
         let mut rng = SplitMix64(seed ^ run.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ (index + 1).wrapping_mul(0xABC9_8388_FB8F_AC03));
-        let mut gauss = || {
-            // Box–Muller; 1 − u keeps the logarithm's argument in (0, 1].
-            let (u, v) = (1.0 - rng.next_unit(), rng.next_unit());
-            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-        };
+        let mut gauss = || rng.next_gaussian_pair().0;
         let x = match &self.distribution {
             Distribution::Fixed(x) => *x,
             Distribution::Uniform { lo, hi } => lo + (hi - lo) * rng.next_unit(),

@@ -71,10 +71,10 @@ impl SensorNoise {
     /// (lost, position noise, velocity noise) of one leg's report in one cycle.
     fn draw(&self, cycle: u64, leg: usize) -> (bool, f64, f64) {
         let mut rng = bridge::split_mix::SplitMix64(self.seed ^ cycle.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (leg as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F));
+        // Always one draw for the loss, so the noise of a cycle is the same at any loss rate.
         let lost = rng.next_unit() < self.lost_rate;
-        let (u, v) = (1.0 - rng.next_unit(), rng.next_unit());
-        let (r, a) = ((-2.0 * u.ln()).sqrt(), std::f64::consts::TAU * v);
-        (lost, self.position_sd_m * r * a.cos(), self.velocity_sd_m_s * r * a.sin())
+        let (g1, g2) = rng.next_gaussian_pair();
+        (lost, self.position_sd_m * g1, self.velocity_sd_m_s * g2)
     }
 }
 
@@ -128,7 +128,6 @@ pub struct SimulatedPlant {
     peak_force_n: Option<[f64; 6]>,
     cycles_at_force_limit: u64,
     sensor: SensorNoise,
-    quantise: bool,
 }
 
 impl SimulatedPlant {
@@ -156,7 +155,7 @@ impl SimulatedPlant {
         // Before the first cycle the "old" feedback is the initial state (the bus has been quiet).
         let m0 = Measurement { q: m0.q, qd: m0.qd };
         let (whole_cycles, fraction) = (d.floor() as u64, d - d.floor());
-        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0, 0.0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, jitter, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0, sensor: options.sensor, quantise: options.quantise })
+        Ok(SimulatedPlant { plant, period_s, period_ns: (period_s * 1e9).round() as u64, latched: [(0, m0, 0.0); MAX_FEEDBACK_DELAY_CYCLES + 2], whole_cycles, fraction, jitter, applied: Vector6::zeros(), ground_truth: Vec::new(), delivered: Vec::new(), last_delivered: None, overload_reported: 0, peak_force_n: options.actuator.map(|a| a.0.map(|p| p.peak_force_n)), cycles_at_force_limit: 0, sensor: options.sensor })
     }
 
     pub fn state(&self) -> PlantState {
@@ -221,7 +220,7 @@ impl SimulatedPlant {
         let res = self.sensor.resolution_m;
         let q = if res > 0.0 { ((q + dq) / res).round() * res } else { q + dq };
         let s = &self.plant.scaling;
-        match (lost, self.quantise) {
+        match (lost, self.plant.quantise) {
             (true, _) => None,
             (false, true) => Some((s.quantise_position(q), s.quantise_velocity(qd + dqd))),
             (false, false) => Some((q, qd + dqd)),

@@ -328,8 +328,7 @@ fn run_emulator(cli: &Cli, rig: Rig, bus: &bridge::cli::BusChoice) -> Result<(),
     // Ready: everything of the drives' set-up done (telemetry, stall probes), their loop next.
     eprintln!("plant-emulator: {} {} ({})", plant_emulator::READY_LINE, transport.name(), if cli.lockstep { "lockstep" } else { "real time" });
     if let Some(path) = &cli.ready_file {
-        let partial = path.with_extension("partial");
-        std::fs::write(&partial, format!("{}\n", transport.name())).and_then(|()| std::fs::rename(&partial, path)).map_err(|e| format!("--ready-file {}: {e}", path.display()))?;
+        bridge::cli::write_whole(path, &format!("{}\n", transport.name())).map_err(|e| format!("--ready-file {}: {e}", path.display()))?;
     }
     let (wall_before, cpu_before) = (bridge::timing::now_ns(), bridge::timing::thread_cpu_ns());
     let report = emulator.run(transport.as_mut(), &stop).map_err(|e| e.to_string());

@@ -18,6 +18,14 @@ impl SplitMix64 {
         (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
+    /// Two independent standard normal draws: Box–Muller on two uniforms (1 − u keeps the
+    /// logarithm's argument in (0, 1]).
+    pub fn next_gaussian_pair(&mut self) -> (f64, f64) {
+        let (u, v) = (1.0 - self.next_unit(), self.next_unit());
+        let (r, a) = ((-2.0 * u.ln()).sqrt(), std::f64::consts::TAU * v);
+        (r * a.cos(), r * a.sin())
+    }
+
     /// True with probability `p` (never when `p` is 0).
     pub fn chance(&mut self, p: f64) -> bool {
         p > 0.0 && self.next_unit() <= p

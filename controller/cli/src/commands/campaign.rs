@@ -264,17 +264,10 @@ fn progress_line(done: u64, total: u64, elapsed: Duration) -> String {
     format!("campaign: {done}/{total} rows, {rate:.1} rows/s, {left}")
 }
 
-/// Whole or not at all: the text goes to a file of its own first and is renamed over `path`, so
-/// a task run twice at once (its worker lost, the task rerun elsewhere) or killed mid-write never
-/// leaves a torn file for the merge.
+/// Whole or not at all (`write_whole`): a task run twice at once (its worker lost, the task rerun
+/// elsewhere) or killed mid-write never leaves a torn file for the merge.
 fn write(path: &Path, text: &str) -> Result<(), String> {
-    // Its own name on any host sharing the directory: the pid and the clock's nanoseconds.
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
-    let partial = path.with_extension(format!("partial.{}.{nanos}", std::process::id()));
-    std::fs::write(&partial, text).and_then(|()| std::fs::rename(&partial, path)).map_err(|e| {
-        let _ = std::fs::remove_file(&partial);
-        format!("{}: {e}", path.display())
-    })
+    bridge::cli::write_whole(path, text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// `controller sim --campaign DIR --run K`: run K again, its rows printed as runs.csv has them
