@@ -3,9 +3,10 @@
 implementation independent of the Rust writer) and checks it against the same run's
 `--trace FILE.csv` (and `--bus-log FILE`):
 
-- the five channels and their JSON schemas: /controller (hexapod.ControllerCycle), /plant
+- the five channels and their protobuf schemas, decoded by the schemas inside the file
+  (mcap-protobuf-support, Google's protobuf runtime): /controller (hexapod.ControllerCycle), /plant
   (hexapod.PlantTruth), /can (hexapod.CanFrame), /log (foxglove.Log), /platform
-  (foxglove.SceneUpdate);
+  (foxglove.SceneUpdate); the chunks compressed;
 - /controller: one message per cycle, log times t_k = t0 + k·T in order (t0: 0 in a plain sim, the
   modelled bus's clock at cycle 0, the controller's clock in a real-time run), t_s = k·T, every
   value equal to the trace's (latched_s is the trace's t_s);
@@ -15,7 +16,8 @@ implementation independent of the Rust writer) and checks it against the same ru
   each t_k's delivered forces equal to the trace's delivered1..6 of the period before;
 - /platform: every tenth cycle, the base, the platform and six legs; each leg's drawn length
   changes as its measured stroke does (the geometry follows the measurement);
-- /can: one message per frame of the bus log, same identifiers, in order; /log: the run's end in
+- /can: a bus cycle's frames per message, one frame per frame of the bus log, same identifiers, in
+  order; /log: the run's end in
   words, and with a bus the six drives' boot-up and "Operation enabled";
 - the run's metadata and summary.json.
 
@@ -28,6 +30,7 @@ import math
 import sys
 
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 ARRAYS = ["q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "forces", "pose_error"]
 # The trace's column stem of each (forces are force1..force6 there).
@@ -42,10 +45,29 @@ def fail(what):
 def check_schema(summary, topics, topic, name, required):
     channel = topics[topic]
     schema = summary.schemas[channel.schema_id]
-    if channel.message_encoding != "json" or schema.encoding != "jsonschema" or schema.name != name:
-        fail(f"{topic}: message encoding {channel.message_encoding}, schema {schema.name} ({schema.encoding}), expected json / {name}")
-    properties = json.loads(schema.data)["properties"]
-    missing = [k for k in required if k not in properties]
+    if channel.message_encoding != "protobuf" or schema.encoding != "protobuf" or schema.name != name:
+        fail(f"{topic}: message encoding {channel.message_encoding}, schema {schema.name} ({schema.encoding}), expected protobuf / {name}")
+    return required
+
+
+def to_dict(message):
+    """A decoded protobuf message as plain values: repeated fields as lists, an unset field with
+    presence (proto3 optional, a message) as None."""
+    out = {}
+    for field in message.DESCRIPTOR.fields:
+        value = getattr(message, field.name)
+        is_message = field.type == field.TYPE_MESSAGE
+        if field.is_repeated:
+            out[field.name] = [to_dict(v) for v in value] if is_message else list(value)
+        elif field.has_presence and not message.HasField(field.name):
+            out[field.name] = None
+        else:
+            out[field.name] = to_dict(value) if is_message else value
+    return out
+
+
+def check_fields(topic, message, required):
+    missing = [k for k in required if k not in message.DESCRIPTOR.fields_by_name]
     if missing:
         fail(f"{topic}: the schema lacks {missing}")
 
@@ -54,22 +76,34 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
     with open(trace_path, newline="") as f:
         trace = list(csv.DictReader(f))
     with open(mcap_path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         if summary is None:
             fail("no summary section: the file was not finished")
         topics = {c.topic: c for c in summary.channels.values()}
-        expected = {"/controller", "/plant", "/can", "/log", "/platform"}
-        if set(topics) != expected:
-            fail(f"channels {sorted(topics)}, expected {sorted(expected)}")
-        check_schema(summary, topics, "/controller", "hexapod.ControllerCycle", ["cycle", "t_s", "latched_s", "flags"] + ARRAYS)
-        check_schema(summary, topics, "/plant", "hexapod.PlantTruth", ["sync", "t_s", "pose", "rates", "q", "applied_forces", "delivered_forces", "motor_q"])
-        check_schema(summary, topics, "/can", "hexapod.CanFrame", ["id", "function", "node", "text", "cia402_state", "sdo_index", "emcy_words"])
-        check_schema(summary, topics, "/log", "foxglove.Log", ["timestamp", "level", "message", "name", "file", "line"])
-        check_schema(summary, topics, "/platform", "foxglove.SceneUpdate", ["deletions", "entities"])
+        # A channel is in the file once it has a message: /can with a bus, /plant with the plant's truth.
+        known = {"/controller", "/plant", "/can", "/log", "/platform"}
+        needed = {"/controller", "/log", "/platform"} | ({"/can"} if bus_log is not None else set())
+        if not needed <= set(topics) <= known:
+            fail(f"channels {sorted(topics)}, expected {sorted(needed)} and at most {sorted(known)}")
+        expected = set(topics)
+        schemas = {
+            "/controller": ("hexapod.ControllerCycle", ["cycle", "t_s", "latched_s", "flags"] + ARRAYS),
+            "/plant": ("hexapod.PlantTruth", ["sync", "t_s", "pose", "rates", "q", "applied_forces", "delivered_forces", "motor_q"]),
+            "/can": ("hexapod.CanFrames", ["offset_ns", "id", "flags", "data", "function", "node"]),
+            "/log": ("foxglove.Log", ["timestamp", "level", "message", "name", "file", "line"]),
+            "/platform": ("foxglove.SceneUpdate", ["deletions", "entities"]),
+        }
+        required = {t: check_schema(summary, topics, t, *schemas[t]) for t in expected}
+        compressions = {c.compression for c in summary.chunk_indexes}
+        if compressions != {"zstd"}:
+            fail(f"chunks compressed {sorted(compressions)}, expected zstd")
         by_topic = {t: [] for t in expected}
-        for _, channel, m in reader.iter_messages(log_time_order=True):
-            by_topic[channel.topic].append((m.log_time, json.loads(m.data)))
+        for _, channel, m, decoded in reader.iter_decoded_messages(log_time_order=True):
+            if required[channel.topic] is not None:
+                check_fields(channel.topic, decoded, required[channel.topic])
+                required[channel.topic] = None
+            by_topic[channel.topic].append((m.log_time, to_dict(decoded)))
         messages = by_topic["/controller"]
         if len(messages) != len(trace):
             fail(f"{len(messages)} /controller messages, the trace has {len(trace)} cycles")
@@ -96,18 +130,19 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
                     if msg[name][leg] != float(row[column]):
                         fail(f"cycle {cycle}: {name}[{leg}] = {msg[name][leg]}, the trace's {column} is {row[column]}")
             measured[log_time] = msg["q"]
-        plant = by_topic["/plant"]
+        plant = by_topic.get("/plant", [])
         compared = 0
         delivered_compared = 0
         for log_time, truth in plant:
-            sensed = truth["q"] if truth["motor_q"] is None else truth["motor_q"]
-            if log_time in measured and sensed is not None and int(trace[0]["cycle"]) == 0 and t0 == 0:
+            # Empty arrays: not there (no actuators; a pose the kinematics could not place).
+            sensed = truth["motor_q"] or truth["q"]
+            if log_time in measured and sensed and int(trace[0]["cycle"]) == 0 and t0 == 0:
                 worst = max(abs(a - b) for a, b in zip(sensed, measured[log_time]))
                 if worst > 1e-6:
                     fail(f"/plant at {log_time} ns: true {'motor-side ' if truth['motor_q'] else ''}strokes {sensed} vs measured {measured[log_time]} ({worst * 1e6:.2f} µm apart)")
                 compared += 1
             if log_time in delivered:
-                if truth["motor_q"] is None or truth["delivered_forces"] != delivered[log_time]:
+                if not truth["motor_q"] or truth["delivered_forces"] != delivered[log_time]:
                     fail(f"/plant at {log_time} ns: delivered forces {truth['delivered_forces']} (motor_q {truth['motor_q']}), the trace's of the period before {delivered[log_time]}")
                 delivered_compared += 1
         if delivered and delivered_compared < len(delivered) - 1:
@@ -130,13 +165,16 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
             drift = max(abs((l - l0) - (s - s0)) for l, l0, s, s0 in zip(lengths, first_lengths, q, first_q))
             if drift > 1e-6:
                 fail(f"/platform at {log_time}: leg lengths moved {drift * 1e6:.2f} µm off the measured strokes")
-        can = by_topic["/can"]
+        # /can: a bus cycle's frames a message; one (instant, frame) per frame.
+        can = [(t + batch["offset_ns"][i], {k: batch[k][i] for k in ("id", "data", "function", "node")}) for t, batch in by_topic.get("/can", []) for i in range(len(batch["id"]))]
+        if [t for t, _ in can] != sorted(t for t, _ in can):
+            fail("/can: frames not in time order")
         if bus_log is not None:
             logged = [int(line.split()[2].split("#")[0], 16) for line in open(bus_log)]
             if [m["id"] for _, m in can] != logged:
                 fail(f"/can: {len(can)} frames, the bus log {len(logged)}, or not the same identifiers in order")
             functions = collections.Counter(m["function"] for _, m in can)
-            undecoded = [m["text"] for _, m in can if m["function"] == "undecoded" and m["id"] != 0x77F]
+            undecoded = [f"{m['id']:#x}#{m['data'].hex()}" for _, m in can if m["function"] == "undecoded" and m["id"] != 0x77F]
             if undecoded:
                 fail(f"/can: undecoded frames other than the controller's heartbeat: {undecoded[:5]}")
         log = [m["message"] for _, m in by_topic["/log"]]

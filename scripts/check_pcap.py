@@ -76,8 +76,11 @@ def log_frames(path):
 
 def mcap_frames(path):
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
     with open(path, "rb") as f:
-        frames = [(m.log_time, json.loads(m.data)["id"]) for _, _, m in make_reader(f).iter_messages(topics=["/can"])]
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        # hexapod.CanFrames: a bus cycle's frames a message, each at its offset from the message's time.
+        frames = [(m.log_time + offset, can_id) for _, _, m, batch in reader.iter_decoded_messages(topics=["/can"]) for offset, can_id in zip(batch.offset_ns, batch.id)]
     return [(t, i, function_of_id(i)) for t, i in frames], None
 
 

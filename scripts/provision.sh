@@ -2,7 +2,8 @@
 # What the test command's later phases need from outside the Rust toolchain, fetched and installed
 # in one go: Debian's tshark and chromium (scripts/recordings-check.sh), qemu, a kernel with
 # SocketCAN, busybox and iproute2 (scripts/vcan-tests.sh), and the python venv from PyPI
-# (python-can, msgpack, canopen, hyperqueue, mcap). scripts/test.sh starts it beside the
+# (python-can, msgpack, canopen, hyperqueue, mcap, mcap-protobuf-support, polars) and the node
+# packages (scripts/node). scripts/test.sh starts it beside the
 # workspace's build, which needs none of it; each phase still installs what is missing itself.
 #   scripts/provision.sh VENV_DIR
 set -euo pipefail
@@ -24,9 +25,14 @@ if [ $((${#recordings[@]} + ${#guest[@]})) -gt 0 ] && command -v apt-get > /dev/
   [ ${#recordings[@]} -eq 0 ] || install "${recordings[@]}"
   [ ${#guest[@]} -eq 0 ] || install --no-install-recommends "${guest[@]}"
 fi
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, canopen, hyperqueue, mcap, polars" 2> /dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, canopen, hyperqueue, mcap, mcap_protobuf, polars" 2> /dev/null; then
   echo "provision: python venv $venv from PyPI"
   python3 -m venv "$venv"
-  "$venv/bin/pip" install -q python-can msgpack canopen hyperqueue mcap polars
+  "$venv/bin/pip" install -q python-can msgpack canopen hyperqueue mcap mcap-protobuf-support polars
+fi
+# Foxglove's TypeScript client and MCAP reader (scripts/live-check.sh), pinned by the lock file.
+if [ ! -d scripts/node/node_modules/@foxglove/ws-protocol ]; then
+  echo "provision: node packages from npm (scripts/node)"
+  npm ci --prefix scripts/node --no-audit --no-fund --ignore-scripts > /dev/null
 fi
 echo "provision: done"

@@ -11,7 +11,8 @@
 #  2. frames both ways with a real python-can peer, the controller against python-canopen
 #     LocalNode drives, python-canopen's LSS master commissioning our drives; recordings read by
 #     the field's own readers (scripts/recordings-check.sh: MCAP by the Python mcap reader against
-#     the CSV trace, pcap by tshark against the bus log); commissioning a rig by LSS with the
+#     the CSV trace, pcap by tshark against the bus log); the live view watched by Foxglove's
+#     TypeScript client, MCAP read by its reader (scripts/live-check.sh); commissioning a rig by LSS with the
 #     binaries (scripts/commission-demo.sh, scripts/commission-repeat.sh); a real-time run's host
 #     check and the drives' stamp lag (scripts/preflight-check.sh)
 #  3. telemetry relayed over Zenoh between two network namespaces (scripts/remote-tests.sh), and
@@ -53,7 +54,7 @@ export HIL_BIN_DIR="$(pwd)/target/debug"
 export HIL_TEST_BUILD_JSON="$(pwd)/target/test-build.json"
 
 # The tests run on a quiet machine: the installs end first.
-phase "the Debian packages and the python venv from PyPI (python-can, canopen, hyperqueue, mcap, polars): waiting for scripts/provision.sh"
+phase "the Debian packages, the python venv from PyPI (python-can, canopen, hyperqueue, mcap, polars) and the node packages from npm: waiting for scripts/provision.sh"
 provision_status=0
 wait "$provision" || provision_status=$?
 cat target/provision.log
@@ -82,6 +83,9 @@ HIL_PYTHON="$(pwd)/$venv/bin/python" cargo test --workspace --locked --test tran
 
 phase "recordings read by the field's tools: MCAP (Python mcap reader), pcap (tshark's CANopen dissector)"
 scripts/recordings-check.sh "$venv/bin/python"
+
+phase "the live view (--live) watched by Foxglove's own client, recordings read by its reader (scripts/live-check.sh)"
+scripts/live-check.sh "$venv/bin/python"
 
 phase "commissioning a rig by LSS with the binaries: commission, again (nothing to do), check, a lockstep run"
 scripts/commission-demo.sh

@@ -1,16 +1,17 @@
-//! A run as an MCAP recording (`--mcap FILE`, `hil_report::recording`): each cycle on
+//! A run on its channels (`hil_report::recording`), into an MCAP file (`--mcap FILE`) and/or
+//! served live (`controller sim --live --pace 1`: played at the pace of real time): each cycle on
 //! `/controller`, the plant's truth on `/plant` (a simulation's, the modelled drives'), the bus
 //! on `/can` with what it tells on `/log`, the platform in 3D on `/platform`, the summary and
 //! the latency report. Log times are the run's clock: virtual in a simulation (0 at cycle 0, or
 //! the modelled bus's clock), the controller's CLOCK_MONOTONIC in real time.
 
-use std::path::Path;
+use std::time::{Duration, Instant};
 
 use bridge::canopen::BusConfig;
 use bridge::frame::Frame;
 use bridge::telemetry::{ControllerSample, PlantSample};
 use hil_report::mcap::McapError;
-use hil_report::recording::{RecordingSetup, RunRecorder};
+use hil_report::recording::{Outputs, RecordingError, RecordingSetup, RunRecorder};
 use hil_report::report::LatencyReport;
 
 use crate::cycle::{ControlCycle, CycleRecord};
@@ -56,9 +57,19 @@ enum Event {
     Frame(usize),
 }
 
-/// Writes the recording to `path`, every topic's messages merged in log-time order. Returns the
-/// messages written per topic (controller, plant, can, log, platform).
-pub fn write_run(path: &Path, r: &RunRecording) -> Result<[u64; 5], McapError> {
+/// How a finished run's messages are played to a live viewer: `pace` × real time (1: as the run
+/// went), after waiting up to `wait_for_viewer` for one to subscribe to `/controller`.
+#[derive(Debug, Clone, Copy)]
+pub struct Pacing {
+    pub pace: f64,
+    pub wait_for_viewer: Option<Duration>,
+}
+
+/// Puts the run on its channels into `outputs`, every topic's messages merged in log-time order
+/// (paced by `pacing`, else at once). Returns the messages logged per topic (controller, plant,
+/// can, log, platform).
+/// `announce` is told of the live server once it serves.
+pub fn write_run(outputs: &Outputs, r: &RunRecording, pacing: Option<Pacing>, announce: impl FnOnce(&hil_report::live::LiveServer)) -> Result<[u64; 5], RecordingError> {
     let period_ns = (r.cycle.period_s * 1e9).round() as u64;
     let trace = r.cycle.trace();
     let owned: Vec<ControllerSample>;
@@ -85,15 +96,30 @@ pub fn write_run(path: &Path, r: &RunRecording) -> Result<[u64; 5], McapError> {
     events.extend(r.frames.iter().enumerate().map(|(i, (t, _))| (*t, Event::Frame(i))));
     events.sort_by_key(|(t, _)| *t);
     let setup = RecordingSetup { rig: r.cycle.rig.clone(), bus: r.bus.clone(), node: "controller".into(), timed: r.samples.is_some() };
-    let mut rec = RunRecorder::create(path, setup)?;
+    let mut rec = RunRecorder::create(outputs, setup)?;
+    if let Some(live) = rec.live() {
+        announce(live);
+        if let Some(wait) = pacing.and_then(|p| p.wait_for_viewer) {
+            live.wait_for_subscriber("/controller", wait);
+        }
+    }
+    let first_ns = events.first().map_or(r.t0_ns, |(t, _)| *t);
+    let start = Instant::now();
     for (t, event) in &events {
+        if let Some(p) = pacing {
+            let due = start + Duration::from_secs_f64((t - first_ns) as f64 * 1e-9 / p.pace);
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
         match *event {
-            Event::Controller(i) => rec.controller(*t, &samples[i], latched[i])?,
-            Event::Plant(i) => rec.plant(*t, &r.ground_truth[i].1)?,
-            Event::Frame(i) => rec.frame(*t, &r.frames[i].1)?,
+            Event::Controller(i) => rec.controller(*t, &samples[i], latched[i]),
+            Event::Plant(i) => rec.plant(*t, &r.ground_truth[i].1),
+            Event::Frame(i) => rec.frame(*t, &r.frames[i].1),
         }
     }
     let end_ns = events.last().map_or(r.t0_ns, |(t, _)| *t);
-    let summary = serde_json::to_value(r.summary).map_err(|source| McapError::Encode { path: path.to_path_buf(), topic: "summary.json".into(), source })?;
-    rec.finish(r.t0_ns, period_ns, end_ns, &summary, r.latency)
+    let summary = serde_json::to_value(r.summary).map_err(|source| McapError::Encode { path: outputs.mcap.unwrap_or(std::path::Path::new("live")).to_path_buf(), what: "summary.json".into(), source })?;
+    Ok(rec.finish(r.t0_ns, period_ns, end_ns, &summary, r.latency)?)
 }

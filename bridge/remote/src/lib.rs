@@ -223,6 +223,8 @@ pub struct RemoteMonitorOptions {
     pub report: Option<PathBuf>,
     /// An MCAP recording per rig (named as `record`), the platform drawn with `rig`.
     pub mcap: Option<PathBuf>,
+    /// One rig's channels served live here (from its first sample on).
+    pub live: Option<std::net::SocketAddr>,
     pub rig: bridge::Rig,
     pub idle_timeout: Duration,
     pub status: bool,
@@ -275,9 +277,10 @@ pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Res
             let Some((rig_prefix, stream)) = key.rsplit_once('/') else { continue };
             if !rigs.contains_key(rig_prefix) {
                 let mut rig = RigMonitor::new(rig_prefix, per_rig(&opts.record, &opts.pattern, rig_prefix), opts.report.is_some())?;
-                if let Some(path) = per_rig(&opts.mcap, &opts.pattern, rig_prefix) {
-                    rig = rig.with_mcap(&path, &opts.rig)?;
-                }
+                let mcap = per_rig(&opts.mcap, &opts.pattern, rig_prefix);
+                // One live server serves one rig's channels: with a pattern, the first rig heard.
+                let live = if rigs.is_empty() { opts.live } else { None };
+                rig = rig.with_channels(&hil_report::recording::Outputs { mcap: mcap.as_deref(), live }, &opts.rig, "hil-bridge monitor")?;
                 rigs.insert(rig_prefix.to_string(), rig);
             }
             let rig = rigs.get_mut(rig_prefix).unwrap();

@@ -9,7 +9,9 @@
 
 pub mod findings;
 pub mod html;
+pub mod live;
 pub mod mcap;
+pub mod messages;
 pub mod monitor;
 pub mod plot;
 pub mod recording;

@@ -1,12 +1,15 @@
-//! MCAP recordings (the ROS 2 bag format Foxglove, Lichtblick and PlotJuggler open): JSON
-//! messages on topics with JSON schemas, the run's summary as metadata and as an attachment.
-//! Log times are the run's own clock (virtual in a simulation), in ns.
+//! MCAP recordings (the file Foxglove, Lichtblick and PlotJuggler open) through Foxglove's SDK:
+//! a context's channels into a file of zstd chunks, the run's summary as metadata and
+//! attachments. `read_messages`: a recording's messages decoded by the schemas inside it
+//! (prost-reflect, not our encoder), for tests and checks. Log times are the run's own clock.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
+use foxglove::{Context, FoxgloveError, McapWriterHandle};
 use serde::Serialize;
 
 #[derive(Debug, thiserror::Error)]
@@ -14,128 +17,126 @@ pub enum McapError {
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: MCAP: {source}")]
-    Mcap { path: PathBuf, source: mcap::McapError },
-    #[error("{path}: topic {topic}: {source}")]
-    Encode { path: PathBuf, topic: String, source: serde_json::Error },
+    Sdk { path: PathBuf, source: FoxgloveError },
+    #[error("{path}: {what}: {source}")]
+    Encode { path: PathBuf, what: String, source: serde_json::Error },
 }
 
-/// A topic of a recording (from `McapRecording::json_topic`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Topic {
-    index: usize,
-    channel: u16,
-}
-
-/// An MCAP file being written; `finish` writes its summary (a file not finished is not readable
-/// to the end).
-pub struct McapRecording {
+/// An MCAP file taking every channel of a context; `finish` writes its summary (a file not
+/// finished is not readable to the end). A write that fails mid-run (a full disk) is reported
+/// by `finish`.
+pub struct McapFile {
     path: PathBuf,
-    writer: mcap::Writer<BufWriter<File>>,
-    topics: Vec<String>,
-    /// Messages written per topic (the sequence numbers).
-    sequence: Vec<u32>,
-    /// One message's JSON, reused.
-    buffer: Vec<u8>,
+    handle: McapWriterHandle<BufWriter<File>>,
 }
 
-impl McapRecording {
-    pub fn create(path: &Path) -> Result<McapRecording, McapError> {
+impl McapFile {
+    pub fn create(ctx: &Arc<Context>, path: &Path) -> Result<McapFile, McapError> {
         let file = File::create(path).map_err(|source| McapError::Io { path: path.to_path_buf(), source })?;
-        let options = mcap::WriteOptions::new().profile("");
-        let writer = mcap::Writer::with_options(BufWriter::new(file), options).map_err(|source| McapError::Mcap { path: path.to_path_buf(), source })?;
-        Ok(McapRecording { path: path.to_path_buf(), writer, topics: Vec::new(), sequence: Vec::new(), buffer: Vec::new() })
+        // zstd chunks at its first level: the samples' doubles hardly compress at any level, the
+        // frames and strings do at the first. Measured on a 6 s sim's file (release, 2026-12-25):
+        // level 3 wrote it in ~60 ms, 3.53 MB; level 1 in ~40 ms, 3.79 MB.
+        let options = foxglove::McapWriteOptions::new().profile("").compression(Some(foxglove::McapCompression::Zstd)).compression_level(1);
+        let handle = ctx.mcap_writer_with_options(options).create(BufWriter::new(file)).map_err(|source| McapError::Sdk { path: path.to_path_buf(), source })?;
+        Ok(McapFile { path: path.to_path_buf(), handle })
     }
 
-    fn mcap(&self) -> impl Fn(mcap::McapError) -> McapError + '_ {
-        |source| McapError::Mcap { path: self.path.clone(), source }
-    }
-
-    /// A topic of JSON messages described by a JSON schema (`schema_name`: what the tools show).
-    pub fn json_topic(&mut self, topic: &str, schema_name: &str, schema: &serde_json::Value) -> Result<Topic, McapError> {
-        let schema_text = schema.to_string();
-        let schema_id = self.writer.add_schema(schema_name, "jsonschema", schema_text.as_bytes());
-        let schema_id = schema_id.map_err(self.mcap())?;
-        let channel = self.writer.add_channel(schema_id, topic, "json", &BTreeMap::new());
-        let channel = channel.map_err(self.mcap())?;
-        self.topics.push(topic.to_string());
-        self.sequence.push(0);
-        Ok(Topic { index: self.topics.len() - 1, channel })
-    }
-
-    /// One message at `log_time_ns` (the run's clock).
-    pub fn write(&mut self, topic: Topic, log_time_ns: u64, message: &impl Serialize) -> Result<(), McapError> {
-        let index = topic.index;
-        self.buffer.clear();
-        serde_json::to_writer(&mut self.buffer, message).map_err(|source| McapError::Encode { path: self.path.clone(), topic: self.topics[index].clone(), source })?;
-        let sequence = self.sequence[index];
-        self.sequence[index] += 1;
-        let header = mcap::records::MessageHeader { channel_id: topic.channel, sequence, log_time: log_time_ns, publish_time: log_time_ns };
-        let result = self.writer.write_to_known_channel(&header, &self.buffer);
-        result.map_err(self.mcap())
+    fn sdk(&self) -> impl Fn(FoxgloveError) -> McapError + '_ {
+        |source| McapError::Sdk { path: self.path.clone(), source }
     }
 
     /// A named record of strings (MCAP metadata: what the tools list beside the file).
-    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), McapError> {
-        let result = self.writer.write_metadata(&mcap::records::Metadata { name: name.to_string(), metadata: entries });
-        result.map_err(self.mcap())
+    pub fn metadata(&self, name: &str, entries: BTreeMap<String, String>) -> Result<(), McapError> {
+        self.handle.write_metadata(name, entries).map_err(self.sdk())
     }
 
     /// A file inside the recording (MCAP attachment), as JSON.
-    pub fn attach_json(&mut self, name: &str, log_time_ns: u64, value: &impl Serialize) -> Result<(), McapError> {
-        let data = serde_json::to_vec_pretty(value).map_err(|source| McapError::Encode { path: self.path.clone(), topic: name.to_string(), source })?;
+    pub fn attach_json(&self, name: &str, log_time_ns: u64, value: &impl Serialize) -> Result<(), McapError> {
+        let data = serde_json::to_vec_pretty(value).map_err(|source| McapError::Encode { path: self.path.clone(), what: name.to_string(), source })?;
         self.attach_bytes(name, log_time_ns, "application/json", &data)
     }
 
     /// A file inside the recording (MCAP attachment) of the given media type.
-    pub fn attach_bytes(&mut self, name: &str, log_time_ns: u64, media_type: &str, data: &[u8]) -> Result<(), McapError> {
-        let attachment = mcap::Attachment { log_time: log_time_ns, create_time: log_time_ns, name: name.to_string(), media_type: media_type.into(), data: data.to_vec().into() };
-        let result = self.writer.attach(&attachment);
-        result.map_err(self.mcap())
+    pub fn attach_bytes(&self, name: &str, log_time_ns: u64, media_type: &str, data: &[u8]) -> Result<(), McapError> {
+        let attachment = foxglove::McapAttachment { log_time: log_time_ns, create_time: log_time_ns, name: name.into(), media_type: media_type.into(), data: data.into() };
+        self.handle.attach(&attachment).map_err(self.sdk())
     }
 
-    pub fn finish(mut self) -> Result<(), McapError> {
-        let result = self.writer.finish().map(drop);
-        result.map_err(self.mcap())
+    pub fn finish(self) -> Result<(), McapError> {
+        let path = self.path;
+        let mut file = self.handle.close().map_err(|source| McapError::Sdk { path: path.clone(), source })?;
+        std::io::Write::flush(&mut file).map_err(|source| McapError::Io { path, source })
     }
+}
+
+/// One message decoded as JSON (protobuf's field names; 64-bit integers as numbers).
+pub fn decode(descriptor: &prost_reflect::MessageDescriptor, data: &[u8]) -> Result<serde_json::Value, String> {
+    let message = prost_reflect::DynamicMessage::decode(descriptor.clone(), data).map_err(|e| format!("{}: {e}", descriptor.full_name()))?;
+    let options = prost_reflect::SerializeOptions::new().use_proto_field_name(true).stringify_64_bit_integers(false).skip_default_fields(false).use_enum_numbers(true);
+    message.serialize_with_options(serde_json::value::Serializer, &options).map_err(|e| format!("{}: {e}", descriptor.full_name()))
+}
+
+/// A protobuf schema's message descriptor (its FileDescriptorSet and full name).
+pub fn descriptor(schema: &mcap::Schema) -> Result<prost_reflect::MessageDescriptor, String> {
+    if schema.encoding != "protobuf" {
+        return Err(format!("schema {}: encoding {}, not protobuf", schema.name, schema.encoding));
+    }
+    let pool = prost_reflect::DescriptorPool::decode(schema.data.as_ref()).map_err(|e| format!("schema {}: {e}", schema.name))?;
+    pool.get_message_by_name(&schema.name).ok_or_else(|| format!("schema {}: no such message in its descriptors", schema.name))
+}
+
+/// Every message of a recording in file order: topic, log time, the message decoded as JSON.
+pub fn read_messages(bytes: &[u8]) -> Result<Vec<(String, u64, serde_json::Value)>, String> {
+    let mut descriptors: HashMap<String, prost_reflect::MessageDescriptor> = HashMap::new();
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(bytes).map_err(|e| e.to_string())? {
+        let m = m.map_err(|e| e.to_string())?;
+        let schema = m.channel.schema.as_ref().ok_or_else(|| format!("{}: no schema", m.channel.topic))?;
+        if !descriptors.contains_key(&m.channel.topic) {
+            descriptors.insert(m.channel.topic.clone(), descriptor(schema)?);
+        }
+        let value = decode(&descriptors[&m.channel.topic], &m.data)?;
+        out.push((m.channel.topic.clone(), m.log_time, value));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// What is written reads back with the crate's reader: topics, schemas, messages in order
-    /// with their sequence numbers and log times, the metadata and the attachment.
+    /// What the SDK writes reads back with the mcap crate's reader: a well-known schema's
+    /// messages decoded by the schema in the file, in order with their log times, the metadata
+    /// and the attachment, in compressed chunks.
     #[test]
     fn a_recording_reads_back() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("run.mcap");
-        let mut rec = McapRecording::create(&path).unwrap();
-        let a = rec.json_topic("/a", "A", &serde_json::json!({ "type": "object" })).unwrap();
-        let b = rec.json_topic("/b", "B", &serde_json::json!({ "type": "object" })).unwrap();
-        for k in 0..3u64 {
-            rec.write(a, k * 1000, &serde_json::json!({ "k": k })).unwrap();
+        let ctx = Context::new();
+        let file = McapFile::create(&ctx, &path).unwrap();
+        let log = ctx.channel_builder("/log").build::<foxglove::schemas::Log>();
+        for k in 0..3u32 {
+            log.log_with_time(&foxglove::schemas::Log { message: format!("line {k}"), line: k, ..Default::default() }, u64::from(k) * 1000);
         }
-        rec.write(b, 5, &serde_json::json!({ "b": true })).unwrap();
-        rec.metadata("run", BTreeMap::from([("law".to_string(), "ftsm".to_string())])).unwrap();
-        rec.attach_json("summary.json", 3000, &serde_json::json!({ "law": "ftsm" })).unwrap();
-        rec.finish().unwrap();
+        file.metadata("run", BTreeMap::from([("law".to_string(), "ftsm".to_string())])).unwrap();
+        file.attach_json("summary.json", 3000, &serde_json::json!({ "law": "ftsm" })).unwrap();
+        file.finish().unwrap();
 
         let bytes = std::fs::read(&path).unwrap();
-        let messages: Vec<mcap::Message> = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).collect();
-        let on_a: Vec<(u32, u64, serde_json::Value)> = messages.iter().filter(|m| m.channel.topic == "/a").map(|m| (m.sequence, m.log_time, serde_json::from_slice(&m.data).unwrap())).collect();
-        assert_eq!(on_a, (0..3u64).map(|k| (k as u32, k * 1000, serde_json::json!({ "k": k }))).collect::<Vec<_>>());
-        let schema = messages[0].channel.schema.as_ref().unwrap();
-        assert_eq!((schema.name.as_str(), schema.encoding.as_str(), messages[0].channel.message_encoding.as_str()), ("A", "jsonschema", "json"));
-        assert_eq!(messages.iter().filter(|m| m.channel.topic == "/b").count(), 1);
+        let messages = read_messages(&bytes).unwrap();
+        let lines: Vec<(u64, &str)> = messages.iter().map(|(_, t, v)| (*t, v["message"].as_str().unwrap())).collect();
+        assert_eq!(lines, [(0, "line 0"), (1000, "line 1"), (2000, "line 2")]);
+        assert_eq!(messages[2].2["line"], 2);
         let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-        assert_eq!(summary.stats.unwrap().message_count, 4);
+        assert_eq!(summary.stats.unwrap().message_count, 3);
+        assert!(summary.chunk_indexes.iter().all(|c| c.compression == "zstd"), "{:?}", summary.chunk_indexes);
         assert_eq!(summary.attachment_indexes.iter().map(|a| a.name.as_str()).collect::<Vec<_>>(), ["summary.json"]);
         assert_eq!(summary.metadata_indexes.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), ["run"]);
     }
 
     #[test]
     fn a_path_that_cannot_be_written_is_named() {
-        let e = McapRecording::create(Path::new("/nonexistent-dir/run.mcap")).err().unwrap().to_string();
+        let e = McapFile::create(&Context::new(), Path::new("/nonexistent-dir/run.mcap")).err().unwrap().to_string();
         assert!(e.starts_with("/nonexistent-dir/run.mcap: "), "{e}");
     }
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::recording::{RecordingSetup, RunRecorder};
+use crate::recording::{Outputs, RecordingError, RecordingSetup, RunRecorder};
 use crate::findings::RunFindings;
 use crate::report::ReportBuilder;
 use bridge::telemetry::{self, flag, ControllerSample, GapCounter, PlantSample, TelemetrySubscriber};
@@ -24,6 +24,12 @@ pub struct MonitorOptions {
     pub status: bool,
     /// Write an MCAP recording of the samples here (`recording`), the platform drawn with `rig`.
     pub mcap: Option<PathBuf>,
+    /// Serve the same channels live on this address (`live`).
+    pub live: Option<std::net::SocketAddr>,
+    /// Before taking samples, wait up to this long for a viewer to subscribe to /controller.
+    pub live_wait: Option<Duration>,
+    /// Who the recording and the live server say wrote them.
+    pub node: String,
     pub rig: bridge::Rig,
 }
 
@@ -88,6 +94,8 @@ pub enum MonitorError {
     Report(#[from] crate::report::ReportError),
     #[error("--mcap {0}")]
     Mcap(#[from] crate::mcap::McapError),
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
 }
 
 /// The monitor's MCAP recording: log times on the controller's clock (CLOCK_REALTIME: cycle k
@@ -105,21 +113,21 @@ struct MonitorRecording {
 const MAX_PENDING_PLANT: usize = 10_000;
 
 impl MonitorRecording {
-    fn controller(&mut self, s: &ControllerSample) -> Result<(), crate::mcap::McapError> {
+    fn controller(&mut self, s: &ControllerSample) {
         if self.t0_ns.is_none() {
             self.period_ns = if s.nominal_period_ns > 0 { s.nominal_period_ns } else { 1_000_000 };
             let published = if s.published_unix_ns > 0 { s.published_unix_ns } else { telemetry::unix_now_ns() };
             self.t0_ns = Some(published.saturating_sub(s.wakeup_ns + s.cycle_ns + s.cycle * self.period_ns));
             for p in std::mem::take(&mut self.pending_plant) {
-                self.plant(&p)?;
+                self.plant(&p);
             }
         }
         let at = self.t0_ns.unwrap_or(0) + s.cycle * self.period_ns;
         self.last_ns = self.last_ns.max(at);
-        self.rec.controller(at, s, None)
+        self.rec.controller(at, s, None);
     }
 
-    fn plant(&mut self, p: &PlantSample) -> Result<(), crate::mcap::McapError> {
+    fn plant(&mut self, p: &PlantSample) {
         match self.t0_ns {
             // SYNC n is cycle n − 1's.
             Some(t0) => self.rec.plant(t0 + p.sync.saturating_sub(1) * self.period_ns, p),
@@ -127,7 +135,6 @@ impl MonitorRecording {
                 if self.pending_plant.len() < MAX_PENDING_PLANT {
                     self.pending_plant.push(*p);
                 }
-                Ok(())
             }
         }
     }
@@ -178,10 +185,17 @@ impl RigMonitor {
         })
     }
 
-    /// Also write an MCAP recording of this rig's samples to `path` (the platform drawn with `rig`).
-    pub fn with_mcap(mut self, path: &Path, rig: &bridge::Rig) -> Result<RigMonitor, MonitorError> {
-        let setup = RecordingSetup { rig: rig.clone(), bus: bridge::canopen::BusConfig::default_six(), node: "hil-bridge monitor".into(), timed: true };
-        let rec = RunRecorder::create(path, setup)?;
+    /// Also put this rig's samples on the run's channels (`recording`): an MCAP file, a live
+    /// server, or both (the platform drawn with `rig`). Nothing to put them on: unchanged.
+    pub fn with_channels(mut self, outputs: &Outputs, rig: &bridge::Rig, node: &str) -> Result<RigMonitor, MonitorError> {
+        if outputs.mcap.is_none() && outputs.live.is_none() {
+            return Ok(self);
+        }
+        let setup = RecordingSetup { rig: rig.clone(), bus: bridge::canopen::BusConfig::default_six(), node: node.into(), timed: true };
+        let rec = RunRecorder::create(outputs, setup)?;
+        if let Some(live) = rec.live() {
+            eprintln!("{}", live.announce());
+        }
         self.recording = Some(MonitorRecording { rec, t0_ns: None, period_ns: 1_000_000, pending_plant: Vec::new(), last_ns: 0 });
         Ok(self)
     }
@@ -203,7 +217,7 @@ impl RigMonitor {
             r.add(s);
         }
         if let Some(r) = self.recording.as_mut() {
-            r.controller(s)?;
+            r.controller(s);
         }
         if let Some(now) = received_unix_ns {
             if s.published_unix_ns > 0 {
@@ -223,7 +237,7 @@ impl RigMonitor {
             r.plant(p);
         }
         if let Some(r) = self.recording.as_mut() {
-            r.plant(p)?;
+            r.plant(p);
         }
         Ok(())
     }
@@ -244,6 +258,11 @@ impl RigMonitor {
         self.second.reset();
         self.second_count = 0;
         line
+    }
+
+    /// The live server of this rig's channels, if they are served.
+    pub fn live(&self) -> Option<&crate::live::LiveServer> {
+        self.recording.as_ref().and_then(|r| r.rec.live())
     }
 
     /// Flushes the record and writes the report: the outcome.
@@ -285,7 +304,7 @@ impl RigMonitor {
         if let Some(mut r) = self.recording.take() {
             // No controller sample came: the plant's own clock places them.
             for p in std::mem::take(&mut r.pending_plant) {
-                r.rec.plant((p.t_s.max(0.0) * 1e9) as u64, &p)?;
+                r.rec.plant((p.t_s.max(0.0) * 1e9) as u64, &p);
             }
             // The controller's own summary when its report came (a relay's); else what was seen.
             let summary = match &self.out.controller_report {
@@ -301,14 +320,22 @@ impl RigMonitor {
 
 /// The local monitor: the rig's iceoryx2 services on this host.
 pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, MonitorError> {
+    run_with(opts, stop, || {})
+}
+
+/// `run`, telling `ready` once it listens (subscribed, its live server serving and the viewer
+/// waited for): a run started after it loses no sample to it.
+pub fn run_with(opts: &MonitorOptions, stop: &AtomicBool, ready: impl FnOnce()) -> Result<MonitorOutcome, MonitorError> {
     let (controller_name, plant_name) = telemetry::service_names(&opts.prefix);
     let controller = TelemetrySubscriber::<ControllerSample>::create(&controller_name)?;
     let plant = TelemetrySubscriber::<PlantSample>::create(&plant_name)?;
     let mut rig = RigMonitor::new(&opts.prefix, opts.record.clone(), opts.report.is_some())?;
-    if let Some(path) = &opts.mcap {
-        rig = rig.with_mcap(path, &opts.rig)?;
-    }
+    rig = rig.with_channels(&Outputs { mcap: opts.mcap.as_deref(), live: opts.live }, &opts.rig, &opts.node)?;
     rig.out.cleaned_dead_nodes = controller.cleaned_dead_nodes + plant.cleaned_dead_nodes;
+    if let (Some(live), Some(wait)) = (rig.live(), opts.live_wait) {
+        live.wait_for_subscriber("/controller", wait);
+    }
+    ready();
     let start = Instant::now();
     let mut next_status = start + Duration::from_secs(1);
     'outer: while !stop.load(Ordering::Relaxed) {

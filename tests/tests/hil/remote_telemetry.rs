@@ -57,6 +57,7 @@ fn start_monitor_of(pattern: &str, ports: &[u16], dir: Option<std::path::PathBuf
         record: None,
         // Beside the report's folder (the recording begins with the first sample, the folder at the end).
         mcap: dir.as_ref().map(|d| d.with_extension("mcap")),
+        live: None,
         rig: bridge::Rig::paper(),
         report: dir,
         idle_timeout: Duration::from_secs(10),
@@ -122,7 +123,7 @@ fn every_sample_crosses_in_order_and_the_controllers_report_follows() {
     // The monitor's MCAP recording: every sample on /controller in cycle order, the controller's
     // summary attached.
     let bytes = std::fs::read(dir.with_extension("mcap")).unwrap();
-    let cycles: Vec<u64> = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).filter(|m| m.channel.topic == "/controller").map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap()["cycle"].as_u64().unwrap()).collect();
+    let cycles: Vec<u64> = hil_report::mcap::read_messages(&bytes).unwrap().into_iter().filter(|(t, _, _)| t == "/controller").map(|(_, _, m)| m["cycle"].as_u64().unwrap()).collect();
     assert_eq!(cycles, (0..3000).collect::<Vec<_>>());
     let attached = mcap::Summary::read(&bytes).unwrap().unwrap().attachment_indexes.iter().map(|a| a.name.clone()).collect::<Vec<_>>();
     assert!(attached.contains(&"summary.json".to_string()), "{attached:?}");

@@ -38,7 +38,7 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             let recording = tempfile::tempdir().unwrap();
             let mcap_path = recording.path().join("monitor.mcap");
             let monitor = (!lockstep).then(|| {
-                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), rig: bridge::Rig::paper() };
+                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), live: None, live_wait: None, node: "hil-bridge monitor".into(), rig: bridge::Rig::paper() };
                 let monitor = std::thread::spawn(move || hil_report::monitor::run(&opts, &AtomicBool::new(false)));
                 std::thread::sleep(std::time::Duration::from_millis(300));
                 monitor

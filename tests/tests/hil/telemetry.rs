@@ -22,7 +22,7 @@ fn the_monitor_records_every_sample_of_a_run() {
     let dir = tmp.path().to_path_buf();
     let record = dir.join("run.bin");
     let mcap_path = dir.join("run.mcap");
-    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false, mcap: Some(mcap_path.clone()), rig: bridge::Rig::paper() };
+    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false, mcap: Some(mcap_path.clone()), live: None, live_wait: None, node: "hil-bridge monitor".into(), rig: bridge::Rig::paper() };
     let never = std::sync::Arc::new(AtomicBool::new(false));
     let flag = never.clone();
     let monitor = std::thread::spawn(move || monitor::run(&opts, &flag));
@@ -57,9 +57,10 @@ fn the_monitor_records_every_sample_of_a_run() {
     // The monitor's MCAP recording holds the same run: every controller sample (values as
     // recorded), every SYNC's ground truth at its cycle's log time, the platform every tenth cycle.
     let bytes = std::fs::read(&mcap_path).unwrap();
-    let messages: Vec<mcap::Message> = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).collect();
-    let on = |topic: &'static str| messages.iter().filter(move |m| m.channel.topic == topic);
-    let controller: Vec<(u64, serde_json::Value)> = on("/controller").map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap())).collect();
+    // Decoded by the protobuf schemas inside the file.
+    let messages = hil_report::mcap::read_messages(&bytes).unwrap();
+    let on = |topic: &'static str| messages.iter().filter(move |(t, _, _)| t == topic);
+    let controller: Vec<(u64, serde_json::Value)> = on("/controller").map(|(_, at, m)| (*at, m.clone())).collect();
     assert_eq!(controller.len() as u64, cycles);
     let period_ns = 1_000_000;
     for ((at, m), s) in controller.iter().zip(&recorded) {
@@ -70,8 +71,7 @@ fn the_monitor_records_every_sample_of_a_run() {
     // The actuators' side in the plant's truth: delivered forces beside the applied ones, the
     // motor sides' strokes within the screws' compression (~30 µm at the holding force) of the legs'.
     let mut lagging = 0;
-    for m in on("/plant").skip(10) {
-        let p: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+    for (_, _, p) in on("/plant").skip(10) {
         let (q, motor) = (p["q"].as_array().unwrap(), p["motor_q"].as_array().expect("motor strokes with actuators"));
         assert!(q.iter().zip(motor).all(|(a, b)| (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 2e-4), "{q:?} {motor:?}");
         let six = |key: &str| p[key].as_array().unwrap().iter().map(|f| f.as_f64().unwrap()).collect::<Vec<_>>();
@@ -82,7 +82,7 @@ fn the_monitor_records_every_sample_of_a_run() {
     let forces_plot = std::fs::read_to_string(dir.join("report/forces.svg")).unwrap();
     assert_eq!(forces_plot.matches("delivered (actuator)").count(), 6, "the report's force plot draws the delivered forces of each leg");
     assert_eq!(on("/platform").count() as u64, cycles / 10);
-    let last_log: serde_json::Value = serde_json::from_slice(&on("/log").last().unwrap().data).unwrap();
+    let last_log = &on("/log").last().unwrap().2;
     assert_eq!(last_log["message"], format!("completed {cycles} cycles"));
 }
 

@@ -29,12 +29,21 @@ pub struct Args {
     /// /log, /platform, the summary and the latency report.
     #[arg(long)]
     mcap: Option<PathBuf>,
+    /// Serve the same channels live over Foxglove's WebSocket protocol (Foxglove, Lichtblick:
+    /// Open connection → Foxglove WebSocket) on this address (default 127.0.0.1:8765; another
+    /// host's view needs e.g. 0.0.0.0:8765, announced with a warning).
+    #[arg(long, num_args = 0..=1, default_missing_value = hil_report::live::DEFAULT_ADDR, value_name = "ADDR")]
+    live: Option<String>,
     /// The rig file whose geometry /platform draws (default: the paper's rig).
     #[arg(long)]
     rig: Option<PathBuf>,
     /// Stop when samples stop for this many seconds.
     #[arg(long, default_value_t = 5.0, value_parser = bridge::cli::seconds_value)]
     idle_timeout: f64,
+}
+
+fn live_addr(a: &Args) -> Result<Option<std::net::SocketAddr>, String> {
+    a.live.as_deref().map(hil_report::live::parse_addr).transpose().map_err(|e| e.to_string())
 }
 
 pub fn main(a: Args) -> Outcome {
@@ -47,6 +56,7 @@ pub fn main(a: Args) -> Outcome {
 
 /// This host's rig, over iceoryx2.
 fn local(a: Args) -> Outcome {
+    let live = live_addr(&a)?;
     let opts = hil_report::monitor::MonitorOptions {
         prefix: a.telemetry,
         duration: a.duration.map(Duration::from_secs_f64),
@@ -54,6 +64,9 @@ fn local(a: Args) -> Outcome {
         report: a.report.clone(),
         idle_timeout: Duration::from_secs_f64(a.idle_timeout),
         status: true,
+        live,
+        live_wait: None,
+        node: "hil-bridge monitor".into(),
         mcap: a.mcap,
         rig: bridge::Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?,
     };
@@ -76,6 +89,7 @@ fn local(a: Args) -> Outcome {
 
 /// One rig or several, from a relay over Zenoh.
 fn remote(a: Args) -> Outcome {
+    let live = live_addr(&a)?;
     let rig = bridge::Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?;
     let opts = hil_remote::RemoteMonitorOptions {
         pattern: a.telemetry,
@@ -83,6 +97,7 @@ fn remote(a: Args) -> Outcome {
         duration: a.duration.map(Duration::from_secs_f64),
         record: a.record,
         report: a.report.clone(),
+        live,
         mcap: a.mcap,
         rig,
         idle_timeout: Duration::from_secs_f64(a.idle_timeout),

@@ -5,6 +5,7 @@ pub mod attribute;
 pub mod check;
 pub mod commission;
 pub mod judge_run;
+pub mod live_view;
 pub mod loop_bench;
 pub mod report;
 pub mod run;
@@ -81,12 +82,29 @@ pub struct OutputArgs {
     /// `/controller`, the summary as metadata and `summary.json` (one law only).
     #[arg(long)]
     pub mcap: Option<std::path::PathBuf>,
+    /// Serve the run's channels live over Foxglove's WebSocket protocol (Foxglove, Lichtblick:
+    /// Open connection → Foxglove WebSocket) on this address (default 127.0.0.1:8765; a wider
+    /// one is announced with a warning). The server offers no services: viewing only.
+    #[arg(long, num_args = 0..=1, default_missing_value = hil_report::live::DEFAULT_ADDR, value_name = "ADDR")]
+    pub live: Option<String>,
+    /// With --live: wait up to this many seconds for a viewer to subscribe to /controller
+    /// before the run starts.
+    #[arg(long, value_parser = bridge::cli::seconds_value, value_name = "SECONDS")]
+    pub live_wait: Option<f64>,
 }
 
 impl OutputArgs {
+    /// `--live`'s address, checked (`--live-wait` needs it).
+    pub fn live_addr(&self) -> Result<Option<std::net::SocketAddr>, String> {
+        if self.live_wait.is_some() && self.live.is_none() {
+            return Err(FlagError::new("--live-wait", "needs --live".into()).to_string());
+        }
+        self.live.as_deref().map(hil_report::live::parse_addr).transpose().map_err(|e| e.to_string())
+    }
+
     /// The first flag given that keeps every cycle's record, if any.
     pub fn recording_flag(&self) -> Option<&'static str> {
-        [("--plot", self.plot.is_some()), ("--trace", self.trace.is_some()), ("--mcap", self.mcap.is_some())].into_iter().find(|(_, given)| *given).map(|(flag, _)| flag)
+        [("--plot", self.plot.is_some()), ("--trace", self.trace.is_some()), ("--mcap", self.mcap.is_some()), ("--live", self.live.is_some())].into_iter().find(|(_, given)| *given).map(|(flag, _)| flag)
     }
 }
 

@@ -109,6 +109,7 @@ fn probe_priority(realtime: &RtSetup) -> Option<i32> {
 /// the cyclic phase with its safe stop, then what it measured written out and printed.
 pub fn main(a: Args) -> Outcome {
     let (plan, mut cycle) = prepare(&a)?;
+    let live = start_live_view(&a, &plan.rig)?;
     let mut transport = open_bus(&a)?;
     let bus_name = transport.name();
     let stop = bridge::signals::stop_flag();
@@ -135,6 +136,9 @@ pub fn main(a: Args) -> Outcome {
         let (published, failed) = r.finish();
         TelemetryCounts { service: telemetry::service_names(telemetry.prefix.as_deref().unwrap_or_default()).0, published, dropped, failed }
     });
+    if let Some(view) = live {
+        eprintln!("controller: {}", view.finish());
+    }
     let summary = summarise(&a, &plan, &cycle, &run, bus_name, counts, host);
     write_records(&a, &cycle, &run.outcome, plan.period_ns)?;
     if let Some(c) = summary.real.as_ref().and_then(|r| r.slowest_cycle.as_ref()) {
@@ -276,6 +280,14 @@ fn start_up_failed<T: Transport>(a: &Args, capture: &CapturingTransport<T>, why:
         }
     }
     Failure::Run(format!("start-up: {why}"))
+}
+
+/// `--live`: the viewers' server, up (and a viewer waited for) before the drives boot.
+fn start_live_view(a: &Args, rig: &Rig) -> Result<Option<super::live_view::LiveView>, Failure> {
+    let Some(addr) = a.out.live_addr()? else { return Ok(None) };
+    let prefix = a.telemetry.prefix(&rig.name).ok_or_else(|| super::usage("--live", "serves the run's telemetry: not with --no-telemetry"))?;
+    let view = super::live_view::LiveView::start(&prefix, addr, a.out.live_wait.map(std::time::Duration::from_secs_f64), rig)?;
+    Ok(Some(view))
 }
 
 /// The run's telemetry out: each cycle's sample, and the end-of-run report.
@@ -446,7 +458,8 @@ fn write_bus_recordings<T: Transport>(a: &Args, plan: &Plan, cycle: &ControlCycl
             summary,
             latency: report,
         };
-        controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
+        let outputs = hil_report::recording::Outputs { mcap: Some(p), live: None };
+        controller::recording::write_run(&outputs, &recording, None, |_| {}).map_err(|e| e.to_string())?;
     }
     Ok(())
 }

@@ -81,6 +81,10 @@ pub struct Args {
     plant_step: f64,
     #[command(flatten)]
     out: super::OutputArgs,
+    /// With --live: play the run to the viewers at this many times real time (1 when absent:
+    /// as a rig would run it). The sim computes the run first, then serves it.
+    #[arg(long, requires = "live", value_parser = bridge::cli::positive_number)]
+    pace: Option<f64>,
     #[command(flatten)]
     bus: ModelledBusArgs,
 }
@@ -279,7 +283,7 @@ pub fn main(a: Args) -> Outcome {
         return super::campaign::replay(dir, run, None);
     }
     let kinds = a.law.0;
-    let one_law_only = [("--trace", a.out.trace.is_some()), ("--mcap", a.out.mcap.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-pcap", a.bus.bus_pcap.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
+    let one_law_only = [("--trace", a.out.trace.is_some()), ("--mcap", a.out.mcap.is_some()), ("--live", a.out.live.is_some()), ("--bus-log", a.bus.bus_log.is_some()), ("--bus-pcap", a.bus.bus_pcap.is_some()), ("--bus-csv", a.bus.bus_csv.is_some()), ("--bus-gantt", a.bus.bus_gantt.is_some())];
     if let Some((flag, _)) = one_law_only.iter().find(|(_, given)| *given).filter(|_| kinds.len() != 1) {
         return Err(usage(flag, "give one law, not all"));
     }
@@ -297,13 +301,16 @@ pub fn main(a: Args) -> Outcome {
         check_record_memory(flag, cycles, std::mem::size_of::<CycleRecord>())?;
     }
     let actuator = hexapod_plant::actuator_flag(a.actuator.as_deref())?;
-    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, feedback_jitter_cycles: 0.0, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: a.out.mcap.is_some(), actuator, sensor: Default::default(), payload: Default::default() };
+    let live = a.out.live_addr()?;
+    // The run's channels: a file, a live view, or both.
+    let channels = a.out.mcap.is_some() || live.is_some();
+    let options = SimOptions { integrator_step_s: a.plant_step, feedback_delay_cycles: a.feedback_delay_cycles, feedback_jitter_cycles: 0.0, quantise: !a.no_quantise, plant_mass_scale: a.plant_mass_scale, quantise_forces: !a.replay.replay_remove.contains(&JitterSource::Resolution), record_ground_truth: channels, actuator, sensor: Default::default(), payload: Default::default() };
     let replay = replay_timing(&a.replay)?;
     let modelled = match &a.bus.bus_model {
         Some(spec) => {
             let mut setup = modelled_setup(&a.bus, spec, a.plant_step, PaperTrajectory::new(a.smooth_corners).pose(0.0).pose, a.bus.faults.faults.clone())?;
-            setup.rig.keep_frames |= a.out.mcap.is_some();
-            setup.rig.record_ground_truth = a.out.mcap.is_some();
+            setup.rig.keep_frames |= channels;
+            setup.rig.record_ground_truth = channels;
             setup.rig.actuator = actuator;
             Some(setup)
         }
@@ -338,10 +345,13 @@ pub fn main(a: Args) -> Outcome {
         // The trace and the recording are written side by side (two files, two cores).
         std::thread::scope(|scope| {
             let trace = a.out.trace.as_ref().map(|p| scope.spawn(|| controller::cycle::write_trace_csv(p, cycle.trace(), recorded.delivered.as_deref()).map_err(|e| format!("--trace {}: {e}", p.display()))));
-            if let Some(p) = &a.out.mcap {
+            if channels {
                 let bus = modelled.as_ref().map_or_else(bridge::canopen::BusConfig::default_six, |m| m.rig.bus.clone());
                 let recording = controller::recording::RunRecording { cycle: &cycle, samples: None, t0_ns: recorded.t0_ns, ground_truth: &recorded.ground_truth, frames: &recorded.frames, bus: &bus, summary: &summary, latency: None };
-                controller::recording::write_run(p, &recording).map_err(|e| format!("--mcap {e}"))?;
+                let outputs = hil_report::recording::Outputs { mcap: a.out.mcap.as_deref(), live };
+                let pacing = live.map(|_| controller::recording::Pacing { pace: a.pace.unwrap_or(1.0), wait_for_viewer: a.out.live_wait.map(std::time::Duration::from_secs_f64) });
+                let announce = |server: &hil_report::live::LiveServer| eprintln!("{}", server.announce());
+                controller::recording::write_run(&outputs, &recording, pacing, announce).map_err(|e| e.to_string())?;
             }
             trace.map_or(Ok(()), |t| t.join().unwrap_or_else(|_| Err("--trace: the writer panicked".into())))
         })?;

@@ -1,0 +1,110 @@
+#!/usr/bin/env bash
+# The live view (`--live`) and the recordings, checked by Foxglove's own TypeScript client and
+# reader, not ours (scripts/test.sh):
+#  1. `controller sim --live --pace 1` watched by scripts/foxglove_client.js (@foxglove/ws-protocol):
+#     /controller and /platform decoded by the advertised schemas, every cycle equal to the trace;
+#  2. a 6 s real-time `controller run --live` against the emulator over UDP, watched the same way:
+#     at least 95 % of the cycles, each equal to the trace's row, and exactly what the server had
+#     (its loss counted: the viewer misses what the controller says it lost before the server);
+#  3. the same run with a viewer that subscribes, stops reading and drops the connection, beside
+#     one with no viewer: neither has an overrun the attribution calls ours, and a run the host
+#     ends early (a bad hour) is attributed to the host, with the viewer as without;
+#  4. a second server on an address in use is refused, naming it;
+#  5. the MCAP files of a sim and of a real-time run read by @mcap/core's indexed reader (the
+#     Foxglove app's), every channel decoded; a real-time run's 6 s file under 4 MB.
+# Installs the node packages (scripts/node, pinned by its package-lock.json) when missing.
+# Usage: live-check.sh PYTHON (a python with the mcap packages: scripts/test.sh's venv).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python=${1:?usage: live-check.sh PYTHON}
+. scripts/bins.sh
+if [ ! -d scripts/node/node_modules/@foxglove/ws-protocol ]; then
+  echo "live-check: installing the node packages (npm ci)"
+  npm ci --prefix scripts/node --no-audit --no-fund --ignore-scripts > /dev/null
+fi
+export NODE_PATH="$(pwd)/scripts/node/node_modules"
+out=target/live
+rm -rf "$out" && mkdir -p "$out"
+bus=$(private_udp_bus 41)
+port=$((${bus##*:} + 1))
+addr=127.0.0.1:$port
+telemetry=hexapod/live-check-$$
+client() { # NAME [client options]: a viewer in the background; its pid in $viewer
+  local name=$1; shift
+  node scripts/foxglove_client.js "ws://$addr" --topics /controller,/platform --out "$out/$name.jsonl" "$@" > "$out/$name.client" 2> "$out/$name.client.err" &
+  viewer=$!
+}
+finish_client() { # NAME: waits for the viewer, prints what it received
+  wait "$viewer" || { echo "live-check: the viewer of $1 failed:"; cat "$out/$1.client.err"; exit 1; }
+  echo "live-check: $1: the viewer received $(cat "$out/$1.client")"
+}
+
+echo "== controller sim --live --pace 1, watched by Foxglove's client"
+client sim
+"$bin"/controller sim --law ftsm-dc --live "$addr" --live-wait 30 --pace 1 --trace "$out/sim.csv" > /dev/null 2> "$out/sim.err"
+finish_client sim
+"$python" scripts/check_live.py "$out/sim.jsonl" "$out/sim.csv" --min-share 1
+
+real_run() { # NAME [controller options]: a 6 s real-time run over UDP against the emulator
+  local name=$1; shift
+  "$bin"/plant-emulator --bus "$bus" --telemetry "$telemetry" --ready-file "$out/$name.ready" 2> "$out/$name.emulator.err" &
+  local emulator=$!
+  wait_for_line "$out/$name.ready" . 10
+  local status=0
+  "$bin"/controller run --bus "$bus" --law ftsm --telemetry "$telemetry" --trace "$out/$name.csv" --json "$@" > "$out/$name.json" 2> "$out/$name.err" || status=$?
+  wait "$emulator" || true
+  [ "$status" = 0 ] || echo "live-check: $name ended early: $(tail -1 "$out/$name.err")"
+  grep -h '^controller: live:' "$out/$name.err" || true
+}
+
+echo "== controller run --live (6 s, real time over UDP), watched by Foxglove's client"
+client run
+real_run run --live "$addr" --live-wait 30
+finish_client run
+served=$(sed -n 's/^controller: live: served controller samples \([0-9]*\) (lost before the server \([0-9]*\)).*/\1/p' "$out/run.err")
+lost=$(sed -n 's/^controller: live: served controller samples \([0-9]*\) (lost before the server \([0-9]*\)).*/\2/p' "$out/run.err")
+[ -n "$served" ] || { echo "live-check: the controller did not say what its live view served"; cat "$out/run.err"; exit 1; }
+"$python" scripts/check_live.py "$out/run.jsonl" "$out/run.csv" --served "$served" --lost "$lost"
+
+echo "== a viewer that stalls and goes, beside a run with none"
+real_run alone
+client stalled --stall-after 200 --stall-for 2
+real_run stalled --live "$addr" --live-wait 30
+finish_client stalled
+"$python" - "$out/alone.json" "$out/stalled.json" <<'EOF'
+import json, sys
+for path in sys.argv[1:]:
+    s = json.load(open(path))
+    bursts = s["overrun_bursts"] or []
+    ours = [b for b in bursts if b["cause"] == "ours"]
+    print(f"live-check: {path}: {'completed' if s['completed'] else 'ended early: ' + str(s['stop_reason'])} {s['cycles']} cycles, {s['overruns']} overruns in {len(bursts)} bursts, {len(ours)} of them ours")
+    if ours:
+        sys.exit(f"live-check: {path}: overruns the attribution calls ours: {ours}")
+    # A bad hour of the host may end either run early: then the stop is the host's, never ours.
+    if not s["completed"] and not str(s["stop_attribution"]).startswith("host"):
+        sys.exit(f"live-check: {path}: ended early, attributed {s['stop_attribution']}")
+EOF
+
+echo "== a second server on an address in use"
+"$bin"/controller sim --duration 3 --live "$addr" --pace 1 > /dev/null 2> "$out/first.err" &
+first=$!
+wait_for_line "$out/first.err" "live: ws://$addr" 10
+if "$bin"/controller sim --duration 1 --live "$addr" > /dev/null 2> "$out/second.err"; then
+  echo "live-check: a second server on $addr was not refused"; exit 1
+fi
+grep -q -- "--live $addr: cannot serve there" "$out/second.err" || { echo "live-check: the refusal does not name $addr:"; cat "$out/second.err"; exit 1; }
+echo "live-check: refused: $(tail -1 "$out/second.err")"
+wait "$first"
+
+echo "== recordings read by @mcap/core (Foxglove's reader)"
+"$bin"/controller sim --law ftsm-dc --mcap "$out/sim.mcap" > /dev/null
+node scripts/read_mcap.js "$out/sim.mcap"
+"$bin"/plant-emulator --bus "$bus" --telemetry "$telemetry" --ready-file "$out/rec.ready" 2> "$out/rec.emulator.err" &
+emulator=$!
+wait_for_line "$out/rec.ready" . 10
+"$bin"/controller run --bus "$bus" --law ftsm --no-telemetry --mcap "$out/run.mcap" > /dev/null 2> "$out/rec.err" || echo "live-check: the recorded run ended early: $(tail -1 "$out/rec.err")"
+wait "$emulator" || true
+node scripts/read_mcap.js "$out/run.mcap"
+size=$(stat -c %s "$out/run.mcap")
+echo "live-check: a 6 s real-time run's run.mcap: $size bytes"
+[ "$size" -lt 4000000 ] || { echo "live-check: $out/run.mcap is 4 MB or more"; exit 1; }
