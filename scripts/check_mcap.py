@@ -21,7 +21,10 @@ implementation independent of the Rust writer) and checks it against the same ru
   words, and with a bus the six drives' boot-up and "Operation enabled";
 - the run's metadata and summary.json.
 
-    check_mcap.py RUN.mcap TRACE.csv PERIOD_S [--t0 NS] [--bus-log BUS.log]
+- with --layout FILE (a Foxglove layout, assets/foxglove-layout.json): every topic its panels show
+  is in the file, and every plotted field is in that topic's messages.
+
+    check_mcap.py RUN.mcap TRACE.csv PERIOD_S [--t0 NS] [--bus-log BUS.log] [--layout FILE]
 """
 import collections
 import csv
@@ -72,7 +75,27 @@ def check_fields(topic, message, required):
         fail(f"{topic}: the schema lacks {missing}")
 
 
-def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
+def check_layout(layout_path, by_topic):
+    import re
+    layout = json.load(open(layout_path))
+    shown = []
+    for panel, config in layout["configById"].items():
+        for path in config.get("paths", []):
+            m = re.fullmatch(r"(/[a-z_/]+)\.([a-z_]+)(\[\d+\])?", path["value"])
+            if not m:
+                fail(f"{layout_path}: {panel}: path {path['value']!r} is not /topic.field[i]")
+            topic, field = m.group(1), m.group(2)
+            if not by_topic.get(topic) or field not in by_topic[topic][0][1]:
+                fail(f"{layout_path}: {panel} plots {path['value']}: no such field in the file's {topic}")
+            shown.append(path["value"])
+        for topic in list(config.get("topics", {})) + ([config["topicToRender"]] if "topicToRender" in config else []):
+            if topic not in by_topic:
+                fail(f"{layout_path}: {panel} shows {topic}, which the file does not have")
+            shown.append(topic)
+    return shown
+
+
+def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log, layout=None):
     with open(trace_path, newline="") as f:
         trace = list(csv.DictReader(f))
     with open(mcap_path, "rb") as f:
@@ -193,6 +216,9 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
         run = json.loads(attachments["summary.json"].data)
         if run["law"] != metadata["run"]["law"]:
             fail(f"summary.json law {run['law']} vs metadata {metadata['run']['law']}")
+    if layout is not None:
+        shown = check_layout(layout, by_topic)
+        print(f"check_mcap: {layout}: its {len(shown)} topics and plotted fields are in {mcap_path}")
     can_words = f"/can {len(can)} frames" + (f" = the bus log's ({', '.join(f'{k} {v}' for k, v in sorted(functions.items()))})" if bus_log else "")
     print(f"check_mcap: {mcap_path}: /controller {len(messages)} messages equal to the trace's {len(trace)} rows; "
           f"/plant {len(plant)} ({compared} within 1 µm of the measured strokes{f', {delivered_compared} with the delivered forces of the trace' if delivered else ''}); /platform {len(platform)} following the strokes; "
@@ -202,9 +228,9 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log):
 if __name__ == "__main__":
     args = sys.argv[1:]
     options = {}
-    while len(args) > 3 and args[-2] in ("--t0", "--bus-log"):
+    while len(args) > 3 and args[-2] in ("--t0", "--bus-log", "--layout"):
         options[args[-2]] = args[-1]
         args = args[:-2]
     if len(args) != 3:
-        fail("usage: check_mcap.py RUN.mcap TRACE.csv PERIOD_S [--t0 NS] [--bus-log BUS.log]")
-    main(args[0], args[1], float(args[2]), int(options["--t0"]) if "--t0" in options else None, options.get("--bus-log"))
+        fail("usage: check_mcap.py RUN.mcap TRACE.csv PERIOD_S [--t0 NS] [--bus-log BUS.log] [--layout FILE]")
+    main(args[0], args[1], float(args[2]), int(options["--t0"]) if "--t0" in options else None, options.get("--bus-log"), options.get("--layout"))

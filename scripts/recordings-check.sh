@@ -32,7 +32,7 @@ rm -rf "$out" && mkdir -p "$out"
 
 echo "== a 6 s sim (no bus): every MCAP channel against the trace"
 "$bin"/controller sim --law ftsm-dc --trace "$out/sim.csv" --mcap "$out/sim.mcap" > /dev/null
-"$python" scripts/check_mcap.py "$out/sim.mcap" "$out/sim.csv" 0.001 --t0 0
+"$python" scripts/check_mcap.py "$out/sim.mcap" "$out/sim.csv" 0.001 --t0 0 --layout assets/foxglove-layout.json
 "$bin"/controller sim --law asstc --actuator ballscrew-servo --trace "$out/actuator.csv" --mcap "$out/actuator.mcap" > /dev/null
 "$python" scripts/check_mcap.py "$out/actuator.mcap" "$out/actuator.csv" 0.001 --t0 0
 

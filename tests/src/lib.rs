@@ -17,6 +17,8 @@ use controller::trajectory::PaperTrajectory;
 use nalgebra::Vector6;
 use plant_emulator::emulator::{Emulator, EmulatorConfig, EmulatorError, EmulatorReport};
 
+pub mod viewer;
+
 /// A UDP multicast bus private to one test (group from `salt`, port from it and the process id,
 /// below the ports the kernel lends to other sockets). All the tests run in one process (one
 /// test binary), so no port is handed out twice in it: a port another call had moves on to the

@@ -463,6 +463,17 @@ fn set_flag(args: &mut Vec<String>, flag: &str, value: &str) {
     }
 }
 
+/// `--live [ADDR]` moved to a free port of loopback (the default 8765 may be another's).
+fn private_live(args: &mut Vec<String>) {
+    if let Some(i) = args.iter().position(|a| a == "--live") {
+        let addr = format!("127.0.0.1:{}", hil_tests::viewer::free_port());
+        match args.get(i + 1) {
+            Some(v) if !v.starts_with('-') => args[i + 1] = addr,
+            _ => args.insert(i + 1, addr),
+        }
+    }
+}
+
 fn has(args: &[String], flag: &str) -> bool {
     args.iter().any(|a| a == flag)
 }
@@ -501,6 +512,7 @@ fn run_for_real(args: &[String], doc: &DocCommand) -> String {
     let binary = args[0].as_str();
     let mut rest: Vec<String> = args[1..].to_vec();
     let sub = rest.iter().find(|w| !w.starts_with('-')).cloned().unwrap_or_default();
+    private_live(&mut rest);
     match (binary, sub.as_str()) {
         ("plant-emulator", "statics" | "ik" | "fk" | "eds") if value(&rest, "--bus").is_none() => {
             let r = run(binary, &rest, false);

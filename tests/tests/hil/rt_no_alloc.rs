@@ -32,16 +32,21 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             cfg.watchdog_periods = 100;
             let (emulator, _) = spawn_emulator(bus, cfg);
             let prefix = format!("hexapod/alloc-{}-{attempt}-{}", std::process::id(), lockstep as u8);
-            // In real time, a monitor records the run to MCAP meanwhile (its own thread, its own
-            // allocations), and the controller keeps every frame for a pcap: neither may cost the
-            // loop an allocation.
+            // In real time, a monitor records the run to MCAP and serves it live meanwhile (its own
+            // threads, its own allocations) to two viewers, one reading and one that stalls (it
+            // subscribes, then reads nothing), and the controller keeps every frame for a pcap:
+            // none of it may cost the loop an allocation.
             let recording = tempfile::tempdir().unwrap();
             let mcap_path = recording.path().join("monitor.mcap");
+            let live: std::net::SocketAddr = format!("127.0.0.1:{}", hil_tests::viewer::free_port()).parse().unwrap();
+            let viewers_go = std::sync::Arc::new(AtomicBool::new(false));
             let monitor = (!lockstep).then(|| {
-                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), live: None, live_wait: None, node: "hil-bridge monitor".into(), rig: bridge::Rig::paper() };
+                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), live: Some(live), live_wait: None, node: "hil-bridge monitor".into(), rig: bridge::Rig::paper() };
                 let monitor = std::thread::spawn(move || hil_report::monitor::run(&opts, &AtomicBool::new(false)));
+                let connect_for = std::time::Duration::from_secs(5);
+                let viewers = [false, true].map(|stall| hil_tests::viewer::spawn(live, stall, connect_for, viewers_go.clone()));
                 std::thread::sleep(std::time::Duration::from_millis(300));
-                monitor
+                (monitor, viewers)
             });
             let mut t = bridge::transport::CapturingTransport::new(BusSpec::parse(bus).unwrap().open().unwrap(), if lockstep { 0 } else { 2000 * 25 + 20_000 });
             // The subject is allocation, not the watchdogs: the guest kernel of the vcan run, under
@@ -57,9 +62,15 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             .unwrap();
             let report = emulator.join().unwrap().unwrap();
             assert_eq!(counted, 0, "{what}: allocations in the cyclic phase ({} cycles run)", outcome.cycles_run);
-            if let Some(monitor) = monitor {
-                // The recording really was on: the monitor wrote the samples it received.
+            if let Some((monitor, viewers)) = monitor {
+                // The recording really was on: the monitor wrote the samples it received, and
+                // served them to the viewer that read.
                 let seen = monitor.join().unwrap().unwrap();
+                viewers_go.store(true, std::sync::atomic::Ordering::Relaxed);
+                let [reading, stalled] = viewers.map(|v| v.join().unwrap().unwrap());
+                assert!(reading.channels >= 3 && reading.messages > seen.controller.received / 2, "{what}: the reading viewer saw {reading:?} of {} samples", seen.controller.received);
+                assert!(stalled.channels >= 3, "{what}: the stalled viewer saw {stalled:?}");
+                println!("{what}: viewers read {} messages (reading) and {} (stalled)", reading.messages, stalled.messages);
                 let bytes = std::fs::read(&mcap_path).unwrap();
                 let recorded = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).filter(|m| m.channel.topic == "/controller").count() as u64;
                 assert!(seen.controller.received > 0 && recorded == seen.controller.received, "{what}: the monitor received {} samples, recorded {recorded}", seen.controller.received);
