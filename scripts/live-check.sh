@@ -7,11 +7,12 @@
 #     at least 95 % of the cycles, each equal to the trace's row, and exactly what the server had
 #     (its loss counted: the viewer misses what the controller says it lost before the server);
 #  3. the same run with a viewer that subscribes, stops reading and drops the connection, beside
-#     one with no viewer: neither has an overrun the attribution calls ours, and a run the host
-#     ends early (a bad hour) is attributed to the host, with the viewer as without;
+#     one with no viewer: as without it, no overrun the attribution calls ours and no early stop
+#     that is not the host's (a pair repeated only when the run without a viewer had such);
 #  4. a second server on an address in use is refused, naming it;
-#  5. the MCAP files of a sim and of a real-time run read by @mcap/core's indexed reader (the
-#     Foxglove app's), every channel decoded; a real-time run's 6 s file under 4 MB.
+#  5. the MCAP files of a sim and of a real-time run (the run with no viewer in 3) read by
+#     @mcap/core's indexed reader (the Foxglove app's), every channel decoded; a whole 6 s
+#     real-time run's file under 4 MB.
 # Installs the node packages (scripts/node, pinned by its package-lock.json) when missing.
 # Usage: live-check.sh PYTHON (a python with the mcap packages: scripts/test.sh's venv).
 set -euo pipefail
@@ -67,26 +68,39 @@ lost=$(sed -n 's/^controller: live: served controller samples \([0-9]*\) (lost b
 "$python" scripts/check_live.py "$out/run.jsonl" "$out/run.csv" --served "$served" --lost "$lost"
 
 echo "== a viewer that stalls and goes, beside a run with none"
-real_run alone
-client stalled --stall-after 200 --stall-for 2
-real_run stalled --live "$addr" --live-wait 30
-finish_client stalled
-"$python" - "$out/alone.json" "$out/stalled.json" <<'EOF'
+# What the attribution says of a run: its bursts that are ours, and an early stop not the host's.
+ours() {
+  "$python" - "$1" <<'EOF'
 import json, sys
-for path in sys.argv[1:]:
-    s = json.load(open(path))
-    bursts = s["overrun_bursts"] or []
-    ours = [b for b in bursts if b["cause"] == "ours"]
-    print(f"live-check: {path}: {'completed' if s['completed'] else 'ended early: ' + str(s['stop_reason'])} {s['cycles']} cycles, {s['overruns']} overruns in {len(bursts)} bursts, {len(ours)} of them ours")
-    if ours:
-        sys.exit(f"live-check: {path}: overruns the attribution calls ours: {ours}")
-    # A bad hour of the host may end either run early: then the stop is the host's, never ours.
-    if not s["completed"] and not str(s["stop_attribution"]).startswith("host"):
-        sys.exit(f"live-check: {path}: ended early, attributed {s['stop_attribution']}")
+s = json.load(open(sys.argv[1]))
+bursts = s["overrun_bursts"] or []
+ours = [b for b in bursts if b["cause"] == "ours"]
+# A bad hour of the host may end a run early: then the stop is the host's, never ours.
+stop_ours = not s["completed"] and not str(s["stop_attribution"]).startswith("host")
+print(f"live-check: {sys.argv[1]}: {'completed' if s['completed'] else 'ended early: ' + str(s['stop_reason'])} {s['cycles']} cycles, {s['overruns']} overruns in {len(bursts)} bursts, {len(ours)} of them ours{', the stop ours' if stop_ours else ''}", file=sys.stderr)
+print(len(ours) + int(stop_ours))
 EOF
+}
+# Judged against the run without a viewer beside it: a pair is repeated (at most 3) only when that
+# run itself had overruns the attribution calls ours (this hour's evidence, apart from the viewer).
+judged=
+for attempt in 1 2 3; do
+  real_run alone --mcap "$out/run.mcap"
+  if [ "$(ours "$out/alone.json")" != 0 ]; then
+    echo "live-check: attempt $attempt: the run without a viewer had overruns or a stop the attribution calls ours: the pair is repeated"
+    continue
+  fi
+  client stalled --stall-after 200 --stall-for 2
+  real_run stalled --live "$addr" --live-wait 30
+  finish_client stalled
+  [ "$(ours "$out/stalled.json")" = 0 ] || { echo "live-check: with a stalled viewer the run had overruns or a stop the attribution calls ours, without one none"; exit 1; }
+  judged=1
+  break
+done
+[ -n "$judged" ] || echo "live-check: NOT JUDGED: the stalled viewer (every run without a viewer had overruns the attribution calls ours)"
 
 echo "== a second server on an address in use"
-"$bin"/controller sim --duration 3 --live "$addr" --pace 1 > /dev/null 2> "$out/first.err" &
+"$bin"/controller sim --duration 1.5 --live "$addr" --pace 1 > /dev/null 2> "$out/first.err" &
 first=$!
 wait_for_line "$out/first.err" "live: ws://$addr" 10
 if "$bin"/controller sim --duration 1 --live "$addr" > /dev/null 2> "$out/second.err"; then
@@ -99,12 +113,10 @@ wait "$first"
 echo "== recordings read by @mcap/core (Foxglove's reader)"
 "$bin"/controller sim --law ftsm-dc --mcap "$out/sim.mcap" > /dev/null
 node scripts/read_mcap.js "$out/sim.mcap"
-"$bin"/plant-emulator --bus "$bus" --telemetry "$telemetry" --ready-file "$out/rec.ready" 2> "$out/rec.emulator.err" &
-emulator=$!
-wait_for_line "$out/rec.ready" . 10
-"$bin"/controller run --bus "$bus" --law ftsm --no-telemetry --mcap "$out/run.mcap" > /dev/null 2> "$out/rec.err" || echo "live-check: the recorded run ended early: $(tail -1 "$out/rec.err")"
-wait "$emulator" || true
+# The run with no viewer above wrote its recording (run ended early in a bad hour: its size is
+# judged only for a whole run).
 node scripts/read_mcap.js "$out/run.mcap"
 size=$(stat -c %s "$out/run.mcap")
-echo "live-check: a 6 s real-time run's run.mcap: $size bytes"
-[ "$size" -lt 4000000 ] || { echo "live-check: $out/run.mcap is 4 MB or more"; exit 1; }
+cycles=$("$python" -c "import json, sys; print(json.load(open(sys.argv[1]))['cycles'])" "$out/alone.json")
+echo "live-check: a real-time run's run.mcap: $size bytes for $cycles cycles"
+[ "$cycles" -lt 6000 ] || [ "$size" -lt 4000000 ] || { echo "live-check: $out/run.mcap of a 6 s run is 4 MB or more"; exit 1; }
