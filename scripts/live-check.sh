@@ -19,6 +19,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 python=${1:?usage: live-check.sh PYTHON}
 . scripts/bins.sh
+if ! command -v npm > /dev/null; then
+  echo "live-check: installing Node.js (Debian)"
+  apt-get -o DPkg::Lock::Timeout=300 update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get -o DPkg::Lock::Timeout=300 install -y -qq nodejs npm > /dev/null
+fi
 if [ ! -d scripts/node/node_modules/@foxglove/ws-protocol ]; then
   echo "live-check: installing the node packages (npm ci)"
   npm ci --prefix scripts/node --no-audit --no-fund --ignore-scripts > /dev/null

@@ -13,6 +13,8 @@ venv=${1:?usage: provision.sh VENV_DIR}
 recordings=() guest=()
 command -v tshark > /dev/null || recordings+=(tshark)
 command -v chromium > /dev/null || recordings+=(chromium)
+# Node.js is on this machine kind; Debian's where it is not (scripts/live-check.sh).
+command -v npm > /dev/null || recordings+=(nodejs npm)
 command -v qemu-system-x86_64 > /dev/null || guest+=(qemu-system-x86)
 ls /boot/vmlinuz-* > /dev/null 2>&1 || guest+=(linux-image-amd64)
 [ -x /bin/busybox ] || guest+=(busybox-static)
