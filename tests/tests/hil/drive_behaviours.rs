@@ -345,8 +345,11 @@ fn the_dry_run_reports_the_behaviours_it_can_see_without_moving_anything() {
     .unwrap();
     let bus = hil_tests::private_udp_bus(42);
     let cfg = plant_emulator::emulator::EmulatorConfig { quirks: profile, ..hil_tests::emulator_config(&[1, 2, 3, 4, 5, 6], false) };
-    let (emulator, stop) = hil_tests::spawn_emulator(&bus, cfg);
+    // The controller listens before the drives boot: the guarding-only node sends no heartbeat,
+    // so its boot-up is all a dry run hears of it (a survey of drives already up would have to
+    // guard it, which this bus file does not ask for).
     let mut t = bridge::transport::BusSpec::parse(&bus).unwrap().open().unwrap();
+    let (emulator, stop) = hil_tests::spawn_emulator(&bus, cfg);
     let setup = bus_file(&["revision = 0x10000", "sdo_timeout_ms = 60"]);
     let drives = controller::startup::survey(t.as_mut(), &setup, &RunOptions::default()).unwrap();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
