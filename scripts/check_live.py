@@ -7,9 +7,12 @@ from a `--live` server during a run against the run's own `--trace FILE.csv`:
 - with --served N --lost K (what the controller said its live view received and lost before the
   server): the viewer got exactly the N samples the server had (nothing dropped between the server
   and a viewer that keeps up), and the cycles it misses are the K the server counted;
-- /platform: the base, the platform and six legs (12 points) in each message.
+- /platform: the base, the platform and six legs (12 points) in each message;
+- with --bus (the viewer subscribed to /can and /log of a run on the bus): every SYNC of the
+  cyclic phase on /can (at least one per trace row), and /log told each drive's boot-up and
+  "Operation enabled" as they happened.
 
-    check_live.py CLIENT.jsonl TRACE.csv [--min-share 0.95] [--served N --lost K]
+    check_live.py CLIENT.jsonl TRACE.csv [--min-share 0.95] [--served N --lost K] [--bus]
 """
 import csv
 import json
@@ -24,13 +27,14 @@ def fail(what):
     sys.exit(1)
 
 
-def main(client_path, trace_path, min_share, served, lost):
+def main(client_path, trace_path, min_share, served, lost, bus):
     with open(trace_path, newline="") as f:
         trace = {int(row["cycle"]): row for row in csv.DictReader(f)}
-    controller, platform = [], []
+    by_topic = {"/controller": [], "/platform": [], "/can": [], "/log": []}
     for line in open(client_path):
         entry = json.loads(line)
-        (controller if entry["topic"] == "/controller" else platform).append(entry["message"])
+        by_topic[entry["topic"]].append(entry["message"])
+    controller, platform = by_topic["/controller"], by_topic["/platform"]
     cycles = [m.get("cycle", 0) for m in controller]
     if len(set(cycles)) != len(cycles):
         fail("a cycle arrived twice")
@@ -63,17 +67,30 @@ def main(client_path, trace_path, min_share, served, lost):
             fail(f"/platform: entities {sorted(entities)}")
     if not platform:
         fail("no /platform message arrived")
+    bus_words = ""
+    if bus:
+        functions = [f for batch in by_topic["/can"] for f in batch["function"]]
+        syncs = functions.count("SYNC")
+        if syncs < len(trace):
+            fail(f"/can: {syncs} SYNCs for the trace's {len(trace)} cycles")
+        log = [m["message"] for m in by_topic["/log"]]
+        for text in [f"node {n}: boot-up" for n in range(1, 7)] + [f"node {n}: CiA 402 Operation enabled" for n in range(1, 7)]:
+            if text not in log:
+                fail(f"/log lacks {text!r}: {log[:20]}")
+        bus_words = f"; /can {len(functions)} frames ({syncs} SYNCs), /log {len(log)} lines with the six boot-ups and 'Operation enabled'"
     print(f"check_live: {client_path}: /controller {len(controller)} messages, {len(arrived)} of the trace's {len(trace)} cycles ({share:.1%}), "
-          f"{compared} equal to their trace rows{'' if served is None else f', all {served} the server had (it lost {lost} before it)'}; /platform {len(platform)} with the rig in 3D")
+          f"{compared} equal to their trace rows{'' if served is None else f', all {served} the server had (it lost {lost} before it)'}; /platform {len(platform)} with the rig in 3D{bus_words}")
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
     options = {"--min-share": "0.95", "--served": None, "--lost": "0"}
+    bus = "--bus" in args
+    args = [a for a in args if a != "--bus"]
     while len(args) > 2 and args[-2] in options:
         options[args[-2]] = args[-1]
         args = args[:-2]
     if len(args) != 2:
         fail("usage: check_live.py CLIENT.jsonl TRACE.csv [--min-share 0.95] [--served N --lost K]")
     served = int(options["--served"]) if options["--served"] is not None else None
-    main(args[0], args[1], float(options["--min-share"]), served, int(options["--lost"]))
+    main(args[0], args[1], float(options["--min-share"]), served, int(options["--lost"]), bus)

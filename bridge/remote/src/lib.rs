@@ -280,7 +280,7 @@ pub fn run_remote_monitor(opts: &RemoteMonitorOptions, stop: &AtomicBool) -> Res
                 let mcap = per_rig(&opts.mcap, &opts.pattern, rig_prefix);
                 // One live server serves one rig's channels: with a pattern, the first rig heard.
                 let live = if rigs.is_empty() { opts.live } else { None };
-                rig = rig.with_channels(&hil_report::recording::Outputs { mcap: mcap.as_deref(), live }, &opts.rig, "hil-bridge monitor")?;
+                rig = rig.with_channels(&hil_report::recording::Outputs { mcap: mcap.as_deref(), live }, &opts.rig, "hil-bridge monitor", &bridge::canopen::BusConfig::default_six())?;
                 rigs.insert(rig_prefix.to_string(), rig);
             }
             let rig = rigs.get_mut(rig_prefix).unwrap();

@@ -30,7 +30,17 @@ pub struct MonitorOptions {
     pub live_wait: Option<Duration>,
     /// Who the recording and the live server say wrote them.
     pub node: String,
+    /// Also listen to this bus, passively (as `hil-bridge dump`): its frames on `/can`, what they
+    /// change on `/log` (with `mcap` or `live`).
+    pub bus: Option<BusListen>,
     pub rig: bridge::Rig,
+}
+
+/// A bus the monitor listens to, and the configuration its frames are decoded by.
+#[derive(Debug, Clone)]
+pub struct BusListen {
+    pub spec: String,
+    pub config: bridge::canopen::BusConfig,
 }
 
 /// What a report says of the 1 kHz loop.
@@ -96,6 +106,8 @@ pub enum MonitorError {
     Mcap(#[from] crate::mcap::McapError),
     #[error(transparent)]
     Recording(#[from] RecordingError),
+    #[error("--bus: {0}")]
+    Bus(#[from] bridge::transport::TransportError),
 }
 
 /// The monitor's MCAP recording: log times on the controller's clock (CLOCK_REALTIME: cycle k
@@ -187,11 +199,11 @@ impl RigMonitor {
 
     /// Also put this rig's samples on the run's channels (`recording`): an MCAP file, a live
     /// server, or both (the platform drawn with `rig`). Nothing to put them on: unchanged.
-    pub fn with_channels(mut self, outputs: &Outputs, rig: &bridge::Rig, node: &str) -> Result<RigMonitor, MonitorError> {
+    pub fn with_channels(mut self, outputs: &Outputs, rig: &bridge::Rig, node: &str, bus: &bridge::canopen::BusConfig) -> Result<RigMonitor, MonitorError> {
         if outputs.mcap.is_none() && outputs.live.is_none() {
             return Ok(self);
         }
-        let setup = RecordingSetup { rig: rig.clone(), bus: bridge::canopen::BusConfig::default_six(), node: node.into(), timed: true };
+        let setup = RecordingSetup { rig: rig.clone(), bus: bus.clone(), node: node.into(), timed: true };
         let rec = RunRecorder::create(outputs, setup)?;
         if let Some(live) = rec.live() {
             eprintln!("{}", live.announce());
@@ -228,6 +240,14 @@ impl RigMonitor {
         self.second_count += 1;
         self.worst_error_m = s.joint_error.iter().fold(self.worst_error_m, |m, e| m.max(e.abs()));
         Ok(false)
+    }
+
+    /// A frame heard on the bus at `unix_ns` (CLOCK_REALTIME, the samples' clock here).
+    pub fn frame(&mut self, unix_ns: u64, frame: &bridge::frame::Frame) {
+        if let Some(r) = self.recording.as_mut() {
+            r.last_ns = r.last_ns.max(unix_ns);
+            r.rec.frame(unix_ns, frame);
+        }
     }
 
     pub fn plant(&mut self, p: &PlantSample) -> Result<(), MonitorError> {
@@ -318,6 +338,10 @@ impl RigMonitor {
     }
 }
 
+fn unix_ns(t: std::time::SystemTime) -> u64 {
+    t.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
 /// The local monitor: the rig's iceoryx2 services on this host.
 pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, MonitorError> {
     run_with(opts, stop, || {})
@@ -330,7 +354,12 @@ pub fn run_with(opts: &MonitorOptions, stop: &AtomicBool, ready: impl FnOnce()) 
     let controller = TelemetrySubscriber::<ControllerSample>::create(&controller_name)?;
     let plant = TelemetrySubscriber::<PlantSample>::create(&plant_name)?;
     let mut rig = RigMonitor::new(&opts.prefix, opts.record.clone(), opts.report.is_some())?;
-    rig = rig.with_channels(&Outputs { mcap: opts.mcap.as_deref(), live: opts.live }, &opts.rig, &opts.node)?;
+    let bus_config = opts.bus.as_ref().map_or_else(bridge::canopen::BusConfig::default_six, |b| b.config.clone());
+    rig = rig.with_channels(&Outputs { mcap: opts.mcap.as_deref(), live: opts.live }, &opts.rig, &opts.node, &bus_config)?;
+    let mut bus = match &opts.bus {
+        Some(b) if opts.mcap.is_some() || opts.live.is_some() => Some(bridge::transport::BusSpec::parse(&b.spec)?.open()?),
+        _ => None,
+    };
     rig.out.cleaned_dead_nodes = controller.cleaned_dead_nodes + plant.cleaned_dead_nodes;
     if let (Some(live), Some(wait)) = (rig.live(), opts.live_wait) {
         live.wait_for_subscriber("/controller", wait);
@@ -346,6 +375,11 @@ pub fn run_with(opts: &MonitorOptions, stop: &AtomicBool, ready: impl FnOnce()) 
         }
         while let Some(p) = plant.receive()? {
             rig.plant(&p)?;
+        }
+        if let Some(t) = bus.as_mut() {
+            while let Some(rx) = t.recv(Duration::ZERO)? {
+                rig.frame(unix_ns(rx.timestamp), &rx.frame);
+            }
         }
         let now = Instant::now();
         if rig.last_sample.is_some_and(|t| now - t > opts.idle_timeout) {
@@ -370,6 +404,11 @@ pub fn run_with(opts: &MonitorOptions, stop: &AtomicBool, ready: impl FnOnce()) 
     while Instant::now() < settle {
         while let Some(p) = plant.receive()? {
             rig.plant(&p)?;
+        }
+        if let Some(t) = bus.as_mut() {
+            while let Some(rx) = t.recv(Duration::ZERO)? {
+                rig.frame(unix_ns(rx.timestamp), &rx.frame);
+            }
         }
         std::thread::sleep(Duration::from_millis(5));
     }

@@ -32,8 +32,8 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             cfg.watchdog_periods = 100;
             let (emulator, _) = spawn_emulator(bus, cfg);
             let prefix = format!("hexapod/alloc-{}-{attempt}-{}", std::process::id(), lockstep as u8);
-            // In real time, a monitor records the run to MCAP and serves it live meanwhile (its own
-            // threads, its own allocations) to two viewers, one reading and one that stalls (it
+            // In real time, a monitor listening to the bus too records the run to MCAP and serves
+            // it live meanwhile (its own threads, its own allocations) to two viewers, one reading and one that stalls (it
             // subscribes, then reads nothing), and the controller keeps every frame for a pcap:
             // none of it may cost the loop an allocation.
             let recording = tempfile::tempdir().unwrap();
@@ -41,7 +41,7 @@ fn cyclic_phase_allocates_nothing(bus: &str, real_time: bool) {
             let live: std::net::SocketAddr = format!("127.0.0.1:{}", hil_tests::viewer::free_port()).parse().unwrap();
             let viewers_go = std::sync::Arc::new(AtomicBool::new(false));
             let monitor = (!lockstep).then(|| {
-                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), live: Some(live), live_wait: None, node: "hil-bridge monitor".into(), rig: bridge::Rig::paper() };
+                let opts = hil_report::monitor::MonitorOptions { prefix: prefix.clone(), duration: Some(std::time::Duration::from_secs(60)), record: None, report: None, idle_timeout: std::time::Duration::from_secs(5), status: false, mcap: Some(mcap_path.clone()), live: Some(live), live_wait: None, node: "hil-bridge monitor".into(), bus: Some(hil_report::monitor::BusListen { spec: bus.to_string(), config: bridge::canopen::BusConfig::default_six() }), rig: bridge::Rig::paper() };
                 let monitor = std::thread::spawn(move || hil_report::monitor::run(&opts, &AtomicBool::new(false)));
                 let connect_for = std::time::Duration::from_secs(5);
                 let viewers = [false, true].map(|stall| hil_tests::viewer::spawn(live, stall, connect_for, viewers_go.clone()));

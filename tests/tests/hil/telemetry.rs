@@ -22,7 +22,7 @@ fn the_monitor_records_every_sample_of_a_run() {
     let dir = tmp.path().to_path_buf();
     let record = dir.join("run.bin");
     let mcap_path = dir.join("run.mcap");
-    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false, mcap: Some(mcap_path.clone()), live: None, live_wait: None, node: "hil-bridge monitor".into(), rig: bridge::Rig::paper() };
+    let opts = MonitorOptions { prefix: prefix.clone(), duration: Some(Duration::from_secs(30)), record: Some(record.clone()), report: Some(dir.join("report")), idle_timeout: Duration::from_secs(10), status: false, mcap: Some(mcap_path.clone()), live: None, live_wait: None, node: "hil-bridge monitor".into(), bus: None, rig: bridge::Rig::paper() };
     let never = std::sync::Arc::new(AtomicBool::new(false));
     let flag = never.clone();
     let monitor = std::thread::spawn(move || monitor::run(&opts, &flag));

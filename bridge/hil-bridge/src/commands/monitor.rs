@@ -34,6 +34,10 @@ pub struct Args {
     /// host's view needs e.g. 0.0.0.0:8765, announced with a warning).
     #[arg(long, num_args = 0..=1, default_missing_value = hil_report::live::DEFAULT_ADDR, value_name = "ADDR")]
     live: Option<String>,
+    /// With --mcap or --live, also listen to this bus (udp, socketcan:can0, ...): its frames on
+    /// /can, the boot and the drives' state changes on /log.
+    #[arg(long, value_name = "SPEC")]
+    bus: Option<String>,
     /// The rig file whose geometry /platform draws (default: the paper's rig).
     #[arg(long)]
     rig: Option<PathBuf>,
@@ -67,6 +71,7 @@ fn local(a: Args) -> Outcome {
         live,
         live_wait: None,
         node: "hil-bridge monitor".into(),
+        bus: a.bus.clone().map(|spec| hil_report::monitor::BusListen { spec, config: bridge::canopen::BusConfig::default_six() }),
         mcap: a.mcap,
         rig: bridge::Rig::load_or_paper(a.rig.as_deref()).map_err(|e| e.to_string())?,
     };

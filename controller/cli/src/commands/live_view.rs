@@ -1,14 +1,14 @@
 //! `controller run --live`: the run's channels served to viewers by a monitor inside the
 //! controller, on its own thread: it subscribes to the run's telemetry as `hil-bridge monitor`
-//! would, so the loop only publishes (it never waits for a viewer, and a viewer that stalls
-//! loses messages, never cycles).
+//! would and listens to the bus on a socket of its own, so the loop only publishes (it never
+//! waits for a viewer, and a viewer that stalls loses messages, never cycles).
 
 use std::sync::atomic::AtomicBool;
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use hil_report::monitor::{MonitorOptions, MonitorOutcome};
+use hil_report::monitor::{BusListen, MonitorOptions, MonitorOutcome};
 
 pub struct LiveView {
     thread: JoinHandle<Result<MonitorOutcome, String>>,
@@ -24,7 +24,8 @@ const FINISH_TIMEOUT: Duration = Duration::from_secs(5);
 impl LiveView {
     /// Starts serving `prefix`'s telemetry on `addr`; returns once it listens (and a viewer
     /// subscribed, or `wait` passed). A server that cannot start is an error naming the address.
-    pub fn start(prefix: &str, addr: std::net::SocketAddr, wait: Option<Duration>, rig: &bridge::Rig) -> Result<LiveView, String> {
+    /// `bus`: the run's bus, listened to for `/can` and `/log`.
+    pub fn start(prefix: &str, addr: std::net::SocketAddr, wait: Option<Duration>, rig: &bridge::Rig, bus: BusListen) -> Result<LiveView, String> {
         let opts = MonitorOptions {
             prefix: prefix.to_string(),
             duration: None,
@@ -37,6 +38,7 @@ impl LiveView {
             live: Some(addr),
             live_wait: wait,
             node: "controller".into(),
+            bus: Some(bus),
             rig: rig.clone(),
         };
         let stop = Arc::new(AtomicBool::new(false));

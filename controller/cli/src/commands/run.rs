@@ -109,7 +109,7 @@ fn probe_priority(realtime: &RtSetup) -> Option<i32> {
 /// the cyclic phase with its safe stop, then what it measured written out and printed.
 pub fn main(a: Args) -> Outcome {
     let (plan, mut cycle) = prepare(&a)?;
-    let live = start_live_view(&a, &plan.rig)?;
+    let live = start_live_view(&a, &plan.rig, &plan.bus_setup.bus)?;
     let mut transport = open_bus(&a)?;
     let bus_name = transport.name();
     let stop = bridge::signals::stop_flag();
@@ -283,10 +283,13 @@ fn start_up_failed<T: Transport>(a: &Args, capture: &CapturingTransport<T>, why:
 }
 
 /// `--live`: the viewers' server, up (and a viewer waited for) before the drives boot.
-fn start_live_view(a: &Args, rig: &Rig) -> Result<Option<super::live_view::LiveView>, Failure> {
+fn start_live_view(a: &Args, rig: &Rig, bus_config: &bridge::canopen::BusConfig) -> Result<Option<super::live_view::LiveView>, Failure> {
     let Some(addr) = a.out.live_addr()? else { return Ok(None) };
     let prefix = a.telemetry.prefix(&rig.name).ok_or_else(|| super::usage("--live", "serves the run's telemetry: not with --no-telemetry"))?;
-    let view = super::live_view::LiveView::start(&prefix, addr, a.out.live_wait.map(std::time::Duration::from_secs_f64), rig)?;
+    // The view listens to the bus too (as `hil-bridge dump`): the frames on /can, the boot and the
+    // drives' state changes on /log, as they happen.
+    let bus = hil_report::monitor::BusListen { spec: a.bus.bus.spec.to_string(), config: bus_config.clone() };
+    let view = super::live_view::LiveView::start(&prefix, addr, a.out.live_wait.map(std::time::Duration::from_secs_f64), rig, bus)?;
     Ok(Some(view))
 }
 
