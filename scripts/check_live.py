@@ -58,7 +58,7 @@ def main(client_path, trace_path, min_share, served, lost, bus):
     if served is not None:
         if len(controller) != served:
             fail(f"the viewer decoded {len(controller)} /controller messages, the server had {served}")
-        missing = (max(cycles) + 1 - len(cycles)) if cycles else 0
+        missing = (max(cycles) - min(cycles) + 1 - len(cycles)) if cycles else 0
         if missing != lost:
             fail(f"the viewer misses {missing} cycles, the server counted {lost} lost")
     for update in platform:

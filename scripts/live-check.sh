@@ -112,15 +112,16 @@ grep -q '^controller: live: served controller samples [0-9]* (lost before the se
 echo "live-check: a stalled viewer cost the telemetry side no sample (the overruns beside, in numbers over many pairs: scripts/live-bench.sh)"
 
 echo "== a second server on an address in use"
-"$bin"/controller sim --duration 1.5 --live "$addr" --pace 1 > /dev/null 2> "$out/first.err" &
+# The first holds the address while it waits for a viewer that never comes (killed after).
+"$bin"/controller sim --duration 1 --live "$addr" --live-wait 60 > /dev/null 2> "$out/first.err" &
 first=$!
-wait_for_line "$out/first.err" "live: ws://$addr" 10
+wait_for_line "$out/first.err" "live: ws://$addr" 30
 if "$bin"/controller sim --duration 1 --live "$addr" > /dev/null 2> "$out/second.err"; then
   echo "live-check: a second server on $addr was not refused"; exit 1
 fi
 grep -q -- "--live $addr: cannot serve there" "$out/second.err" || { echo "live-check: the refusal does not name $addr:"; cat "$out/second.err"; exit 1; }
 echo "live-check: refused: $(tail -1 "$out/second.err")"
-wait "$first"
+kill "$first" && wait "$first" || true
 
 echo "== recordings read by @mcap/core (Foxglove's reader)"
 "$bin"/controller sim --law ftsm-dc --mcap "$out/sim.mcap" > /dev/null

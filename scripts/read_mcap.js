@@ -29,14 +29,15 @@ async function main(path) {
     types.set(id, protobufFromBinaryDescriptor(schema.data).lookupType(schema.name));
   }
   const counts = {};
-  let previous = -1n;
   for await (const message of reader.readMessages()) {
-    const decoded = types.get(message.channelId).decode(message.data);
+    // protobufjs throws on bytes that do not fit the schema.
+    types.get(message.channelId).decode(message.data);
     const topic = reader.channelsById.get(message.channelId).topic;
-    if (topic === "/controller" && !Array.isArray(decoded.toJSON().flags ?? [])) throw new Error("/controller: flags not a list");
-    if (message.logTime < previous) throw new Error(`${topic}: log time ${message.logTime} before ${previous}`);
-    previous = message.logTime;
     counts[topic] = (counts[topic] ?? 0) + 1;
+  }
+  const summaryCounts = Object.fromEntries([...reader.channelsById].map(([id, c]) => [c.topic, Number(reader.statistics?.channelMessageCounts.get(id) ?? 0n)]));
+  for (const [topic, n] of Object.entries(summaryCounts)) {
+    if ((counts[topic] ?? 0) !== n) throw new Error(`${topic}: ${counts[topic] ?? 0} messages read, the file's statistics say ${n}`);
   }
   const chunks = new Set(reader.chunkIndexes.map((c) => c.compression));
   console.log(JSON.stringify({ file: path, chunks: [...chunks], messages: counts, attachments: reader.attachmentIndexes.map((a) => a.name), metadata: reader.metadataIndexes.map((m) => m.name) }));

@@ -327,6 +327,19 @@ mod tests {
         assert_eq!(back.bus_loop.unwrap().undecoded_frames, 3);
     }
 
+    /// A recording's `/log` reads the bursts and the stop where a RunSummary's JSON has them.
+    fn recorded_end_tells_the_bursts_and_the_stop(real: &RunSummary) {
+        let stopped = RunSummary { bus_loop: Some(BusLoopSummary { stop_reason: Some("node 2: EMCY".into()), ..bus_loop() }), ..real.clone() };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        let setup = hil_report::recording::RecordingSetup { rig: bridge::Rig::paper(), bus: bridge::canopen::BusConfig::default_six(), node: "test".into(), timed: true };
+        let rec = hil_report::recording::RunRecorder::create(&hil_report::recording::Outputs { mcap: Some(&path), live: None }, setup).unwrap();
+        rec.finish(0, 1_000_000, 6_000_000_000, &serde_json::to_value(&stopped).unwrap(), None).unwrap();
+        let log: Vec<String> = hil_report::mcap::read_messages(&std::fs::read(&path).unwrap()).unwrap().into_iter().filter(|(t, _, _)| t == "/log").map(|(_, _, m)| m["message"].as_str().unwrap().to_string()).collect();
+        assert!(log.iter().any(|l| l.starts_with("overrun, cycles 71")), "{log:?}");
+        assert_eq!(log.last().map(String::as_str), Some("ended early in the safe state after 6000 cycles: node 2: EMCY"), "{log:?}");
+    }
+
     fn bus_loop() -> BusLoopSummary {
         BusLoopSummary::of(&LoopOutcome::new(), 0, Some(FaultCounters { sent: 9, dropped: 1, ..FaultCounters::default() }), vec!["node 3: send failed".into()])
     }
@@ -363,6 +376,7 @@ mod tests {
         };
         let back: RunSummary = serde_json::from_str(&serde_json::to_string(&real).unwrap()).unwrap();
         assert_eq!(back, real);
+        recorded_end_tells_the_bursts_and_the_stop(&real);
         let modelled = RunSummary {
             conditions: Some(SimConditions { feedback_delay_cycles: 0.0, plant_mass_scale: 1.0, quantised: true, smooth_corners_s: Some(0.05), replay: None, actuator: None }),
             bus_loop: Some(bus_loop()),

@@ -6,8 +6,8 @@
 //! so a viewer can subscribe and nothing else: it cannot command the rig.
 //!
 //! It never waits on a viewer: logging a message queues it for each viewer (at most `BACKLOG`
-//! each, 32 s of `/controller`), and a viewer that falls that far behind loses its oldest
-//! messages, dropped by the SDK. What our side loses before the server (the monitor's samples)
+//! each, all channels together: about 10 s of a real-time run's), and a viewer that falls that
+//! far behind loses its oldest messages, dropped by the SDK. What our side loses before the server (the monitor's samples)
 //! is counted where it is lost; a viewer sees either loss as gaps in `/controller`'s `cycle`.
 
 use std::collections::BTreeMap;
@@ -22,8 +22,9 @@ use foxglove::{Context, FoxgloveError, WebSocketServerHandle};
 /// Where `--live` serves when given no address: this host only.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
 
-/// Messages queued per viewer before its oldest are dropped: 32 s of `/controller` at 1 kHz
-/// (about 15 MB for a viewer that stalled).
+/// Messages queued per viewer (all channels together) before its oldest are dropped: about 10 s
+/// of a real-time run (`/controller`, `/plant` and `/can` a message a period each, `/platform`
+/// every tenth), a few MB for a viewer that stalled.
 pub const BACKLOG: usize = 1 << 15;
 
 #[derive(Debug, thiserror::Error)]
@@ -149,7 +150,10 @@ impl Drop for LiveServer {
             if handle.client_count() > 0 {
                 std::thread::sleep(LINGER);
             }
-            handle.stop().wait_blocking();
+            // Not waited for: the SDK's graceful stop sends each viewer a Close and waits for it,
+            // which a viewer that reads nothing never lets end. Dropping the stop's handle aborts
+            // the viewers' tasks at once (their connections close).
+            drop(handle.stop());
         }
     }
 }

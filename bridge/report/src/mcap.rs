@@ -5,7 +5,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -27,7 +27,42 @@ pub enum McapError {
 /// by `finish`.
 pub struct McapFile {
     path: PathBuf,
-    handle: McapWriterHandle<BufWriter<File>>,
+    handle: McapWriterHandle<ErrorKeeping>,
+}
+
+/// The file under the SDK's writer, keeping its first I/O error: the SDK's sinks only log a
+/// failed write (to `tracing`, which nothing here subscribes to), so `finish` reports it.
+pub struct ErrorKeeping {
+    file: BufWriter<File>,
+    first_error: Option<std::io::Error>,
+}
+
+impl ErrorKeeping {
+    fn kept<T>(&mut self, result: std::io::Result<T>) -> std::io::Result<T> {
+        if let Err(e) = &result {
+            self.first_error.get_or_insert_with(|| std::io::Error::new(e.kind(), e.to_string()));
+        }
+        result
+    }
+}
+
+impl Write for ErrorKeeping {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let result = self.file.write(buf);
+        self.kept(result)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let result = self.file.flush();
+        self.kept(result)
+    }
+}
+
+impl Seek for ErrorKeeping {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        let result = self.file.seek(to);
+        self.kept(result)
+    }
 }
 
 impl McapFile {
@@ -37,7 +72,8 @@ impl McapFile {
         // frames and strings do at the first. Measured on a 6 s sim's file (release, 2026-12-25):
         // level 3 wrote it in ~60 ms, 3.53 MB; level 1 in ~40 ms, 3.79 MB.
         let options = foxglove::McapWriteOptions::new().profile("").compression(Some(foxglove::McapCompression::Zstd)).compression_level(1);
-        let handle = ctx.mcap_writer_with_options(options).create(BufWriter::new(file)).map_err(|source| McapError::Sdk { path: path.to_path_buf(), source })?;
+        let file = ErrorKeeping { file: BufWriter::new(file), first_error: None };
+        let handle = ctx.mcap_writer_with_options(options).create(file).map_err(|source| McapError::Sdk { path: path.to_path_buf(), source })?;
         Ok(McapFile { path: path.to_path_buf(), handle })
     }
 
@@ -65,7 +101,11 @@ impl McapFile {
     pub fn finish(self) -> Result<(), McapError> {
         let path = self.path;
         let mut file = self.handle.close().map_err(|source| McapError::Sdk { path: path.clone(), source })?;
-        std::io::Write::flush(&mut file).map_err(|source| McapError::Io { path, source })
+        file.flush().map_err(|source| McapError::Io { path: path.clone(), source })?;
+        match file.first_error.take() {
+            Some(source) => Err(McapError::Io { path, source }),
+            None => Ok(()),
+        }
     }
 }
 
@@ -132,6 +172,19 @@ mod tests {
         assert!(summary.chunk_indexes.iter().all(|c| c.compression == "zstd"), "{:?}", summary.chunk_indexes);
         assert_eq!(summary.attachment_indexes.iter().map(|a| a.name.as_str()).collect::<Vec<_>>(), ["summary.json"]);
         assert_eq!(summary.metadata_indexes.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), ["run"]);
+    }
+
+    /// A full disk is reported by `finish`, naming the file (the SDK only logs its sinks' errors).
+    #[test]
+    fn a_write_that_fails_is_reported_at_the_end() {
+        let ctx = Context::new();
+        let file = McapFile::create(&ctx, Path::new("/dev/full")).unwrap();
+        let log = ctx.channel_builder("/log").build::<foxglove::schemas::Log>();
+        for k in 0..20_000u32 {
+            log.log_with_time(&foxglove::schemas::Log { message: format!("line {k} of a run that fills the disk"), line: k, ..Default::default() }, u64::from(k));
+        }
+        let e = file.finish().err().expect("a write to /dev/full succeeded").to_string();
+        assert!(e.starts_with("/dev/full: "), "{e}");
     }
 
     #[test]

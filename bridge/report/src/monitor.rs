@@ -75,6 +75,8 @@ pub struct MonitorOutcome {
     pub controller: GapCounter,
     pub plant: GapCounter,
     pub saw_final: bool,
+    /// The final sample's stop cause (the controller's `StopCause` number; 0: the run completed).
+    pub stop_cause: u32,
     /// The report's judgement of the loop (None: no report written).
     pub loop_verdict: Option<LoopVerdict>,
     pub cleaned_dead_nodes: usize,
@@ -218,6 +220,7 @@ impl RigMonitor {
         self.last_sample = Some(Instant::now());
         if s.flags & flag::FINAL != 0 {
             self.out.saw_final = true;
+            self.out.stop_cause = s.stop_cause;
             self.final_at.get_or_insert_with(Instant::now);
             return Ok(true);
         }
@@ -329,7 +332,13 @@ impl RigMonitor {
             // The controller's own summary when its report came (a relay's); else what was seen.
             let summary = match &self.out.controller_report {
                 Some(report) => report["summary"].clone(),
-                None => serde_json::json!({ "source": source, "telemetry": self.prefix, "cycles": self.out.controller.received, "controller_samples_lost": self.out.controller.lost, "plant_samples": self.out.plant.received, "run_finished": self.out.saw_final }),
+                None => {
+                    let mut seen = serde_json::json!({ "source": source, "telemetry": self.prefix, "cycles": self.out.controller.received, "controller_samples_lost": self.out.controller.lost, "plant_samples": self.out.plant.received, "run_finished": self.out.saw_final });
+                    if self.out.stop_cause != 0 {
+                        seen["stop_reason"] = format!("the controller stopped the run (its stop cause {})", self.out.stop_cause).into();
+                    }
+                    seen
+                }
             };
             let t0 = r.t0_ns.unwrap_or(0);
             r.rec.finish(t0, r.period_ns, r.last_ns, &summary, latency.as_ref())?;

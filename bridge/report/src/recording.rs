@@ -337,15 +337,16 @@ impl RunRecorder {
             let rate = summary["rate_hz"].as_f64().map_or(String::new(), |r| format!(" at {r} Hz"));
             self.log(t0_ns, Level::Info, &format!("cycle 0: the cyclic phase begins, law {law}{rate}"));
         }
-        let real = &summary["real"];
-        let bursts: Vec<OverrunBurst> = serde_json::from_value(real["overrun_bursts"].clone()).unwrap_or_default();
+        // The run summary's fields, flat (a RunSummary's JSON: its real-time and bus parts
+        // flattened into it).
+        let bursts: Vec<OverrunBurst> = serde_json::from_value(summary["overrun_bursts"].clone()).unwrap_or_default();
         for b in &bursts {
             self.log(t0_ns + b.first * period_ns, Level::Warning, &format!("overrun, {}", b.words()));
         }
         let cycles = summary["cycles"].as_u64().unwrap_or(0);
-        match summary["bus_loop"]["stop_reason"].as_str() {
+        match summary["stop_reason"].as_str().or(summary["sim_stop_reason"].as_str()) {
             Some(reason) => {
-                let by = real["stop_attribution"].as_str().map(|a| format!(" [{a}]")).unwrap_or_default();
+                let by = summary["stop_attribution"].as_str().map(|a| format!(" [{a}]")).unwrap_or_default();
                 self.log(end_ns, Level::Error, &format!("ended early in the safe state after {cycles} cycles: {reason}{by}"));
             }
             None => self.log(end_ns, Level::Info, &format!("completed {cycles} cycles")),
@@ -466,10 +467,11 @@ mod tests {
         for (i, m) in frames.iter().enumerate() {
             rec.frame(i as u64 * 1000, &bus.encode(m));
         }
+        // As a RunSummary serialises: its bus and real-time parts flattened into it.
         let summary = json!({
             "law": "ftsm", "cycles": 40,
-            "bus_loop": { "stop_reason": "node 2: EMCY" },
-            "real": { "overrun_bursts": [{ "first": 3, "last": 5, "cause": "host", "probe_held_us": 2100.0 }], "stop_attribution": "ours" },
+            "stop_reason": "node 2: EMCY",
+            "overrun_bursts": [{ "first": 3, "last": 5, "cause": "host", "probe_held_us": 2100.0 }], "stop_attribution": "ours",
         });
         rec.frame(2_000_000, &bus.encode(&Message::Sync { counter: None }));
         rec.frame(2_000_500, &bus.encode(&Message::Heartbeat { node: n2, state: NmtState::PreOperational }));

@@ -36,7 +36,7 @@ pub struct Args {
     live: Option<String>,
     /// With --mcap or --live, also listen to this bus (udp, socketcan:can0, ...): its frames on
     /// /can, the boot and the drives' state changes on /log.
-    #[arg(long, value_name = "SPEC")]
+    #[arg(long, value_name = "SPEC", conflicts_with = "zenoh_connect")]
     bus: Option<String>,
     /// The rig file whose geometry /platform draws (default: the paper's rig).
     #[arg(long)]
@@ -61,6 +61,9 @@ pub fn main(a: Args) -> Outcome {
 /// This host's rig, over iceoryx2.
 fn local(a: Args) -> Outcome {
     let live = live_addr(&a)?;
+    if a.bus.is_some() && a.mcap.is_none() && live.is_none() {
+        return Err(bridge::cli::FlagError::new("--bus", "its frames go on /can of --mcap or --live: give one".into()).into());
+    }
     let opts = hil_report::monitor::MonitorOptions {
         prefix: a.telemetry,
         duration: a.duration.map(Duration::from_secs_f64),

@@ -83,7 +83,7 @@ pub struct Args {
     out: super::OutputArgs,
     /// With --live: play the run to the viewers at this many times real time (1 when absent:
     /// as a rig would run it). The sim computes the run first, then serves it.
-    #[arg(long, requires = "live", value_parser = bridge::cli::positive_number)]
+    #[arg(long, requires = "live", value_parser = bridge::cli::number_in(0.01, 100.0, ""))]
     pace: Option<f64>,
     #[command(flatten)]
     bus: ModelledBusArgs,
