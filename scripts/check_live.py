@@ -18,8 +18,8 @@ import csv
 import json
 import sys
 
-ARRAYS = ["q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "forces", "pose_error"]
-COLUMN = {name: name for name in ARRAYS} | {"forces": "force"}
+# The trace's columns and the comparison of a message with its row: check_mcap.py's.
+from check_mcap import check_row
 
 
 def fail(what):
@@ -45,11 +45,7 @@ def main(client_path, trace_path, min_share, served, lost, bus):
         row = trace.get(m.get("cycle", 0))
         if row is None:
             fail(f"cycle {m.get('cycle', 0)} arrived with a state the trace does not have")
-        for name in ARRAYS:
-            for leg in range(6):
-                column = f"{COLUMN[name]}{leg + 1}"
-                if m[name][leg] != float(row[column]):
-                    fail(f"cycle {m.get('cycle', 0)}: {name}[{leg}] = {m[name][leg]}, the trace's {column} is {row[column]}")
+        check_row(m.get("cycle", 0), m, row, "check_live")
         compared += 1
     arrived = set(cycles) & set(trace)
     share = len(arrived) / len(trace) if trace else 0.0

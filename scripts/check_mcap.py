@@ -40,9 +40,18 @@ ARRAYS = ["q", "qd", "q_desired", "joint_error", "sync_error", "sliding", "force
 COLUMN = {name: name for name in ARRAYS} | {"forces": "force"}
 
 
-def fail(what):
-    print(f"check_mcap: {what}", file=sys.stderr)
+def fail(what, who="check_mcap"):
+    print(f"{who}: {what}", file=sys.stderr)
     sys.exit(1)
+
+
+def check_row(cycle, msg, row, who="check_mcap"):
+    """A /controller message's arrays equal, value for value, to its cycle's row of the trace."""
+    for name in ARRAYS:
+        for leg in range(6):
+            column = f"{COLUMN[name]}{leg + 1}"
+            if msg[name][leg] != float(row[column]):
+                fail(f"cycle {cycle}: {name}[{leg}] = {msg[name][leg]}, the trace's {column} is {row[column]}", who)
 
 
 def check_schema(summary, topics, topic, name, required):
@@ -147,11 +156,7 @@ def main(mcap_path, trace_path, period_s, expected_t0_ns, bus_log, layout=None):
             previous = log_time
             if abs(msg["t_s"] - cycle * period_s) > 1e-12 or msg["latched_s"] != float(row["t_s"]):
                 fail(f"cycle {cycle}: t_s {msg['t_s']}, latched_s {msg['latched_s']} vs k·T and the trace's t_s {row['t_s']}")
-            for name in ARRAYS:
-                for leg in range(6):
-                    column = f"{COLUMN[name]}{leg + 1}"
-                    if msg[name][leg] != float(row[column]):
-                        fail(f"cycle {cycle}: {name}[{leg}] = {msg[name][leg]}, the trace's {column} is {row[column]}")
+            check_row(cycle, msg, row)
             measured[log_time] = msg["q"]
         plant = by_topic.get("/plant", [])
         compared = 0
