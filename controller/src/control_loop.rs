@@ -4,7 +4,8 @@
 //!
 //! `wait` and `read`/`write` are the port's (the in-process plant, the bus in lockstep, the bus in
 //! real time, or nothing at all); `supervise` is the pure [`Supervisor`]; `compute` is the law
-//! through [`ControlCycle`]; `record` is the latency histograms and one telemetry sample. Nothing
+//! through [`ControlCycle`]; `record` is the cycle's metrics, the latency histograms and one
+//! telemetry sample, after the write (nothing in it changes what the drives get). Nothing
 //! here allocates after the caller built the outcome, and nothing blocks but the port, which
 //! waits only with a deadline.
 
@@ -209,8 +210,13 @@ pub fn run_loop<P: PlantPort + ?Sized>(port: &mut P, controller: LoopController<
             record.stop(Stop::Port { cycle: k, source });
             break;
         }
-        // record
-        record.written(k, port.now_ns(), &readings, cycle, supervisor.counts);
+        // record: the cycle's metrics, then its moments and telemetry sample
+        let written_ns = port.now_ns();
+        if let Err(e) = cycle.record_computed() {
+            record.stop(Stop::Law(e));
+            break;
+        }
+        record.written(k, written_ns, &readings, cycle, supervisor.counts);
     }
     record.finish(|| port.now_ns(), supervisor.counts, cycle);
 }

@@ -73,6 +73,18 @@ pub struct CycleRecord {
     pub forces: Vector6<f64>,
 }
 
+/// A cycle's law output and what it was computed from, until its metrics are taken.
+#[derive(Debug, Clone, Copy)]
+struct Computed {
+    cycle: u64,
+    latched: u64,
+    lead_s: f64,
+    law_t: f64,
+    reference: JointReference,
+    measurement: Measurement,
+    out: LawOutput,
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CycleError {
     #[error("cycle {cycle}: the reference is not reachable: {reason}")]
@@ -95,6 +107,8 @@ pub struct ControlCycle {
     force_steps: u64,
     cycles_computed: u64,
     trace: Option<Vec<CycleRecord>>,
+    /// The cycle computed last, until its metrics and record are taken (`record_computed`).
+    computed: Option<Computed>,
     pub last: Option<CycleRecord>,
     /// How old the law was told its last feedback is when its forces act (s).
     pub last_feedback_age_s: f64,
@@ -103,7 +117,7 @@ pub struct ControlCycle {
 impl ControlCycle {
     pub fn new(rig: Rig, law: Law, trajectory: PaperTrajectory, period_s: f64, after_s: f64) -> ControlCycle {
         let fk_guess = trajectory.pose(0.0).pose;
-        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, cycles_computed: 0, trace: None, last: None, last_feedback_age_s: 0.0 }
+        ControlCycle { rig, law, trajectory, period_s, metrics: TrackingMetrics::new(after_s), fk_guess, previous_forces: None, force_steps: 0, cycles_computed: 0, trace: None, computed: None, last: None, last_feedback_age_s: 0.0 }
     }
 
     /// Keep every cycle's record (capacity reserved now, so recording allocates nothing later).
@@ -153,15 +167,20 @@ impl ControlCycle {
         }
     }
 
-    /// The law's part of a cycle: forces for cycle k from feedback latched at cycle `latched`.
+    /// The law's part of a cycle and its record: forces for cycle k from feedback latched at
+    /// cycle `latched`.
     pub fn compute(&mut self, cycle: u64, latched: u64, m: &Measurement) -> Result<LawOutput, CycleError> {
-        self.compute_latched(cycle, latched, 0.0, 0.0, m)
+        let out = self.compute_latched(cycle, latched, 0.0, 0.0, m)?;
+        self.record_computed()?;
+        Ok(out)
     }
 
-    /// As `compute`, for feedback latched `lead_s` before t of cycle `latched` (a fractional
-    /// delay; negative: after it) whose forces act `actuation_lag_s` after t_k of this cycle (the
-    /// bus's lag): the law is told the feedback's age when its forces act, and the metrics
-    /// compare the feedback with the reference of its own instant.
+    /// As `compute`'s law part, for feedback latched `lead_s` before t of cycle `latched` (a
+    /// fractional delay; negative: after it) whose forces act `actuation_lag_s` after t_k of this
+    /// cycle (the bus's lag): the law is told the feedback's age when its forces act, and the
+    /// metrics compare the feedback with the reference of its own instant. The metrics and the
+    /// record follow in `record_computed`, once the forces are out: they change nothing the
+    /// drives get, so they stay off the way from feedback to command.
     pub fn compute_latched(&mut self, cycle: u64, latched: u64, lead_s: f64, actuation_lag_s: f64, m: &Measurement) -> Result<LawOutput, CycleError> {
         // A law that predicts to the instant its forces act compares with the reference there:
         // a jitter of the latch or of the lag moves both alike, not the error it acts on.
@@ -176,16 +195,25 @@ impl ControlCycle {
         if out.forces.iter().any(|f| !f.is_finite()) {
             return Err(CycleError::NonFiniteForce { cycle, forces: out.forces.into() });
         }
-        self.record(cycle, latched, lead_s, (law_t, &reference), m, &out)?;
+        self.computed = Some(Computed { cycle, latched, lead_s, law_t, reference, measurement: *m, out });
         Ok(out)
+    }
+
+    /// The metrics and the record of the cycle `compute_latched` computed last (none: nothing).
+    pub fn record_computed(&mut self) -> Result<(), CycleError> {
+        match self.computed.take() {
+            Some(c) => self.record(&c),
+            None => Ok(()),
+        }
     }
 
     /// Metrics compare the measurement with the reference of the instant it was latched (the
     /// law's own reference when that is of the same instant: no second inverse kinematics).
-    fn record(&mut self, cycle: u64, latched: u64, lead_s: f64, (law_t, law_reference): (f64, &JointReference), m: &Measurement, out: &LawOutput) -> Result<(), CycleError> {
+    fn record(&mut self, c: &Computed) -> Result<(), CycleError> {
+        let Computed { cycle, latched, lead_s, law_t, reference: law_reference, measurement: ref m, ref out } = *c;
         let t = (self.time_of(latched) - lead_s).max(0.0);
         let reference = if t == law_t {
-            *law_reference
+            law_reference
         } else {
             self.trajectory.joints(&self.rig, t).map_err(|e| CycleError::Reference { cycle, reason: e.to_string() })?
         };

@@ -229,6 +229,11 @@ impl Context {
         p.display().to_string()
     }
 
+    /// The same path for every command of the file that names `name` (one writes, the next reads).
+    fn named(&self, name: &str) -> String {
+        self.dir.path().join(name).display().to_string()
+    }
+
     /// A fresh bus for one command's run (its own emulator).
     fn next_bus(&mut self) {
         self.bus = hil_tests::private_udp_bus(91);
@@ -329,6 +334,10 @@ fn substitute(words: &[String], cx: &mut Context, notes: &mut Vec<String>) -> Ve
                 "0.1,0.1,2.5,0,0,0".into()
             }
             ("--nodes", "1,...,6") => "1,2,3,4,5,6".into(),
+            (_, "target/campaign") => {
+                note("target/campaign → a temporary directory (the same for this file's commands)".into());
+                cx.named("campaign")
+            }
             (_, "out/run") => {
                 note("out/run → a temporary directory".into());
                 cx.fresh("run")
@@ -753,6 +762,48 @@ fn the_docs_grammar_expands_options_and_alternatives_both_ways() {
     assert_eq!(split_comment("hil-bridge send --bus udp 123#DEADBEEF   # also 123#R"), ("hil-bridge send --bus udp 123#DEADBEEF", "also 123#R"));
 }
 
+/// What one file's commands came to: a report line per command, and the failures.
+#[derive(Default)]
+struct FileOutcome {
+    report: Vec<String>,
+    failures: Vec<String>,
+}
+
+/// One file's commands in their order (a later one may read what an earlier one wrote: a
+/// campaign, then its report), in a context of their own.
+fn check_file(commands: &[&DocCommand]) -> FileOutcome {
+    let mut cx = Context::new();
+    let mut out = FileOutcome::default();
+    for doc in commands {
+        for words in expand(&doc.text) {
+            cx.next_bus();
+            let mut notes = Vec::new();
+            let args = substitute(&words, &mut cx, &mut notes);
+            // A controller run in real time runs alone (hil_tests::one_real_time_test_at_a_time);
+            // the rest beside the other tests and the other files' commands.
+            let real_time = args[0] == "controller" && args.get(1).is_some_and(|s| s == "run") && !has(&args, "--lockstep");
+            let _cores: Box<dyn std::any::Any> = if real_time { Box::new(hil_tests::one_real_time_test_at_a_time()) } else { Box::new(hil_tests::beside_other_tests()) };
+            let started = Instant::now();
+            let parsed = run(&args[0], &args[1..], true);
+            if !(parsed.ok && parsed.stdout.starts_with("parsed: ")) {
+                out.failures.push(format!("{}: `{}` does not parse with {}'s parser (as substituted: {:?}): exit {:?}\n{}{}", doc.at, words.join(" "), args[0], args, parsed.code, parsed.stdout, parsed.stderr));
+                continue;
+            }
+            let outcome = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_for_real(&args, doc))) {
+                Ok(o) => o,
+                Err(e) => {
+                    let why = e.downcast_ref::<String>().cloned().or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+                    out.failures.push(format!("{}: {}\n{why}", doc.at, words.join(" ")));
+                    format!("FAILED: {}", why.lines().next().unwrap_or(""))
+                }
+            };
+            let took = started.elapsed().as_secs_f64();
+            out.report.push(format!("{}: {}\n    {}\n    {outcome} ({took:.1} s){}", doc.at, words.join(" "), parsed.stdout.trim(), notes.iter().map(|n| format!("\n    substituted: {n}")).collect::<String>()));
+        }
+    }
+    out
+}
+
 #[test]
 fn every_command_the_docs_show_parses_and_the_runnable_ones_run() {
     let commands = doc_commands();
@@ -760,38 +811,37 @@ fn every_command_the_docs_show_parses_and_the_runnable_ones_run() {
     for b in BINARIES {
         assert!(commands.iter().any(|c| c.text.starts_with(b)), "no command of {b} found in README.md and docs/*.md");
     }
-    let mut cx = Context::new();
-    let mut report = Vec::new();
-    let mut checked = 0;
-    let mut failures = Vec::new();
+    // The files side by side (most of a command's time is its processes starting and waiting on
+    // each other), each file's commands in order; the report in the files' order.
+    let mut files: Vec<Vec<&DocCommand>> = Vec::new();
     for doc in &commands {
-        for words in expand(&doc.text) {
-            cx.next_bus();
-            let mut notes = Vec::new();
-            let args = substitute(&words, &mut cx, &mut notes);
-            // A controller run in real time runs alone (hil_tests::one_real_time_test_at_a_time);
-            // the rest beside the other tests.
-            let real_time = args[0] == "controller" && args.get(1).is_some_and(|s| s == "run") && !has(&args, "--lockstep");
-            let _cores: Box<dyn std::any::Any> = if real_time { Box::new(hil_tests::one_real_time_test_at_a_time()) } else { Box::new(hil_tests::beside_other_tests()) };
-            let parsed = run(&args[0], &args[1..], true);
-            if !(parsed.ok && parsed.stdout.starts_with("parsed: ")) {
-                failures.push(format!("{}: `{}` does not parse with {}'s parser (as substituted: {:?}): exit {:?}\n{}{}", doc.at, words.join(" "), args[0], args, parsed.code, parsed.stdout, parsed.stderr));
-                checked += 1;
-                continue;
-            }
-            let outcome = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_for_real(&args, doc))) {
-                Ok(o) => o,
-                Err(e) => {
-                    let why = e.downcast_ref::<String>().cloned().or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
-                    failures.push(format!("{}: {}\n{why}", doc.at, words.join(" ")));
-                    format!("FAILED: {}", why.lines().next().unwrap_or(""))
-                }
-            };
-            checked += 1;
-            report.push(format!("{}: {}\n    {}\n    {}{}", doc.at, words.join(" "), parsed.stdout.trim(), outcome, notes.iter().map(|n| format!("\n    substituted: {n}")).collect::<String>()));
+        let file = doc.at.rsplit_once(':').map_or(doc.at.as_str(), |(f, _)| f);
+        match files.last_mut() {
+            Some(group) if group[0].at.starts_with(&format!("{file}:")) => group.push(doc),
+            _ => files.push(vec![doc]),
         }
     }
-    println!("the docs' commands, {checked} checked ({} lines of README.md and docs/*.md):\n{}", commands.len(), report.join("\n"));
+    // The files with the most commands first, so that no long one starts last.
+    let mut order: Vec<usize> = (0..files.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(files[i].iter().map(|d| expand(&d.text).len()).sum::<usize>()));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let outcomes: Vec<std::sync::Mutex<Option<FileOutcome>>> = files.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let workers = std::thread::available_parallelism().map_or(2, |n| n.get()) + 1;
+    std::thread::scope(|s| {
+        for _ in 0..workers.min(files.len()) {
+            s.spawn(|| loop {
+                let Some(&i) = order.get(next.fetch_add(1, std::sync::atomic::Ordering::Relaxed)) else { break };
+                *outcomes[i].lock().unwrap() = Some(check_file(&files[i]));
+            });
+        }
+    });
+    let (mut report, mut failures) = (Vec::new(), Vec::new());
+    for o in outcomes {
+        let o = o.into_inner().unwrap().expect("every file was checked");
+        report.extend(o.report);
+        failures.extend(o.failures);
+    }
+    println!("the docs' commands, {} checked ({} lines of README.md and docs/*.md, {} files side by side on {workers} threads):\n{}", report.len() + failures.iter().filter(|f| f.contains("does not parse")).count(), commands.len(), files.len(), report.join("\n"));
     assert!(failures.is_empty(), "{} of the docs' commands failed:\n\n{}", failures.len(), failures.join("\n\n"));
 }
 
