@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # What the test command's later phases need from outside the Rust toolchain, fetched and installed
 # in one go: Debian's tshark and chromium (scripts/recordings-check.sh), qemu, a kernel with
-# SocketCAN, busybox and iproute2 (scripts/vcan-tests.sh), and the python venv from PyPI
+# SocketCAN (unpacked, not installed: scripts/guest-kernel.sh), busybox and iproute2 (scripts/vcan-tests.sh), and the python venv from PyPI
 # (python-can, msgpack, canopen, hyperqueue, mcap, mcap-protobuf-support, polars) and the node
 # packages (scripts/node). scripts/test.sh starts it beside the
 # workspace's build, which needs none of it; each phase still installs what is missing itself.
@@ -16,7 +16,6 @@ command -v chromium > /dev/null || recordings+=(chromium)
 # Node.js is on this machine kind; Debian's where it is not (scripts/live-check.sh).
 command -v npm > /dev/null || recordings+=(nodejs npm)
 command -v qemu-system-x86_64 > /dev/null || guest+=(qemu-system-x86)
-ls /boot/vmlinuz-* > /dev/null 2>&1 || guest+=(linux-image-amd64)
 [ -x /bin/busybox ] || guest+=(busybox-static)
 [ -x /bin/ip ] || guest+=(iproute2)
 if [ $((${#recordings[@]} + ${#guest[@]})) -gt 0 ] && command -v apt-get > /dev/null; then
@@ -26,6 +25,10 @@ if [ $((${#recordings[@]} + ${#guest[@]})) -gt 0 ] && command -v apt-get > /dev/
   install() { DEBIAN_FRONTEND=noninteractive apt-get -o DPkg::Lock::Timeout=300 install -y -qq "$@" > /dev/null; }
   [ ${#recordings[@]} -eq 0 ] || install "${recordings[@]}"
   [ ${#guest[@]} -eq 0 ] || install --no-install-recommends "${guest[@]}"
+fi
+# The guest's kernel unpacked, not installed (no initramfs built for this host: scripts/guest-kernel.sh).
+if ! ls /boot/vmlinuz-* > /dev/null 2>&1 && command -v apt-get > /dev/null; then
+  echo "provision: Debian's kernel for the guest, unpacked: $(scripts/guest-kernel.sh target/guest-kernel)"
 fi
 if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c "import can, msgpack, canopen, hyperqueue, mcap, mcap_protobuf, polars" 2> /dev/null; then
   echo "provision: python venv $venv from PyPI"

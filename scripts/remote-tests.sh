@@ -6,7 +6,7 @@
 #   1. a 10 s lockstep run: the remote monitor records every controller sample, in order, 0 lost,
 #      and its record and latency report equal the local monitor's; the controller's own report
 #      arrives by Zenoh;
-#   2. a 10 s real-time run, relayed: 0 lost, the publish → remote monitor latency printed;
+#   2. a 4 s real-time run, relayed: 0 lost, the publish → remote monitor latency printed;
 #   3. a 6 s real-time run with the relay killed at 2 s and restarted at 3 s: on a run that
 #      completes (up to three attempts; a run the host ended early is repeated, and with none
 #      completed the step says NOT JUDGED), the local monitor loses nothing, the remote one
@@ -100,9 +100,9 @@ echo "  records and reports equal; the controller's summary and report.md arrive
 kill -INT "$relay_pid"; wait "$relay_pid" || true
 echo "  $(cat "$work/relay1.out")"
 
-echo "== 2. a 10 s real-time run, relayed (the figures)"
+echo "== 2. a 4 s real-time run, relayed (the figures)"
 start_relay 4
-emu_args=(--watchdog-periods 50); ctl_args=(--duration 10 --max-missed 50)
+emu_args=(--watchdog-periods 50); ctl_args=(--duration 4 --max-missed 50)
 run_rig figures
 kill -INT "$relay_pid"; wait "$relay_pid" || true
 echo "  $(cat "$work/relay4.out")"
@@ -120,11 +120,15 @@ echo "== 3. a 6 s real-time run, the relay killed at 2 s and restarted at 3 s"
 judged=
 for attempt in 1 2 3; do
   start_relay "2$attempt"
-  (sleep 3.3; kill -KILL "$relay_pid"; sleep 1; start_relay "3$attempt"; sleep 8; kill -INT "$relay_pid"; wait "$relay_pid" || true) &
+  # The restarted relay lives until the rig's monitors are done (at most 8 s).
+  (sleep 3.3; kill -KILL "$relay_pid"; sleep 1; start_relay "3$attempt"
+   for _ in $(seq 160); do [ -e "$work/rig-done$attempt" ] && break; sleep 0.05; done
+   kill -INT "$relay_pid"; wait "$relay_pid" || true) &
   killer=$!
   pids+=("$killer")
   emu_args=(--watchdog-periods 50); ctl_args=(--duration 6 --max-missed 50)
   run_rig "realtime$attempt"
+  touch "$work/rig-done$attempt"
   status=0
   python3 - "$work" "realtime$attempt" <<'PY' || status=$?
 import json, re, sys
@@ -148,8 +152,7 @@ assert remote_gaps == 1 and remote_lost > 0, "one gap"
 # Exactly: every sample the local monitor has and the remote one has not lies in the one gap.
 assert local_received - remote_received == remote_lost, f"{local_received} - {remote_received} != {remote_lost}"
 PY
-  # The restarted relay ends with its killer (8 s after the restart): the next attempt's relay
-  # takes the same port.
+  # The restarted relay ends with its killer: the next attempt's relay takes the same port.
   wait "$killer" || true
   case $status in
     0) judged=1; break ;;

@@ -14,19 +14,24 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-kernel=$(ls /boot/vmlinuz-* 2>/dev/null | sort -V | tail -n 1 || true)
 need=()
 command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
-[ -n "$kernel" ] || need+=(linux-image-amd64)
 [ -x /bin/busybox ] || need+=(busybox-static)
 [ -x /bin/ip ] || need+=(iproute2)
 if [ ${#need[@]} -gt 0 ]; then
   echo "vcan-tests: installing ${need[*]}"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
-  kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
 fi
-kver=${kernel#/boot/vmlinuz-}
-mods=/lib/modules/$kver/kernel
+# The guest's kernel: an installed one, else Debian's unpacked into target/guest-kernel
+# (scripts/guest-kernel.sh; scripts/provision.sh unpacks it beside the build).
+if ls /boot/vmlinuz-* > /dev/null 2>&1; then
+  kernel_root=
+else
+  kernel_root=$(scripts/guest-kernel.sh target/guest-kernel)
+fi
+kernel=$(ls "$kernel_root"/boot/vmlinuz-* | sort -V | tail -n 1)
+kver=${kernel##*/vmlinuz-}
+mods=$kernel_root/lib/modules/$kver/kernel
 can_modules="drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko net/can/can.ko net/can/can-raw.ko drivers/net/can/sja1000/sja1000.ko drivers/net/can/sja1000/kvaser_pci.ko"
 for m in $can_modules; do
   [ -f "$mods/$m" ] || { echo "vcan-tests: $mods/$m is missing (kernel $kver)" >&2; exit 1; }

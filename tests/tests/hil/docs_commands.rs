@@ -464,6 +464,16 @@ impl Emulator {
     }
 }
 
+/// A test that fails with its emulator still running takes it down (no process left behind).
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 /// `--flag value` replaced (or appended when absent).
 fn set_flag(args: &mut Vec<String>, flag: &str, value: &str) {
     match args.iter().position(|a| a == flag) {
@@ -779,9 +789,11 @@ fn check_file(commands: &[&DocCommand]) -> FileOutcome {
             cx.next_bus();
             let mut notes = Vec::new();
             let args = substitute(&words, &mut cx, &mut notes);
-            // A controller run in real time runs alone (hil_tests::one_real_time_test_at_a_time);
-            // the rest beside the other tests and the other files' commands.
-            let real_time = args[0] == "controller" && args.get(1).is_some_and(|s| s == "run") && !has(&args, "--lockstep");
+            // A controller run in real time runs alone (hil_tests::one_real_time_test_at_a_time),
+            // and so does commissioning (LSS answers count within their window, 50 ms: seen
+            // missed beside three lockstep pairs polling on two cores); the rest beside the
+            // other tests and the other files' commands.
+            let real_time = args[0] == "controller" && args.get(1).is_some_and(|s| (s == "run" && !has(&args, "--lockstep")) || s == "commission");
             let _cores: Box<dyn std::any::Any> = if real_time { Box::new(hil_tests::one_real_time_test_at_a_time()) } else { Box::new(hil_tests::beside_other_tests()) };
             let started = Instant::now();
             let parsed = run(&args[0], &args[1..], true);
@@ -874,7 +886,8 @@ fn the_emulators_quirks_boot_and_run_200_lockstep_cycles() {
 /// protocol/bus-commission.toml) get their node ids from `controller commission`.
 #[test]
 fn unconfigured_drives_are_commissioned_by_their_serials_then_checked_and_run() {
-    let _beside = hil_tests::beside_other_tests();
+    // LSS windows on a real bus's timing: alone, as the docs' commission command.
+    let _alone = hil_tests::one_real_time_test_at_a_time();
     let bus = hil_tests::private_udp_bus(93);
     let file = repo("protocol/bus-commission.toml");
     let args: Vec<String> = ["commission", "--bus", &bus, "--bus-config", &file, "--store"].iter().map(|s| s.to_string()).collect();
