@@ -411,6 +411,7 @@ mod tests {
         stall_ns: u64,
         ran: Vec<u64>,
         fail_read_at: Option<u64>,
+        fail_write_at: Option<u64>,
     }
 
     impl PlantPort for StallingPort {
@@ -433,6 +434,9 @@ mod tests {
             self.plant.read(cycle, r)
         }
         fn write(&mut self, cycle: u64, forces: &Vector6<f64>) -> Result<(), PortError> {
+            if self.fail_write_at == Some(cycle) {
+                return Err(PortError::Receive(bridge::transport::TransportError::QueueFull { bus: "test".into(), waited_us: 0 }));
+            }
             self.plant.write(cycle, forces)
         }
         fn now_ns(&self) -> u64 {
@@ -443,17 +447,37 @@ mod tests {
     /// 30 cycles of PID on the simulated plant, 1 ms periods from 1 ms, stalled 5.5 periods as
     /// cycle 10 is waited for (10 to 15.5 ms); the read of cycle `fail_read_at` fails.
     fn run_stalled(fail_read_at: Option<u64>, telemetry: &mut dyn FnMut(&ControllerSample)) -> (StallingPort, LoopOutcome) {
-        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0);
+        let (port, out, _) = run_failing(fail_read_at, None, telemetry);
+        (port, out)
+    }
+
+    /// As `run_stalled`, the write of cycle `fail_write_at` failing too; the control cycle with
+    /// its trace.
+    fn run_failing(fail_read_at: Option<u64>, fail_write_at: Option<u64>, telemetry: &mut dyn FnMut(&ControllerSample)) -> (StallingPort, LoopOutcome, ControlCycle) {
+        let mut cycle = ControlCycle::new(bridge::Rig::paper(), crate::laws::Law::new(crate::laws::LawKind::Pid, &crate::gains::Gains::paper(), &bridge::Rig::paper()), crate::trajectory::PaperTrajectory::new(None), 1e-3, 1.0).with_trace(30);
         let initial = hexapod_plant::dynamics::PlantState::at_rest(cycle.trajectory.pose(0.0).pose);
         let plant = crate::sim::SimulatedPlant::new(&cycle.rig, initial, cycle.period_s, crate::sim::SimOptions::default()).unwrap();
         let clock = PeriodClock::starting_after(0, 1_000_000);
-        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at };
+        let mut port = StallingPort { plant, clock, now_ns: 0, stall_at: 10, stall_ns: 5_500_000, ran: Vec::new(), fail_read_at, fail_write_at };
         let mut supervisor = crate::sim::supervisor_for(&cycle);
         let mut out = LoopOutcome::new();
         let initial = crate::bus_port::initial_measurement(&cycle);
         let controller = LoopController { cycle: &mut cycle, supervisor: &mut supervisor, initial };
         run_loop(&mut port, controller, LoopBounds { cycles: 30, stop: &AtomicBool::new(false) }, &mut out, telemetry);
-        (port, out)
+        (port, out, cycle)
+    }
+
+    /// A cycle's metrics and trace row are taken after its commands are out (off the way from
+    /// feedback to command): a cycle whose write failed computed its law but left no row, no
+    /// metric sample and no telemetry sample of its own.
+    #[test]
+    fn a_cycles_record_follows_its_commands_out() {
+        let mut seen = Vec::new();
+        let (_, out, cycle) = run_failing(None, Some(7), &mut |s| seen.push(s.cycle));
+        assert!(matches!(out.stop, Some(Stop::Port { cycle: 7, .. })), "{:?}", out.stop_reason());
+        assert_eq!(cycle.trace().iter().map(|r| r.cycle).collect::<Vec<_>>(), (0..7).collect::<Vec<_>>());
+        assert_eq!(cycle.last.map(|r| r.cycle), Some(6));
+        assert_eq!(seen, [0, 1, 2, 3, 4, 5, 6, 7], "samples of cycles 0-6, then the final one (index 7)");
     }
 
     /// A stall of 5.5 periods after cycle 9 began (at 10 ms, to 15.5 ms): cycles 10–14, due at
