@@ -351,6 +351,16 @@ fn unix_ns(t: std::time::SystemTime) -> u64 {
     t.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// The frames the listened bus has queued, onto the rig's channels (no bus: nothing).
+fn take_frames(bus: &mut Option<Box<dyn bridge::transport::Transport + Send>>, rig: &mut RigMonitor) -> Result<(), MonitorError> {
+    if let Some(t) = bus.as_mut() {
+        while let Some(rx) = t.recv(Duration::ZERO)? {
+            rig.frame(unix_ns(rx.timestamp), &rx.frame);
+        }
+    }
+    Ok(())
+}
+
 /// The local monitor: the rig's iceoryx2 services on this host.
 pub fn run(opts: &MonitorOptions, stop: &AtomicBool) -> Result<MonitorOutcome, MonitorError> {
     run_with(opts, stop, || {})
@@ -385,11 +395,7 @@ pub fn run_with(opts: &MonitorOptions, stop: &AtomicBool, ready: impl FnOnce()) 
         while let Some(p) = plant.receive()? {
             rig.plant(&p)?;
         }
-        if let Some(t) = bus.as_mut() {
-            while let Some(rx) = t.recv(Duration::ZERO)? {
-                rig.frame(unix_ns(rx.timestamp), &rx.frame);
-            }
-        }
+        take_frames(&mut bus, &mut rig)?;
         let now = Instant::now();
         if rig.last_sample.is_some_and(|t| now - t > opts.idle_timeout) {
             break;
@@ -414,11 +420,7 @@ pub fn run_with(opts: &MonitorOptions, stop: &AtomicBool, ready: impl FnOnce()) 
         while let Some(p) = plant.receive()? {
             rig.plant(&p)?;
         }
-        if let Some(t) = bus.as_mut() {
-            while let Some(rx) = t.recv(Duration::ZERO)? {
-                rig.frame(unix_ns(rx.timestamp), &rx.frame);
-            }
-        }
+        take_frames(&mut bus, &mut rig)?;
         std::thread::sleep(Duration::from_millis(5));
     }
     if opts.status {
